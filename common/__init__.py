@@ -1,0 +1,8 @@
+"""Pieces every room shares and that import nothing else of ours.
+
+- ``errors``: the one exception tree (``CellError`` and its branches).
+- ``frames``: 4x4 transform aliases and small SE(3) helpers (``T_parent_child``).
+
+``controller``, ``states``, ``drivers``, ``perception`` and ``planning`` may all import
+``common``; ``common`` imports none of them.
+"""

@@ -1,0 +1,203 @@
+"""Device Protocols: what the rest of cellctl may ask of an arm, a gripper, a camera.
+
+SI units inside (m, rad, s, N). Every blocking call takes ``timeout_s`` and raises
+``DriverTimeout`` past it. ``stop_now()`` is thread-safe and never blocks: the operator
+socket calls it from its own thread on an emergency stop.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class MotionOutcome(enum.Enum):
+    """How a motion call ended. Broken contracts raise instead."""
+
+    FINISHED = "finished"
+    STOPPED = "stopped"  # stop_now() or an operator/estop interrupt
+    FAULT = "fault"  # the device reported a fault mid-motion (see detail)
+
+
+@dataclass(frozen=True)
+class MotionResult:
+    """Result of a joint motion: how it ended, where the arm is, how long it took."""
+
+    outcome: MotionOutcome
+    q_rad: tuple[float, ...]
+    duration_s: float
+    detail: str = ""
+
+    @property
+    def ok(self) -> bool:
+        """True when the motion reached its target."""
+        return self.outcome is MotionOutcome.FINISHED
+
+
+@dataclass(frozen=True)
+class ArmStatus:
+    """Snapshot of an arm's health and position."""
+
+    connected: bool
+    enabled: bool
+    q_rad: tuple[float, ...]
+    fault: str = ""
+
+
+@dataclass(frozen=True)
+class JointPath:
+    """Joint waypoints (rad) to pass through in order; the driver times them with ruckig.
+
+    ``waypoints_rad`` has shape (n, dof). ``max_speed_scale`` in (0, 1] scales the
+    configured velocity limits (for approach and cutting segments).
+    """
+
+    waypoints_rad: tuple[tuple[float, ...], ...]
+    max_speed_scale: float = 1.0
+    label: str = ""
+
+
+@runtime_checkable
+class Arm(Protocol):
+    """A position-controlled manipulator."""
+
+    name: str
+
+    def connect(self, timeout_s: float) -> None:
+        """Open the link, log in, check the arm is powered and running."""
+
+    def close(self) -> None:
+        """Stop streaming and release the link; safe to call twice."""
+
+    def status(self) -> ArmStatus:
+        """Current health and joint positions."""
+
+    def joint_positions_rad(self) -> NDArray[np.float64]:
+        """Measured joint positions (rad)."""
+
+    def move_path(self, path: JointPath, timeout_s: float) -> MotionResult:
+        """Move through ``path`` with jerk-limited timing; block until done or stopped."""
+
+    def stop_now(self) -> None:
+        """Request an immediate controlled stop; thread-safe, non-blocking."""
+
+
+@dataclass(frozen=True)
+class GripperStatus:
+    """Snapshot of a gripper: activation, object contact, jaw width and motor current."""
+
+    activated: bool
+    object_detected: bool
+    width_m: float
+    current_a: float = 0.0
+    fault: str = ""
+
+
+@dataclass(frozen=True)
+class GripResult:
+    """Outcome of a grip or open command."""
+
+    object_detected: bool
+    width_m: float
+    force_n: float
+
+
+@runtime_checkable
+class Gripper(Protocol):
+    """A jaw gripper commanded by opening width and grip force."""
+
+    name: str
+
+    def connect(self, timeout_s: float) -> None:
+        """Open the line and activate the gripper."""
+
+    def close(self) -> None:
+        """Release the line; safe to call twice."""
+
+    def status(self) -> GripperStatus:
+        """Read activation, contact, width and current."""
+
+    def open(self, width_m: float, timeout_s: float) -> GripResult:
+        """Open to ``width_m``; block until reached."""
+
+    def grip(
+        self, width_m: float, force_n: float, speed_m_s: float, timeout_s: float
+    ) -> GripResult:
+        """Close toward ``width_m`` with at most ``force_n``; block until contact or reached."""
+
+    def stop_now(self) -> None:
+        """Stop the jaws where they are; thread-safe, non-blocking."""
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics of the colour stream (depth is aligned to it)."""
+
+    width_px: int
+    height_px: int
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    @property
+    def K(self) -> NDArray[np.float64]:
+        """3x3 camera matrix."""
+        return np.array(
+            [[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]]
+        )
+
+
+@dataclass(frozen=True)
+class RGBDFrame:
+    """One aligned colour + depth frame. ``depth_m`` is 0 where the sensor has no value."""
+
+    rgb: NDArray[np.uint8]  # (H, W, 3)
+    depth_m: NDArray[np.float32]  # (H, W)
+    intrinsics: CameraIntrinsics
+    stamp_s: float
+    frame_index: int
+    # Simulation only: instance ids per pixel (0 = background) and class ids per instance.
+    instance_mask: NDArray[np.int32] | None = None
+    extras: dict[str, object] = field(default_factory=dict)
+
+
+@runtime_checkable
+class Camera(Protocol):
+    """An RGB-D camera."""
+
+    name: str
+
+    def connect(self, timeout_s: float) -> None:
+        """Start the streams."""
+
+    def close(self) -> None:
+        """Stop the streams; safe to call twice."""
+
+    def intrinsics(self) -> CameraIntrinsics:
+        """Intrinsics of the colour stream."""
+
+    def capture(self, timeout_s: float) -> RGBDFrame:
+        """Next aligned frame; ``DriverTimeout`` if none arrives in time."""
+
+
+@runtime_checkable
+class DigitalOut(Protocol):
+    """Named digital outputs (spindle on, feed enable, gripper valves)."""
+
+    def set_output(self, name: str, value: bool) -> None:
+        """Set one output."""
+
+    def outputs(self) -> dict[str, bool]:
+        """Current values of all configured outputs."""
+
+
+def as_q_tuple(q: Sequence[float] | NDArray[np.float64]) -> tuple[float, ...]:
+    """Joint vector as an immutable tuple of floats."""
+    return tuple(float(x) for x in q)

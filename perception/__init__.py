@@ -1,0 +1,1 @@
+"""Perception: detector, training, datasets, metrics, 3-D geometry, calibration, registration."""

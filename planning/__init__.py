@@ -1,0 +1,1 @@
+"""Planning: kinematics, trajectories, collision, grasps, force model, milling toolpaths."""
