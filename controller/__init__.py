@@ -1,0 +1,1 @@
+"""The controller process: CLI, wiring, the machine, job store, operator socket, logs."""

@@ -1,0 +1,130 @@
+"""Seams between the device emulators and the simulated physics.
+
+An emulator (RSI robot, AUBO controller, Modbus gripper) speaks the wire protocol and
+moves a *plant*. The pybullet world provides plants attached to its robots and jaws;
+the kinematic plants here stand in when an emulator runs without a world (its own
+protocol tests). Plants are called from the emulator's thread; implementations lock.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class JointPlant(Protocol):
+    """A position-controlled joint chain."""
+
+    def joint_positions_rad(self) -> NDArray[np.float64]:
+        """Measured joint positions (rad)."""
+
+    def command_joint_positions_rad(self, q_rad: Sequence[float]) -> None:
+        """Set the joint position setpoint (rad); the plant tracks it."""
+
+
+class JawPlant(Protocol):
+    """A jaw pair (or one axis) driven toward a width with a force limit."""
+
+    def command(self, width_m: float, force_n: float, speed_m_s: float) -> None:
+        """Drive toward ``width_m`` at ``speed_m_s``, pushing with at most ``force_n``."""
+
+    def advance(self, dt_s: float) -> None:
+        """Advance the plant by ``dt_s`` (the world steps itself and may ignore this)."""
+
+    def width_m(self) -> float:
+        """Current opening (m)."""
+
+    def contact(self) -> bool:
+        """True when the jaws stopped on an object before reaching the target."""
+
+    def current_a(self) -> float:
+        """Motor current (A), rising with the force pushed."""
+
+
+class KinematicJointPlant:
+    """Joints that reach each setpoint at once; for emulator tests without physics."""
+
+    def __init__(self, q0_rad: Sequence[float]) -> None:
+        self._lock = threading.Lock()
+        self._q = np.asarray(q0_rad, dtype=np.float64).copy()
+
+    def joint_positions_rad(self) -> NDArray[np.float64]:
+        """Measured joint positions (rad)."""
+        with self._lock:
+            return self._q.copy()
+
+    def command_joint_positions_rad(self, q_rad: Sequence[float]) -> None:
+        """Jump to the setpoint."""
+        with self._lock:
+            self._q = np.asarray(q_rad, dtype=np.float64).copy()
+
+
+class KinematicJawPlant:
+    """Jaws moving at the commanded speed, stopping on an object of a given width.
+
+    ``object_width_m`` (None: nothing between the jaws) may be changed by a test to
+    put an object in or take it away (a slip).
+    """
+
+    def __init__(
+        self,
+        width_m: float,
+        min_width_m: float,
+        max_width_m: float,
+        amps_per_newton: float = 0.02,
+        idle_current_a: float = 0.1,
+    ) -> None:
+        self._lock = threading.Lock()
+        self._width_m = width_m
+        self._min_width_m = min_width_m
+        self._max_width_m = max_width_m
+        self._target_m = width_m
+        self._force_n = 0.0
+        self._speed_m_s = 0.05
+        self._amps_per_newton = amps_per_newton
+        self._idle_current_a = idle_current_a
+        self.object_width_m: float | None = None
+
+    def command(self, width_m: float, force_n: float, speed_m_s: float) -> None:
+        """Drive toward ``width_m``, clamped to the stroke."""
+        with self._lock:
+            self._target_m = min(max(width_m, self._min_width_m), self._max_width_m)
+            self._force_n = max(force_n, 0.0)
+            self._speed_m_s = max(speed_m_s, 1e-4)
+
+    def advance(self, dt_s: float) -> None:
+        """Move toward the target; stop at the object's width when closing on it."""
+        with self._lock:
+            step = self._speed_m_s * dt_s
+            target = self._target_m
+            obj = self.object_width_m
+            if obj is not None and target < obj <= self._width_m + 1e-12:
+                target = obj
+            if abs(target - self._width_m) <= step:
+                self._width_m = target
+            else:
+                self._width_m += step if target > self._width_m else -step
+
+    def width_m(self) -> float:
+        """Current opening (m)."""
+        with self._lock:
+            return self._width_m
+
+    def contact(self) -> bool:
+        """True when resting on the object short of a smaller target."""
+        with self._lock:
+            obj = self.object_width_m
+            return (
+                obj is not None and self._target_m < obj - 1e-6 and abs(self._width_m - obj) < 1e-6
+            )
+
+    def current_a(self) -> float:
+        """Idle current, plus force-proportional current while squeezing."""
+        squeezing = self.contact()
+        with self._lock:
+            extra = self._force_n * self._amps_per_newton if squeezing else 0.0
+            return self._idle_current_a + extra
