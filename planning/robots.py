@@ -66,7 +66,7 @@ KR270_R2700_OPW = OPWParameters(
     c3_m=1.2,
     c4_m=0.24,
     joint_signs=(-1, 1, 1, -1, 1, -1),
-    joint_offsets_rad=(0.0, math.pi / 2, -math.pi / 2, 0.0, 0.0, 0.0),
+    joint_offsets_rad=(0.0, math.pi / 2, 0.0, 0.0, 0.0, 0.0),
 )
 
 KR270_R2700_LIMITS = JointLimits(
