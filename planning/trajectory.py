@@ -1,0 +1,364 @@
+"""Joint trajectories: ruckig jerk-limited motion, straight Cartesian segments, quintic baseline.
+
+* ``plan_joint_motion`` times a joint path through waypoints with ruckig (offline
+  ``Ruckig.calculate``, one segment per waypoint pair; the open-source ruckig computes
+  intermediate waypoints only through its cloud service, which this cell never calls).
+  Interior waypoints are passed with a via velocity (the mean of the neighbouring
+  segments' rest-to-rest speeds, zero where a joint reverses) and zero acceleration.
+* ``plan_cartesian_line`` samples a straight line (position linear, rotation along the
+  geodesic) in the base frame, solves IK per sample keeping the solution closest to the
+  previous one, and fails with a reason on an unreachable sample or a joint jump.
+* ``quintic_duration_s`` / ``plan_quintic`` are paper 001's quintic interpolation, scaled
+  so no velocity, acceleration or jerk limit is exceeded; the baseline for the bench.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import ruckig
+import structlog
+from numpy.typing import ArrayLike
+
+from common.errors import PlanningError
+from planning.kinematics import (
+    FloatArray,
+    RobotKinematics,
+    SE3Array,
+    invert_se3,
+    rotation_error_rad,
+)
+from planning.robots import AUBO_I5_LIMITS, KR270_R2700_LIMITS
+
+log = structlog.get_logger()
+
+REASON_RUCKIG = "ruckig_failed"
+REASON_IK_UNREACHABLE = "ik_unreachable"
+REASON_JOINT_JUMP = "joint_jump"
+
+# Quintic rest-to-rest q = q0 + Δ (10 s³ - 15 s⁴ + 6 s⁵): peak |q'|, |q''|, |q'''| per Δ/Tⁿ.
+_QUINTIC_PEAK_VEL = 15.0 / 8.0
+_QUINTIC_PEAK_ACC = 10.0 / math.sqrt(3.0)
+_QUINTIC_PEAK_JERK = 60.0
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """Per-joint velocity, acceleration and jerk limits (rad/s, rad/s², rad/s³)."""
+
+    max_velocity_rad_s: tuple[float, ...]
+    max_acceleration_rad_s2: tuple[float, ...]
+    max_jerk_rad_s3: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        n = len(self.max_velocity_rad_s)
+        arrays = (self.max_velocity_rad_s, self.max_acceleration_rad_s2, self.max_jerk_rad_s3)
+        if any(len(a) != n for a in arrays) or any(v <= 0 for a in arrays for v in a):
+            raise PlanningError("motion limits need equal lengths and positive values")
+
+    @property
+    def dof(self) -> int:
+        """Number of joints."""
+        return len(self.max_velocity_rad_s)
+
+    def scaled(self, speed_scale: float) -> MotionLimits:
+        """Limits for a slower move: velocity x s, acceleration x s², jerk x s³."""
+        if not 0.0 < speed_scale <= 1.0:
+            raise PlanningError(f"speed_scale must lie in (0, 1], got {speed_scale}")
+        s = speed_scale
+        return MotionLimits(
+            tuple(v * s for v in self.max_velocity_rad_s),
+            tuple(a * s * s for a in self.max_acceleration_rad_s2),
+            tuple(j * s**3 for j in self.max_jerk_rad_s3),
+        )
+
+
+def _limits_from(speeds: tuple[float, ...], ramp_s: float, jerk_ramp_s: float) -> MotionLimits:
+    acc = tuple(v / ramp_s for v in speeds)
+    return MotionLimits(speeds, acc, tuple(a / jerk_ramp_s for a in acc))
+
+
+# Speeds are the datasheet values of planning.robots. Acceleration and jerk are not
+# published: assumed full speed in 0.5 s (KR 270) / 0.4 s (AUBO i5), jerk ramp 0.1 s.
+KR270_MOTION_LIMITS = _limits_from(KR270_R2700_LIMITS.max_speed_rad_s, 0.5, 0.1)
+AUBO_I5_MOTION_LIMITS = _limits_from(AUBO_I5_LIMITS.max_speed_rad_s, 0.4, 0.1)
+
+
+@dataclass(frozen=True)
+class SampledTrajectory:
+    """A trajectory sampled at a fixed cycle: times (m,); q, qd, qdd (m, dof)."""
+
+    t_s: FloatArray
+    q_rad: FloatArray
+    qd_rad_s: FloatArray
+    qdd_rad_s2: FloatArray
+
+
+@dataclass(frozen=True)
+class JointTrajectory:
+    """A timed joint path through waypoints; ok=False carries a reason and no segments."""
+
+    ok: bool
+    reason: str
+    waypoints_rad: FloatArray  # (n, dof), read-only
+    segment_durations_s: tuple[float, ...]
+    _segments: tuple[ruckig.Trajectory, ...] = field(default=(), repr=False, compare=False)
+
+    @property
+    def duration_s(self) -> float:
+        """Total duration of all segments."""
+        return float(sum(self.segment_durations_s))
+
+    def at_time(self, t_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Position, velocity and acceleration at time t (clamped to [0, duration])."""
+        if not self.ok:
+            raise PlanningError(f"trajectory not planned: {self.reason}")
+        t = min(max(t_s, 0.0), self.duration_s)
+        for seg, dur in zip(self._segments, self.segment_durations_s, strict=True):
+            if t <= dur or seg is self._segments[-1]:
+                p, v, a = seg.at_time(min(t, dur))
+                return np.asarray(p), np.asarray(v), np.asarray(a)
+            t -= dur
+        raise PlanningError("trajectory has no segments")  # pragma: no cover
+
+    def sample(self, cycle_s: float) -> SampledTrajectory:
+        """Sample every cycle_s from 0 to the end (the end state is always the last sample)."""
+        if cycle_s <= 0.0:
+            raise PlanningError("cycle_s must be positive")
+        n = math.floor(self.duration_s / cycle_s + 1e-9) + 1
+        times: FloatArray = np.arange(n, dtype=np.float64) * cycle_s
+        if self.duration_s - times[-1] > 1e-9:
+            times = np.append(times, self.duration_s)
+        states = [self.at_time(float(t)) for t in times]
+        return SampledTrajectory(
+            t_s=times,
+            q_rad=np.array([s[0] for s in states]),
+            qd_rad_s=np.array([s[1] for s in states]),
+            qdd_rad_s2=np.array([s[2] for s in states]),
+        )
+
+
+def _checked_waypoints(waypoints_rad: ArrayLike, dof: int) -> FloatArray:
+    w = np.array(waypoints_rad, dtype=np.float64)
+    if w.ndim != 2 or w.shape[1] != dof or w.shape[0] < 2 or not np.all(np.isfinite(w)):
+        raise PlanningError(f"waypoints must be finite with shape (n >= 2, {dof})")
+    w.setflags(write=False)
+    return w
+
+
+def _ruckig_segment(
+    q0: FloatArray, v0: FloatArray, q1: FloatArray, v1: FloatArray, limits: MotionLimits
+) -> ruckig.Trajectory | None:
+    dof = limits.dof
+    inp = ruckig.InputParameter(dof)
+    inp.current_position = q0.tolist()
+    inp.current_velocity = v0.tolist()
+    inp.current_acceleration = [0.0] * dof
+    inp.target_position = q1.tolist()
+    inp.target_velocity = v1.tolist()
+    inp.target_acceleration = [0.0] * dof
+    inp.max_velocity = list(limits.max_velocity_rad_s)
+    inp.max_acceleration = list(limits.max_acceleration_rad_s2)
+    inp.max_jerk = list(limits.max_jerk_rad_s3)
+    traj = ruckig.Trajectory(dof)
+    try:
+        result = ruckig.Ruckig(dof).calculate(inp, traj)
+    except ruckig.RuckigError:
+        return None
+    return traj if result == ruckig.Result.Working else None
+
+
+def _via_velocities(w: FloatArray, limits: MotionLimits) -> FloatArray:
+    """Pass-through velocities: mean rest-to-rest speed of both neighbours, 0 on reversal."""
+    vmax = np.asarray(limits.max_velocity_rad_s)
+    v = np.zeros_like(w)
+    if len(w) <= 2:
+        return v
+    rest = [_ruckig_segment(w[i], v[0], w[i + 1], v[0], limits) for i in range(len(w) - 1)]
+    durations = np.array([r.duration if r is not None else np.inf for r in rest])
+    seg_vel = np.diff(w, axis=0) / np.maximum(durations, 1e-9)[:, None]
+    prev, nxt = seg_vel[:-1], seg_vel[1:]
+    same_dir = np.sign(prev) * np.sign(nxt) > 0
+    v[1:-1] = np.where(same_dir, np.clip(0.5 * (prev + nxt), -vmax, vmax), 0.0)
+    return v
+
+
+def plan_joint_motion(
+    waypoints_rad: ArrayLike, limits: MotionLimits, *, stop_at_waypoints: bool = False
+) -> JointTrajectory:
+    """Time-optimal jerk-limited motion per segment through waypoints (n, dof), rest to rest."""
+    w = _checked_waypoints(waypoints_rad, limits.dof)
+    v = np.zeros_like(w) if stop_at_waypoints else _via_velocities(w, limits)
+    segments: list[ruckig.Trajectory] = []
+    for i in range(len(w) - 1):
+        seg = _ruckig_segment(w[i], v[i], w[i + 1], v[i + 1], limits)
+        if seg is None and not stop_at_waypoints:
+            # A via velocity ruckig cannot meet: stop at this waypoint instead.
+            v[i + 1] = 0.0
+            seg = _ruckig_segment(w[i], v[i], w[i + 1], v[i + 1], limits)
+        if seg is None:
+            log.warning("trajectory_failed", segment=i, reason=REASON_RUCKIG)
+            return JointTrajectory(False, REASON_RUCKIG, w, ())
+        segments.append(seg)
+    durations = tuple(float(s.duration) for s in segments)
+    return JointTrajectory(True, "", w, durations, tuple(segments))
+
+
+# ----------------------------------------------------------------------------- quintic
+
+
+def quintic_duration_s(q0: ArrayLike, q1: ArrayLike, limits: MotionLimits) -> float:
+    """Shortest rest-to-rest quintic duration that respects every joint's v, a and j limit."""
+    d = np.abs(np.asarray(q1, dtype=np.float64) - np.asarray(q0, dtype=np.float64))
+    v = np.asarray(limits.max_velocity_rad_s)
+    a = np.asarray(limits.max_acceleration_rad_s2)
+    j = np.asarray(limits.max_jerk_rad_s3)
+    t = np.maximum.reduce(
+        [
+            _QUINTIC_PEAK_VEL * d / v,
+            np.sqrt(_QUINTIC_PEAK_ACC * d / a),
+            np.cbrt(_QUINTIC_PEAK_JERK * d / j),
+        ]
+    )
+    return float(t.max())
+
+
+def plan_quintic(
+    waypoints_rad: ArrayLike, limits: MotionLimits, cycle_s: float
+) -> tuple[float, SampledTrajectory]:
+    """Paper 001's quintic interpolation, rest at every waypoint, sampled every cycle_s."""
+    w = _checked_waypoints(waypoints_rad, limits.dof)
+    ts, qs, qds, qdds = [], [], [], []
+    t_offset = 0.0
+    for i in range(len(w) - 1):
+        dur = quintic_duration_s(w[i], w[i + 1], limits)
+        n = max(1, math.ceil(dur / cycle_s))
+        tau = np.arange(n + (1 if i == len(w) - 2 else 0)) * (dur / n)
+        s = tau / dur if dur > 0 else np.zeros_like(tau)
+        delta = w[i + 1] - w[i]
+        blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+        dblend = (30 * s**2 - 60 * s**3 + 30 * s**4) / (dur if dur > 0 else 1.0)
+        ddblend = (60 * s - 180 * s**2 + 120 * s**3) / (dur**2 if dur > 0 else 1.0)
+        ts.append(t_offset + tau)
+        qs.append(w[i] + blend[:, None] * delta)
+        qds.append(dblend[:, None] * delta)
+        qdds.append(ddblend[:, None] * delta)
+        t_offset += dur
+    sampled = SampledTrajectory(
+        np.concatenate(ts), np.concatenate(qs), np.concatenate(qds), np.concatenate(qdds)
+    )
+    return t_offset, sampled
+
+
+# ----------------------------------------------------------------------------- Cartesian
+
+
+@dataclass(frozen=True)
+class CartesianPath:
+    """Joint samples along a straight Cartesian segment, or the reason it is infeasible."""
+
+    ok: bool
+    reason: str
+    q_rad: FloatArray  # (m, 6) joint samples, first = q_start; empty when not ok
+    T_base_flange: FloatArray  # (m, 4, 4) the sampled flange poses
+    failed_at_fraction: float = float("nan")  # where along the line it broke (0..1)
+
+
+def _log_so3(R: FloatArray) -> FloatArray:
+    """Rotation vector of R (angle < π assumed away from π within 1e-6)."""
+    angle = float(rotation_error_rad(np.eye(3), R))
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-12:
+        return np.asarray(0.5 * w)
+    if math.pi - angle < 1e-6:
+        # Near π the skew part vanishes: the axis is a column of (R + I) / 2 = k kᵀ.
+        M = (R + np.eye(3)) / 2.0
+        j = int(np.argmax(np.diag(M)))
+        return np.asarray(M[:, j] / math.sqrt(M[j, j]) * angle)
+    return np.asarray(w * angle / (2.0 * math.sin(angle)))
+
+
+def _exp_so3(rv: FloatArray) -> FloatArray:
+    """Rotations (m, 3, 3) of rotation vectors (m, 3) (Rodrigues)."""
+    theta = np.linalg.norm(rv, axis=-1)
+    k = rv / np.where(theta > 0, theta, 1.0)[:, None]
+    K = np.zeros((len(rv), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
+    out: FloatArray = np.eye(3) + s * K + (1.0 - c) * (K @ K)
+    return out
+
+
+def interpolate_line(
+    T_start: SE3Array, T_goal: SE3Array, *, step_m: float = 0.005, step_rad: float = 0.02
+) -> FloatArray:
+    """Poses (m, 4, 4) from T_start to T_goal: straight position, geodesic rotation."""
+    dp = T_goal[:3, 3] - T_start[:3, 3]
+    rv = _log_so3(T_start[:3, :3].T @ T_goal[:3, :3])
+    n = max(
+        1,
+        math.ceil(float(np.linalg.norm(dp)) / step_m),
+        math.ceil(float(np.linalg.norm(rv)) / step_rad),
+    )
+    s = np.linspace(0.0, 1.0, n + 1)
+    T = np.tile(np.eye(4), (n + 1, 1, 1))
+    T[:, :3, 3] = T_start[:3, 3] + s[:, None] * dp
+    T[:, :3, :3] = T_start[:3, :3] @ _exp_so3(s[:, None] * rv)
+    T[-1] = T_goal
+    return T
+
+
+def plan_cartesian_line(
+    robot: RobotKinematics,
+    q_start_rad: ArrayLike,
+    T_base_goal: SE3Array,
+    *,
+    T_flange_tcp: SE3Array | None = None,
+    step_m: float = 0.005,
+    step_rad: float = 0.02,
+    max_joint_step_rad: float = 0.15,
+) -> CartesianPath:
+    """Straight line of the TCP (flange if T_flange_tcp is None) from FK(q_start) to a goal."""
+    q0 = np.asarray(q_start_rad, dtype=np.float64)
+    if q0.shape != (6,):
+        raise PlanningError("q_start_rad must have shape (6,)")
+    T_ft = np.eye(4) if T_flange_tcp is None else np.asarray(T_flange_tcp, dtype=np.float64)
+    T_start_tcp = robot.fk(q0) @ T_ft
+    poses_tcp = interpolate_line(
+        T_start_tcp, np.asarray(T_base_goal), step_m=step_m, step_rad=step_rad
+    )
+    poses = poses_tcp @ invert_se3(T_ft)
+    results = robot.ik_batch(poses[1:], q0)
+    qs = [q0]
+    empty = np.zeros((0, 6))
+    m = len(poses) - 1
+    for i, res in enumerate(results, start=1):
+        if not res.ok:
+            log.info("cartesian_line_failed", reason=REASON_IK_UNREACHABLE, fraction=i / m)
+            return CartesianPath(
+                False, f"{REASON_IK_UNREACHABLE}:{res.reason}", empty, poses, i / m
+            )
+        d = np.abs(res.solutions_rad - qs[-1]).max(axis=1)
+        k = int(np.argmin(d))
+        if d[k] > max_joint_step_rad:
+            log.info(
+                "cartesian_line_failed",
+                reason=REASON_JOINT_JUMP,
+                fraction=i / m,
+                jump_rad=float(d[k]),
+            )
+            return CartesianPath(False, REASON_JOINT_JUMP, empty, poses, i / m)
+        qs.append(res.solutions_rad[k])
+    q = np.array(qs)
+    q.setflags(write=False)
+    return CartesianPath(True, "", q, poses)
+
+
+def joint_speeds_ok(sampled: SampledTrajectory, limits: MotionLimits, tol: float = 1e-6) -> bool:
+    """Whether sampled velocities and accelerations stay inside the limits."""
+    v = np.abs(sampled.qd_rad_s) <= np.asarray(limits.max_velocity_rad_s) * (1 + tol) + tol
+    a = np.abs(sampled.qdd_rad_s2) <= np.asarray(limits.max_acceleration_rad_s2) * (1 + tol) + tol
+    return bool(v.all() and a.all())

@@ -1,0 +1,179 @@
+"""Tests of planning.trajectory and planning.bench_trajectory."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from common.errors import PlanningError
+from planning.bench_trajectory import bench_trajectory, format_trajectory_bench
+from planning.kinematics import AUBO_I5, rotation_error_rad
+from planning.trajectory import (
+    AUBO_I5_MOTION_LIMITS,
+    KR270_MOTION_LIMITS,
+    REASON_IK_UNREACHABLE,
+    REASON_JOINT_JUMP,
+    MotionLimits,
+    interpolate_line,
+    joint_speeds_ok,
+    plan_cartesian_line,
+    plan_joint_motion,
+    plan_quintic,
+    quintic_duration_s,
+)
+
+WAYPOINTS = np.array(
+    [
+        [0.0, 0.0, 1.5, 0.0, 1.5, 0.0],
+        [0.5, 0.3, 1.2, 0.2, 1.4, 0.3],
+        [1.0, 0.5, 1.0, 0.4, 1.2, 0.1],
+        [1.0, 0.0, 1.5, 0.0, 1.5, 0.0],
+    ]
+)
+Q_AUBO = np.array([0.1, 0.3, 1.5, -0.3, 1.2, 0.3])
+
+
+def test_ruckig_path_passes_waypoints_within_limits() -> None:
+    """The ruckig path hits every waypoint and never exceeds velocity or acceleration limits."""
+    lim = AUBO_I5_MOTION_LIMITS
+    traj = plan_joint_motion(WAYPOINTS, lim)
+    assert traj.ok, traj.reason
+    s = traj.sample(0.001)
+    assert joint_speeds_ok(s, lim)
+    t_cum = np.cumsum((0.0, *traj.segment_durations_s))
+    for t, w in zip(t_cum, WAYPOINTS, strict=True):
+        np.testing.assert_allclose(traj.at_time(float(t))[0], w, atol=1e-9)
+    # Finite differences agree with the reported velocities (no hidden jumps).
+    fd = np.diff(s.q_rad, axis=0) / np.diff(s.t_s)[:, None]
+    assert np.all(np.abs(fd) <= np.asarray(lim.max_velocity_rad_s) * 1.001)
+    jerk = np.diff(s.qdd_rad_s2, axis=0) / np.diff(s.t_s)[:, None]
+    assert np.all(np.abs(jerk) <= np.asarray(lim.max_jerk_rad_s3) * 1.01)
+    np.testing.assert_allclose(s.qd_rad_s[-1], 0.0, atol=1e-9)
+
+
+def test_via_velocities_beat_stopping_at_waypoints() -> None:
+    """Passing interior waypoints with a via velocity is faster than stopping at each."""
+    lim = AUBO_I5_MOTION_LIMITS
+    flowing = plan_joint_motion(WAYPOINTS, lim)
+    stopping = plan_joint_motion(WAYPOINTS, lim, stop_at_waypoints=True)
+    assert flowing.duration_s < stopping.duration_s
+
+
+def test_sample_includes_end_state() -> None:
+    """Sampling at 4 ms starts at the start and ends exactly at the final waypoint and time."""
+    traj = plan_joint_motion(WAYPOINTS[:2], KR270_MOTION_LIMITS)
+    s = traj.sample(0.004)
+    assert s.t_s[0] == 0.0
+    assert s.t_s[-1] == pytest.approx(traj.duration_s)
+    assert np.all(np.diff(s.t_s) <= 0.004 + 1e-12)
+    np.testing.assert_allclose(s.q_rad[-1], WAYPOINTS[1], atol=1e-12)
+
+
+def test_quintic_duration_respects_each_limit() -> None:
+    """The scaled quintic touches its binding limit and exceeds none."""
+    lim = AUBO_I5_MOTION_LIMITS
+    q0, q1 = WAYPOINTS[0], WAYPOINTS[2]
+    dur, s = plan_quintic(np.stack([q0, q1]), lim, 0.0005)
+    assert dur == pytest.approx(quintic_duration_s(q0, q1, lim))
+    assert joint_speeds_ok(s, lim, tol=1e-3)
+    v_ratio = np.abs(s.qd_rad_s).max(axis=0) / np.asarray(lim.max_velocity_rad_s)
+    a_ratio = np.abs(s.qdd_rad_s2).max(axis=0) / np.asarray(lim.max_acceleration_rad_s2)
+    jerk = np.diff(s.qdd_rad_s2, axis=0) / np.diff(s.t_s)[:, None]
+    j_ratio = np.abs(jerk).max(axis=0) / np.asarray(lim.max_jerk_rad_s3)
+    assert j_ratio.max() <= 1.0 + 1e-3
+    assert max(v_ratio.max(), a_ratio.max(), j_ratio.max()) > 0.98
+    np.testing.assert_allclose(s.q_rad[-1], q1, atol=1e-12)
+
+
+def test_ruckig_faster_than_quintic_at_equal_limits() -> None:
+    """A single rest-to-rest move is shorter with ruckig than with the scaled quintic."""
+    lim = KR270_MOTION_LIMITS
+    q0 = np.radians([0.0, -90.0, 90.0, 0.0, 90.0, 0.0])
+    q1 = np.radians([60.0, -60.0, 60.0, 30.0, 45.0, 90.0])
+    traj = plan_joint_motion(np.stack([q0, q1]), lim)
+    assert traj.duration_s < quintic_duration_s(q0, q1, lim)
+
+
+def test_scaled_limits() -> None:
+    """Scaling by s multiplies velocity by s, acceleration by s², jerk by s³; s > 1 is refused."""
+    lim = AUBO_I5_MOTION_LIMITS.scaled(0.5)
+    assert lim.max_velocity_rad_s[0] == pytest.approx(
+        AUBO_I5_MOTION_LIMITS.max_velocity_rad_s[0] / 2
+    )
+    assert lim.max_jerk_rad_s3[0] == pytest.approx(AUBO_I5_MOTION_LIMITS.max_jerk_rad_s3[0] / 8)
+    with pytest.raises(PlanningError):
+        AUBO_I5_MOTION_LIMITS.scaled(1.5)
+    with pytest.raises(PlanningError):
+        MotionLimits((1.0,), (1.0, 2.0), (1.0,))
+
+
+def test_bad_waypoints_raise() -> None:
+    """A single waypoint or the wrong joint count breaks the contract."""
+    with pytest.raises(PlanningError):
+        plan_joint_motion(WAYPOINTS[:1], AUBO_I5_MOTION_LIMITS)
+    with pytest.raises(PlanningError):
+        plan_joint_motion(WAYPOINTS[:, :5], AUBO_I5_MOTION_LIMITS)
+
+
+def test_interpolate_line_is_straight_and_geodesic() -> None:
+    """Interpolated poses lie on the segment and rotate at a uniform rate about one axis."""
+    T0 = AUBO_I5.fk(Q_AUBO)
+    T1 = AUBO_I5.fk(Q_AUBO + np.array([0.2, -0.1, 0.1, 0.3, -0.2, 0.5]))
+    T = interpolate_line(T0, T1, step_m=0.01, step_rad=0.05)
+    d = T1[:3, 3] - T0[:3, 3]
+    rel = T[:, :3, 3] - T0[:3, 3]
+    cross = np.linalg.norm(np.cross(rel, d), axis=1) / np.linalg.norm(d)
+    assert cross.max() < 1e-12
+    ang = rotation_error_rad(T[:-1, :3, :3], T[1:, :3, :3])
+    np.testing.assert_allclose(ang, ang[0], rtol=1e-6)
+    np.testing.assert_allclose(T[-1], T1)
+
+
+def test_cartesian_line_straight_up_keeps_branch() -> None:
+    """A 20 cm lift keeps the TCP on the vertical line with continuous joints."""
+    T_ft = np.eye(4)
+    T_ft[2, 3] = 0.15
+    T_goal = AUBO_I5.fk(Q_AUBO) @ T_ft
+    T_goal[2, 3] += 0.20
+    path = plan_cartesian_line(AUBO_I5, Q_AUBO, T_goal, T_flange_tcp=T_ft)
+    assert path.ok, path.reason
+    tcp = AUBO_I5.fk_batch(path.q_rad) @ T_ft
+    assert np.abs(tcp[:, :2, 3] - tcp[0, :2, 3]).max() < 1e-9
+    assert tcp[-1, 2, 3] == pytest.approx(T_goal[2, 3])
+    assert np.abs(np.diff(path.q_rad, axis=0)).max() < 0.15
+    np.testing.assert_allclose(path.q_rad[0], Q_AUBO)
+
+
+def test_cartesian_line_out_of_reach_fails_with_reason() -> None:
+    """A line that leaves the workspace stops with ik_unreachable or joint_jump and its fraction."""
+    T_goal = AUBO_I5.fk(Q_AUBO).copy()
+    T_goal[2, 3] += 2.0
+    path = plan_cartesian_line(AUBO_I5, Q_AUBO, T_goal)
+    assert not path.ok
+    assert path.reason.split(":")[0] in {REASON_IK_UNREACHABLE, REASON_JOINT_JUMP}
+    assert 0.0 < path.failed_at_fraction < 1.0
+    assert path.q_rad.shape == (0, 6)
+
+
+def test_cartesian_line_rejects_jump_threshold() -> None:
+    """A tiny joint-step threshold turns a feasible line into a joint_jump failure."""
+    T_goal = AUBO_I5.fk(Q_AUBO).copy()
+    T_goal[0, 3] += 0.1
+    path = plan_cartesian_line(AUBO_I5, Q_AUBO, T_goal, max_joint_step_rad=1e-4)
+    assert not path.ok
+    assert path.reason == REASON_JOINT_JUMP
+
+
+def test_bench_reports_ratio_and_cycle_time() -> None:
+    """The bench returns ratios below 1 (ruckig faster) and positive per-cycle times."""
+    d = bench_trajectory(moves=5, seed=1)
+    for arm in ("aubo_i5", "kr270"):
+        assert 0.0 < d[f"ratio_mean_{arm}"] < 1.0
+    assert d["update_us_mean"] > 0.0
+    assert d["update_us_p99"] >= d["update_us_mean"] * 0.5
+    text = format_trajectory_bench(d)
+    assert "ruckig/quintic" in text
+    assert "p99" in text
+    assert math.isfinite(d["first_update_us_mean"])
