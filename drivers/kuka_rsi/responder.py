@@ -1,0 +1,427 @@
+"""The real-time RSI responder: one process per robot, answering every ``<Rob>`` in time.
+
+Runs in its own process (``multiprocessing`` forkserver or spawn context), so the GIL,
+the garbage collector and the CPU load of the owner (perception, planning) stay out of
+the cycle. Per datagram: receive → check sender → parse → one ruckig step toward the
+current waypoint → clamp → ``<Sen>`` → send; bookkeeping (shared-memory publish,
+latency record, commands, events) comes after the send.
+
+Talks to its owner (``driver.KukaRsiDriver``) through
+
+- ``SharedBlock``: two lock-free arrays (``RawArray``) — counters and joint vectors under a
+  sequence lock written only here, plus owner-written cells (stop request, outputs,
+  close-with-Stop) and a ring of response latencies (ns);
+- a command pipe (``("move", id, waypoints_rad, speed_scale, stop_seq)``, ``("close",)``);
+- an event pipe (``ready``, ``connected``, ``done``, ``stopped``, ``fault``, ``dropped``).
+
+Documented handling of bad input, all counted and never answered: datagrams from any
+host other than ``robot_host`` (``foreign``), over ``max_datagram_bytes`` (``oversize``),
+malformed (``malformed``), the empty frame (``empty``), a repeated IPOC (``duplicate``),
+a numerically older IPOC (``out_of_order``). No valid datagram for
+``silent_cycles_fault`` cycles is the fault ``robot_silent``; a faulted channel answers
+nothing (a restarted robot has a new start pose) until the owner reconnects.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import socket
+import time
+import traceback
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
+
+from common.errors import DriverProtocolError
+from drivers.kuka_rsi.config import RsiConfig
+from drivers.kuka_rsi.protocol import SenEncoder, parse_rob
+
+# Integer cells. SEQ..CLAMPED are written by the responder under the sequence lock.
+SEQ, STATE, PACKETS, ANSWERED, FOREIGN, MALFORMED, OVERSIZE, EMPTY = range(8)
+DUPLICATE, OUT_OF_ORDER, LATE, MAX_LATE_RUN, CLAMPED, ROBOT_DELAY, LAT_COUNT = range(8, 15)
+# Owner-written cells.
+STOP_REQ, CLOSE_STOP, OUTPUT0 = 16, 17, 18
+MAX_OUTPUTS = 8
+N_INT = OUTPUT0 + MAX_OUTPUTS
+COUNTER_NAMES = (
+    "packets",
+    "answered",
+    "foreign",
+    "malformed",
+    "oversize",
+    "empty",
+    "duplicate",
+    "out_of_order",
+    "late",
+    "max_late_run",
+    "clamped",
+    "robot_delay",
+    "latency_samples",
+)
+# Float cells (rad): measured, commanded setpoint, start pose.
+Q_MEAS, Q_CMD, Q0 = 0, 6, 12
+N_FLOAT = 18
+LATENCY_CAPACITY = 1 << 17  # 8.7 min at 4 ms
+
+ST_STARTING, ST_LISTENING, ST_CONNECTED, ST_FAULTED, ST_CLOSED = range(5)
+_DROP_EVENTS_PER_KIND = 5
+
+
+@dataclass
+class SharedBlock:
+    """The arrays shared with the owner; picklable into a spawned/forkserver child."""
+
+    ints: Any  # multiprocessing RawArray('q', N_INT)
+    floats: Any  # RawArray('d', N_FLOAT)
+    latencies: Any  # RawArray('q', LATENCY_CAPACITY)
+
+    def views(self) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
+        """numpy views onto the shared memory (no copy)."""
+        return (
+            np.frombuffer(self.ints, dtype=np.int64),
+            np.frombuffer(self.floats, dtype=np.float64),
+            np.frombuffer(self.latencies, dtype=np.int64),
+        )
+
+
+def read_consistent(
+    ints: NDArray[np.int64], floats: NDArray[np.float64]
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Copy both arrays under the sequence lock (retry while the responder writes)."""
+    for _ in range(1000):
+        s0 = int(ints[SEQ])
+        if s0 & 1:
+            time.sleep(0)
+            continue
+        i_copy, f_copy = ints.copy(), floats.copy()
+        if int(ints[SEQ]) == s0:
+            return i_copy, f_copy
+    return ints.copy(), floats.copy()
+
+
+def _raise_priority(rt_priority: int) -> str:
+    """Ask for SCHED_FIFO, else a better nice value; return what was granted."""
+    if rt_priority > 0 and hasattr(os, "sched_setscheduler"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            return f"SCHED_FIFO:{rt_priority}"
+        except (PermissionError, OSError):
+            pass
+    try:
+        os.nice(-10)
+        return "nice:-10"
+    except (PermissionError, OSError):
+        return "default"
+
+
+class _Responder:
+    """State of one responder loop; see the module docstring for the behaviour."""
+
+    def __init__(
+        self, cfg: RsiConfig, block: SharedBlock, cmd: Connection, evt: Connection
+    ) -> None:
+        self.cfg = cfg
+        self.ints, self.floats, self.lat = block.views()
+        self.cmd, self.evt = cmd, evt
+        self.cycle_ns = cfg.cycle_ns
+        self.silent_ns = cfg.silent_cycles_fault * cfg.cycle_ns
+        self.enc = SenEncoder(
+            cfg.sentype,
+            cfg.axiscorr_min_deg,
+            cfg.axiscorr_max_deg,
+            cfg.digital_outputs,
+            cfg.send_stop,
+        )
+        self.n_out = len(cfg.digital_outputs)
+        self.out_values = [0] * self.n_out
+        self.buf = bytearray(cfg.max_datagram_bytes + 1)
+        self.view = memoryview(self.buf)
+        self.dof = 6
+        self.otg = Ruckig(6, cfg.cycle_s)
+        self.inp = InputParameter(6)
+        self.out = OutputParameter(6)
+        self.vmax = [math.radians(v) for v in cfg.max_velocity_deg_s]
+        self.inp.max_acceleration = [math.radians(v) for v in cfg.max_acceleration_deg_s2]
+        self.inp.max_jerk = [math.radians(v) for v in cfg.max_jerk_deg_s3]
+        self.inp.max_velocity = self.vmax
+        self.blend_rad = math.radians(cfg.waypoint_blend_deg)
+        self.q0 = np.zeros(6)
+        self.q_cmd = np.zeros(6)
+        self.ak_deg = [0.0] * 6
+        self.connected = False
+        self.faulted = False
+        self.last_valid_ns = 0
+        self.last_ipoc = ""
+        self.last_ipoc_int: int | None = None
+        self.late_run = 0
+        self.drop_events: dict[str, int] = {}
+        # Motion: waypoints (rad), index of the current target, id, stop sequence, state.
+        self.waypoints: list[list[float]] = []
+        self.wp_index = 0
+        self.motion_id = -1
+        self.motion_stop_seq = 0
+        self.stopping = False
+        self.closing_left = -1  # Stop=1 answers still to send before exit; -1: not closing
+        self.closing_deadline_ns = 0
+        self.counts = [0] * N_INT
+        self.q_meas: list[float] = [0.0] * 6
+
+    # -- per-datagram path -------------------------------------------------------------
+    def on_datagram(self, n: int, host: str, addr: Any, sock: socket.socket, t_rx: int) -> None:
+        """Handle one received datagram (answer it, or drop and count it)."""
+        c = self.counts
+        if host != self.cfg.robot_host:
+            c[FOREIGN] += 1
+            self._dropped("foreign", f"from {host}")
+            return
+        if n > self.cfg.max_datagram_bytes:
+            c[OVERSIZE] += 1
+            self._dropped("oversize", f"{n} bytes")
+            return
+        try:
+            frame = parse_rob(bytes(self.view[:n]), self.cfg.max_datagram_bytes)
+        except DriverProtocolError as exc:
+            c[MALFORMED] += 1
+            self._dropped("malformed", str(exc))
+            return
+        if frame is None:
+            c[EMPTY] += 1
+            return
+        ipoc = frame.ipoc
+        if ipoc == self.last_ipoc:
+            c[DUPLICATE] += 1
+            self._dropped("duplicate", ipoc)
+            return
+        ipoc_int = int(ipoc) if ipoc.isdigit() else None
+        if (
+            ipoc_int is not None
+            and self.last_ipoc_int is not None
+            and ipoc_int < self.last_ipoc_int
+        ):
+            c[OUT_OF_ORDER] += 1
+            self._dropped("out_of_order", ipoc)
+            return
+        if self.faulted:
+            return
+        self.last_ipoc, self.last_ipoc_int = ipoc, ipoc_int
+        self.last_valid_ns = t_rx
+        c[PACKETS] += 1
+        q_meas = [math.radians(v) for v in frame.aipos_deg]
+        self.q_meas = q_meas
+        if not self.connected:
+            self._on_first_packet(q_meas)
+        stop = False
+        if self.closing_left >= 0:
+            stop = True
+        elif self.waypoints:
+            self._step()
+        ak = self.ak_deg
+        q_cmd = self.q_cmd
+        for i in range(6):
+            v = math.degrees(q_cmd[i] - self.q0[i])
+            if math.isfinite(v):
+                ak[i] = v
+        try:
+            data = self.enc.encode(ipoc, ak, stop, self.out_values)
+            sock.sendto(data, addr)
+        except OSError as exc:
+            self._dropped("send_failed", str(exc))
+            return
+        t_tx = time.perf_counter_ns()
+        # Bookkeeping after the answer left.
+        latency = t_tx - t_rx
+        k = c[LAT_COUNT]
+        self.lat[k % LATENCY_CAPACITY] = latency
+        c[LAT_COUNT] = k + 1
+        c[ANSWERED] += 1
+        if latency > self.cycle_ns:
+            c[LATE] += 1
+            self.late_run += 1
+            c[MAX_LATE_RUN] = max(c[MAX_LATE_RUN], self.late_run)
+        else:
+            self.late_run = 0
+        if frame.delay_count is not None:
+            c[ROBOT_DELAY] = frame.delay_count
+        c[CLAMPED] = self.enc.clamped_count
+        if self.closing_left > 0:
+            self.closing_left -= 1
+
+    def _on_first_packet(self, q_meas: list[float]) -> None:
+        self.connected = True
+        self.q0 = np.array(q_meas)
+        self.q_cmd = self.q0.copy()
+        self.inp.current_position = q_meas
+        self.inp.current_velocity = [0.0] * 6
+        self.inp.current_acceleration = [0.0] * 6
+        self.counts[STATE] = ST_CONNECTED
+        self.floats[Q0 : Q0 + 6] = self.q0
+        self.publish()
+        self.evt.send(("connected", tuple(q_meas)))
+
+    def _step(self) -> None:
+        """One ruckig cycle toward the current waypoint; advance or finish the motion."""
+        ints = self.ints
+        if not self.stopping and int(ints[STOP_REQ]) > self.motion_stop_seq:
+            self.stopping = True
+            self.inp.control_interface = ControlInterface.Velocity
+            self.inp.target_velocity = [0.0] * 6
+            self.inp.target_acceleration = [0.0] * 6
+        res = self.otg.update(self.inp, self.out)
+        if res not in (Result.Working, Result.Finished):
+            self._end_motion("fault", f"trajectory_error: ruckig {res}")
+            return
+        new_pos = self.out.new_position
+        self.out.pass_to_input(self.inp)
+        self.q_cmd = np.array(new_pos)
+        if self.stopping:
+            if res == Result.Finished:
+                self._end_motion("stopped", "stop_now")
+            return
+        last = self.wp_index == len(self.waypoints) - 1
+        if last:
+            if res == Result.Finished:
+                self._end_motion("finished", "")
+            return
+        wp = self.waypoints[self.wp_index]
+        near = max(abs(new_pos[i] - wp[i]) for i in range(6)) <= self.blend_rad
+        if res == Result.Finished or near:
+            self.wp_index += 1
+            self.inp.target_position = self.waypoints[self.wp_index]
+
+    def _end_motion(self, kind: str, detail: str) -> None:
+        motion_id = self.motion_id
+        self.waypoints = []
+        self.stopping = False
+        self.inp.control_interface = ControlInterface.Position
+        self.inp.current_velocity = [0.0] * 6
+        self.inp.current_acceleration = [0.0] * 6
+        self.evt.send(("motion", kind, motion_id, tuple(float(v) for v in self.q_cmd), detail))
+
+    def publish(self) -> None:
+        """Copy counters and joint vectors to shared memory under the sequence lock."""
+        ints, floats, c = self.ints, self.floats, self.counts
+        ints[SEQ] += 1
+        ints[STATE:STOP_REQ] = c[STATE:STOP_REQ]
+        floats[Q_MEAS : Q_MEAS + 6] = self.q_meas
+        floats[Q_CMD : Q_CMD + 6] = self.q_cmd
+        ints[SEQ] += 1
+
+    def _dropped(self, kind: str, detail: str) -> None:
+        n = self.drop_events.get(kind, 0)
+        self.drop_events[kind] = n + 1
+        if n < _DROP_EVENTS_PER_KIND:
+            self.evt.send(("dropped", kind, detail[:200]))
+
+    # -- between datagrams -------------------------------------------------------------
+    def check_silence(self, now_ns: int) -> None:
+        """Fault when a connected robot sent nothing valid for too long."""
+        if self.closing_left >= 0:
+            return
+        if self.connected and not self.faulted and now_ns - self.last_valid_ns > self.silent_ns:
+            self.faulted = True
+            self.counts[STATE] = ST_FAULTED
+            silent_s = (now_ns - self.last_valid_ns) / 1e9
+            detail = (
+                f"no valid packet for {silent_s:.3f} s "
+                f"(limit {self.cfg.silent_cycles_fault} cycles of {self.cfg.cycle_s} s)"
+            )
+            if self.waypoints:
+                self._end_motion("fault", f"robot_silent: {detail}")
+            self.evt.send(("fault", "robot_silent", detail))
+            self.publish()
+
+    def poll_commands(self) -> bool:
+        """Apply queued owner commands; False once the owner asked to close."""
+        for j in range(self.n_out):
+            self.out_values[j] = int(self.ints[OUTPUT0 + j])
+        while self.cmd.poll(0):
+            msg = self.cmd.recv()
+            if msg[0] == "close":
+                if self.connected and not self.faulted and int(self.ints[CLOSE_STOP]):
+                    self.closing_left = 3
+                    self.closing_deadline_ns = time.perf_counter_ns() + 10 * self.cycle_ns
+                else:
+                    return False
+            elif msg[0] == "move":
+                _, motion_id, waypoints, speed_scale, stop_seq = msg
+                if self.waypoints:
+                    self._end_motion("stopped", "superseded by a new motion")
+                if self.faulted or not self.connected:
+                    q = tuple(float(v) for v in self.q_cmd)
+                    self.evt.send(("motion", "fault", motion_id, q, "channel not connected"))
+                    continue
+                self.motion_id = motion_id
+                self.waypoints = [list(map(float, w)) for w in waypoints]
+                self.wp_index = 0
+                self.motion_stop_seq = stop_seq
+                self.stopping = False
+                self.inp.control_interface = ControlInterface.Position
+                self.inp.max_velocity = [v * speed_scale for v in self.vmax]
+                self.inp.target_position = self.waypoints[0]
+                self.inp.target_velocity = [0.0] * 6
+                self.inp.target_acceleration = [0.0] * 6
+        if self.closing_left > 0 and time.perf_counter_ns() > self.closing_deadline_ns:
+            return False  # the robot left RSI on the first Stop=1: nothing more to answer
+        return self.closing_left != 0
+
+
+def run_responder(cfg: RsiConfig, block: SharedBlock, cmd: Connection, evt: Connection) -> None:
+    """Process entry point: bind, report ``ready``, answer datagrams until ``close``."""
+    ints, _, _ = block.views()
+    try:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        sock.bind((cfg.listen_host, cfg.listen_port))
+    except OSError as exc:
+        evt.send(("bind_failed", f"{cfg.listen_host}:{cfg.listen_port}: {exc}"))
+        return
+    try:
+        rt = _raise_priority(cfg.rt_priority)
+        resp = _Responder(cfg, block, cmd, evt)
+        resp.counts[STATE] = ST_LISTENING
+        ints[STATE] = ST_LISTENING
+        evt.send(("ready", sock.getsockname()[1], rt))
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        _loop(resp, sock, cfg)
+    except Exception:
+        evt.send(("crashed", traceback.format_exc()[-2000:]))
+        raise
+    finally:
+        ints[STATE] = ST_CLOSED
+        sock.close()
+
+
+def _loop(resp: _Responder, sock: socket.socket, cfg: RsiConfig) -> None:
+    idle_timeout_s = min(0.05, cfg.cycle_s * 2)
+    recv_into = sock.recvfrom_into
+    buf = resp.buf
+    clock = time.perf_counter_ns
+    while True:
+        if resp.connected and not resp.faulted:
+            left_ns = resp.silent_ns - (clock() - resp.last_valid_ns)
+            timeout_s = min(max(left_ns / 1e9, 0.0) + 1e-4, idle_timeout_s)
+        else:
+            timeout_s = idle_timeout_s
+        sock.settimeout(timeout_s)
+        try:
+            n, addr = recv_into(buf)
+        except TimeoutError:
+            n, addr = -1, None
+        except OSError:
+            n, addr = -1, None  # e.g. an ICMP error surfaced on the socket
+        t_rx = clock()
+        if n >= 0 and addr is not None:
+            # A datagram larger than the buffer is truncated to exactly its size + 1.
+            resp.on_datagram(n, addr[0], addr, sock, t_rx)
+            resp.publish()
+        resp.check_silence(clock())
+        if not resp.poll_commands():
+            return
