@@ -1,0 +1,366 @@
+"""``AuboArm``: the AUBO i5 as an ``Arm`` and a ``DigitalOut``, over the ARCS RPC.
+
+``move_path`` queues one ``moveJoint`` per waypoint (refilling the planning queue as it
+drains) and polls ``getExecId``/``getQueueSize`` every ``poll_period_s`` until the arm
+is idle at the last waypoint; or, with ``use_servo``, streams ruckig output through
+``servoJoint`` (``drivers.aubo.servo``). It blocks; states call it with a timeout.
+
+Return codes (``drivers.aubo.protocol.ReturnCode``) become outcomes or errors:
+queue full / busy -> retried (bounded while the arm is idle); not running / bad safety
+state when queueing -> ``DriverError``; a fault mid-motion (protective stop, robot mode
+no longer Running) -> ``MotionResult(FAULT)``; controller timeout or no answer ->
+``DriverTimeout``; refused connection -> ``DeviceUnavailable``.
+
+``stop_now`` only sets events: a stop thread sends ``stopJoint`` over a second,
+dedicated session, so a stop never waits behind the motion loop's requests.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import structlog
+from numpy.typing import NDArray
+
+from common.errors import DeviceUnavailable, DriverError, DriverTimeout
+from drivers.aubo import protocol as p
+from drivers.aubo.config import AuboConfig
+from drivers.aubo.link import AuboLink, CodecLink, SdkLink, check_return_code, joints_from
+from drivers.aubo.servo import ServoStreamer
+from drivers.base import ArmStatus, JointPath, MotionOutcome, MotionResult, as_q_tuple
+
+log = structlog.get_logger()
+
+_MC = "MotionControl"
+
+
+def make_link(config: AuboConfig) -> AuboLink:
+    """The link the config asks for."""
+    return SdkLink(config.name) if config.link == "sdk" else CodecLink(config.name)
+
+
+class AuboArm:
+    """AUBO i5 driver; construct, ``connect(timeout_s)``, use, ``close()``."""
+
+    def __init__(self, config: AuboConfig) -> None:
+        self.config = config
+        self.name = config.name
+        self._link: AuboLink | None = None
+        self._stop_link: AuboLink | None = None
+        self._stop_requested = threading.Event()  # seen by the motion loops
+        self._stop_pending = threading.Event()  # consumed by the stop thread
+        self._closing = threading.Event()
+        self._stop_thread: threading.Thread | None = None
+        self._outputs = dict(config.digital_outputs)
+
+    # ---------------------------------------------------------------- lifecycle
+    def connect(self, timeout_s: float) -> None:
+        """Open both sessions, log in, check (or bring up) power and safety state."""
+        cfg = self.config
+        deadline = time.monotonic() + timeout_s
+        link, stop_link = make_link(cfg), make_link(cfg)
+        request_s = min(cfg.timeout_s, timeout_s)
+        try:
+            for each in (link, stop_link):
+                each.connect(cfg.host, cfg.port, request_s)
+                each.login(cfg.user, cfg.password)
+        except Exception:
+            link.close()
+            stop_link.close()
+            raise
+        self._link, self._stop_link = link, stop_link
+        try:
+            self._bring_up(deadline)
+        except Exception:
+            self.close()
+            raise
+        self._closing.clear()
+        self._stop_thread = threading.Thread(
+            target=self._stop_loop, name=f"{self.name}-stop", daemon=True
+        )
+        self._stop_thread.start()
+        log.info(
+            "aubo_connected",
+            device=self.name,
+            host=cfg.host,
+            port=cfg.port,
+            link=cfg.link,
+            q_rad=as_q_tuple(self.joint_positions_rad()),
+        )
+
+    def _bring_up(self, deadline: float) -> None:
+        mode = self._robot_mode()
+        if mode is not p.RobotMode.RUNNING:
+            if not self.config.startup_on_connect:
+                raise DriverError(f"robot mode is {mode.value}, not Running", self.name)
+            log.info("aubo_startup_requested", device=self.name, robot_mode=mode.value)
+            if not self._call("RobotState", "isPowerOn", {}):
+                check_return_code(self._call("RobotManage", "poweron", {}), "poweron", self.name)
+            check_return_code(self._call("RobotManage", "startup", {}), "startup", self.name)
+            while self._robot_mode() is not p.RobotMode.RUNNING:
+                if time.monotonic() > deadline:
+                    raise DriverTimeout("arm did not reach Running", self.name)
+                time.sleep(self.config.poll_period_s)
+        safety = self._safety_mode()
+        if safety not in p.MOTION_SAFETY_MODES:
+            raise DriverError(f"safety mode is {safety.value}", self.name)
+
+    def close(self) -> None:
+        """Stop streaming, end the stop thread, close both sessions; safe twice."""
+        self._closing.set()
+        self._stop_pending.set()
+        thread, self._stop_thread = self._stop_thread, None
+        if thread is not None:
+            thread.join(timeout=2.0)
+        for attr in ("_link", "_stop_link"):
+            link = getattr(self, attr)
+            setattr(self, attr, None)
+            if link is not None:
+                link.close()
+        self._stop_pending.clear()
+
+    def __enter__(self) -> AuboArm:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------- state
+    def status(self) -> ArmStatus:
+        """Health and joints; ``connected=False`` (no raise) when the link is down."""
+        if self._link is None:
+            return ArmStatus(connected=False, enabled=False, q_rad=(), fault="not connected")
+        try:
+            mode, safety = self._robot_mode(), self._safety_mode()
+            q = as_q_tuple(self.joint_positions_rad())
+        except DeviceUnavailable as exc:
+            return ArmStatus(connected=False, enabled=False, q_rad=(), fault=str(exc))
+        enabled = mode is p.RobotMode.RUNNING and safety in p.MOTION_SAFETY_MODES
+        fault = "" if enabled else f"robot mode {mode.value}, safety mode {safety.value}"
+        return ArmStatus(connected=True, enabled=enabled, q_rad=q, fault=fault)
+
+    def joint_positions_rad(self) -> NDArray[np.float64]:
+        """Measured joint positions (rad), read-only."""
+        q = np.asarray(joints_from(self._call("RobotState", "getJointPositions", {}), self.name))
+        q.setflags(write=False)
+        return q
+
+    def _robot_mode(self) -> p.RobotMode:
+        value = self._call("RobotState", "getRobotModeType", {})
+        try:
+            return p.RobotMode(value)
+        except ValueError:
+            return p.RobotMode.NO_CONTROLLER
+
+    def _safety_mode(self) -> p.SafetyMode:
+        value = self._call("RobotState", "getSafetyModeType", {})
+        try:
+            return p.SafetyMode(value)
+        except ValueError:
+            return p.SafetyMode.UNDEFINED
+
+    # ------------------------------------------------------------------ motion
+    def move_path(self, path: JointPath, timeout_s: float) -> MotionResult:
+        """Move through ``path``; FINISHED at the last waypoint, STOPPED, or FAULT."""
+        waypoints = self._checked_waypoints(path)
+        start = time.monotonic()
+        deadline = start + timeout_s
+        self._stop_requested.clear()
+        try:
+            if self.config.use_servo:
+                outcome, detail = self._servo_path(waypoints, path.max_speed_scale, deadline)
+            else:
+                outcome, detail = self._queued_path(waypoints, path.max_speed_scale, deadline)
+        except DriverTimeout:
+            self.stop_now()
+            raise
+        q = as_q_tuple(self.joint_positions_rad())
+        duration_s = time.monotonic() - start
+        err_rad = float(np.max(np.abs(np.asarray(q) - waypoints[-1])))
+        log.info(
+            "aubo_move_done",
+            device=self.name,
+            outcome=outcome.value,
+            label=path.label,
+            duration_s=round(duration_s, 4),
+            err_rad=err_rad,
+            detail=detail,
+        )
+        return MotionResult(outcome=outcome, q_rad=q, duration_s=duration_s, detail=detail)
+
+    def _checked_waypoints(self, path: JointPath) -> NDArray[np.float64]:
+        cfg = self.config
+        wps = np.asarray(path.waypoints_rad, dtype=np.float64)
+        if wps.ndim != 2 or wps.shape[0] == 0 or wps.shape[1] != len(cfg.lower_rad):
+            raise DriverError(f"path needs shape (n, 6), got {wps.shape}", self.name)
+        if not np.all(np.isfinite(wps)):
+            raise DriverError("path holds non-finite joint values", self.name)
+        if np.any(wps < np.asarray(cfg.lower_rad)) or np.any(wps > np.asarray(cfg.upper_rad)):
+            raise DriverError("path leaves the joint limits", self.name)
+        if not 0.0 < path.max_speed_scale <= 1.0:
+            raise DriverError("max_speed_scale must lie in (0, 1]", self.name)
+        return wps
+
+    def _queued_path(
+        self, waypoints: NDArray[np.float64], scale: float, deadline: float
+    ) -> tuple[MotionOutcome, str]:
+        cfg = self.config
+        speed = min(cfg.max_velocity_rad_s) * scale
+        accel = min(cfg.max_acceleration_rad_s2)
+        pending = [w.tolist() for w in waypoints]
+        idle_retries = 0
+        seen_running = False
+        idle_since: float | None = None
+        while True:
+            if self._stop_requested.is_set():
+                return self._await_rest(deadline), "stop requested"
+            if time.monotonic() > deadline:
+                raise DriverTimeout("path not done in time", self.name)
+            exec_id = int(self._call(_MC, "getExecId", {}))
+            seen_running = seen_running or exec_id != -1
+            if pending:
+                params = {
+                    "q": pending[0],
+                    "a": accel,
+                    "v": speed,
+                    "blend_radius": 0.0,
+                    "duration": 0.0,
+                }
+                if not check_return_code(
+                    self._call(_MC, "moveJoint", params), "moveJoint", self.name
+                ):
+                    pending.pop(0)
+                    idle_retries = 0
+                    continue
+                # Queue full or busy: wait; count only the waits while nothing runs.
+                idle_retries += exec_id == -1
+                if idle_retries > cfg.busy_retries:
+                    raise DriverError("planning queue stays full while the arm is idle", self.name)
+                log.debug("aubo_queue_full_waited", device=self.name, retries=idle_retries)
+            elif exec_id == -1 and int(self._call(_MC, "getQueueSize", {})) == 0:
+                q = np.asarray(
+                    joints_from(self._call("RobotState", "getJointPositions", {}), self.name)
+                )
+                if float(np.max(np.abs(q - waypoints[-1]))) <= cfg.goal_tolerance_rad:
+                    return MotionOutcome.FINISHED, ""
+                fault = self._motion_fault()
+                if fault:
+                    return MotionOutcome.FAULT, fault
+                now = time.monotonic()
+                idle_since = now if idle_since is None else idle_since
+                if seen_running and now - idle_since > cfg.settle_s:
+                    return MotionOutcome.FAULT, "motion ended short of the last waypoint"
+            else:
+                idle_since = None
+            time.sleep(cfg.poll_period_s)
+
+    def _motion_fault(self) -> str:
+        mode, safety = self._robot_mode(), self._safety_mode()
+        if mode is not p.RobotMode.RUNNING:
+            return f"robot mode {mode.value}"
+        if safety not in p.MOTION_SAFETY_MODES:
+            return f"safety mode {safety.value}"
+        return ""
+
+    def _await_rest(self, deadline: float) -> MotionOutcome:
+        """After a stop: wait (bounded) for the controller to report the arm idle."""
+        end = min(deadline, time.monotonic() + self.config.settle_s + self.config.timeout_s)
+        while time.monotonic() < end:
+            if int(self._call(_MC, "getExecId", {})) == -1:
+                break
+            time.sleep(self.config.poll_period_s)
+        return MotionOutcome.STOPPED
+
+    def _servo_path(
+        self, waypoints: NDArray[np.float64], scale: float, deadline: float
+    ) -> tuple[MotionOutcome, str]:
+        cfg = self.config
+        code = self._call(_MC, "setServoMode", {"enable": True})
+        if check_return_code(code, "setServoMode", self.name):
+            raise DriverError("servo mode refused: a queued motion is running", self.name)
+
+        def send(q: list[float]) -> bool:
+            params = {
+                "q": q,
+                "a": 0.0,
+                "v": 0.0,
+                "t": cfg.servo_period_s,
+                "lookahead_time": cfg.servo_lookahead_s,
+                "gain": cfg.servo_gain,
+            }
+            return check_return_code(self._call(_MC, "servoJoint", params), "servoJoint", self.name)
+
+        def read_q() -> list[float]:
+            return joints_from(self._call("RobotState", "getJointPositions", {}), self.name)
+
+        streamer = ServoStreamer(cfg, send, read_q)
+        try:
+            run = streamer.run(waypoints.tolist(), scale, deadline, self._stop_requested)
+        except DriverError as exc:
+            fault = self._motion_fault()
+            if fault and not isinstance(exc, DriverTimeout):
+                return MotionOutcome.FAULT, f"{fault}: {exc}"
+            raise
+        finally:
+            if self._link is not None:
+                self._call(_MC, "setServoMode", {"enable": False})
+        log.debug(
+            "aubo_servo_streamed", device=self.name, cycles=run.cycles, late_cycles=run.late_cycles
+        )
+        return run.outcome, run.detail
+
+    def stop_now(self) -> None:
+        """Request a controlled stop; thread-safe, returns at once."""
+        self._stop_requested.set()
+        self._stop_pending.set()
+
+    def _stop_loop(self) -> None:
+        while True:
+            self._stop_pending.wait()
+            if self._closing.is_set():
+                return
+            self._stop_pending.clear()
+            link = self._stop_link
+            if link is None:
+                continue
+            try:
+                acc = {"acc": self.config.stop_deceleration_rad_s2}
+                check_return_code(link.call(_MC, "stopJoint", acc), "stopJoint", self.name)
+                log.info(
+                    "aubo_stop_sent",
+                    device=self.name,
+                    deceleration_rad_s2=self.config.stop_deceleration_rad_s2,
+                )
+            except DriverError as exc:
+                log.error("aubo_stop_failed", device=self.name, reason=str(exc))
+
+    # ------------------------------------------------------------------ outputs
+    def set_output(self, name: str, value: bool) -> None:
+        """Set a named standard digital output."""
+        index = self._output_index(name)
+        params = {"index": index, "value": bool(value)}
+        code = self._call("IoControl", "setStandardDigitalOutput", params)
+        if check_return_code(code, "setStandardDigitalOutput", self.name):
+            raise DriverError(f"output {name} busy", self.name)
+
+    def outputs(self) -> dict[str, bool]:
+        """Values of every configured output, read in one request."""
+        mask = self._call("IoControl", "getStandardDigitalOutputs", {})
+        if isinstance(mask, bool) or not isinstance(mask, int):
+            raise DriverError(f"output mask {mask!r} is not an int", self.name)
+        return {name: bool(mask >> index & 1) for name, index in self._outputs.items()}
+
+    def _output_index(self, name: str) -> int:
+        try:
+            return self._outputs[name]
+        except KeyError:
+            raise DriverError(f"no digital output named {name!r}", self.name) from None
+
+    def _call(self, iface: str, method: str, params: dict[str, Any]) -> Any:
+        link = self._link
+        if link is None:
+            raise DeviceUnavailable("not connected", self.name)
+        return link.call(iface, method, params)
