@@ -1,0 +1,383 @@
+"""Tool grasps for the sorting cell (paper 001): from a detected tool to a pick-and-place plan.
+
+A ``ToolTarget`` (class, pose on the ground, extent) becomes a ``ToolGraspPlan``:
+
+1. grasp point near the class's centre of mass, approach from above (TCP z down), the
+   fingers closing across the principal axis (both yaw and yaw + π are tried);
+2. width across the principal axis within 10-120 mm (Table 1), opening width with a
+   clearance;
+3. the Fin Ray force model (``planning.finray``): force = safety factor x the slip
+   threshold of ``4 μ F_n >= m (g + a_max)``, actuation from the fingertip calibration,
+   motor torque from Eq. (7) against the motor's rating;
+4. IK of every step through ``planning.kinematics`` with straight Cartesian descend,
+   lift (20 cm, the paper's lift test) and release segments (``planning.trajectory``).
+
+Every failed check returns ``ok=False`` with a reason; nothing here raises for an
+infeasible tool. Defaults are paper 001's (masses and μ of Table 17, a_max 1.0 m/s²,
+10-120 mm) or labelled assumptions (bins, heights, TCP offset, centre-of-mass offsets).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+import structlog
+from numpy.typing import ArrayLike
+
+from common.errors import PlanningError
+from planning.finray import (
+    GRIPPER_MOTOR_RATED_TORQUE_NM,
+    FingertipCalibration,
+    TransmissionParams,
+    plan_grip_force,
+)
+from planning.kinematics import AUBO_I5, FloatArray, RobotKinematics, invert_se3
+from planning.trajectory import plan_cartesian_line
+
+log = structlog.get_logger()
+
+TOOL_CLASSES = ("drill", "hammer", "pliers", "screwdriver", "wrench")
+
+REASON_UNKNOWN_CLASS = "unknown_class"
+REASON_LOW_SCORE = "low_score"
+REASON_TOO_NARROW = "too_narrow"
+REASON_TOO_WIDE = "too_wide"
+REASON_UNREACHABLE = "unreachable"
+REASON_BIN_UNREACHABLE = "bin_unreachable"
+
+
+@dataclass(frozen=True)
+class ToolClassParams:
+    """Physical data of one tool class; com_offset_m in the object frame (x along yaw)."""
+
+    mass_kg: float
+    mu: float
+    com_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+def _default_classes() -> Mapping[str, ToolClassParams]:
+    # Mass and μ: paper 001 Table 17. Centre-of-mass offsets: assumptions (heavy head
+    # or motor end along +x of the detected principal axis).
+    return MappingProxyType(
+        {
+            "drill": ToolClassParams(1.80, 0.46, (0.03, 0.0, 0.0)),
+            "hammer": ToolClassParams(1.25, 0.50, (0.08, 0.0, 0.0)),
+            "pliers": ToolClassParams(0.62, 0.48, (0.02, 0.0, 0.0)),
+            "screwdriver": ToolClassParams(0.35, 0.47, (-0.03, 0.0, 0.0)),
+            "wrench": ToolClassParams(0.50, 0.44, (0.0, 0.0, 0.0)),
+        }
+    )
+
+
+def _default_bins() -> Mapping[str, tuple[float, float, float]]:
+    # Assumed cell layout: bins either side of the AUBO, tops 5 cm above the base plane.
+    return MappingProxyType(
+        {
+            "drill": (0.30, 0.45, 0.05),
+            "hammer": (0.05, 0.50, 0.05),
+            "pliers": (-0.20, 0.45, 0.05),
+            "screwdriver": (0.30, -0.45, 0.05),
+            "wrench": (0.05, -0.50, 0.05),
+        }
+    )
+
+
+def _default_T_flange_tcp() -> FloatArray:
+    # Assumption: fingertip centre 0.20 m along the flange normal.
+    T = np.eye(4)
+    T[2, 3] = 0.20
+    T.setflags(write=False)
+    return T
+
+
+@dataclass(frozen=True)
+class ToolGraspConfig:
+    """Everything the tool-grasp planner may need to change, in SI units."""
+
+    classes: Mapping[str, ToolClassParams] = field(default_factory=_default_classes)
+    bins_base_m: Mapping[str, tuple[float, float, float]] = field(default_factory=_default_bins)
+    lift_height_m: float = 0.20  # paper 001: lifted 20 cm and held
+    approach_height_m: float = 0.10  # pregrasp above the grasp
+    carry_height_m: float = 0.25  # above the bin before release
+    release_height_m: float = 0.10  # above the bin where the fingers open
+    min_width_m: float = 0.010  # Table 1 size range
+    max_width_m: float = 0.120
+    open_clearance_m: float = 0.020  # total extra opening beyond the object's width
+    min_score: float = 0.25
+    slip_safety_factor: float = 1.3  # force = factor x slip threshold
+    a_max_m_s2: float = 1.0  # §2.2.10
+    motor_rated_torque_nm: float = GRIPPER_MOTOR_RATED_TORQUE_NM
+    calibration: FingertipCalibration = field(default_factory=FingertipCalibration)
+    transmission: TransmissionParams = field(default_factory=TransmissionParams)
+    T_flange_tcp: FloatArray = field(default_factory=_default_T_flange_tcp)
+    approach_speed_scale: float = 0.3  # descend, lift and release segments
+    cartesian_step_m: float = 0.01
+    max_joint_step_rad: float = 0.2
+
+    def __post_init__(self) -> None:
+        missing = [c for c in self.classes if c not in self.bins_base_m]
+        if missing:
+            raise PlanningError(f"tool classes without a bin: {missing}")
+        if not 0.0 < self.min_width_m < self.max_width_m:
+            raise PlanningError("need 0 < min_width_m < max_width_m")
+        if np.asarray(self.T_flange_tcp).shape != (4, 4):
+            raise PlanningError("T_flange_tcp must be a 4x4 transform")
+
+
+@dataclass(frozen=True)
+class ToolTarget:
+    """A detected tool: class, confidence, centre in the base frame, principal-axis yaw, extent."""
+
+    class_name: str
+    score: float
+    p_base_m: FloatArray  # (3,) centre of the tool's box
+    yaw_rad: float  # direction of the principal (length) axis in the base xy-plane
+    extent_m: tuple[float, float, float]  # (length, width, height)
+    T_base_obj: FloatArray | None = None  # full pose when known; overrides p and yaw
+
+
+@dataclass(frozen=True)
+class PlannedSegment:
+    """One named step: joint samples to follow (m, 6), its TCP target, speed and gripper act."""
+
+    name: str  # pregrasp, grasp, lift, carry, release
+    kind: str  # "joint" (free motion to the last sample) or "cartesian" (follow every sample)
+    q_rad: FloatArray
+    T_base_tcp: FloatArray
+    max_speed_scale: float
+    gripper: str  # action at the end: "open", "close", "none"
+
+    def waypoints(self) -> tuple[tuple[float, ...], ...]:
+        """The joint samples as nested tuples (the shape of drivers.base.JointPath)."""
+        return tuple(tuple(float(v) for v in row) for row in self.q_rad)
+
+
+@dataclass(frozen=True)
+class ToolGraspPlan:
+    """The plan for one tool, or why there is none (ok=False, reason, empty waypoints)."""
+
+    ok: bool
+    reason: str
+    class_name: str
+    T_base_tcp_grasp: FloatArray
+    width_open_m: float
+    width_grasp_m: float
+    force_n: float
+    actuation_mm: float
+    motor_torque_nm: float
+    waypoints: tuple[PlannedSegment, ...] = ()
+
+
+def _frozen(a: ArrayLike) -> FloatArray:
+    arr = np.array(a, dtype=np.float64)
+    arr.setflags(write=False)
+    return arr
+
+
+def _rot_z(yaw: float) -> FloatArray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _top_down(p: FloatArray, yaw_close: float) -> FloatArray:
+    """TCP pose with z down and x (the closing direction) at yaw_close in the base plane."""
+    x = np.array([math.cos(yaw_close), math.sin(yaw_close), 0.0])
+    z = np.array([0.0, 0.0, -1.0])
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    T[:3, 3] = p
+    return T
+
+
+class ToolGraspPlanner:
+    """Plans tool grasps for one arm with one configuration."""
+
+    def __init__(
+        self, config: ToolGraspConfig | None = None, robot: RobotKinematics = AUBO_I5
+    ) -> None:
+        self.config = config or ToolGraspConfig()
+        self.robot = robot
+
+    def plan(self, target: ToolTarget, q_ref_rad: ArrayLike | None = None) -> ToolGraspPlan:
+        """Plan pregrasp, grasp, lift, carry and release for a target, or say why not."""
+        cfg = self.config
+        q_ref = np.asarray(self.robot.home_rad if q_ref_rad is None else q_ref_rad, float)
+        R_obj, p_obj = self._object_frame(target)
+        width = target.extent_m[1]
+        p_grasp = p_obj + R_obj @ np.asarray(
+            cfg.classes[target.class_name].com_offset_m
+            if target.class_name in cfg.classes
+            else (0.0, 0.0, 0.0)
+        )
+        yaw_axis = math.atan2(R_obj[1, 0], R_obj[0, 0])
+        T_grasp = _frozen(_top_down(p_grasp, yaw_axis + math.pi / 2))
+        width_open = min(width + cfg.open_clearance_m, cfg.max_width_m)
+
+        def reject(
+            reason: str, force: float = 0.0, act: float = 0.0, tq: float = 0.0
+        ) -> ToolGraspPlan:
+            log.info("tool_grasp_rejected", tool=target.class_name, reason=reason, width_m=width)
+            return ToolGraspPlan(
+                False, reason, target.class_name, T_grasp, width_open, width, force, act, tq
+            )
+
+        if target.class_name not in cfg.classes:
+            return reject(REASON_UNKNOWN_CLASS)
+        if target.score < cfg.min_score:
+            return reject(REASON_LOW_SCORE)
+        if width < cfg.min_width_m:
+            return reject(REASON_TOO_NARROW)
+        if width > cfg.max_width_m:
+            return reject(REASON_TOO_WIDE)
+        params = cfg.classes[target.class_name]
+        grip = plan_grip_force(
+            params.mass_kg,
+            params.mu,
+            safety_factor=cfg.slip_safety_factor,
+            rated_torque_nm=cfg.motor_rated_torque_nm,
+            calibration=cfg.calibration,
+            transmission=cfg.transmission,
+            a_max_m_s2=cfg.a_max_m_s2,
+        )
+        act_mm = grip.actuation_m * 1e3
+        if not grip.ok:
+            return reject(grip.reason, grip.force_n, act_mm, grip.motor_torque_nm)
+
+        best: tuple[float, tuple[PlannedSegment, ...], FloatArray] | None = None
+        saw_pick, reason = False, REASON_UNREACHABLE
+        for flip in (0.0, math.pi):
+            T_try = _top_down(p_grasp, yaw_axis + math.pi / 2 + flip)
+            pick = self._pick_segments(T_try, q_ref)
+            if pick is None:
+                continue
+            saw_pick = True
+            place = self._place_segments(target.class_name, pick[-1].q_rad[-1])
+            if place is None:
+                reason = REASON_BIN_UNREACHABLE
+                continue
+            cost = float(np.linalg.norm(pick[0].q_rad[-1] - q_ref))
+            if best is None or cost < best[0]:
+                best = (cost, (*pick, *place), _frozen(T_try))
+        if best is None:
+            return reject(
+                reason if saw_pick else REASON_UNREACHABLE,
+                grip.force_n,
+                act_mm,
+                grip.motor_torque_nm,
+            )
+        _, segments, T_chosen = best
+        log.info(
+            "tool_grasp_planned",
+            tool=target.class_name,
+            width_m=width,
+            force_n=grip.force_n,
+            motor_torque_nm=grip.motor_torque_nm,
+        )
+        return ToolGraspPlan(
+            True,
+            "",
+            target.class_name,
+            T_chosen,
+            width_open,
+            width,
+            grip.force_n,
+            act_mm,
+            grip.motor_torque_nm,
+            segments,
+        )
+
+    # -- internals
+    @staticmethod
+    def _object_frame(target: ToolTarget) -> tuple[FloatArray, FloatArray]:
+        if target.T_base_obj is not None:
+            T = np.asarray(target.T_base_obj, dtype=np.float64)
+            if T.shape != (4, 4):
+                raise PlanningError("T_base_obj must be 4x4")
+            return T[:3, :3], T[:3, 3]
+        p = np.asarray(target.p_base_m, dtype=np.float64)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise PlanningError("p_base_m must be a finite (3,) vector")
+        return _rot_z(target.yaw_rad), p
+
+    def _segment(
+        self, name: str, q: FloatArray, T: FloatArray, kind: str, scale: float, grip: str
+    ) -> PlannedSegment:
+        return PlannedSegment(name, kind, _frozen(np.atleast_2d(q)), _frozen(T), scale, grip)
+
+    def _line(self, q0: FloatArray, T_goal: FloatArray) -> FloatArray | None:
+        cfg = self.config
+        path = plan_cartesian_line(
+            self.robot,
+            q0,
+            T_goal,
+            T_flange_tcp=cfg.T_flange_tcp,
+            step_m=cfg.cartesian_step_m,
+            max_joint_step_rad=cfg.max_joint_step_rad,
+        )
+        return path.q_rad[1:] if path.ok else None
+
+    def _pick_segments(
+        self, T_grasp: FloatArray, q_ref: FloatArray
+    ) -> tuple[PlannedSegment, PlannedSegment, PlannedSegment] | None:
+        cfg = self.config
+        T_pre = T_grasp.copy()
+        T_pre[2, 3] += cfg.approach_height_m
+        T_lift = T_grasp.copy()
+        T_lift[2, 3] += cfg.lift_height_m
+        pre = self.robot.ik_tcp(T_pre, cfg.T_flange_tcp, q_ref)
+        if not pre.ok:
+            return None
+        for q_pre in pre.solutions_rad[:4]:  # the closest few branches
+            down = self._line(q_pre, T_grasp)
+            if down is None:
+                continue
+            up = self._line(down[-1], T_lift)
+            if up is None:
+                continue
+            s = cfg.approach_speed_scale
+            return (
+                self._segment("pregrasp", q_pre, T_pre, "joint", 1.0, "open"),
+                self._segment("grasp", down, T_grasp, "cartesian", s, "close"),
+                self._segment("lift", up, T_lift, "cartesian", s, "none"),
+            )
+        return None
+
+    def _place_segments(
+        self, class_name: str, q_lift: FloatArray
+    ) -> tuple[PlannedSegment, PlannedSegment] | None:
+        cfg = self.config
+        b = np.asarray(cfg.bins_base_m[class_name], dtype=np.float64)
+        T_lift_tcp = self.robot.fk(q_lift) @ cfg.T_flange_tcp
+        yaw = math.atan2(T_lift_tcp[1, 0], T_lift_tcp[0, 0])
+        for dyaw in (0.0, math.pi / 2, -math.pi / 2, math.pi):
+            T_carry = _top_down(b + np.array([0.0, 0.0, cfg.carry_height_m]), yaw + dyaw)
+            carry = self.robot.ik(T_carry @ invert_se3(cfg.T_flange_tcp), q_lift)
+            if not carry.ok:
+                continue
+            T_rel = T_carry.copy()
+            T_rel[2, 3] = b[2] + cfg.release_height_m
+            down = self._line(carry.best_rad, T_rel)
+            if down is None:
+                continue
+            return (
+                self._segment("carry", carry.best_rad, T_carry, "joint", 1.0, "none"),
+                self._segment(
+                    "release", down, T_rel, "cartesian", cfg.approach_speed_scale, "open"
+                ),
+            )
+        return None
+
+
+def plan_tool_grasp(
+    target: ToolTarget,
+    config: ToolGraspConfig | None = None,
+    *,
+    robot: RobotKinematics = AUBO_I5,
+    q_ref_rad: ArrayLike | None = None,
+) -> ToolGraspPlan:
+    """One-shot convenience around ToolGraspPlanner(config, robot).plan(target, q_ref)."""
+    return ToolGraspPlanner(config, robot).plan(target, q_ref_rad)

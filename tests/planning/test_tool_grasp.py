@@ -1,0 +1,185 @@
+"""Tests of planning.tool_grasp: geometry of the plan, force plan, rejections, golden scene."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from planning.finray import REASON_SLIP, REASON_TORQUE
+from planning.kinematics import AUBO_I5
+from planning.tool_grasp import (
+    REASON_BIN_UNREACHABLE,
+    REASON_LOW_SCORE,
+    REASON_TOO_NARROW,
+    REASON_TOO_WIDE,
+    REASON_UNKNOWN_CLASS,
+    REASON_UNREACHABLE,
+    TOOL_CLASSES,
+    ToolGraspConfig,
+    ToolGraspPlan,
+    ToolGraspPlanner,
+    ToolTarget,
+    plan_tool_grasp,
+)
+
+EXTENT_M = {
+    "drill": (0.25, 0.07, 0.20),
+    "hammer": (0.33, 0.035, 0.10),
+    "pliers": (0.20, 0.05, 0.02),
+    "screwdriver": (0.22, 0.03, 0.03),
+    "wrench": (0.25, 0.04, 0.015),
+}
+CFG = ToolGraspConfig()
+
+
+def _target(
+    cls: str = "hammer",
+    p: tuple[float, float, float] | None = None,
+    yaw: float = 0.4,
+    width: float | None = None,
+    score: float = 0.9,
+) -> ToolTarget:
+    ext = EXTENT_M.get(cls, (0.2, 0.04, 0.03))
+    if width is not None:
+        ext = (ext[0], width, ext[2])
+    pos = np.array(p if p is not None else (0.45, 0.10, ext[2] / 2))
+    return ToolTarget(cls, score, pos, yaw, ext)
+
+
+def _tcp(q: np.ndarray) -> np.ndarray:
+    return AUBO_I5.fk_batch(np.atleast_2d(q)) @ CFG.T_flange_tcp
+
+
+def test_plan_geometry_hammer() -> None:
+    """An ok plan descends vertically onto the COM, lifts 20 cm, carries above the bin, releases."""
+    tgt = _target("hammer", yaw=0.4)
+    plan = plan_tool_grasp(tgt)
+    assert plan.ok, plan.reason
+    names = [s.name for s in plan.waypoints]
+    assert names == ["pregrasp", "grasp", "lift", "carry", "release"]
+    seg = {s.name: s for s in plan.waypoints}
+    # Grasp point at the centre of mass: 8 cm along the principal axis for the hammer.
+    com = tgt.p_base_m + 0.08 * np.array([math.cos(0.4), math.sin(0.4), 0.0])
+    np.testing.assert_allclose(plan.T_base_tcp_grasp[:3, 3], com, atol=1e-12)
+    # Approach from above, fingers closing across the principal axis.
+    np.testing.assert_allclose(plan.T_base_tcp_grasp[:3, 2], [0.0, 0.0, -1.0], atol=1e-12)
+    axis = np.array([math.cos(0.4), math.sin(0.4), 0.0])
+    assert abs(float(plan.T_base_tcp_grasp[:3, 0] @ axis)) < 1e-12
+    pre = _tcp(seg["pregrasp"].q_rad)[-1]
+    np.testing.assert_allclose(pre[:3, 3], com + np.array([0, 0, CFG.approach_height_m]), atol=1e-9)
+    down = _tcp(seg["grasp"].q_rad)
+    np.testing.assert_allclose(down[-1], plan.T_base_tcp_grasp, atol=1e-9)
+    assert np.abs(down[:, :2, 3] - com[:2]).max() < 1e-9
+    up = _tcp(seg["lift"].q_rad)
+    assert up[-1, 2, 3] - down[-1, 2, 3] == pytest.approx(0.20, abs=1e-9)
+    bin_p = np.asarray(CFG.bins_base_m["hammer"])
+    carry = _tcp(seg["carry"].q_rad)[-1]
+    np.testing.assert_allclose(
+        carry[:3, 3], bin_p + np.array([0, 0, CFG.carry_height_m]), atol=1e-9
+    )
+    rel = _tcp(seg["release"].q_rad)[-1]
+    np.testing.assert_allclose(
+        rel[:3, 3], bin_p + np.array([0, 0, CFG.release_height_m]), atol=1e-9
+    )
+    assert [s.gripper for s in plan.waypoints] == ["open", "close", "none", "none", "open"]
+    all_q = np.concatenate([s.q_rad for s in plan.waypoints])
+    assert AUBO_I5.within_limits(all_q).all()
+    # Consecutive Cartesian samples move joints by less than the jump threshold.
+    for name in ("grasp", "lift", "release"):
+        assert np.abs(np.diff(seg[name].q_rad, axis=0)).max() < CFG.max_joint_step_rad
+
+
+def test_force_plan_of_drill_follows_model() -> None:
+    """The drill's force is 1.3x its slip threshold; actuation and torque follow from it."""
+    plan = plan_tool_grasp(_target("drill"))
+    assert plan.ok, plan.reason
+    threshold = 1.80 * (9.81 + 1.0) / (4 * 0.46)
+    assert plan.force_n == pytest.approx(1.3 * threshold)
+    assert plan.actuation_mm == pytest.approx((plan.force_n - 0.11) / 2.56)
+    assert 0.0 < plan.motor_torque_nm <= CFG.motor_rated_torque_nm
+    assert plan.width_grasp_m == pytest.approx(0.07)
+    assert plan.width_open_m == pytest.approx(0.09)
+
+
+def test_full_pose_overrides_yaw() -> None:
+    """A target with T_base_obj plans the same grasp as the equivalent position + yaw."""
+    yaw = -0.7
+    tgt = _target("wrench", yaw=yaw)
+    T = np.eye(4)
+    T[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]]
+    T[:3, 3] = tgt.p_base_m
+    with_pose = dataclasses.replace(tgt, yaw_rad=2.0, T_base_obj=T)
+    np.testing.assert_allclose(
+        plan_tool_grasp(with_pose).T_base_tcp_grasp,
+        plan_tool_grasp(tgt).T_base_tcp_grasp,
+        atol=1e-12,
+    )
+
+
+@pytest.mark.parametrize(
+    ("target", "config", "reason"),
+    [
+        (_target("drill", width=0.15), CFG, REASON_TOO_WIDE),
+        (_target("screwdriver", width=0.005), CFG, REASON_TOO_NARROW),
+        (_target("hammer", p=(1.6, 0.0, 0.05)), CFG, REASON_UNREACHABLE),
+        (_target("drill"), dataclasses.replace(CFG, motor_rated_torque_nm=0.02), REASON_TORQUE),
+        (_target("drill"), dataclasses.replace(CFG, slip_safety_factor=0.9), REASON_SLIP),
+        (_target("spanner"), CFG, REASON_UNKNOWN_CLASS),
+        (_target("pliers", score=0.1), CFG, REASON_LOW_SCORE),
+        (
+            _target("pliers"),
+            dataclasses.replace(CFG, bins_base_m={**CFG.bins_base_m, "pliers": (3.0, 0.0, 0.0)}),
+            REASON_BIN_UNREACHABLE,
+        ),
+    ],
+    ids=["too_wide", "too_narrow", "unreachable", "torque", "slip", "unknown", "score", "bin"],
+)
+def test_rejections_carry_reasons(target: ToolTarget, config: ToolGraspConfig, reason: str) -> None:
+    """Each failed check gives ok=False, its reason and no waypoints, without raising."""
+    plan = ToolGraspPlanner(config).plan(target)
+    assert isinstance(plan, ToolGraspPlan)
+    assert not plan.ok
+    assert plan.reason == reason
+    assert plan.waypoints == ()
+
+
+def test_config_requires_bins_for_classes() -> None:
+    """A class without a bin is a configuration error raised at construction."""
+    from common.errors import PlanningError
+
+    with pytest.raises(PlanningError):
+        ToolGraspConfig(bins_base_m={"drill": (0.3, 0.4, 0.0)})
+
+
+# Golden scene: seed 7, 8 tools on the ground in front of the AUBO, planned from home.
+GOLDEN = [
+    ("wrench", 3.992, 1.517, 0.0352, [0.4944, -0.4173, 1.4047, 0.2513, 1.5708, -0.9206]),
+    ("screwdriver", 2.67, 1.0, 0.0235, [0.7843, -0.0843, 1.81, 0.3236, 1.5708, 0.7513]),
+    ("pliers", 4.538, 1.73, 0.04, [0.138, -0.2788, 1.5896, 0.2976, 1.5708, 1.3756]),
+    ("wrench", 3.992, 1.517, 0.0352, [-0.1231, 0.1009, 2.0146, 0.3429, 1.5708, 0.222]),
+    ("pliers", 4.538, 1.73, 0.04, [0.8436, -0.3351, 1.514, 0.2783, 1.5708, -0.9952]),
+    ("pliers", 4.538, 1.73, 0.04, [0.7629, -0.3255, 1.5271, 0.2818, 1.5708, -0.5899]),
+    ("wrench", 3.992, 1.517, 0.0352, [-0.3534, -0.3248, 1.5351, 0.289, 1.5708, -0.5776]),
+    ("drill", 13.748, 5.327, 0.1211, [0.2515, 0.0963, 1.7579, 0.0908, 1.5708, 0.772]),
+]
+
+
+def test_golden_seeded_scene() -> None:
+    """A fixed-seed scene plans to the recorded classes, forces, torques and pregrasp joints."""
+    rng = np.random.default_rng(7)
+    planner = ToolGraspPlanner()
+    for cls_exp, force, act, torque, q_pre in GOLDEN:
+        cls = TOOL_CLASSES[int(rng.integers(5))]
+        p = np.array([rng.uniform(0.3, 0.65), rng.uniform(-0.35, 0.35), EXTENT_M[cls][2] / 2])
+        plan = planner.plan(
+            ToolTarget(cls, 0.9, p, float(rng.uniform(-np.pi, np.pi)), EXTENT_M[cls])
+        )
+        assert cls == cls_exp
+        assert plan.ok, plan.reason
+        assert plan.force_n == pytest.approx(force, abs=1e-3)
+        assert plan.actuation_mm == pytest.approx(act, abs=1e-3)
+        assert plan.motor_torque_nm == pytest.approx(torque, abs=1e-4)
+        np.testing.assert_allclose(plan.waypoints[0].q_rad[0], q_pre, atol=1e-4)
