@@ -498,3 +498,40 @@ def _find_knots(
         )
     knots.sort(key=lambda k: float(k.position_m[0]))
     return tuple(knots)
+
+
+def cylinder_log_model(
+    log_id: str,
+    length_m: float,
+    radius_m: float,
+    species: Species,
+    design_joints: tuple[HalfLapJoint, ...] = (),
+    knots: tuple[Knot, ...] = (),
+    spacing_m: float = 0.01,
+) -> LogModel:
+    """A straight cylindrical log along x (what-if planning, and exact test cases)."""
+    x = np.arange(0.0, length_m + 1e-9, spacing_m)
+    phi = np.linspace(0.0, 2 * np.pi, 48, endpoint=False)
+    X, PHI = np.meshgrid(x, phi, indexing="ij")
+    pts = np.stack([X, radius_m * np.cos(PHI), radius_m * np.sin(PHI)], axis=-1).reshape(-1, 3)
+    extra = [
+        k.position_m + h * k.direction
+        for k in knots
+        for h in np.linspace(0.0, k.length_m, max(int(k.length_m / 0.005), 1) + 1)
+    ]
+    if extra:
+        pts = np.vstack([pts, np.array(extra)])
+    C = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
+    volume = np.pi * radius_m**2 * length_m
+    return LogModel(
+        log_id=log_id,
+        species=species,
+        length_m=float(x[-1]),
+        centreline_m=_ro(C),
+        radii_m=_ro(np.full(len(x), radius_m)),
+        knots=tuple(knots),
+        design_joints=tuple(design_joints),
+        mass_kg=volume * species.density_kg_m3,
+        com_m=_ro([0.5 * x[-1], 0.0, 0.0]),
+        surface_points_m=_ro(pts),
+    )
