@@ -1,0 +1,823 @@
+"""The pybullet world of one simulated run: robots, cell furniture, objects, physics.
+
+One DIRECT client per ``SimWorld`` (never GUI). Every access to the client goes through
+``world.lock`` (an ``RLock``); the physics thread (``start()``/``stop()``) takes it for
+each fixed step of ``dt_s``. Scene builders may use ``world.client`` while they hold
+``world.lock``, or call ``add_object``.
+
+Holding is a rule, not emergent friction: when a closing jaw touches one object with
+both fingers, the world checks ``μ Σ F_n ≥ m (g + a)`` (``physics_plants``) at the
+commanded finger force and the TCP acceleration ``a`` (second finite difference of the
+TCP position over ``accel_window_steps`` steps). If it holds, a fixed constraint joins
+the object to the TCP; it is removed when the jaws open (``released``) or the condition
+fails, e.g. during a fast transfer (``dropped``): the fingers then stop colliding with
+the object, which falls, until the jaws open again. ``cut`` loads a held log with a
+cutting force, displaces it by the clamp deflection and reports the milling error.
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+import itertools
+import math
+import shutil
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+import structlog
+import trimesh
+from numpy.typing import NDArray
+from pybullet_utils.bullet_client import BulletClient  # type: ignore[import-untyped]
+from scipy.spatial.transform import Rotation
+
+from common.errors import DriverError
+from drivers.sim import urdf
+from drivers.sim.layout import BinSpec, BoxSpec, LogCellLayout, Pose, ToolCellLayout
+from drivers.sim.physics_plants import (
+    SPECIES,
+    CutInput,
+    CutResult,
+    clamp_deflection_m,
+    cutting_force_n,
+    hold_capacity_n,
+    hold_required_n,
+)
+
+log = structlog.get_logger()
+
+Layout = ToolCellLayout | LogCellLayout
+MeshInput = trimesh.Trimesh | Sequence[trimesh.Trimesh] | str | Path
+_DEVICE = "sim_world"
+
+
+@dataclass(frozen=True)
+class HoldConfig:
+    """Parameters of the grasp-holding rule and the log clamp."""
+
+    accel_window_steps: int = 12  # finite-difference window of the TCP acceleration
+    pad_friction: float = 1.0  # pybullet multiplies it with the object's μ
+    release_margin_m: float = 0.002  # opening beyond the grasp width that releases
+    clamp_stiffness_n_m: float = 2.0e5  # each dual-gripper jaw, across the log
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """How the world steps and what it builds."""
+
+    dt_s: float = 1.0 / 240.0
+    gravity_m_s2: float = 9.81
+    solver_iterations: int = 50
+    real_time: bool = True  # the thread paces steps to the wall clock
+    furniture: bool = True  # floor, table, bed, bins / infeed, stations
+    cache_dir: Path | None = None  # URDF and mesh cache; None: a temp dir per world
+    joint_position_gain: float = 0.2
+    hold: HoldConfig = HoldConfig()
+
+
+@dataclass(frozen=True)
+class HoldEvent:
+    """A grasp changed: ``held``, ``slipped`` (too weak to pick), ``dropped``, ``released``."""
+
+    time_s: float
+    robot: str
+    body: int
+    kind: str
+    required_n: float
+    available_n: float
+    accel_m_s2: float
+
+
+@dataclass
+class _Jaw:
+    model: urdf.JawModel
+    fingers: tuple[int, int]
+    target_m: float
+    force_n: float = 0.0
+    speed_m_s: float = 0.05
+
+
+@dataclass
+class _Hold:
+    body: int
+    constraint: int
+    jaws: tuple[int, ...]
+    widths_m: tuple[float, ...]
+    pivot_obj: NDArray[np.float64]
+
+
+@dataclass
+class _Robot:
+    name: str
+    model: urdf.RobotModel
+    body: int
+    index: dict[str, int]
+    arm: list[int]
+    signs: NDArray[np.float64]
+    efforts: list[float]
+    tcp: int
+    jaws: list[_Jaw]
+    history: collections.deque[NDArray[np.float64]]
+    accel_m_s2: float = 0.0
+    hold: _Hold | None = None
+    ghosts: dict[int, float] = field(default_factory=dict)  # body -> width at ghosting
+    milling_error_m: float = 0.0
+
+
+def _quat(T: NDArray[np.float64]) -> list[float]:
+    return [float(v) for v in Rotation.from_matrix(T[:3, :3]).as_quat()]
+
+
+def _matrix(pos: Sequence[float], orn: Sequence[float]) -> NDArray[np.float64]:
+    T = np.eye(4)
+    T[:3, :3] = np.reshape(pb.getMatrixFromQuaternion(orn), (3, 3))
+    T[:3, 3] = pos
+    return T
+
+
+class SimWorld:
+    """The pybullet world of one run; a context manager (``open()`` / ``close()``)."""
+
+    def __init__(self, layout: Layout, config: WorldConfig | None = None) -> None:
+        self.layout = layout
+        self.config = config or WorldConfig()
+        self.lock = threading.RLock()
+        self._client: BulletClient | None = None
+        self._robots: dict[str, _Robot] = {}
+        self._objects: dict[int, NDArray[np.float64]] = {}  # body -> com in object frame
+        self._events: list[HoldEvent] = []
+        self._hooks: list[Callable[[SimWorld], None]] = []
+        self._steps = 0
+        self._cache: Path | None = None
+        self._own_cache = False
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def open(self) -> None:
+        """Create the DIRECT client and build the cell: furniture and robots."""
+        with self.lock:
+            if self._client is not None:
+                return
+            if self.config.cache_dir is None:
+                self._cache = Path(tempfile.mkdtemp(prefix="cellctl-sim-"))
+                self._own_cache = True
+            else:
+                self._cache = self.config.cache_dir
+                self._cache.mkdir(parents=True, exist_ok=True)
+            c = BulletClient(connection_mode=pb.DIRECT)
+            self._client = c
+            c.setGravity(0.0, 0.0, -self.config.gravity_m_s2)
+            c.setPhysicsEngineParameter(
+                fixedTimeStep=self.config.dt_s, numSolverIterations=self.config.solver_iterations
+            )
+            if self.config.furniture:
+                self._build_furniture()
+            if isinstance(self.layout, ToolCellLayout):
+                self._load_robot("aubo", urdf.aubo_i5(), self.layout.robot_base,
+                                 self.layout.home_q_rad)  # fmt: skip
+            else:
+                lay = self.layout
+                self._load_robot("kuka1", urdf.kr270_r2700("dual_gripper", "kr270_gripper"),
+                                 lay.gripper_robot_base, lay.gripper_home_q_rad)  # fmt: skip
+                self._load_robot("kuka2", urdf.kr270_r2700("spindle", "kr270_spindle"),
+                                 lay.spindle_robot_base, lay.spindle_home_q_rad)  # fmt: skip
+            log.info("sim_world_opened", robots=sorted(self._robots), dt_s=self.config.dt_s)
+
+    def close(self) -> None:
+        """Stop the thread, disconnect, delete an owned cache; safe to call twice."""
+        self.stop()
+        with self.lock:
+            if self._client is not None:
+                self._client.disconnect()
+                self._client = None
+            if self._own_cache and self._cache is not None:
+                shutil.rmtree(self._cache, ignore_errors=True)
+            self._robots.clear()
+            self._objects.clear()
+
+    def __enter__(self) -> SimWorld:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def client(self) -> BulletClient:
+        """The pybullet client; use it only while holding ``lock``."""
+        if self._client is None:
+            raise DriverError("world is not open", _DEVICE)
+        return self._client
+
+    @property
+    def robots(self) -> tuple[str, ...]:
+        """Names of the robots in this world."""
+        return tuple(self._robots)
+
+    @property
+    def sim_time_s(self) -> float:
+        """Simulated time since ``open()``."""
+        return self._steps * self.config.dt_s
+
+    def robot_body(self, robot: str) -> int:
+        """The pybullet body id of a robot."""
+        return self._robot(robot).body
+
+    # ------------------------------------------------------------------ building
+
+    def _box(self, spec: BoxSpec) -> int:
+        c = self.client
+        half = [s / 2 for s in spec.size_m]
+        col = c.createCollisionShape(pb.GEOM_BOX, halfExtents=half)
+        vis = c.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=list(spec.rgba))
+        T = spec.pose.matrix()
+        body = int(c.createMultiBody(0.0, col, vis, T[:3, 3].tolist(), _quat(T)))
+        c.changeDynamics(body, -1, lateralFriction=spec.friction)
+        return body
+
+    def _bin(self, spec: BinSpec) -> int:
+        c = self.client
+        x, y, z = spec.size_m
+        w = spec.wall_m
+        halves = [[x / 2, y / 2, w / 2], [w / 2, y / 2, z / 2], [w / 2, y / 2, z / 2],
+                  [x / 2, w / 2, z / 2], [x / 2, w / 2, z / 2]]  # fmt: skip
+        pos = [[0, 0, w / 2], [-(x - w) / 2, 0, z / 2], [(x - w) / 2, 0, z / 2],
+               [0, -(y - w) / 2, z / 2], [0, (y - w) / 2, z / 2]]  # fmt: skip
+        kinds = [pb.GEOM_BOX] * 5
+        col = c.createCollisionShapeArray(kinds, halfExtents=halves, collisionFramePositions=pos)
+        vis = c.createVisualShapeArray(kinds, halfExtents=halves, visualFramePositions=pos,
+                                       rgbaColors=[[0.15, 0.35, 0.65, 1.0]] * 5)  # fmt: skip
+        T = spec.pose.matrix()
+        return int(c.createMultiBody(0.0, col, vis, T[:3, 3].tolist(), _quat(T)))
+
+    def _build_furniture(self) -> None:
+        lay = self.layout
+        if isinstance(lay, ToolCellLayout):
+            boxes = [lay.table, lay.ballast_bed]
+            floor_z = lay.table.pose.xyz_m[2] - lay.table.size_m[2] / 2
+        else:
+            boxes = [lay.infeed, lay.milling_station, lay.outfeed]
+            floor_z = 0.0
+        self._box(BoxSpec("floor", (12.0, 12.0, 0.1), Pose((0.0, 0.0, floor_z - 0.05)),
+                          (0.3, 0.3, 0.3, 1.0)))  # fmt: skip
+        for spec in boxes:
+            self._box(spec)
+        if isinstance(lay, ToolCellLayout):
+            for b in lay.bins:
+                self._bin(b)
+
+    def _load_robot(
+        self, name: str, model: urdf.RobotModel, base: Pose, q_home: Sequence[float]
+    ) -> None:
+        c = self.client
+        assert self._cache is not None
+        T = base.matrix()
+        body = int(c.loadURDF(str(model.write(self._cache)), T[:3, 3].tolist(), _quat(T),
+                              useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE))  # fmt: skip
+        index: dict[str, int] = {}
+        efforts: dict[str, float] = {}
+        for i in range(c.getNumJoints(body)):
+            info = c.getJointInfo(body, i)
+            index[info[1].decode()] = i
+            index[info[12].decode()] = i
+            efforts[info[1].decode()] = float(info[10])
+        jaws = []
+        for jm in model.jaws:
+            fingers = (index[jm.finger_links[0]], index[jm.finger_links[1]])
+            for f in fingers:
+                c.changeDynamics(body, f, lateralFriction=self.config.hold.pad_friction)
+                c.resetJointState(body, f, jm.max_width_m / 2)
+            jaws.append(_Jaw(jm, fingers, jm.max_width_m))
+        w = self.config.hold.accel_window_steps
+        robot = _Robot(
+            name, model, body, index, [index[j] for j in model.arm_joints],
+            np.asarray(model.joint_signs, dtype=np.float64),
+            [efforts[j] for j in model.arm_joints], index[model.tcp_link], jaws,
+            collections.deque(maxlen=2 * w + 1),
+        )  # fmt: skip
+        self._robots[name] = robot
+        q_urdf = robot.signs * np.asarray(q_home, dtype=np.float64)
+        for i, q in zip(robot.arm, q_urdf, strict=True):
+            c.resetJointState(body, i, float(q))
+        self._drive_arm(robot, q_urdf)
+        for k in range(len(jaws)):
+            self._drive_jaw(robot, k)
+        if "dg_slide_1" in index:
+            self._drive_axis(robot, "spacing", 0.6, 2000.0, 0.2)
+            self._drive_axis(robot, "theta", 0.0, 1000.0, 1.0)
+
+    # ------------------------------------------------------------------ objects
+
+    def _mesh_file(self, mesh: trimesh.Trimesh) -> str:
+        assert self._cache is not None
+        data = mesh.export(file_type="obj")
+        text = data.decode() if isinstance(data, bytes) else str(data)
+        path = self._cache / f"mesh_{hashlib.sha256(text.encode()).hexdigest()[:16]}.obj"
+        if not path.exists():
+            path.write_text(text)
+        return str(path)
+
+    def add_object(
+        self,
+        mesh_or_path: MeshInput,
+        mass_kg: float,
+        com_m: Sequence[float] | NDArray[np.float64] | None,
+        friction: float,
+        T_base_obj: NDArray[np.float64],
+        *,
+        rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.6, 1.0),
+    ) -> int:
+        """Add a rigid object; return its body id.
+
+        ``mesh_or_path``: a mesh (collision: its convex hull), a sequence of meshes (a
+        compound of their hulls; for non-convex objects such as curved logs) or a mesh
+        file. ``com_m`` in the object frame (None: the mesh's centre of mass);
+        ``friction`` is the pad-object μ of the holding rule.
+        """
+        if isinstance(mesh_or_path, str | Path):
+            loaded = trimesh.load(str(mesh_or_path), force="mesh")
+            if not isinstance(loaded, trimesh.Trimesh):
+                raise DriverError(f"{mesh_or_path}: not a single mesh", _DEVICE)
+            parts = [loaded]
+        elif isinstance(mesh_or_path, trimesh.Trimesh):
+            parts = [mesh_or_path]
+        else:
+            parts = list(mesh_or_path)
+        if not parts or mass_kg <= 0.0:
+            raise DriverError("add_object needs at least one mesh and a positive mass", _DEVICE)
+        whole = parts[0] if len(parts) == 1 else trimesh.util.concatenate(parts)
+        if not isinstance(whole, trimesh.Trimesh):
+            raise DriverError("add_object: the parts do not form one mesh", _DEVICE)
+        com = np.asarray(com_m if com_m is not None else whole.center_mass, dtype=np.float64)
+        with self.lock:
+            c = self.client
+            hulls = [p.convex_hull for p in parts]
+            if len(hulls) == 1:
+                col = c.createCollisionShape(
+                    pb.GEOM_MESH, vertices=(hulls[0].vertices - com).tolist()
+                )
+            else:
+                files = [self._mesh_file(h) for h in hulls]
+                col = c.createCollisionShapeArray(
+                    [pb.GEOM_MESH] * len(files), fileNames=files,
+                    collisionFramePositions=[(-com).tolist()] * len(files),
+                )  # fmt: skip
+            vis = c.createVisualShape(
+                pb.GEOM_MESH, fileName=self._mesh_file(whole),
+                visualFramePosition=(-com).tolist(), rgbaColor=list(rgba),
+            )  # fmt: skip
+            T = np.asarray(T_base_obj, dtype=np.float64)
+            p = T[:3, :3] @ com + T[:3, 3]
+            body = int(c.createMultiBody(mass_kg, col, vis, p.tolist(), _quat(T)))
+            inertia = self._inertia_diag(whole, mass_kg)
+            c.changeDynamics(body, -1, lateralFriction=friction, spinningFriction=0.002,
+                             rollingFriction=0.0005, restitution=0.0,
+                             localInertiaDiagonal=inertia)  # fmt: skip
+            self._objects[body] = com
+        return body
+
+    @staticmethod
+    def _inertia_diag(mesh: trimesh.Trimesh, mass_kg: float) -> list[float]:
+        hull = mesh if mesh.is_volume else mesh.convex_hull
+        tensor = np.asarray(hull.moment_inertia) * (mass_kg / max(float(hull.volume), 1e-12))
+        return [max(float(v), 1e-7) for v in np.diag(tensor)]
+
+    def remove_object(self, body: int) -> None:
+        """Remove an object (releasing any grasp on it)."""
+        with self.lock:
+            for r in self._robots.values():
+                if r.hold is not None and r.hold.body == body:
+                    self._end_hold(r, "released", 0.0, 0.0)
+                r.ghosts.pop(body, None)
+            self.client.removeBody(body)
+            self._objects.pop(body, None)
+
+    def object_pose(self, body: int) -> NDArray[np.float64]:
+        """``T_base_obj`` of an object (its object frame, not its inertial frame)."""
+        with self.lock:
+            pos, orn = self.client.getBasePositionAndOrientation(body)
+            com = self._objects.get(body)
+            if com is None:  # a body added by someone else: its inertial frame offset
+                info = self.client.getDynamicsInfo(body, -1)
+                T_obj_com = _matrix(info[3], info[4])
+                return _matrix(pos, orn) @ np.linalg.inv(T_obj_com)
+            T = _matrix(pos, orn)
+            T[:3, 3] -= T[:3, :3] @ com
+            return T
+
+    # ------------------------------------------------------------------ robots
+
+    def _robot(self, name: str) -> _Robot:
+        try:
+            return self._robots[name]
+        except KeyError:
+            raise DriverError(f"no robot {name!r}; have {sorted(self._robots)}", _DEVICE) from None
+
+    def _drive_arm(self, r: _Robot, q_urdf: NDArray[np.float64]) -> None:
+        n = len(r.arm)
+        gain = self.config.joint_position_gain
+        self.client.setJointMotorControlArray(
+            r.body, r.arm, pb.POSITION_CONTROL, targetPositions=q_urdf.tolist(),
+            forces=r.efforts, positionGains=[gain] * n, velocityGains=[1.0] * n,
+        )  # fmt: skip
+
+    def command_joints_rad(self, robot: str, q_rad: Sequence[float]) -> None:
+        """Joint setpoint in the controller's convention; the motors track it."""
+        with self.lock:
+            r = self._robot(robot)
+            q = np.asarray(q_rad, dtype=np.float64)
+            if q.shape != (len(r.arm),):
+                raise DriverError(f"{robot}: expected {len(r.arm)} joints, got {q.shape}", _DEVICE)
+            self._drive_arm(r, r.signs * q)
+
+    def joint_positions_rad(self, robot: str) -> NDArray[np.float64]:
+        """Measured arm joints in the controller's convention."""
+        with self.lock:
+            r = self._robot(robot)
+            states = self.client.getJointStates(r.body, r.arm)
+            return r.signs * np.array([s[0] for s in states], dtype=np.float64)
+
+    def tcp_pose(self, robot: str) -> NDArray[np.float64]:
+        """``T_base_tcp`` of a robot now."""
+        with self.lock:
+            r = self._robot(robot)
+            st = self.client.getLinkState(r.body, r.tcp, computeForwardKinematics=True)
+            return _matrix(st[4], st[5])
+
+    def tcp_accel_m_s2(self, robot: str) -> float:
+        """The TCP acceleration magnitude the holding rule uses (finite differences)."""
+        with self.lock:
+            return self._robot(robot).accel_m_s2
+
+    def _drive_jaw(self, r: _Robot, k: int) -> None:
+        jaw = r.jaws[k]
+        for f in jaw.fingers:
+            self.client.setJointMotorControl2(
+                r.body, f, pb.POSITION_CONTROL, targetPosition=jaw.target_m / 2,
+                force=max(jaw.force_n, 1.0), maxVelocity=max(jaw.speed_m_s / 2, 1e-4),
+            )  # fmt: skip
+
+    def command_jaw(
+        self, robot: str, jaw: int, width_m: float, force_n: float, speed_m_s: float
+    ) -> None:
+        """Drive a jaw toward ``width_m`` (clamped to its stroke), ``force_n`` per finger."""
+        with self.lock:
+            r = self._robot(robot)
+            j = r.jaws[jaw]
+            j.target_m = min(max(width_m, j.model.min_width_m), j.model.max_width_m)
+            j.force_n = max(force_n, 0.0)
+            j.speed_m_s = max(speed_m_s, 1e-4)
+            if r.hold is None or jaw not in r.hold.jaws:  # a held jaw stays on the object
+                self._drive_jaw(r, jaw)
+
+    def jaw_width_m(self, robot: str, jaw: int) -> float:
+        """Opening between a jaw's pads."""
+        with self.lock:
+            r = self._robot(robot)
+            return self._width(r, jaw)
+
+    def _width(self, r: _Robot, k: int) -> float:
+        states = self.client.getJointStates(r.body, list(r.jaws[k].fingers))
+        return float(states[0][0] + states[1][0])
+
+    def jaw_force_n(self, robot: str, jaw: int) -> float:
+        """The commanded per-finger force of a jaw."""
+        with self.lock:
+            return self._robot(robot).jaws[jaw].force_n
+
+    def jaw_contact(self, robot: str, jaw: int) -> bool:
+        """True when a closing jaw touches one object with both fingers."""
+        with self.lock:
+            r = self._robot(robot)
+            if r.hold is not None and jaw in r.hold.jaws:
+                return True
+            return self._jaw_body(r, jaw) is not None
+
+    def _jaw_body(self, r: _Robot, k: int) -> int | None:
+        jaw = r.jaws[k]
+        if jaw.target_m >= self._width(r, k) - 1e-4:
+            return None
+        touched = []
+        for f in jaw.fingers:
+            pts = self.client.getContactPoints(bodyA=r.body, linkIndexA=f)
+            touched.append({int(p[2]) for p in pts if int(p[2]) != r.body})
+        common = touched[0] & touched[1]
+        return min(common) if common else None
+
+    def _axis_joints(self, r: _Robot, axis: str) -> list[int]:
+        names = ["dg_slide_1", "dg_slide_2"] if axis == "spacing" else ["dg_theta"]
+        if any(n not in r.index for n in names):
+            raise DriverError(f"{r.name} has no {axis} axis", _DEVICE)
+        return [r.index[n] for n in names]
+
+    def _drive_axis(self, r: _Robot, axis: str, value: float, force: float, speed: float) -> None:
+        joints = self._axis_joints(r, axis)
+        targets = [-value / 2, value / 2] if axis == "spacing" else [value]
+        for j, t in zip(joints, targets, strict=True):
+            lo, hi = self.client.getJointInfo(r.body, j)[8:10]
+            self.client.setJointMotorControl2(
+                r.body, j, pb.POSITION_CONTROL, targetPosition=min(max(t, lo), hi),
+                force=max(force, 1.0), maxVelocity=max(speed / len(joints), 1e-4),
+            )  # fmt: skip
+
+    def command_axis(
+        self, robot: str, axis: str, value: float, force_n: float, speed: float
+    ) -> None:
+        """Drive the dual gripper's ``"spacing"`` (L, m) or ``"theta"`` (rad) axis."""
+        with self.lock:
+            self._drive_axis(self._robot(robot), axis, value, force_n, speed)
+
+    def axis_value(self, robot: str, axis: str) -> float:
+        """Current jaw spacing L (m) or angle θ (rad)."""
+        with self.lock:
+            r = self._robot(robot)
+            states = self.client.getJointStates(r.body, self._axis_joints(r, axis))
+            if axis == "spacing":
+                return float(states[1][0] - states[0][0])
+            return float(states[0][0])
+
+    # ------------------------------------------------------------------ holding
+
+    def held_body(self, robot: str) -> int | None:
+        """The body a robot's gripper holds, if any."""
+        with self.lock:
+            h = self._robot(robot).hold
+            return None if h is None else h.body
+
+    def hold_events(self) -> list[HoldEvent]:
+        """Every grasp change so far, oldest first."""
+        with self.lock:
+            return list(self._events)
+
+    def _mass_friction(self, body: int) -> tuple[float, float]:
+        c = self.client
+        mass = sum(c.getDynamicsInfo(body, i)[0] for i in range(-1, c.getNumJoints(body)))
+        mu = float(c.getDynamicsInfo(body, -1)[1]) * self.config.hold.pad_friction
+        return float(mass), mu
+
+    def _capacity(self, r: _Robot, body: int, jaws: Sequence[int]) -> tuple[float, float]:
+        mass, mu = self._mass_friction(body)
+        forces = [
+            r.jaws[k].force_n for k in jaws for _ in range(2 * r.jaws[k].model.pads_per_finger)
+        ]
+        required = hold_required_n(mass, r.accel_m_s2, self.config.gravity_m_s2)
+        return hold_capacity_n(mu, forces), required
+
+    def _event(self, r: _Robot, body: int, kind: str, required: float, available: float) -> None:
+        ev = HoldEvent(self.sim_time_s, r.name, body, kind, required, available, r.accel_m_s2)
+        self._events.append(ev)
+        log.info(f"grasp_{kind}", robot=r.name, body=body, required_n=round(required, 3),
+                 available_n=round(available, 3), accel_m_s2=round(r.accel_m_s2, 3))  # fmt: skip
+
+    def _ghost(self, r: _Robot, body: int, enable: bool) -> None:
+        c = self.client
+        for jaw in r.jaws:
+            for f in jaw.fingers:
+                for link in range(-1, c.getNumJoints(body)):
+                    c.setCollisionFilterPair(r.body, body, f, link, int(enable))
+
+    def _end_hold(self, r: _Robot, kind: str, required: float, available: float) -> None:
+        h = r.hold
+        assert h is not None
+        self.client.removeConstraint(h.constraint)
+        r.hold = None
+        if kind == "dropped":  # the fingers pass through it until the jaws open
+            r.ghosts[h.body] = max(h.widths_m)
+        else:
+            self._ghost(r, h.body, enable=True)
+        for k in h.jaws:
+            self._drive_jaw(r, k)
+        self._event(r, h.body, kind, required, available)
+
+    def _update_accel(self, r: _Robot) -> None:
+        st = self.client.getLinkState(r.body, r.tcp, computeForwardKinematics=True)
+        r.history.append(np.asarray(st[4], dtype=np.float64))
+        if len(r.history) == r.history.maxlen:
+            w = self.config.hold.accel_window_steps
+            h = w * self.config.dt_s
+            p = r.history
+            r.accel_m_s2 = float(np.linalg.norm(p[-1] - 2 * p[-1 - w] + p[0]) / (h * h))
+
+    def _update_holds(self, r: _Robot) -> None:
+        margin = self.config.hold.release_margin_m
+        for body, width in list(r.ghosts.items()):
+            if all(j.target_m > width + margin for j in r.jaws):
+                self._ghost(r, body, enable=True)
+                del r.ghosts[body]
+        if r.hold is not None:
+            h = r.hold
+            if any(
+                r.jaws[k].target_m > w + margin for k, w in zip(h.jaws, h.widths_m, strict=True)
+            ):
+                self._end_hold(r, "released", 0.0, 0.0)
+                return
+            available, required = self._capacity(r, h.body, h.jaws)
+            if available < required:
+                self._end_hold(r, "dropped", required, available)
+            return
+        touching: dict[int, list[int]] = {}
+        for k in range(len(r.jaws)):
+            touched = self._jaw_body(r, k)
+            if touched is not None and touched not in r.ghosts:
+                touching.setdefault(touched, []).append(k)
+        for body, jaws in touching.items():
+            available, required = self._capacity(r, body, jaws)
+            if available < required:
+                self._ghost(r, body, enable=False)
+                r.ghosts[body] = max(self._width(r, k) for k in jaws)
+                self._event(r, body, "slipped", required, available)
+                continue
+            self._start_hold(r, body, jaws, required, available)
+            return
+
+    def _start_hold(
+        self, r: _Robot, body: int, jaws: list[int], required: float, available: float
+    ) -> None:
+        c = self.client
+        st = c.getLinkState(r.body, r.tcp, computeForwardKinematics=True)
+        T_tcp = _matrix(st[4], st[5])
+        T_obj = _matrix(*c.getBasePositionAndOrientation(body))
+        T_tcp_obj = np.linalg.inv(T_tcp) @ T_obj
+        cid = int(c.createConstraint(
+            r.body, r.tcp, body, -1, pb.JOINT_FIXED, [0, 0, 0],
+            T_tcp_obj[:3, 3].tolist(), [0, 0, 0], _quat(T_tcp_obj), [0, 0, 0, 1],
+        ))  # fmt: skip
+        c.changeConstraint(cid, maxForce=1e6)
+        widths = tuple(self._width(r, k) for k in jaws)
+        # The constraint is the grasp: the fingers stop where they touched and no longer
+        # collide with the object, so contacts do not fight the constraint.
+        self._ghost(r, body, enable=False)
+        for k, width in zip(jaws, widths, strict=True):
+            for f in r.jaws[k].fingers:
+                c.setJointMotorControl2(r.body, f, pb.POSITION_CONTROL, targetPosition=width / 2,
+                                        force=max(r.jaws[k].force_n, 1.0))  # fmt: skip
+        r.hold = _Hold(body, cid, tuple(jaws), widths, np.zeros(3))
+        self._event(r, body, "held", required, available)
+
+    # ------------------------------------------------------------------ milling
+
+    def cut(self, robot: str, cut: CutInput) -> CutResult:
+        """Load the log held by ``robot``'s dual gripper with one cut; return the error.
+
+        The log is displaced by the deflection along ``cut.direction_base`` (the previous
+        cut's displacement is undone first); ``milling_error_m(robot)`` keeps the value.
+        """
+        with self.lock:
+            r = self._robot(robot)
+            if len(r.jaws) < 2 or "dg_slide_1" not in r.index:
+                raise DriverError(f"{robot} has no dual gripper to mill in", _DEVICE)
+            force = cutting_force_n(cut)
+            x1 = -self.axis_value(robot, "spacing") / 2
+            x2 = -x1
+            T_tcp = self.tcp_pose(robot)
+            p_tcp = np.linalg.inv(T_tcp) @ np.array([*cut.p_base_m, 1.0])
+            x = float(p_tcp[0])
+            if r.hold is None:
+                r.milling_error_m = math.inf
+                return CutResult(False, force, math.inf, x2 - x1, x)
+            sp = SPECIES[cut.species]
+            defl = clamp_deflection_m(force, x, x1, x2, self.config.hold.clamp_stiffness_n_m,
+                                      sp.youngs_modulus_pa, cut.log_diameter_m)  # fmt: skip
+            d = np.asarray(cut.direction_base, dtype=np.float64)
+            d /= np.linalg.norm(d)
+            R_obj = _matrix(*self.client.getBasePositionAndOrientation(r.hold.body))[:3, :3]
+            r.hold.pivot_obj = -R_obj.T @ (defl * d)
+            pivot = r.hold.pivot_obj.tolist()
+            self.client.changeConstraint(r.hold.constraint, jointChildPivot=pivot, maxForce=1e6)
+            r.milling_error_m = defl
+            log.debug("cut_applied", robot=robot, force_n=round(force, 2),
+                      deflection_m=defl, position_m=x)  # fmt: skip
+            return CutResult(True, force, defl, x2 - x1, x)
+
+    def milling_error_m(self, robot: str) -> float:
+        """Deflection of the held log at the last cut (inf if nothing held it)."""
+        with self.lock:
+            return self._robot(robot).milling_error_m
+
+    # ------------------------------------------------------------------ stepping
+
+    def add_step_hook(self, hook: Callable[[SimWorld], None]) -> None:
+        """Call ``hook(world)`` after every step, with ``lock`` held (keep it short)."""
+        with self.lock:
+            self._hooks.append(hook)
+
+    def _step_locked(self) -> None:
+        self.client.stepSimulation()
+        self._steps += 1
+        for r in self._robots.values():
+            self._update_accel(r)
+            if r.jaws:
+                self._update_holds(r)
+        for hook in self._hooks:
+            hook(self)
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` fixed steps now (tests, scene settling); not while the thread runs."""
+        if self.running:
+            raise DriverError("the physics thread is stepping this world", _DEVICE)
+        with self.lock:
+            for _ in range(n):
+                self._step_locked()
+
+    @property
+    def running(self) -> bool:
+        """True while the physics thread steps the world."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self) -> None:
+        """Start the physics thread (fixed ``dt_s``; paced to the wall clock if real_time)."""
+        with self.lock:
+            self.client  # noqa: B018 - raises if the world is not open
+            if self.running:
+                return
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="sim-physics", daemon=True)
+            self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop the physics thread and wait for it; safe to call twice."""
+        thread = self._thread
+        if thread is None:
+            return
+        self._stop.set()
+        thread.join(timeout_s)
+        if thread.is_alive():
+            raise DriverError("physics thread did not stop", _DEVICE)
+        self._thread = None
+
+    def _run(self) -> None:
+        dt = self.config.dt_s
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            with self.lock:
+                self._step_locked()
+            if not self.config.real_time:
+                continue
+            next_t += dt
+            lag = next_t - time.monotonic()
+            if lag > 0:
+                self._stop.wait(lag)
+            elif lag < -0.1:  # fell behind: do not try to catch up in a burst
+                next_t = time.monotonic()
+
+
+def bench_physics(cell: str, seconds: float) -> dict[str, float]:
+    """Physics steps per second of a cell: ``"tools"`` with 10 tools, ``"logs"`` with 3 logs.
+
+    Objects come from the project's generators (``drivers.sim.tools`` / ``logs``); the
+    robots hold their home poses. Steps run unpaced for ``seconds`` of wall time.
+    """
+    from drivers.sim.layout import default_log_cell, default_tool_cell
+
+    layout: Layout = default_tool_cell() if cell == "tools" else default_log_cell()
+    if cell not in ("tools", "logs"):
+        raise ValueError(f"unknown cell {cell!r}; expected 'tools' or 'logs'")
+    config = WorldConfig(real_time=False)
+    with SimWorld(layout, config) as world:
+        rng = np.random.default_rng(0)
+        if cell == "tools":
+            from drivers.sim.tools import CLASS_NAMES, generate_tool
+
+            for i in range(10):
+                tool = generate_tool(CLASS_NAMES[i % len(CLASS_NAMES)], seed=i)
+                T = np.eye(4)
+                T[:3, 3] = [rng.uniform(0.3, 0.7), rng.uniform(-0.3, 0.3), 0.05 + 0.04 * i]
+                world.add_object(tool.mesh, tool.mass_kg, tool.com_m, tool.friction, T)
+        else:
+            from drivers.sim.logs import generate_log
+
+            for i in range(3):
+                lg = generate_log(seed=i)
+                T = np.eye(4)
+                T[:3, 3] = [1.8, -0.6 + 0.6 * i, 0.2]
+                parts = _slices(lg.mesh, 6)
+                world.add_object(parts, lg.mass_kg, np.asarray(lg.com_m), 0.7, T)
+        world.step(240)  # let the drops settle before timing
+        n = 0
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            world.step(24)
+            n += 24
+        wall = time.perf_counter() - t0
+    rate = n / wall
+    return {"steps": float(n), "wall_s": wall, "steps_per_s": rate,
+            "real_time_factor": rate * config.dt_s}  # fmt: skip
+
+
+def _slices(mesh: trimesh.Trimesh, n: int) -> list[trimesh.Trimesh]:
+    """Convex slices of a long mesh along its x axis (a compound for a curved log)."""
+    v = np.asarray(mesh.vertices)
+    edges = np.linspace(v[:, 0].min(), v[:, 0].max(), n + 1)
+    out = []
+    for a, b in itertools.pairwise(edges):
+        sel = v[(v[:, 0] >= a - 1e-3) & (v[:, 0] <= b + 1e-3)]
+        out.append(trimesh.convex.convex_hull(sel))
+    return out

@@ -1,0 +1,233 @@
+"""The pybullet world: objects, the holding rule under transfer, stepping thread, milling."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import trimesh
+
+from common.errors import DriverError
+from drivers.sim.layout import default_log_cell, default_tool_cell
+from drivers.sim.physics_plants import CutInput
+from drivers.sim.world import SimWorld, WorldConfig
+
+G = 9.81
+DRILL_KG = 1.8  # paper 001 Table 17
+DRILL_MU = 0.46
+
+
+@pytest.fixture
+def tool_world() -> Iterator[SimWorld]:
+    """An open tool cell, stepped by hand."""
+    with SimWorld(default_tool_cell(), WorldConfig(real_time=False)) as world:
+        yield world
+
+
+def _force_for(accel_m_s2: float) -> float:
+    """Per-finger force at which 4 μ F_n = m (g + a) for the drill."""
+    return DRILL_KG * (G + accel_m_s2) / (4 * DRILL_MU)
+
+
+def _grasp_box(world: SimWorld, force_n: float) -> int:
+    """Put a drill-weight box between the open fingers on the bed and close on it."""
+    T = world.tcp_pose("aubo")
+    T_obj = np.eye(4)
+    T_obj[:3, 3] = [T[0, 3], T[1, 3], 0.08]
+    body = world.add_object(trimesh.creation.box((0.05, 0.05, 0.16)), DRILL_KG, None,
+                            DRILL_MU, T_obj)  # fmt: skip
+    world.step(60)
+    world.command_jaw("aubo", 0, 0.0, force_n, 0.05)
+    world.step(400)
+    return body
+
+
+def _move_joint(world: SimWorld, joint: int, amplitude_rad: float, duration_s: float) -> float:
+    """Cosine-profile move of one joint, stepped by hand; returns the peak TCP accel seen."""
+    q0 = world.joint_positions_rad("aubo")
+    n = int(duration_s / world.config.dt_s)
+    peak = 0.0
+    for i in range(n + 60):
+        t = min(i * world.config.dt_s, duration_s)
+        q = q0.copy()
+        q[joint] += amplitude_rad * (1 - math.cos(math.pi * t / duration_s)) / 2
+        world.command_joints_rad("aubo", q)
+        world.step()
+        peak = max(peak, world.tcp_accel_m_s2("aubo"))
+    return peak
+
+
+def _lift_and_transfer(world: SimWorld) -> float:
+    """Lift slowly (about 0.2 m/s²), then swing the base for a 1 m/s² transfer."""
+    _move_joint(world, 1, 0.25, 2.0)
+    return _move_joint(world, 0, 0.4, 1.0)
+
+
+def test_object_pose_round_trip(tool_world: SimWorld) -> None:
+    """An object added at a pose with an off-centre COM reports that pose back."""
+    T = np.eye(4)
+    T[:3, :3] = trimesh.transformations.rotation_matrix(0.7, [0, 0, 1])[:3, :3]
+    T[:3, 3] = [0.5, 0.1, 0.3]
+    body = tool_world.add_object(trimesh.creation.box((0.2, 0.04, 0.03)), 0.5, (0.05, 0.0, 0.0),
+                                 0.5, T)  # fmt: skip
+    np.testing.assert_allclose(tool_world.object_pose(body), T, atol=1e-6)
+    tool_world.step(240)
+    assert tool_world.object_pose(body)[2, 3] == pytest.approx(0.015, abs=2e-3)
+
+
+def test_compound_object_rests_on_its_parts(tool_world: SimWorld) -> None:
+    """A compound of two hulls (an L shape) lands on the bed supported by both parts."""
+    a = trimesh.creation.box((0.3, 0.04, 0.04))
+    b = trimesh.creation.box((0.04, 0.2, 0.04))
+    b.apply_translation((0.13, 0.12, 0.0))
+    T = np.eye(4)
+    T[:3, 3] = [0.5, -0.1, 0.1]
+    body = tool_world.add_object([a, b], 0.8, None, 0.5, T)
+    tool_world.step(360)
+    pose = tool_world.object_pose(body)
+    assert pose[2, 3] == pytest.approx(0.02, abs=3e-3)
+    assert abs(pose[2, 2]) == pytest.approx(1.0, abs=1e-2)
+
+
+def test_enough_force_survives_transfer(tool_world: SimWorld) -> None:
+    """A drill held with margin over m (g + a) stays in the jaws through a 1 m/s² transfer."""
+    body = _grasp_box(tool_world, _force_for(1.3))
+    assert tool_world.held_body("aubo") == body
+    peak = _lift_and_transfer(tool_world)
+    assert 0.8 < peak < 1.3
+    assert tool_world.held_body("aubo") == body
+    assert tool_world.object_pose(body)[2, 3] > 0.2
+    assert [e.kind for e in tool_world.hold_events()] == ["held"]
+
+
+def test_too_little_force_drops_during_transfer(tool_world: SimWorld) -> None:
+    """A drill held enough for a slow lift but under m (g + 1 m/s²) drops in the transfer."""
+    body = _grasp_box(tool_world, _force_for(0.8))
+    assert tool_world.held_body("aubo") == body
+    _move_joint(tool_world, 1, 0.25, 2.0)
+    assert tool_world.held_body("aubo") == body  # the slow lift is within the margin
+    _move_joint(tool_world, 0, 0.4, 1.0)
+    assert tool_world.held_body("aubo") is None
+    dropped = tool_world.hold_events()[-1]
+    assert dropped.kind == "dropped"
+    assert dropped.available_n < dropped.required_n
+    assert dropped.accel_m_s2 > 0.8
+    tool_world.step(240)
+    assert tool_world.object_pose(body)[2, 3] < 0.1  # it fell back to the bed
+
+
+def test_too_weak_grasp_does_not_pick(tool_world: SimWorld) -> None:
+    """Under m g / (4 μ) the jaws slip off: no hold, the fingers close past the object."""
+    body = _grasp_box(tool_world, 0.8 * _force_for(0.0))
+    tool_world.step(300)
+    assert tool_world.held_body("aubo") is None
+    assert tool_world.hold_events()[-1].kind == "slipped"
+    assert tool_world.hold_events()[-1].body == body
+    assert not tool_world.jaw_contact("aubo", 0)
+    assert tool_world.jaw_width_m("aubo", 0) < 0.02
+
+
+def test_opening_releases_and_restores_contact(tool_world: SimWorld) -> None:
+    """Opening the jaws ends the hold as a release; the object stays where it was set."""
+    body = _grasp_box(tool_world, _force_for(2.0))
+    tool_world.command_jaw("aubo", 0, 0.12, 10.0, 0.05)
+    tool_world.step(10)
+    assert tool_world.held_body("aubo") is None
+    assert tool_world.hold_events()[-1].kind == "released"
+    assert tool_world.object_pose(body)[2, 3] == pytest.approx(0.08, abs=5e-3)
+
+
+def test_thread_start_stop_leaves_no_thread() -> None:
+    """The physics thread advances time while running and is gone after stop()."""
+    world = SimWorld(default_tool_cell(), WorldConfig())
+    world.open()
+    try:
+        world.start()
+        world.start()  # idempotent
+        deadline = time.monotonic() + 5.0
+        while world.sim_time_s < 0.1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert world.sim_time_s >= 0.1
+        with pytest.raises(DriverError):
+            world.step()
+        world.stop()
+        assert not world.running
+        assert not [t for t in threading.enumerate() if t.name == "sim-physics"]
+        stopped_at = world.sim_time_s
+        time.sleep(0.05)
+        assert world.sim_time_s == stopped_at
+    finally:
+        world.close()
+    world.close()  # twice is fine
+    assert not [t for t in threading.enumerate() if t.name == "sim-physics"]
+
+
+def test_closed_world_refuses_use() -> None:
+    """A world that is not open raises instead of touching a missing client."""
+    world = SimWorld(default_tool_cell())
+    with pytest.raises(DriverError):
+        world.start()
+    with pytest.raises(DriverError):
+        _ = world.client
+
+
+def _held_log(world: SimWorld, spacing_m: float) -> int:
+    """Hold a straight 1.4 m log (Ø 0.1 m) in KUKA #1's dual gripper, jaws ``spacing_m``."""
+    world.command_axis("kuka1", "spacing", spacing_m, 2000.0, 1.0)
+    world.step(240)
+    T = world.tcp_pose("kuka1")
+    log_mesh = trimesh.creation.cylinder(radius=0.05, height=1.4)
+    log_mesh.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [0, 1, 0]))
+    with world.lock:
+        world.client.setGravity(0, 0, 0)  # float it into the jaws
+    body = world.add_object(log_mesh, 6.0, None, 0.7, T)
+    for jaw in (0, 1):
+        world.command_jaw("kuka1", jaw, 0.0, 400.0, 0.3)
+    world.step(240)
+    with world.lock:
+        world.client.setGravity(0, 0, -G)
+    world.step(60)
+    return body
+
+
+def test_cut_between_jaws_beats_overhang() -> None:
+    """A cut between the jaws deflects the log far less than one beyond a short grasp."""
+    with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:
+        body = _held_log(world, 0.8)
+        assert world.held_body("kuka1") == body
+        assert world.axis_value("kuka1", "spacing") == pytest.approx(0.8, abs=1e-3)
+        T = world.tcp_pose("kuka1")
+        down = (0.0, 0.0, -1.0)
+
+        def cut_at(x_m: float) -> float:
+            p = (T @ np.array([x_m, 0.0, -0.05, 1.0]))[:3]
+            cut = CutInput(tuple(p), down, feed_m_s=0.45 / 60, depth_m=0.03, log_diameter_m=0.1)
+            result = world.cut("kuka1", cut)
+            assert result.held
+            assert result.force_n > 0
+            return result.deflection_m
+
+        inside = cut_at(0.0)
+        outside = cut_at(0.65)
+        assert outside > 3 * inside
+        assert world.milling_error_m("kuka1") == pytest.approx(outside)
+        before = world.object_pose(body)[:3, 3]
+        world.step(30)
+        moved = world.object_pose(body)[:3, 3] - before
+        np.testing.assert_allclose(moved, [0.0, 0.0, -outside], atol=2e-4)
+
+
+def test_cut_without_hold_reports_infinite_error() -> None:
+    """With nothing in the jaws the cut reports no hold and an infinite error."""
+    with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:
+        T = world.tcp_pose("kuka1")
+        cut = CutInput(tuple(T[:3, 3]), (0, 0, -1), 0.0075, 0.03, 0.1)
+        result = world.cut("kuka1", cut)
+        assert not result.held
+        assert math.isinf(world.milling_error_m("kuka1"))
+        with pytest.raises(DriverError):
+            world.cut("kuka2", cut)
