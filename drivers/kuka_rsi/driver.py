@@ -43,6 +43,7 @@ log = structlog.get_logger()
 FaultCallback = Callable[[str, str], None]
 _JOIN_TIMEOUT_S = 2.0
 _STOP_GRACE_S = 5.0
+_WIRE_RESOLUTION_DEG = 1e-6
 
 
 @dataclass(frozen=True)
@@ -236,12 +237,13 @@ class KukaRsiDriver:
             log.warning("rsi_datagram_dropped", robot=self.name, reason=msg[1], detail=msg[2])
 
     def _set_fault(self, cause: str, detail: str) -> None:
-        with self._cond:
-            self._fault = f"{cause}: {detail}"
-            self._cond.notify_all()
+        """Report first, then wake waiters: the owner hears of it before move_path returns."""
         log.error("rsi_fault_raised", robot=self.name, cause=cause, detail=detail)
         if self._on_fault is not None:
             self._on_fault(cause, detail)
+        with self._cond:
+            self._fault = f"{cause}: {detail}"
+            self._cond.notify_all()
 
     # -- Arm -----------------------------------------------------------------------------
     def _snapshot(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
@@ -284,7 +286,10 @@ class KukaRsiDriver:
         ak_deg = np.degrees(wps - np.asarray(self.start_pose_rad))
         lo = np.asarray(self.config.axiscorr_min_deg)
         hi = np.asarray(self.config.axiscorr_max_deg)
-        outside = np.argwhere((ak_deg < lo) | (ak_deg > hi))
+        # The start pose came over the wire in 1e-6 deg steps; allow that much.
+        outside = np.argwhere(
+            (ak_deg < lo - _WIRE_RESOLUTION_DEG) | (ak_deg > hi + _WIRE_RESOLUTION_DEG)
+        )
         if outside.size:
             i, axis = (int(v) for v in outside[0])
             raise DriverError(
@@ -385,6 +390,12 @@ class KukaRsiDriver:
             return lat[:n].copy()
         k = n % cap
         return np.concatenate([lat[k:], lat[:k]])
+
+    @property
+    def responder_pid(self) -> int | None:
+        """Process id of the real-time responder (for CPU pinning or diagnosis)."""
+        proc = self._proc
+        return None if proc is None else int(proc.pid)
 
     @property
     def port(self) -> int | None:

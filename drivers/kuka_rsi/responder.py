@@ -331,9 +331,9 @@ class _Responder:
                 f"no valid packet for {silent_s:.3f} s "
                 f"(limit {self.cfg.silent_cycles_fault} cycles of {self.cfg.cycle_s} s)"
             )
+            self.evt.send(("fault", "robot_silent", detail))
             if self.waypoints:
                 self._end_motion("fault", f"robot_silent: {detail}")
-            self.evt.send(("fault", "robot_silent", detail))
             self.publish()
 
     def poll_commands(self) -> bool:
