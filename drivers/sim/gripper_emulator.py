@@ -180,7 +180,7 @@ class _Firmware:
             if self.activated or self.activating or self.go_to:
                 plant.command(plant.width_m(), 0.0, a.scale.speed_max_m_s)
             self.activated = self.activating = self.go_to = False
-            self.fault = 0
+            self.fault = _FAULT_NOT_ACTIVATED if req.go_to else 0
             self._command = None
             self.object_status = ObjectStatus.MOVING
             return
@@ -430,10 +430,14 @@ class GripperEmulator:
         The slave-side stream parser: the emulator thread calls it with what the pty
         gave, the fuzz test with random bytes (on an emulator that is not started).
         """
+        out: list[bytes] = []
+        if data and self._buffer and now_s - self._last_rx_s >= self._gap_s:
+            out.extend(self._process(now_s))  # the silence before ``data`` ended that frame
         if data:
             self._buffer += data
             self._last_rx_s = now_s
-        return self._process(now_s)
+        out.extend(self._process(now_s))
+        return out
 
     def _process(self, now_s: float) -> list[bytes]:
         """Cut complete requests out of the buffer; drop garbage after a silent gap."""
