@@ -90,13 +90,15 @@ class DualGripperGeometry:
 
 
 def _default_station() -> FloatArray:
-    # Pocket normal (z) toward KUKA #2 along world +x, log axis (x) along world +y.
-    R = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
-    return make_T(R, np.array([1.75, 0.0, 1.0]))
+    # drivers/sim/layout.LogCellLayout: KUKA #1 at the origin, KUKA #2 at (0, -3.2, 0)
+    # facing +y, milling point (0, -1.6, 1.3). Pocket normal (z) toward KUKA #2 (-y),
+    # log axis (x) along world x, station y up.
+    R = np.column_stack([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+    return make_T(R, np.array([0.0, -1.6, 1.3]))
 
 
 def _default_milling_base() -> FloatArray:
-    return make_T(rot_z(np.pi), np.array([3.2, 0.0, 0.0]))
+    return make_T(rot_z(np.pi / 2), np.array([0.0, -3.2, 0.0]))
 
 
 @dataclass(frozen=True)

@@ -54,8 +54,8 @@ def test_golden_small_run(scanned_model):
 
 
 # Recorded from this configuration; a change means the optimiser or the model changed.
-GOLDEN_BEST = (0.441397370959017, 0.951356231591635, 1.006517694555697)
-GOLDEN_F1 = 4.11189874656095
+GOLDEN_BEST = (0.6192918103193464, 0.7676164965961951, -0.6025211558898299)
+GOLDEN_F1 = 4.042409744807364
 
 
 def test_f1_is_inverse_mean_rail_distance():
