@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from drivers.sim.plants import JawPlant, JointPlant
+
 if TYPE_CHECKING:
     from drivers.sim.world import SimWorld
 
@@ -224,3 +226,8 @@ class WorldAxisPlant:
     def current_a(self) -> float:
         """Idle current."""
         return 0.1
+
+
+def _conforms(world: SimWorld) -> tuple[JointPlant, JawPlant, JawPlant]:
+    """Never called: mypy checks here that the plants satisfy the seam's Protocols."""
+    return WorldJointPlant(world, ""), WorldJawPlant(world, ""), WorldAxisPlant(world, "", "theta")

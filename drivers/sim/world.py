@@ -293,7 +293,8 @@ class SimWorld:
         for jm in model.jaws:
             fingers = (index[jm.finger_links[0]], index[jm.finger_links[1]])
             for f in fingers:
-                c.changeDynamics(body, f, lateralFriction=self.config.hold.pad_friction)
+                c.changeDynamics(body, f, lateralFriction=self.config.hold.pad_friction,
+                                 collisionMargin=0.0002)  # fmt: skip
                 c.resetJointState(body, f, jm.max_width_m / 2)
             jaws.append(_Jaw(jm, fingers, jm.max_width_m))
         w = self.config.hold.accel_window_steps
@@ -379,7 +380,7 @@ class SimWorld:
             body = int(c.createMultiBody(mass_kg, col, vis, p.tolist(), _quat(T)))
             inertia = self._inertia_diag(whole, mass_kg)
             c.changeDynamics(body, -1, lateralFriction=friction, spinningFriction=0.002,
-                             rollingFriction=0.0005, restitution=0.0,
+                             rollingFriction=0.0005, restitution=0.0, collisionMargin=0.0002,
                              localInertiaDiagonal=inertia)  # fmt: skip
             self._objects[body] = com
         return body
@@ -452,6 +453,14 @@ class SimWorld:
             st = self.client.getLinkState(r.body, r.tcp, computeForwardKinematics=True)
             return _matrix(st[4], st[5])
 
+    def flange_pose(self, robot: str) -> NDArray[np.float64]:
+        """``T_base_flange`` of a robot now (the cell base frame)."""
+        with self.lock:
+            r = self._robot(robot)
+            link = r.index[r.model.flange_link]
+            st = self.client.getLinkState(r.body, link, computeForwardKinematics=True)
+            return _matrix(st[4], st[5])
+
     def tcp_accel_m_s2(self, robot: str) -> float:
         """The TCP acceleration magnitude the holding rule uses (finite differences)."""
         with self.lock:
@@ -508,7 +517,8 @@ class SimWorld:
         touched = []
         for f in jaw.fingers:
             pts = self.client.getContactPoints(bodyA=r.body, linkIndexA=f)
-            touched.append({int(p[2]) for p in pts if int(p[2]) != r.body})
+            # Touching, not merely within pybullet's contact margin.
+            touched.append({int(p[2]) for p in pts if int(p[2]) != r.body and p[8] < 5e-4})
         common = touched[0] & touched[1]
         return min(common) if common else None
 
