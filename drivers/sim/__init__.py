@@ -1,6 +1,23 @@
 """Simulated hardware: the pybullet world, generated objects and scenes, the RGB-D
 camera, and device emulators that speak the real wire protocols.
 
-- ``plants``: the seam between emulators and physics (joint chains, jaws).
+- ``urdf``: URDF text generated from ``planning.robots`` (AUBO i5 + Fin Ray gripper,
+  KR 270 R2700 + rail dual gripper or spindle), cached under a content hash.
+- ``layout``: frozen cell layouts (tool cell, log cell): robot bases, furniture, bins,
+  stations, camera mounts; defaults for a sensible cell.
+- ``world``: ``SimWorld``, one pybullet DIRECT client per run with the robots and
+  furniture, ``add_object``, the physics thread, the friction holding rule, cuts on a
+  held log (milling error), and ``bench_physics``.
+- ``physics_plants``: ``JointPlant`` / ``JawPlant`` on the world's robots, and the
+  holding, cutting-force and clamp-deflection models.
+- ``plants``: the seam between emulators and physics (joint chains, jaws), with
+  kinematic plants for emulator tests without a world.
+- ``tools``, ``logs``: seeded tool and log meshes with masses and friction.
+- ``textures``: ballast and lighting conditions of paper 001.
+- ``scenes``, ``scene_io``: seeded scene specs, loading them into a client, scene files.
+- ``camera``: the simulated D435i (RGB, depth with noise, instance masks).
+- ``rsi_emulator``, ``aubo_emulator``, ``gripper_emulator``: the KUKA RSI robot (UDP),
+  the AUBO controller (TCP JSON-RPC), the Modbus RTU grippers (pty).
+
 Only ``drivers.sim`` itself, tests and the synthetic-data generator import this package.
 """

@@ -787,9 +787,9 @@ def bench_physics(cell: str, seconds: float) -> dict[str, float]:
     """
     from drivers.sim.layout import default_log_cell, default_tool_cell
 
-    layout: Layout = default_tool_cell() if cell == "tools" else default_log_cell()
     if cell not in ("tools", "logs"):
         raise ValueError(f"unknown cell {cell!r}; expected 'tools' or 'logs'")
+    layout: Layout = default_tool_cell() if cell == "tools" else default_log_cell()
     config = WorldConfig(real_time=False)
     with SimWorld(layout, config) as world:
         rng = np.random.default_rng(0)
@@ -831,3 +831,12 @@ def _slices(mesh: trimesh.Trimesh, n: int) -> list[trimesh.Trimesh]:
         sel = v[(v[:, 0] >= a - 1e-3) & (v[:, 0] <= b + 1e-3)]
         out.append(trimesh.convex.convex_hull(sel))
     return out
+
+
+if __name__ == "__main__":  # python -m drivers.sim.world [tools|logs] [seconds]
+    import json
+    import sys
+
+    cell_arg = sys.argv[1] if len(sys.argv) > 1 else "tools"
+    secs = float(sys.argv[2]) if len(sys.argv) > 2 else 10.0
+    print(json.dumps({"cell": cell_arg, **bench_physics(cell_arg, secs)}))

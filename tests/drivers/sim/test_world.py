@@ -14,7 +14,7 @@ import trimesh
 from common.errors import DriverError
 from drivers.sim.layout import default_log_cell, default_tool_cell
 from drivers.sim.physics_plants import CutInput
-from drivers.sim.world import SimWorld, WorldConfig
+from drivers.sim.world import SimWorld, WorldConfig, bench_physics
 
 G = 9.81
 DRILL_KG = 1.8  # paper 001 Table 17
@@ -231,3 +231,13 @@ def test_cut_without_hold_reports_infinite_error() -> None:
         assert math.isinf(world.milling_error_m("kuka1"))
         with pytest.raises(DriverError):
             world.cut("kuka2", cut)
+
+
+@pytest.mark.parametrize("cell", ["tools", "logs"])
+def test_bench_physics_counts_steps(cell: str) -> None:
+    """The benchmark builds the cell with its objects and reports the steps it ran."""
+    result = bench_physics(cell, 0.1)
+    assert result["steps"] >= 24
+    assert result["steps_per_s"] == pytest.approx(result["steps"] / result["wall_s"])
+    with pytest.raises(ValueError, match="unknown cell"):
+        bench_physics("paint", 0.1)

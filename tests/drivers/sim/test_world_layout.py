@@ -1,0 +1,66 @@
+"""Cell layouts: one bin per tool class, cameras that look at their work areas."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drivers.sim.layout import (
+    TOOL_CLASSES,
+    LogCellLayout,
+    Pose,
+    default_log_cell,
+    default_tool_cell,
+    look_at,
+)
+
+
+def test_tool_cell_has_a_bin_per_class_within_reach() -> None:
+    """Five bins, one per tool class, each within the AUBO's 0.886 m reach."""
+    lay = default_tool_cell()
+    assert sorted(b.class_name for b in lay.bins) == sorted(TOOL_CLASSES)
+    for name in TOOL_CLASSES:
+        x, y, z = lay.bin_for(name).drop_point_m()
+        assert math.dist((x, y, z), (0.0, 0.0, 0.122)) < 0.886
+    with pytest.raises(KeyError):
+        lay.bin_for("saw")
+
+
+def test_tool_camera_looks_down_at_the_bed_with_paper_tilt() -> None:
+    """The D435i looks at the bed centre, 14° off vertical, with a proper rotation."""
+    T = default_tool_cell().camera.T_base_cam()
+    R = T[:3, :3]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    assert math.degrees(math.acos(-R[2, 2])) == pytest.approx(14.0)
+    ray = np.array([0.45, 0.0, 0.0]) - T[:3, 3]
+    np.testing.assert_allclose(ray / np.linalg.norm(ray), R[:, 2], atol=1e-12)
+
+
+def test_look_at_rejects_up_along_the_view() -> None:
+    """An up vector parallel to the viewing direction is refused."""
+    with pytest.raises(ValueError, match="parallel"):
+        look_at((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0))
+
+
+def test_log_cell_robots_face_each_other_across_the_milling_point() -> None:
+    """KUKA #2 faces KUKA #1 and both reach the milling point (2.7 m reach)."""
+    lay: LogCellLayout = default_log_cell()
+    T2 = lay.spindle_robot_base.matrix()
+    to_k1 = -T2[:3, 3] / np.linalg.norm(T2[:3, 3])
+    np.testing.assert_allclose(T2[:3, 0], to_k1, atol=1e-12)
+    p = np.array(lay.milling_point_m)
+    assert np.linalg.norm(p - lay.gripper_robot_base.matrix()[:3, 3]) < 2.7
+    assert np.linalg.norm(p - T2[:3, 3]) < 2.7
+    cam = lay.camera.T_base_cam()
+    assert cam[2, 2] == pytest.approx(-1.0)
+
+
+def test_pose_matrix_matches_rpy_convention() -> None:
+    """Pose.matrix() turns yaw about z after pitch about y after roll about x."""
+    T = Pose((1.0, 2.0, 3.0), (0.0, 0.0, math.pi / 2)).matrix()
+    np.testing.assert_allclose(T[:3, 0], [0.0, 1.0, 0.0], atol=1e-12)
+    T = Pose(rpy_rad=(0.0, math.pi / 2, 0.0)).matrix()
+    np.testing.assert_allclose(T[:3, 2], [1.0, 0.0, 0.0], atol=1e-12)
