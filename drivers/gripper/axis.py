@@ -71,7 +71,11 @@ class RegisterAxis:
         self._last_request = request
 
     def activate(self, timeout_s: float) -> GripperRegisters:
-        """Reset and activate (home) the axis; ``DriverTimeout`` if not done in time."""
+        """Reset and activate (home) the axis; ``DriverTimeout`` if not done in time.
+
+        An axis that already reports ``gSTA = 3`` is left alone: re-homing would open the
+        jaws and drop what they hold (a controller restarting after a crash reconnects).
+        """
         deadline = time.monotonic() + timeout_s
         state = self.read()
         if state.ready:
@@ -199,10 +203,15 @@ class JawGripper:
             ).start()
 
     def _halt_quietly(self) -> None:
+        # A move that started meanwhile is a newer command than this stop: leave it be.
+        if not self._moving.acquire(blocking=False):
+            return
         try:
             self.axis.halt()
         except DriverError as exc:
             _log.warning("gripper_stop_failed", device=self.name, error=str(exc))
+        finally:
+            self._moving.release()
 
     def _move(
         self, width_m: float, force_n: float, speed_m_s: float, timeout_s: float, event: str

@@ -90,7 +90,7 @@ class FinRayGripper(JawGripper):
         super().__init__(config.name, RegisterAxis(self.client, config.axis, config.name))
 
     def connect(self, timeout_s: float) -> None:
-        """Open the serial line and activate (home) the gripper."""
+        """Open the serial line and activate (home) the gripper unless already activated."""
         self.client.open()
         state = self.axis.activate(timeout_s)
         _log.info(

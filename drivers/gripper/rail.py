@@ -267,7 +267,11 @@ class RailDualGripper:
             ).start()
 
     def _halt_quietly(self) -> None:
+        if not self._moving.acquire(blocking=False):
+            return  # a spacing move started meanwhile; it is a newer command
         try:
             self.spacing_axis.halt()
         except DriverError as exc:
             _log.warning("gripper_stop_failed", device=self.name, error=str(exc))
+        finally:
+            self._moving.release()

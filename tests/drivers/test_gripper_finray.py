@@ -13,6 +13,7 @@ import structlog.testing
 from common.errors import ConfigError, DeviceUnavailable, DriverError, DriverTimeout
 from drivers.gripper import FinRayGripper, FinRayGripperConfig, finray_config_from_mapping
 from drivers.gripper.config import AxisConfig
+from drivers.gripper.registers import ActionRequest
 from drivers.gripper.units import AxisScale
 from drivers.sim.gripper_emulator import EmulatedAxis, GripperEmulator
 from drivers.sim.plants import KinematicJawPlant
@@ -125,16 +126,21 @@ def test_stop_now_from_another_thread_halts_a_grip(rig: Rig) -> None:
 
 
 def test_stop_now_when_idle_halts_through_a_thread(rig: Rig) -> None:
-    """stop_now() with no call running still clears go-to on the device."""
-    _, _, g = rig
+    """stop_now() with no call running still clears go-to and the jaws stop."""
+    _, plant, g = rig
     g.connect(timeout_s=5.0)
-    with pytest.raises(DriverTimeout):
-        g.grip(width_m=0.010, force_n=5.0, speed_m_s=0.02, timeout_s=0.05)
+    # A slow close left running (as by another tool on the line), no driver call waiting.
+    g.axis.write(ActionRequest(True, True, FAST.position_byte(0.010), 0, 50))
+    assert g.axis.read().go_to
     g.stop_now()
     deadline = time.monotonic() + 5.0
     while g.axis.read().go_to and time.monotonic() < deadline:
         time.sleep(0.01)
     assert not g.axis.read().go_to
+    held = plant.width_m()
+    time.sleep(0.05)
+    assert plant.width_m() == pytest.approx(held, abs=1e-9)
+    assert held > 0.05
 
 
 def test_grip_timeout_raises_and_halts(rig: Rig) -> None:
@@ -188,3 +194,20 @@ def test_config_from_toml_and_bad_keys() -> None:
         finray_config_from_mapping({"port": "/dev/x", "timeout_s": "fast"}, "cell.toml")
     with pytest.raises(ConfigError, match=r"gripper\.registers: read_function"):
         finray_config_from_mapping({"port": "/dev/x", "registers": {"read_function": 6}}, "c.toml")
+
+
+def test_reconnect_keeps_a_held_object(rig: Rig) -> None:
+    """A fresh driver connecting to an activated gripper does not re-home and drop the object."""
+    _, plant, g = rig
+    g.connect(timeout_s=5.0)
+    plant.object_width_m = 0.035
+    assert g.grip(0.010, 8.0, 1.0, 5.0).object_detected
+    g.close()
+    again = FinRayGripper(g.fin_ray_config)
+    try:
+        again.connect(timeout_s=5.0)
+        s = again.status()
+        assert s.object_detected
+        assert s.width_m == pytest.approx(0.035, abs=FAST.width_per_count_m)
+    finally:
+        again.close()
