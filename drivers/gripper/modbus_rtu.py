@@ -23,6 +23,7 @@ lock, so several threads (a motion poll and ``stop_now``) may share one client.
 from __future__ import annotations
 
 import contextlib
+import functools
 import termios
 import threading
 import time
@@ -91,6 +92,7 @@ class ModbusRtuClient:
         self._wanted = False
         self._backoff_s = line.reconnect_backoff_min_s
         self._next_attempt_s = 0.0
+        self._last_rx_s = 0.0
 
     # lifecycle -------------------------------------------------------------------------
 
@@ -222,9 +224,19 @@ class ModbusRtuClient:
             raise DeviceUnavailable(f"{self.line.port} failed: {exc}", self.device) from exc
 
     def _transact_once(self, port: serial.Serial, request: Request, frame: bytes) -> Response:
+        # RTU frames are delimited by t3.5 of silence: keep it after the last answer.
+        quiet_s = self._last_rx_s + self.line.silence_s - time.monotonic()
+        if quiet_s > 0.0:
+            time.sleep(quiet_s)
         self._io(port.reset_input_buffer)
-        self._io(lambda: port.write(frame))
+        self._io(functools.partial(port.write, frame))
         self._io(port.flush)
+        try:
+            return self._read_response(port, request)
+        finally:
+            self._last_rx_s = time.monotonic()
+
+    def _read_response(self, port: serial.Serial, request: Request) -> Response:
         deadline = time.monotonic() + self.line.timeout_s
         buf = bytearray()
         while True:
@@ -232,6 +244,12 @@ class ModbusRtuClient:
                 need = response_frame_length(bytes(buf), request)
             except DriverProtocolError as exc:
                 self._resync(port)
+                _log.warning(
+                    "modbus_protocol_error",
+                    port=self.line.port,
+                    error=str(exc),
+                    data=exc.data.hex(),
+                )
                 raise DriverProtocolError(str(exc), self.device, exc.data) from exc
             if need is not None and len(buf) >= need:
                 break
@@ -244,7 +262,7 @@ class ModbusRtuClient:
                     self.line.timeout_s,
                 )
             want = (need - len(buf)) if need is not None else 1
-            buf += self._io(lambda w=want: port.read(w))  # type: ignore[misc]
+            buf += self._io(functools.partial(port.read, want))
         data = bytes(buf[:need])
         try:
             response = decode_response(data, request)

@@ -6,6 +6,7 @@ import os
 import time
 from collections.abc import Iterator, Sequence
 
+import minimalmodbus
 import pytest
 import serial
 
@@ -185,3 +186,25 @@ def test_unplug_removes_the_path_and_replug_repoints_it(rig: Rig) -> None:
     assert os.path.realpath(emu.port) == emu.tty_path
     with serial.Serial(emu.port, 115200, timeout=0.2) as again:
         assert len(_status(again)) == 3
+
+
+def test_an_independent_master_interoperates(rig: Rig) -> None:
+    """minimalmodbus, a separate RTU implementation, activates and reads the emulator."""
+    emu, _, port = rig
+    port.close()
+    inst = minimalmodbus.Instrument(emu.port, 9, mode=minimalmodbus.MODE_RTU)
+    inst.serial.baudrate = 115200
+    inst.serial.timeout = 0.5
+    try:
+        inst.write_registers(M.output_address, list(encode_action(ActionRequest(True, False), M)))
+        deadline = time.monotonic() + 5.0
+        status = decode_status(inst.read_registers(M.input_address, 3, functioncode=4), M)
+        while not status.ready and time.monotonic() < deadline:
+            time.sleep(0.01)
+            status = decode_status(inst.read_registers(M.input_address, 3, functioncode=4), M)
+        assert status.ready
+        assert inst.read_registers(M.output_address, 3, functioncode=3) == [0x0100, 0, 0]
+        with pytest.raises(minimalmodbus.IllegalRequestError):
+            inst.read_registers(0x0100, 2, functioncode=4)
+    finally:
+        inst.serial.close()
