@@ -91,9 +91,12 @@ class DualGripperGeometry:
 
 def _default_station() -> FloatArray:
     # drivers/sim/layout.LogCellLayout: KUKA #1 at the origin, KUKA #2 at (0, -3.2, 0)
-    # facing +y, milling point (0, -1.6, 1.3). Pocket normal (z) toward KUKA #2 (-y),
-    # log axis (x) along world x, station y up.
-    R = np.column_stack([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+    # facing +y, milling point (0, -1.6, 1.3). The pocket normal (z) points up and
+    # toward KUKA #2 at 45° (a horizontal spindle would sit in KUKA #2's wrist
+    # singularity), the log axis (x) along world x.
+    z = np.array([0.0, -1.0, 1.0]) / np.sqrt(2.0)
+    x = np.array([1.0, 0.0, 0.0])
+    R = np.column_stack([x, np.cross(z, x), z])
     return make_T(R, np.array([0.0, -1.6, 1.3]))
 
 

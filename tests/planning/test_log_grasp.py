@@ -54,8 +54,8 @@ def test_golden_small_run(scanned_model):
 
 
 # Recorded from this configuration; a change means the optimiser or the model changed.
-GOLDEN_BEST = (0.6192918103193464, 0.7676164965961951, -0.6025211558898299)
-GOLDEN_F1 = 4.042409744807364
+GOLDEN_BEST = (0.7407486090352141, 0.36095999494322606, 1.8983024844531875)
+GOLDEN_F1 = 4.12396891230858
 
 
 def test_f1_is_inverse_mean_rail_distance():
