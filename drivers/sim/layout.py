@@ -145,10 +145,12 @@ class ToolCellLayout:
     """The tool-sorting cell (paper 001)."""
 
     robot_base: Pose = Pose()
-    table: BoxSpec = BoxSpec("table", (0.6, 0.6, 0.75), Pose((0.0, 0.0, -0.375)),
+    table: BoxSpec = BoxSpec("table", (0.4, 0.4, 0.75), Pose((0.0, 0.0, -0.375)),
                              (0.40, 0.32, 0.22, 1.0))  # fmt: skip
-    ballast_bed: BoxSpec = BoxSpec("ballast_bed", (0.7, 0.8, 0.75), Pose((0.65, 0.0, -0.375)),
+    # Top at z = 0 (the scene generator's ground), x 0.2..1.0 beside the table.
+    ballast_bed: BoxSpec = BoxSpec("ballast_bed", (0.8, 1.0, 0.75), Pose((0.6, 0.0, -0.375)),
                                    (0.42, 0.41, 0.39, 1.0), friction=1.0)  # fmt: skip
+    floor_z_m: float = -0.75
     bins: tuple[BinSpec, ...] = field(default_factory=_default_bins)
     camera: CameraMount = CameraMount(
         eye_m=_tilted_eye((0.45, 0.0, 0.0), 0.85, math.radians(14.0)), target_m=(0.45, 0.0, 0.0)
@@ -177,6 +179,7 @@ class LogCellLayout:
     outfeed: BoxSpec = BoxSpec("outfeed", (1.0, 1.6, 0.5), Pose((-1.8, 0.0, 0.25)),
                                (0.40, 0.32, 0.22, 1.0))  # fmt: skip
     camera: CameraMount = CameraMount(eye_m=(1.8, 0.0, 3.2), target_m=(1.8, 0.0, 0.0))
+    floor_z_m: float = -0.002  # just under the infeed top, so the two share no plane
     gripper_home_q_rad: tuple[float, ...] = tuple(math.radians(v) for v in (0, -90, 90, 0, 90, 0))
     spindle_home_q_rad: tuple[float, ...] = tuple(math.radians(v) for v in (0, -90, 90, 0, 90, 0))
 

@@ -351,6 +351,7 @@ DUAL_SLIDE_MAX_M = 0.50
 DUAL_JAW_MIN_WIDTH_M = 0.04
 DUAL_JAW_MAX_WIDTH_M = 0.30
 DUAL_THETA_LIMIT_RAD = math.pi / 2
+DUAL_PAD_SIZE_M = (0.06, 0.03, 0.22)  # along the log, pad thickness, height
 
 
 def dual_gripper(parent: str) -> tuple[list[LinkSpec], list[JointSpec], list[JawModel], list[str]]:
@@ -427,7 +428,7 @@ def dual_gripper(parent: str) -> tuple[list[LinkSpec], list[JointSpec], list[Jaw
             f"dg_jaw{i}",
             carriage,
             z_m=0.05,
-            pad=(0.06, 0.03, 0.22),
+            pad=DUAL_PAD_SIZE_M,
             min_width_m=DUAL_JAW_MIN_WIDTH_M,
             max_width_m=DUAL_JAW_MAX_WIDTH_M,
             finger_mass_kg=1.5,

@@ -55,6 +55,7 @@ log = structlog.get_logger()
 Layout = ToolCellLayout | LogCellLayout
 MeshInput = trimesh.Trimesh | Sequence[trimesh.Trimesh] | str | Path
 _DEVICE = "sim_world"
+DUAL_JAW_PAD_M = urdf.DUAL_PAD_SIZE_M[0]  # a dual-gripper pad's length along the log
 
 
 @dataclass(frozen=True)
@@ -107,8 +108,7 @@ class _Jaw:
 class _Hold:
     body: int
     constraint: int
-    jaws: tuple[int, ...]
-    widths_m: tuple[float, ...]
+    widths_m: dict[int, float]  # holding jaw -> its width when it closed on the object
     pivot_obj: NDArray[np.float64]
 
 
@@ -151,6 +151,7 @@ class SimWorld:
         self._client: BulletClient | None = None
         self._robots: dict[str, _Robot] = {}
         self._objects: dict[int, NDArray[np.float64]] = {}  # body -> com in object frame
+        self._furniture: dict[str, int] = {}
         self._events: list[HoldEvent] = []
         self._hooks: list[Callable[[SimWorld], None]] = []
         self._steps = 0
@@ -202,6 +203,7 @@ class SimWorld:
                 shutil.rmtree(self._cache, ignore_errors=True)
             self._robots.clear()
             self._objects.clear()
+            self._furniture.clear()
 
     def __enter__(self) -> SimWorld:
         self.open()
@@ -262,17 +264,25 @@ class SimWorld:
         lay = self.layout
         if isinstance(lay, ToolCellLayout):
             boxes = [lay.table, lay.ballast_bed]
-            floor_z = lay.table.pose.xyz_m[2] - lay.table.size_m[2] / 2
         else:
             boxes = [lay.infeed, lay.milling_station, lay.outfeed]
-            floor_z = 0.0
-        self._box(BoxSpec("floor", (12.0, 12.0, 0.1), Pose((0.0, 0.0, floor_z - 0.05)),
-                          (0.3, 0.3, 0.3, 1.0)))  # fmt: skip
-        for spec in boxes:
-            self._box(spec)
+        floor = BoxSpec("floor", (12.0, 12.0, 0.1), Pose((0.0, 0.0, lay.floor_z_m - 0.05)),
+                        (0.3, 0.3, 0.3, 1.0))  # fmt: skip
+        for spec in [floor, *boxes]:
+            self._furniture[spec.name] = self._box(spec)
         if isinstance(lay, ToolCellLayout):
             for b in lay.bins:
-                self._bin(b)
+                self._furniture[f"bin_{b.class_name}"] = self._bin(b)
+
+    def furniture_body(self, name: str) -> int:
+        """Body id of a piece of furniture (``floor``, ``table``, ``ballast_bed``,
+        ``bin_<class>``, ``infeed``, ``milling_station``, ``outfeed``), e.g. to texture it."""
+        with self.lock:
+            try:
+                return self._furniture[name]
+            except KeyError:
+                raise DriverError(f"no furniture {name!r}; have {sorted(self._furniture)}",
+                                  _DEVICE) from None  # fmt: skip
 
     def _load_robot(
         self, name: str, model: urdf.RobotModel, base: Pose, q_home: Sequence[float]
@@ -484,7 +494,7 @@ class SimWorld:
             j.target_m = min(max(width_m, j.model.min_width_m), j.model.max_width_m)
             j.force_n = max(force_n, 0.0)
             j.speed_m_s = max(speed_m_s, 1e-4)
-            if r.hold is None or jaw not in r.hold.jaws:  # a held jaw stays on the object
+            if r.hold is None or jaw not in r.hold.widths_m:  # a held jaw stays put
                 self._drive_jaw(r, jaw)
 
     def jaw_width_m(self, robot: str, jaw: int) -> float:
@@ -506,7 +516,7 @@ class SimWorld:
         """True when a closing jaw touches one object with both fingers."""
         with self.lock:
             r = self._robot(robot)
-            if r.hold is not None and jaw in r.hold.jaws:
+            if r.hold is not None and jaw in r.hold.widths_m:
                 return True
             return self._jaw_body(r, jaw) is not None
 
@@ -587,12 +597,20 @@ class SimWorld:
         log.info(f"grasp_{kind}", robot=r.name, body=body, required_n=round(required, 3),
                  available_n=round(available, 3), accel_m_s2=round(r.accel_m_s2, 3))  # fmt: skip
 
-    def _ghost(self, r: _Robot, body: int, enable: bool) -> None:
+    def _ghost(self, r: _Robot, body: int, enable: bool, jaws: Sequence[int] | None = None) -> None:
+        """Switch collisions between the fingers of ``jaws`` (None: all) and ``body``."""
         c = self.client
-        for jaw in r.jaws:
-            for f in jaw.fingers:
+        for k in range(len(r.jaws)) if jaws is None else jaws:
+            for f in r.jaws[k].fingers:
                 for link in range(-1, c.getNumJoints(body)):
                     c.setCollisionFilterPair(r.body, body, f, link, int(enable))
+
+    def _grip_jaw(self, r: _Robot, k: int, width_m: float) -> None:
+        """Hold a jaw's fingers where they touched (the constraint carries the object)."""
+        for f in r.jaws[k].fingers:
+            self.client.setJointMotorControl2(r.body, f, pb.POSITION_CONTROL,
+                                              targetPosition=width_m / 2,
+                                              force=max(r.jaws[k].force_n, 1.0))  # fmt: skip
 
     def _end_hold(self, r: _Robot, kind: str, required: float, available: float) -> None:
         h = r.hold
@@ -600,10 +618,11 @@ class SimWorld:
         self.client.removeConstraint(h.constraint)
         r.hold = None
         if kind == "dropped":  # the fingers pass through it until the jaws open
-            r.ghosts[h.body] = max(h.widths_m)
+            self._ghost(r, h.body, enable=False)
+            r.ghosts[h.body] = max(h.widths_m.values())
         else:
-            self._ghost(r, h.body, enable=True)
-        for k in h.jaws:
+            self._ghost(r, h.body, enable=True, jaws=list(h.widths_m))
+        for k in h.widths_m:
             self._drive_jaw(r, k)
         self._event(r, h.body, kind, required, available)
 
@@ -622,14 +641,20 @@ class SimWorld:
             if all(j.target_m > width + margin for j in r.jaws):
                 self._ghost(r, body, enable=True)
                 del r.ghosts[body]
-        if r.hold is not None:
-            h = r.hold
-            if any(
-                r.jaws[k].target_m > w + margin for k, w in zip(h.jaws, h.widths_m, strict=True)
-            ):
+        h = r.hold
+        if h is not None:
+            for k, width in list(h.widths_m.items()):
+                if r.jaws[k].target_m > width + margin:  # this jaw opened: it lets go
+                    del h.widths_m[k]
+                    self._ghost(r, h.body, enable=True, jaws=[k])
+                    self._drive_jaw(r, k)
+            if not h.widths_m:
                 self._end_hold(r, "released", 0.0, 0.0)
                 return
-            available, required = self._capacity(r, h.body, h.jaws)
+            for k in range(len(r.jaws)):  # a further jaw closing on the held object joins
+                if k not in h.widths_m and self._jaw_body(r, k) == h.body:
+                    self._join_hold(r, h, k)
+            available, required = self._capacity(r, h.body, list(h.widths_m))
             if available < required:
                 self._end_hold(r, "dropped", required, available)
             return
@@ -648,6 +673,11 @@ class SimWorld:
             self._start_hold(r, body, jaws, required, available)
             return
 
+    def _join_hold(self, r: _Robot, h: _Hold, k: int) -> None:
+        h.widths_m[k] = self._width(r, k)
+        self._ghost(r, h.body, enable=False, jaws=[k])
+        self._grip_jaw(r, k, h.widths_m[k])
+
     def _start_hold(
         self, r: _Robot, body: int, jaws: list[int], required: float, available: float
     ) -> None:
@@ -661,15 +691,11 @@ class SimWorld:
             T_tcp_obj[:3, 3].tolist(), [0, 0, 0], _quat(T_tcp_obj), [0, 0, 0, 1],
         ))  # fmt: skip
         c.changeConstraint(cid, maxForce=1e6)
-        widths = tuple(self._width(r, k) for k in jaws)
         # The constraint is the grasp: the fingers stop where they touched and no longer
         # collide with the object, so contacts do not fight the constraint.
-        self._ghost(r, body, enable=False)
-        for k, width in zip(jaws, widths, strict=True):
-            for f in r.jaws[k].fingers:
-                c.setJointMotorControl2(r.body, f, pb.POSITION_CONTROL, targetPosition=width / 2,
-                                        force=max(r.jaws[k].force_n, 1.0))  # fmt: skip
-        r.hold = _Hold(body, cid, tuple(jaws), widths, np.zeros(3))
+        r.hold = _Hold(body, cid, {}, np.zeros(3))
+        for k in jaws:
+            self._join_hold(r, r.hold, k)
         self._event(r, body, "held", required, available)
 
     # ------------------------------------------------------------------ milling
@@ -685,8 +711,11 @@ class SimWorld:
             if len(r.jaws) < 2 or "dg_slide_1" not in r.index:
                 raise DriverError(f"{robot} has no dual gripper to mill in", _DEVICE)
             force = cutting_force_n(cut)
-            x1 = -self.axis_value(robot, "spacing") / 2
-            x2 = -x1
+            slides = self.client.getJointStates(r.body, self._axis_joints(r, "spacing"))
+            x1, x2 = float(slides[0][0]), float(slides[1][0])
+            if r.hold is not None and len(r.hold.widths_m) == 1:  # one jaw: a short clamp
+                x = x1 if 0 in r.hold.widths_m else x2
+                x1, x2 = x - DUAL_JAW_PAD_M / 2, x + DUAL_JAW_PAD_M / 2
             T_tcp = self.tcp_pose(robot)
             p_tcp = np.linalg.inv(T_tcp) @ np.array([*cut.p_base_m, 1.0])
             x = float(p_tcp[0])

@@ -221,6 +221,28 @@ def test_cut_between_jaws_beats_overhang() -> None:
         np.testing.assert_allclose(moved, [0.0, 0.0, -outside], atol=2e-4)
 
 
+def test_log_hold_uses_both_jaws_and_one_jaw_holds_worse() -> None:
+    """Both jaws join the log hold; with one jaw opened it still holds but mills worse."""
+    with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:
+        body = _held_log(world, 0.8)
+        assert world.jaw_contact("kuka1", 0)
+        assert world.jaw_contact("kuka1", 1)
+        T = world.tcp_pose("kuka1")
+        p = tuple((T @ np.array([0.1, 0.0, -0.05, 1.0]))[:3])
+        cut = CutInput(p, (0.0, 0.0, -1.0), 0.45 / 60, 0.03, 0.1)
+        both = world.cut("kuka1", cut).deflection_m
+        world.command_jaw("kuka1", 1, 0.30, 400.0, 0.3)
+        world.step(120)
+        assert world.held_body("kuka1") == body
+        assert not world.jaw_contact("kuka1", 1)
+        one = world.cut("kuka1", cut).deflection_m
+        assert one > 10 * both
+        world.command_jaw("kuka1", 0, 0.30, 400.0, 0.3)
+        world.step(2)
+        assert world.held_body("kuka1") is None
+        assert world.hold_events()[-1].kind == "released"
+
+
 def test_cut_without_hold_reports_infinite_error() -> None:
     """With nothing in the jaws the cut reports no hold and an infinite error."""
     with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from common.errors import DriverError
 from drivers.sim.layout import (
     TOOL_CLASSES,
     LogCellLayout,
@@ -15,6 +16,7 @@ from drivers.sim.layout import (
     default_tool_cell,
     look_at,
 )
+from drivers.sim.world import SimWorld, WorldConfig
 
 
 def test_tool_cell_has_a_bin_per_class_within_reach() -> None:
@@ -64,3 +66,16 @@ def test_pose_matrix_matches_rpy_convention() -> None:
     np.testing.assert_allclose(T[:3, 0], [0.0, 1.0, 0.0], atol=1e-12)
     T = Pose(rpy_rad=(0.0, math.pi / 2, 0.0)).matrix()
     np.testing.assert_allclose(T[:3, 2], [1.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_world_builds_the_furniture_it_names() -> None:
+    """The tool cell's bed, table and bins are bodies; the bed's top is the z = 0 ground."""
+    with SimWorld(default_tool_cell(), WorldConfig(real_time=False)) as world:
+        bed = world.furniture_body("ballast_bed")
+        with world.lock:
+            _, hi = world.client.getAABB(bed)
+        assert hi[2] == pytest.approx(0.0, abs=1e-3)
+        for name in TOOL_CLASSES:
+            assert world.furniture_body(f"bin_{name}") != bed
+        with pytest.raises(DriverError):
+            world.furniture_body("sofa")
