@@ -172,7 +172,14 @@ class SdkLink:
 
     def login(self, user: str, password: str) -> None:
         """Log in and bind the first robot's interface."""
-        self._sdk(lambda: self._client.login(user, password), "login")
+        try:
+            self._sdk(lambda: self._client.login(user, password), "login")
+        except DriverError as exc:
+            if not self._client.hasConnected():
+                raise DriverError(
+                    f"login as {user!r} refused: the controller closed the link", self._device
+                ) from exc
+            raise
         names = self._sdk(self._client.getRobotNames, "getRobotNames")
         if not names:
             raise DriverProtocolError("getRobotNames gave no robot", self._device, b"[]")

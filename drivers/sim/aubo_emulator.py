@@ -166,6 +166,28 @@ class AuboEmulator:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
+    def reset(self, q_rad: Sequence[float] | None = None) -> None:
+        """Back to a fresh controller (Running, Normal, no faults, zeroed counters); with
+        ``q_rad`` the plant is also put there. Open sessions stay logged in."""
+        with self._lock:
+            self._halt()
+            self._servo_enabled = False
+            self._robot_mode = p.RobotMode.RUNNING
+            self._safety_mode = p.SafetyMode.NORMAL
+            self._speed_fraction = 1.0
+            self._silent = False
+            self._injected.clear()
+            self._do = [False] * self.config.standard_do_count
+            self._di = [False] * self.config.standard_di_count
+            self._tool_do = [False] * self.config.tool_do_count
+            self.calls.clear()
+            self.malformed_frames = 0
+            if q_rad is not None:
+                self._q_cmd = np.asarray(q_rad, dtype=np.float64).copy()
+                self._plant.command_joint_positions_rad(self._q_cmd.tolist())
+        if self._listener is None and not self._stop.is_set():
+            self._open_listener()
+
     # ---------------------------------------------------------- fault injection
     def refuse_connections(self, refuse: bool) -> None:
         """Close the listening port (connections are refused) or open it again."""
