@@ -121,6 +121,7 @@ class _Robot:
     arm: list[int]
     signs: NDArray[np.float64]
     efforts: list[float]
+    speeds: list[float]  # joint speed limits (URDF)
     tcp: int
     jaws: list[_Jaw]
     history: collections.deque[NDArray[np.float64]]
@@ -294,11 +295,13 @@ class SimWorld:
                               useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE))  # fmt: skip
         index: dict[str, int] = {}
         efforts: dict[str, float] = {}
+        speeds: dict[str, float] = {}
         for i in range(c.getNumJoints(body)):
             info = c.getJointInfo(body, i)
             index[info[1].decode()] = i
             index[info[12].decode()] = i
             efforts[info[1].decode()] = float(info[10])
+            speeds[info[1].decode()] = float(info[11])
         jaws = []
         for jm in model.jaws:
             fingers = (index[jm.finger_links[0]], index[jm.finger_links[1]])
@@ -311,7 +314,8 @@ class SimWorld:
         robot = _Robot(
             name, model, body, index, [index[j] for j in model.arm_joints],
             np.asarray(model.joint_signs, dtype=np.float64),
-            [efforts[j] for j in model.arm_joints], index[model.tcp_link], jaws,
+            [efforts[j] for j in model.arm_joints], [speeds[j] for j in model.arm_joints],
+            index[model.tcp_link], jaws,
             collections.deque(maxlen=2 * w + 1),
         )  # fmt: skip
         self._robots[name] = robot
@@ -433,12 +437,12 @@ class SimWorld:
             raise DriverError(f"no robot {name!r}; have {sorted(self._robots)}", _DEVICE) from None
 
     def _drive_arm(self, r: _Robot, q_urdf: NDArray[np.float64]) -> None:
-        n = len(r.arm)
         gain = self.config.joint_position_gain
-        self.client.setJointMotorControlArray(
-            r.body, r.arm, pb.POSITION_CONTROL, targetPositions=q_urdf.tolist(),
-            forces=r.efforts, positionGains=[gain] * n, velocityGains=[1.0] * n,
-        )  # fmt: skip
+        for i, q, effort, speed in zip(r.arm, q_urdf, r.efforts, r.speeds, strict=True):
+            self.client.setJointMotorControl2(
+                r.body, i, pb.POSITION_CONTROL, targetPosition=float(q), force=effort,
+                positionGain=gain, velocityGain=1.0, maxVelocity=speed,
+            )  # fmt: skip
 
     def command_joints_rad(self, robot: str, q_rad: Sequence[float]) -> None:
         """Joint setpoint in the controller's convention; the motors track it."""

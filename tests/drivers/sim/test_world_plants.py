@@ -98,3 +98,16 @@ def test_axis_plants_set_spacing_and_angle() -> None:
         assert not spacing.contact()
         with pytest.raises(ValueError, match="unknown axis"):
             WorldAxisPlant(world, "kuka1", "tilt")
+
+
+def test_joint_speed_limit_caps_a_jump() -> None:
+    """A 1 rad setpoint jump on A1 is followed no faster than the 105 °/s limit."""
+    with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:
+        plant = WorldJointPlant(world, "kuka1")
+        q0 = plant.joint_positions_rad()
+        q = q0.copy()
+        q[0] += 1.0
+        plant.command_joint_positions_rad(q)
+        world.step(48)  # 0.2 s
+        moved = abs(plant.joint_positions_rad()[0] - q0[0])
+        assert 0.5 * math.radians(105.0) * 0.2 < moved <= math.radians(105.0) * 0.2 * 1.02
