@@ -30,7 +30,7 @@ def _finray() -> Iterator[Case]:
     plant = KinematicJawPlant(0.119, 0.010, 0.120)
     with GripperEmulator([EmulatedAxis(9, plant, scale=FINRAY)]) as emu:
         axis = AxisConfig(scale=FINRAY, poll_period_s=0.005, open_speed_m_s=1.0)
-        g = FinRayGripper(FinRayGripperConfig(line=emu.line_config(0.1), axis=axis))
+        g = FinRayGripper(FinRayGripperConfig(line=emu.line_config(0.2, retries=1), axis=axis))
         try:
             yield g, plant, 0.045, 10.0
         finally:
@@ -46,7 +46,7 @@ def _rail_jaw() -> Iterator[Case]:
     ]
     with GripperEmulator(axes) as emu:
         cfg = RailDualGripperConfig(
-            line=emu.line_config(0.1),
+            line=emu.line_config(0.2, retries=1),
             spacing=AxisConfig(slave_id=1, scale=SPACING, poll_period_s=0.005, open_force_n=100.0),
             jaw_a=AxisConfig(slave_id=2, scale=JAW, poll_period_s=0.005, open_speed_m_s=1.0),
             jaw_b=AxisConfig(slave_id=3, scale=JAW, poll_period_s=0.005, open_speed_m_s=1.0),

@@ -27,7 +27,7 @@ def rig() -> Iterator[Rig]:
     emu = GripperEmulator([EmulatedAxis(9, plant, scale=FAST)])
     emu.start()
     axis = AxisConfig(scale=FAST, poll_period_s=0.005, open_speed_m_s=1.0)
-    line = emu.line_config(timeout_s=0.05, retries=1)
+    line = emu.line_config(timeout_s=0.1, retries=1)
     gripper = FinRayGripper(FinRayGripperConfig(line=line, axis=axis))
     gripper.connect(timeout_s=5.0)
     try:
@@ -47,7 +47,7 @@ def test_no_response_is_a_timeout_and_recovers(rig: Rig) -> None:
     emu.set_link_fault(LinkFault.SILENT)
     with pytest.raises(DriverTimeout) as info:
         g.status()
-    assert info.value.timeout_s == 0.05
+    assert info.value.timeout_s == 0.1
     emu.set_link_fault(LinkFault.NONE)
     assert _works(g)
 

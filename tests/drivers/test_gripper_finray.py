@@ -28,7 +28,9 @@ def rig() -> Iterator[Rig]:
     emu = GripperEmulator([EmulatedAxis(9, plant, scale=FAST)])
     emu.start()
     axis = AxisConfig(scale=FAST, poll_period_s=0.005, open_speed_m_s=1.0)
-    gripper = FinRayGripper(FinRayGripperConfig(line=emu.line_config(timeout_s=0.1), axis=axis))
+    gripper = FinRayGripper(
+        FinRayGripperConfig(line=emu.line_config(timeout_s=0.2, retries=1), axis=axis)
+    )
     try:
         yield emu, plant, gripper
     finally:

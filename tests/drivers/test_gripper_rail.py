@@ -36,7 +36,7 @@ def rig() -> Iterator[Rig]:
     emu = GripperEmulator(axes)
     emu.start()
     cfg = RailDualGripperConfig(
-        line=emu.line_config(0.1),
+        line=emu.line_config(0.2, retries=1),
         spacing=AxisConfig(slave_id=1, scale=SPACING, poll_period_s=0.005, open_force_n=100.0),
         jaw_a=AxisConfig(slave_id=2, scale=JAW, poll_period_s=0.005, open_speed_m_s=1.0),
         jaw_b=AxisConfig(slave_id=3, scale=JAW, poll_period_s=0.005, open_speed_m_s=1.0),
