@@ -13,7 +13,8 @@ Fin Ray calibration of ``drivers.gripper`` — the same code the driver uses —
 - on contact while closing, a Fin Ray axis closes ``2δ(F)`` further (both sides), with
   ``δ`` from the fingertip calibration of paper 001 and ``F`` the force byte's newtons;
 - if the contact goes away (a slip), it closes on toward the request;
-- ``rGTO`` 0 holds the plant where it is; an action before activation sets gFLT 0x07.
+- ``rGTO`` 0 holds the plant where it is; ``rGTO`` with ``rACT`` clear sets gFLT 0x07,
+  ``rGTO`` while homing sets 0x05 (the request is not taken).
 
 Faults for tests: ``set_link_fault`` (stop answering, corrupt every CRC, answer every
 request with an exception code), ``set_device_fault`` (a gFLT code), ``unplug`` (close
