@@ -503,10 +503,10 @@ class LogGraspProblem:
         F[:, 5] = np.mean(M_P + M_g, axis=1) + M_grip
 
         # G3: milling poses reachable by both robots.
-        G[:, 5] = self._reach_violation(T) if cfg.check_reach else -1.0
+        G[:, 5] = self.reach_violation(T) if cfg.check_reach else -1.0
         return F, G
 
-    def _reach_violation(self, T_log_grasp: FloatArray) -> FloatArray:
+    def reach_violation(self, T_log_grasp: FloatArray) -> FloatArray:
         """Number of joints without a reachable presentation, minus 0.5 (feasible < 0)."""
         st, g = self.cfg.station, self.cfg.gripper
         assert self.spindle_ok is not None
