@@ -60,6 +60,8 @@ class AuboArm:
     def connect(self, timeout_s: float) -> None:
         """Open both sessions, log in, check (or bring up) power and safety state."""
         cfg = self.config
+        if self._link is not None:
+            self.close()
         deadline = time.monotonic() + timeout_s
         link, stop_link = make_link(cfg), make_link(cfg)
         request_s = min(cfg.timeout_s, timeout_s)
