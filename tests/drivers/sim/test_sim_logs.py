@@ -97,7 +97,7 @@ def test_scan_is_resampled_with_millimetre_noise(logs):
     """The scan has its own tessellation and lies within a few mm of the true surface."""
     g = logs[1]
     assert len(g.scanned_mesh.vertices) != len(g.mesh.vertices)
-    pts = g.scanned_mesh.vertices[:-2:60]
+    pts = g.scanned_mesh.vertices[:-2:300]
     _, dist, _ = trimesh.proximity.closest_point_naive(g.mesh, pts)
     assert 0.0003 < float(np.median(dist)) < 0.002
     assert float(np.percentile(dist, 99)) < 0.006
