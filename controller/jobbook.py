@@ -1,0 +1,99 @@
+"""The job book states see (``states.services.Jobs``), backed by the SQLite ``JobStore``."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from controller.jobs import JobRecord, JobStore
+from states.services import JobInfo, Target
+
+
+def _info(rec: JobRecord) -> JobInfo:
+    return JobInfo(
+        id=rec.id, label=rec.label, object_key=rec.object_key, attempts=rec.attempts, hint=rec.hint
+    )
+
+
+def _hint(target: Target) -> dict[str, object]:
+    return {
+        "p_base_m": [round(float(v), 5) for v in target.p_base_m],
+        "score": round(target.score, 4),
+        "extent_m": [round(v, 5) for v in target.extent_m],
+    }
+
+
+class JobBook:
+    """Jobs for one cell, with a count of jobs closed by this process."""
+
+    def __init__(self, store: JobStore, cell: str) -> None:
+        self.store = store
+        self.cell = cell
+        self._finished = 0
+
+    def active(self) -> JobInfo | None:
+        """The active job, if any."""
+        recs = self.store.by_status("active")
+        return _info(recs[0]) if recs else None
+
+    def next_pending(self) -> JobInfo | None:
+        """The oldest pending job."""
+        recs = self.store.by_status("pending")
+        return _info(recs[0]) if recs else None
+
+    def create(self, target: Target) -> JobInfo:
+        """A new pending job for ``target``."""
+        return _info(self.store.add(self.cell, target.label, target.key, _hint(target)))
+
+    def activate(self, job_id: int, target: Target | None) -> JobInfo:
+        """Make a pending job active, bound to ``target`` if found."""
+        return _info(self.store.activate(job_id, target.key if target else None))
+
+    def finish(
+        self, job_id: int, status: str, cycle_time_s: float | None, grasp_used: str, fault: str
+    ) -> None:
+        """Close a job."""
+        final: Literal["done", "skipped", "failed"]
+        if status == "done":
+            final = "done"
+        elif status == "skipped":
+            final = "skipped"
+        else:
+            final = "failed"
+        self.store.finish(
+            job_id,
+            final,
+            cycle_time_s=cycle_time_s,
+            grasp_used=grasp_used or None,
+            fault=fault or None,
+        )
+        self._finished += 1
+
+    def requeue(self, job_id: int, fault: str) -> None:
+        """Return an active job to pending."""
+        self.store.requeue(job_id, fault)
+
+    def record_fault(self, job_id: int, fault: str) -> None:
+        """Note a fault on an active job."""
+        self.store.record_fault(job_id, fault)
+
+    def count_attempt(self, job_id: int) -> JobInfo:
+        """Count a regrasp."""
+        return _info(self.store.count_attempt(job_id))
+
+    def given_up(self, target: Target) -> bool:
+        """Same object as a skipped or failed job: same key, or same label close by."""
+        from states.perceive import MATCH_RADIUS_M
+
+        for rec in (*self.store.by_status("skipped"), *self.store.by_status("failed")):
+            if rec.object_key is not None and rec.object_key == target.key:
+                return True
+            hint = rec.hint.get("p_base_m")
+            if rec.label == target.label and hint is not None:
+                d = sum((a - float(b)) ** 2 for a, b in zip(hint, target.p_base_m, strict=True))
+                if d**0.5 <= MATCH_RADIUS_M:
+                    return True
+        return False
+
+    def finished_this_run(self) -> int:
+        """Jobs closed since this process started."""
+        return self._finished

@@ -1,0 +1,387 @@
+"""The job store: one SQLite file (WAL) under the run directory.
+
+A job is one object to handle (a tool, a log) and moves ``pending → active →
+done | skipped | failed``. Every status change is one transaction guarded by the
+expected previous status, so a crash at any instant leaves each job in exactly one
+state; after a crash ``recover_after_crash`` returns ``active`` jobs to ``pending``
+(their attempt was counted when they became active).
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from common.errors import JobStoreError
+
+JobStatus = Literal["pending", "active", "done", "skipped", "failed"]
+TERMINAL: tuple[JobStatus, ...] = ("done", "skipped", "failed")
+
+SCHEMA_VERSION = 1
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS jobs (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    cell TEXT NOT NULL,
+    label TEXT NOT NULL,
+    object_key TEXT,
+    status TEXT NOT NULL
+        CHECK (status IN ('pending', 'active', 'done', 'skipped', 'failed')),
+    attempts INTEGER NOT NULL DEFAULT 0,
+    crash_recoveries INTEGER NOT NULL DEFAULT 0,
+    last_fault TEXT,
+    created_ts REAL NOT NULL,
+    started_ts REAL,
+    finished_ts REAL,
+    cycle_time_s REAL,
+    grasp_used TEXT,
+    hint_json TEXT NOT NULL DEFAULT '{}',
+    result_json TEXT NOT NULL DEFAULT '{}'
+);
+CREATE INDEX IF NOT EXISTS jobs_status ON jobs (status, id);
+CREATE TABLE IF NOT EXISTS job_events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    job_id INTEGER NOT NULL REFERENCES jobs (id),
+    ts REAL NOT NULL,
+    event TEXT NOT NULL,
+    detail TEXT NOT NULL DEFAULT ''
+);
+CREATE TABLE IF NOT EXISTS grasp_candidates (
+    job_id INTEGER NOT NULL REFERENCES jobs (id),
+    rank INTEGER NOT NULL,
+    candidate_json TEXT NOT NULL,
+    PRIMARY KEY (job_id, rank)
+);
+"""
+
+
+@dataclass(frozen=True)
+class JobRecord:
+    """One job as stored."""
+
+    id: int
+    cell: str
+    label: str
+    object_key: str | None
+    status: JobStatus
+    attempts: int
+    crash_recoveries: int
+    last_fault: str | None
+    created_ts: float
+    started_ts: float | None
+    finished_ts: float | None
+    cycle_time_s: float | None
+    grasp_used: str | None
+    hint: Mapping[str, Any]
+    result: Mapping[str, Any]
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain dict for JSON output."""
+        d = dict(self.__dict__)
+        d["hint"] = dict(self.hint)
+        d["result"] = dict(self.result)
+        return d
+
+
+_COLUMNS = (
+    "id, cell, label, object_key, status, attempts, crash_recoveries, last_fault, created_ts, "
+    "started_ts, finished_ts, cycle_time_s, grasp_used, hint_json, result_json"
+)
+
+
+def _row_to_job(row: tuple[Any, ...]) -> JobRecord:
+    (jid, cell, label, key, status, attempts, crashes, fault, c_ts, s_ts, f_ts, cyc, grasp) = row[
+        :13
+    ]
+    return JobRecord(
+        jid,
+        cell,
+        label,
+        key,
+        status,
+        attempts,
+        crashes,
+        fault,
+        c_ts,
+        s_ts,
+        f_ts,
+        cyc,
+        grasp,
+        json.loads(row[13]),
+        json.loads(row[14]),
+    )
+
+
+class JobStore:
+    """Thread-safe access to the jobs database of one run directory."""
+
+    FILE_NAME = "jobs.sqlite"
+
+    def __init__(self, run_dir: Path) -> None:
+        self.path = run_dir / self.FILE_NAME
+        self._lock = threading.RLock()
+        self._conn: sqlite3.Connection | None = None
+
+    def open(self) -> JobStore:
+        """Open (creating if needed) the database; raises ``JobStoreError`` if unusable."""
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            conn = sqlite3.connect(
+                self.path, timeout=10.0, isolation_level=None, check_same_thread=False
+            )
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA synchronous=FULL")
+            conn.execute("PRAGMA foreign_keys=ON")
+            conn.executescript(_SCHEMA)
+            row = conn.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+            if row is None:
+                conn.execute(
+                    "INSERT INTO meta (key, value) VALUES ('schema_version', ?)",
+                    (str(SCHEMA_VERSION),),
+                )
+            elif int(row[0]) != SCHEMA_VERSION:
+                raise JobStoreError(
+                    f"{self.path}: schema version {row[0]}, this cellctl reads {SCHEMA_VERSION}"
+                )
+        except sqlite3.DatabaseError as exc:
+            raise JobStoreError(f"{self.path}: cannot open job store ({exc})") from None
+        except OSError as exc:
+            raise JobStoreError(f"{self.path}: cannot create run directory ({exc})") from None
+        self._conn = conn
+        return self
+
+    def close(self) -> None:
+        """Close the database; safe to call twice."""
+        with self._lock:
+            if self._conn is not None:
+                self._conn.close()
+                self._conn = None
+
+    def __enter__(self) -> JobStore:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @contextmanager
+    def _tx(self) -> Iterator[sqlite3.Connection]:
+        with self._lock:
+            if self._conn is None:
+                raise JobStoreError(f"{self.path}: job store is not open")
+            conn = self._conn
+            conn.execute("BEGIN IMMEDIATE")
+            try:
+                yield conn
+            except BaseException:
+                conn.execute("ROLLBACK")
+                raise
+            conn.execute("COMMIT")
+
+    def _event(self, conn: sqlite3.Connection, job_id: int, event: str, detail: str = "") -> None:
+        conn.execute(
+            "INSERT INTO job_events (job_id, ts, event, detail) VALUES (?, ?, ?, ?)",
+            (job_id, time.time(), event, detail),
+        )
+
+    # -- creating and reading -------------------------------------------------
+
+    def add(
+        self,
+        cell: str,
+        label: str,
+        object_key: str | None = None,
+        hint: Mapping[str, Any] | None = None,
+    ) -> JobRecord:
+        """Create a pending job."""
+        with self._tx() as conn:
+            cur = conn.execute(
+                "INSERT INTO jobs (cell, label, object_key, status, created_ts, hint_json) "
+                "VALUES (?, ?, ?, 'pending', ?, ?)",
+                (cell, label, object_key, time.time(), json.dumps(dict(hint or {}))),
+            )
+            job_id = int(cur.lastrowid or 0)
+            self._event(conn, job_id, "created", label)
+        return self.get(job_id)
+
+    def get(self, job_id: int) -> JobRecord:
+        """One job by id."""
+        with self._lock:
+            conn = self._require()
+            row = conn.execute(f"SELECT {_COLUMNS} FROM jobs WHERE id=?", (job_id,)).fetchone()
+        if row is None:
+            raise JobStoreError(f"{self.path}: no job {job_id}")
+        return _row_to_job(row)
+
+    def _require(self) -> sqlite3.Connection:
+        if self._conn is None:
+            raise JobStoreError(f"{self.path}: job store is not open")
+        return self._conn
+
+    def all(self) -> list[JobRecord]:
+        """Every job, oldest first."""
+        with self._lock:
+            rows = self._require().execute(f"SELECT {_COLUMNS} FROM jobs ORDER BY id").fetchall()
+        return [_row_to_job(r) for r in rows]
+
+    def by_status(self, status: JobStatus) -> list[JobRecord]:
+        """Jobs in one status, oldest first."""
+        with self._lock:
+            rows = (
+                self._require()
+                .execute(f"SELECT {_COLUMNS} FROM jobs WHERE status=? ORDER BY id", (status,))
+                .fetchall()
+            )
+        return [_row_to_job(r) for r in rows]
+
+    def counts(self) -> dict[str, int]:
+        """Number of jobs per status (every status present)."""
+        out = dict.fromkeys(("pending", "active", "done", "skipped", "failed"), 0)
+        with self._lock:
+            for status, n in self._require().execute(
+                "SELECT status, COUNT(*) FROM jobs GROUP BY status"
+            ):
+                out[status] = int(n)
+        return out
+
+    def events(self, job_id: int) -> list[tuple[float, str, str]]:
+        """History of one job: (ts, event, detail)."""
+        with self._lock:
+            rows = (
+                self._require()
+                .execute(
+                    "SELECT ts, event, detail FROM job_events WHERE job_id=? ORDER BY id", (job_id,)
+                )
+                .fetchall()
+            )
+        return [(float(a), str(b), str(c)) for a, b, c in rows]
+
+    def integrity_ok(self) -> bool:
+        """``PRAGMA integrity_check`` says ok."""
+        with self._lock:
+            row = self._require().execute("PRAGMA integrity_check").fetchone()
+        return bool(row and row[0] == "ok")
+
+    # -- lifecycle -------------------------------------------------------------
+
+    def _move(
+        self,
+        conn: sqlite3.Connection,
+        job_id: int,
+        expected: tuple[JobStatus, ...],
+        new: JobStatus,
+        sets: str = "",
+        params: tuple[Any, ...] = (),
+    ) -> None:
+        marks = ",".join("?" * len(expected))
+        cur = conn.execute(
+            f"UPDATE jobs SET status=?{sets} WHERE id=? AND status IN ({marks})",
+            (new, *params, job_id, *expected),
+        )
+        if cur.rowcount != 1:
+            row = conn.execute("SELECT status FROM jobs WHERE id=?", (job_id,)).fetchone()
+            now = row[0] if row else "missing"
+            raise JobStoreError(f"job {job_id}: cannot go {now} → {new}")
+
+    def activate(self, job_id: int, object_key: str | None = None) -> JobRecord:
+        """``pending → active``: one more attempt; the object it is bound to may change."""
+        with self._tx() as conn:
+            self._move(
+                conn,
+                job_id,
+                ("pending",),
+                "active",
+                ", attempts=attempts+1, started_ts=COALESCE(started_ts, ?), "
+                "object_key=COALESCE(?, object_key)",
+                (time.time(), object_key),
+            )
+            self._event(conn, job_id, "activated", object_key or "")
+        return self.get(job_id)
+
+    def requeue(self, job_id: int, fault: str) -> JobRecord:
+        """``active → pending`` after a fault, keeping the attempt."""
+        with self._tx() as conn:
+            self._move(conn, job_id, ("active",), "pending", ", last_fault=?", (fault,))
+            self._event(conn, job_id, "requeued", fault)
+        return self.get(job_id)
+
+    def record_fault(self, job_id: int, fault: str) -> None:
+        """Remember the last fault of an active job (it stays active, e.g. for a regrasp)."""
+        with self._tx() as conn:
+            conn.execute("UPDATE jobs SET last_fault=? WHERE id=?", (fault, job_id))
+            self._event(conn, job_id, "fault", fault)
+
+    def count_attempt(self, job_id: int) -> JobRecord:
+        """An extra attempt on an active job (a regrasp without re-perceiving)."""
+        with self._tx() as conn:
+            self._move(conn, job_id, ("active",), "active", ", attempts=attempts+1")
+            self._event(conn, job_id, "regrasp")
+        return self.get(job_id)
+
+    def finish(
+        self,
+        job_id: int,
+        status: Literal["done", "skipped", "failed"],
+        cycle_time_s: float | None = None,
+        grasp_used: str | None = None,
+        result: Mapping[str, Any] | None = None,
+        fault: str | None = None,
+    ) -> JobRecord:
+        """``active | pending → done | skipped | failed``; done only from active."""
+        expected: tuple[JobStatus, ...] = ("active",) if status == "done" else ("active", "pending")
+        with self._tx() as conn:
+            self._move(
+                conn,
+                job_id,
+                expected,
+                status,
+                ", finished_ts=?, cycle_time_s=?, grasp_used=?, result_json=?, "
+                "last_fault=COALESCE(?, last_fault)",
+                (time.time(), cycle_time_s, grasp_used, json.dumps(dict(result or {})), fault),
+            )
+            self._event(conn, job_id, status, fault or "")
+        return self.get(job_id)
+
+    def recover_after_crash(self) -> list[JobRecord]:
+        """Return every ``active`` job to ``pending`` (called once at start-up)."""
+        with self._tx() as conn:
+            ids = [r[0] for r in conn.execute("SELECT id FROM jobs WHERE status='active'")]
+            for job_id in ids:
+                conn.execute(
+                    "UPDATE jobs SET status='pending', crash_recoveries=crash_recoveries+1 "
+                    "WHERE id=?",
+                    (job_id,),
+                )
+                self._event(conn, job_id, "recovered_after_crash")
+        return [self.get(i) for i in ids]
+
+    # -- grasp candidates (log cell) -------------------------------------------
+
+    def store_candidates(self, job_id: int, candidates: list[Mapping[str, Any]]) -> None:
+        """Replace the ranked grasp candidates of a job."""
+        with self._tx() as conn:
+            conn.execute("DELETE FROM grasp_candidates WHERE job_id=?", (job_id,))
+            conn.executemany(
+                "INSERT INTO grasp_candidates (job_id, rank, candidate_json) VALUES (?, ?, ?)",
+                [(job_id, i, json.dumps(dict(c))) for i, c in enumerate(candidates)],
+            )
+
+    def candidates(self, job_id: int) -> list[dict[str, Any]]:
+        """Ranked grasp candidates of a job, best first."""
+        with self._lock:
+            rows = (
+                self._require()
+                .execute(
+                    "SELECT candidate_json FROM grasp_candidates WHERE job_id=? ORDER BY rank",
+                    (job_id,),
+                )
+                .fetchall()
+            )
+        return [json.loads(r[0]) for r in rows]

@@ -1,0 +1,129 @@
+"""The state contract: a small class whose ``on_enter`` does one step and returns an outcome.
+
+A state never sleeps or polls: it calls services (whose waits are driver calls with a
+timeout, bounded by the state's deadline) and returns ``Outcome(event)`` or
+``Outcome.failed(cause, ...)``. The dispatcher in ``controller.machine`` turns that
+into the next transition.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import structlog
+
+from common.errors import DriverError, DriverTimeout
+from drivers.base import MotionOutcome
+from states.faults import Fault, FaultCause
+from states.services import CellPlan, JobInfo, Segment, Services, Target
+from states.table import CellKind
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """The event a step ends with, or the fault it raised."""
+
+    event: str
+    fault: Fault | None = None
+
+    @staticmethod
+    def failed(cause: FaultCause, state: str, detail: str = "") -> Outcome:
+        """A fault outcome."""
+        return Outcome("fault", Fault(cause, state, detail))
+
+
+@dataclass
+class RunState:
+    """What the steps of one job hand on to each other (owned by the dispatcher thread)."""
+
+    job: JobInfo | None = None
+    target: Target | None = None
+    plan: CellPlan | None = None
+    joint_index: int = 0
+    fault: Fault | None = None
+    diagnosis: dict[str, Any] = field(default_factory=dict)
+    cycle_start_mono_s: float | None = None
+    forced_action: str | None = None
+    jobless_faults: int = 0
+    milling_errors_m: dict[str, float] = field(default_factory=dict)
+
+    def clear_job(self) -> None:
+        """Forget the current job's working data."""
+        self.job = None
+        self.target = None
+        self.plan = None
+        self.joint_index = 0
+        self.cycle_start_mono_s = None
+        self.milling_errors_m = {}
+
+
+@dataclass
+class StepContext:
+    """What ``on_enter`` receives."""
+
+    cell: CellKind
+    services: Services
+    run: RunState
+    deadline_mono_s: float
+    stop_requested: Callable[[], bool] = lambda: False
+
+    def remaining_s(self) -> float:
+        """Time left before this state's timeout (never below a small floor)."""
+        return max(self.deadline_mono_s - time.monotonic(), 0.001)
+
+
+class State(ABC):
+    """Base of every state class. Subclasses set ``path`` and implement ``on_enter``."""
+
+    path: ClassVar[str] = ""
+
+    def __init__(self) -> None:
+        self.log = structlog.get_logger()
+
+    @abstractmethod
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Do this state's step; return the outcome event."""
+
+    def fail(self, cause: FaultCause, detail: str = "") -> Outcome:
+        """Shorthand for a fault outcome from this state."""
+        return Outcome.failed(cause, self.path, detail)
+
+    def run_segments(self, ctx: StepContext, segments: tuple[Segment, ...]) -> Outcome | None:
+        """Move through ``segments`` in order; ``None`` when all finished, else the fault."""
+        for seg in segments:
+            try:
+                arm = ctx.services.devices.arm(seg.role)
+                result = arm.move_path(seg.path, timeout_s=ctx.remaining_s())
+            except DriverTimeout as exc:
+                return self.fail(FaultCause.TIMEOUT, str(exc))
+            except DriverError as exc:
+                return self.fail(FaultCause.DRIVER_FAULT, str(exc))
+            if result.outcome is MotionOutcome.STOPPED:
+                return self.fail(FaultCause.OPERATOR_STOP, result.detail or "motion stopped")
+            if result.outcome is MotionOutcome.FAULT:
+                cause = (
+                    FaultCause.COLLISION_RISK
+                    if "collision" in result.detail
+                    else FaultCause.DRIVER_FAULT
+                )
+                return self.fail(cause, result.detail)
+            self.log.info(
+                "segment_done",
+                role=seg.role,
+                label=seg.path.label,
+                duration_s=round(result.duration_s, 4),
+            )
+        return None
+
+    def driver_call(self, ctx: StepContext, fn: Callable[[], Any]) -> tuple[Any, Outcome | None]:
+        """Call a driver; map its errors to ``timeout`` / ``driver_fault`` outcomes."""
+        try:
+            return fn(), None
+        except DriverTimeout as exc:
+            return None, self.fail(FaultCause.TIMEOUT, str(exc))
+        except DriverError as exc:
+            return None, self.fail(FaultCause.DRIVER_FAULT, str(exc))

@@ -1,0 +1,99 @@
+"""Fault causes, recovery actions, and which causes each state can raise.
+
+Paper 001 reports failures as perception interference, coordinate drift, dynamic
+slippage and other; ``failure_category`` maps our causes onto those.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+
+class FaultCause(enum.Enum):
+    """Why a state could not finish its step."""
+
+    PERCEPTION_MISS = "perception_miss"
+    COORDINATE_DRIFT = "coordinate_drift"
+    SLIP = "slip"
+    COLLISION_RISK = "collision_risk"
+    IK_UNREACHABLE = "ik_unreachable"
+    DRIVER_FAULT = "driver_fault"
+    TIMEOUT = "timeout"
+    OPERATOR_STOP = "operator_stop"
+    ESTOP = "estop"
+
+
+class RecoveryAction(enum.Enum):
+    """What ``Recover`` does after halting, diagnosing, retreating, releasing, rehoming."""
+
+    RETRY_PERCEIVE = "retry_perceive"
+    REGRASP = "regrasp"
+    REHOME = "rehome"
+    SKIP_JOB = "skip_job"
+    HALT = "halt"
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A fault raised by a state: the cause, the state path it came from, and a detail."""
+
+    cause: FaultCause
+    state: str
+    detail: str = ""
+
+
+def failure_category(cause: FaultCause) -> str:
+    """Paper 001's failure-mode category of a fault cause."""
+    if cause is FaultCause.PERCEPTION_MISS:
+        return "perception_interference"
+    if cause is FaultCause.COORDINATE_DRIFT:
+        return "coordinate_drift"
+    if cause is FaultCause.SLIP:
+        return "dynamic_slippage"
+    return "other"
+
+
+_MOTION = (
+    FaultCause.COLLISION_RISK,
+    FaultCause.DRIVER_FAULT,
+    FaultCause.TIMEOUT,
+    FaultCause.OPERATOR_STOP,
+)
+
+# Which causes each working state can raise by itself (``estop`` can arrive anywhere).
+FAULTS_BY_STATE: dict[str, tuple[FaultCause, ...]] = {
+    "Init": (FaultCause.DRIVER_FAULT, FaultCause.TIMEOUT),
+    "SelfCheck": (FaultCause.DRIVER_FAULT, FaultCause.TIMEOUT),
+    "Perceive": (
+        FaultCause.PERCEPTION_MISS,
+        FaultCause.DRIVER_FAULT,
+        FaultCause.TIMEOUT,
+        FaultCause.OPERATOR_STOP,
+    ),
+    "Plan": (
+        FaultCause.IK_UNREACHABLE,
+        FaultCause.COLLISION_RISK,
+        FaultCause.TIMEOUT,
+        FaultCause.OPERATOR_STOP,
+    ),
+    "Approach": (FaultCause.COORDINATE_DRIFT, *_MOTION),
+    "Grasp_Open": (FaultCause.DRIVER_FAULT, FaultCause.TIMEOUT, FaultCause.OPERATOR_STOP),
+    "Grasp_Close": (FaultCause.DRIVER_FAULT, FaultCause.TIMEOUT, FaultCause.OPERATOR_STOP),
+    "Grasp_Verify": (
+        FaultCause.COORDINATE_DRIFT,
+        FaultCause.SLIP,
+        FaultCause.DRIVER_FAULT,
+        FaultCause.TIMEOUT,
+    ),
+    "Grasp_Lift": (FaultCause.SLIP, *_MOTION),
+    "Work_Transfer_Carry": (FaultCause.SLIP, *_MOTION),
+    "Work_Transfer_Release": (
+        FaultCause.DRIVER_FAULT,
+        FaultCause.TIMEOUT,
+        FaultCause.OPERATOR_STOP,
+    ),
+    "Work_Mill_Present": (FaultCause.SLIP, FaultCause.IK_UNREACHABLE, *_MOTION),
+    "Work_Mill_Cut": (FaultCause.SLIP, FaultCause.COORDINATE_DRIFT, *_MOTION),
+    "Work_Mill_Retract": _MOTION,
+}

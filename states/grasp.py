@@ -1,0 +1,116 @@
+"""``Grasp``: ``Open → Close → Verify → Lift`` (paper 001's success test: lift, hold, no slip).
+
+The substates live together here because they share the grasp spec and its checks.
+"""
+
+from __future__ import annotations
+
+from drivers.base import GripperStatus
+from states.base import Outcome, State, StepContext
+from states.faults import FaultCause
+from states.services import GraspSpec
+
+
+def _spec(ctx: StepContext) -> GraspSpec | None:
+    return ctx.run.plan.grasp if ctx.run.plan is not None else None
+
+
+class GraspOpen(State):
+    """Open the jaws to the pre-grasp width."""
+
+    path = "Grasp_Open"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Open."""
+        spec = _spec(ctx)
+        if spec is None:
+            return self.fail(FaultCause.COORDINATE_DRIFT, "no grasp in the plan")
+        g = ctx.services.devices.gripper(spec.gripper_role)
+        _, fault = self.driver_call(ctx, lambda: g.open(spec.open_width_m, ctx.remaining_s()))
+        return fault or Outcome("opened")
+
+
+class GraspClose(State):
+    """Close with the planned force."""
+
+    path = "Grasp_Close"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Close on the object."""
+        spec = _spec(ctx)
+        if spec is None:
+            return self.fail(FaultCause.COORDINATE_DRIFT, "no grasp in the plan")
+        g = ctx.services.devices.gripper(spec.gripper_role)
+        res, fault = self.driver_call(
+            ctx,
+            lambda: g.grip(spec.grasp_width_m, spec.force_n, spec.speed_m_s, ctx.remaining_s()),
+        )
+        if fault:
+            return fault
+        self.log.info(
+            "gripper_closed",
+            object_detected=res.object_detected,
+            width_m=round(res.width_m, 4),
+            force_n=round(res.force_n, 2),
+        )
+        return Outcome("closed")
+
+
+class GraspVerify(State):
+    """The jaws must rest on something of the expected width."""
+
+    path = "Grasp_Verify"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Check contact and width."""
+        spec = _spec(ctx)
+        if spec is None:
+            return self.fail(FaultCause.COORDINATE_DRIFT, "no grasp in the plan")
+        g = ctx.services.devices.gripper(spec.gripper_role)
+        st, fault = self.driver_call(ctx, g.status)
+        if fault:
+            return fault
+        assert isinstance(st, GripperStatus)
+        if not st.object_detected:
+            return self.fail(FaultCause.COORDINATE_DRIFT, "jaws closed on nothing")
+        if abs(st.width_m - spec.expected_width_m) > spec.width_tolerance_m:
+            return self.fail(
+                FaultCause.COORDINATE_DRIFT,
+                f"held width {st.width_m * 1e3:.1f} mm, expected "
+                f"{spec.expected_width_m * 1e3:.1f} ± {spec.width_tolerance_m * 1e3:.1f} mm",
+            )
+        self.log.info("grasp_verified", width_m=round(st.width_m, 4))
+        return Outcome("verified")
+
+
+class GraspLift(State):
+    """Lift (20 cm for tools), hold for the configured time, and check for slip."""
+
+    path = "Grasp_Lift"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Lift and hold."""
+        plan = ctx.run.plan
+        spec = _spec(ctx)
+        if plan is None or spec is None:
+            return self.fail(FaultCause.COORDINATE_DRIFT, "no plan to lift with")
+        fault = self.run_segments(ctx, plan.lift)
+        if fault:
+            return fault
+        devices = ctx.services.devices
+        if ctx.services.hold_s > 0:
+            held, fault = self.driver_call(
+                ctx, lambda: devices.hold(spec.gripper_role, ctx.services.hold_s)
+            )
+            if fault:
+                return fault
+            if not held:
+                return self.fail(
+                    FaultCause.SLIP, f"slipped during the {ctx.services.hold_s} s hold"
+                )
+        st, fault = self.driver_call(ctx, devices.gripper(spec.gripper_role).status)
+        if fault:
+            return fault
+        if not st.object_detected:
+            return self.fail(FaultCause.SLIP, "object lost while lifting")
+        return Outcome("lifted")

@@ -1,0 +1,193 @@
+"""``Recover``: ``Halt → Diagnose → Retreat → Release → Rehome``, then the policy's action.
+
+The action comes from the policy table (cause → ``retry_perceive | regrasp | rehome |
+skip_job | halt``); an operator ``skip`` forces ``skip_job``. A job whose attempts are
+spent is skipped or failed as the policy says. A fault inside ``Recover`` itself ends
+in ``Failed`` (the dispatcher's ``abort``): the cell then needs an operator.
+"""
+
+from __future__ import annotations
+
+import functools
+
+from drivers.base import as_q_tuple
+from states.base import Outcome, State, StepContext
+from states.faults import FaultCause, RecoveryAction
+
+A = RecoveryAction
+
+
+def decide_action(ctx: StepContext) -> RecoveryAction | str:
+    """The policy's action for the current fault, after the budget and operator overrides."""
+    fault = ctx.run.fault
+    policy = ctx.services.policy
+    if ctx.run.forced_action is not None:
+        return RecoveryAction(ctx.run.forced_action)
+    if fault is None:
+        return A.REHOME
+    action = policy.actions[fault.cause]
+    job = ctx.run.job
+    if job is None:
+        if action in (A.SKIP_JOB, A.REGRASP):
+            action = A.REHOME
+        if ctx.run.jobless_faults > policy.max_attempts_per_job:
+            return A.HALT
+        return action
+    if action in (A.RETRY_PERCEIVE, A.REGRASP, A.REHOME) and (
+        job.attempts >= policy.max_attempts_per_job
+    ):
+        return policy.on_budget_spent  # "skip_job" or "fail_job"
+    return action
+
+
+class RecoverHalt(State):
+    """Stop everything that moves; the spindle too."""
+
+    path = "Recover_Halt"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Halt."""
+        devices = ctx.services.devices
+        devices.stop_all_now()
+        out = devices.outputs()
+        if out is not None:
+            for name, on in out.outputs().items():
+                if on:
+                    self.driver_call(ctx, functools.partial(out.set_output, name, False))
+        fault = ctx.run.fault
+        self.log.warning(
+            "recovery_started",
+            cause=fault.cause.value if fault else None,
+            from_state=fault.state if fault else None,
+            detail=fault.detail if fault else "",
+        )
+        return Outcome("halted")
+
+
+class RecoverDiagnose(State):
+    """Is something held? Which action does the policy take?"""
+
+    path = "Recover_Diagnose"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Read the gripper and decide."""
+        holding: bool | None = None
+        role = ctx.services.gripper_role
+        if role:
+            st, fault = self.driver_call(ctx, ctx.services.devices.gripper(role).status)
+            holding = None if fault else bool(st.object_detected)
+        action = decide_action(ctx)
+        value = action.value if isinstance(action, RecoveryAction) else action
+        ctx.run.diagnosis = {"holding": holding, "action": value}
+        self.log.info("recovery_diagnosed", holding=holding, action=value)
+        return Outcome("diagnosed")
+
+
+def _arms_moved(ctx: StepContext) -> bool:
+    """False when the fault came before any motion (``Init``, ``SelfCheck``)."""
+    f = ctx.run.fault
+    return not (f is not None and f.state in BEFORE_MOTION)
+
+
+BEFORE_MOTION = ("Init", "SelfCheck")
+
+
+class RecoverRetreat(State):
+    """Back every arm away from where it stopped."""
+
+    path = "Recover_Retreat"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Retreat."""
+        if not _arms_moved(ctx):
+            return Outcome("retreated")
+        for role in ctx.services.arm_roles:
+            q, fault = self.driver_call(ctx, ctx.services.devices.arm(role).joint_positions_rad)
+            if fault:
+                return fault
+            fault = self.run_segments(ctx, ctx.services.planner.retreat(role, as_q_tuple(q)))
+            if fault:
+                return fault
+        return Outcome("retreated")
+
+
+class RecoverRelease(State):
+    """Open the gripper if it holds something (or cannot say)."""
+
+    path = "Recover_Release"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Release."""
+        role = ctx.services.gripper_role
+        if role and ctx.run.diagnosis.get("holding") is not False:
+            plan = ctx.run.plan
+            width = plan.grasp.open_width_m if plan and plan.grasp else None
+            g = ctx.services.devices.gripper(role)
+            open_width = width if width is not None else g.status().width_m + 0.02
+            _, fault = self.driver_call(ctx, lambda: g.open(open_width, ctx.remaining_s()))
+            if fault:
+                return fault
+            self.log.info("recovery_released")
+        return Outcome("released")
+
+
+class RecoverRehome(State):
+    """Go home (unless regrasping), then book the job as the action says."""
+
+    path = "Recover_Rehome"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Rehome and route."""
+        action = str(ctx.run.diagnosis.get("action", A.REHOME.value))
+        if action != A.REGRASP.value and _arms_moved(ctx):
+            for role in ctx.services.arm_roles:
+                q, fault = self.driver_call(ctx, ctx.services.devices.arm(role).joint_positions_rad)
+                if fault:
+                    return fault
+                fault = self.run_segments(ctx, ctx.services.planner.home(role, as_q_tuple(q)))
+                if fault:
+                    return fault
+        jobs = ctx.services.jobs
+        job = ctx.run.job
+        fault_text = _fault_text(ctx)
+        ctx.run.forced_action = None
+        self.log.info("recovery_done", action=action, job_id=job.id if job else None)
+        if action == A.REGRASP.value and job is not None and ctx.run.target is not None:
+            ctx.run.job = jobs.count_attempt(job.id)
+            return Outcome("to_plan")
+        if job is not None:
+            if action in (A.SKIP_JOB.value, "skip_job"):
+                jobs.finish(job.id, "skipped", None, "", fault_text)
+            elif action in ("fail_job", A.HALT.value):
+                jobs.finish(job.id, "failed", None, "", fault_text)
+            else:
+                jobs.requeue(job.id, fault_text)
+        ctx.run.clear_job()
+        if action == A.HALT.value:
+            return Outcome("to_failed")
+        origin = ctx.run.fault.state if ctx.run.fault else ""
+        if origin == "Init":
+            return Outcome("to_init")
+        if origin == "SelfCheck":
+            return Outcome("to_selfcheck")
+        return Outcome("to_perceive")
+
+
+def _fault_text(ctx: StepContext) -> str:
+    f = ctx.run.fault
+    if f is None:
+        return ""
+    return (
+        f"{f.cause.value} in {f.state}: {f.detail}" if f.detail else f"{f.cause.value} in {f.state}"
+    )
+
+
+__all__ = [
+    "FaultCause",
+    "RecoverDiagnose",
+    "RecoverHalt",
+    "RecoverRehome",
+    "RecoverRelease",
+    "RecoverRetreat",
+    "decide_action",
+]

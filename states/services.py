@@ -1,0 +1,241 @@
+"""What a state may call: the services handed to it, as Protocols and value objects.
+
+States know these seams only. The controller wires real drivers (or emulator-backed
+ones in ``--sim``), perception and planning behind them; unit tests of states hand in
+the in-process fakes of ``controller.fakes``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.base import Arm, Camera, DigitalOut, Gripper, JointPath
+from states.faults import FaultCause, RecoveryAction
+from states.table import CellKind
+
+
+@dataclass(frozen=True)
+class DeviceCheck:
+    """One line of the self-check table."""
+
+    device: str
+    ok: bool
+    detail: str = ""
+
+
+class Devices(Protocol):
+    """The cell's devices by role (``picker``, ``handling``, ``milling`` ...)."""
+
+    def connect_all(self, timeout_s: float) -> list[DeviceCheck]:
+        """Connect every configured device; one check per device."""
+
+    def self_check(self, timeout_s: float) -> list[DeviceCheck]:
+        """Paper 001's S0: arm state, gripper open-close test, one camera frame."""
+
+    def arm(self, role: str) -> Arm:
+        """The arm playing ``role``."""
+
+    def gripper(self, role: str) -> Gripper:
+        """The gripper playing ``role``."""
+
+    def camera(self) -> Camera:
+        """The cell camera."""
+
+    def outputs(self) -> DigitalOut | None:
+        """Digital outputs (spindle, feed), if the cell has any."""
+
+    def hold(self, gripper_role: str, duration_s: float) -> bool:
+        """Keep still for ``duration_s`` watching the grip; False as soon as it slips."""
+
+    def stop_all_now(self) -> None:
+        """Stop every moving device at once; thread-safe and non-blocking."""
+
+    def close_all(self) -> None:
+        """Release every device."""
+
+
+@dataclass(frozen=True)
+class Target:
+    """Something perception found: what, where (base frame), how sure."""
+
+    key: str
+    label: str
+    score: float
+    T_base_obj: NDArray[np.float64]
+    extent_m: tuple[float, float, float]
+    data: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def p_base_m(self) -> NDArray[np.float64]:
+        """Position in the base frame."""
+        return self.T_base_obj[:3, 3]
+
+
+@dataclass(frozen=True)
+class Percept:
+    """What one call to perception returned."""
+
+    targets: tuple[Target, ...]
+    quality_ok: bool
+    frames_used: int
+    source: str
+    detail: str = ""
+
+
+class Perception(Protocol):
+    """What ``Perceive`` calls."""
+
+    source: str
+
+    def perceive(self, cell: CellKind, timeout_s: float) -> Percept:
+        """Detect and localise the cell's objects."""
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A joint path for the arm playing ``role``."""
+
+    role: str
+    path: JointPath
+
+
+@dataclass(frozen=True)
+class GraspSpec:
+    """How to close on the object."""
+
+    gripper_role: str
+    open_width_m: float
+    grasp_width_m: float
+    force_n: float
+    speed_m_s: float
+    expected_width_m: float
+    width_tolerance_m: float
+
+
+@dataclass(frozen=True)
+class MillStep:
+    """One design joint: present the log, cut the pocket, retract."""
+
+    joint_id: str
+    present: tuple[Segment, ...]
+    cut: tuple[Segment, ...]
+    retract: tuple[Segment, ...]
+    spindle_output: str
+    feed_m_s: float
+    tolerance_m: float
+
+
+@dataclass(frozen=True)
+class CellPlan:
+    """Everything the motion states need for one job, or why there is no plan."""
+
+    ok: bool
+    cause: FaultCause | None = None
+    reason: str = ""
+    grasp_label: str = ""
+    approach: tuple[Segment, ...] = ()
+    grasp: GraspSpec | None = None
+    lift: tuple[Segment, ...] = ()
+    mill: tuple[MillStep, ...] = ()
+    carry: tuple[Segment, ...] = ()
+    release_width_m: float = 0.0
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+
+class Planner(Protocol):
+    """What ``Plan`` and ``Recover`` call."""
+
+    source: str
+
+    def plan(self, target: Target, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
+        """A full plan for one target from the arms' current joints."""
+
+    def retreat(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
+        """A safe move away from wherever ``role``'s arm stopped (straight up, as a rule)."""
+
+    def home(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
+        """A move to ``role``'s home configuration."""
+
+
+class Milling(Protocol):
+    """Measures what a cut achieved (the sim's cutting model, a probe on a real cell)."""
+
+    def joint_error_m(self, joint_id: str) -> float:
+        """Deviation of the last milled joint from its design (m)."""
+
+
+@dataclass(frozen=True)
+class JobInfo:
+    """The parts of a job a state needs."""
+
+    id: int
+    label: str
+    object_key: str | None
+    attempts: int
+    hint: Mapping[str, Any]
+
+
+class Jobs(Protocol):
+    """The job book as states see it."""
+
+    def active(self) -> JobInfo | None:
+        """The active job, if any."""
+
+    def next_pending(self) -> JobInfo | None:
+        """The oldest pending job."""
+
+    def create(self, target: Target) -> JobInfo:
+        """A new pending job for ``target``."""
+
+    def activate(self, job_id: int, target: Target | None) -> JobInfo:
+        """Make a pending job active (one more attempt), bound to ``target`` if found."""
+
+    def finish(
+        self, job_id: int, status: str, cycle_time_s: float | None, grasp_used: str, fault: str
+    ) -> None:
+        """Close a job as done, skipped or failed."""
+
+    def requeue(self, job_id: int, fault: str) -> None:
+        """Return an active job to pending after a fault."""
+
+    def record_fault(self, job_id: int, fault: str) -> None:
+        """Note a fault on a job that stays active."""
+
+    def count_attempt(self, job_id: int) -> JobInfo:
+        """Count a regrasp as an attempt."""
+
+    def given_up(self, target: Target) -> bool:
+        """True if ``target`` is the object of a skipped or failed job (leave it be)."""
+
+    def finished_this_run(self) -> int:
+        """Jobs closed since this process started."""
+
+
+@dataclass(frozen=True)
+class RecoveryPolicy:
+    """Cause → action, the per-job attempt budget, and what a spent budget means."""
+
+    actions: Mapping[FaultCause, RecoveryAction]
+    max_attempts_per_job: int
+    on_budget_spent: str  # "skip_job" | "fail_job"
+
+
+@dataclass(frozen=True)
+class Services:
+    """Everything a state may use."""
+
+    devices: Devices
+    perception: Perception
+    planner: Planner
+    jobs: Jobs
+    policy: RecoveryPolicy
+    arm_roles: tuple[str, ...] = ()
+    gripper_role: str = ""
+    milling: Milling | None = None
+    hold_s: float = 0.0
+    max_jobs: int | None = None

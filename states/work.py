@@ -1,0 +1,144 @@
+"""``Work``: the cell's own step.
+
+- tools: ``Transfer`` (``Carry → Release``): carry to the class's bin and drop it.
+- logs: ``Mill`` (``Present → Cut → Retract`` per design joint), then ``Transfer``
+  to the outfeed.
+"""
+
+from __future__ import annotations
+
+import time
+
+from states.base import Outcome, State, StepContext
+from states.faults import FaultCause
+from states.services import CellPlan, MillStep
+
+
+def _holding(state: State, ctx: StepContext, plan: CellPlan) -> Outcome | None:
+    """``slip`` unless the gripper still reports the object."""
+    if plan.grasp is None:
+        return state.fail(FaultCause.COORDINATE_DRIFT, "no grasp in the plan")
+    g = ctx.services.devices.gripper(plan.grasp.gripper_role)
+    st, fault = state.driver_call(ctx, g.status)
+    if fault:
+        return fault
+    if not st.object_detected:
+        return state.fail(FaultCause.SLIP, "object lost in transfer")
+    return None
+
+
+class TransferCarry(State):
+    """Carry the held object to its drop point, watching for slip."""
+
+    path = "Work_Transfer_Carry"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Carry."""
+        plan = ctx.run.plan
+        if plan is None:
+            return self.fail(FaultCause.COORDINATE_DRIFT, "no plan to carry with")
+        fault = self.run_segments(ctx, plan.carry) or _holding(self, ctx, plan)
+        return fault or Outcome("carried")
+
+
+class TransferRelease(State):
+    """Open over the drop point; the job is done."""
+
+    path = "Work_Transfer_Release"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Release and close the job."""
+        plan, job = ctx.run.plan, ctx.run.job
+        if plan is None or plan.grasp is None or job is None:
+            return self.fail(FaultCause.COORDINATE_DRIFT, "nothing to release")
+        g = ctx.services.devices.gripper(plan.grasp.gripper_role)
+        _, fault = self.driver_call(ctx, lambda: g.open(plan.release_width_m, ctx.remaining_s()))
+        if fault:
+            return fault
+        start = ctx.run.cycle_start_mono_s
+        cycle_s = time.monotonic() - start if start is not None else None
+        ctx.services.jobs.finish(job.id, "done", cycle_s, plan.grasp_label, "")
+        self.log.info(
+            "job_done",
+            job_id=job.id,
+            label=job.label,
+            cycle_time_s=round(cycle_s, 3) if cycle_s is not None else None,
+            milling_error_mm={k: round(v * 1e3, 3) for k, v in ctx.run.milling_errors_m.items()},
+        )
+        ctx.run.clear_job()
+        return Outcome("released")
+
+
+def _step(ctx: StepContext) -> MillStep | None:
+    plan = ctx.run.plan
+    if plan is None or ctx.run.joint_index >= len(plan.mill):
+        return None
+    return plan.mill[ctx.run.joint_index]
+
+
+class MillPresent(State):
+    """The handling robot presents the log's next joint to the spindle."""
+
+    path = "Work_Mill_Present"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Present."""
+        step = _step(ctx)
+        if step is None or ctx.run.plan is None:
+            return self.fail(FaultCause.IK_UNREACHABLE, "no milling step to present")
+        fault = self.run_segments(ctx, step.present) or _holding(self, ctx, ctx.run.plan)
+        return fault or Outcome("presented")
+
+
+class MillCut(State):
+    """Spindle on, the milling robot cuts the pocket, spindle off; check the fit."""
+
+    path = "Work_Mill_Cut"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Cut one half-lap joint."""
+        step = _step(ctx)
+        if step is None:
+            return self.fail(FaultCause.IK_UNREACHABLE, "no milling step to cut")
+        out = ctx.services.devices.outputs()
+        if out is not None:
+            _, fault = self.driver_call(ctx, lambda: out.set_output(step.spindle_output, True))
+            if fault:
+                return fault
+        try:
+            fault = self.run_segments(ctx, step.cut)
+        finally:
+            if out is not None:
+                self.driver_call(ctx, lambda: out.set_output(step.spindle_output, False))
+        if fault:
+            return fault
+        milling = ctx.services.milling
+        if milling is not None:
+            err_m = milling.joint_error_m(step.joint_id)
+            ctx.run.milling_errors_m[step.joint_id] = err_m
+            self.log.info("joint_milled", joint=step.joint_id, error_mm=round(err_m * 1e3, 3))
+            if err_m > step.tolerance_m:
+                return self.fail(
+                    FaultCause.SLIP,
+                    f"joint {step.joint_id} off by {err_m * 1e3:.2f} mm "
+                    f"(tolerance {step.tolerance_m * 1e3:.2f} mm): the log moved in the clamp",
+                )
+        return Outcome("cut")
+
+
+class MillRetract(State):
+    """The milling robot backs off; next joint or on to transfer."""
+
+    path = "Work_Mill_Retract"
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """Retract."""
+        step = _step(ctx)
+        plan = ctx.run.plan
+        if step is None or plan is None:
+            return self.fail(FaultCause.IK_UNREACHABLE, "no milling step to retract from")
+        fault = self.run_segments(ctx, step.retract)
+        if fault:
+            return fault
+        ctx.run.joint_index += 1
+        return Outcome("next_joint" if ctx.run.joint_index < len(plan.mill) else "joints_done")

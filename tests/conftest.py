@@ -1,0 +1,107 @@
+"""Shared fixtures: cell configs written to a temp dir, and an in-process cell harness."""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+CELLCTL = str(VENV_BIN / "cellctl")
+
+sys.path.insert(0, str(REPO / "tests"))
+
+
+def _timeouts(cell: str) -> str:
+    return "[timeouts_s]\ndefault = 5.0\n"
+
+
+POLICY = """
+[recovery]
+on_budget_spent = "skip_job"
+
+[recovery.policy]
+perception_miss = "retry_perceive"
+coordinate_drift = "retry_perceive"
+slip = "retry_perceive"
+collision_risk = "rehome"
+ik_unreachable = "skip_job"
+driver_fault = "rehome"
+timeout = "rehome"
+operator_stop = "skip_job"
+estop = "halt"
+"""
+
+
+def cell_toml(
+    cell: str = "tools",
+    n_objects: int = 3,
+    motion_time_s: float = 0.0,
+    fault_rate: float = 0.0,
+    max_attempts: int = 3,
+    extra: str = "",
+    timeouts: str | None = None,
+    policy: str = POLICY,
+) -> str:
+    """A complete cell config as TOML text."""
+    return (
+        f'[cell]\nkind = "{cell}"\nname = "test_{cell}"\n\n'
+        f"[run]\nmax_attempts_per_job = {max_attempts}\n\n"
+        f"{timeouts if timeouts is not None else _timeouts(cell)}\n"
+        f"{policy}\n"
+        f'[sim]\nbackend = "fakes"\nseed = 3\nn_objects = {n_objects}\n'
+        f"motion_time_s = {motion_time_s}\nfault_rate = {fault_rate}\n"
+        f"{extra}"
+    )
+
+
+@pytest.fixture
+def write_config(tmp_path: Path) -> Callable[..., Path]:
+    """Write a cell config into the test's temp dir and return its path."""
+
+    def write(name: str = "cell.toml", **kw: object) -> Path:
+        text = kw.pop("text", None)
+        p = tmp_path / name
+        p.write_text(str(text) if text is not None else cell_toml(**kw))  # type: ignore[arg-type]
+        return p
+
+    return write
+
+
+@pytest.fixture
+def sock_dir() -> Path:
+    """A short temp dir for a run directory with a control socket; removed afterwards."""
+    import shutil
+    import tempfile
+
+    d = Path(tempfile.mkdtemp(prefix="cc-", dir="/tmp"))
+    yield d  # type: ignore[misc]
+    shutil.rmtree(d, ignore_errors=True)
+
+
+def run_with_deadline(fn: Callable[[], object], timeout_s: float = 60.0) -> object:
+    """Run ``fn`` on a thread and fail the test if it does not return in time."""
+    box: dict[str, object] = {}
+
+    def target() -> None:
+        try:
+            box["value"] = fn()
+        except BaseException as exc:  # re-raised on the test thread
+            box["error"] = exc
+
+    t = threading.Thread(target=target, daemon=True)
+    t.start()
+    t.join(timeout_s)
+    if t.is_alive():
+        pytest.fail(f"did not finish within {timeout_s} s")
+    if "error" in box:
+        raise box["error"]  # type: ignore[misc]
+    return box.get("value")
+
+
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}

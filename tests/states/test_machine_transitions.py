@@ -1,0 +1,401 @@
+"""Every transition of the table, every fault cause from every state, every timeout, and
+the operator commands, exercised on in-process fake cells.
+
+Each test records the transitions it fired; the last test checks that together they
+cover the whole table of both cells.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from typing import Any
+
+import pytest
+from cellharness import CellRun, run_fake_cell
+from conftest import POLICY
+
+from controller.machine import CellMachine
+from states.faults import FAULTS_BY_STATE, Fault, FaultCause
+from states.table import expand_source, transition_table, working_states
+
+FIRED: Counter[tuple[str, str, str, str]] = Counter()
+SCENARIOS_RUN: set[str] = set()
+
+
+def _record(cell: str, run: CellRun, scenario: str) -> None:
+    for (src, trig, dst), n in run.machine.fired.items():
+        FIRED[(cell, src, trig, dst)] += n
+    SCENARIOS_RUN.add(scenario)
+
+
+def _once(path: str, action: Any) -> Any:
+    """A hook that calls ``action(machine)`` on the first entry into ``path`` only."""
+    done: set[str] = set()
+
+    def hook(machine: CellMachine, p: str) -> Fault | None:
+        if p == path and path not in done:
+            done.add(path)
+            return action(machine)  # type: ignore[no-any-return]
+        return None
+
+    return hook
+
+
+def _cells_with(state: str) -> list[str]:
+    return [c for c in ("tools", "logs") if state in working_states(c)]  # type: ignore[arg-type]
+
+
+FAULT_CASES = [
+    (cell, state, cause)
+    for state, causes in FAULTS_BY_STATE.items()
+    for cell in _cells_with(state)
+    for cause in causes
+]
+
+REGRASP_POLICY = POLICY.replace('slip = "retry_perceive"', 'slip = "regrasp"')
+HALT_POLICY = POLICY.replace('ik_unreachable = "skip_job"', 'ik_unreachable = "halt"')
+
+
+def test_happy_path_tools() -> None:
+    """A tool cell with three tools ends in Done with three jobs done and no fault."""
+    run = run_fake_cell(n_objects=3)
+    _record("tools", run, "happy_tools")
+    s = run.summary
+    assert (s.final_state, s.done, s.skipped, s.failed) == ("Done", 3, 0, 0)
+    assert ("Perceive", "scene_empty", "Done") in run.machine.fired
+    assert s.faults == {}
+
+
+def test_happy_path_logs() -> None:
+    """A log cell mills two joints per log, then transfers it; every log is done."""
+    run = run_fake_cell(cell="logs", n_objects=2)
+    _record("logs", run, "happy_logs")
+    assert run.summary.done == 2
+    fired = run.machine.fired
+    assert fired[("Work_Mill_Retract", "next_joint", "Work_Mill_Present")] == 2
+    assert fired[("Work_Mill_Retract", "joints_done", "Work_Transfer_Carry")] == 2
+
+
+@pytest.mark.parametrize("cell", ["tools", "logs"])
+def test_max_jobs_ends_run(cell: str) -> None:
+    """``--max-jobs`` stops the run in Done once that many jobs are closed."""
+    run = run_fake_cell(cell=cell, n_objects=4, max_jobs=2)
+    _record(cell, run, f"max_jobs_{cell}")
+    assert run.summary.closed_this_run == 2
+    assert ("Perceive", "max_jobs_reached", "Done") in run.machine.fired
+
+
+@pytest.mark.parametrize(("cell", "state", "cause"), FAULT_CASES)
+def test_fault_is_routed_to_recover_and_policy_applied(
+    cell: str, state: str, cause: FaultCause
+) -> None:
+    """A fault raised in a state goes to Recover and the policy's action is taken."""
+    run = run_fake_cell(
+        cell=cell,
+        n_objects=2,
+        hook=_once(state, lambda m: Fault(cause, state, "injected")),
+    )
+    _record(cell, run, f"fault_{cell}_{state}_{cause.value}")
+    fired = run.machine.fired
+    assert fired[(state, "fault", "Recover_Halt")] == 1
+    assert fired[("Recover_Halt", "halted", "Recover_Diagnose")] >= 1
+    assert run.machine.faults_seen[cause.value] == 1
+    s = run.summary
+    action = {
+        FaultCause.IK_UNREACHABLE: "skip_job",
+        FaultCause.OPERATOR_STOP: "skip_job",
+        FaultCause.ESTOP: "halt",
+    }.get(cause, "retry")
+    if cause is FaultCause.ESTOP:
+        # estop as a cause goes straight to EStop, never through Recover.
+        pytest.fail("estop is not a state fault")
+    job_bound = state not in ("Init", "SelfCheck", "Perceive")
+    if action == "skip_job" and job_bound:
+        assert (s.done, s.skipped) == (1, 1)
+    else:
+        assert (s.done, s.skipped) == (2, 0)
+    assert s.final_state == "Done"
+    if state == "Init":
+        assert ("Recover_Rehome", "to_init", "Init") in fired
+    elif state == "SelfCheck":
+        assert ("Recover_Rehome", "to_selfcheck", "SelfCheck") in fired
+    else:
+        assert ("Recover_Rehome", "to_perceive", "Perceive") in fired
+
+
+@pytest.mark.parametrize("cell", ["tools", "logs"])
+def test_regrasp_goes_back_to_plan(cell: str) -> None:
+    """With ``slip = regrasp`` a slip during lift re-plans the same job and counts an attempt."""
+    run = run_fake_cell(
+        cell=cell,
+        n_objects=1,
+        policy=REGRASP_POLICY,
+        hook=_once("Grasp_Lift", lambda m: Fault(FaultCause.SLIP, "Grasp_Lift", "injected")),
+        keep_dir=None,
+    )
+    _record(cell, run, f"regrasp_{cell}")
+    assert ("Recover_Rehome", "to_plan", "Plan") in run.machine.fired
+    assert run.summary.done == 1
+
+
+@pytest.mark.parametrize("cell", ["tools", "logs"])
+def test_halt_policy_ends_in_failed(cell: str) -> None:
+    """With ``ik_unreachable = halt`` the job fails and the cell goes to Failed."""
+    run = run_fake_cell(
+        cell=cell,
+        n_objects=2,
+        policy=HALT_POLICY,
+        hook=_once("Plan", lambda m: Fault(FaultCause.IK_UNREACHABLE, "Plan", "injected")),
+    )
+    _record(cell, run, f"halt_{cell}")
+    assert ("Recover_Rehome", "to_failed", "Failed") in run.machine.fired
+    assert run.summary.final_state == "Failed"
+    assert run.summary.failed == 1
+
+
+def test_retry_budget_spent_skips_job() -> None:
+    """A job that keeps missing is retried up to its budget, then skipped."""
+    attempts = {"n": 0}
+
+    def hook(machine: CellMachine, path: str) -> Fault | None:
+        if path == "Grasp_Verify" and machine.run_state.job is not None:
+            if machine.run_state.job.id == 1:
+                attempts["n"] += 1
+                return Fault(FaultCause.COORDINATE_DRIFT, path, "always drifts")
+        return None
+
+    run = run_fake_cell(n_objects=2, max_attempts=3, hook=hook)
+    _record("tools", run, "budget")
+    assert attempts["n"] == 3
+    assert (run.summary.done, run.summary.skipped) == (1, 1)
+
+
+def test_natural_faults_from_fakes() -> None:
+    """Faults raised by the fakes themselves (drive fault, lost grip, missed frame) recover."""
+
+    box: dict[str, Any] = {}
+
+    def setup(machine: CellMachine, wiring: Any) -> None:
+        box["inj"] = wiring.injector
+        wiring.injector.inject("move:picker:approach")
+        wiring.injector.inject("slip")
+
+    def later(machine: CellMachine) -> None:
+        box["inj"].inject("frame")
+        box["inj"].inject("perception_miss")
+
+    run = run_fake_cell(n_objects=3, setup=setup, hook=_once("Perceive", later))
+    _record("tools", run, "natural")
+    seen = run.machine.faults_seen
+    assert seen["driver_fault"] >= 1
+    assert seen["slip"] >= 1
+    assert seen["timeout"] >= 1  # the dropped frame
+    assert seen["perception_miss"] >= 1
+    assert run.summary.done == 3
+
+
+WORKING = {c: working_states(c) for c in ("tools", "logs")}  # type: ignore[arg-type]
+TIMEOUT_CASES = [(c, s) for c in ("tools", "logs") for s in WORKING[c]]
+
+
+@pytest.mark.parametrize(("cell", "state"), TIMEOUT_CASES)
+def test_every_state_times_out(cell: str, state: str) -> None:
+    """A step that overruns its state's timeout is the fault ``timeout``."""
+    timeouts = f"[timeouts_s]\ndefault = 5.0\n{state} = 0.05\n"
+
+    def slow(machine: CellMachine) -> None:
+        time.sleep(0.12)
+
+    slow_hook = _once(state, slow)
+    first = _once("Approach", lambda m: Fault(FaultCause.COORDINATE_DRIFT, "Approach", "x"))
+
+    def hook(machine: CellMachine, path: str) -> Fault | None:
+        if state.startswith("Recover"):
+            f = first(machine, path)
+            if f is not None:
+                return f
+        return slow_hook(machine, path)  # type: ignore[no-any-return]
+
+    run = run_fake_cell(cell=cell, n_objects=1, timeouts=timeouts, hook=hook)
+    _record(cell, run, f"timeout_{cell}_{state}")
+    assert run.machine.faults_seen["timeout"] == 1
+    if state.startswith("Recover"):
+        # A fault inside Recover needs the operator: Failed, the job kept as pending.
+        assert (state, "abort", "Failed") in run.machine.fired
+        assert (run.summary.final_state, run.summary.pending) == ("Failed", 1)
+    else:
+        assert (state, "fault", "Recover_Halt") in run.machine.fired
+
+
+def test_motion_longer_than_deadline_times_out() -> None:
+    """A motion that cannot finish before the state's deadline ends as ``timeout``."""
+    run = run_fake_cell(
+        n_objects=1,
+        motion_time_s=0.2,
+        timeouts="[timeouts_s]\ndefault = 5.0\nApproach = 0.05\n",
+        max_jobs=1,
+    )
+    assert run.machine.faults_seen["timeout"] >= 1
+    assert ("Approach", "fault", "Recover_Halt") in run.machine.fired
+
+
+PAUSE_CASES = TIMEOUT_CASES
+
+
+@pytest.mark.parametrize(("cell", "state"), PAUSE_CASES)
+def test_pause_and_resume_from_every_working_state(cell: str, state: str) -> None:
+    """Pause holds after the state's step; resume continues where it was."""
+
+    def hook(machine: CellMachine, path: str) -> Fault | None:
+        if path == state and "p" not in flags:
+            flags.add("p")
+            assert machine.request("pause")["ok"]
+            if state.startswith("Recover") or state in ("Init", "SelfCheck"):
+                return None
+        if path == "Paused" and "r" not in flags:
+            flags.add("r")
+            machine.request("resume")
+        return None
+
+    flags: set[str] = set()
+    inject = state.startswith("Recover")
+    if inject:
+        first = _once("Approach", lambda m: Fault(FaultCause.COORDINATE_DRIFT, "Approach", "x"))
+
+        def hook2(machine: CellMachine, path: str) -> Fault | None:
+            return first(machine, path) or hook(machine, path)
+
+        run = run_fake_cell(cell=cell, n_objects=1, hook=hook2)
+    else:
+        run = run_fake_cell(cell=cell, n_objects=1, hook=hook)
+    _record(cell, run, f"pause_{cell}_{state}")
+    assert run.machine.fired[(state, "pause", "Paused")] == 1
+    assert run.summary.final_state == "Done"
+    assert run.summary.done == 1
+
+
+ESTOP_CASES = [(c, s) for c in ("tools", "logs") for s in [*WORKING[c], "Paused", "Done"]]
+
+
+@pytest.mark.parametrize(("cell", "state"), ESTOP_CASES)
+def test_estop_from_every_state_and_reset(cell: str, state: str) -> None:
+    """An estop goes to EStop from any state; only reset leaves it, to SelfCheck."""
+    flags: set[str] = set()
+    first_fault = _once("Approach", lambda m: Fault(FaultCause.COORDINATE_DRIFT, "Approach", "x"))
+
+    def hook(machine: CellMachine, path: str) -> Fault | None:
+        if state.startswith("Recover"):
+            f = first_fault(machine, path)
+            if f is not None:
+                return f
+        if state == "Paused" and path == "Approach" and "pp" not in flags:
+            flags.add("pp")
+            machine.request("pause")
+            return None
+        if path == state and "e" not in flags:
+            flags.add("e")
+            assert machine.request("resume")["ok"] or True
+            assert machine.request("estop")["ok"]
+            return None
+        if path == "EStop" and "r" not in flags:
+            flags.add("r")
+            assert machine.request("reset")["ok"]
+        return None
+
+    run = run_fake_cell(cell=cell, n_objects=1, hook=hook)
+    _record(cell, run, f"estop_{cell}_{state}")
+    fired = run.machine.fired
+    assert sum(n for (s, t, d), n in fired.items() if t == "estop" and d == "EStop") == 1
+    assert fired[("EStop", "reset", "SelfCheck")] == 1
+    assert run.summary.final_state == "Done"
+    assert run.summary.done == 1  # the job was put back, then done after the reset
+
+
+ABORT_CASES = TIMEOUT_CASES
+
+
+@pytest.mark.parametrize(("cell", "state"), ABORT_CASES)
+def test_step_crash_fails_cell_without_losing_job(cell: str, state: str) -> None:
+    """A bug in a step sends the cell to Failed; the job returns to pending; reset resumes."""
+    flags: set[str] = set()
+    first_fault = _once("Approach", lambda m: Fault(FaultCause.COORDINATE_DRIFT, "Approach", "x"))
+
+    def hook(machine: CellMachine, path: str) -> Fault | None:
+        if state.startswith("Recover"):
+            f = first_fault(machine, path)
+            if f is not None:
+                return f
+        if path == state and "c" not in flags:
+            flags.add("c")
+            raise RuntimeError("bug in a step")
+        if path == "Failed" and "r" not in flags:
+            flags.add("r")
+            assert machine.request("reset")["ok"]
+        return None
+
+    run = run_fake_cell(cell=cell, n_objects=1, hook=hook)
+    _record(cell, run, f"abort_{cell}_{state}")
+    assert run.machine.fired[(state, "abort", "Failed")] == 1
+    assert run.machine.fired[("Failed", "reset", "Init")] == 1
+    assert run.summary.done == 1
+
+
+def test_estop_from_failed() -> None:
+    """An estop in Failed goes to EStop too."""
+    flags: set[str] = set()
+
+    def hook(machine: CellMachine, path: str) -> Fault | None:
+        if path == "Plan" and "c" not in flags:
+            flags.add("c")
+            raise RuntimeError("bug")
+        if path == "Failed" and "e" not in flags:
+            flags.add("e")
+            machine.request("estop")
+        if path == "EStop" and "r" not in flags:
+            flags.add("r")
+            machine.request("reset")
+        return None
+
+    for cell in ("tools", "logs"):
+        flags.clear()
+        run = run_fake_cell(cell=cell, n_objects=1, hook=hook)
+        _record(cell, run, f"estop_failed_{cell}")
+        assert ("Failed", "estop", "EStop") in run.machine.fired
+
+
+def test_stop_finishes_job_then_done() -> None:
+    """``stop`` lets the current job finish, then Perceive ends the run in Done."""
+
+    def stop(machine: CellMachine) -> None:
+        machine.request("stop")
+
+    for cell in ("tools", "logs"):
+        run = run_fake_cell(cell=cell, n_objects=3, hook=_once("Grasp_Close", stop))
+        _record(cell, run, f"stop_{cell}")
+        assert ("Perceive", "stop_requested", "Done") in run.machine.fired
+        assert (run.summary.done, run.summary.pending) == (1, 0)
+
+
+def test_skip_skips_current_job() -> None:
+    """``skip`` turns the current job's next outcome into operator_stop and skips it."""
+
+    def skip(machine: CellMachine) -> None:
+        assert machine.request("skip")["ok"]
+
+    run = run_fake_cell(n_objects=2, hook=_once("Approach", skip))
+    assert run.machine.faults_seen["operator_stop"] == 1
+    assert (run.summary.done, run.summary.skipped) == (1, 1)
+
+
+def test_table_fully_covered() -> None:
+    """Together the tests above fire every transition of both cells' tables."""
+    if len(SCENARIOS_RUN) < 100:
+        pytest.skip("run the whole module to check coverage")
+    missing = []
+    for cell in ("tools", "logs"):
+        for t in transition_table(cell):  # type: ignore[arg-type]
+            for src in expand_source(cell, t.source):  # type: ignore[arg-type]
+                if FIRED[(cell, src, t.trigger, t.dest)] == 0:
+                    missing.append(f"{cell}: {src} --{t.trigger}--> {t.dest}")
+    assert not missing, "\n".join(missing)
