@@ -79,6 +79,7 @@ class WorldConfig:
     furniture: bool = True  # floor, table, bed, bins / infeed, stations
     cache_dir: Path | None = None  # URDF and mesh cache; None: a temp dir per world
     joint_position_gain: float = 0.2
+    max_hull_vertices: int = 64  # collision hulls are cut down to this many (speed)
     hold: HoldConfig = HoldConfig()
 
 
@@ -374,7 +375,7 @@ class SimWorld:
         com = np.asarray(com_m if com_m is not None else whole.center_mass, dtype=np.float64)
         with self.lock:
             c = self.client
-            hulls = [p.convex_hull for p in parts]
+            hulls = [_reduced_hull(p, self.config.max_hull_vertices) for p in parts]
             if len(hulls) == 1:
                 col = c.createCollisionShape(
                     pb.GEOM_MESH, vertices=(hulls[0].vertices - com).tolist()
@@ -853,6 +854,25 @@ def bench_physics(cell: str, seconds: float) -> dict[str, float]:
     rate = n / wall
     return {"steps": float(n), "wall_s": wall, "steps_per_s": rate,
             "real_time_factor": rate * config.dt_s}  # fmt: skip
+
+
+def _reduced_hull(mesh: trimesh.Trimesh, max_vertices: int) -> trimesh.Trimesh:
+    """The convex hull of at most ``max_vertices`` of the hull's vertices.
+
+    Farthest-point sampling keeps the extremes, so the hull shrinks by little (about
+    1 mm on a 10 cm log slice at 64 vertices) while contact tests get much cheaper.
+    """
+    hull: trimesh.Trimesh = mesh.convex_hull
+    v = np.asarray(hull.vertices)
+    if len(v) <= max_vertices:
+        return hull
+    chosen = [int(np.argmax(np.linalg.norm(v - v.mean(axis=0), axis=1)))]
+    dist = np.linalg.norm(v - v[chosen[0]], axis=1)
+    for _ in range(max_vertices - 1):
+        chosen.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.linalg.norm(v - v[chosen[-1]], axis=1))
+    reduced: trimesh.Trimesh = trimesh.convex.convex_hull(v[chosen])
+    return reduced
 
 
 def _slices(mesh: trimesh.Trimesh, n: int) -> list[trimesh.Trimesh]:
