@@ -80,6 +80,7 @@ def run_rsi_bench(
             axiscorr_max_deg=cfg.axiscorr_max_deg,
             cycle_s=cfg.cycle_s,
             late_limit=10_000,
+            rt_priority=30,  # the robot's clock outranks everything, as on the controller
         )
         parent, child = ctx.Pipe(duplex=False)
         proc = ctx.Process(target=run_emulator_process, args=(emu_cfg, _Q0_RAD, seconds, child))

@@ -118,7 +118,14 @@ def _vec6(
         if required:
             raise _fail(f"<{tag}> missing", data)
         return None
-    v = [_number(elem.get(k), f"{tag}.{k}", data) for k in keys]
+    attrib = elem.attrib
+    try:  # fast path: six plain finite numbers
+        v = [float(attrib[k]) for k in keys]
+        ok = all(map(math.isfinite, v))
+    except (KeyError, ValueError):
+        ok = False
+    if not ok:  # slow path names the offending attribute
+        v = [_number(attrib.get(k), f"{tag}.{k}", data) for k in keys]
     return (v[0], v[1], v[2], v[3], v[4], v[5])
 
 

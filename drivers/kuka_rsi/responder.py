@@ -41,6 +41,7 @@ from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ru
 from common.errors import DriverProtocolError
 from drivers.kuka_rsi.config import RsiConfig
 from drivers.kuka_rsi.protocol import SenEncoder, parse_rob
+from drivers.kuka_rsi.udp import enable_rx_timestamps, recv_stamped
 
 # Integer cells. SEQ..CLAMPED are written by the responder under the sequence lock.
 SEQ, STATE, PACKETS, ANSWERED, FOREIGN, MALFORMED, OVERSIZE, EMPTY = range(8)
@@ -170,11 +171,18 @@ class _Responder:
         self.closing_left = -1  # Stop=1 answers still to send before exit; -1: not closing
         self.closing_deadline_ns = 0
         self.counts = [0] * N_INT
+        self.outbox: list[tuple[Any, ...]] = []
         self.q_meas: list[float] = [0.0] * 6
 
     # -- per-datagram path -------------------------------------------------------------
-    def on_datagram(self, n: int, host: str, addr: Any, sock: socket.socket, t_rx: int) -> None:
-        """Handle one received datagram (answer it, or drop and count it)."""
+    def on_datagram(
+        self, n: int, host: str, addr: Any, sock: socket.socket, t_rx: int, t_arrival_rt: int
+    ) -> None:
+        """Handle one received datagram (answer it, or drop and count it).
+
+        ``t_rx`` is the monotonic time it was read; ``t_arrival_rt`` the kernel's
+        arrival stamp (CLOCK_REALTIME ns, 0 if unavailable), from which latency counts.
+        """
         c = self.counts
         if host != self.cfg.robot_host:
             c[FOREIGN] += 1
@@ -233,9 +241,10 @@ class _Responder:
         except OSError as exc:
             self._dropped("send_failed", str(exc))
             return
-        t_tx = time.perf_counter_ns()
-        # Bookkeeping after the answer left.
-        latency = t_tx - t_rx
+        # Bookkeeping after the answer left. Latency runs from the kernel's arrival stamp,
+        # so time the datagram waited while this process was not scheduled counts too.
+        t_tx_rt = time.time_ns()
+        latency = t_tx_rt - t_arrival_rt if t_arrival_rt else time.perf_counter_ns() - t_rx
         k = c[LAT_COUNT]
         self.lat[k % LATENCY_CAPACITY] = latency
         c[LAT_COUNT] = k + 1
@@ -262,7 +271,7 @@ class _Responder:
         self.counts[STATE] = ST_CONNECTED
         self.floats[Q0 : Q0 + 6] = self.q0
         self.publish()
-        self.evt.send(("connected", tuple(q_meas)))
+        self._emit(("connected", tuple(q_meas)))
 
     def _step(self) -> None:
         """One ruckig cycle toward the current waypoint; advance or finish the motion."""
@@ -301,7 +310,17 @@ class _Responder:
         self.inp.control_interface = ControlInterface.Position
         self.inp.current_velocity = [0.0] * 6
         self.inp.current_acceleration = [0.0] * 6
-        self.evt.send(("motion", kind, motion_id, tuple(float(v) for v in self.q_cmd), detail))
+        self._emit(("motion", kind, motion_id, tuple(float(v) for v in self.q_cmd), detail))
+
+    def _emit(self, msg: tuple[Any, ...]) -> None:
+        """Queue an event for the owner; sent by ``flush`` after the answer left."""
+        self.outbox.append(msg)
+
+    def flush(self) -> None:
+        """Send the queued events in order."""
+        for msg in self.outbox:
+            self.evt.send(msg)
+        self.outbox.clear()
 
     def publish(self) -> None:
         """Copy counters and joint vectors to shared memory under the sequence lock."""
@@ -316,7 +335,7 @@ class _Responder:
         n = self.drop_events.get(kind, 0)
         self.drop_events[kind] = n + 1
         if n < _DROP_EVENTS_PER_KIND:
-            self.evt.send(("dropped", kind, detail[:200]))
+            self._emit(("dropped", kind, detail[:200]))
 
     # -- between datagrams -------------------------------------------------------------
     def check_silence(self, now_ns: int) -> None:
@@ -331,7 +350,7 @@ class _Responder:
                 f"no valid packet for {silent_s:.3f} s "
                 f"(limit {self.cfg.silent_cycles_fault} cycles of {self.cfg.cycle_s} s)"
             )
-            self.evt.send(("fault", "robot_silent", detail))
+            self._emit(("fault", "robot_silent", detail))
             if self.waypoints:
                 self._end_motion("fault", f"robot_silent: {detail}")
             self.publish()
@@ -354,7 +373,7 @@ class _Responder:
                     self._end_motion("stopped", "superseded by a new motion")
                 if self.faulted or not self.connected:
                     q = tuple(float(v) for v in self.q_cmd)
-                    self.evt.send(("motion", "fault", motion_id, q, "channel not connected"))
+                    self._emit(("motion", "fault", motion_id, q, "channel not connected"))
                     continue
                 self.motion_id = motion_id
                 self.waypoints = [list(map(float, w)) for w in waypoints]
@@ -401,9 +420,10 @@ def run_responder(cfg: RsiConfig, block: SharedBlock, cmd: Connection, evt: Conn
 
 def _loop(resp: _Responder, sock: socket.socket, cfg: RsiConfig) -> None:
     idle_timeout_s = min(0.05, cfg.cycle_s * 2)
-    recv_into = sock.recvfrom_into
+    ancsize = enable_rx_timestamps(sock)
     buf = resp.buf
     clock = time.perf_counter_ns
+    oversize = cfg.max_datagram_bytes + 1
     while True:
         if resp.connected and not resp.faulted:
             left_ns = resp.silent_ns - (clock() - resp.last_valid_ns)
@@ -412,16 +432,17 @@ def _loop(resp: _Responder, sock: socket.socket, cfg: RsiConfig) -> None:
             timeout_s = idle_timeout_s
         sock.settimeout(timeout_s)
         try:
-            n, addr = recv_into(buf)
+            n, addr, t_arr, truncated = recv_stamped(sock, buf, ancsize)
         except TimeoutError:
-            n, addr = -1, None
+            n, addr, t_arr, truncated = -1, None, 0, False
         except OSError:
-            n, addr = -1, None  # e.g. an ICMP error surfaced on the socket
+            n, addr, t_arr, truncated = -1, None, 0, False  # e.g. a surfaced ICMP error
         t_rx = clock()
         if n >= 0 and addr is not None:
-            # A datagram larger than the buffer is truncated to exactly its size + 1.
-            resp.on_datagram(n, addr[0], addr, sock, t_rx)
+            resp.on_datagram(oversize if truncated else n, addr[0], addr, sock, t_rx, t_arr)
             resp.publish()
         resp.check_silence(clock())
-        if not resp.poll_commands():
+        running = resp.poll_commands()
+        resp.flush()
+        if not running:
             return

@@ -25,6 +25,7 @@ import contextlib
 import ctypes
 import gc
 import math
+import os
 import select
 import socket
 import threading
@@ -41,6 +42,7 @@ from numpy.typing import NDArray
 from common.errors import DriverProtocolError
 from drivers.kuka_rsi.config import RsiConfig
 from drivers.kuka_rsi.protocol import RobEncoder, parse_sen
+from drivers.kuka_rsi.udp import enable_rx_timestamps, recv_stamped
 from drivers.sim.plants import JointPlant, KinematicJointPlant
 
 DatagramFilter = Callable[[int, bytes], Sequence[bytes]]
@@ -67,6 +69,7 @@ class RsiEmulatorConfig:
     output_names: tuple[str, ...] = ()
     ipoc_start: int = 1_000_000
     record_capacity: int = 1 << 17
+    rt_priority: int = 0  # SCHED_FIFO priority for the robot thread if permitted (0: none)
 
     def __post_init__(self) -> None:
         """Reject impossible settings."""
@@ -252,9 +255,13 @@ class RsiEmulator:
     # -- the robot's cycle -------------------------------------------------------------
     def _run(self) -> None:
         _set_thread_timer_slack_ns(1000)
+        if self.config.rt_priority > 0:
+            with contextlib.suppress(PermissionError, OSError, AttributeError):
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.config.rt_priority))
         sock = self._sock
         assert sock is not None
         sock.setblocking(False)
+        ancsize = enable_rx_timestamps(sock)
         dest = (self.config.driver_host, self.config.driver_port)
         buf = bytearray(65536)
         clock = time.perf_counter_ns
@@ -271,23 +278,28 @@ class RsiEmulator:
                 k += int(skipped)
                 continue
             ipoc = str(self.config.ipoc_start + k * self._cycle_ms)
+            rt_offset = time.time_ns() - clock()
+            deadline_rt = deadline + rt_offset
             self._send_rob(sock, dest, k, ipoc, clock())
             answered = False
             while True:
                 left = deadline - clock()
-                if left <= 0:
-                    break
-                if answered:  # sleep (ns resolution) to the deadline; extras drain next cycle
+                if left > 0 and answered:  # sleep (ns resolution) to the deadline
                     time.sleep(left / 1e9)
-                    break
-                ready, _, _ = select.select([sock], [], [], left / 1e9)  # µs resolution
-                if not ready:
-                    break
-                verdict = self._drain(sock, buf, dest, ipoc)
+                    continue
+                if left > 0:
+                    ready, _, _ = select.select([sock], [], [], left / 1e9)  # µs resolution
+                    if not ready:
+                        continue
+                # Datagrams count as in time by their kernel arrival stamp, so a robot
+                # thread that woke late still judges the wire, not its own wake-up.
+                verdict = self._drain(sock, buf, dest, ipoc, answered, deadline_rt, ancsize)
                 if verdict == "answered":
                     answered = True
                 elif verdict:
                     reason = verdict
+                    break
+                if left <= 0:
                     break
             if reason != "stopped":
                 break
@@ -307,17 +319,28 @@ class RsiEmulator:
         with self._lock:
             self._stop_reason = reason
 
-    def _drain(self, sock: socket.socket, buf: bytearray, dest: tuple[str, int], ipoc: str) -> str:
-        """Read every queued datagram; "answered", a stop reason, or "" (nothing in time)."""
-        verdict = ""
+    def _drain(
+        self,
+        sock: socket.socket,
+        buf: bytearray,
+        dest: tuple[str, int],
+        ipoc: str,
+        answered: bool,
+        deadline_rt: int,
+        ancsize: int,
+    ) -> str:
+        """Read every queued datagram; "answered", a stop reason, or ""."""
+        verdict = "answered" if answered else ""
         while True:
             try:
-                n, addr = sock.recvfrom_into(buf)
+                n, addr, t_arrival, _ = recv_stamped(sock, buf, ancsize)
             except BlockingIOError:
                 return verdict
             except OSError:
                 continue  # ICMP unreachable while the PC side is not up yet
-            v = self._on_answer(bytes(buf[:n]), addr, dest, ipoc, verdict == "answered")
+            in_time = (t_arrival or time.time_ns()) <= deadline_rt
+            done = verdict == "answered" or not in_time
+            v = self._on_answer(bytes(buf[:n]), addr, dest, ipoc, done)
             if v and v != "answered":
                 return v
             if v:

@@ -254,7 +254,7 @@ def test_responder_death_is_a_fault() -> None:
 
 @pytest.mark.parametrize("cycle_s", [0.012])
 def test_slow_cycle_and_raw_sensor_view(cycle_s: float) -> None:
-    """At 12 ms a hand-rolled robot socket sees each IPOC echoed with AK inside AXISCORR."""
+    """At 12 ms a raw robot socket: empty first frame dropped, each IPOC echoed, AK in limits."""
     cfg = _config(cycle_s=cycle_s)
     drv = KukaRsiDriver(cfg)
     robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -264,6 +264,7 @@ def test_slow_cycle_and_raw_sensor_view(cycle_s: float) -> None:
         robot.settimeout(1.0)
         enc = RobEncoder()
         q0_deg = [math.degrees(v) for v in Q0]
+        robot.sendto(b'<Rob Type="KUKA"/>', ("127.0.0.1", port))  # the empty first frame
         robot.sendto(enc.encode("100", q0_deg), ("127.0.0.1", port))
         first = parse_sen(robot.recv(65536))
         drv.connect(timeout_s=5.0)
@@ -274,6 +275,7 @@ def test_slow_cycle_and_raw_sensor_view(cycle_s: float) -> None:
             robot.sendto(enc.encode(str(100 + 12 * i), q0_deg), ("127.0.0.1", port))
             answers.append(parse_sen(robot.recv(65536)))
         assert [a.ipoc for a in answers] == [str(100 + 12 * i) for i in range(1, 30)]
+        assert drv.stats().empty == 1
         ak = np.array([a.ak_deg for a in answers])
         assert axiscorr_ok(ak, cfg.axiscorr_min_deg, cfg.axiscorr_max_deg)
     finally:
