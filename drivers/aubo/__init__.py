@@ -7,4 +7,5 @@
   mapped onto ``common.errors``.
 - ``servo``: online ruckig streaming of ``servoJoint`` targets.
 - ``driver``: ``AuboArm``, the ``Arm`` and ``DigitalOut`` implementation.
+- ``bench``: round trip, GIL share, servo and stop timings of both links.
 """

@@ -140,6 +140,8 @@ class AuboArm:
             q = as_q_tuple(self.joint_positions_rad())
         except DeviceUnavailable as exc:
             return ArmStatus(connected=False, enabled=False, q_rad=(), fault=str(exc))
+        except DriverError as exc:  # answering badly or not at all: linked but not usable
+            return ArmStatus(connected=True, enabled=False, q_rad=(), fault=str(exc))
         enabled = mode is p.RobotMode.RUNNING and safety in p.MOTION_SAFETY_MODES
         fault = "" if enabled else f"robot mode {mode.value}, safety mode {safety.value}"
         return ArmStatus(connected=True, enabled=enabled, q_rad=q, fault=fault)
@@ -176,8 +178,8 @@ class AuboArm:
                 outcome, detail = self._servo_path(waypoints, path.max_speed_scale, deadline)
             else:
                 outcome, detail = self._queued_path(waypoints, path.max_speed_scale, deadline)
-        except DriverTimeout:
-            self.stop_now()
+        except DriverError:
+            self.stop_now()  # never leave queued motion running behind an error
             raise
         q = as_q_tuple(self.joint_positions_rad())
         duration_s = time.monotonic() - start
@@ -307,8 +309,10 @@ class AuboArm:
                 return MotionOutcome.FAULT, f"{fault}: {exc}"
             raise
         finally:
-            if self._link is not None:
+            try:
                 self._call(_MC, "setServoMode", {"enable": False})
+            except DriverError as exc:
+                log.warning("aubo_servo_mode_not_left", device=self.name, reason=str(exc))
         log.debug(
             "aubo_servo_streamed", device=self.name, cycles=run.cycles, late_cycles=run.late_cycles
         )

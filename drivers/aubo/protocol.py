@@ -73,6 +73,9 @@ Answers
     ``setRequestTimeout(ms)``, raises ``AuboException("RPC request timeout.")``; after
     the server closed the link calls raise ``"RPC client has not connected"``. Calls
     from several threads on one client are serialised by the SDK (each waits its turn).
+    The SDK does not release the GIL during a call: a Python thread got 1 iteration in
+    while ``connect`` waited 0.5 s, so a server in the same Python process never
+    answers it (``drivers.aubo.link.CodecLink`` exists for that case).
 
 Return codes (``pyaubo_sdk.AuboErrorCodes``; the robot methods return them, and the
 negative forms, as ints): 0 OK, 1 BAD_STATE (safety mode not Normal/Reduced/Recovery),

@@ -16,6 +16,11 @@ Wire format and method table: ``drivers.aubo.protocol``. Behaviour modelled:
 Several clients are served at once (a thread each). A malformed frame closes that
 client's connection and is counted; the others keep being served. Tests inject faults:
 refuse connections, stop answering, answer a method with a given result or RPC error.
+
+The vendor SDK holds the GIL during each call, so an SDK client needs the emulator in
+another process: ``AuboEmulatorProcess`` (kinematic plant, control over a pipe). With the
+pybullet plant the emulator runs in the world's process and the driver uses the codec
+link (``AuboConfig(link="codec")``).
 """
 
 from __future__ import annotations
@@ -354,6 +359,9 @@ class AuboEmulator:
                 result = handler(msg.params)
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             return p.build_error(msg.id, p.RPC_INVALID_PARAMS, f"invalid params: {exc}")
+        except Exception as exc:  # a handler bug answers, it never kills the session
+            log.error("aubo_emulator_handler_failed", method=method, reason=repr(exc))
+            return p.build_error(msg.id, p.RPC_INTERNAL_ERROR, f"internal error: {exc!r}")
         return p.build_result(msg.id, result)
 
     def _take_injected(self, method: str) -> _Injected | None:

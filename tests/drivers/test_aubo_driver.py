@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import collections
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 from typing import Any
 
@@ -28,6 +29,16 @@ PATH = JointPath(
     label="three_waypoints",
 )
 FAR = JointPath(waypoints_rad=((2.0, 1.0, 1.0, 1.0, 1.0, 1.0),), label="far")
+
+
+def _eventually(cond: Callable[[], bool], limit_s: float = 5.0) -> bool:
+    """Poll ``cond`` until it holds or ``limit_s`` passes."""
+    end = time.monotonic() + limit_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return cond()
 
 
 class Rig:
@@ -183,6 +194,9 @@ def test_silence_mid_move_is_a_timeout(arm: AuboArm, rig: Rig) -> None:
     with pytest.raises(DriverTimeout):
         arm.move_path(FAR, timeout_s=15.0)
     timer.join()
+    status = arm.status()
+    assert not status.enabled
+    assert "timeout" in status.fault.lower() or "no answer" in status.fault
 
 
 def test_wrong_password_is_refused(rig: Rig) -> None:
@@ -232,6 +246,7 @@ def test_refusal_codes_map_to_errors(
     rig.ctl("inject_result", "MotionControl.moveJoint", int(code), 1)
     with pytest.raises(error, match=match):
         arm.move_path(PATH, timeout_s=15.0)
+    assert _eventually(lambda: rig.ctl("calls")["MotionControl.stopJoint"] == 1)
 
 
 def test_rpc_error_is_a_protocol_error(arm: AuboArm, rig: Rig) -> None:
@@ -258,13 +273,8 @@ def test_move_timeout_stops_the_arm(arm: AuboArm, rig: Rig) -> None:
     """A move that cannot finish in time raises DriverTimeout and sends stopJoint."""
     with pytest.raises(DriverTimeout):
         arm.move_path(FAR, timeout_s=0.2)
-    end_calls = 0
-    for _ in range(100):
-        end_calls = rig.ctl("calls")["MotionControl.stopJoint"]
-        if end_calls:
-            break
-        threading.Event().wait(0.01)
-    assert end_calls == 1
+    assert _eventually(lambda: rig.ctl("calls")["MotionControl.stopJoint"] == 1)
+    assert _eventually(lambda: not rig.ctl("busy"))
 
 
 def test_link_loss_shows_in_status_and_moves(codec_rig: Rig) -> None:
