@@ -230,6 +230,14 @@ class _AnalyticArm:
         """Candidates (n, 8, 6) in model angles, NaN rows where a branch has no solution."""
         raise NotImplementedError
 
+    def _points_model(self, theta: FloatArray) -> FloatArray:
+        raise NotImplementedError
+
+    def link_points_batch(self, q_rad: NDArray[np.float64]) -> FloatArray:
+        """Points (n, 7, 3) along the link chain, base to flange; consecutive pairs are links."""
+        q = _checked_joints(q_rad, 6)
+        return self._points_model(q * self._signs + self._offsets)
+
     # -- public API
     def fk(self, q_rad: ArrayLike) -> SE3Array:
         """Flange pose in the base frame for one joint vector (6,)."""
@@ -372,6 +380,22 @@ class OPWKinematics(_AnalyticArm):
         T[..., 3, 3] = 1.0
         return T
 
+    def _points_model(self, theta: FloatArray) -> FloatArray:
+        """Base, A1 top, A2, A3, forearm offset, wrist centre, flange."""
+        p = self.params
+        n = theta.shape[0]
+        R1 = _rot_z(theta[:, 0])
+        R_0c = R1 @ _rot_y(theta[:, 1] + theta[:, 2])
+        pts = np.zeros((n, 7, 3))
+        pts[:, 1, 2] = p.c1_m
+        pts[:, 2] = pts[:, 1] + R1 @ np.array([p.a1_m, p.b_m, 0.0])
+        upper = np.stack([np.sin(theta[:, 1]), np.zeros(n), np.cos(theta[:, 1])], axis=-1)
+        pts[:, 3] = pts[:, 2] + p.c2_m * (R1 @ upper[:, :, None])[..., 0]
+        pts[:, 4] = pts[:, 3] + p.a2_m * R_0c[:, :, 0]
+        pts[:, 5] = pts[:, 4] + p.c3_m * R_0c[:, :, 2]
+        pts[:, 6] = self._fk_model(theta)[:, :3, 3]
+        return pts
+
     def _ik_model(self, T: FloatArray, theta_ref: FloatArray) -> FloatArray:
         p = self.params
         n = T.shape[0]
@@ -470,6 +494,25 @@ class UR6RKinematics(_AnalyticArm):
         for j in range(1, 6):
             T = T @ self._dh(j, theta[..., j])
         return T
+
+    def _points_model(self, theta: FloatArray) -> FloatArray:
+        """Base, shoulder (on axis 1), J2, J3, J4 (lateral offset applied), wrist 2, flange."""
+        n = theta.shape[0]
+        pts = np.zeros((n, 7, 3))
+        T = np.tile(np.eye(4), (n, 1, 1))
+        origins = []
+        for j in range(6):
+            T = T @ self._dh(j, theta[:, j])
+            origins.append(T[:, :3, 3])
+            if j == 0:
+                lateral = self._d[3] * T[:, :3, 2]  # d4 along the parallel axes 2-4
+        pts[:, 1] = origins[0]
+        pts[:, 2] = origins[0] + lateral
+        pts[:, 3] = origins[1] + lateral
+        pts[:, 4] = origins[3]
+        pts[:, 5] = origins[4]
+        pts[:, 6] = origins[5]
+        return pts
 
     def _ik_model(self, T: FloatArray, theta_ref: FloatArray) -> FloatArray:
         d4, d6 = self._d[3], self._d[5]

@@ -244,3 +244,29 @@ def test_kuka_flange_convention_constant() -> None:
     R = T_tool0_kukaflange[:3, :3]
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-15)
     assert np.linalg.det(R) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_link_points_form_rigid_chain(robot: RobotKinematics) -> None:
+    """Link points start at the base, end at the flange and keep constant link lengths."""
+    q = _random_q(robot, 100, seed=4)
+    pts = robot.link_points_batch(q)
+    np.testing.assert_allclose(pts[:, 0], 0.0)
+    np.testing.assert_allclose(pts[:, -1], robot.fk_batch(q)[:, :3, 3], atol=1e-12)
+    lengths = np.linalg.norm(np.diff(pts, axis=1), axis=-1)
+    np.testing.assert_allclose(lengths, np.broadcast_to(lengths[0], lengths.shape), atol=1e-12)
+
+
+def test_aubo_link_points_at_zero_match_urdf_joints() -> None:
+    """At q = 0 the AUBO link points are the vendor URDF's joint origins."""
+    pts = AUBO_I5.link_points_batch(np.zeros((1, 6)))[0]
+    expected = [
+        [0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.122],
+        [0.0, -0.1215, 0.122],
+        [0.0, -0.1215, 0.530],
+        [0.0, -0.1215, 0.906],
+        [0.0, -0.1215, 1.0085],
+        [0.0, -0.2155, 1.0085],
+    ]
+    np.testing.assert_allclose(pts, expected, atol=1e-12)

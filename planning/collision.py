@@ -1,0 +1,231 @@
+"""Collision checks of an arm's links against the cell's boxes, in numpy.
+
+Links are capsules between consecutive points of ``link_points_batch`` (base to
+flange) plus a tool capsule along the flange normal; the cell is a set of oriented
+boxes (table, bins, machine bed). The signed capsule-box distance is the minimum over
+the capsule's axis of the point-box signed distance, minus the radius; that function
+is convex along the axis, so a vectorised golden-section search finds it for every
+(sample, link, box) triple at once. Negative distances are penetrations.
+
+Chosen over pybullet closest points because it checks a whole sampled path in one
+vectorised call (see ``bench_collision``; numbers in the planning report).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Protocol, cast
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from common.errors import PlanningError
+from planning.kinematics import AUBO_I5, KR270, FloatArray
+
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+_ITERATIONS = 30  # interval shrinks to 0.618^30 ≈ 5e-7 of the link length
+
+
+class HasLinkPoints(Protocol):
+    """An arm that reports points along its link chain and its flange pose."""
+
+    name: str
+
+    def link_points_batch(self, q_rad: NDArray[np.float64]) -> FloatArray:
+        """Points (n, p, 3) from base to flange."""
+        ...
+
+    def fk_batch(self, q_rad: NDArray[np.float64]) -> FloatArray:
+        """Flange poses (n, 4, 4)."""
+        ...
+
+
+@dataclass(frozen=True)
+class Box:
+    """An oriented box of the cell: pose of its centre and half extents."""
+
+    name: str
+    T_base_box: FloatArray  # (4, 4)
+    half_extents_m: tuple[float, float, float]
+
+    @staticmethod
+    def axis_aligned(name: str, centre_m: ArrayLike, size_m: ArrayLike) -> Box:
+        """A box aligned with the base frame from its centre and full size."""
+        T = np.eye(4)
+        T[:3, 3] = np.asarray(centre_m, dtype=np.float64)
+        T.setflags(write=False)
+        s = np.asarray(size_m, dtype=np.float64) / 2.0
+        return Box(name, T, (float(s[0]), float(s[1]), float(s[2])))
+
+
+@dataclass(frozen=True)
+class LinkModel:
+    """Capsule radii of the links between consecutive chain points, and the tool capsule."""
+
+    names: tuple[str, ...]
+    radii_m: tuple[float, ...]
+    tool_length_m: float = 0.0  # along the flange z axis; 0 = no tool capsule
+    tool_radius_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if len(self.names) != len(self.radii_m):
+            raise PlanningError("one radius per link name")
+
+
+# Assumed envelopes (not published as capsules): radii cover the housings.
+AUBO_I5_LINKS = LinkModel(
+    names=("base", "shoulder", "upper_arm", "forearm", "wrist1", "wrist2"),
+    radii_m=(0.075, 0.065, 0.060, 0.050, 0.045, 0.045),
+    tool_length_m=0.14,  # gripper body; the fingers below it must reach the tools
+    tool_radius_m=0.06,
+)
+KR270_LINKS = LinkModel(
+    names=("base", "shoulder", "upper_arm", "elbow", "forearm", "wrist"),
+    radii_m=(0.45, 0.35, 0.25, 0.25, 0.20, 0.15),
+)
+
+
+@dataclass(frozen=True)
+class CollisionConfig:
+    """Required clearance and link-box pairs that may touch (a base on its table)."""
+
+    clearance_m: float = 0.02
+    ignore_pairs: frozenset[tuple[str, str]] = field(default_factory=frozenset)
+
+
+@dataclass(frozen=True)
+class CollisionReport:
+    """Closest link-box pair over a sampled path; ok when it keeps the clearance."""
+
+    ok: bool
+    min_distance_m: float
+    link: str
+    box: str
+    sample_index: int
+    per_sample_min_m: FloatArray  # (m,) closest distance at each sample
+
+
+def point_box_signed_distance(p_box: FloatArray, half: FloatArray) -> FloatArray:
+    """Signed distance of points (..., 3) given in the box frame to a box of half extents."""
+    q = np.abs(p_box) - half
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    inside = np.minimum(q.max(axis=-1), 0.0)
+    out: FloatArray = outside + inside
+    return out
+
+
+def capsule_box_distance(
+    a_m: FloatArray, b_m: FloatArray, radius_m: FloatArray, T_box: FloatArray, half: FloatArray
+) -> FloatArray:
+    """Signed distance between capsules (a, b, r) and boxes, broadcasting over leading axes.
+
+    a_m, b_m: (..., 3) in the base frame; radius_m: (...); T_box: (..., 4, 4); half: (..., 3).
+    """
+    R_t = np.swapaxes(T_box[..., :3, :3], -1, -2)
+    t = T_box[..., :3, 3]
+    a = (R_t @ (a_m - t)[..., None])[..., 0]
+    b = (R_t @ (b_m - t)[..., None])[..., 0]
+    d = b - a
+
+    def f(s: FloatArray) -> FloatArray:
+        return point_box_signed_distance(a + s[..., None] * d, half)
+
+    shape = np.broadcast_shapes(a.shape[:-1], half.shape[:-1])
+    lo, hi = np.zeros(shape), np.ones(shape)
+    x1 = hi - _GOLDEN * (hi - lo)
+    x2 = lo + _GOLDEN * (hi - lo)
+    f1, f2 = f(x1), f(x2)
+    for _ in range(_ITERATIONS):
+        left = f1 < f2  # the minimum lies in [lo, x2]: drop (x2, hi]
+        hi = np.where(left, x2, hi)
+        lo = np.where(left, lo, x1)
+        x_new = np.where(left, hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo))
+        f_new = f(x_new)  # one evaluation per iteration
+        x1, x2 = np.where(left, x_new, x2), np.where(left, x1, x_new)
+        f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
+    best = np.minimum.reduce([f1, f2, f(np.zeros(shape)), f(np.ones(shape))])
+    out: FloatArray = best - radius_m
+    return out
+
+
+def _segments(
+    robot: HasLinkPoints, links: LinkModel, q: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, tuple[str, ...]]:
+    pts = robot.link_points_batch(q)  # (m, p, 3)
+    if pts.shape[1] - 1 != len(links.radii_m):
+        raise PlanningError(
+            f"{robot.name}: {pts.shape[1] - 1} links but {len(links.radii_m)} radii"
+        )
+    a, b = pts[:, :-1], pts[:, 1:]
+    radii = np.asarray(links.radii_m)
+    names = links.names
+    if links.tool_length_m > 0.0:
+        T = robot.fk_batch(q)
+        tip = T[:, :3, 3] + links.tool_length_m * T[:, :3, 2]
+        a = np.concatenate([a, T[:, None, :3, 3]], axis=1)
+        b = np.concatenate([b, tip[:, None]], axis=1)
+        radii = np.append(radii, links.tool_radius_m)
+        names = (*names, "tool")
+    return a, b, radii, names
+
+
+def check_path(
+    robot: HasLinkPoints,
+    q_path_rad: ArrayLike,
+    boxes: tuple[Box, ...],
+    links: LinkModel,
+    config: CollisionConfig | None = None,
+) -> CollisionReport:
+    """Closest link-box distance at every joint sample (m, 6) of a path, against clearance."""
+    cfg = config or CollisionConfig()
+    q = np.atleast_2d(np.asarray(q_path_rad, dtype=np.float64))
+    if not boxes:
+        raise PlanningError("collision check needs at least one box")
+    a, b, radii, names = _segments(robot, links, q)
+    T_box = np.stack([bx.T_base_box for bx in boxes])  # (k, 4, 4)
+    half = np.array([bx.half_extents_m for bx in boxes])  # (k, 3)
+    d = capsule_box_distance(
+        a[:, :, None], b[:, :, None], radii[None, :, None], T_box[None, None], half[None, None]
+    )  # (m, links, boxes)
+    for i, link in enumerate(names):
+        for j, bx in enumerate(boxes):
+            if (link, bx.name) in cfg.ignore_pairs:
+                d[:, i, j] = np.inf
+    flat = int(np.argmin(d))
+    s, li, bj = np.unravel_index(flat, d.shape)
+    per_sample = d.reshape(len(q), -1).min(axis=1)
+    per_sample.setflags(write=False)
+    dmin = float(d[s, li, bj])
+    return CollisionReport(
+        ok=dmin >= cfg.clearance_m,
+        min_distance_m=dmin,
+        link=names[int(li)],
+        box=boxes[int(bj)].name,
+        sample_index=int(s),
+        per_sample_min_m=per_sample,
+    )
+
+
+def bench_collision(samples: int = 200, seed: int = 0) -> dict[str, float]:
+    """Wall time of check_path per sample (µs) for the AUBO against five boxes."""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(AUBO_I5.limits.lower_rad), np.asarray(AUBO_I5.limits.upper_rad)
+    q = rng.uniform(lo, hi, (samples, 6))
+    boxes = tuple(
+        Box.axis_aligned(f"box{i}", rng.uniform(-0.6, 0.6, 3), rng.uniform(0.1, 0.4, 3))
+        for i in range(5)
+    )
+    t0 = time.perf_counter()
+    check_path(cast(HasLinkPoints, AUBO_I5), q, boxes, AUBO_I5_LINKS)
+    dt = time.perf_counter() - t0
+    return {
+        "samples": float(samples),
+        "us_per_sample": dt / samples * 1e6,
+        "robot_links": 7.0,
+        "boxes": 5.0,
+    }
+
+
+DEFAULT_LINKS = {AUBO_I5.name: AUBO_I5_LINKS, KR270.name: KR270_LINKS}
