@@ -582,6 +582,12 @@ class SimWorld:
         with self.lock:
             return list(self._events)
 
+    def _graspable(self, body: int) -> bool:
+        """A free object: not furniture, not a robot, not static (a jaw can press on those)."""
+        if body in self._furniture.values() or any(r.body == body for r in self._robots.values()):
+            return False
+        return self._mass_friction(body)[0] > 0.0
+
     def _mass_friction(self, body: int) -> tuple[float, float]:
         c = self.client
         mass = sum(c.getDynamicsInfo(body, i)[0] for i in range(-1, c.getNumJoints(body)))
@@ -666,7 +672,7 @@ class SimWorld:
         touching: dict[int, list[int]] = {}
         for k in range(len(r.jaws)):
             touched = self._jaw_body(r, k)
-            if touched is not None and touched not in r.ghosts:
+            if touched is not None and touched not in r.ghosts and self._graspable(touched):
                 touching.setdefault(touched, []).append(k)
         for body, jaws in touching.items():
             available, required = self._capacity(r, body, jaws)

@@ -8,6 +8,7 @@ import time
 from collections.abc import Iterator
 
 import numpy as np
+import pybullet as pb
 import pytest
 import trimesh
 
@@ -129,6 +130,22 @@ def test_too_weak_grasp_does_not_pick(tool_world: SimWorld) -> None:
     assert tool_world.hold_events()[-1].body == body
     assert not tool_world.jaw_contact("aubo", 0)
     assert tool_world.jaw_width_m("aubo", 0) < 0.02
+
+
+def test_static_body_is_touched_but_never_held(tool_world: SimWorld) -> None:
+    """Jaws closing on a fixed post report contact but create no hold."""
+    T = tool_world.tcp_pose("aubo")
+    with tool_world.lock:
+        c = tool_world.client
+        col = c.createCollisionShape(pb.GEOM_BOX, halfExtents=[0.02, 0.025, 0.08])
+        post = c.createMultiBody(0.0, col, -1, [T[0, 3], T[1, 3], 0.08])
+    tool_world.command_jaw("aubo", 0, 0.0, 20.0, 0.1)
+    tool_world.step(300)
+    assert tool_world.jaw_contact("aubo", 0)
+    assert tool_world.held_body("aubo") is None
+    assert tool_world.hold_events() == []
+    assert tool_world.jaw_width_m("aubo", 0) == pytest.approx(0.04, abs=2e-3)
+    assert post >= 0
 
 
 def test_opening_releases_and_restores_contact(tool_world: SimWorld) -> None:
