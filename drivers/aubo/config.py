@@ -99,9 +99,16 @@ class AuboConfig:
             raise ConfigError(where, "digital_outputs", "unique names, indices >= 0")
 
     @classmethod
-    def from_table(cls, table: Mapping[str, Any], file: str) -> AuboConfig:
-        """Build from a TOML table; scalars are accepted for the per-joint limits."""
+    def from_table(
+        cls,
+        table: Mapping[str, Any],
+        file: str,
+        ignore: frozenset[str] = frozenset({"kind", "role"}),
+    ) -> AuboConfig:
+        """Build from a TOML table (e.g. ``[devices.aubo]``); scalars are accepted for
+        the per-joint limits; the device registry's own keys in ``ignore`` are skipped."""
         known = {f.name for f in fields(cls)}
+        table = {k: v for k, v in table.items() if k not in ignore}
         unknown = sorted(set(table) - known)
         if unknown:
             raise ConfigError(file, unknown[0], f"one of {sorted(known)}")

@@ -55,3 +55,12 @@ def test_bad_values_name_file_and_key(table: dict[str, object], key: str) -> Non
         AuboConfig.from_table(table, "cell.toml")
     assert info.value.file == "cell.toml"
     assert info.value.key == key
+
+
+def test_from_table_reads_the_cell_device_table() -> None:
+    """The [devices.aubo] table of config/tool_sorting.toml (kind, role skipped) parses."""
+    cfg = AuboConfig.from_table(
+        {"kind": "aubo", "role": "picker", "host": "127.0.0.1", "port": 30004, "name": "aubo"},
+        "config/tool_sorting.toml",
+    )
+    assert (cfg.name, cfg.host, cfg.port) == ("aubo", "127.0.0.1", 30004)
