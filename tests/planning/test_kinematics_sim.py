@@ -31,9 +31,9 @@ def test_fk_matches_sim_urdf_flange(name: str, kin: RobotKinematics, tmp_path: P
         lo, hi = np.asarray(kin.limits.lower_rad), np.asarray(kin.limits.upper_rad)
         for _ in range(20):
             q = rng.uniform(lo, hi)
-            for j, name in enumerate(model.arm_joints):
+            for j, jname in enumerate(model.arm_joints):
                 pb.resetJointState(
-                    body, joint[name], model.joint_signs[j] * q[j], physicsClientId=client
+                    body, joint[jname], model.joint_signs[j] * q[j], physicsClientId=client
                 )
             state = pb.getLinkState(
                 body, link[model.flange_link], computeForwardKinematics=True, physicsClientId=client
