@@ -83,7 +83,10 @@ def run_rsi_bench(
             rt_priority=30,  # the robot's clock outranks everything, as on the controller
         )
         parent, child = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=run_emulator_process, args=(emu_cfg, _Q0_RAD, seconds, child))
+        # The robot runs until the driver's close() answers Stop=1 (the upper bound is
+        # only a safety net), so the run ends like a real one and without a fault.
+        robot_s = seconds + 30.0
+        proc = ctx.Process(target=run_emulator_process, args=(emu_cfg, _Q0_RAD, robot_s, child))
         proc.start()
         child.close()
         drv.connect(timeout_s=30.0)
@@ -98,13 +101,14 @@ def run_rsi_bench(
             else:
                 load()
                 load_calls += 1
-        emu_stats, _periods_ns, corrections = parent.recv()
-        proc.join(10.0)
         stop.set()
         drv.stop_now()
         mover.join(10.0)
         stats = drv.stats()
         lat_us = drv.latencies_ns() / 1e3
+        drv.close()
+        emu_stats, _periods_ns, corrections = parent.recv()
+        proc.join(10.0)
     late_mask = lat_us > cycle_ms * 1e3
     pct = np.percentile(lat_us, [50, 99, 99.9]) if lat_us.size else np.zeros(3)
     sent = max(emu_stats.cycles_sent, 1)
@@ -129,6 +133,7 @@ def run_rsi_bench(
         "robot_missed_fraction": emu_stats.late / sent,
         "robot_missed_max_run": emu_stats.max_late_run,
         "robot_overruns": emu_stats.overruns,
+        "robot_stop_reason": emu_stats.stop_reason,
         "corrections_outside_axiscorr": outside,
         "emulator_jitter_p50_us": emu_stats.jitter_p50_us,
         "emulator_jitter_p99_us": emu_stats.jitter_p99_us,
@@ -149,7 +154,8 @@ def format_rsi_bench(d: dict[str, float | int | str]) -> str:
             f"({100 * float(d['late_fraction']):.3f} %), longest run {d['late_max_run']}",
             f"  robot side: {d['robot_missed_answers']} of {d['robot_cycles']} cycles without "
             f"an in-time answer ({100 * float(d['robot_missed_fraction']):.3f} %), longest run "
-            f"{d['robot_missed_max_run']}, emulator overruns {d['robot_overruns']}",
+            f"{d['robot_missed_max_run']}, emulator overruns {d['robot_overruns']}, "
+            f"RSI ended by {d['robot_stop_reason']}",
             f"  emulator send jitter p50 {d['emulator_jitter_p50_us']:.1f} us, "
             f"p99 {d['emulator_jitter_p99_us']:.1f} us, max {d['emulator_jitter_max_us']:.1f} us",
             f"  corrections outside AXISCORR: {d['corrections_outside_axiscorr']}",

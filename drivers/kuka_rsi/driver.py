@@ -19,7 +19,6 @@ Faults (``robot_silent``, a crashed responder) reach the owner through
 from __future__ import annotations
 
 import contextlib
-import math
 import multiprocessing as mp
 import threading
 import time
@@ -401,8 +400,3 @@ class KukaRsiDriver:
     def port(self) -> int | None:
         """The bound UDP port while listening."""
         return self._port
-
-
-def degrees_tuple(q_rad: NDArray[np.float64]) -> tuple[float, ...]:
-    """Joint vector in degrees (for logs and reports)."""
-    return tuple(math.degrees(float(v)) for v in q_rad)

@@ -24,7 +24,6 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import gc
-import math
 import os
 import select
 import socket
@@ -412,23 +411,11 @@ def run_emulator_process(
     conn.close()
 
 
-def free_udp_port(host: str = "127.0.0.1") -> int:
-    """An OS-assigned free UDP port (bind to 0, read it, release it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-
-
 def axiscorr_ok(ak_deg: NDArray[np.float64], lo: Sequence[float], hi: Sequence[float]) -> bool:
     """True when every recorded correction lies inside [lo, hi] per axis."""
     if ak_deg.size == 0:
         return True
     return bool(np.all(ak_deg >= np.asarray(lo)) and np.all(ak_deg <= np.asarray(hi)))
-
-
-def degrees(q_rad: Sequence[float]) -> tuple[float, ...]:
-    """Radians to degrees, as a tuple (for assertions and reports)."""
-    return tuple(math.degrees(v) for v in q_rad)
 
 
 def emulator_config_for(
