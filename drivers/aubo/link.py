@@ -211,6 +211,8 @@ class SdkLink:
             raise map_sdk_exception(str(exc), what, self._device) from exc
 
     def _on_sdk_log(self, level: int, source: str, line: int, message: str) -> None:
+        if p.LOGIN_TAG in message:  # the SDK echoes the login frame, password hash included
+            message = message.split(p.LOGIN_TAG, maxsplit=1)[0] + "<login frame redacted>"
         log.debug(
             "aubo_sdk_logged",
             device=self._device,

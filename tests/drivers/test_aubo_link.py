@@ -153,3 +153,22 @@ def test_codec_link_closed_by_peer_is_unavailable(raw_server: Callable[[Handler]
         link.call("RobotState", "getJointPositions", {})
     with pytest.raises(DeviceUnavailable):
         link.call("RobotState", "getJointPositions", {})
+
+
+def test_sdk_log_lines_are_logged_without_the_password_hash() -> None:
+    """SDK log lines become aubo_sdk_logged events, with the echoed login frame redacted."""
+    from structlog.testing import capture_logs
+
+    from drivers.aubo.link import SdkLink
+    from drivers.sim.aubo_emulator import AuboEmulatorProcess
+
+    with AuboEmulatorProcess() as emu, capture_logs() as logs:
+        link = SdkLink("aubo")
+        link.connect("127.0.0.1", emu.port, 1.0)
+        link.login("aubo", "123456")
+        assert link.robot == "rob1"
+        link.close()
+    sdk_lines = [e for e in logs if e["event"] == "aubo_sdk_logged"]
+    assert sdk_lines
+    assert any("redacted" in e["message"] for e in sdk_lines)
+    assert not any(p.LOGIN_HASH_123456 in str(e) for e in logs)
