@@ -114,6 +114,7 @@ class MillingStation:
     spindle_tcp_offset_m: float = 0.43  # flange to the cutter tip along the flange z
     spindle_radius_m: float = 0.06
     cutter_radius_m: float = 0.01
+    holder_radius_m: float = 0.02  # collet and nut just above the cutter, beside the jaws
     presentation_yaws_rad: tuple[float, ...] = (0.0, np.pi)
     gripper_theta_options_rad: tuple[float, ...] = (0.0, -np.pi / 3, np.pi / 3)
 
@@ -422,7 +423,7 @@ class LogGraspProblem:
         st = cfg.station
         a_jaw = np.abs(xj[:, :, None] - np.array([-0.5, 0.5])[None, None, :] * span[:, None, None])
         a_jaw = a_jaw - 0.5 * g.pad_width_m - 0.5 * self.joint_width[None, :, None]
-        a_jaw = a_jaw.min(axis=2) - st.spindle_radius_m  # (n, J)
+        a_jaw = a_jaw.min(axis=2) - st.holder_radius_m  # (n, J)
         G[:, 3] = cfg.jaw_joint_clearance_m - a_jaw.min(axis=1)
         zi = np.sum(z[:, None, :] * zj[None, :, :], axis=-1)  # cos Δ
         zy = np.sum(z[:, None, :] * yj[None, :, :], axis=-1)

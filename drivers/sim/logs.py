@@ -57,6 +57,7 @@ class LogGeneratorConfig:
     n_stubs_range: tuple[int, int] = (0, 3)
     n_joints_range: tuple[int, int] = (2, 4)
     joint_depth_range_m: tuple[float, float] = (0.030, MAX_JOINT_DEPTH_M)
+    joint_gap_m: float = 0.15  # solid wood left between neighbouring pockets
     ring_spacing_m: float = 0.006
     n_around: int = 96
     scan_ring_spacing_m: float = 0.009
@@ -255,9 +256,9 @@ def generate_log(
     for _ in range(200):
         if len(joints) == n_joints:
             break
-        s_j = float(rng.uniform(0.12 * s_total, 0.88 * s_total))
+        s_j = float(rng.uniform(0.15 * s_total, 0.85 * s_total))
         width = float(rng.uniform(0.08, 0.12))
-        if any(abs(s_j - j.s_m) < 0.5 * (width + j.width_m) + 0.08 for j in joints):
+        if any(abs(s_j - j.s_m) < 0.5 * (width + j.width_m) + cfg.joint_gap_m for j in joints):
             continue
         r_loc = float(np.interp(s_j, s_line, radii))
         depth = min(float(rng.uniform(*cfg.joint_depth_range_m)), 0.9 * r_loc)

@@ -54,8 +54,8 @@ def test_golden_small_run(scanned_model):
 
 
 # Recorded from this configuration; a change means the optimiser or the model changed.
-GOLDEN_BEST = (0.7407486090352141, 0.36095999494322606, 1.8983024844531875)
-GOLDEN_F1 = 4.12396891230858
+GOLDEN_BEST = (0.5112566558902069, 0.7515244552155451, -0.3027099118479848)
+GOLDEN_F1 = 4.027160868290565
 
 
 def test_f1_is_inverse_mean_rail_distance():
