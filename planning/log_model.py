@@ -535,3 +535,26 @@ def cylinder_log_model(
         com_m=_ro([0.5 * x[-1], 0.0, 0.0]),
         surface_points_m=_ro(pts),
     )
+
+
+def log_model_from_mesh(
+    log_id: str,
+    scanned_mesh: Any,
+    species: Species,
+    design_joints: tuple[HalfLapJoint, ...],
+    config: LogModelConfig | None = None,
+) -> LogModel:
+    """``build_log_model`` from a scanned ``trimesh.Trimesh``; a watertight scan gives
+    its enclosed volume and centroid for the mass and centre of mass."""
+    vertices = np.asarray(scanned_mesh.vertices, dtype=np.float64)
+    if bool(getattr(scanned_mesh, "is_watertight", False)) and float(scanned_mesh.volume) > 0:
+        return build_log_model(
+            log_id,
+            vertices,
+            species,
+            design_joints,
+            config,
+            volume_m3=float(scanned_mesh.volume),
+            centroid_m=np.asarray(scanned_mesh.center_mass, dtype=np.float64),
+        )
+    return build_log_model(log_id, vertices, species, design_joints, config)
