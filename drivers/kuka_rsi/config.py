@@ -35,6 +35,9 @@ class RsiConfig:
     ``digital_outputs`` names extra ``<Sen>`` elements (0/1) the robot maps to outputs.
     ``waypoint_blend_deg``: an intermediate waypoint counts as passed once the setpoint is
     within this distance on every axis (0: come to rest on each waypoint).
+    A motion is finished once the measured ``AIPos`` is within ``settle_tolerance_deg`` of
+    the target on every axis; not within ``settle_timeout_s`` of the setpoint arriving
+    there, it ends as a fault (``not_settled``).
     """
 
     name: str
@@ -52,6 +55,8 @@ class RsiConfig:
     digital_outputs: tuple[str, ...] = ()
     send_stop: bool = True
     waypoint_blend_deg: float = 0.5
+    settle_tolerance_deg: float = 0.01
+    settle_timeout_s: float = 1.0
     max_datagram_bytes: int = DEFAULT_MAX_DATAGRAM_BYTES
     start_method: str = "forkserver"
     rt_priority: int = 20
@@ -104,6 +109,10 @@ class RsiConfig:
                 raise bad("digital_outputs", f"plain XML names other than AK/Stop/IPOC ({out!r})")
         if not 0.0 <= self.waypoint_blend_deg <= 10.0:
             raise bad("waypoint_blend_deg", "0..10 deg")
+        if not 0.0 < self.settle_tolerance_deg <= 5.0:
+            raise bad("settle_tolerance_deg", "0 < tolerance <= 5 deg")
+        if not 0.0 < self.settle_timeout_s <= 60.0:
+            raise bad("settle_timeout_s", "0 < timeout <= 60 s")
         if not 256 <= self.max_datagram_bytes <= 65507:
             raise bad("max_datagram_bytes", "256..65507 bytes")
         if self.start_method not in START_METHODS:

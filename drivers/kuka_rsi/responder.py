@@ -152,6 +152,9 @@ class _Responder:
         self.inp.max_jerk = [math.radians(v) for v in cfg.max_jerk_deg_s3]
         self.inp.max_velocity = self.vmax
         self.blend_rad = math.radians(cfg.waypoint_blend_deg)
+        self.settle_rad = math.radians(cfg.settle_tolerance_deg)
+        self.settle_ns = round(cfg.settle_timeout_s * 1e9)
+        self.settle_start_ns = 0  # >0: setpoint at the target, waiting for AIPos
         self.q0 = np.zeros(6)
         self.q_cmd = np.zeros(6)
         self.ak_deg = [0.0] * 6
@@ -228,7 +231,7 @@ class _Responder:
         if self.closing_left >= 0:
             stop = True
         elif self.waypoints:
-            self._step()
+            self._step(t_rx)
         ak = self.ak_deg
         q_cmd = self.q_cmd
         for i in range(6):
@@ -273,10 +276,14 @@ class _Responder:
         self.publish()
         self._emit(("connected", tuple(q_meas)))
 
-    def _step(self) -> None:
-        """One ruckig cycle toward the current waypoint; advance or finish the motion."""
+    def _step(self, t_ns: int) -> None:
+        """One ruckig cycle toward the current waypoint; advance, settle or end the motion."""
         ints = self.ints
-        if not self.stopping and int(ints[STOP_REQ]) > self.motion_stop_seq:
+        stop_requested = int(ints[STOP_REQ]) > self.motion_stop_seq
+        if self.settle_start_ns:
+            self._settle(t_ns, stop_requested)
+            return
+        if not self.stopping and stop_requested:
             self.stopping = True
             self.inp.control_interface = ControlInterface.Velocity
             self.inp.target_velocity = [0.0] * 6
@@ -295,7 +302,8 @@ class _Responder:
         last = self.wp_index == len(self.waypoints) - 1
         if last:
             if res == Result.Finished:
-                self._end_motion("finished", "")
+                self.settle_start_ns = t_ns
+                self._settle(t_ns, False)
             return
         wp = self.waypoints[self.wp_index]
         near = max(abs(new_pos[i] - wp[i]) for i in range(6)) <= self.blend_rad
@@ -303,13 +311,30 @@ class _Responder:
             self.wp_index += 1
             self.inp.target_position = self.waypoints[self.wp_index]
 
+    def _settle(self, t_ns: int, stop_requested: bool) -> None:
+        """Setpoint at the target: finish once the measured joints are there too."""
+        target = self.waypoints[-1]
+        q = self.q_meas
+        err = max(abs(q[i] - target[i]) for i in range(6))
+        if err <= self.settle_rad:
+            self._end_motion("finished", "")
+        elif stop_requested:
+            self._end_motion("stopped", "stop_now while settling")
+        elif t_ns - self.settle_start_ns > self.settle_ns:
+            detail = (
+                f"not_settled: measured joints {math.degrees(err):.4f} deg from the target "
+                f"{self.cfg.settle_timeout_s} s after the setpoint reached it"
+            )
+            self._end_motion("fault", detail)
+
     def _end_motion(self, kind: str, detail: str) -> None:
         motion_id = self.motion_id
+        self.settle_start_ns = 0
         self.waypoints = []
         self.stopping = False
+        # The ruckig state (position, velocity, acceleration) carries on: a superseding
+        # motion starts from where the setpoint really is, without a jump.
         self.inp.control_interface = ControlInterface.Position
-        self.inp.current_velocity = [0.0] * 6
-        self.inp.current_acceleration = [0.0] * 6
         self._emit(("motion", kind, motion_id, tuple(float(v) for v in self.q_cmd), detail))
 
     def _emit(self, msg: tuple[Any, ...]) -> None:
@@ -378,6 +403,7 @@ class _Responder:
                 self.motion_id = motion_id
                 self.waypoints = [list(map(float, w)) for w in waypoints]
                 self.wp_index = 0
+                self.settle_start_ns = 0
                 self.motion_stop_seq = stop_seq
                 self.stopping = False
                 self.inp.control_interface = ControlInterface.Position

@@ -57,6 +57,8 @@ def test_valid_config_is_frozen() -> None:
         ("digital_outputs", ("a", "a")),
         ("digital_outputs", ("<x>",)),
         ("waypoint_blend_deg", -1.0),
+        ("settle_tolerance_deg", 0.0),
+        ("settle_timeout_s", -1.0),
         ("max_datagram_bytes", 100),
         ("start_method", "fork"),
         ("rt_priority", 100),

@@ -200,3 +200,34 @@ def test_timeout_stops_and_raises(rig: Any) -> None:
     with pytest.raises(DriverTimeout):
         drv.move_path(JointPath((_offset(-14.0),), max_speed_scale=0.05), timeout_s=0.3)
     assert drv.move_path(JointPath((Q0,)), timeout_s=20.0).ok
+
+
+class _StuckAxisPlant(KinematicJointPlant):
+    """A plant whose A1 follows only half of each commanded move (a blocked axis)."""
+
+    def command_joint_positions_rad(self, q_rad: Any) -> None:
+        q = np.asarray(q_rad, dtype=np.float64).copy()
+        q[0] = Q0[0] + 0.5 * (q[0] - Q0[0])
+        super().command_joint_positions_rad(q)
+
+
+def test_axis_that_does_not_follow_ends_not_settled() -> None:
+    """When AIPos never reaches the target, move_path ends FAULT not_settled, not FINISHED."""
+    cfg = _config(settle_timeout_s=0.2)
+    faults: list[tuple[str, str]] = []
+    drv = KukaRsiDriver(cfg, on_fault=lambda c, d: faults.append((c, d)))
+    plant = _StuckAxisPlant(Q0)
+    emu = RsiEmulator(emulator_config_for(cfg, drv.listen(timeout_s=20.0), late_limit=250), plant)
+    emu.start()
+    try:
+        drv.connect(timeout_s=10.0)
+        result = drv.move_path(JointPath((_offset(4.0),)), timeout_s=20.0)
+        assert result.outcome is MotionOutcome.FAULT
+        assert "not_settled" in result.detail
+        assert math.isclose(result.q_rad[0], Q0[0] + math.radians(2.0), abs_tol=1e-4)
+        assert faults == []  # a motion fault, not a channel fault: the next move may run
+        assert drv.move_path(JointPath((Q0,)), timeout_s=20.0).ok
+    finally:
+        drv.close()
+        emu.stop()
+    _assert_axiscorr_kept(emu, cfg)
