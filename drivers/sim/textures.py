@@ -93,7 +93,8 @@ def _ballast_texture_cached(ballast: Ballast, seed: int, size_px: int) -> NDArra
     offsets = np.array([[dx, dy] for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.float64)
     tiled = (pts[None, :, :] + offsets[:, None, :]).reshape(-1, 2)
     tree = cKDTree(tiled)
-    u = (np.arange(size_px) + 0.5) / size_px
+    work = size_px // 2  # stone cells at half resolution, upsampled; grain at full
+    u = (np.arange(work) + 0.5) / work
     uu, vv = np.meshgrid(u, u)
     query = np.stack([uu.ravel(), vv.ravel()], axis=1)
     dist, idx = tree.query(query, k=2)
@@ -106,8 +107,9 @@ def _ballast_texture_cached(ballast: Ballast, seed: int, size_px: int) -> NDArra
     rel = (query - tiled[idx[:, 0]]) * per_side
     shade = 1.0 + 0.35 * np.clip((rel * tilt[cell]).sum(axis=1), -1.0, 1.0)
     void = np.clip(edge / 0.18, 0.0, 1.0) ** 0.6
-    grain = rng.normal(1.0, 0.06, size_px * size_px)
-    rgb = stone_rgb[cell] * (shade * void * grain)[:, None]
+    rgb = stone_rgb[cell] * (shade * void)[:, None]
+    rgb = cv2.resize(rgb.reshape(work, work, 3), (size_px, size_px), interpolation=cv2.INTER_LINEAR)
+    rgb = rgb.reshape(-1, 3) * rng.normal(1.0, 0.06, size_px * size_px)[:, None]
     if ballast.wet:
         rgb = np.clip(rgb * WET_ALBEDO_SCALE, 0.0, 1.0) ** 1.15 * 1.05  # darker, more contrast
         rgb[:, 2] *= 1.04

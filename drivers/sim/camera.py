@@ -1,0 +1,416 @@
+"""A simulated RealSense D435i: renders a pybullet client into RGB, metric depth and masks.
+
+``SimCamera`` implements ``drivers.base.Camera``. Each ``capture`` renders with pybullet's
+TinyRenderer (DIRECT mode, no GPU) from projection and view matrices built from the
+intrinsics and ``T_base_cam``, converts the OpenGL depth buffer to metric z-depth, maps
+the segmentation buffer to instance and class ids, then post-processes:
+
+- lighting (paper 001: strong sun, overcast, shadow occlusion): light direction, colour
+  and shadows through pybullet, then exposure, colour cast, a soft cast-shadow region
+  on the ground (shadow), and Blinn-Phong highlights on metal and wet ballast;
+- depth noise after the D435 model, RMS = Z² · subpixel / (f_px · baseline) with
+  subpixel 0.08 and baseline 50 mm, larger in strong sun; holes on grazing surfaces
+  (normal vs ray), on specular glints (metal, wet ballast), on depth edges and out of range.
+
+Deterministic: the noise draws from ``numpy.random.default_rng([seed, scene seed, frame])``.
+Intrinsics: D435 colour HFOV ≈ 69.4° across the 16:9 field; 640×480 is the 4:3 crop with
+the same focal length as 848×480, as on the device.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import structlog
+from numpy.typing import NDArray
+
+from common.errors import ConfigError, DeviceUnavailable, DriverTimeout
+from drivers.base import CameraIntrinsics, RGBDFrame
+from drivers.sim.scenes import GROUND_INSTANCE_ID, ObjectKind, SceneSpec, as_client
+from drivers.sim.textures import Lighting
+
+log = structlog.get_logger()
+
+SUPPORTED_RESOLUTIONS: tuple[tuple[int, int], ...] = ((640, 480), (848, 480), (1280, 720))
+
+
+@dataclass(frozen=True)
+class SimCameraConfig:
+    """Settings of the simulated D435i; ``T_base_cam`` (16 floats, row-major) overrides scenes."""
+
+    name: str = "sim_d435i"
+    width_px: int = 640
+    height_px: int = 480
+    hfov_16_9_deg: float = 69.4
+    T_base_cam: tuple[float, ...] | None = None
+    near_m: float = 0.05
+    far_m: float = 10.0
+    min_range_m: float = 0.11
+    max_range_m: float = 6.0
+    subpixel: float = 0.08
+    baseline_m: float = 0.050
+    grazing_cos_min: float = 0.18  # holes where |cos(normal, ray)| falls below this ...
+    grazing_ramp: float = 0.12  # ... fading in over this much above it
+    specular_hole_gain: float = 0.9  # hole probability at a full glint on a shiny surface
+    specular_base_rate: float = 0.25  # share of that away from glints (sparse IR return)
+    edge_hole_rel: float = 0.03  # depth jump (relative to z) per pixel that invalidates
+    rgb_noise_std: float = 2.0 / 255.0
+    shadows: bool = True
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class _LightingLook:
+    ambient: float
+    diffuse: float
+    specular: float
+    colour: tuple[float, float, float]
+    gain: float
+    cast: tuple[float, float, float]
+    contrast: float
+    highlight: float  # strength of post-process glints
+    depth_noise_scale: float  # sun interferes with the D435 projector
+    hole_scale: float
+    shadow: bool
+
+
+_LOOKS: dict[Lighting, _LightingLook] = {
+    Lighting.SUN: _LightingLook(
+        0.35, 0.85, 0.4, (1.0, 0.97, 0.9), 1.08, (1.06, 1.0, 0.9), 1.1, 1.0, 1.5, 1.4, True
+    ),
+    Lighting.OVERCAST: _LightingLook(
+        0.75, 0.35, 0.1, (0.95, 0.97, 1.0), 0.95, (0.96, 0.99, 1.05), 0.85, 0.25, 1.0, 0.6, False
+    ),
+    Lighting.SHADOW: _LightingLook(
+        0.35, 0.85, 0.4, (1.0, 0.97, 0.9), 1.1, (1.03, 1.0, 0.94), 1.1, 0.8, 1.2, 1.0, True
+    ),
+}
+_SHADOW_FACTOR = np.array([0.38, 0.41, 0.48], dtype=np.float32)  # skylight only: dim, blue
+
+
+def intrinsics_for(width_px: int, height_px: int, hfov_16_9_deg: float = 69.4) -> CameraIntrinsics:
+    """D435-like colour intrinsics for a supported resolution; ``ConfigError`` otherwise."""
+    if (width_px, height_px) not in SUPPORTED_RESOLUTIONS:
+        raise ConfigError("camera", "resolution", f"one of {SUPPORTED_RESOLUTIONS}")
+    f = (height_px * 16.0 / 9.0 / 2.0) / np.tan(np.deg2rad(hfov_16_9_deg) / 2.0)
+    return CameraIntrinsics(
+        width_px, height_px, float(f), float(f), (width_px - 1) / 2.0, (height_px - 1) / 2.0
+    )
+
+
+def projection_matrix(K: CameraIntrinsics, near_m: float, far_m: float) -> list[float]:
+    """OpenGL projection (column-major, as pybullet wants) matching the pinhole ``K``."""
+    W, H = K.width_px, K.height_px
+    P = np.zeros((4, 4))
+    P[0, 0] = 2.0 * K.fx_px / W
+    P[0, 2] = 1.0 - 2.0 * (K.cx_px + 0.5) / W
+    P[1, 1] = 2.0 * K.fy_px / H
+    P[1, 2] = 2.0 * (K.cy_px + 0.5) / H - 1.0
+    P[2, 2] = -(far_m + near_m) / (far_m - near_m)
+    P[2, 3] = -2.0 * far_m * near_m / (far_m - near_m)
+    P[3, 2] = -1.0
+    return [float(v) for v in P.T.ravel()]
+
+
+def view_matrix(T_base_cam: NDArray[np.float64]) -> list[float]:
+    """OpenGL view matrix (column-major) of an OpenCV-axes camera pose."""
+    T_base_gl = T_base_cam @ np.diag([1.0, -1.0, -1.0, 1.0])
+    return [float(v) for v in np.linalg.inv(T_base_gl).T.ravel()]
+
+
+def depth_rms_m(
+    z_m: NDArray[np.float32] | float, f_px: float, subpixel: float = 0.08, baseline_m: float = 0.050
+) -> Any:
+    """D435 depth RMS error at range ``z_m``: Z² · subpixel / (f_px · baseline)."""
+    return np.square(z_m) * subpixel / (f_px * baseline_m)
+
+
+class SimCamera:
+    """The simulated D435i over a pybullet client (``BulletClient`` or client id)."""
+
+    def __init__(
+        self,
+        config: SimCameraConfig,
+        client: Any = None,
+        spec: SceneSpec | None = None,
+        bodies: Mapping[int, int] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.name = config.name
+        self._cfg = config
+        self._K = intrinsics_for(config.width_px, config.height_px, config.hfov_16_9_deg)
+        self._client_arg = client
+        self._c: Any = None
+        self._spec = spec
+        self._bodies: dict[int, int] = dict(bodies or {})
+        self._clock = clock
+        self._frame = 0
+        self._T_override: NDArray[np.float64] | None = None
+        if config.T_base_cam is not None:
+            if len(config.T_base_cam) != 16:
+                raise ConfigError("camera", "T_base_cam", "16 floats, row-major 4x4")
+            self._T_override = np.asarray(config.T_base_cam, dtype=np.float64).reshape(4, 4)
+
+    def __enter__(self) -> SimCamera:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def connect(self, timeout_s: float) -> None:
+        """Bind to the pybullet client; ``DeviceUnavailable`` if there is none or it is gone."""
+        if self._client_arg is None:
+            raise DeviceUnavailable("no pybullet client to render", self.name)
+        c = as_client(self._client_arg)
+        if not c.isConnected():
+            raise DeviceUnavailable("pybullet client is not connected", self.name)
+        self._c = c
+        log.info(
+            "camera_connected",
+            camera=self.name,
+            width_px=self._K.width_px,
+            height_px=self._K.height_px,
+            timeout_s=timeout_s,
+        )
+
+    def close(self) -> None:
+        """Stop rendering; the client belongs to the caller and stays open. Safe twice."""
+        self._c = None
+
+    def intrinsics(self) -> CameraIntrinsics:
+        """Intrinsics of the colour stream (depth is aligned to it)."""
+        return self._K
+
+    def attach_scene(self, spec: SceneSpec, bodies: Mapping[int, int]) -> None:
+        """Tell the camera what is in the client: the scene spec and {instance: body}."""
+        self._spec = spec
+        self._bodies = dict(bodies)
+
+    def set_pose(self, T_base_cam: NDArray[np.float64]) -> None:
+        """Move the camera (overrides the config and scene poses)."""
+        self._T_override = np.array(T_base_cam, dtype=np.float64)
+
+    def pose(self) -> NDArray[np.float64]:
+        """``T_base_cam`` in use."""
+        if self._T_override is not None:
+            return self._T_override.copy()
+        if self._spec is not None:
+            return np.array(self._spec.T_base_cam)
+        raise ConfigError("camera", "T_base_cam", "a pose from the config or a scene")
+
+    def capture(self, timeout_s: float) -> RGBDFrame:
+        """Render the next frame; ``DriverTimeout`` if rendering took longer than ``timeout_s``."""
+        if self._c is None:
+            raise DeviceUnavailable("capture before connect", self.name)
+        t0 = time.perf_counter()
+        frame = self._render(self._frame)
+        elapsed = time.perf_counter() - t0
+        if elapsed > timeout_s:
+            raise DriverTimeout(f"render took {elapsed:.3f} s", self.name, timeout_s)
+        self._frame += 1
+        return frame
+
+    # --- rendering ---------------------------------------------------------------------
+
+    def _shadow_ok(self) -> bool:
+        # TinyRenderer's shadow map covers about a metre around the world origin; scenes
+        # farther out (the log infeed) get their shadows from the post-process only.
+        if self._spec is None:
+            return True
+        return bool(np.hypot(*self._spec.ground_centre_m) < 1.0)
+
+    def _lut(self, n_max: int) -> tuple[NDArray[np.int32], NDArray[np.int16], NDArray[np.float32]]:
+        inst = np.zeros(n_max + 2, dtype=np.int32)  # index body + 1 (seg -1 is background)
+        cls = np.full(n_max + 2, -1, dtype=np.int16)
+        spec_map = np.zeros(n_max + 2, dtype=np.float32)
+        objects = self._spec.object_by_instance() if self._spec is not None else {}
+        wet = self._spec is not None and self._spec.ballast.wet
+        for iid, body in self._bodies.items():
+            if body + 1 >= len(inst):
+                continue
+            obj = objects.get(iid)
+            if iid == GROUND_INSTANCE_ID:
+                spec_map[body + 1] = 0.55 if wet else 0.03
+                continue
+            spec_map[body + 1] = obj.specular if obj is not None else 0.0
+            if obj is None or obj.kind is not ObjectKind.STONE:
+                inst[body + 1] = iid
+                cls[body + 1] = obj.class_id if obj is not None else -1
+            elif wet:
+                spec_map[body + 1] = 0.5
+        return inst, cls, spec_map
+
+    def _render(self, frame_index: int) -> RGBDFrame:
+        import pybullet as pb
+
+        cfg, K, c = self._cfg, self._K, self._c
+        W, H = K.width_px, K.height_px
+        T = self.pose()
+        lighting = self._spec.lighting if self._spec is not None else Lighting.OVERCAST
+        look = _LOOKS[lighting]
+        light_dir = np.asarray(
+            self._spec.light_dir_base if self._spec is not None else (0.3, 0.2, 0.93)
+        )
+        scene_seed = self._spec.seed if self._spec is not None else 0
+        _, _, rgba, zbuf, seg = c.getCameraImage(
+            W,
+            H,
+            view_matrix(T),
+            projection_matrix(K, cfg.near_m, cfg.far_m),
+            lightDirection=(light_dir * 3.0).tolist(),
+            lightColor=list(look.colour),
+            lightDistance=3.0,
+            shadow=int(cfg.shadows and look.shadow and self._shadow_ok()),
+            lightAmbientCoeff=look.ambient,
+            lightDiffuseCoeff=look.diffuse,
+            lightSpecularCoeff=look.specular,
+            renderer=pb.ER_TINY_RENDERER,
+        )
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(H, W, 4)[:, :, :3].astype(np.float32) / 255
+        d = np.asarray(zbuf, dtype=np.float32).reshape(H, W)
+        seg_a = np.asarray(seg, dtype=np.int64).reshape(H, W)
+        n, f = cfg.near_m, cfg.far_m
+        z = (f * n / (f - (f - n) * d)).astype(np.float32)
+        empty = (seg_a < 0) | (d >= 1.0)
+        inst_lut, cls_lut, spec_lut = self._lut(
+            int(max(seg_a.max(), max(self._bodies.values(), default=0)))
+        )
+        idx = np.clip(seg_a + 1, 0, len(inst_lut) - 1)
+        instance = inst_lut[idx]
+        classes = cls_lut[idx]
+        shiny = spec_lut[idx]
+
+        # Geometry per pixel: camera-frame points, normals, rays, light and half vectors.
+        u = np.arange(W, dtype=np.float32)
+        v = np.arange(H, dtype=np.float32)
+        uu, vv = np.meshgrid(u, v)
+        X = (uu - K.cx_px) / K.fx_px * z
+        Y = (vv - K.cy_px) / K.fy_px * z
+        P = np.stack([X, Y, z], axis=-1)
+        dPu = np.gradient(P, axis=1)
+        dPv = np.gradient(P, axis=0)
+        nrm = np.cross(dPu, dPv)
+        nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True) + 1e-12
+        ray = P / (np.linalg.norm(P, axis=-1, keepdims=True) + 1e-12)
+        cos_inc = np.abs((nrm * ray).sum(axis=-1))
+        nrm *= -np.sign((nrm * ray).sum(axis=-1, keepdims=True) + 1e-12)  # face the camera
+        R_cam_base = T[:3, :3].T
+        l_cam = (R_cam_base @ light_dir).astype(np.float32)
+        half = l_cam[None, None, :] - ray
+        half /= np.linalg.norm(half, axis=-1, keepdims=True) + 1e-12
+        n_dot_h = np.clip((nrm * half).sum(axis=-1), 0.0, 1.0)
+        glint = np.zeros_like(n_dot_h)
+        has_shine = shiny > 0.0
+        expo = np.where(shiny[has_shine] > 0.4, 60.0, 20.0).astype(np.float32)
+        glint[has_shine] = n_dot_h[has_shine] ** expo
+
+        scene_rng = np.random.default_rng([scene_seed & 0xFFFFFFFF, 99])
+        lit = np.ones((H, W), dtype=np.float32)
+        if lighting is Lighting.SHADOW:
+            P_base = P @ T[:3, :3].T + T[:3, 3]
+            theta = scene_rng.uniform(0, 2 * np.pi)
+            centre = T[:2, 3] + scene_rng.uniform(-0.1, 0.1, 2)
+            s = (P_base[..., 0] - centre[0]) * np.cos(theta) + (
+                P_base[..., 1] - centre[1]
+            ) * np.sin(theta)
+            lit = np.clip(0.5 + s / 0.04, 0.0, 1.0).astype(np.float32)  # soft edge ≈ 4 cm
+            rgb = rgb * (lit[..., None] + (1 - lit[..., None]) * _SHADOW_FACTOR)
+        wet_glints = np.ones((H, W), dtype=np.float32)
+        if self._spec is not None and self._spec.ballast.wet:
+            wet_glints = (scene_rng.random((H, W), dtype=np.float32) > 0.6).astype(np.float32)
+        shine = shiny * np.where(classes >= 0, 1.0, wet_glints)
+        highlight = (look.highlight * shine * glint * lit)[..., None] * np.asarray(look.colour)
+        rgb = rgb + highlight.astype(np.float32)
+        rng = np.random.default_rng([cfg.seed & 0xFFFFFFFF, scene_seed & 0xFFFFFFFF, frame_index])
+        mean = rgb.mean()
+        rgb = (rgb - mean) * look.contrast + mean
+        rgb = rgb * look.gain * np.asarray(look.cast, dtype=np.float32)
+        rgb = rgb + cfg.rgb_noise_std * rng.standard_normal(rgb.shape, dtype=np.float32)
+        rgb_u8 = np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+        # Depth: D435 noise growing with Z², then holes.
+        sigma = depth_rms_m(z, K.fx_px, cfg.subpixel, cfg.baseline_m) * look.depth_noise_scale
+        depth = z + sigma * rng.standard_normal(z.shape, dtype=np.float32)
+        p_hole = np.clip(
+            (cfg.grazing_cos_min + cfg.grazing_ramp - cos_inc) / cfg.grazing_ramp, 0, 1
+        )
+        # Shiny surfaces scatter little of the IR pattern back (sparse depth), and glints
+        # blind the stereo match (paper 001 §4: metal and strong sun leave depth voids).
+        p_spec = (
+            cfg.specular_hole_gain
+            * shine
+            * look.hole_scale
+            * (
+                cfg.specular_base_rate
+                + (1.0 - cfg.specular_base_rate) * np.clip((glint - 0.3) / 0.5, 0, 1)
+            )
+        )
+        dz = np.maximum(np.abs(np.gradient(z, axis=0)), np.abs(np.gradient(z, axis=1)))
+        p_edge = np.where(dz > cfg.edge_hole_rel * z, 0.7, 0.0)
+        p = 1.0 - (1.0 - p_hole) * (1.0 - np.clip(p_spec, 0, 1)) * (1.0 - p_edge)
+        holes = rng.random(z.shape, dtype=np.float32) < p
+        holes |= empty | (z < cfg.min_range_m) | (z > cfg.max_range_m)
+        depth = np.where(holes, 0.0, depth).astype(np.float32)
+
+        inst_ids = sorted(int(i) for i in np.unique(instance) if i > 0)
+        objects = self._spec.object_by_instance() if self._spec is not None else {}
+        instance_classes = {i: (objects[i].class_id if i in objects else -1) for i in inst_ids}
+        class_mask = np.where(classes >= 0, classes + 1, 0).astype(np.uint8)
+        for a in (rgb_u8, depth, instance, class_mask):
+            a.setflags(write=False)
+        return RGBDFrame(
+            rgb=rgb_u8,
+            depth_m=depth,
+            intrinsics=K,
+            stamp_s=self._clock(),
+            frame_index=frame_index,
+            instance_mask=instance.astype(np.int32),
+            extras={
+                "class_mask": class_mask,  # class id + 1, 0 = background
+                "instance_classes": instance_classes,
+                "T_base_cam": T,
+                "depth_true_m": np.where(empty, 0.0, z).astype(np.float32),
+                "lighting": lighting.value,
+                "ballast": self._spec.ballast.value if self._spec is not None else "",
+            },
+        )
+
+
+def bench_render(
+    n_frames: int = 20, resolution: tuple[int, int] = (640, 480), seed: int = 7, scenario: str = "B"
+) -> dict[str, float]:
+    """Mean and spread of ``capture`` time (ms per frame) for a tools scene."""
+    import pybullet as pb
+
+    from drivers.sim.scenes import build_scene, generate_scene
+
+    client = int(pb.connect(pb.DIRECT))
+    try:
+        spec = generate_scene("tools", scenario, seed)
+        bodies = build_scene(client, spec)
+        cam = SimCamera(
+            SimCameraConfig(width_px=resolution[0], height_px=resolution[1]), client, spec, bodies
+        )
+        cam.connect(timeout_s=1.0)
+        cam.capture(timeout_s=60.0)  # warm-up
+        times = []
+        for _ in range(n_frames):
+            t0 = time.perf_counter()
+            cam.capture(timeout_s=60.0)
+            times.append((time.perf_counter() - t0) * 1000.0)
+        arr = np.asarray(times)
+        return {
+            "n_frames": float(n_frames),
+            "width_px": float(resolution[0]),
+            "height_px": float(resolution[1]),
+            "n_bodies": float(len(bodies)),
+            "ms_per_frame_mean": float(arr.mean()),
+            "ms_per_frame_std": float(arr.std()),
+            "ms_per_frame_max": float(arr.max()),
+        }
+    finally:
+        pb.disconnect(physicsClientId=client)
