@@ -8,6 +8,8 @@
 * ``plan_cartesian_line`` samples a straight line (position linear, rotation along the
   geodesic) in the base frame, solves IK per sample keeping the solution closest to the
   previous one, and fails with a reason on an unreachable sample or a joint jump.
+* ``time_path`` times a dense joint path (a sampled Cartesian line) by following its
+  spline with a 1-DoF ruckig profile, so the joints stay on the sampled geometry.
 * ``quintic_duration_s`` / ``plan_quintic`` are paper 001's quintic interpolation, scaled
   so no velocity, acceleration or jerk limit is exceeded; the baseline for the bench.
 """
@@ -204,6 +206,76 @@ def plan_joint_motion(
         segments.append(seg)
     durations = tuple(float(s.duration) for s in segments)
     return JointTrajectory(True, "", w, durations, tuple(segments))
+
+
+# ----------------------------------------------------------------------------- path following
+
+
+def _path_limits(
+    d1: FloatArray, d2: FloatArray, d3: FloatArray, limits: MotionLimits
+) -> tuple[float, float, float]:
+    """Path-parameter v, a, j so that every joint stays inside its limits along the path.
+
+    With q(s) the joint rates are q' ṡ, q' s̈ + q'' ṡ² and q' s⃛ + 3 q'' ṡ s̈ + q''' ṡ³.
+    The curvature terms get at most half of each joint's acceleration and jerk budget;
+    the path terms get what is left (bounds use the maxima over the whole path).
+    """
+    vmax = np.asarray(limits.max_velocity_rad_s)
+    amax = np.asarray(limits.max_acceleration_rad_s2)
+    jmax = np.asarray(limits.max_jerk_rad_s3)
+    m1, m2, m3 = (np.abs(d).max(axis=0) + 1e-12 for d in (d1, d2, d3))
+    v = float(np.min(np.minimum(vmax / m1, np.sqrt(0.5 * amax / m2))))
+    a = float(np.min((amax - m2 * v**2) / m1))
+    for _ in range(60):  # shrink v and a until the curvature jerk terms fit in half
+        if np.all(3 * m2 * v * a + m3 * v**3 <= 0.5 * jmax):
+            break
+        v, a = 0.9 * v, 0.9 * a
+    j = float(np.min((jmax - 3 * m2 * v * a - m3 * v**3) / m1))
+    return v, a, j
+
+
+def time_path(
+    q_path_rad: ArrayLike, limits: MotionLimits, cycle_s: float
+) -> tuple[float, SampledTrajectory]:
+    """Time a dense joint path (a sampled Cartesian line) by following it; sample every cycle_s.
+
+    The path is a cubic spline through the samples over joint-space arc length s; a
+    1-DoF ruckig profile times s from rest to rest with limits that keep every joint
+    inside its velocity, acceleration and jerk limits along the whole path. The joints
+    stay on the sampled geometry, which per-segment ruckig timing would not.
+    """
+    from scipy.interpolate import CubicSpline
+
+    w = _checked_waypoints(q_path_rad, limits.dof)
+    if cycle_s <= 0.0:
+        raise PlanningError("cycle_s must be positive")
+    seg = np.linalg.norm(np.diff(w, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-12])
+    w, s_knots = w[keep], np.concatenate([[0.0], np.cumsum(seg[seg > 1e-12])])
+    length = float(s_knots[-1])
+    if len(w) < 2:
+        zero = np.zeros_like(w[:1])
+        return 0.0, SampledTrajectory(np.zeros(1), w[:1].copy(), zero, zero)
+    spline = CubicSpline(s_knots, w, bc_type="natural" if len(w) > 2 else "not-a-knot")
+    s_dense = np.linspace(0.0, length, max(200, 10 * len(w)))
+    v, a, j = _path_limits(spline(s_dense, 1), spline(s_dense, 2), spline(s_dense, 3), limits)
+    profile = _ruckig_segment(
+        np.zeros(1), np.zeros(1), np.array([length]), np.zeros(1), MotionLimits((v,), (a,), (j,))
+    )
+    if profile is None:
+        raise PlanningError("ruckig could not time a 1-DoF rest-to-rest profile")
+    dur = float(profile.duration)
+    n = math.floor(dur / cycle_s + 1e-9) + 1
+    t: FloatArray = np.arange(n, dtype=np.float64) * cycle_s
+    if dur - t[-1] > 1e-9:
+        t = np.append(t, dur)
+    states = np.array([[x[0] for x in profile.at_time(float(ti))] for ti in t])
+    s, sd, sdd = np.clip(states[:, 0], 0.0, length), states[:, 1], states[:, 2]
+    d1, d2 = spline(s, 1), spline(s, 2)
+    q = spline(s)
+    q[-1] = w[-1]
+    qdd = d2 * (sd**2)[:, None] + d1 * sdd[:, None]
+    return dur, SampledTrajectory(t, q, d1 * sd[:, None], qdd)
 
 
 # ----------------------------------------------------------------------------- quintic
