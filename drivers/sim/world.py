@@ -747,6 +747,33 @@ class SimWorld:
                       deflection_m=defl, position_m=x)  # fmt: skip
             return CutResult(True, force, defl, x2 - x1, x)
 
+    def spindle_cut(
+        self,
+        gripper_robot: str,
+        spindle_robot: str,
+        feed_m_s: float,
+        depth_m: float,
+        log_diameter_m: float,
+        species: str = "pine",
+    ) -> CutResult:
+        """``cut`` at the spindle robot's cutter tip, pushing along its motion (the feed).
+
+        A cutter standing still pushes along its own axis (a plunge).
+        """
+        with self.lock:
+            s = self._robot(spindle_robot)
+            T = self.tcp_pose(spindle_robot)
+            p = s.history
+            step = p[-1] - p[-2] if len(p) >= 2 else np.zeros(3)
+            moving = np.linalg.norm(step) > 1e-3 * self.config.dt_s  # faster than 1 mm/s
+            direction = step if moving else T[:3, 2]
+            cut = CutInput(
+                (float(T[0, 3]), float(T[1, 3]), float(T[2, 3])),
+                (float(direction[0]), float(direction[1]), float(direction[2])),
+                feed_m_s, depth_m, log_diameter_m, species,
+            )  # fmt: skip
+            return self.cut(gripper_robot, cut)
+
     def milling_error_m(self, robot: str) -> float:
         """Deflection of the held log at the last cut (inf if nothing held it)."""
         with self.lock:

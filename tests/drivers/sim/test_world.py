@@ -260,6 +260,18 @@ def test_log_hold_uses_both_jaws_and_one_jaw_holds_worse() -> None:
         assert world.hold_events()[-1].kind == "released"
 
 
+def test_spindle_cut_uses_the_cutter_tip() -> None:
+    """A cut at KUKA #2's cutter tip equals an explicit cut at that point along its axis."""
+    with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:
+        _held_log(world, 0.6)
+        T = world.tcp_pose("kuka2")
+        explicit = world.cut("kuka1", CutInput(tuple(T[:3, 3]), tuple(T[:3, 2]), 0.0075, 0.03, 0.1))
+        via = world.spindle_cut("kuka1", "kuka2", 0.0075, 0.03, 0.1)
+        assert via.held
+        assert via.deflection_m == pytest.approx(explicit.deflection_m, rel=1e-6)
+        assert via.position_m == pytest.approx(explicit.position_m, abs=1e-6)
+
+
 def test_cut_without_hold_reports_infinite_error() -> None:
     """With nothing in the jaws the cut reports no hold and an infinite error."""
     with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:
