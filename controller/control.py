@@ -74,6 +74,7 @@ class ControlServer:
         """Stop serving and remove the socket file."""
         self._stop.set()
         if self._thread is not None:
+            _alive(self.path)  # wakes the accept() so the thread sees the stop at once
             self._thread.join(timeout=2.0)
         if self._sock is not None:
             self._sock.close()

@@ -152,6 +152,8 @@ class CellMachine:
     def request(self, command: str) -> dict[str, Any]:
         """Operator command from any thread; returns the reply to show the operator."""
         state = self.state
+        if command == "status":
+            return {"ok": True, **self.status()}
         if command == "estop":
             self.services.devices.stop_all_now()
             self.post("estop", priority=PRIORITY_ESTOP)

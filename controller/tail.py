@@ -115,7 +115,7 @@ def read_existing(path: Path, include_rotated: bool = True) -> Iterator[dict[str
 
 
 def follow(
-    path: Path, poll_s: float = 0.2, stop_after_s: float | None = None, from_end: bool = True
+    path: Path, poll_s: float = 0.1, stop_after_s: float | None = None, from_end: bool = True
 ) -> Iterator[dict[str, Any]]:
     """New records as they are written, reopening the file when it is rotated.
 
@@ -153,9 +153,14 @@ def follow(
             time.sleep(poll_s)
             continue
         if st.st_ino != ino:
-            # Rotated: the old file was read to its end above; switch to the new one.
+            # Rotated. Drain what was written to the old file just before the rename,
+            # then read every file rotated after it (complete by now), then the new one.
+            yield from _records(iter(_drain(fh, partial)))
             fh.close()
             fh = None
+            for newer in _rotated_after(path, ino):
+                with newer.open(encoding="utf-8", errors="replace") as nf:
+                    yield from _records(iter(nf))
             continue
         if st.st_size < fh.tell():
             fh.seek(0)
@@ -164,6 +169,26 @@ def follow(
         time.sleep(poll_s)
     if fh is not None:
         fh.close()
+
+
+def _drain(fh: IO[bytes], partial: bytes) -> list[str]:
+    rest = partial + fh.read()
+    return rest.decode("utf-8", errors="replace").splitlines()
+
+
+def _rotated_after(path: Path, old_ino: int) -> list[Path]:
+    """Backups newer than the file with inode ``old_ino`` (``.k-1`` … ``.1``), oldest first."""
+    backups: dict[int, Path] = {}
+    for p in path.parent.glob(path.name + ".*"):
+        if p.suffix[1:].isdigit():
+            backups[int(p.suffix[1:])] = p
+    for k, p in backups.items():
+        try:
+            if p.stat().st_ino == old_ino:
+                return [backups[i] for i in range(k - 1, 0, -1) if i in backups]
+        except FileNotFoundError:
+            continue
+    return []
 
 
 def tail_main(

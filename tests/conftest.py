@@ -14,7 +14,10 @@ REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 CELLCTL = str(VENV_BIN / "cellctl")
 
-sys.path.insert(0, str(REPO / "tests"))
+# The repo root first (so tests/drivers never shadows the drivers package), then tests/
+# for the shared helpers (cellharness, ctlproc).
+sys.path.insert(0, str(REPO))
+sys.path.append(str(REPO / "tests"))
 
 
 def _timeouts(cell: str) -> str:

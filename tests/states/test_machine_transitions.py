@@ -159,10 +159,10 @@ def test_retry_budget_spent_skips_job() -> None:
     attempts = {"n": 0}
 
     def hook(machine: CellMachine, path: str) -> Fault | None:
-        if path == "Grasp_Verify" and machine.run_state.job is not None:
-            if machine.run_state.job.id == 1:
-                attempts["n"] += 1
-                return Fault(FaultCause.COORDINATE_DRIFT, path, "always drifts")
+        job = machine.run_state.job
+        if path == "Grasp_Verify" and job is not None and job.id == 1:
+            attempts["n"] += 1
+            return Fault(FaultCause.COORDINATE_DRIFT, path, "always drifts")
         return None
 
     run = run_fake_cell(n_objects=2, max_attempts=3, hook=hook)

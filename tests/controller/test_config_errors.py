@@ -1,0 +1,105 @@
+"""Bad configuration files give exit status 2 and one clear message naming file and key."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import pytest
+from conftest import CELLCTL, ENV, cell_toml
+
+from common.errors import ConfigError
+from controller.config import load_config
+
+GOOD = cell_toml()
+
+CASES: list[tuple[str, str, str]] = [
+    # (id, file text, text that must appear in the message)
+    ("missing_cell", GOOD.replace('[cell]\nkind = "tools"\nname = "test_tools"\n', ""), "cell"),
+    ("wrong_kind", GOOD.replace('kind = "tools"', 'kind = "forklift"'), "cell.kind"),
+    (
+        "wrong_type",
+        GOOD.replace("max_attempts_per_job = 3", 'max_attempts_per_job = "three"'),
+        "run.max_attempts_per_job",
+    ),
+    (
+        "out_of_range",
+        GOOD.replace("max_attempts_per_job = 3", "max_attempts_per_job = 0"),
+        "run.max_attempts_per_job",
+    ),
+    ("unknown_key", GOOD.replace("[run]\n", "[run]\nmax_speed = 3\n"), "run.max_speed"),
+    ("unknown_section", GOOD + "\n[robot_arm]\nx = 1\n", "robot_arm"),
+    ("bad_toml", GOOD.replace("[run]", "[run"), "not valid TOML"),
+    ("negative_timeout", GOOD.replace("default = 5.0", "default = -1.0"), "timeouts_s.default"),
+    (
+        "unknown_state_timeout",
+        GOOD.replace("default = 5.0", "default = 5.0\nMill = 3.0"),
+        "timeouts_s.Mill",
+    ),
+    ("missing_policy_cause", GOOD.replace('slip = "retry_perceive"\n', ""), "slip"),
+    (
+        "bad_policy_action",
+        GOOD.replace('slip = "retry_perceive"', 'slip = "pray"'),
+        "recovery.policy.slip",
+    ),
+    ("bad_backend", GOOD.replace('backend = "fakes"', 'backend = "unity"'), "sim.backend"),
+    (
+        "motion_time_wrong_unit",
+        GOOD.replace("motion_time_s = 0.0", "motion_time_s = 500.0"),
+        "sim.motion_time_s",
+    ),
+    ("bad_include", 'include = ["robots/nope.toml"]\n' + GOOD, "nope.toml"),
+    ("missing_timeouts", GOOD.replace("[timeouts_s]\ndefault = 5.0\n", ""), "timeouts_s"),
+]
+
+
+@pytest.mark.parametrize(("case", "text", "needle"), CASES, ids=[c[0] for c in CASES])
+def test_bad_config_exits_2_with_file_and_key(
+    tmp_path: Path, case: str, text: str, needle: str
+) -> None:
+    """``cellctl run`` on a bad file exits 2 naming the file and key, with no traceback."""
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    proc = subprocess.run(
+        [CELLCTL, "run", "--sim", "--config", str(cfg), "--run-dir", str(tmp_path / "run")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=ENV,
+        check=False,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr + proc.stdout
+    assert needle in proc.stderr
+    assert "config error" in proc.stderr
+    assert str(cfg) in proc.stderr or "nope.toml" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) <= 3
+    # Nothing was created: a bad config touches no job store.
+    assert not (tmp_path / "run" / "jobs.sqlite").exists()
+
+
+def test_unreadable_file_is_a_config_error(tmp_path: Path) -> None:
+    """A missing file raises ConfigError naming it."""
+    with pytest.raises(ConfigError, match="file not found"):
+        load_config(tmp_path / "absent.toml")
+
+
+def test_include_cannot_redefine_a_table(tmp_path: Path) -> None:
+    """An included file that redefines a table of the main file is refused, naming both."""
+    (tmp_path / "inc.toml").write_text("[run]\nhold_s = 1.0\n")
+    main = tmp_path / "main.toml"
+    main.write_text('include = ["inc.toml"]\n' + GOOD)
+    with pytest.raises(ConfigError, match=r"inc\.toml: run: table already defined"):
+        load_config(main)
+
+
+def test_shipped_configs_load() -> None:
+    """Both shipped cell configs parse, with their includes."""
+    repo = Path(__file__).resolve().parents[2]
+    tools = load_config(repo / "config/tool_sorting.toml")
+    logs = load_config(repo / "config/log_milling.toml")
+    assert tools.cell.kind == "tools"
+    assert logs.cell.kind == "logs"
+    assert tools.section("calibration") is not None
+    assert logs.timeout_for("Work_Mill_Cut") == 300.0
+    assert logs.timeout_for("Work_Mill_Present") == 60.0
