@@ -78,7 +78,7 @@ class LinkModel:
 AUBO_I5_LINKS = LinkModel(
     names=("base", "shoulder", "upper_arm", "forearm", "wrist1", "wrist2"),
     radii_m=(0.075, 0.065, 0.060, 0.050, 0.045, 0.045),
-    tool_length_m=0.14,  # gripper body; the fingers below it must reach the tools
+    tool_length_m=0.08,  # gripper body axis; with its 0.06 m cap it ends 0.14 m out
     tool_radius_m=0.06,
 )
 KR270_LINKS = LinkModel(
@@ -229,3 +229,25 @@ def bench_collision(samples: int = 200, seed: int = 0) -> dict[str, float]:
 
 
 DEFAULT_LINKS = {AUBO_I5.name: AUBO_I5_LINKS, KR270.name: KR270_LINKS}
+
+
+@dataclass(frozen=True)
+class CellCollisionModel:
+    """The cell's boxes with an arm's link model and clearance: one object to check paths."""
+
+    boxes: tuple[Box, ...]
+    links: LinkModel
+    config: CollisionConfig = field(default_factory=CollisionConfig)
+
+    def check(self, robot: HasLinkPoints, q_path_rad: ArrayLike) -> CollisionReport:
+        """check_path of a joint path (m, 6) against this cell."""
+        return check_path(robot, q_path_rad, self.boxes, self.links, self.config)
+
+
+def joint_line(q0_rad: ArrayLike, q1_rad: ArrayLike, max_step_rad: float = 0.05) -> FloatArray:
+    """Samples (m, 6) of the straight joint-space line from q0 to q1, both ends included."""
+    q0 = np.asarray(q0_rad, dtype=np.float64)
+    q1 = np.asarray(q1_rad, dtype=np.float64)
+    n = max(1, math.ceil(float(np.abs(q1 - q0).max()) / max_step_rad))
+    out: FloatArray = np.linspace(q0, q1, n + 1)
+    return out

@@ -23,12 +23,14 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import cast
 
 import numpy as np
 import structlog
 from numpy.typing import ArrayLike
 
 from common.errors import PlanningError
+from planning.collision import CellCollisionModel, HasLinkPoints, joint_line
 from planning.finray import (
     GRIPPER_MOTOR_RATED_TORQUE_NM,
     FingertipCalibration,
@@ -48,6 +50,7 @@ REASON_TOO_NARROW = "too_narrow"
 REASON_TOO_WIDE = "too_wide"
 REASON_UNREACHABLE = "unreachable"
 REASON_BIN_UNREACHABLE = "bin_unreachable"
+REASON_COLLISION = "collision_risk"
 
 
 @dataclass(frozen=True)
@@ -197,10 +200,16 @@ class ToolGraspPlanner:
     """Plans tool grasps for one arm with one configuration."""
 
     def __init__(
-        self, config: ToolGraspConfig | None = None, robot: RobotKinematics = AUBO_I5
+        self,
+        config: ToolGraspConfig | None = None,
+        robot: RobotKinematics = AUBO_I5,
+        collision: CellCollisionModel | None = None,
     ) -> None:
+        """``collision``: when given, every segment (joint moves as straight joint-space
+        lines) must keep its clearance from the cell's boxes, else ``collision_risk``."""
         self.config = config or ToolGraspConfig()
         self.robot = robot
+        self.collision = collision
 
     def plan(self, target: ToolTarget, q_ref_rad: ArrayLike | None = None) -> ToolGraspPlan:
         """Plan pregrasp, grasp, lift, carry and release for a target, or say why not."""
@@ -259,9 +268,13 @@ class ToolGraspPlanner:
             if place is None:
                 reason = REASON_BIN_UNREACHABLE
                 continue
+            segments: tuple[PlannedSegment, ...] = (*pick, *place)
+            if not self._clear(q_ref, segments):
+                reason = REASON_COLLISION
+                continue
             cost = float(np.linalg.norm(pick[0].q_rad[-1] - q_ref))
             if best is None or cost < best[0]:
-                best = (cost, (*pick, *place), _frozen(T_try))
+                best = (cost, segments, _frozen(T_try))
         if best is None:
             return reject(
                 reason if saw_pick else REASON_UNREACHABLE,
@@ -269,7 +282,7 @@ class ToolGraspPlanner:
                 act_mm,
                 grip.motor_torque_nm,
             )
-        _, segments, T_chosen = best
+        _, chosen, T_chosen = best
         log.info(
             "tool_grasp_planned",
             tool=target.class_name,
@@ -287,10 +300,30 @@ class ToolGraspPlanner:
             grip.force_n,
             act_mm,
             grip.motor_torque_nm,
-            segments,
+            chosen,
         )
 
     # -- internals
+    def _clear(self, q_start: FloatArray, segments: tuple[PlannedSegment, ...]) -> bool:
+        if self.collision is None:
+            return True
+        pieces, q_prev = [], q_start
+        for seg in segments:
+            if seg.kind == "joint":
+                pieces.append(joint_line(q_prev, seg.q_rad[-1]))
+            else:
+                pieces.append(seg.q_rad)
+            q_prev = seg.q_rad[-1]
+        report = self.collision.check(cast(HasLinkPoints, self.robot), np.concatenate(pieces))
+        if not report.ok:
+            log.info(
+                "tool_grasp_collision_found",
+                link=report.link,
+                box=report.box,
+                distance_m=report.min_distance_m,
+            )
+        return report.ok
+
     @staticmethod
     def _object_frame(target: ToolTarget) -> tuple[FloatArray, FloatArray]:
         if target.T_base_obj is not None:

@@ -8,10 +8,12 @@ import math
 import numpy as np
 import pytest
 
+from planning.collision import AUBO_I5_LINKS, Box, CellCollisionModel, CollisionConfig
 from planning.finray import REASON_SLIP, REASON_TORQUE
 from planning.kinematics import AUBO_I5
 from planning.tool_grasp import (
     REASON_BIN_UNREACHABLE,
+    REASON_COLLISION,
     REASON_LOW_SCORE,
     REASON_TOO_NARROW,
     REASON_TOO_WIDE,
@@ -183,3 +185,33 @@ def test_golden_seeded_scene() -> None:
         assert plan.actuation_mm == pytest.approx(act, abs=1e-3)
         assert plan.motor_torque_nm == pytest.approx(torque, abs=1e-4)
         np.testing.assert_allclose(plan.waypoints[0].q_rad[0], q_pre, atol=1e-4)
+
+
+def _cell(extra: tuple[Box, ...] = ()) -> CellCollisionModel:
+    ground = Box.axis_aligned("ground", (0.2, 0.0, -0.05), (2.0, 2.0, 0.1))
+    bins = tuple(
+        Box.axis_aligned(f"bin_{c}", (x, y, z / 2), (0.15, 0.15, z))
+        for c, (x, y, z) in CFG.bins_base_m.items()
+    )
+    ignore = frozenset({("base", "ground")})
+    return CellCollisionModel((ground, *bins, *extra), AUBO_I5_LINKS, CollisionConfig(0.02, ignore))
+
+
+def test_plans_clear_of_ground_and_bins() -> None:
+    """With the ground and bins modelled, a flat wrench and the drill still plan cleanly."""
+    planner = ToolGraspPlanner(collision=_cell())
+    for cls in ("wrench", "drill"):
+        plan = planner.plan(_target(cls))
+        assert plan.ok, (cls, plan.reason)
+
+
+def test_obstacle_over_tool_is_collision_risk() -> None:
+    """A box hanging where the gripper must descend rejects the grasp as collision_risk."""
+    tgt = _target("hammer")
+    plan_free = ToolGraspPlanner(collision=_cell()).plan(tgt)
+    assert plan_free.ok, plan_free.reason
+    above = plan_free.T_base_tcp_grasp[:3, 3] + np.array([0.0, 0.0, 0.12])
+    planner = ToolGraspPlanner(collision=_cell((Box.axis_aligned("lamp", above, (0.1, 0.1, 0.1)),)))
+    plan = planner.plan(tgt)
+    assert not plan.ok
+    assert plan.reason == REASON_COLLISION
