@@ -379,7 +379,10 @@ class LogGraspProblem:
             + lateral[None, :, None] * y[:, None, :]
             + height[None, :, None] * z[:, None, :]
         )
-        cd, _ = self.tree.query(P.reshape(-1, 3))
+        # Only nearness matters here: bounding the search keeps far points cheap.
+        bound = 5.0 * cfg.surface_clearance_m
+        cd, _ = self.tree.query(P.reshape(-1, 3), distance_upper_bound=bound)
+        cd = np.minimum(cd, bound)
         G[:, 0] = cfg.surface_clearance_m - cd.reshape(n, -1).min(axis=1)
 
         # G1: no jaw pad on a knot or branch stub.
