@@ -129,7 +129,9 @@ def test_link_model_must_match_chain() -> None:
         LinkModel(("a", "b"), (0.1,))
 
 
-def test_bench_collision_reports_time() -> None:
-    """The collision bench reports a positive per-sample time."""
-    d = bench_collision(samples=10, seed=0)
-    assert d["us_per_sample"] > 0.0
+def test_bench_collision_agrees_with_pybullet() -> None:
+    """On collision-free samples the numpy distances match pybullet's closest points within 2 mm."""
+    d = bench_collision(samples=30, seed=2, pybullet=True)
+    assert d["numpy_us_per_sample"] > 0.0
+    assert d["pybullet_us_per_sample"] > 0.0
+    assert d["max_abs_diff_clear_m"] < 2e-3
