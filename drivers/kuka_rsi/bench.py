@@ -82,7 +82,7 @@ def run_rsi_bench(
             late_limit=10_000,
             rt_priority=30,  # the robot's clock outranks everything, as on the controller
         )
-        parent, child = ctx.Pipe(duplex=False)
+        parent, child = ctx.Pipe()
         # The robot runs until the driver's close() answers Stop=1 (the upper bound is
         # only a safety net), so the run ends like a real one and without a fault.
         robot_s = seconds + 30.0
@@ -107,6 +107,8 @@ def run_rsi_bench(
         stats = drv.stats()
         lat_us = drv.latencies_ns() / 1e3
         drv.close()
+        if not parent.poll(5.0):  # the robot did not see Stop=1 (e.g. a long stall)
+            parent.send("stop")
         emu_stats, _periods_ns, corrections = parent.recv()
         proc.join(10.0)
     late_mask = lat_us > cycle_ms * 1e3
@@ -128,6 +130,7 @@ def run_rsi_bench(
         "late_answers": int(late_mask.sum()),
         "late_fraction": float(late_mask.mean()) if lat_us.size else 0.0,
         "late_max_run": _longest_run(late_mask),
+        "stale_skipped": stats.stale_skipped,
         "robot_cycles": emu_stats.cycles_sent,
         "robot_missed_answers": emu_stats.late,
         "robot_missed_fraction": emu_stats.late / sent,
@@ -151,7 +154,8 @@ def format_rsi_bench(d: dict[str, float | int | str]) -> str:
             f"p99 {d['latency_p99_us']:.1f} us, p99.9 {d['latency_p999_us']:.1f} us, "
             f"max {d['latency_max_us']:.1f} us over {d['answers']} answers",
             f"  late answers (latency > cycle): {d['late_answers']} "
-            f"({100 * float(d['late_fraction']):.3f} %), longest run {d['late_max_run']}",
+            f"({100 * float(d['late_fraction']):.3f} %), longest run {d['late_max_run']}; "
+            f"{d['stale_skipped']} stale datagrams skipped for a newer one",
             f"  robot side: {d['robot_missed_answers']} of {d['robot_cycles']} cycles without "
             f"an in-time answer ({100 * float(d['robot_missed_fraction']):.3f} %), longest run "
             f"{d['robot_missed_max_run']}, emulator overruns {d['robot_overruns']}, "

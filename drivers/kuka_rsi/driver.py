@@ -62,6 +62,7 @@ class RsiStats:
     clamped: int
     robot_delay: int
     latency_samples: int
+    stale_skipped: int
     rt_policy: str
 
 

@@ -17,7 +17,9 @@ Talks to its owner (``driver.KukaRsiDriver``) through
 Documented handling of bad input, all counted and never answered: datagrams from any
 host other than ``robot_host`` (``foreign``), over ``max_datagram_bytes`` (``oversize``),
 malformed (``malformed``), the empty frame (``empty``), a repeated IPOC (``duplicate``),
-a numerically older IPOC (``out_of_order``). No valid datagram for
+a numerically older IPOC (``out_of_order``), one whose cycle is over while a newer one
+is already queued (``stale_skipped``: after a stall the newest is answered first).
+No valid datagram for
 ``silent_cycles_fault`` cycles is the fault ``robot_silent``; a faulted channel answers
 nothing (a restarted robot has a new start pose) until the owner reconnects.
 """
@@ -27,6 +29,7 @@ from __future__ import annotations
 import gc
 import math
 import os
+import select
 import socket
 import time
 import traceback
@@ -45,7 +48,7 @@ from drivers.kuka_rsi.udp import enable_rx_timestamps, recv_stamped
 
 # Integer cells. SEQ..CLAMPED are written by the responder under the sequence lock.
 SEQ, STATE, PACKETS, ANSWERED, FOREIGN, MALFORMED, OVERSIZE, EMPTY = range(8)
-DUPLICATE, OUT_OF_ORDER, LATE, MAX_LATE_RUN, CLAMPED, ROBOT_DELAY, LAT_COUNT = range(8, 15)
+DUPLICATE, OUT_OF_ORDER, LATE, MAX_LATE_RUN, CLAMPED, ROBOT_DELAY, LAT_COUNT, STALE = range(8, 16)
 # Owner-written cells.
 STOP_REQ, CLOSE_STOP, OUTPUT0 = 16, 17, 18
 MAX_OUTPUTS = 8
@@ -64,6 +67,7 @@ COUNTER_NAMES = (
     "clamped",
     "robot_delay",
     "latency_samples",
+    "stale_skipped",
 )
 # Float cells (rad): measured, commanded setpoint, start pose.
 Q_MEAS, Q_CMD, Q0 = 0, 6, 12
@@ -72,6 +76,7 @@ LATENCY_CAPACITY = 1 << 17  # 8.7 min at 4 ms
 
 ST_STARTING, ST_LISTENING, ST_CONNECTED, ST_FAULTED, ST_CLOSED = range(5)
 _DROP_EVENTS_PER_KIND = 5
+_CLOSE_WAIT_NS = 500_000_000  # how long close() waits for robot packets to answer Stop=1
 
 
 @dataclass
@@ -143,7 +148,6 @@ class _Responder:
         self.out_values = [0] * self.n_out
         self.buf = bytearray(cfg.max_datagram_bytes + 1)
         self.view = memoryview(self.buf)
-        self.dof = 6
         self.otg = Ruckig(6, cfg.cycle_s)
         self.inp = InputParameter(6)
         self.out = OutputParameter(6)
@@ -220,13 +224,18 @@ class _Responder:
             return
         if self.faulted:
             return
+        if t_arrival_rt and self.connected and self._stale(sock, t_arrival_rt):
+            c[STALE] += 1  # past its deadline and a newer one waits: answer that one
+            return
         self.last_ipoc, self.last_ipoc_int = ipoc, ipoc_int
         self.last_valid_ns = t_rx
         c[PACKETS] += 1
         q_meas = [math.radians(v) for v in frame.aipos_deg]
         self.q_meas = q_meas
         if not self.connected:
-            self._on_first_packet(q_meas)
+            # RSI_ON(#ABSOLUTE): corrections count from the commanded pose at RSI start.
+            start = frame.aspos_deg if frame.aspos_deg is not None else frame.aipos_deg
+            self._on_first_packet([math.radians(v) for v in start])
         stop = False
         if self.closing_left >= 0:
             stop = True
@@ -264,17 +273,24 @@ class _Responder:
         if self.closing_left > 0:
             self.closing_left -= 1
 
-    def _on_first_packet(self, q_meas: list[float]) -> None:
+    def _stale(self, sock: socket.socket, t_arrival_rt: int) -> bool:
+        """True when this datagram's cycle is over and a newer datagram is already queued."""
+        if time.time_ns() - t_arrival_rt <= self.cycle_ns:
+            return False
+        ready, _, _ = select.select([sock], [], [], 0.0)
+        return bool(ready)
+
+    def _on_first_packet(self, q_start: list[float]) -> None:
         self.connected = True
-        self.q0 = np.array(q_meas)
+        self.q0 = np.array(q_start)
         self.q_cmd = self.q0.copy()
-        self.inp.current_position = q_meas
+        self.inp.current_position = q_start
         self.inp.current_velocity = [0.0] * 6
         self.inp.current_acceleration = [0.0] * 6
         self.counts[STATE] = ST_CONNECTED
         self.floats[Q0 : Q0 + 6] = self.q0
         self.publish()
-        self._emit(("connected", tuple(q_meas)))
+        self._emit(("connected", tuple(q_start)))
 
     def _step(self, t_ns: int) -> None:
         """One ruckig cycle toward the current waypoint; advance, settle or end the motion."""
@@ -389,7 +405,8 @@ class _Responder:
             if msg[0] == "close":
                 if self.connected and not self.faulted and int(self.ints[CLOSE_STOP]):
                     self.closing_left = 3
-                    self.closing_deadline_ns = time.perf_counter_ns() + 10 * self.cycle_ns
+                    wait_ns = max(10 * self.cycle_ns, _CLOSE_WAIT_NS)
+                    self.closing_deadline_ns = time.perf_counter_ns() + wait_ns
                 else:
                     return False
             elif msg[0] == "move":

@@ -401,11 +401,17 @@ class RsiEmulator:
 def run_emulator_process(
     config: RsiEmulatorConfig, q0_rad: Sequence[float], seconds: float, conn: Connection
 ) -> None:
-    """Process entry point for the benchmark: run a kinematic robot, send back results."""
+    """Process entry point for the benchmark: run a kinematic robot, send back results.
+
+    Runs until RSI stops, ``seconds`` pass, or the parent sends anything on ``conn``.
+    """
     gc.disable()
     emu = RsiEmulator(config, KinematicJointPlant(q0_rad))
     emu.start()
-    emu.wait_stopped(seconds)
+    deadline = time.monotonic() + seconds
+    while not emu.wait_stopped(0.05) and time.monotonic() < deadline:
+        if conn.poll():  # the parent asks the robot to stop now
+            break
     emu.stop()
     conn.send((emu.stats(), emu.send_periods_ns(), emu.corrections_deg()))
     conn.close()

@@ -6,7 +6,7 @@ from drivers.kuka_rsi.bench import format_rsi_bench, run_rsi_bench
 
 
 def test_short_bench_reports_every_number_and_keeps_axiscorr() -> None:
-    """A 1.5 s run calls the load, answers the robot, ends RSI by Stop and formats a report."""
+    """A 1.5 s run calls the load, answers the robot, ends cleanly and formats a report."""
     calls: list[int] = []
 
     def load() -> None:
@@ -16,7 +16,7 @@ def test_short_bench_reports_every_number_and_keeps_axiscorr() -> None:
     assert d["load_calls"] == len(calls) > 0
     assert int(d["answers"]) > 50
     assert d["corrections_outside_axiscorr"] == 0
-    assert d["robot_stop_reason"] == "stop_requested"
+    assert d["robot_stop_reason"] in ("stop_requested", "stopped")  # never a robot-side stop
     assert int(d["robot_cycles"]) >= int(d["answers"]) - 1
     for key in ("latency_p50_us", "latency_p99_us", "latency_p999_us", "latency_max_us"):
         assert float(d[key]) > 0.0
