@@ -309,6 +309,7 @@ def bench_collision(samples: int = 200, seed: int = 0, pybullet: bool = False) -
         clear = report.per_sample_min_m > 0.0  # penetration depths are defined differently
         diff = np.abs(d_pb - report.per_sample_min_m)[clear]
         out["max_abs_diff_clear_m"] = float(diff.max()) if diff.size else 0.0
+        out["clear_samples"] = float(diff.size)
     return out
 
 

@@ -134,4 +134,5 @@ def test_bench_collision_agrees_with_pybullet() -> None:
     d = bench_collision(samples=30, seed=2, pybullet=True)
     assert d["numpy_us_per_sample"] > 0.0
     assert d["pybullet_us_per_sample"] > 0.0
+    assert d["clear_samples"] >= 5
     assert d["max_abs_diff_clear_m"] < 2e-3
