@@ -879,14 +879,20 @@ def bench_physics(cell: str, seconds: float) -> dict[str, float]:
                 world.add_object(parts, lg.mass_kg, np.asarray(lg.com_m), 0.7, T)
         world.step(240)  # let the drops settle before timing
         n = 0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         while time.perf_counter() - t0 < seconds:
             world.step(24)
             n += 24
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     rate = n / wall
-    return {"steps": float(n), "wall_s": wall, "steps_per_s": rate,
-            "real_time_factor": rate * config.dt_s}  # fmt: skip
+    # steps_per_cpu_s: less sensitive to other processes sharing the machine.
+    return {
+        "steps": float(n),
+        "wall_s": wall,
+        "steps_per_s": rate,
+        "steps_per_cpu_s": n / max(cpu, 1e-9),
+        "real_time_factor": rate * config.dt_s,
+    }
 
 
 def _reduced_hull(mesh: trimesh.Trimesh, max_vertices: int) -> trimesh.Trimesh:
