@@ -84,6 +84,7 @@ def bench_trajectory(moves: int, seed: int) -> dict[str, float]:
         out[f"ratio_min_{name}"] = float(np.min(ratios))
         out[f"ratio_max_{name}"] = float(np.max(ratios))
     out["update_us_mean"] = float(np.mean(cycle_us))
+    out["update_us_median"] = float(np.median(cycle_us))
     out["update_us_p99"] = float(np.percentile(cycle_us, 99))
     out["first_update_us_mean"] = float(np.mean(first_us))
     out["first_update_us_p99"] = float(np.percentile(first_us, 99))
@@ -101,7 +102,8 @@ def format_trajectory_bench(d: dict[str, float]) -> str:
         )
     lines.append(
         f"  Ruckig.update at {d['cycle_s'] * 1e3:.0f} ms cycle: mean {d['update_us_mean']:.2f} µs, "
-        f"p99 {d['update_us_p99']:.2f} µs over {int(d['cycles'])} cycles"
+        f"median {d['update_us_median']:.2f} µs, p99 {d['update_us_p99']:.2f} µs "
+        f"over {int(d['cycles'])} cycles"
     )
     lines.append(
         f"  first update (profile calculation): mean {d['first_update_us_mean']:.1f} µs, "
