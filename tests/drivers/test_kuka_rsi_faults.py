@@ -281,3 +281,38 @@ def test_slow_cycle_and_raw_sensor_view(cycle_s: float) -> None:
     finally:
         robot.close()
         drv.close()
+
+
+def test_stalled_responder_answers_the_newest_datagram() -> None:
+    """After a stall, a datagram whose cycle is over is skipped for the newer one queued."""
+    cfg = _config()
+    drv = KukaRsiDriver(cfg)
+    robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        port = drv.listen(timeout_s=20.0)
+        robot.bind(("127.0.0.1", 0))
+        robot.settimeout(2.0)
+        enc = RobEncoder()
+        q0_deg = [math.degrees(v) for v in Q0]
+        robot.sendto(enc.encode("100", q0_deg), ("127.0.0.1", port))
+        assert parse_sen(robot.recv(65536)).ipoc == "100"
+        drv.connect(timeout_s=5.0)
+        pid = drv.responder_pid
+        assert pid is not None
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            robot.sendto(enc.encode("104", q0_deg), ("127.0.0.1", port))
+            time.sleep(0.03)
+            robot.sendto(enc.encode("108", q0_deg), ("127.0.0.1", port))
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        answer = parse_sen(robot.recv(65536))
+        assert answer.ipoc == "108"
+        assert axiscorr_ok(np.array([answer.ak_deg]), cfg.axiscorr_min_deg, cfg.axiscorr_max_deg)
+        time.sleep(0.05)
+        stats = drv.stats()
+        assert stats.stale_skipped == 1
+        assert stats.answered == 2
+    finally:
+        robot.close()
+        drv.close()
