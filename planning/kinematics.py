@@ -177,6 +177,13 @@ def _checked_poses(T: ArrayLike) -> FloatArray:
     det = np.linalg.det(R)
     if np.any(ortho > 1e-6) or np.any(det < 0.0):
         raise PlanningError("pose rotation is not a proper orthonormal matrix (tol 1e-6)")
+    sloppy = ortho > 1e-12
+    if np.any(sloppy):
+        # Project slightly non-orthonormal rotations (float32 sources, long products) onto
+        # SO(3), so that the solver's own 1e-7 verification is not fooled by the input.
+        T_arr = T_arr.copy()
+        U, _, Vt = np.linalg.svd(T_arr[sloppy, :3, :3])
+        T_arr[sloppy, :3, :3] = U @ Vt
     return T_arr
 
 

@@ -270,3 +270,13 @@ def test_aubo_link_points_at_zero_match_urdf_joints() -> None:
         [0.0, -0.2155, 1.0085],
     ]
     np.testing.assert_allclose(pts, expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_slightly_non_orthonormal_pose_is_solved(robot: RobotKinematics) -> None:
+    """A pose rounded to float32 (rotation off by ~1e-7) is still solved, not rejected."""
+    q = _random_q(robot, 50, seed=8)
+    T32 = robot.fk_batch(q).astype(np.float32).astype(np.float64)
+    for res, qi in zip(robot.ik_batch(T32, q), q, strict=True):
+        assert res.ok, res.reason
+        assert np.abs(res.best_rad - qi).max() < 1e-5
