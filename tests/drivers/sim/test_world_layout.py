@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import math
+import tomllib
 
 import numpy as np
 import pytest
 
-from common.errors import DriverError
+from common.errors import ConfigError, DriverError
+from controller.config_loader import load_dataclass
 from drivers.sim.layout import (
     TOOL_CLASSES,
     LogCellLayout,
     Pose,
+    ToolCellLayout,
     default_log_cell,
     default_tool_cell,
     look_at,
@@ -79,3 +82,28 @@ def test_world_builds_the_furniture_it_names() -> None:
             assert world.furniture_body(f"bin_{name}") != bed
         with pytest.raises(DriverError):
             world.furniture_body("sofa")
+
+
+def test_controller_config_loader_fills_a_layout() -> None:
+    """A ``[layout]`` TOML table loads into ``ToolCellLayout`` with the controller's loader."""
+    text = """
+    home_q_rad = [0.0, -0.3, 1.7, 0.4, 1.57, 0.0]
+    [ballast_bed]
+    name = "ballast_bed"
+    size_m = [0.9, 1.1, 0.75]
+    pose = { xyz_m = [0.65, 0.0, -0.375] }
+    [camera]
+    eye_m = [0.3, 0.0, 0.9]
+    target_m = [0.5, 0.0, 0.0]
+    [[bins]]
+    class_name = "drill"
+    pose = { xyz_m = [-0.4, 0.2, 0.0], rpy_rad = [0.0, 0.0, 2.6] }
+    """
+    lay = load_dataclass(ToolCellLayout, tomllib.loads(text), "tool_sorting.toml", "layout")
+    assert lay.ballast_bed.size_m == (0.9, 1.1, 0.75)
+    assert lay.bins[0].pose.rpy_rad[2] == pytest.approx(2.6)
+    assert lay.camera.T_base_cam()[2, 3] == pytest.approx(0.9)
+    assert lay.table == default_tool_cell().table
+    with pytest.raises(ConfigError, match=r"layout\.camera\.eye_mm"):
+        load_dataclass(ToolCellLayout, {"camera": {"eye_mm": [0, 0, 1], "target_m": [0, 0, 0]}},
+                       "tool_sorting.toml", "layout")  # fmt: skip
