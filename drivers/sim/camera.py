@@ -24,6 +24,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import numpy as np
 import structlog
 from numpy.typing import NDArray
@@ -59,7 +60,9 @@ class SimCameraConfig:
     specular_base_rate: float = 0.25  # share of that away from glints (sparse IR return)
     edge_hole_rel: float = 0.03  # depth jump (relative to z) per pixel that invalidates
     rgb_noise_std: float = 2.0 / 255.0
-    shadows: bool = True
+    shadows: bool = True  # cast shadows in direct sun (a shadow-map pass)
+    shadow_map_px: int = 512
+    shadow_bias_m: float = 0.006
     seed: int = 0
 
 
@@ -143,6 +146,9 @@ class SimCamera:
         self.name = config.name
         self._cfg = config
         self._K = intrinsics_for(config.width_px, config.height_px, config.hfov_16_9_deg)
+        K = self._K
+        self._rays_x = ((np.arange(K.width_px, dtype=np.float32) - K.cx_px) / K.fx_px)[None, :]
+        self._rays_y = ((np.arange(K.height_px, dtype=np.float32) - K.cy_px) / K.fy_px)[:, None]
         self._client_arg = client
         self._c: Any = None
         self._spec = spec
@@ -216,12 +222,52 @@ class SimCamera:
 
     # --- rendering ---------------------------------------------------------------------
 
-    def _shadow_ok(self) -> bool:
-        # TinyRenderer's shadow map covers about a metre around the world origin; scenes
-        # farther out (the log infeed) get their shadows from the post-process only.
-        if self._spec is None:
-            return True
-        return bool(np.hypot(*self._spec.ground_centre_m) < 1.0)
+    def _cast_shadows(
+        self, P_base: NDArray[np.float32], light_dir: NDArray[np.float64], empty: NDArray[np.bool_]
+    ) -> NDArray[np.float32]:
+        """1 where a pixel's surface sees the sun, 0 in cast shadow (a shadow-map pass)."""
+        import pybullet as pb
+
+        c, spec, n_px = self._c, self._spec, self._cfg.shadow_map_px
+        gx, gy = spec.ground_centre_m if spec is not None else (0.0, 0.0)
+        half = spec.ground_size_m / 2 if spec is not None else 1.0
+        target = np.array([gx, gy, spec.ground_z_m if spec is not None else 0.0])
+        dist = 4.0 * half + 2.0
+        eye = target + light_dir * dist
+        up = [1.0, 0.0, 0.0] if abs(light_dir[2]) > 0.99 else [0.0, 0.0, 1.0]
+        near, far = dist - 2.0 * half - 1.0, dist + 2.0 * half
+        fov_deg = float(np.rad2deg(2.0 * np.arctan(half * 1.15 / dist)))
+        view = c.computeViewMatrix(eye.tolist(), target.tolist(), up)
+        proj = c.computeProjectionMatrixFOV(fov_deg, 1.0, near, far)
+        _, _, _, zbuf, _ = c.getCameraImage(
+            n_px,
+            n_px,
+            view,
+            proj,
+            shadow=0,
+            renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_NO_SEGMENTATION_MASK,
+        )
+        zmap = np.asarray(zbuf, dtype=np.float32).reshape(n_px, n_px)
+        M = (
+            np.asarray(proj, dtype=np.float64).reshape(4, 4).T
+            @ np.asarray(view, dtype=np.float64).reshape(4, 4).T
+        )
+        pts = P_base.reshape(-1, 3)
+        clip = pts @ M[:3, :3].T.astype(np.float32) + M[:3, 3].astype(np.float32)
+        w = pts @ M[3, :3].astype(np.float32) + np.float32(M[3, 3])
+        ndc = clip / w[:, None]
+        col = np.clip(((ndc[:, 0] + 1.0) * 0.5 * n_px).astype(np.int32), 0, n_px - 1)
+        row = np.clip(((1.0 - ndc[:, 1]) * 0.5 * n_px).astype(np.int32), 0, n_px - 1)
+        d_map = zmap[row, col]
+        z_map = far * near / (far - (far - near) * d_map)
+        # Slope-scaled bias: a texel of a low sun's map spans more depth (no shadow acne).
+        texel_m = 2.0 * half * 1.15 / n_px
+        bias = max(self._cfg.shadow_bias_m, 2.0 * texel_m / max(float(light_dir[2]), 0.3))
+        shadowed = (w > z_map + bias) & (np.abs(ndc[:, 0]) < 1) & (np.abs(ndc[:, 1]) < 1)
+        lit = (~shadowed).astype(np.float32).reshape(P_base.shape[:2])
+        lit[empty] = 1.0
+        return np.asarray(cv2.GaussianBlur(lit, (5, 5), 0), dtype=np.float32)  # penumbra
 
     def _lut(self, n_max: int) -> tuple[NDArray[np.int32], NDArray[np.int16], NDArray[np.float32]]:
         inst = np.zeros(n_max + 2, dtype=np.int32)  # index body + 1 (seg -1 is background)
@@ -264,7 +310,7 @@ class SimCamera:
             lightDirection=(light_dir * 3.0).tolist(),
             lightColor=list(look.colour),
             lightDistance=3.0,
-            shadow=int(cfg.shadows and look.shadow and self._shadow_ok()),
+            shadow=0,  # TinyRenderer's own shadow map is coarse; cast shadows below
             lightAmbientCoeff=look.ambient,
             lightDiffuseCoeff=look.diffuse,
             lightSpecularCoeff=look.specular,
@@ -285,40 +331,26 @@ class SimCamera:
         shiny = spec_lut[idx]
 
         # Geometry per pixel: camera-frame points, normals, rays, light and half vectors.
-        u = np.arange(W, dtype=np.float32)
-        v = np.arange(H, dtype=np.float32)
-        uu, vv = np.meshgrid(u, v)
-        X = (uu - K.cx_px) / K.fx_px * z
-        Y = (vv - K.cy_px) / K.fy_px * z
-        P = np.stack([X, Y, z], axis=-1)
-        dPu = np.gradient(P, axis=1)
-        dPv = np.gradient(P, axis=0)
-        nrm = np.cross(dPu, dPv)
-        nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True) + 1e-12
-        ray = P / (np.linalg.norm(P, axis=-1, keepdims=True) + 1e-12)
-        cos_inc = np.abs((nrm * ray).sum(axis=-1))
-        nrm *= -np.sign((nrm * ray).sum(axis=-1, keepdims=True) + 1e-12)  # face the camera
-        R_cam_base = T[:3, :3].T
-        l_cam = (R_cam_base @ light_dir).astype(np.float32)
-        half = l_cam[None, None, :] - ray
-        half /= np.linalg.norm(half, axis=-1, keepdims=True) + 1e-12
-        n_dot_h = np.clip((nrm * half).sum(axis=-1), 0.0, 1.0)
+        X, Y = self._rays_x * z, self._rays_y * z
+        cos_inc, n_dot_h = _surface_terms(X, Y, z, (T[:3, :3].T @ light_dir).astype(np.float32))
         glint = np.zeros_like(n_dot_h)
         has_shine = shiny > 0.0
         expo = np.where(shiny[has_shine] > 0.4, 60.0, 20.0).astype(np.float32)
         glint[has_shine] = n_dot_h[has_shine] ** expo
 
         scene_rng = np.random.default_rng([scene_seed & 0xFFFFFFFF, 99])
+        P_base = (np.stack([X, Y, z], axis=-1) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
         lit = np.ones((H, W), dtype=np.float32)
-        if lighting is Lighting.SHADOW:
-            P_base = P @ T[:3, :3].T + T[:3, 3]
+        if cfg.shadows and look.shadow:  # direct sun: shadows cast by the objects
+            lit = self._cast_shadows(P_base, light_dir, empty)
+        if lighting is Lighting.SHADOW:  # a large structure's shadow over part of the bed
             theta = scene_rng.uniform(0, 2 * np.pi)
             centre = T[:2, 3] + scene_rng.uniform(-0.1, 0.1, 2)
             s = (P_base[..., 0] - centre[0]) * np.cos(theta) + (
                 P_base[..., 1] - centre[1]
             ) * np.sin(theta)
-            lit = np.clip(0.5 + s / 0.04, 0.0, 1.0).astype(np.float32)  # soft edge ≈ 4 cm
-            rgb = rgb * (lit[..., None] + (1 - lit[..., None]) * _SHADOW_FACTOR)
+            lit = lit * np.clip(0.5 + s / 0.04, 0.0, 1.0).astype(np.float32)  # soft edge ≈ 4 cm
+        rgb = rgb * (lit[..., None] + (1 - lit[..., None]) * _SHADOW_FACTOR)
         wet_glints = np.ones((H, W), dtype=np.float32)
         if self._spec is not None and self._spec.ballast.wet:
             wet_glints = (scene_rng.random((H, W), dtype=np.float32) > 0.6).astype(np.float32)
@@ -380,10 +412,44 @@ class SimCamera:
         )
 
 
+def _surface_terms(
+    X: NDArray[np.float32],
+    Y: NDArray[np.float32],
+    Z: NDArray[np.float32],
+    l_cam: NDArray[np.float32],
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Per pixel |cos(normal, ray)| and Blinn-Phong n·h from a camera-frame point map."""
+
+    def diff(a: NDArray[np.float32], axis: int) -> NDArray[np.float32]:
+        d = np.zeros_like(a)
+        if axis == 1:
+            d[:, 1:-1] = (a[:, 2:] - a[:, :-2]) * 0.5
+        else:
+            d[1:-1, :] = (a[2:, :] - a[:-2, :]) * 0.5
+        return d
+
+    ax, ay, az = diff(X, 1), diff(Y, 1), diff(Z, 1)
+    bx, by, bz = diff(X, 0), diff(Y, 0), diff(Z, 0)
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    inv_n = 1.0 / (np.sqrt(nx * nx + ny * ny + nz * nz) + 1e-12)
+    inv_r = 1.0 / (np.sqrt(X * X + Y * Y + Z * Z) + 1e-12)
+    rx, ry, rz = X * inv_r, Y * inv_r, Z * inv_r
+    n_dot_r = (nx * rx + ny * ry + nz * rz) * inv_n
+    flip = np.where(n_dot_r > 0, -inv_n, inv_n)  # normals facing the camera
+    nx, ny, nz = nx * flip, ny * flip, nz * flip
+    hx, hy, hz = l_cam[0] - rx, l_cam[1] - ry, l_cam[2] - rz
+    inv_h = 1.0 / (np.sqrt(hx * hx + hy * hy + hz * hz) + 1e-12)
+    n_dot_h = np.clip((nx * hx + ny * hy + nz * hz) * inv_h, 0.0, 1.0)
+    return np.abs(n_dot_r).astype(np.float32), n_dot_h.astype(np.float32)
+
+
 def bench_render(
     n_frames: int = 20, resolution: tuple[int, int] = (640, 480), seed: int = 7, scenario: str = "B"
 ) -> dict[str, float]:
-    """Mean and spread of ``capture`` time (ms per frame) for a tools scene."""
+    """Mean and spread of ``capture`` time (ms per frame, wall and process CPU) for a tools scene.
+
+    Run: ``python -c "from drivers.sim.camera import bench_render; print(bench_render(20))"``.
+    """
     import pybullet as pb
 
     from drivers.sim.scenes import build_scene, generate_scene
@@ -397,13 +463,15 @@ def bench_render(
         )
         cam.connect(timeout_s=1.0)
         cam.capture(timeout_s=60.0)  # warm-up
-        times = []
+        times, cpu = [], []
         for _ in range(n_frames):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             cam.capture(timeout_s=60.0)
             times.append((time.perf_counter() - t0) * 1000.0)
+            cpu.append((time.process_time() - c0) * 1000.0)
         arr = np.asarray(times)
         return {
+            "cpu_ms_per_frame_mean": float(np.mean(cpu)),  # robust to a busy machine
             "n_frames": float(n_frames),
             "width_px": float(resolution[0]),
             "height_px": float(resolution[1]),

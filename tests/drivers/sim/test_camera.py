@@ -236,6 +236,7 @@ def test_wet_ballast_is_darker_and_has_more_holes() -> None:
     assert stats[Ballast.WET][1] > stats[Ballast.DRY][1] + 0.01
 
 
+@pytest.mark.slow
 def test_every_ballast_and_lighting_condition_renders() -> None:
     """All 4 ballast × 3 lighting conditions render valid, distinct frames; shadow darkens."""
     seen: list[bytes] = []
@@ -324,3 +325,29 @@ def test_bench_render_reports_ms_per_frame() -> None:
     assert out["n_frames"] == 2
     assert out["ms_per_frame_mean"] > 0
     assert out["width_px"] == 640
+
+
+def test_direct_sun_casts_shadows_away_from_the_light(client: int) -> None:
+    """A post under sun from +x darkens the bed on its −x side and not on its +x side."""
+    T_cam = down_camera(0.8)
+    spec = replace(ground_spec(T_base_cam=T_cam, lighting=Lighting.SUN),
+                   light_dir_base=(float(np.sqrt(0.5)), 0.0, float(np.sqrt(0.5))))  # fmt: skip
+    bodies = build_scene(client, spec)
+    cam = SimCamera(SimCameraConfig(), client, spec, bodies)
+    cam.connect(timeout_s=1.0)
+    bare = cam.capture(timeout_s=60.0).rgb.astype(np.float64)
+    half = [0.01, 0.01, 0.05]
+    col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=client)
+    vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=client)
+    pb.createMultiBody(0.0, col, vis, [0.47, 0.0, 0.05], physicsClientId=client)
+    lit = cam.capture(timeout_s=60.0).rgb.astype(np.float64)
+    K = cam.intrinsics()
+
+    def patch(x_m: float) -> tuple[slice, slice]:
+        p = np.linalg.inv(T_cam) @ np.array([x_m, 0.0, 0.0, 1.0])
+        u, v = K.fx_px * p[0] / p[2] + K.cx_px, K.fy_px * p[1] / p[2] + K.cy_px
+        return slice(round(v) - 4, round(v) + 5), slice(round(u) - 4, round(u) + 5)
+
+    behind, front = patch(0.47 - 0.05), patch(0.47 + 0.05)
+    assert lit[behind].mean() / bare[behind].mean() < 0.6
+    assert lit[front].mean() / bare[front].mean() == pytest.approx(1.0, abs=0.05)
