@@ -404,51 +404,49 @@ class OPWKinematics(_AnalyticArm):
         return pts
 
     def _ik_model(self, T: FloatArray, theta_ref: FloatArray) -> FloatArray:
+        # Branch axes are broadcast: shoulder (n, 2), elbow (n, 2, 2), wrist (n, 2, 2, 2).
         p = self.params
         n = T.shape[0]
         R = T[:, :3, :3]
         C = T[:, :3, 3] - p.c4_m * R[:, :, 2]
         rho2 = C[:, 0] ** 2 + C[:, 1] ** 2 - p.b_m**2
         rho = np.sqrt(np.where(rho2 >= 0.0, rho2, np.nan))
-        psi = np.arctan2(C[:, 1], C[:, 0])
-        dz = C[:, 2] - p.c1_m
-        out = np.full((n, 8, 6), np.nan)
-        k2 = self._k**2
-        for i_sh, cx1 in enumerate((rho, -rho)):
-            t1 = psi - np.arctan2(p.b_m, cx1)
-            dx = cx1 - p.a1_m
-            cos_e = (dx**2 + dz**2 - p.c2_m**2 - k2) / (2.0 * p.c2_m * self._k)
-            e = _safe_acos(cos_e)  # θ3 + ψ3
-            for i_el, e_s in enumerate((e, -e)):
-                t3 = e_s - self._psi3
-                t2 = np.arctan2(dx, dz) - np.arctan2(
-                    self._k * np.sin(e_s), p.c2_m + self._k * np.cos(e_s)
-                )
-                R_0c = _rot_z(t1) @ _rot_y(t2 + t3)
-                R_ce = np.swapaxes(R_0c, 1, 2) @ R
-                wrists = self._wrist(R_ce, theta_ref)
-                for i_wr, (t4, t5, t6) in enumerate(wrists):
-                    col = 4 * i_sh + 2 * i_el + i_wr
-                    out[:, col] = np.stack([t1, t2, t3, t4, t5, t6], axis=-1)
-        return out
+        cx1 = np.stack([rho, -rho], axis=1)  # (n, 2)
+        t1 = np.arctan2(C[:, 1], C[:, 0])[:, None] - np.arctan2(p.b_m, cx1)
+        dx = cx1 - p.a1_m
+        dz = (C[:, 2] - p.c1_m)[:, None]
+        cos_e = (dx**2 + dz**2 - p.c2_m**2 - self._k**2) / (2.0 * p.c2_m * self._k)
+        e = _safe_acos(cos_e)  # θ3 + ψ3
+        e_s = np.stack([e, -e], axis=2)  # (n, 2, 2)
+        t3 = e_s - self._psi3
+        t2 = np.arctan2(dx, dz)[:, :, None] - np.arctan2(
+            self._k * np.sin(e_s), p.c2_m + self._k * np.cos(e_s)
+        )
+        t1b = np.broadcast_to(t1[:, :, None], t3.shape)
+        R_0c = _rot_z(t1b) @ _rot_y(t2 + t3)
+        R_ce = np.swapaxes(R_0c, -1, -2) @ R[:, None, None]
+        (t4a, t5a, t6a), (t4b, t5b, t6b) = self._wrist(R_ce, theta_ref[:, 3, None, None])
+        shape = (*t3.shape, 2)
+        arm = [np.broadcast_to(v[..., None], shape) for v in (t1b, t2, t3)]
+        wrist = [np.stack(pair, axis=-1) for pair in ((t4a, t4b), (t5a, t5b), (t6a, t6b))]
+        return np.stack([*arm, *wrist], axis=-1).reshape(n, 8, 6)
 
     @staticmethod
     def _wrist(
-        R_ce: FloatArray, theta_ref: FloatArray
+        R_ce: FloatArray, t4_ref: FloatArray
     ) -> tuple[tuple[FloatArray, FloatArray, FloatArray], ...]:
         """Both z-y-z decompositions of the wrist rotation; singular: q4 from the reference."""
-        s5 = np.hypot(R_ce[:, 0, 2], R_ce[:, 1, 2])
-        c5 = R_ce[:, 2, 2]
-        t4 = np.arctan2(R_ce[:, 1, 2], R_ce[:, 0, 2])
+        s5 = np.hypot(R_ce[..., 0, 2], R_ce[..., 1, 2])
+        c5 = R_ce[..., 2, 2]
+        t4 = np.arctan2(R_ce[..., 1, 2], R_ce[..., 0, 2])
         t5 = np.arctan2(s5, c5)
-        t6 = np.arctan2(R_ce[:, 2, 1], -R_ce[:, 2, 0])
+        t6 = np.arctan2(R_ce[..., 2, 1], -R_ce[..., 2, 0])
         singular = s5 < _WRIST_SINGULAR_SIN
         if np.any(singular):
-            t4_ref = theta_ref[:, 3]
             up = c5 > 0.0
             # c5 > 0: R = Rz(θ4 + θ6); c5 < 0: R = Ry(π) Rz(θ6 - θ4).
-            phi_up = np.arctan2(R_ce[:, 1, 0], R_ce[:, 0, 0])
-            phi_dn = np.arctan2(R_ce[:, 1, 0], R_ce[:, 1, 1])
+            phi_up = np.arctan2(R_ce[..., 1, 0], R_ce[..., 0, 0])
+            phi_dn = np.arctan2(R_ce[..., 1, 0], R_ce[..., 1, 1])
             t4 = np.where(singular, t4_ref, t4)
             t5 = np.where(singular, np.where(up, 0.0, math.pi), t5)
             t6 = np.where(singular, np.where(up, phi_up - t4_ref, phi_dn + t4_ref), t6)
@@ -522,45 +520,48 @@ class UR6RKinematics(_AnalyticArm):
         return pts
 
     def _ik_model(self, T: FloatArray, theta_ref: FloatArray) -> FloatArray:
+        # Branch axes are broadcast: shoulder (n, 2), wrist (n, 2, 2), elbow (n, 2, 2, 2).
         d4, d6 = self._d[3], self._d[5]
         a2, a3 = self._a[1], self._a[2]
         n = T.shape[0]
-        x6, y6, z6 = T[:, :3, 0], T[:, :3, 1], T[:, :3, 2]
-        p05 = T[:, :3, 3] - d6 * z6
+        x6, y6, z6 = T[:, None, :3, 0], T[:, None, :3, 1], T[:, None, :3, 2]
+        p05 = T[:, :3, 3] - d6 * T[:, :3, 2]
         r = np.hypot(p05[:, 0], p05[:, 1])
         ratio = d4 / np.where(r > 0.0, r, np.nan)
         base = np.arctan2(p05[:, 1], p05[:, 0])
         asin = np.where(np.abs(ratio) > 1.0 + _DOMAIN_TOL, np.nan, np.arcsin(np.clip(ratio, -1, 1)))
-        out = np.full((n, 8, 6), np.nan)
-        for i_sh, t1 in enumerate((base + asin, base + math.pi - asin)):
-            z1 = np.stack([np.sin(t1), -np.cos(t1), np.zeros_like(t1)], axis=-1)
-            c5 = np.sum(z6 * z1, axis=-1)
-            t5a = _safe_acos(c5)
-            for i_wr, t5 in enumerate((t5a, -t5a)):
-                s5 = np.sin(t5)
-                xz, yz = np.sum(x6 * z1, axis=-1), np.sum(y6 * z1, axis=-1)
-                sgn = np.where(s5 >= 0.0, 1.0, -1.0)
-                t6 = np.arctan2(-yz * sgn, xz * sgn)
-                t6 = np.where(np.abs(s5) < _WRIST_SINGULAR_SIN, theta_ref[:, 5], t6)
-                t1s, t5s, t6s = (np.nan_to_num(v) for v in (t1, t5, t6))
-                T14 = (
-                    invert_se3(self._dh(0, t1s))
-                    @ T
-                    @ invert_se3(self._dh(5, t6s))
-                    @ invert_se3(self._dh(4, t5s))
-                )
-                px, py = T14[:, 0, 3], T14[:, 1, 3]
-                phi = np.arctan2(T14[:, 1, 0], T14[:, 0, 0])
-                c3 = (px**2 + py**2 - a2**2 - a3**2) / (2.0 * a2 * a3)
-                t3a = _safe_acos(c3)
-                bad = ~np.isfinite(t1 + t5)
-                for i_el, t3 in enumerate((t3a, -t3a)):
-                    t2 = np.arctan2(py, px) - np.arctan2(a3 * np.sin(t3), a2 + a3 * np.cos(t3))
-                    t4 = phi - t2 - t3
-                    sol = np.stack([t1s, t2, t3, t4, t5s, t6s], axis=-1)
-                    sol[bad] = np.nan
-                    out[:, 4 * i_sh + 2 * i_wr + i_el] = sol
-        return out
+        t1 = np.stack([base + asin, base + math.pi - asin], axis=1)  # (n, 2)
+        z1 = np.stack([np.sin(t1), -np.cos(t1), np.zeros_like(t1)], axis=-1)  # (n, 2, 3)
+        t5a = _safe_acos(np.sum(z6 * z1, axis=-1))
+        t5 = np.stack([t5a, -t5a], axis=2)  # (n, 2, 2)
+        s5 = np.sin(t5)
+        xz = np.sum(x6 * z1, axis=-1)[:, :, None]
+        yz = np.sum(y6 * z1, axis=-1)[:, :, None]
+        sgn = np.where(s5 >= 0.0, 1.0, -1.0)
+        t6 = np.arctan2(-yz * sgn, xz * sgn)
+        t6 = np.where(np.abs(s5) < _WRIST_SINGULAR_SIN, theta_ref[:, 5, None, None], t6)
+        t1b = np.broadcast_to(t1[:, :, None], t5.shape)
+        bad = ~np.isfinite(t1b + t5)
+        t1s, t5s, t6s = (np.nan_to_num(v) for v in (t1b, t5, t6))
+        T14 = (
+            invert_se3(self._dh(0, t1s))
+            @ T[:, None, None]
+            @ invert_se3(self._dh(5, t6s))
+            @ invert_se3(self._dh(4, t5s))
+        )  # (n, 2, 2, 4, 4)
+        px, py = T14[..., 0, 3, None], T14[..., 1, 3, None]
+        phi = np.arctan2(T14[..., 1, 0], T14[..., 0, 0])[..., None]
+        t3a = _safe_acos((px**2 + py**2 - a2**2 - a3**2) / (2.0 * a2 * a3))
+        t3 = np.concatenate([t3a, -t3a], axis=-1)  # (n, 2, 2, 2)
+        t2 = np.arctan2(py, px) - np.arctan2(a3 * np.sin(t3), a2 + a3 * np.cos(t3))
+        t4 = phi - t2 - t3
+        shape = t3.shape
+        sol = np.stack(
+            [np.broadcast_to(v[..., None], shape) for v in (t1s, t5s, t6s)], axis=0
+        )  # (3, n, 2, 2, 2)
+        out = np.stack([sol[0], t2, t3, t4, sol[1], sol[2]], axis=-1)
+        out[np.broadcast_to(bad[..., None], shape)] = np.nan
+        return out.reshape(n, 8, 6)
 
 
 def _deg(values: tuple[float, ...]) -> tuple[float, ...]:
