@@ -2,8 +2,9 @@
 
 A ``ToolTarget`` (class, pose on the ground, extent) becomes a ``ToolGraspPlan``:
 
-1. grasp point near the class's centre of mass, approach from above (TCP z down), the
-   fingers closing across the principal axis (both yaw and yaw + π are tried);
+1. grasp point at the class's centre of mass when the full object pose is known, else
+   at the tool box's centre; approach from above (TCP z down), the fingers closing
+   across the principal axis (both yaw and yaw + π are tried);
 2. width across the principal axis within 10-120 mm (Table 1), opening width with a
    clearance;
 3. the Fin Ray force model (``planning.finray``): force = safety factor x the slip
@@ -55,7 +56,11 @@ REASON_COLLISION = "collision_risk"
 
 @dataclass(frozen=True)
 class ToolClassParams:
-    """Physical data of one tool class; com_offset_m in the object frame (x along yaw)."""
+    """Physical data of one tool class; com_offset_m in the object frame (x to the heavy end).
+
+    The offset is applied only to targets with a full ``T_base_obj``; a bare yaw does not
+    say which end is heavy, so those are grasped at their box centre.
+    """
 
     mass_kg: float
     mu: float
@@ -77,16 +82,13 @@ def _default_classes() -> Mapping[str, ToolClassParams]:
 
 
 def _default_bins() -> Mapping[str, tuple[float, float, float]]:
-    # Assumed cell layout: bins either side of the AUBO, tops 5 cm above the base plane.
-    return MappingProxyType(
-        {
-            "drill": (0.30, 0.45, 0.05),
-            "hammer": (0.05, 0.50, 0.05),
-            "pliers": (-0.20, 0.45, 0.05),
-            "screwdriver": (0.30, -0.45, 0.05),
-            "wrench": (0.05, -0.50, 0.05),
-        }
-    )
+    # Centre of each bin's opening. Same cell as drivers.sim.layout's default tool cell:
+    # 0.12 m-high bins behind the AUBO on a 0.5 m arc at 120°, 150°, ..., 240°.
+    bins = {}
+    for i, name in enumerate(TOOL_CLASSES):
+        a = math.radians(120.0 + 30.0 * i)
+        bins[name] = (0.5 * math.cos(a), 0.5 * math.sin(a), 0.12)
+    return MappingProxyType(bins)
 
 
 def _default_T_flange_tcp() -> FloatArray:
@@ -102,11 +104,12 @@ class ToolGraspConfig:
     """Everything the tool-grasp planner may need to change, in SI units."""
 
     classes: Mapping[str, ToolClassParams] = field(default_factory=_default_classes)
+    # Centre of each class's bin opening in the base frame.
     bins_base_m: Mapping[str, tuple[float, float, float]] = field(default_factory=_default_bins)
     lift_height_m: float = 0.20  # paper 001: lifted 20 cm and held
     approach_height_m: float = 0.10  # pregrasp above the grasp
-    carry_height_m: float = 0.25  # above the bin before release
-    release_height_m: float = 0.10  # above the bin where the fingers open
+    carry_height_m: float = 0.25  # above the bin opening before release
+    release_height_m: float = 0.10  # above the bin opening, where the fingers open
     min_width_m: float = 0.010  # Table 1 size range
     max_width_m: float = 0.120
     open_clearance_m: float = 0.020  # total extra opening beyond the object's width
@@ -217,11 +220,14 @@ class ToolGraspPlanner:
         q_ref = np.asarray(self.robot.home_rad if q_ref_rad is None else q_ref_rad, float)
         R_obj, p_obj = self._object_frame(target)
         width = target.extent_m[1]
-        p_grasp = p_obj + R_obj @ np.asarray(
+        # A yaw alone is an axis without a sign (perception wraps it to (-π/2, π/2]), so the
+        # centre-of-mass offset, which points to the heavy end, needs the full pose.
+        com = (
             cfg.classes[target.class_name].com_offset_m
-            if target.class_name in cfg.classes
+            if target.class_name in cfg.classes and target.T_base_obj is not None
             else (0.0, 0.0, 0.0)
         )
+        p_grasp = p_obj + R_obj @ np.asarray(com)
         yaw_axis = math.atan2(R_obj[1, 0], R_obj[0, 0])
         T_grasp = _frozen(_top_down(p_grasp, yaw_axis + math.pi / 2))
         width_open = min(width + cfg.open_clearance_m, cfg.max_width_m)

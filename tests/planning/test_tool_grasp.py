@@ -55,9 +55,25 @@ def _tcp(q: np.ndarray) -> np.ndarray:
     return AUBO_I5.fk_batch(np.atleast_2d(q)) @ CFG.T_flange_tcp
 
 
+def _with_pose(tgt: ToolTarget) -> ToolTarget:
+    c, s = math.cos(tgt.yaw_rad), math.sin(tgt.yaw_rad)
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    T[:3, 3] = tgt.p_base_m
+    return dataclasses.replace(tgt, T_base_obj=T)
+
+
+def test_bare_yaw_grasps_box_centre() -> None:
+    """Without a full pose the heavy end is unknown, so the grasp is at the box centre."""
+    tgt = _target("hammer", yaw=0.4)
+    plan = plan_tool_grasp(tgt)
+    assert plan.ok, plan.reason
+    np.testing.assert_allclose(plan.T_base_tcp_grasp[:3, 3], tgt.p_base_m, atol=1e-12)
+
+
 def test_plan_geometry_hammer() -> None:
     """An ok plan descends vertically onto the COM, lifts 20 cm, carries above the bin, releases."""
-    tgt = _target("hammer", yaw=0.4)
+    tgt = _with_pose(_target("hammer", yaw=0.4))
     plan = plan_tool_grasp(tgt)
     assert plan.ok, plan.reason
     names = [s.name for s in plan.waypoints]
@@ -159,13 +175,13 @@ def test_config_requires_bins_for_classes() -> None:
 # Golden scene: seed 7, 8 tools on the ground in front of the AUBO, planned from home.
 GOLDEN = [
     ("wrench", 3.992, 1.517, 0.0352, [0.4944, -0.4173, 1.4047, 0.2513, 1.5708, -0.9206]),
-    ("screwdriver", 2.67, 1.0, 0.0235, [0.7843, -0.0843, 1.81, 0.3236, 1.5708, 0.7513]),
-    ("pliers", 4.538, 1.73, 0.04, [0.138, -0.2788, 1.5896, 0.2976, 1.5708, 1.3756]),
+    ("screwdriver", 2.67, 1.0, 0.0235, [0.828, -0.0197, 1.8785, 0.3274, 1.5708, 0.7949]),
+    ("pliers", 4.538, 1.73, 0.04, [0.1725, -0.2607, 1.6132, 0.3031, 1.5708, 1.4101]),
     ("wrench", 3.992, 1.517, 0.0352, [-0.1231, 0.1009, 2.0146, 0.3429, 1.5708, 0.222]),
-    ("pliers", 4.538, 1.73, 0.04, [0.8436, -0.3351, 1.514, 0.2783, 1.5708, -0.9952]),
-    ("pliers", 4.538, 1.73, 0.04, [0.7629, -0.3255, 1.5271, 0.2818, 1.5708, -0.5899]),
+    ("pliers", 4.538, 1.73, 0.04, [0.8152, -0.3182, 1.5371, 0.2845, 1.5708, -1.0237]),
+    ("pliers", 4.538, 1.73, 0.04, [0.7811, -0.3598, 1.4798, 0.2688, 1.5708, -0.5717]),
     ("wrench", 3.992, 1.517, 0.0352, [-0.3534, -0.3248, 1.5351, 0.289, 1.5708, -0.5776]),
-    ("drill", 13.748, 5.327, 0.1211, [0.2515, 0.0963, 1.7579, 0.0908, 1.5708, 0.772]),
+    ("drill", 13.748, 5.327, 0.1211, [0.2063, 0.0284, 1.6947, 0.0955, 1.5708, 0.7267]),
 ]
 
 
