@@ -212,7 +212,7 @@ class KukaRsiDriver:
             except (EOFError, OSError):
                 break
             self._handle(msg)
-        if not self._closing and not self._fault:
+        if not self._closing and not self._fault and not self._bind_error:
             self._set_fault("responder_died", "the RSI responder process ended")
 
     def _handle(self, msg: tuple[Any, ...]) -> None:
@@ -240,7 +240,10 @@ class KukaRsiDriver:
         """Report first, then wake waiters: the owner hears of it before move_path returns."""
         log.error("rsi_fault_raised", robot=self.name, cause=cause, detail=detail)
         if self._on_fault is not None:
-            self._on_fault(cause, detail)
+            try:
+                self._on_fault(cause, detail)
+            except Exception as exc:  # the owner's callback must not end the event thread
+                log.error("rsi_fault_callback_failed", robot=self.name, error=repr(exc))
         with self._cond:
             self._fault = f"{cause}: {detail}"
             self._cond.notify_all()

@@ -231,3 +231,66 @@ def test_axis_that_does_not_follow_ends_not_settled() -> None:
         drv.close()
         emu.stop()
     _assert_axiscorr_kept(emu, cfg)
+
+
+def test_port_in_use_raises_driver_error() -> None:
+    """A second driver on a port already bound fails listen() with DriverError, no fault event."""
+    faults: list[tuple[str, str]] = []
+    first = KukaRsiDriver(_config())
+    try:
+        port = first.listen(timeout_s=20.0)
+        second = KukaRsiDriver(
+            _config(name="kuka_milling", listen_port=port),
+            on_fault=lambda c, d: faults.append((c, d)),
+        )
+        with pytest.raises(DriverError, match="in use"):
+            second.listen(timeout_s=20.0)
+        assert second.port is None
+        time.sleep(0.1)
+        assert faults == []
+    finally:
+        first.close()
+
+
+def test_reconnect_after_close_gets_a_new_start_pose() -> None:
+    """close() then connect() again works against a robot restarted at another pose."""
+    cfg = _config()
+    drv = KukaRsiDriver(cfg)
+    for start in (Q0, _offset(3.0)):
+        plant = KinematicJointPlant(start)
+        emu = RsiEmulator(
+            emulator_config_for(cfg, drv.listen(timeout_s=20.0), late_limit=250), plant
+        )
+        emu.start()
+        try:
+            drv.connect(timeout_s=10.0)
+            assert np.allclose(drv.start_pose_rad, start, atol=1e-6)
+            target = tuple(q + math.radians(1.0) for q in start)
+            assert drv.move_path(JointPath((target,)), timeout_s=20.0).ok
+        finally:
+            drv.close()
+            emu.stop()
+        _assert_axiscorr_kept(emu, cfg)
+
+
+def test_failing_fault_callback_does_not_break_the_driver() -> None:
+    """An on_fault callback that raises is logged; the fault is still recorded."""
+
+    def bad_callback(cause: str, detail: str) -> None:
+        raise RuntimeError(cause)
+
+    drv = KukaRsiDriver(_config(silent_cycles_fault=10), on_fault=bad_callback)
+    plant = KinematicJointPlant(Q0)
+    emu = RsiEmulator(emulator_config_for(_config(), drv.listen(timeout_s=20.0)), plant)
+    emu.start()
+    try:
+        drv.connect(timeout_s=10.0)
+        emu.stop()
+        deadline = time.monotonic() + 10.0
+        while not drv.status().fault and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert "robot_silent" in drv.status().fault
+        assert drv.move_path(JointPath((Q0,)), timeout_s=5.0).outcome is MotionOutcome.FAULT
+    finally:
+        drv.close()
+        emu.stop()
