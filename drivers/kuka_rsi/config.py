@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import ipaddress
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
 
 from common.errors import ConfigError
 from drivers.kuka_rsi.protocol import (
@@ -124,3 +126,45 @@ class RsiConfig:
     def cycle_ns(self) -> int:
         """Cycle time in integer nanoseconds."""
         return round(self.cycle_s * 1e9)
+
+
+DEFAULT_PORTS = {"kuka_handling": DEFAULT_PORT_HANDLING, "kuka_milling": DEFAULT_PORT_MILLING}
+_VECTOR_KEYS = (
+    "axiscorr_min_deg",
+    "axiscorr_max_deg",
+    "max_velocity_deg_s",
+    "max_acceleration_deg_s2",
+    "max_jerk_deg_s3",
+)
+
+
+def rsi_config_from_mapping(data: Mapping[str, Any], file: str, section: str = "rsi") -> RsiConfig:
+    """Build an ``RsiConfig`` from a parsed TOML table; errors name file, key and range.
+
+    Lists become tuples; ``listen_port`` defaults to the shipped port of a known robot
+    name (kuka_handling 49152, kuka_milling 49153); unknown keys are refused.
+    """
+    known = {f.name for f in fields(RsiConfig)}
+    for key in data:
+        if key not in known:
+            raise ConfigError(file, f"{section}.{key}", "a known RsiConfig key")
+    values: dict[str, Any] = dict(data)
+    name = values.get("name")
+    if "listen_port" not in values and isinstance(name, str) and name in DEFAULT_PORTS:
+        values["listen_port"] = DEFAULT_PORTS[name]
+    for key in (*_VECTOR_KEYS, "digital_outputs"):
+        if key in values:
+            if not isinstance(values[key], list | tuple):
+                raise ConfigError(file, f"{section}.{key}", "a list")
+            values[key] = tuple(values[key])
+    for key in _VECTOR_KEYS:
+        if key in values and not all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in values[key]
+        ):
+            raise ConfigError(file, f"{section}.{key}", "six numbers")
+    try:
+        return RsiConfig(**values)
+    except ConfigError as exc:
+        raise ConfigError(file, f"{section}.{exc.key}", exc.expected) from exc
+    except TypeError as exc:  # a required key is missing
+        raise ConfigError(file, section, f"all required RsiConfig keys ({exc})") from exc
