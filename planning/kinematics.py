@@ -116,6 +116,14 @@ class RobotKinematics(Protocol):
         """Whether each joint vector (..., 6) lies inside the joint limits."""
         ...
 
+    def reachable_batch(self, T_base_flange: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """ik_batch(...).ok for poses (n, 4, 4), without building solution lists."""
+        ...
+
+    def link_points_batch(self, q_rad: NDArray[np.float64]) -> FloatArray:
+        """Points (n, 7, 3) along the link chain, base to flange (for link capsules)."""
+        ...
+
 
 # ----------------------------------------------------------------------------- helpers
 
@@ -298,8 +306,23 @@ class _AnalyticArm:
             results.extend(self._solve_chunk(T[sl], q_ref[sl]))
         return results
 
+    def reachable_batch(self, T_base_flange: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Whether each pose (n, 4, 4) has an in-limit solution; ik_batch(...).ok without
+        building the solution lists (for screening many poses, e.g. in an optimiser)."""
+        T = _checked_poses(T_base_flange)
+        q_ref = np.broadcast_to(np.asarray(self.home_rad, dtype=np.float64), (len(T), 6))
+        out = np.zeros(len(T), dtype=bool)
+        for start in range(0, len(T), _CHUNK):
+            sl = slice(start, start + _CHUNK)
+            _, in_lim, _ = self._candidates(T[sl], q_ref[sl])
+            out[sl] = in_lim.reshape(len(in_lim), -1).any(axis=1)
+        return out
+
     # -- internals
-    def _solve_chunk(self, T: FloatArray, q_ref: FloatArray) -> list[IKResult]:
+    def _candidates(
+        self, T: FloatArray, q_ref: FloatArray
+    ) -> tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_]]:
+        """All joint representatives (n, m, t, 6), which are valid, which poses had an arm."""
         theta_ref = q_ref * self._signs + self._offsets
         theta = self._ik_model(T, theta_ref)  # (n, 8, 6)
         n, m = theta.shape[:2]
@@ -315,7 +338,11 @@ class _AnalyticArm:
         q0 = self._lower + np.mod(q - self._lower, _TWO_PI)
         q_all = q0[:, :, None, :] + _TWO_PI * self._turns[None, None]  # (n, m, t, 6)
         in_lim = np.all(q_all <= self._upper + 1e-12, axis=-1) & arm_ok[..., None]
-        any_arm = arm_ok.any(axis=1)
+        return q_all, in_lim, arm_ok.any(axis=1)
+
+    def _solve_chunk(self, T: FloatArray, q_ref: FloatArray) -> list[IKResult]:
+        q_all, in_lim, any_arm = self._candidates(T, q_ref)
+        n = len(q_all)
         dist = np.linalg.norm(q_all - q_ref[:, None, None, :], axis=-1)
         dist = np.where(in_lim, dist, np.inf).reshape(n, -1)
         q_flat = q_all.reshape(n, -1, 6)

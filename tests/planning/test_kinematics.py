@@ -280,3 +280,15 @@ def test_slightly_non_orthonormal_pose_is_solved(robot: RobotKinematics) -> None
     for res, qi in zip(robot.ik_batch(T32, q), q, strict=True):
         assert res.ok, res.reason
         assert np.abs(res.best_rad - qi).max() < 1e-5
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_reachable_batch_matches_ik_ok(robot: RobotKinematics) -> None:
+    """reachable_batch gives exactly ik_batch's ok flags, on reachable and unreachable poses."""
+    rng = np.random.default_rng(12)
+    q = rng.uniform(-math.pi, math.pi, (2000, 6))  # the full box: some break limits
+    T = robot.fk_batch(q)
+    T[::7, :3, 3] *= 3.0  # and some far out of reach
+    expected = np.array([r.ok for r in robot.ik_batch(T)])
+    assert 0 < expected.sum() < len(expected)
+    np.testing.assert_array_equal(robot.reachable_batch(T), expected)
