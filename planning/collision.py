@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Protocol, cast
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -297,7 +297,7 @@ def bench_collision(samples: int = 200, seed: int = 0, pybullet: bool = False) -
         Box.axis_aligned(f"box{i}", rng.uniform(-0.6, 0.6, 3), rng.uniform(0.1, 0.4, 3))
         for i in range(5)
     )
-    arm = cast(HasLinkPoints, AUBO_I5)
+    arm = AUBO_I5
     t0 = time.perf_counter()
     report = check_path(arm, q, boxes, AUBO_I5_LINKS)
     dt = time.perf_counter() - t0

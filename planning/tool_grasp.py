@@ -24,14 +24,13 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import cast
 
 import numpy as np
 import structlog
 from numpy.typing import ArrayLike
 
 from common.errors import PlanningError
-from planning.collision import CellCollisionModel, HasLinkPoints, joint_line
+from planning.collision import CellCollisionModel, joint_line
 from planning.finray import (
     GRIPPER_MOTOR_RATED_TORQUE_NM,
     FingertipCalibration,
@@ -320,7 +319,7 @@ class ToolGraspPlanner:
             else:
                 pieces.append(seg.q_rad)
             q_prev = seg.q_rad[-1]
-        report = self.collision.check(cast(HasLinkPoints, self.robot), np.concatenate(pieces))
+        report = self.collision.check(self.robot, np.concatenate(pieces))
         if not report.ok:
             log.info(
                 "tool_grasp_collision_found",
