@@ -442,7 +442,7 @@ class FakePerception:
             T = np.eye(4)
             T[:3, 3] = o["p_base_m"]
             targets.append(Target(o["key"], o["label"], 0.9, T, (0.2, float(o["width_m"]), 0.03)))
-        return Percept(tuple(targets), True, 1, self.source)
+        return Percept(tuple(targets), True, 1, self.source, keys_stable=True)
 
 
 def _seg(role: str, label: str, q: tuple[float, ...] = (0.0,) * 6) -> Segment:

@@ -80,13 +80,15 @@ class JobBook:
         """Count a regrasp."""
         return _info(self.store.count_attempt(job_id))
 
-    def given_up(self, target: Target) -> bool:
+    def given_up(self, target: Target, keys_stable: bool = False) -> bool:
         """Same object as a skipped or failed job: same key, or same label close by."""
         from states.perceive import MATCH_RADIUS_M
 
         for rec in (*self.store.by_status("skipped"), *self.store.by_status("failed")):
             if rec.object_key is not None and rec.object_key == target.key:
                 return True
+            if keys_stable:
+                continue
             hint = rec.hint.get("p_base_m")
             if rec.label == target.label and hint is not None:
                 d = sum((a - float(b)) ** 2 for a, b in zip(hint, target.p_base_m, strict=True))

@@ -21,11 +21,16 @@ from states.services import JobInfo, Target
 MATCH_RADIUS_M = 0.10
 
 
-def match_target(job: JobInfo, targets: tuple[Target, ...]) -> Target | None:
-    """The target that is ``job``'s object: same key, else same label nearest its hint."""
+def match_target(
+    job: JobInfo, targets: tuple[Target, ...], keys_stable: bool = False
+) -> Target | None:
+    """The target that is ``job``'s object: same key, else (when keys are per-frame
+    detection indices) the same label nearest its last known position."""
     for t in targets:
         if job.object_key is not None and t.key == job.object_key:
             return t
+    if keys_stable:
+        return None
     hint = job.hint.get("p_base_m")
     if hint is None:
         return None
@@ -73,7 +78,11 @@ class Perceive(State):
             quality_ok=percept.quality_ok,
         )
         if pending is not None:
-            target = match_target(pending, percept.targets) if percept.quality_ok else None
+            target = (
+                match_target(pending, percept.targets, percept.keys_stable)
+                if percept.quality_ok
+                else None
+            )
             job = svc.jobs.activate(pending.id, target)
             ctx.run.job = job
             if target is None:
@@ -83,7 +92,7 @@ class Perceive(State):
             return self._bound(ctx, target)
         if not percept.quality_ok:
             return self.fail(FaultCause.PERCEPTION_MISS, percept.detail or "poor perception")
-        todo = tuple(t for t in percept.targets if not svc.jobs.given_up(t))
+        todo = tuple(t for t in percept.targets if not svc.jobs.given_up(t, percept.keys_stable))
         if not todo:
             if percept.targets:
                 self.log.info("only_given_up_objects_left", count=len(percept.targets))

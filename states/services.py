@@ -85,6 +85,9 @@ class Percept:
     frames_used: int
     source: str
     detail: str = ""
+    # True when a target's key names the same physical object across calls (simulation
+    # ground truth); a requeued job is then matched by key only, never by proximity.
+    keys_stable: bool = False
 
 
 class Perception(Protocol):
@@ -209,7 +212,7 @@ class Jobs(Protocol):
     def count_attempt(self, job_id: int) -> JobInfo:
         """Count a regrasp as an attempt."""
 
-    def given_up(self, target: Target) -> bool:
+    def given_up(self, target: Target, keys_stable: bool = False) -> bool:
         """True if ``target`` is the object of a skipped or failed job (leave it be)."""
 
     def finished_this_run(self) -> int:
