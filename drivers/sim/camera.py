@@ -48,6 +48,9 @@ class SimCameraConfig:
     height_px: int = 480
     hfov_16_9_deg: float = 69.4
     T_base_cam: tuple[float, ...] | None = None
+    # Explicit intrinsics (any size, e.g. a calibration such as paper 001's K and D) replace
+    # the D435 defaults; a non-zero distortion warps the render through that lens.
+    intrinsics: CameraIntrinsics | None = None
     near_m: float = 0.05
     far_m: float = 10.0
     min_range_m: float = 0.11
@@ -145,7 +148,13 @@ class SimCamera:
     ) -> None:
         self.name = config.name
         self._cfg = config
-        self._K = intrinsics_for(config.width_px, config.height_px, config.hfov_16_9_deg)
+        if config.intrinsics is not None:
+            self._K = config.intrinsics
+        else:
+            self._K = intrinsics_for(config.width_px, config.height_px, config.hfov_16_9_deg)
+        self._distort_maps = (
+            _distortion_maps(self._K) if any(abs(d) > 0 for d in self._K.distortion) else None
+        )
         K = self._K
         self._rays_x = ((np.arange(K.width_px, dtype=np.float32) - K.cx_px) / K.fx_px)[None, :]
         self._rays_y = ((np.arange(K.height_px, dtype=np.float32) - K.cy_px) / K.fy_px)[:, None]
@@ -388,11 +397,28 @@ class SimCamera:
         holes |= empty | (z < cfg.min_range_m) | (z > cfg.max_range_m)
         depth = np.where(holes, 0.0, depth).astype(np.float32)
 
+        class_mask = np.where(classes >= 0, classes + 1, 0).astype(np.uint8)
+        depth_true = np.where(empty, 0.0, z).astype(np.float32)
+        instance = instance.astype(np.int32)
+        if self._distort_maps is not None:  # a lens with distortion: warp the pinhole render
+            mx, my = self._distort_maps
+
+            def warp(a: NDArray[Any], interp: int) -> NDArray[Any]:
+                out: NDArray[Any] = cv2.remap(
+                    a, mx, my, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+                )
+                return out
+
+            rgb_u8 = warp(rgb_u8, cv2.INTER_LINEAR)
+            depth, depth_true = warp(depth, cv2.INTER_NEAREST), warp(depth_true, cv2.INTER_NEAREST)
+            instance, class_mask = (
+                warp(instance, cv2.INTER_NEAREST),
+                warp(class_mask, cv2.INTER_NEAREST),
+            )
         inst_ids = sorted(int(i) for i in np.unique(instance) if i > 0)
         objects = self._spec.object_by_instance() if self._spec is not None else {}
         instance_classes = {i: (objects[i].class_id if i in objects else -1) for i in inst_ids}
-        class_mask = np.where(classes >= 0, classes + 1, 0).astype(np.uint8)
-        for a in (rgb_u8, depth, instance, class_mask):
+        for a in (rgb_u8, depth, instance, class_mask, depth_true):
             a.setflags(write=False)
         return RGBDFrame(
             rgb=rgb_u8,
@@ -400,16 +426,30 @@ class SimCamera:
             intrinsics=K,
             stamp_s=self._clock(),
             frame_index=frame_index,
-            instance_mask=instance.astype(np.int32),
+            instance_mask=instance,
             extras={
                 "class_mask": class_mask,  # class id + 1, 0 = background
                 "instance_classes": instance_classes,
                 "T_base_cam": T,
-                "depth_true_m": np.where(empty, 0.0, z).astype(np.float32),
+                "depth_true_m": depth_true,
                 "lighting": lighting.value,
                 "ballast": self._spec.ballast.value if self._spec is not None else "",
             },
         )
+
+
+def _distortion_maps(K: CameraIntrinsics) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """remap() maps taking a pinhole render to an image through the lens distortion of ``K``."""
+    W, H = K.width_px, K.height_px
+    uu, vv = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    pts = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
+    # For each distorted pixel, the ideal (pinhole) normalised ray it sees.
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-6)
+    ideal = cv2.undistortPoints(pts, K.K, np.asarray(K.distortion), criteria=crit)
+    ideal = ideal.reshape(-1, 2)
+    mx = (ideal[:, 0] * K.fx_px + K.cx_px).reshape(H, W).astype(np.float32)
+    my = (ideal[:, 1] * K.fy_px + K.cy_px).reshape(H, W).astype(np.float32)
+    return mx, my
 
 
 def _surface_terms(

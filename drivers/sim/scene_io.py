@@ -8,7 +8,8 @@ settle, renders one frame with ``SimCamera`` and writes, under ``out_dir``:
 - ``<stem>_instance.png``: 16-bit instance ids (0 = background, stones included);
 - ``<stem>_class.png``: 8-bit class id + 1 (0 = background);
 - ``<stem>_scene.json``: conditions, camera intrinsics and ``T_base_cam``, and per object
-  its class, rest pose ``T_base_obj``, box (xyxy px, x1/y1 exclusive) and visible pixels.
+  its class, rest pose ``T_base_obj``, box (xyxy px, x1/y1 exclusive), visible pixels and
+  occlusion (1 − visible / unoccluded pixels; paper 001 misses most beyond 70 %).
 
 The same arguments give byte-identical files (fixed PNG parameters, sorted JSON keys,
 floats rounded). ``sim_scene_main`` backs ``cellctl sim scene``.
@@ -26,7 +27,7 @@ import structlog
 from numpy.typing import NDArray
 
 from common.errors import CellError
-from drivers.sim.camera import SimCamera, SimCameraConfig
+from drivers.sim.camera import SimCamera, SimCameraConfig, projection_matrix, view_matrix
 from drivers.sim.scenes import (
     LogFactory,
     ObjectKind,
@@ -84,12 +85,46 @@ def scene_stem(cell: str, scenario: str, seed: int) -> str:
     return f"{cell}_{scenario}_{seed:06d}"
 
 
+def unoccluded_pixels(
+    client: int, cam: SimCamera, bodies: dict[int, int], instance_ids: list[int]
+) -> dict[int, int]:
+    """Pixels each instance would cover with nothing in front of it (the ground stays)."""
+    import pybullet as pb
+
+    c = as_client(client)
+    K = cam.intrinsics()
+    view = view_matrix(cam.pose())
+    proj = projection_matrix(K, SimCameraConfig().near_m, SimCameraConfig().far_m)
+    others = [b for i, b in bodies.items() if i != 0]
+    saved = {b: c.getBasePositionAndOrientation(b) for b in others}
+    out: dict[int, int] = {}
+    try:
+        for k, b in enumerate(others):  # park everything far below the bed
+            c.resetBasePositionAndOrientation(b, [0.0, 100.0 * (k + 1), -50.0], [0, 0, 0, 1])
+        for iid in instance_ids:
+            b = bodies[iid]
+            c.resetBasePositionAndOrientation(b, *saved[b])
+            seg = c.getCameraImage(
+                K.width_px, K.height_px, view, proj, shadow=0, renderer=pb.ER_TINY_RENDERER
+            )[4]
+            out[iid] = int((np.asarray(seg).reshape(K.height_px, K.width_px) == b).sum())
+            c.resetBasePositionAndOrientation(b, [0.0, -100.0, -50.0], [0, 0, 0, 1])
+    finally:
+        for b, (pos, orn) in saved.items():
+            c.resetBasePositionAndOrientation(b, pos, orn)
+    return out
+
+
 def render_scene(
     spec: SceneSpec,
     resolution: tuple[int, int] = (640, 480),
     log_factory: LogFactory | None = None,
-) -> tuple[Any, dict[int, NDArray[np.float64]]]:
-    """Build ``spec`` in a fresh DIRECT client, render one frame; (frame, rest poses)."""
+) -> tuple[Any, dict[int, NDArray[np.float64]], dict[int, int]]:
+    """Build ``spec`` in a fresh DIRECT client, render one frame.
+
+    Returns the frame, the rest poses {instance: T_base_obj} and the unoccluded pixel count
+    of each target instance.
+    """
     import pybullet as pb
 
     client = int(pb.connect(pb.DIRECT))
@@ -100,10 +135,11 @@ def render_scene(
         cam.connect(timeout_s=1.0)
         frame = cam.capture(timeout_s=RENDER_TIMEOUT_S)
         poses = {iid: body_pose(as_client(client), b) for iid, b in bodies.items() if iid > 0}
+        full = unoccluded_pixels(client, cam, bodies, [o.instance_id for o in spec.objects])
         cam.close()
     finally:
         pb.disconnect(physicsClientId=client)
-    return frame, poses
+    return frame, poses, full
 
 
 def write_scene(
@@ -121,7 +157,7 @@ def write_scene(
     spec = generate_scene(
         cell, Scenario(scenario), seed, ballast=ballast, lighting=lighting, log_factory=log_factory
     )
-    frame, poses = render_scene(spec, resolution, log_factory)
+    frame, poses, full_px = render_scene(spec, resolution, log_factory)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = scene_stem(cell, scenario, seed)
@@ -147,7 +183,12 @@ def write_scene(
         }
         if obj.kind is not ObjectKind.STONE:
             entry["box_xyxy_px"] = list(box[:4]) if box is not None else None
-            entry["visible_px"] = box[4] if box is not None else 0
+            visible = box[4] if box is not None else 0
+            entry["visible_px"] = visible
+            entry["unoccluded_px"] = full_px.get(obj.instance_id, 0)
+            entry["occlusion"] = (
+                1.0 - min(visible / entry["unoccluded_px"], 1.0) if entry["unoccluded_px"] else None
+            )
         objects.append(entry)
     doc = {
         "cell": spec.cell,

@@ -703,6 +703,26 @@ def build_scene(
     return bodies
 
 
+def rest_poses(client: Any, bodies: Mapping[int, int]) -> dict[int, NDArray[np.float64]]:
+    """``T_base_obj`` now of every non-ground instance of a built scene."""
+    c = as_client(client)
+    return {i: body_pose(c, b) for i, b in bodies.items() if i != GROUND_INSTANCE_ID}
+
+
+def with_rest_poses(spec: SceneSpec, poses: Mapping[int, NDArray[np.float64]]) -> SceneSpec:
+    """The spec with its objects at ``poses`` and no settling: rebuilds without physics."""
+
+    def moved(o: SceneObject) -> SceneObject:
+        return replace(o, T_base_obj=_ro(poses[o.instance_id])) if o.instance_id in poses else o
+
+    return replace(
+        spec,
+        objects=tuple(moved(o) for o in spec.objects),
+        distractors=tuple(moved(o) for o in spec.distractors),
+        settle_steps=0,
+    )
+
+
 def class_of_instance(spec: SceneSpec) -> dict[int, int]:
     """Class id per target instance (tools: CLASS_IDS; logs: LOG_CLASS_ID)."""
     return {o.instance_id: o.class_id for o in spec.objects}
@@ -724,4 +744,6 @@ __all__ = [
     "build_scene",
     "default_config",
     "generate_scene",
+    "rest_poses",
+    "with_rest_poses",
 ]

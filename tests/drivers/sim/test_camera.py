@@ -351,3 +351,35 @@ def test_direct_sun_casts_shadows_away_from_the_light(client: int) -> None:
     behind, front = patch(0.47 - 0.05), patch(0.47 + 0.05)
     assert lit[behind].mean() / bare[behind].mean() < 0.6
     assert lit[front].mean() / bare[front].mean() == pytest.approx(1.0, abs=0.05)
+
+
+def test_a_calibrated_lens_with_distortion_is_rendered_through_it(client: int) -> None:
+    """With explicit K and D, a box appears where cv2.projectPoints (with D) puts it."""
+    import cv2
+
+    from drivers.base import CameraIntrinsics
+
+    K = CameraIntrinsics(640, 480, 637.504, 637.963, 318.102, 214.713, (-0.25, 0.08, 0.0, 0.0, 0.0))
+    T_cam = down_camera(0.7)
+    spec = ground_spec(T_base_cam=T_cam)
+    bodies = build_scene(client, spec)
+    half = [0.012, 0.012, 0.002]  # a thin tile: its side walls hardly show
+    col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=client)
+    vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=client)
+    top = np.array([0.47 + 0.17, 0.22, 0.004])
+    box = pb.createMultiBody(0.0, col, vis, [0.64, 0.22, 0.002], physicsClientId=client)
+    cam = SimCamera(SimCameraConfig(intrinsics=K), client, spec, {**bodies, 5: box})
+    cam.connect(timeout_s=1.0)
+    frame = cam.capture(timeout_s=60.0)
+    assert frame.intrinsics == K
+    T_cam_base = np.linalg.inv(T_cam)
+    rvec, _ = cv2.Rodrigues(T_cam_base[:3, :3])
+    uv, _ = cv2.projectPoints(top.reshape(1, 3), rvec, T_cam_base[:3, 3], K.K,
+                              np.asarray(K.distortion))  # fmt: skip
+    ys, xs = np.nonzero(frame.instance_mask == 5)
+    assert xs.size > 30
+    assert xs.mean() == pytest.approx(uv[0, 0, 0], abs=1.5)
+    assert ys.mean() == pytest.approx(uv[0, 0, 1], abs=1.5)
+    # Without distortion the same tile would land measurably elsewhere (the lens matters).
+    uv0, _ = cv2.projectPoints(top.reshape(1, 3), rvec, T_cam_base[:3, 3], K.K, None)
+    assert np.linalg.norm(uv0[0, 0] - uv[0, 0]) > 5.0

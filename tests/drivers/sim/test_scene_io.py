@@ -90,6 +90,9 @@ def test_scenario_b_boxes_overlap(tools_b: list[Path]) -> None:
             if min(a[2], b[2]) > max(a[0], b[0]) and min(a[3], b[3]) > max(a[1], b[1]):
                 overlaps += 1
     assert overlaps >= 1
+    occ = [o["occlusion"] for o in doc["objects"] if o.get("occlusion") is not None]
+    assert all(0.0 <= x <= 1.0 for x in occ)
+    assert max(occ) > 0.1  # some tool is partly hidden by another
 
 
 def test_conditions_and_resolution_are_recorded(tmp_path: Path) -> None:
@@ -99,6 +102,9 @@ def test_conditions_and_resolution_are_recorded(tmp_path: Path) -> None:
     doc = json.loads(paths[-1].read_text())
     assert (doc["ballast"], doc["lighting"], doc["scenario"]) == ("wet_other", "shadow", "A")
     assert doc["intrinsics"]["width_px"] == 848
+    tools = [o for o in doc["objects"] if o["kind"] == "tool" and o["visible_px"] > 0]
+    assert tools
+    assert all(o["occlusion"] < 0.02 for o in tools)  # scenario A: nothing hides a tool
     rgb = cv2.imread(str(paths[0]), cv2.IMREAD_UNCHANGED)
     assert rgb.shape == (480, 848, 3)
 
