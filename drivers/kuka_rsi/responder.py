@@ -21,7 +21,8 @@ a numerically older IPOC (``out_of_order``), one whose cycle is over while a new
 is already queued (``stale_skipped``: after a stall the newest is answered first).
 No valid datagram for
 ``silent_cycles_fault`` cycles is the fault ``robot_silent``; a faulted channel answers
-nothing (a restarted robot has a new start pose) until the owner reconnects.
+nothing (a restarted robot has a new start pose) until the owner reconnects. If the
+owner process dies (command pipe at EOF), the responder ends RSI as ``close`` does.
 """
 
 from __future__ import annotations
@@ -400,8 +401,12 @@ class _Responder:
         """Apply queued owner commands; False once the owner asked to close."""
         for j in range(self.n_out):
             self.out_values[j] = int(self.ints[OUTPUT0 + j])
-        while self.cmd.poll(0):
-            msg = self.cmd.recv()
+        while self.closing_left < 0 and self.cmd.poll(0):
+            try:
+                msg = self.cmd.recv()
+            except EOFError:  # the owner process is gone: end RSI as close() would
+                self.ints[CLOSE_STOP] = int(self.cfg.send_stop)
+                msg = ("close",)
             if msg[0] == "close":
                 if self.connected and not self.faulted and int(self.ints[CLOSE_STOP]):
                     self.closing_left = 3

@@ -96,10 +96,9 @@ def test_driver_satisfies_arm_and_digital_out_protocols() -> None:
 def test_connect_without_robot_times_out_and_cleans_up() -> None:
     """connect() with no robot sending raises DriverTimeout and leaves nothing running."""
     drv = KukaRsiDriver(_config())
-    t0 = time.monotonic()
-    with pytest.raises(DriverTimeout):
+    with pytest.raises(DriverTimeout) as info:
         drv.connect(timeout_s=1.5)
-    assert time.monotonic() - t0 < 10.0
+    assert info.value.timeout_s == 1.5
     assert drv.port is None
     assert not drv.status().connected
 

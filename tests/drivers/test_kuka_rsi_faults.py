@@ -13,6 +13,8 @@ import math
 import os
 import signal
 import socket
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -316,3 +318,55 @@ def test_stalled_responder_answers_the_newest_datagram() -> None:
     finally:
         robot.close()
         drv.close()
+
+
+_OWNER_SCRIPT = """
+import math, sys, time
+from drivers.kuka_rsi import KukaRsiDriver, RsiConfig
+cfg = RsiConfig(name="owner", listen_host="127.0.0.1", listen_port=0, robot_host="127.0.0.1",
+    cycle_s=0.004, sentype="ImFree", axiscorr_min_deg=(-12.0,) * 6, axiscorr_max_deg=(12.0,) * 6,
+    max_velocity_deg_s=(90.0,) * 6, max_acceleration_deg_s2=(600.0,) * 6,
+    max_jerk_deg_s3=(6000.0,) * 6, silent_cycles_fault=100)
+if __name__ == "__main__":
+    drv = KukaRsiDriver(cfg)
+    print("PORT", drv.listen(timeout_s=30.0), flush=True)
+    drv.connect(timeout_s=30.0)
+    print("CONNECTED", flush=True)
+    time.sleep(60)
+"""
+
+
+def _line_starting(stream: Any, prefix: str) -> str:
+    for line in stream:  # the owner's log lines come first
+        if line.startswith(prefix):
+            return str(line.strip())
+    raise AssertionError(f"owner never printed {prefix}")
+
+
+def test_owner_death_ends_rsi_with_stop(tmp_path: Any) -> None:
+    """When the owning process is killed, the responder answers Stop=1 and the robot ends RSI."""
+    script = tmp_path / "owner.py"
+    script.write_text(_OWNER_SCRIPT)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    owner = subprocess.Popen(
+        [sys.executable, str(script)], stdout=subprocess.PIPE, text=True, env=env
+    )
+    emu: RsiEmulator | None = None
+    try:
+        assert owner.stdout is not None
+        port = int(_line_starting(owner.stdout, "PORT").split()[1])
+        emu = RsiEmulator(
+            emulator_config_for(_config(), port, late_limit=250), KinematicJointPlant(Q0)
+        )
+        emu.start()
+        assert _line_starting(owner.stdout, "CONNECTED") == "CONNECTED"
+        owner.kill()
+        owner.wait(10.0)
+        assert emu.wait_stopped(10.0)
+        assert emu.stop_reason == "stop_requested"
+    finally:
+        owner.kill()
+        owner.wait(10.0)
+        if emu is not None:
+            emu.stop()
+            assert emu.stats().axiscorr_violations == 0
