@@ -1,0 +1,259 @@
+"""Inference: weights files, NMS in torch, mask decoding, and the ``Detector`` service.
+
+A weights file is one ``torch.save`` of a plain dict (loadable with
+``torch.load(weights_only=True)``): ``format`` (``cellctl-yolo/1``), ``model_name``,
+``attention``, ``class_names``, ``imgsz``, ``train_command`` and ``state_dict``.
+
+``Detector.load(path)`` builds the model, folds BN into the convs and limits torch to
+``threads`` CPU threads; ``detect(rgb)`` letterboxes, runs, applies class-aware NMS and
+returns ``Detection2D`` values in the input image's pixels (masks at full size).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import structlog
+import torch
+import torch.nn.functional as nnf
+from numpy.typing import NDArray
+
+from common.errors import PerceptionError
+from perception.assigner import box_iou
+from perception.augment import letterbox
+from perception.model import NUM_MASKS, YOLOModel, build_model
+
+log = structlog.get_logger()
+
+WEIGHTS_FORMAT = "cellctl-yolo/1"
+
+
+@dataclass(frozen=True)
+class Detection2D:
+    """One detected object in image pixels; ``mask`` (H, W) bool for segmentation models."""
+
+    class_id: int
+    class_name: str
+    score: float
+    box_xyxy_px: tuple[float, float, float, float]
+    mask: NDArray[np.bool_] | None = None
+
+
+@dataclass(frozen=True)
+class WeightsMeta:
+    """What a weights file says about its model."""
+
+    model_name: str
+    attention: str
+    class_names: tuple[str, ...]
+    imgsz: int
+    train_command: str
+
+
+def save_weights(
+    path: Path, model: YOLOModel, meta: WeightsMeta, extra: dict[str, Any] | None = None
+) -> Path:
+    """Write the state dict (float32, CPU) and metadata in one .pt."""
+    state = {
+        k: v.detach().float().cpu() if v.is_floating_point() else v.detach().cpu()
+        for k, v in model.state_dict().items()
+    }
+    blob: dict[str, Any] = {
+        "format": WEIGHTS_FORMAT,
+        "model_name": meta.model_name,
+        "attention": meta.attention,
+        "class_names": list(meta.class_names),
+        "imgsz": int(meta.imgsz),
+        "train_command": meta.train_command,
+        "state_dict": state,
+    }
+    if extra:
+        blob.update(extra)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(blob, tmp)
+    tmp.replace(path)
+    return path
+
+
+def load_weights(path: Path, device: str = "cpu") -> tuple[YOLOModel, WeightsMeta, dict[str, Any]]:
+    """Rebuild the model of a weights file (torch only, ``weights_only=True``)."""
+    path = Path(path)
+    if not path.is_file():
+        msg = f"weights file not found: {path}"
+        raise PerceptionError(msg)
+    blob = torch.load(path, map_location=device, weights_only=True)
+    if not isinstance(blob, dict) or blob.get("format") != WEIGHTS_FORMAT:
+        msg = f"{path}: not a {WEIGHTS_FORMAT} weights file"
+        raise PerceptionError(msg)
+    meta = WeightsMeta(
+        model_name=str(blob["model_name"]),
+        attention=str(blob["attention"]),
+        class_names=tuple(str(n) for n in blob["class_names"]),
+        imgsz=int(blob["imgsz"]),
+        train_command=str(blob.get("train_command", "")),
+    )
+    model = build_model(meta.model_name, len(meta.class_names), meta.attention)
+    model.load_state_dict(blob["state_dict"])
+    return model.to(device).eval(), meta, blob
+
+
+def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_thr: float) -> torch.Tensor:
+    """Greedy NMS: indices of kept boxes, highest score first."""
+    order = scores.argsort(descending=True)
+    if order.numel() == 0:
+        return order
+    sorted_boxes = boxes[order]
+    over = (box_iou(sorted_boxes, sorted_boxes) > iou_thr).triu(1).cpu().numpy()
+    keep = np.ones(order.numel(), dtype=bool)
+    # Row i suppresses the later (lower-score) rows it overlaps, if i itself survived.
+    for i in range(order.numel()):
+        if keep[i]:
+            keep &= ~over[i]
+    return order[torch.from_numpy(keep).to(order.device)]
+
+
+def batched_nms(
+    boxes: torch.Tensor, scores: torch.Tensor, classes: torch.Tensor, iou_thr: float
+) -> torch.Tensor:
+    """Class-aware NMS: boxes of different classes are shifted apart so they never compete."""
+    if boxes.numel() == 0:
+        return torch.zeros(0, dtype=torch.long, device=boxes.device)
+    offset = classes.to(boxes.dtype)[:, None] * (boxes.max() + 1.0)
+    return nms(boxes + offset, scores, iou_thr)
+
+
+def non_max_suppression(
+    preds: torch.Tensor,
+    num_classes: int,
+    conf_thr: float = 0.25,
+    iou_thr: float = 0.7,
+    *,
+    max_det: int = 300,
+    max_candidates: int = 3000,
+) -> list[torch.Tensor]:
+    """(b, 4 + nc [+ nm], A) -> per image (n, 6 [+ nm]): x1 y1 x2 y2 score class [coefs]."""
+    out = []
+    for p in preds.transpose(1, 2):  # (A, 4 + nc + nm)
+        box, cls, extra = p[:, :4], p[:, 4 : 4 + num_classes], p[:, 4 + num_classes :]
+        score, label = cls.max(1)
+        keep = score > conf_thr
+        box, score, label, extra = box[keep], score[keep], label[keep], extra[keep]
+        if score.numel() > max_candidates:
+            top = score.topk(max_candidates).indices
+            box, score, label, extra = box[top], score[top], label[top], extra[top]
+        idx = batched_nms(box, score, label, iou_thr)[:max_det]
+        out.append(
+            torch.cat((box[idx], score[idx, None], label[idx, None].to(box.dtype), extra[idx]), 1)
+        )
+    return out
+
+
+def decode_masks(
+    protos: torch.Tensor, coefs: torch.Tensor, boxes_px: torch.Tensor, input_hw: tuple[int, int]
+) -> torch.Tensor:
+    """Prototypes (nm, mh, mw) x coefficients (n, nm) -> (n, H, W) probabilities in boxes."""
+    nm, mh, mw = protos.shape
+    if coefs.shape[0] == 0:
+        return torch.zeros((0, *input_hw), device=protos.device)
+    logits = (coefs @ protos.view(nm, -1)).view(-1, mh, mw)
+    up = nnf.interpolate(logits[None], size=input_hw, mode="bilinear", align_corners=False)[0]
+    h, w = input_hw
+    cols = torch.arange(w, device=up.device, dtype=up.dtype)[None, None, :]
+    rows = torch.arange(h, device=up.device, dtype=up.dtype)[None, :, None]
+    x1, y1, x2, y2 = (boxes_px[:, i, None, None] for i in range(4))
+    inside = (cols >= x1) & (cols < x2) & (rows >= y1) & (rows < y2)
+    return up.sigmoid() * inside
+
+
+class Detector:
+    """The perception service the controller calls: weights in, ``Detection2D`` list out."""
+
+    def __init__(
+        self,
+        model: YOLOModel,
+        meta: WeightsMeta,
+        device: str = "cpu",
+        conf_thr: float = 0.25,
+        iou_thr: float = 0.7,
+    ) -> None:
+        self.model = model.to(device).eval()
+        self.meta = meta
+        self.device = torch.device(device)
+        self.conf_thr = conf_thr
+        self.iou_thr = iou_thr
+        self.imgsz = meta.imgsz
+
+    @classmethod
+    def load(
+        cls,
+        weights_path: Path,
+        device: str = "cpu",
+        threads: int = 2,
+        conf_thr: float = 0.25,
+        iou_thr: float = 0.7,
+    ) -> Detector:
+        """Load a weights file, fuse Conv+BN, and cap torch's CPU threads at ``threads``."""
+        if threads > 0:
+            torch.set_num_threads(threads)
+        model, meta, _ = load_weights(Path(weights_path), device)
+        model.fuse()
+        log.info(
+            "detector_loaded",
+            weights=str(weights_path),
+            model=meta.model_name,
+            classes=len(meta.class_names),
+            imgsz_px=meta.imgsz,
+            threads=threads,
+        )
+        return cls(model, meta, device, conf_thr, iou_thr)
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        """Class names in id order."""
+        return self.meta.class_names
+
+    def detect(self, rgb: NDArray[np.uint8]) -> list[Detection2D]:
+        """Detect objects in an (H, W, 3) uint8 RGB image; boxes and masks in its pixels."""
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            msg = f"detect expects an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}"
+            raise PerceptionError(msg)
+        h0, w0 = rgb.shape[:2]
+        s = self.imgsz
+        img, gain, (px, py) = letterbox(rgb, (s, s))
+        x = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))).to(self.device)
+        x = x[None].float() / 255.0
+        preds, protos = self.model.predict(x)
+        det = non_max_suppression(preds, self.model.nc, self.conf_thr, self.iou_thr)[0]
+        masks_full: list[NDArray[np.bool_] | None] = [None] * det.shape[0]
+        if protos is not None and det.shape[0]:
+            probs = decode_masks(protos[0], det[:, 6 : 6 + NUM_MASKS], det[:, :4], (s, s))
+            top, left = round(py - 0.1), round(px - 0.1)
+            nh, nw = round(h0 * gain), round(w0 * gain)
+            crop = probs[:, top : top + nh, left : left + nw]
+            for i, m in enumerate(crop.cpu().numpy()):
+                masks_full[i] = cv2.resize(m, (w0, h0), interpolation=cv2.INTER_LINEAR) > 0.5
+        boxes = det[:, :4].clone()
+        boxes[:, [0, 2]] = ((boxes[:, [0, 2]] - px) / gain).clamp(0, w0)
+        boxes[:, [1, 3]] = ((boxes[:, [1, 3]] - py) / gain).clamp(0, h0)
+        out = []
+        for i, row in enumerate(det.cpu()):
+            cid = int(row[5].item())
+            b = boxes[i].cpu().tolist()
+            mask = masks_full[i]
+            if mask is not None:
+                mask.setflags(write=False)
+            out.append(
+                Detection2D(
+                    cid,
+                    self.meta.class_names[cid],
+                    float(row[4].item()),
+                    (b[0], b[1], b[2], b[3]),
+                    mask,
+                )
+            )
+        return out

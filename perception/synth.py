@@ -1,0 +1,299 @@
+"""Synthetic datasets in the YOLO txt layout.
+
+``synth_main(cell, n, seed, out)`` renders ``n`` scenes of the simulated cell
+(``drivers.sim.scenes`` + ``drivers.sim.camera``; the only perception module allowed to
+import ``drivers.sim``) with domain randomisation: paper 001's three lighting conditions
+in equal shares (its 1210/1220/1210 images), the four ballast conditions of Table 12,
+scenario A (isolated) and B (cluttered) of Table 19, camera pose jitter, distractor stones.
+Tools get boxes from the visible instance mask; logs get polygons from the instance mask
+(``cv2.findContours``). Images are split 8:1:1 into images/{train,val,test}; ``data.yaml``
+and ``conditions.csv`` (scenario, ballast, lighting per image, for Table 12-style
+evaluation) are written beside them. Same arguments, same dataset.
+
+``draw_shapes_dataset`` draws a tiny dataset of coloured shapes on noise with OpenCV, for
+tests and smoke runs of training without the simulator.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import structlog
+from numpy.typing import NDArray
+
+from common.errors import PerceptionError
+
+log = structlog.get_logger()
+
+SPLITS: tuple[str, ...] = ("train", "val", "test")
+SHAPE_NAMES: tuple[str, ...] = ("circle", "rectangle", "triangle")
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Domain-randomisation knobs of the sim renderer."""
+
+    camera_jitter_m: float = 0.03
+    camera_jitter_rad: float = 0.04
+    scenario_b_share: float = 0.5
+    min_visible_px: int = 40
+    jpeg_quality: int = 95
+    render_timeout_s: float = 120.0
+
+
+def split_indices(n: int, seed: int) -> list[str]:
+    """Split names for ``n`` items, shuffled, 8:1:1 (val and test get at least one if n >= 3)."""
+    rng = np.random.default_rng([seed, 811])
+    order = rng.permutation(n)
+    n_val = max(round(n * 0.1), 1 if n >= 3 else 0)
+    n_test = max(round(n * 0.1), 1 if n >= 3 else 0)
+    names = ["train"] * n
+    for k, i in enumerate(order):
+        if k < n_val:
+            names[i] = "val"
+        elif k < n_val + n_test:
+            names[i] = "test"
+    return names
+
+
+def write_data_yaml(out: Path, names: tuple[str, ...]) -> Path:
+    """data.yaml in the subset ``perception.data`` reads (relative splits, names mapping)."""
+    lines = [
+        "# written by perception.synth",
+        "path: .",
+        "train: images/train",
+        "val: images/val",
+        "test: images/test",
+        f"nc: {len(names)}",
+        "names:",
+    ]
+    lines += [f"  {i}: {n}" for i, n in enumerate(names)]
+    path = out / "data.yaml"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def _make_dirs(out: Path) -> None:
+    for s in SPLITS:
+        (out / "images" / s).mkdir(parents=True, exist_ok=True)
+        (out / "labels" / s).mkdir(parents=True, exist_ok=True)
+
+
+def box_line(class_id: int, x1: float, y1: float, x2: float, y2: float, w: int, h: int) -> str:
+    """``class cx cy w h`` normalised by the image size ``w`` x ``h`` pixels."""
+    cx, cy = (x1 + x2) / 2 / w, (y1 + y2) / 2 / h
+    return f"{class_id} {cx:.6f} {cy:.6f} {(x2 - x1) / w:.6f} {(y2 - y1) / h:.6f}"
+
+
+def mask_to_box_line(mask: NDArray[np.bool_], class_id: int) -> str | None:
+    """``class cx cy w h`` of a binary mask's extent, normalised; None when empty."""
+    ys, xs = np.nonzero(mask)
+    if xs.size == 0:
+        return None
+    h, w = mask.shape
+    x1, x2, y1, y2 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+    return box_line(class_id, float(x1), float(y1), float(x2), float(y2), w, h)
+
+
+def mask_to_polygon_lines(
+    mask: NDArray[np.bool_], class_id: int, min_area_px: float = 20.0
+) -> list[str]:
+    """One ``class x1 y1 ...`` line per outer contour of a mask (pieces split by occlusion)."""
+    h, w = mask.shape
+    contours, _ = cv2.findContours(
+        mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
+    )
+    lines = []
+    for contour in contours:
+        if cv2.contourArea(contour) < min_area_px or len(contour) < 3:
+            continue
+        pts = cv2.approxPolyDP(contour, 1.0, True).reshape(-1, 2)
+        if len(pts) < 3:
+            continue
+        coords = " ".join(f"{x / w:.6f} {y / h:.6f}" for x, y in pts)
+        lines.append(f"{class_id} {coords}")
+    return lines
+
+
+def synth_main(
+    cell: str,
+    n: int,
+    seed: int,
+    out: Path,
+    imgsz: tuple[int, int] = (640, 480),
+    *,
+    ballast: str | None = None,
+    lighting: str | None = None,
+    config: SynthConfig | None = None,
+) -> Path:
+    """Render ``n`` labelled scenes of ``cell`` ('tools' or 'logs') into ``out``; returns data.yaml.
+
+    ``imgsz`` is (width, height) of the simulated D435i; ``ballast``/``lighting`` pin a
+    condition (e.g. a Table 12 test set: ballast='wet_other').
+    """
+    import pybullet as pb
+    from pybullet_utils import bullet_client
+
+    from drivers.sim.camera import SimCamera, SimCameraConfig
+    from drivers.sim.scenes import (
+        Ballast,
+        Lighting,
+        Scenario,
+        build_scene,
+        default_config,
+        generate_scene,
+    )
+    from drivers.sim.tools import CLASS_NAMES
+
+    if cell not in ("tools", "logs"):
+        raise PerceptionError(f"unknown cell {cell!r}; expected 'tools' or 'logs'")
+    if n < 1:
+        raise PerceptionError(f"n must be >= 1, got {n}")
+    sc = config or SynthConfig()
+    out = Path(out)
+    _make_dirs(out)
+    names = CLASS_NAMES if cell == "tools" else ("log",)
+    scene_cfg = replace(
+        default_config(cell),
+        camera_jitter_m=sc.camera_jitter_m,
+        camera_jitter_rad=sc.camera_jitter_rad,
+    )
+    rng = np.random.default_rng([seed, 7001])
+    lightings = list(Lighting)
+    ballasts = list(Ballast)
+    splits = split_indices(n, seed)
+    rows: list[dict[str, str]] = []
+    n_objects = 0
+    for i in range(n):
+        scene_seed = int(rng.integers(0, 2**31 - 1))
+        scenario = Scenario.B if rng.random() < sc.scenario_b_share else Scenario.A
+        light = Lighting(lighting) if lighting else lightings[i % len(lightings)]
+        bal = Ballast(ballast) if ballast else ballasts[int(rng.integers(len(ballasts)))]
+        spec = generate_scene(cell, scenario, scene_seed, scene_cfg, ballast=bal, lighting=light)
+        client = bullet_client.BulletClient(connection_mode=pb.DIRECT)
+        try:
+            bodies = build_scene(client, spec)
+            cam = SimCamera(
+                SimCameraConfig(width_px=imgsz[0], height_px=imgsz[1], seed=seed),
+                client,
+                spec,
+                bodies,
+            )
+            cam.connect(timeout_s=5.0)
+            frame = cam.capture(timeout_s=sc.render_timeout_s)
+        finally:
+            client.disconnect()
+        inst = frame.instance_mask
+        if inst is None:
+            raise PerceptionError("the simulated camera returned no instance mask")
+        classes = frame.extras.get("instance_classes", {})
+        assert isinstance(classes, dict)
+        lines: list[str] = []
+        for iid, cid in sorted(classes.items()):
+            if cid < 0:
+                continue
+            m = inst == iid
+            if int(m.sum()) < sc.min_visible_px:
+                continue
+            if cell == "tools":
+                line = mask_to_box_line(m, int(cid))
+                lines += [line] if line else []
+            else:
+                lines += mask_to_polygon_lines(m, int(cid))
+        n_objects += len(lines)
+        split = splits[i]
+        stem = f"{cell}_{seed}_{i:06d}"
+        bgr = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)
+        cv2.imwrite(
+            str(out / "images" / split / f"{stem}.jpg"),
+            bgr,
+            [cv2.IMWRITE_JPEG_QUALITY, sc.jpeg_quality],
+        )
+        (out / "labels" / split / f"{stem}.txt").write_text(
+            "\n".join(lines) + ("\n" if lines else ""), encoding="utf-8"
+        )
+        rows.append(
+            {
+                "image": f"images/{split}/{stem}.jpg",
+                "split": split,
+                "scenario": scenario.value,
+                "ballast": bal.value,
+                "lighting": light.value,
+                "objects": str(len(lines)),
+                "scene_seed": str(scene_seed),
+            }
+        )
+    with (out / "conditions.csv").open("w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    path = write_data_yaml(out, tuple(names))
+    log.info(
+        "synth_dataset_written", cell=cell, images=n, objects=n_objects, out=str(out), seed=seed
+    )
+    return path
+
+
+def draw_shapes_dataset(
+    out: Path,
+    n: int,
+    seed: int = 0,
+    *,
+    imgsz_hw: tuple[int, int] = (160, 160),
+    segment: bool = False,
+    max_objects: int = 3,
+) -> Path:
+    """Filled circles, rectangles, triangles on noise, as boxes or polygons; returns data.yaml."""
+    out = Path(out)
+    _make_dirs(out)
+    rng = np.random.default_rng([seed, 31])
+    splits = split_indices(n, seed)
+    h, w = imgsz_hw
+    colours = ((40, 40, 230), (40, 200, 40), (230, 120, 30))
+    for i in range(n):
+        noise = rng.integers(0, 120, (h, w, 3), dtype=np.uint8)
+        img = np.ascontiguousarray(cv2.GaussianBlur(noise, (3, 3), 0), dtype=np.uint8)
+        lines = []
+        for _ in range(int(rng.integers(1, max_objects + 1))):
+            c = int(rng.integers(len(SHAPE_NAMES)))
+            size = float(rng.uniform(0.18, 0.35)) * min(h, w)
+            cx = float(rng.uniform(size, w - size))
+            cy = float(rng.uniform(size, h - size))
+            if c == 0:
+                ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+                pts = np.stack((cx + size / 2 * np.cos(ang), cy + size / 2 * np.sin(ang)), 1)
+            elif c == 1:
+                hw_ = size / 2
+                pts = np.array(
+                    [
+                        [cx - hw_, cy - hw_ * 0.7],
+                        [cx + hw_, cy - hw_ * 0.7],
+                        [cx + hw_, cy + hw_ * 0.7],
+                        [cx - hw_, cy + hw_ * 0.7],
+                    ]
+                )
+            else:
+                pts = np.array(
+                    [
+                        [cx, cy - size / 2],
+                        [cx + size / 2, cy + size / 2],
+                        [cx - size / 2, cy + size / 2],
+                    ]
+                )
+            cv2.fillPoly(img, [np.round(pts).astype(np.int32)], colours[c])
+            if segment:
+                lines.append(f"{c} " + " ".join(f"{x / w:.6f} {y / h:.6f}" for x, y in pts))
+            else:
+                x1, y1 = pts.min(0)
+                x2, y2 = pts.max(0)
+                lines.append(box_line(c, float(x1), float(y1), float(x2), float(y2), w, h))
+        split = splits[i]
+        cv2.imwrite(str(out / "images" / split / f"shape_{i:05d}.png"), img)
+        (out / "labels" / split / f"shape_{i:05d}.txt").write_text(
+            "\n".join(lines) + "\n", encoding="utf-8"
+        )
+    return write_data_yaml(out, SHAPE_NAMES)

@@ -1,0 +1,527 @@
+"""Training of RA-YOLO / YOLOv8 (detect and seg) on a YOLO-layout dataset, single or DDP.
+
+``train_main(...)`` is the entry the CLI calls (``cellctl train``); it returns the path of
+``best.pt``. Under ``torchrun`` (``WORLD_SIZE`` > 1) it joins the process group from the
+environment (gloo on CPU, nccl on CUDA), shards the data with ``DistributedSampler`` and
+splits ``batch`` over the processes; only rank 0 validates and writes.
+
+Recipe (paper 001 §3.1.1 and YOLOv8): SGD lr 0.01, momentum 0.937, Nesterov, weight decay
+5e-4 scaled to a nominal batch of 64 with gradient accumulation, warm-up (lr from 0 and
+bias lr from 0.1, momentum from 0.8), linear or cosine decay to lr * lrf, EMA of the
+weights, Mosaic off for the last ``close_mosaic`` epochs, fitness 0.1 mAP50 + 0.9 mAP50-95.
+
+Outputs in ``out_dir``: ``weights/last.pt`` (with optimizer state, for ``resume``),
+``weights/best.pt`` (stripped), ``results.csv`` (one row per epoch), ``results.png``,
+``PR_curve.png`` and ``confusion_matrix.png`` (best weights on the val split).
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import math
+import os
+import sys
+import time
+import warnings
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import structlog
+import torch
+import torch.distributed as dist
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader, DistributedSampler
+from tqdm import tqdm
+
+from common.errors import PerceptionError
+from perception.augment import AugmentConfig
+from perception.data import Batch, Sample, YoloDataset, collate, list_images, load_data_config
+from perception.infer import WeightsMeta, save_weights
+from perception.loss import DetectionLoss
+from perception.metrics import EvalResult, evaluate
+from perception.model import YOLOModel, build_model
+from perception.plots import plot_confusion, plot_pr_curves, plot_results
+
+log = structlog.get_logger()
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on (defaults: YOLOv8 / paper 001)."""
+
+    data: Path
+    model: str
+    epochs: int
+    imgsz: int
+    batch: int
+    device: str
+    out_dir: Path
+    resume: bool = False
+    attention: str | None = None
+    mosaic: bool = True
+    seed: int = 0
+    workers: int = 0
+    lr0: float = 0.01
+    lrf: float = 0.01
+    momentum: float = 0.937
+    nesterov: bool = True
+    weight_decay: float = 5e-4
+    warmup_epochs: float = 3.0
+    warmup_momentum: float = 0.8
+    warmup_bias_lr: float = 0.1
+    cos_lr: bool = False
+    close_mosaic: int = 10
+    nominal_batch: int = 64
+    ema_decay: float = 0.9999
+    ema_tau: float = 2000.0
+    grad_clip_norm: float = 10.0
+    val_conf: float = 0.001
+    val_iou: float = 0.7
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+
+class ModelEMA:
+    """Exponential moving average of weights with a warm-up ramp on the decay."""
+
+    def __init__(self, model: YOLOModel, decay: float, tau: float, updates: int = 0) -> None:
+        self.ema = copy.deepcopy(model).eval()
+        for p in self.ema.parameters():
+            p.requires_grad_(False)
+        self.decay = decay
+        self.tau = tau
+        self.updates = updates
+
+    @torch.no_grad()
+    def update(self, model: YOLOModel) -> None:
+        """Blend the current weights into the average."""
+        self.updates += 1
+        d = self.decay * (1 - math.exp(-self.updates / self.tau))
+        msd = model.state_dict()
+        for k, v in self.ema.state_dict().items():
+            if v.dtype.is_floating_point:
+                v.mul_(d).add_(msd[k].detach(), alpha=1 - d)
+
+
+@dataclass(frozen=True)
+class DistInfo:
+    """Process-group facts of this process."""
+
+    rank: int
+    world: int
+    local_rank: int
+    device: torch.device
+
+    @property
+    def main(self) -> bool:
+        """True on the process that validates and writes."""
+        return self.rank == 0
+
+
+def setup_distributed(device: str) -> DistInfo:
+    """Join the process group described by torchrun's env vars, or run alone."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    want_cuda = device.startswith("cuda") or (device == "auto" and torch.cuda.is_available())
+    if want_cuda and not torch.cuda.is_available():
+        msg = f"device {device!r} asked for CUDA but torch sees no GPU"
+        raise PerceptionError(msg)
+    if want_cuda:
+        index = local if world > 1 else (int(device.split(":")[1]) if ":" in device else 0)
+        torch.cuda.set_device(index)
+        dev = torch.device("cuda", index)
+    else:
+        dev = torch.device("cpu")
+        local_world = int(os.environ.get("LOCAL_WORLD_SIZE", str(world)))
+        if world > 1:
+            torch.set_num_threads(max(1, (os.cpu_count() or 1) // local_world))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if want_cuda else "gloo", init_method="env://")
+    return DistInfo(rank, world, local, dev)
+
+
+def _optimizer(model: nn.Module, cfg: TrainConfig, accumulate: int, batch: int) -> torch.optim.SGD:
+    """SGD with three groups: decayed weights, undecayed norm weights, undecayed biases."""
+    decay, no_decay, biases = [], [], []
+    for module in model.modules():
+        for name, p in module.named_parameters(recurse=False):
+            if name == "bias":
+                biases.append(p)
+            elif isinstance(module, nn.BatchNorm2d | nn.BatchNorm1d):
+                no_decay.append(p)
+            else:
+                decay.append(p)
+    wd = cfg.weight_decay * batch * accumulate / cfg.nominal_batch
+    opt = torch.optim.SGD(biases, lr=cfg.lr0, momentum=cfg.momentum, nesterov=cfg.nesterov)
+    opt.add_param_group({"params": decay, "weight_decay": wd})
+    opt.add_param_group({"params": no_decay, "weight_decay": 0.0})
+    return opt
+
+
+def lr_lambda(cfg: TrainConfig) -> Any:
+    """Epoch -> lr factor: linear or cosine from 1 to ``lrf``."""
+    if cfg.cos_lr:
+        return lambda x: ((1 - math.cos(x * math.pi / cfg.epochs)) / 2) * (cfg.lrf - 1) + 1
+    return lambda x: max(1 - x / cfg.epochs, 0) * (1.0 - cfg.lrf) + cfg.lrf
+
+
+def train_command_text(cfg: TrainConfig) -> str:
+    """How these weights were made: argv plus the resolved train_main call."""
+    args = ", ".join(
+        f"{k}={getattr(cfg, k)!r}"
+        for k in (
+            "data",
+            "model",
+            "epochs",
+            "imgsz",
+            "batch",
+            "device",
+            "attention",
+            "mosaic",
+            "seed",
+        )
+    )
+    return f"argv: {' '.join(sys.argv)} | train_main({args})"
+
+
+def _unwrap(model: nn.Module) -> YOLOModel:
+    m = model.module if isinstance(model, DistributedDataParallel) else model
+    assert isinstance(m, YOLOModel)
+    return m
+
+
+def _val_loader(ds: YoloDataset, batch: int, workers: int) -> DataLoader[Any]:
+    return DataLoader(ds, batch_size=batch, shuffle=False, num_workers=workers, collate_fn=collate)
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Run a training and return the path of the best weights."""
+    di = setup_distributed(cfg.device)
+    torch.manual_seed(cfg.seed + di.rank)
+    data = load_data_config(cfg.data)
+    model = build_model(cfg.model, data.num_classes, cfg.attention).to(di.device)
+    spec = model.spec
+    segment = spec.segment
+    out_dir = Path(cfg.out_dir)
+    wdir = out_dir / "weights"
+    last_pt, best_pt = wdir / "last.pt", wdir / "best.pt"
+    aug = cfg.augment if cfg.mosaic else replace(cfg.augment, mosaic=0.0)
+    train_ds = YoloDataset(
+        list_images(data.splits["train"]),
+        data.num_classes,
+        cfg.imgsz,
+        True,
+        segment,
+        cfg=aug,
+        seed=cfg.seed,
+    )
+    val_ds = YoloDataset(
+        list_images(data.splits["val"]), data.num_classes, cfg.imgsz, False, segment
+    )
+    if len(train_ds) == 0:
+        raise PerceptionError(f"{data.splits['train']}: no training images")
+    per_proc = max(1, cfg.batch // di.world)
+    sampler: DistributedSampler[Sample] | None = (
+        DistributedSampler(train_ds, di.world, di.rank, shuffle=True, seed=cfg.seed)
+        if di.world > 1
+        else None
+    )
+    gen = torch.Generator().manual_seed(cfg.seed)
+    loader: DataLoader[Any] = DataLoader(
+        train_ds,
+        batch_size=per_proc,
+        shuffle=sampler is None,
+        sampler=sampler,
+        num_workers=cfg.workers,
+        collate_fn=collate,
+        drop_last=False,
+        generator=gen if sampler is None else None,
+        pin_memory=di.device.type == "cuda",
+        persistent_workers=False,
+    )
+    nb = len(loader)
+    accumulate_target = max(round(cfg.nominal_batch / (per_proc * di.world)), 1)
+    optimizer = _optimizer(model, cfg, accumulate_target, per_proc * di.world)
+    lf = lr_lambda(cfg)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_lambda=lf)
+    ema = ModelEMA(model, cfg.ema_decay, cfg.ema_tau)
+    start_epoch, best_fitness = 0, -1.0
+    if cfg.resume:
+        start_epoch, best_fitness = _resume(last_pt, model, ema, optimizer, di.device)
+        scheduler.last_epoch = start_epoch - 1
+    meta = WeightsMeta(cfg.model, spec.attention, data.names, cfg.imgsz, train_command_text(cfg))
+    criterion = DetectionLoss(model)
+    if di.world > 1:
+        ddp: nn.Module = DistributedDataParallel(
+            model, device_ids=[di.device.index] if di.device.type == "cuda" else None
+        )
+    else:
+        ddp = model
+    use_amp = di.device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    total_iters = nb * cfg.epochs
+    nw = min(max(round(cfg.warmup_epochs * nb), 100), max(total_iters // 2, 1))
+    close_mosaic = min(cfg.close_mosaic, cfg.epochs // 2)
+    loss_names = ["box_loss", "cls_loss", "dfl_loss"] + (["seg_loss"] if segment else [])
+    csv_path = out_dir / "results.csv"
+    if di.main:
+        wdir.mkdir(parents=True, exist_ok=True)
+        log.info(
+            "train_started",
+            model=cfg.model,
+            attention=spec.attention,
+            classes=data.num_classes,
+            train_images=len(train_ds),
+            val_images=len(val_ds),
+            epochs=cfg.epochs,
+            imgsz_px=cfg.imgsz,
+            batch=cfg.batch,
+            world=di.world,
+            device=str(di.device),
+            start_epoch=start_epoch,
+        )
+    last_opt_step = -1
+    optimizer.zero_grad()
+    for epoch in range(start_epoch, cfg.epochs):
+        t0 = time.monotonic()
+        if cfg.mosaic and epoch >= cfg.epochs - close_mosaic and train_ds.mosaic:
+            train_ds.mosaic = False
+            if di.main:
+                log.info("mosaic_closed", epoch=epoch)
+        train_ds.set_epoch(epoch)
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        ddp.train()
+        mean_items = torch.zeros(len(loss_names), device=di.device)
+        bar = tqdm(
+            enumerate(loader),
+            total=nb,
+            disable=not di.main,
+            desc=f"epoch {epoch + 1}/{cfg.epochs}",
+            leave=True,
+            file=sys.stderr,
+        )
+        for i, batch in bar:
+            assert isinstance(batch, Batch)
+            ni = i + nb * epoch
+            accumulate = accumulate_target
+            if ni <= nw:
+                xi = [0, nw]
+                accumulate = max(1, int(np.interp(ni, xi, [1, accumulate_target]).round()))
+                for j, g in enumerate(optimizer.param_groups):
+                    start_lr = cfg.warmup_bias_lr if j == 0 else 0.0
+                    g["lr"] = float(np.interp(ni, xi, [start_lr, g["initial_lr"] * lf(epoch)]))
+                    g["momentum"] = float(np.interp(ni, xi, [cfg.warmup_momentum, cfg.momentum]))
+            imgs = batch.images.to(di.device, non_blocking=True).float() / 255.0
+            targets = batch.targets.to(di.device)
+            masks = batch.masks.to(di.device) if batch.masks is not None else None
+            with torch.autocast(device_type=di.device.type, dtype=torch.float16, enabled=use_amp):
+                outputs = ddp(imgs)
+            loss, items = criterion(_float_outputs(outputs), targets, masks)
+            if di.world > 1:
+                loss = loss * di.world  # DDP averages gradients; keep the per-sample scale
+            scaled: torch.Tensor = scaler.scale(loss)
+            scaled.backward()  # type: ignore[no-untyped-call]
+            if ni - last_opt_step >= accumulate:
+                scaler.unscale_(optimizer)
+                torch.nn.utils.clip_grad_norm_(ddp.parameters(), max_norm=cfg.grad_clip_norm)
+                scaler.step(optimizer)
+                scaler.update()
+                optimizer.zero_grad()
+                ema.update(_unwrap(ddp))
+                last_opt_step = ni
+            mean_items = (mean_items * i + items) / (i + 1)
+            if di.main:
+                bar.set_postfix(
+                    {n: f"{v:.3f}" for n, v in zip(loss_names, mean_items.tolist(), strict=True)}
+                )
+        bar.close()
+        lrs = [g["lr"] for g in optimizer.param_groups]
+        with warnings.catch_warnings():
+            # On a resumed run the scheduler's step counter predates this optimizer step.
+            warnings.filterwarnings("ignore", message="Detected call of `lr_scheduler.step()`")
+            scheduler.step()
+        if di.main:
+            val = evaluate(
+                ema.ema,
+                _val_loader(val_ds, per_proc * 2, cfg.workers),
+                data.names,
+                di.device,
+                conf_thr=cfg.val_conf,
+                iou_thr=cfg.val_iou,
+            )
+            fitness = val.fitness()
+            row = _csv_row(epoch, loss_names, mean_items.tolist(), val, lrs)
+            _append_csv(csv_path, row)
+            ckpt_extra = {
+                "train_state": {
+                    "epoch": epoch,
+                    "best_fitness": max(best_fitness, fitness),
+                    "model": _unwrap(ddp).state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "ema_updates": ema.updates,
+                }
+            }
+            save_weights(last_pt, ema.ema, meta, ckpt_extra)
+            if fitness > best_fitness or not best_pt.is_file():
+                best_fitness = max(fitness, best_fitness)
+                save_weights(best_pt, ema.ema, meta, {"epoch": epoch, "fitness": fitness})
+            plot_results(csv_path, out_dir / "results.png")
+            log.info(
+                "train_epoch_done",
+                epoch=epoch,
+                duration_s=round(time.monotonic() - t0, 2),
+                fitness=round(fitness, 4),
+                **{n: round(v, 4) for n, v in zip(loss_names, mean_items.tolist(), strict=True)},
+                map50=round(row["metrics/mAP50(B)"], 4),
+                map50_95=round(row["metrics/mAP50-95(B)"], 4),
+            )
+        if di.world > 1:
+            dist.barrier()
+    if di.main:
+        _final_report(
+            best_pt,
+            val_ds,
+            data.names,
+            di.device,
+            batch=per_proc * 2,
+            workers=cfg.workers,
+            out_dir=out_dir,
+        )
+    if di.world > 1:
+        dist.barrier()
+        dist.destroy_process_group()
+    return best_pt
+
+
+def _float_outputs(
+    outputs: tuple[list[torch.Tensor], torch.Tensor | None, torch.Tensor | None],
+) -> tuple[list[torch.Tensor], torch.Tensor | None, torch.Tensor | None]:
+    """Loss runs in float32 even when the forward pass ran under autocast."""
+    feats, coef, protos = outputs
+    return (
+        [f.float() for f in feats],
+        None if coef is None else coef.float(),
+        None if protos is None else protos.float(),
+    )
+
+
+def _csv_row(
+    epoch: int, loss_names: list[str], losses: list[float], val: EvalResult, lrs: list[float]
+) -> dict[str, float]:
+    """One results.csv row: train losses, val box (and mask) metrics, learning rates."""
+    row: dict[str, float] = {"epoch": float(epoch)}
+    row.update({f"train/{n}": v for n, v in zip(loss_names, losses, strict=True)})
+    s = EvalResult.summary(val.box)
+    row.update(
+        {
+            "metrics/precision(B)": s["precision"],
+            "metrics/recall(B)": s["recall"],
+            "metrics/f1(B)": s["f1"],
+            "metrics/mAP50(B)": s["map50"],
+            "metrics/mAP50-95(B)": s["map50_95"],
+        }
+    )
+    if val.mask is not None:
+        m = EvalResult.summary(val.mask)
+        row.update({"metrics/mAP50(M)": m["map50"], "metrics/mAP50-95(M)": m["map50_95"]})
+    row.update({f"lr/pg{j}": lr for j, lr in enumerate(lrs)})
+    return row
+
+
+def _append_csv(path: Path, row: dict[str, float]) -> None:
+    """Append a row, writing the header when the file is new."""
+    new = not path.is_file()
+    with path.open("a", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow({k: (int(v) if k == "epoch" else f"{v:.6g}") for k, v in row.items()})
+
+
+def _resume(
+    last_pt: Path, model: YOLOModel, ema: ModelEMA, opt: torch.optim.Optimizer, device: torch.device
+) -> tuple[int, float]:
+    """Restore model, EMA, optimizer from last.pt; returns (next epoch, best fitness)."""
+    if not last_pt.is_file():
+        raise PerceptionError(f"resume asked but {last_pt} does not exist")
+    blob = torch.load(last_pt, map_location=device, weights_only=True)
+    st = blob.get("train_state")
+    if not isinstance(st, dict):
+        raise PerceptionError(f"{last_pt} has no training state to resume from")
+    model.load_state_dict(st["model"])
+    ema.ema.load_state_dict(blob["state_dict"])
+    ema.updates = int(st["ema_updates"])
+    opt.load_state_dict(st["optimizer"])
+    log.info("train_resumed", weights=str(last_pt), epoch=int(st["epoch"]) + 1)
+    return int(st["epoch"]) + 1, float(st["best_fitness"])
+
+
+def _final_report(
+    best_pt: Path,
+    val_ds: YoloDataset,
+    names: tuple[str, ...],
+    device: torch.device,
+    *,
+    batch: int,
+    workers: int,
+    out_dir: Path,
+) -> None:
+    """Evaluate the best weights on val: PR curve and confusion matrix PNGs."""
+    from perception.infer import load_weights
+
+    model, _, _ = load_weights(best_pt, str(device))
+    res = evaluate(model, _val_loader(val_ds, batch, workers), names, device)
+    plot_pr_curves(res.box, names, out_dir / "PR_curve.png")
+    plot_confusion(res.confusion, names, out_dir / "confusion_matrix.png")
+    s = EvalResult.summary(res.box)
+    log.info(
+        "train_done",
+        weights=str(best_pt),
+        map50=round(s["map50"], 4),
+        map50_95=round(s["map50_95"], 4),
+    )
+
+
+def train_main(
+    data: Path,
+    model: str,
+    epochs: int,
+    imgsz: int,
+    batch: int,
+    device: str,
+    resume: bool,
+    out_dir: Path,
+    attention: str | None = None,
+    mosaic: bool = True,
+    seed: int = 0,
+    workers: int = 0,
+) -> Path:
+    """Train ``model`` on ``data`` and return the best weights path (see module docstring)."""
+    if epochs < 1 or batch < 1:
+        raise PerceptionError(f"epochs and batch must be >= 1, got {epochs} and {batch}")
+    cfg = TrainConfig(
+        data=Path(data),
+        model=model,
+        epochs=epochs,
+        imgsz=imgsz,
+        batch=batch,
+        device=device,
+        out_dir=Path(out_dir),
+        resume=resume,
+        attention=attention,
+        mosaic=mosaic,
+        seed=seed,
+        workers=workers,
+    )
+    return train(cfg)
+
+
+def config_dict(cfg: TrainConfig) -> dict[str, Any]:
+    """A JSON-able view of a config (paths as strings)."""
+    d = asdict(cfg)
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in d.items()}

@@ -1,0 +1,102 @@
+"""Tests of the detection metrics against hand-computed cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perception.metrics import (
+    ConfusionMatrix,
+    EvalResult,
+    ap_per_class,
+    average_precision_101,
+    match_predictions,
+)
+
+
+def test_ap_of_three_gt_four_predictions_by_hand() -> None:
+    """3 GT, predictions scored 0.9 TP, 0.8 FP, 0.7 TP, 0.6 TP give AP 84.25/101.
+
+    Cumulative recall 1/3, 1/3, 2/3, 1 and precision 1, 1/2, 2/3, 3/4. The precision
+    envelope is 1, 3/4, 3/4, 3/4. Of the 101 recall levels 0.00..1.00, the 34 levels
+    r <= 0.33 first reach recall at the first prediction (envelope 1); the other 67
+    levels first reach it at or after the third (envelope 3/4):
+    AP = (34 * 1 + 67 * 0.75) / 101 = 84.25 / 101 = 0.83416.
+    """
+    tp = np.array([[True], [False], [True], [True]])
+    conf = np.array([0.9, 0.8, 0.7, 0.6])
+    res = ap_per_class(tp, conf, np.zeros(4, np.int64), np.zeros(3, np.int64), nc=1)
+    assert res.ap[0, 0] == pytest.approx(84.25 / 101, abs=1e-9)
+
+
+def test_ap_ignores_input_order_and_sorts_by_score() -> None:
+    """Shuffled predictions give the same AP as sorted ones."""
+    tp = np.array([[True], [True], [False], [True]])
+    conf = np.array([0.7, 0.6, 0.8, 0.9])
+    res = ap_per_class(tp, conf, np.zeros(4, np.int64), np.zeros(3, np.int64), nc=1)
+    assert res.ap[0, 0] == pytest.approx(84.25 / 101, abs=1e-9)
+
+
+def test_perfect_and_empty_curves() -> None:
+    """All-correct predictions give AP 1; no predictions give AP 0."""
+    assert average_precision_101(np.array([0.5, 1.0]), np.array([1.0, 1.0])) == pytest.approx(1.0)
+    assert average_precision_101(np.zeros(0), np.zeros(0)) == 0.0
+
+
+def test_recall_ceiling_caps_ap() -> None:
+    """One of two GT found, at precision 1: levels up to 0.50 count, AP = 51/101."""
+    assert average_precision_101(np.array([0.5]), np.array([1.0])) == pytest.approx(51 / 101)
+
+
+def test_matching_is_greedy_by_score_and_unique_per_gt() -> None:
+    """Two predictions on one GT: the higher score is the TP, the other an FP, per threshold."""
+    iou = np.array([[0.6], [0.9]])
+    tp = match_predictions(iou, np.array([0, 0]), np.array([0]), np.array([0.95, 0.5]))
+    # Threshold 0.50 and 0.55: the 0.95 prediction (IoU 0.6) takes the GT.
+    assert tp[0, 0]
+    assert not tp[1, 0]
+    # Threshold 0.65 and up: the first cannot match, so the second (IoU 0.9) takes it up to 0.9.
+    assert not tp[0, 3]
+    assert tp[1, 3]
+    assert tp[1, 8]
+    assert not tp[1, 9]
+
+
+def test_matching_requires_same_class() -> None:
+    """A perfect box of the wrong class is never a true positive."""
+    tp = match_predictions(np.array([[1.0]]), np.array([1]), np.array([0]), np.array([0.9]))
+    assert not tp.any()
+
+
+def test_precision_recall_f1_at_best_confidence() -> None:
+    """Two TPs above an FP: best F1 stops before the FP, at P = 1 and R = 2/3."""
+    tp = np.array([[True], [True], [False]])
+    conf = np.array([0.9, 0.8, 0.3])
+    res = ap_per_class(tp, conf, np.zeros(3, np.int64), np.zeros(3, np.int64), nc=1)
+    assert res.precision[0] == pytest.approx(1.0)
+    assert res.recall[0] == pytest.approx(2 / 3)
+    assert res.f1[0] == pytest.approx(0.8)
+    assert 0.3 < res.best_conf <= 0.8
+
+
+def test_confusion_matrix_counts_hits_confusions_and_misses() -> None:
+    """A right hit, a class confusion, a missed GT and a spurious box land in their cells."""
+    cm = ConfusionMatrix(nc=2)
+    iou = np.array([[0.9, 0.0, 0.0], [0.0, 0.8, 0.0], [0.0, 0.0, 0.0]])
+    cm.update(iou, np.array([0, 0, 1]), np.array([0.9, 0.9, 0.9]), np.array([0, 1, 1]))
+    m = cm.matrix
+    assert m[0, 0] == 1  # predicted 0, true 0
+    assert m[0, 1] == 1  # predicted 0, true 1
+    assert m[2, 1] == 1  # missed true 1 (background row)
+    assert m[1, 2] == 1  # spurious predicted 1 (background column)
+    assert m.sum() == 4
+
+
+def test_summary_means_over_classes_with_instances() -> None:
+    """Overall mAP averages only classes that have ground truth."""
+    tp = np.array([[True] * 10, [False] * 10])
+    conf = np.array([0.9, 0.8])
+    res = ap_per_class(tp, conf, np.array([0, 1]), np.array([0]), nc=2)
+    s = EvalResult.summary(res)
+    assert s["map50"] == pytest.approx(1.0)
+    assert s["map50_95"] == pytest.approx(1.0)

@@ -1,0 +1,147 @@
+"""Tests of training: a 2-epoch CPU run with eval, resume, and a 2-process DDP run (gloo)."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+import torch
+
+from perception.data import Batch, YoloDataset, collate, list_images, load_data_config
+from perception.infer import Detector
+from perception.loss import DetectionLoss
+from perception.metrics import eval_main
+from perception.model import build_model
+from perception.synth import draw_shapes_dataset
+from perception.train import train_main
+
+torch.set_num_threads(2)
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _rows(csv_path: Path) -> list[dict[str, str]]:
+    with csv_path.open(newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _total(row: dict[str, str]) -> float:
+    return sum(float(v) for k, v in row.items() if k.startswith("train/"))
+
+
+def test_loss_falls_on_repeated_batch_and_reaches_every_parameter(tmp_path: Path) -> None:
+    """A few SGD steps on one batch lower the loss, and every parameter gets a gradient."""
+    data = load_data_config(draw_shapes_dataset(tmp_path / "d", 10, seed=3, imgsz_hw=(64, 64)))
+    ds = YoloDataset(list_images(data.splits["train"]), 3, 64, augment=False, segment=False)
+    batch = collate([ds[i] for i in range(2)])
+    assert isinstance(batch, Batch)
+    torch.manual_seed(0)
+    model = build_model("yolov8n", 3)
+    crit = DetectionLoss(model)
+    opt = torch.optim.SGD(model.parameters(), lr=0.01, momentum=0.9)
+    x = batch.images.float() / 255
+    first = None
+    for step in range(4):
+        loss, _ = crit(model(x), batch.targets)
+        opt.zero_grad()
+        loss.backward()
+        if step == 0:
+            first = float(loss.detach())
+            assert all(p.grad is not None for p in model.parameters())
+        opt.step()
+    last, _ = crit(model(x), batch.targets)
+    assert first is not None
+    assert float(last.detach()) < first
+
+
+def test_seg_loss_trains_the_mask_head(tmp_path: Path) -> None:
+    """With polygon labels the seg loss is positive and its gradient reaches the prototypes."""
+    data = load_data_config(
+        draw_shapes_dataset(tmp_path / "d", 6, seed=4, imgsz_hw=(64, 64), segment=True)
+    )
+    ds = YoloDataset(list_images(data.splits["train"]), 3, 64, augment=True, segment=True)
+    batch = collate([ds[i] for i in range(2)])
+    model = build_model("yolov8n-seg", 3)
+    loss, items = DetectionLoss(model)(
+        model(batch.images.float() / 255), batch.targets, batch.masks
+    )
+    assert items.shape == (4,)
+    assert float(items[3]) > 0
+    loss.backward()
+    assert model.proto is not None
+    assert model.proto.cv3.conv.weight.grad is not None
+    assert float(model.proto.cv3.conv.weight.grad.abs().sum()) > 0
+
+
+@pytest.mark.slow
+def test_two_epoch_training_writes_outputs_and_evaluates(tmp_path: Path) -> None:
+    """Two CPU epochs on 16 images at 160 px lower the loss and leave CSV, PNGs and weights."""
+    data = draw_shapes_dataset(tmp_path / "data", 20, seed=0, imgsz_hw=(160, 160))
+    out = tmp_path / "run"
+    best = train_main(data, "ra-yolo-n", 2, 160, 4, "cpu", False, out, seed=0)
+    assert best == out / "weights" / "best.pt"
+    for name in (
+        "results.csv",
+        "results.png",
+        "PR_curve.png",
+        "confusion_matrix.png",
+        "weights/last.pt",
+    ):
+        assert (out / name).is_file(), name
+    rows = _rows(out / "results.csv")
+    assert [r["epoch"] for r in rows] == ["0", "1"]
+    assert _total(rows[1]) < _total(rows[0])
+    blob = torch.load(best, weights_only=True)
+    assert "train_state" not in blob
+    assert "train_main(" in blob["train_command"]
+    res = eval_main(best, data, split="test", json_out=True)
+    assert set(res["box"]["overall"]) == {"precision", "recall", "f1", "map50", "map50_95"}
+    assert [c["class"] for c in res["box"]["per_class"]] == ["circle", "rectangle", "triangle"]
+    assert (out / "weights" / "eval_test_PR_curve.png").is_file()
+    assert (out / "weights" / "eval_test.json").is_file()
+    assert Detector.load(best, threads=1).class_names == ("circle", "rectangle", "triangle")
+    # Resume from last.pt continues with the third epoch and appends to the CSV.
+    train_main(data, "ra-yolo-n", 3, 160, 4, "cpu", True, out, seed=0)
+    assert [r["epoch"] for r in _rows(out / "results.csv")] == ["0", "1", "2"]
+
+
+@pytest.mark.slow
+def test_two_process_ddp_epoch_on_cpu(tmp_path: Path) -> None:
+    """torchrun with 2 gloo processes trains one epoch; only rank 0 writes results."""
+    data = draw_shapes_dataset(tmp_path / "data", 10, seed=1, imgsz_hw=(64, 64))
+    out = tmp_path / "run"
+    script = tmp_path / "ddp_train.py"
+    script.write_text(
+        textwrap.dedent(
+            f"""
+            import os
+            from pathlib import Path
+            from perception.train import train_main
+            data, out = Path({str(data)!r}), Path({str(out)!r})
+            best = train_main(data, "yolov8n", 1, 64, 4, "cpu", False, out)
+            print("rank", os.environ["RANK"], "world", os.environ["WORLD_SIZE"], "done", best)
+            """
+        ),
+        encoding="utf-8",
+    )
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node=2",
+        str(script),
+    ]
+    proc = subprocess.run(
+        cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=240, check=False
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "rank 0 world 2 done" in proc.stdout
+    assert "rank 1 world 2 done" in proc.stdout
+    assert len(_rows(out / "results.csv")) == 1
+    assert (out / "weights" / "best.pt").is_file()
