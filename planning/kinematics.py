@@ -19,6 +19,7 @@ by Euclidean joint distance from a reference configuration. An unreachable pose 
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -209,7 +210,7 @@ def _checked_joints(q: ArrayLike, dof: int) -> FloatArray:
 # ----------------------------------------------------------------------------- base class
 
 
-class _AnalyticArm:
+class _AnalyticArm(ABC):
     """Shared IK plumbing: joint mapping, limit wrapping, verification, ranking."""
 
     name: str
@@ -238,15 +239,17 @@ class _AnalyticArm:
         self._turns = np.stack([g.ravel() for g in grids], axis=-1).astype(np.float64)
 
     # -- model hooks
+    @abstractmethod
     def _fk_model(self, theta: FloatArray) -> FloatArray:
-        raise NotImplementedError
+        """Flange poses (n, 4, 4) for model angles (n, 6)."""
 
+    @abstractmethod
     def _ik_model(self, T: FloatArray, theta_ref: FloatArray) -> FloatArray:
         """Candidates (n, 8, 6) in model angles, NaN rows where a branch has no solution."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _points_model(self, theta: FloatArray) -> FloatArray:
-        raise NotImplementedError
+        """Link chain points (n, 7, 3) for model angles (n, 6)."""
 
     def link_points_batch(self, q_rad: NDArray[np.float64]) -> FloatArray:
         """Points (n, 7, 3) along the link chain, base to flange; consecutive pairs are links."""
