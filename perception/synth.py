@@ -99,24 +99,41 @@ def mask_to_box_line(mask: NDArray[np.bool_], class_id: int) -> str | None:
     return box_line(class_id, float(x1), float(y1), float(x2), float(y2), w, h)
 
 
-def mask_to_polygon_lines(
+def merge_polygons(parts: list[NDArray[np.int32]]) -> NDArray[np.int32]:
+    """Join polygons into one by zero-width bridges between their closest points.
+
+    An instance split by an occluder stays one instance: filling the joined polygon
+    covers every part (the bridges have no area).
+    """
+    merged = parts[0]
+    for part in parts[1:]:
+        d = np.linalg.norm(merged[:, None, :].astype(np.float64) - part[None, :, :], axis=2)
+        i, k = np.unravel_index(int(np.argmin(d)), d.shape)
+        loop = np.roll(part, -int(k), axis=0)
+        merged = np.concatenate((merged[: i + 1], loop, loop[:1], merged[i:]), 0)
+    return merged
+
+
+def mask_to_polygon_line(
     mask: NDArray[np.bool_], class_id: int, min_area_px: float = 20.0
-) -> list[str]:
-    """One ``class x1 y1 ...`` line per outer contour of a mask (pieces split by occlusion)."""
+) -> str | None:
+    """``class x1 y1 ...`` (normalised) of a mask's outer contours, joined; None if empty."""
     h, w = mask.shape
     contours, _ = cv2.findContours(
         mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
     )
-    lines = []
-    for contour in contours:
-        if cv2.contourArea(contour) < min_area_px or len(contour) < 3:
+    parts = []
+    for contour in sorted(contours, key=cv2.contourArea, reverse=True):
+        if cv2.contourArea(contour) < min_area_px:
             continue
-        pts = cv2.approxPolyDP(contour, 1.0, True).reshape(-1, 2)
-        if len(pts) < 3:
-            continue
-        coords = " ".join(f"{x / w:.6f} {y / h:.6f}" for x, y in pts)
-        lines.append(f"{class_id} {coords}")
-    return lines
+        pts = cv2.approxPolyDP(contour, 1.0, True).reshape(-1, 2).astype(np.int32)
+        if len(pts) >= 3:
+            parts.append(pts)
+    if not parts:
+        return None
+    poly = merge_polygons(parts)
+    coords = " ".join(f"{x / w:.6f} {y / h:.6f}" for x, y in poly)
+    return f"{class_id} {coords}"
 
 
 def synth_main(
@@ -203,7 +220,8 @@ def synth_main(
                 line = mask_to_box_line(m, int(cid))
                 lines += [line] if line else []
             else:
-                lines += mask_to_polygon_lines(m, int(cid))
+                poly = mask_to_polygon_line(m, int(cid))
+                lines += [poly] if poly else []
         n_objects += len(lines)
         split = splits[i]
         stem = f"{cell}_{seed}_{i:06d}"
