@@ -7,8 +7,9 @@
   (``t0 + k·cycle``, so sleep overshoot never accumulates into drift), with
   ``AIPos`` (measured), ``ASPos`` (start pose + AK), ``Delay`` and an ``IPOC`` that
   advances by the cycle in ms;
-- expects the ``<Sen>`` answer with the same IPOC before the next cycle; a missing or
-  late answer counts into ``Delay``; ``late_limit`` of them in a row stop RSI;
+- expects the ``<Sen>`` answer with the same IPOC within one cycle of sending (judged
+  by the kernel's arrival stamp); a missing or late answer counts into ``Delay``;
+  ``late_limit`` of them in a row stop RSI;
 - applies the absolute AK correction (start pose + AK) to the plant; stops RSI when a
   correction leaves the AXISCORR limits or when ``Stop`` is 1;
 - records every ``<Sen>`` AK it receives (in time, late or duplicated) so tests can
@@ -277,8 +278,9 @@ class RsiEmulator:
                 k += int(skipped)
                 continue
             ipoc = str(self.config.ipoc_start + k * self._cycle_ms)
-            rt_offset = time.time_ns() - clock()
-            deadline_rt = deadline + rt_offset
+            # The answer is due one cycle after this datagram really left: a robot thread
+            # that itself woke late must not charge its own delay to the sensor.
+            deadline_rt = time.time_ns() + cycle
             self._send_rob(sock, dest, k, ipoc, clock())
             answered = False
             while True:
