@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from common.errors import ConfigError, DeviceUnavailable, DriverTimeout
 from drivers.base import CameraIntrinsics, RGBDFrame
-from drivers.sim.scenes import GROUND_INSTANCE_ID, ObjectKind, SceneSpec, as_client
+from drivers.sim.scenes import GROUND_INSTANCE_ID, SceneSpec, as_client
 from drivers.sim.textures import Lighting
 
 log = structlog.get_logger()
@@ -292,7 +292,7 @@ class SimCamera:
                 spec_map[body + 1] = 0.55 if wet else 0.03
                 continue
             spec_map[body + 1] = obj.specular if obj is not None else 0.0
-            if obj is None or obj.kind is not ObjectKind.STONE:
+            if obj is None or obj.kind.is_target:
                 inst[body + 1] = iid
                 cls[body + 1] = obj.class_id if obj is not None else -1
             elif wet:

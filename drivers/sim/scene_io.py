@@ -30,7 +30,6 @@ from common.errors import CellError
 from drivers.sim.camera import SimCamera, SimCameraConfig, projection_matrix, view_matrix
 from drivers.sim.scenes import (
     LogFactory,
-    ObjectKind,
     Scenario,
     SceneSpec,
     as_client,
@@ -181,7 +180,7 @@ def write_scene(
             "seed": obj.seed,
             "T_base_obj": poses[obj.instance_id],
         }
-        if obj.kind is not ObjectKind.STONE:
+        if obj.kind.is_target:
             entry["box_xyxy_px"] = list(box[:4]) if box is not None else None
             visible = box[4] if box is not None else 0
             entry["visible_px"] = visible

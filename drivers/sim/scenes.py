@@ -9,7 +9,8 @@ frame: x right, y down, z along the optical axis) with optional jitter, and dist
 ``generate_scene`` is pure (the same arguments, the same spec). ``build_scene`` loads a
 spec into a pybullet client and lets scenario-B drops settle for a bounded number of
 steps; the pybullet world is the base frame. Instance ids: targets 1..n, distractor
-stones from ``STONE_INSTANCE_BASE``, the ground 0 (it renders as background).
+distractors (stones, clutter) from ``STONE_INSTANCE_BASE``, the ground 0; distractors and
+the ground render as background in the masks.
 """
 
 from __future__ import annotations
@@ -52,6 +53,12 @@ class ObjectKind(enum.Enum):
     TOOL = "tool"
     LOG = "log"
     STONE = "stone"
+    CLUTTER = "clutter"  # twigs, bolts, scraps: distractors like the stones
+
+    @property
+    def is_target(self) -> bool:
+        """True for what a detector should find (tools, logs); distractors are background."""
+        return self in (ObjectKind.TOOL, ObjectKind.LOG)
 
 
 class LogLike(Protocol):
@@ -99,6 +106,7 @@ class SceneConfig:
     tools_b: tuple[int, int] = (5, 8)
     logs: tuple[int, int] = (1, 4)
     stones: tuple[int, int] = (4, 10)
+    clutter: tuple[int, int] = (0, 3)  # twigs, bolts and scraps among the ballast
     separation_m: float = 0.04  # scenario A: least gap between tool footprints
     cluster_radius_m: float = 0.10  # scenario B: spread of the drop points
     settle_steps: int = 480  # most physics steps (1/240 s) to let drops come to rest
@@ -117,6 +125,7 @@ def default_config(cell: str) -> SceneConfig:
             camera_xyz_m=(1.8, 0.0, 3.2),
             camera_look_at_m=(1.8, 0.0, 0.0),
             stones=(0, 0),
+            clutter=(0, 0),
             settle_steps=240,
             ground_friction=1.0,
         )
@@ -300,6 +309,50 @@ def _stones(
     return tuple(out)
 
 
+CLUTTER_KINDS = ("twig", "bolt", "scrap")
+
+
+def _box_around(pts: NDArray[np.float64], margin_m: float) -> NDArray[np.float64]:
+    lo, hi = pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
+    return np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+
+
+def _clutter(
+    rng: np.random.Generator,
+    cfg: SceneConfig,
+    n: int,
+    ids: tuple[int, int],  # (first instance id, seed base)
+    keep_clear: list[NDArray[np.float64]],
+) -> tuple[SceneObject, ...]:
+    """Twigs, bolts and scraps on the bed, kept off ``keep_clear`` (the tools' footprints)."""
+    cx, cy = cfg.workspace_centre_m
+    sx, sy = cfg.workspace_size_m
+    out = []
+    for i in range(n):
+        kind = CLUTTER_KINDS[int(rng.integers(len(CLUTTER_KINDS)))]
+        for _ in range(50):
+            x = cx + rng.uniform(-sx / 2, sx / 2)
+            y = cy + rng.uniform(-sy / 2, sy / 2)
+            square = _box_around(np.array([[x, y]]), 0.11)
+            if all(footprint_gap_m(square, fp) > 0.0 for fp in keep_clear):
+                break
+        else:
+            continue  # no free spot: fewer clutter pieces
+        T = T_from_xyz_rpy((x, y, cfg.ground_z_m + 0.015), (0.0, 0.0, rng.uniform(-np.pi, np.pi)))
+        shine = 0.3 if kind == "bolt" else 0.05
+        out.append(SceneObject(ids[0] + i, ObjectKind.CLUTTER, kind, -1, ids[1] + i, _ro(T), shine))
+    return tuple(out)
+
+
+def _distractors(
+    rng: np.random.Generator, cfg: SceneConfig, seed: int, keep_clear: list[NDArray[np.float64]]
+) -> tuple[SceneObject, ...]:
+    stones = _stones(rng, cfg, int(rng.integers(cfg.stones[0], cfg.stones[1] + 1)), seed)
+    n_clutter = int(rng.integers(cfg.clutter[0], cfg.clutter[1] + 1))
+    ids = (STONE_INSTANCE_BASE + len(stones), seed * 1000 + 500)
+    return stones + _clutter(rng, cfg, n_clutter, ids, keep_clear)
+
+
 def generate_scene(
     cell: str,
     scenario: Scenario | str,
@@ -351,7 +404,10 @@ def generate_scene(
                     tool.specular,
                 )
             )
-        distractors = _stones(rng, cfg, int(rng.integers(cfg.stones[0], cfg.stones[1] + 1)), seed)
+        clear = [footprint_corners(_tool(o.class_name, o.seed), o.T_base_obj) for o in objects]
+        if sc is Scenario.B and clear:  # one box around the whole pile
+            clear = [_box_around(np.concatenate(clear), 0.05)]
+        distractors = _distractors(rng, cfg, seed, clear)
     elif cell == "logs":
         factory = log_factory if log_factory is not None else _default_log_factory
         touching = sc is Scenario.B
@@ -388,7 +444,7 @@ def generate_scene(
             objects.append(
                 SceneObject(i + 1, ObjectKind.LOG, "log", LOG_CLASS_ID, seeds[i], _ro(T), 0.05)
             )
-        distractors = _stones(rng, cfg, int(rng.integers(cfg.stones[0], cfg.stones[1] + 1)), seed)
+        distractors = _distractors(rng, cfg, seed, [])
     else:
         raise ValueError(f"unknown cell {cell!r}; expected 'tools' or 'logs'")
     spec = SceneSpec(
@@ -564,6 +620,45 @@ def _stone_body(c: Any, obj: SceneObject, wet: bool) -> int:
     return body
 
 
+def _clutter_body(c: Any, obj: SceneObject, wet: bool) -> int:
+    """A twig (brown stick), a bolt (rusty steel) or a scrap (thin coloured sheet)."""
+    import pybullet as pb
+
+    rng = np.random.default_rng([obj.seed & 0xFFFFFFFF, 5152])
+    dim = 0.6 if wet else 1.0
+    kw: dict[str, Any]
+    if obj.class_name == "twig":
+        r, length = float(rng.uniform(0.003, 0.008)), float(rng.uniform(0.08, 0.22))
+        rgb = np.array([0.36, 0.25, 0.15]) * rng.uniform(0.7, 1.2)
+        shape, kw, density = pb.GEOM_CYLINDER, {"radius": r, "length": length}, 600.0
+        orn, vol = (
+            _quat(T_from_xyz_rpy((0, 0, 0), (0, np.pi / 2, 0))[:3, :3]),
+            np.pi * r * r * length,
+        )
+    elif obj.class_name == "bolt":
+        r, length = float(rng.uniform(0.007, 0.012)), float(rng.uniform(0.04, 0.09))
+        rgb = np.array([0.45, 0.30, 0.20]) * rng.uniform(0.8, 1.1)
+        shape, kw, density = pb.GEOM_CYLINDER, {"radius": r, "length": length}, 7850.0
+        orn, vol = (
+            _quat(T_from_xyz_rpy((0, 0, 0), (0, np.pi / 2, 0))[:3, :3]),
+            np.pi * r * r * length,
+        )
+    else:
+        half = [float(rng.uniform(0.025, 0.06)), float(rng.uniform(0.02, 0.05)), 0.0008]
+        rgb = rng.uniform(0.2, 0.95, 3)
+        shape, kw, density = pb.GEOM_BOX, {"halfExtents": half}, 900.0
+        orn, vol = [0.0, 0.0, 0.0, 1.0], 8.0 * half[0] * half[1] * half[2]
+    col_kw = {("height" if k == "length" else k): v for k, v in kw.items()}  # pybullet's names
+    col = c.createCollisionShape(shape, collisionFrameOrientation=orn, **col_kw)
+    vis = c.createVisualShape(
+        shape, visualFrameOrientation=orn, rgbaColor=[*np.clip(rgb * dim, 0, 1).tolist(), 1.0], **kw
+    )
+    body = int(c.createMultiBody(float(vol) * density, col, vis, [0, 0, 0]))
+    c.changeDynamics(body, -1, lateralFriction=0.8, restitution=0.0, rollingFriction=0.01)
+    _reset_pose(c, body, np.asarray(obj.T_base_obj), np.zeros(3))
+    return body
+
+
 def _slab_points(
     v: NDArray[np.float64], edges_v: NDArray[np.float64], a: float, b: float
 ) -> NDArray[np.float64]:
@@ -691,7 +786,8 @@ def build_scene(
         else:
             bodies[obj.instance_id] = _log_body(c, factory(obj.seed), T)
     for obj in spec.distractors:
-        bodies[obj.instance_id] = _stone_body(c, obj, spec.ballast.wet)
+        make = _stone_body if obj.kind is ObjectKind.STONE else _clutter_body
+        bodies[obj.instance_id] = make(c, obj, spec.ballast.wet)
     steps = 0
     if settle_physics and spec.settle_steps > 0:
         gz = c.getPhysicsEngineParameters().get("gravityAccelerationZ", 0.0)

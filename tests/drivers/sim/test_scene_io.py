@@ -60,6 +60,8 @@ def test_boxes_match_the_instance_masks_and_the_projected_tools(tools_b: list[Pa
     inst = cv2.imread(str(by["instance.png"]), cv2.IMREAD_UNCHANGED).astype(np.int32)
     doc = json.loads(by["scene.json"].read_text())
     boxes = boxes_from_mask(inst)
+    targets = {o["instance_id"] for o in doc["objects"] if o["kind"] in ("tool", "log")}
+    assert set(boxes) <= targets  # stones and clutter are background in the masks
     K = doc["intrinsics"]
     T_cam_base = np.linalg.inv(np.asarray(doc["T_base_cam"]))
     tools = [o for o in doc["objects"] if o["kind"] == "tool"]

@@ -259,3 +259,20 @@ def test_unknown_cell_is_rejected() -> None:
     """A cell other than tools or logs is a ValueError."""
     with pytest.raises(ValueError, match="cell"):
         generate_scene("bricks", "A", 0)
+
+
+def test_clutter_lies_off_the_tools_and_counts_as_a_distractor() -> None:
+    """Twigs, bolts and scraps appear among the distractors, clear of scenario-A tools."""
+    kinds = set()
+    for seed in range(12):
+        spec = generate_scene("tools", "A", seed, replace(SMALL, clutter=(2, 3)))
+        fps = [footprint_corners(generate_tool(o.class_name, o.seed), o.T_base_obj)
+               for o in spec.objects]  # fmt: skip
+        for d in spec.distractors:
+            assert d.instance_id >= STONE_INSTANCE_BASE
+            assert not d.kind.is_target
+            if d.kind is ObjectKind.CLUTTER:
+                kinds.add(d.class_name)
+                xy = d.T_base_obj[:2, 3]
+                assert all(footprint_gap_m(np.array([xy]), fp) > 0.05 for fp in fps)
+    assert kinds == {"twig", "bolt", "scrap"}
