@@ -64,7 +64,7 @@ class SimCameraConfig:
     edge_hole_rel: float = 0.03  # depth jump (relative to z) per pixel that invalidates
     rgb_noise_std: float = 2.0 / 255.0
     shadows: bool = True  # cast shadows in direct sun (a shadow-map pass)
-    shadow_map_px: int = 512
+    shadow_map_px: int = 384
     shadow_bias_m: float = 0.006
     seed: int = 0
 
@@ -262,7 +262,8 @@ class SimCamera:
             np.asarray(proj, dtype=np.float64).reshape(4, 4).T
             @ np.asarray(view, dtype=np.float64).reshape(4, 4).T
         )
-        pts = P_base.reshape(-1, 3)
+        sub = P_base[::2, ::2]  # test at half resolution; the penumbra blur hides it
+        pts = sub.reshape(-1, 3)
         clip = pts @ M[:3, :3].T.astype(np.float32) + M[:3, 3].astype(np.float32)
         w = pts @ M[3, :3].astype(np.float32) + np.float32(M[3, 3])
         ndc = clip / w[:, None]
@@ -274,9 +275,11 @@ class SimCamera:
         texel_m = 2.0 * half * 1.15 / n_px
         bias = max(self._cfg.shadow_bias_m, 2.0 * texel_m / max(float(light_dir[2]), 0.3))
         shadowed = (w > z_map + bias) & (np.abs(ndc[:, 0]) < 1) & (np.abs(ndc[:, 1]) < 1)
-        lit = (~shadowed).astype(np.float32).reshape(P_base.shape[:2])
+        lit = (~shadowed).astype(np.float32).reshape(sub.shape[:2])
+        H, W = P_base.shape[:2]
+        lit = cv2.resize(cv2.GaussianBlur(lit, (3, 3), 0), (W, H), interpolation=cv2.INTER_LINEAR)
         lit[empty] = 1.0
-        return np.asarray(cv2.GaussianBlur(lit, (5, 5), 0), dtype=np.float32)  # penumbra
+        return np.asarray(lit, dtype=np.float32)
 
     def _lut(self, n_max: int) -> tuple[NDArray[np.int32], NDArray[np.int16], NDArray[np.float32]]:
         inst = np.zeros(n_max + 2, dtype=np.int32)  # index body + 1 (seg -1 is background)
