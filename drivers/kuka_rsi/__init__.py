@@ -4,6 +4,7 @@
 - ``config``: ``RsiConfig``, one channel per robot, validated on construction;
   ``rsi_config_from_mapping`` reads it from a TOML table.
 - ``udp``: kernel arrival stamps (``SO_TIMESTAMPNS``) and truncation-aware receive.
+- ``shared``: the lock-free shared-memory layout between driver and responder.
 - ``responder``: the real-time process answering each ``<Rob>`` within the cycle
   (ruckig step, AXISCORR clamp, IPOC echo, drop rules, silence fault, latency record).
 - ``driver``: ``KukaRsiDriver``, the ``Arm``/``DigitalOut`` seen by the controller.

@@ -23,6 +23,7 @@ CYCLES_S = (0.004, 0.012)
 DEFAULT_PORT_HANDLING = 49152
 DEFAULT_PORT_MILLING = 49153
 START_METHODS = ("forkserver", "spawn")
+MAX_OUTPUTS = 8  # output cells in the shared block
 
 Deg6 = tuple[float, float, float, float, float, float]
 
@@ -104,6 +105,8 @@ class RsiConfig:
                 raise bad(key, "positive limits (deg/s, deg/s², deg/s³)")
         if self.silent_cycles_fault < 1:
             raise bad("silent_cycles_fault", "at least 1 cycle")
+        if len(self.digital_outputs) > MAX_OUTPUTS:
+            raise bad("digital_outputs", f"at most {MAX_OUTPUTS} output elements")
         if len(set(self.digital_outputs)) != len(self.digital_outputs):
             raise bad("digital_outputs", "unique element names")
         for out in self.digital_outputs:

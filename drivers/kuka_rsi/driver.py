@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from common.errors import DriverError, DriverTimeout
 from drivers.base import ArmStatus, JointPath, MotionOutcome, MotionResult
 from drivers.kuka_rsi import responder as rsp
+from drivers.kuka_rsi import shared as shm
 from drivers.kuka_rsi.config import RsiConfig
 
 log = structlog.get_logger()
@@ -80,7 +81,7 @@ class KukaRsiDriver:
         self._cmd: Connection | None = None
         self._evt: Connection | None = None
         self._reader: threading.Thread | None = None
-        self._block: rsp.SharedBlock | None = None
+        self._block: shm.SharedBlock | None = None
         self._views: tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]] | None = None
         self._port: int | None = None
         self._rt_policy = ""
@@ -115,10 +116,10 @@ class KukaRsiDriver:
         self._start_pose = None
         self._results.clear()
         ctx = mp.get_context(self.config.start_method)
-        block = rsp.SharedBlock(
-            ints=ctx.RawArray("q", rsp.N_INT),
-            floats=ctx.RawArray("d", rsp.N_FLOAT),
-            latencies=ctx.RawArray("q", rsp.LATENCY_CAPACITY),
+        block = shm.SharedBlock(
+            ints=ctx.RawArray("q", shm.N_INT),
+            floats=ctx.RawArray("d", shm.N_FLOAT),
+            latencies=ctx.RawArray("q", shm.LATENCY_CAPACITY),
         )
         cmd_recv, cmd_send = ctx.Pipe(duplex=False)
         evt_recv, evt_send = ctx.Pipe(duplex=False)
@@ -134,7 +135,7 @@ class KukaRsiDriver:
         self._proc, self._cmd, self._evt, self._block = proc, cmd_send, evt_recv, block
         self._views = block.views()
         for j, name in enumerate(self.config.digital_outputs):
-            self._views[0][rsp.OUTPUT0 + j] = int(self._outputs[name])
+            self._views[0][shm.OUTPUT0 + j] = int(self._outputs[name])
         self._reader = threading.Thread(target=self._read_events, name=f"rsi-{self.name}-events")
         self._reader.daemon = True
         self._reader.start()
@@ -181,7 +182,7 @@ class KukaRsiDriver:
         self._closing = True
         views = self._views
         if views is not None:
-            views[0][rsp.CLOSE_STOP] = int(self.config.send_stop)
+            views[0][shm.CLOSE_STOP] = int(self.config.send_stop)
         if cmd is not None:
             with contextlib.suppress(OSError, ValueError):
                 cmd.send(("close",))
@@ -252,14 +253,14 @@ class KukaRsiDriver:
     def _snapshot(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
         if self._views is None:
             raise DriverError("not connected", device=self.name)
-        return rsp.read_consistent(self._views[0], self._views[1])
+        return shm.read_consistent(self._views[0], self._views[1])
 
     def status(self) -> ArmStatus:
         """Connection, fault and measured joints (zeros before the first packet)."""
         if self._views is None:
             return ArmStatus(connected=False, enabled=False, q_rad=(0.0,) * 6, fault=self._fault)
         _, floats = self._snapshot()
-        q = tuple(float(v) for v in floats[rsp.Q_MEAS : rsp.Q_MEAS + 6])
+        q = tuple(float(v) for v in floats[shm.Q_MEAS : shm.Q_MEAS + 6])
         ok = self._connected and not self._fault
         return ArmStatus(connected=self._connected, enabled=ok, q_rad=q, fault=self._fault)
 
@@ -268,7 +269,7 @@ class KukaRsiDriver:
         if not self._connected:
             raise DriverError("not connected", device=self.name)
         _, floats = self._snapshot()
-        return floats[rsp.Q_MEAS : rsp.Q_MEAS + 6].copy()
+        return floats[shm.Q_MEAS : shm.Q_MEAS + 6].copy()
 
     @property
     def start_pose_rad(self) -> tuple[float, ...]:
@@ -318,7 +319,7 @@ class KukaRsiDriver:
                     )
                 motion_id = self._next_motion
                 self._next_motion += 1
-            stop_seq = int(self._views[0][rsp.STOP_REQ])
+            stop_seq = int(self._views[0][shm.STOP_REQ])
             self._cmd.send(("move", motion_id, wps.tolist(), path.max_speed_scale, stop_seq))
             log.info("rsi_move_started", robot=self.name, waypoints=len(wps), label=path.label)
             result = self._wait_motion(motion_id, t0 + timeout_s)
@@ -352,13 +353,13 @@ class KukaRsiDriver:
 
     def _q_meas(self) -> tuple[float, ...]:
         _, floats = self._snapshot()
-        return tuple(float(v) for v in floats[rsp.Q_MEAS : rsp.Q_MEAS + 6])
+        return tuple(float(v) for v in floats[shm.Q_MEAS : shm.Q_MEAS + 6])
 
     def stop_now(self) -> None:
         """Brake the running motion to rest; thread-safe, lock-free, never blocks."""
         views = self._views
         if views is not None:
-            views[0][rsp.STOP_REQ] += 1
+            views[0][shm.STOP_REQ] += 1
 
     # -- DigitalOut ----------------------------------------------------------------------
     def set_output(self, name: str, value: bool) -> None:
@@ -368,7 +369,7 @@ class KukaRsiDriver:
         self._outputs[name] = bool(value)
         views = self._views
         if views is not None:
-            views[0][rsp.OUTPUT0 + self.config.digital_outputs.index(name)] = int(bool(value))
+            views[0][shm.OUTPUT0 + self.config.digital_outputs.index(name)] = int(bool(value))
 
     def outputs(self) -> dict[str, bool]:
         """Values of all configured outputs."""
@@ -378,8 +379,8 @@ class KukaRsiDriver:
     def stats(self) -> RsiStats:
         """Counters since ``listen`` (drops, late answers, clamps)."""
         ints, _ = self._snapshot()
-        first = rsp.PACKETS
-        counts = {name: int(ints[first + i]) for i, name in enumerate(rsp.COUNTER_NAMES)}
+        first = shm.PACKETS
+        counts = {name: int(ints[first + i]) for i, name in enumerate(shm.COUNTER_NAMES)}
         return RsiStats(**counts, rt_policy=self._rt_policy)
 
     def latencies_ns(self) -> NDArray[np.int64]:
@@ -387,8 +388,8 @@ class KukaRsiDriver:
         if self._views is None:
             raise DriverError("not connected", device=self.name)
         ints, _, lat = self._views
-        n = int(ints[rsp.LAT_COUNT])
-        cap = rsp.LATENCY_CAPACITY
+        n = int(ints[shm.LAT_COUNT])
+        cap = shm.LATENCY_CAPACITY
         if n <= cap:
             return lat[:n].copy()
         k = n % cap

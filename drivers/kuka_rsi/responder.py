@@ -34,82 +34,47 @@ import select
 import socket
 import time
 import traceback
-from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
 from common.errors import DriverProtocolError
 from drivers.kuka_rsi.config import RsiConfig
 from drivers.kuka_rsi.protocol import SenEncoder, parse_rob
-from drivers.kuka_rsi.udp import enable_rx_timestamps, recv_stamped
-
-# Integer cells. SEQ..CLAMPED are written by the responder under the sequence lock.
-SEQ, STATE, PACKETS, ANSWERED, FOREIGN, MALFORMED, OVERSIZE, EMPTY = range(8)
-DUPLICATE, OUT_OF_ORDER, LATE, MAX_LATE_RUN, CLAMPED, ROBOT_DELAY, LAT_COUNT, STALE = range(8, 16)
-# Owner-written cells.
-STOP_REQ, CLOSE_STOP, OUTPUT0 = 16, 17, 18
-MAX_OUTPUTS = 8
-N_INT = OUTPUT0 + MAX_OUTPUTS
-COUNTER_NAMES = (
-    "packets",
-    "answered",
-    "foreign",
-    "malformed",
-    "oversize",
-    "empty",
-    "duplicate",
-    "out_of_order",
-    "late",
-    "max_late_run",
-    "clamped",
-    "robot_delay",
-    "latency_samples",
-    "stale_skipped",
+from drivers.kuka_rsi.shared import (
+    ANSWERED,
+    CLAMPED,
+    CLOSE_STOP,
+    DUPLICATE,
+    EMPTY,
+    FOREIGN,
+    LAT_COUNT,
+    LATE,
+    LATENCY_CAPACITY,
+    MALFORMED,
+    MAX_LATE_RUN,
+    N_INT,
+    OUT_OF_ORDER,
+    OUTPUT0,
+    OVERSIZE,
+    PACKETS,
+    Q0,
+    Q_CMD,
+    Q_MEAS,
+    ROBOT_DELAY,
+    SEQ,
+    STALE,
+    STATE,
+    STOP_REQ,
+    SharedBlock,
 )
-# Float cells (rad): measured, commanded setpoint, start pose.
-Q_MEAS, Q_CMD, Q0 = 0, 6, 12
-N_FLOAT = 18
-LATENCY_CAPACITY = 1 << 17  # 8.7 min at 4 ms
+from drivers.kuka_rsi.udp import enable_rx_timestamps, recv_stamped
 
 ST_STARTING, ST_LISTENING, ST_CONNECTED, ST_FAULTED, ST_CLOSED = range(5)
 _DROP_EVENTS_PER_KIND = 5
 _CLOSE_WAIT_NS = 500_000_000  # how long close() waits for robot packets to answer Stop=1
-
-
-@dataclass
-class SharedBlock:
-    """The arrays shared with the owner; picklable into a spawned/forkserver child."""
-
-    ints: Any  # multiprocessing RawArray('q', N_INT)
-    floats: Any  # RawArray('d', N_FLOAT)
-    latencies: Any  # RawArray('q', LATENCY_CAPACITY)
-
-    def views(self) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
-        """numpy views onto the shared memory (no copy)."""
-        return (
-            np.frombuffer(self.ints, dtype=np.int64),
-            np.frombuffer(self.floats, dtype=np.float64),
-            np.frombuffer(self.latencies, dtype=np.int64),
-        )
-
-
-def read_consistent(
-    ints: NDArray[np.int64], floats: NDArray[np.float64]
-) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Copy both arrays under the sequence lock (retry while the responder writes)."""
-    for _ in range(1000):
-        s0 = int(ints[SEQ])
-        if s0 & 1:
-            time.sleep(0)
-            continue
-        i_copy, f_copy = ints.copy(), floats.copy()
-        if int(ints[SEQ]) == s0:
-            return i_copy, f_copy
-    return ints.copy(), floats.copy()
 
 
 def _raise_priority(rt_priority: int) -> str:

@@ -57,6 +57,7 @@ def test_valid_config_is_frozen() -> None:
         ("digital_outputs", ("Stop",)),
         ("digital_outputs", ("a", "a")),
         ("digital_outputs", ("<x>",)),
+        ("digital_outputs", tuple(f"Out{i}" for i in range(9))),
         ("waypoint_blend_deg", -1.0),
         ("settle_tolerance_deg", 0.0),
         ("settle_timeout_s", -1.0),
