@@ -275,11 +275,12 @@ class SimCamera:
         texel_m = 2.0 * half * 1.15 / n_px
         bias = max(self._cfg.shadow_bias_m, 2.0 * texel_m / max(float(light_dir[2]), 0.3))
         shadowed = (w > z_map + bias) & (np.abs(ndc[:, 0]) < 1) & (np.abs(ndc[:, 1]) < 1)
-        lit = (~shadowed).astype(np.float32).reshape(sub.shape[:2])
+        small: NDArray[Any] = (~shadowed).astype(np.float32).reshape(sub.shape[:2])
         H, W = P_base.shape[:2]
-        lit = cv2.resize(cv2.GaussianBlur(lit, (3, 3), 0), (W, H), interpolation=cv2.INTER_LINEAR)
+        small = cv2.GaussianBlur(small, (3, 3), 0)
+        lit = np.asarray(cv2.resize(small, (W, H), interpolation=cv2.INTER_LINEAR), np.float32)
         lit[empty] = 1.0
-        return np.asarray(lit, dtype=np.float32)
+        return lit
 
     def _lut(self, n_max: int) -> tuple[NDArray[np.int32], NDArray[np.int16], NDArray[np.float32]]:
         inst = np.zeros(n_max + 2, dtype=np.int32)  # index body + 1 (seg -1 is background)
