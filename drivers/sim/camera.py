@@ -379,7 +379,11 @@ class SimCamera:
 
         # Depth: D435 noise growing with Z², then holes.
         sigma = depth_rms_m(z, K.fx_px, cfg.subpixel, cfg.baseline_m) * look.depth_noise_scale
-        depth = z + sigma * rng.standard_normal(z.shape, dtype=np.float32)
+        # Half white, half spatially correlated (the stereo matcher's window), unit variance.
+        white = rng.standard_normal(z.shape, dtype=np.float32)
+        corr = cv2.GaussianBlur(rng.standard_normal(z.shape, dtype=np.float32), (0, 0), 2.0)
+        unit = np.float32(np.sqrt(0.5)) * (white + corr * np.float32(2.0 * np.sqrt(np.pi) * 2.0))
+        depth = z + sigma * unit
         p_hole = np.clip(
             (cfg.grazing_cos_min + cfg.grazing_ramp - cos_inc) / cfg.grazing_ramp, 0, 1
         )
