@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -370,3 +371,34 @@ def test_owner_death_ends_rsi_with_stop(tmp_path: Any) -> None:
         if emu is not None:
             emu.stop()
             assert emu.stats().axiscorr_violations == 0
+
+
+def test_fuzzed_traffic_never_crashes_the_responder() -> None:
+    """Three mutated copies after every robot datagram: counted, never fatal, motion finishes."""
+    rng = random.Random(7)
+    tokens = [b"<", b">", b"/>", b'"', b"&", b"<!", b"nan", b"\x00", b"\xff", b"1e999"]
+
+    def mutate(d: bytes) -> bytes:
+        head, sep, tail = d.partition(b"<IPOC>")
+        body = bytearray(head)
+        for _ in range(rng.randint(1, 6)):
+            pos = rng.randrange(len(body) + 1)
+            op = rng.randrange(3)
+            if op == 0:
+                body[pos:pos] = rng.choice(tokens)
+            elif op == 1:
+                del body[pos : pos + rng.randint(1, 12)]
+            else:
+                body[min(pos, len(body) - 1)] = rng.randrange(256)
+        return bytes(body) + sep + tail
+
+    rig = Rig(lambda k, d: [d, mutate(d), mutate(d), mutate(d)])
+    try:
+        assert rig.move().ok
+        assert _reached(rig)
+        stats = rig.drv.stats()
+        assert stats.malformed + stats.duplicate >= 3 * (stats.packets - 2)
+        assert rig.faults == []
+        assert rig.drv.status().enabled
+    finally:
+        rig.finish()
