@@ -170,6 +170,15 @@ def decode_masks(
     return up.sigmoid() * inside
 
 
+def input_shape_for(h: int, w: int, imgsz: int, stride: int = 32) -> tuple[int, int]:
+    """Network input (h, w): long side ``imgsz``, short side padded up to a stride multiple."""
+    gain = imgsz / max(h, w)
+    return (
+        int(np.ceil(round(h * gain) / stride) * stride),
+        int(np.ceil(round(w * gain) / stride) * stride),
+    )
+
+
 class Detector:
     """The perception service the controller calls: weights in, ``Detection2D`` list out."""
 
@@ -223,15 +232,15 @@ class Detector:
             msg = f"detect expects an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}"
             raise PerceptionError(msg)
         h0, w0 = rgb.shape[:2]
-        s = self.imgsz
-        img, gain, (px, py) = letterbox(rgb, (s, s))
+        in_hw = input_shape_for(h0, w0, self.imgsz)
+        img, gain, (px, py) = letterbox(rgb, in_hw)
         x = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))).to(self.device)
         x = x[None].float() / 255.0
         preds, protos = self.model.predict(x)
         det = non_max_suppression(preds, self.model.nc, self.conf_thr, self.iou_thr)[0]
         masks_full: list[NDArray[np.bool_] | None] = [None] * det.shape[0]
         if protos is not None and det.shape[0]:
-            probs = decode_masks(protos[0], det[:, 6 : 6 + NUM_MASKS], det[:, :4], (s, s))
+            probs = decode_masks(protos[0], det[:, 6 : 6 + NUM_MASKS], det[:, :4], in_hw)
             top, left = round(py - 0.1), round(px - 0.1)
             nh, nw = round(h0 * gain), round(w0 * gain)
             crop = probs[:, top : top + nh, left : left + nw]
@@ -257,3 +266,37 @@ class Detector:
                 )
             )
         return out
+
+
+def bench_inference(
+    model_name: str = "ra-yolo-n",
+    imgsz: int = 640,
+    n_frames: int = 10,
+    threads: int = 2,
+    num_classes: int = 5,
+) -> dict[str, float]:
+    """Mean and spread of ``Detector.detect`` time (ms) on a random 640x480 RGB frame.
+
+    Random weights (the speed does not depend on them); fused, CPU, ``threads`` threads.
+    """
+    import time
+
+    torch.set_num_threads(threads)
+    model = build_model(model_name, num_classes).eval().fuse()
+    names = tuple(f"c{i}" for i in range(num_classes))
+    det = Detector(model, WeightsMeta(model_name, model.spec.attention, names, imgsz, "bench"))
+    rgb = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    det.detect(rgb)  # warm-up
+    times = []
+    for _ in range(n_frames):
+        t0 = time.perf_counter()
+        det.detect(rgb)
+        times.append((time.perf_counter() - t0) * 1000.0)
+    arr = np.asarray(times)
+    return {
+        "imgsz_px": float(imgsz),
+        "threads": float(threads),
+        "ms_per_frame_mean": float(arr.mean()),
+        "ms_per_frame_std": float(arr.std()),
+        "ms_per_frame_min": float(arr.min()),
+    }

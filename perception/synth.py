@@ -136,6 +136,120 @@ def mask_to_polygon_line(
     return f"{class_id} {coords}"
 
 
+@dataclass(frozen=True)
+class SceneJob:
+    """One image to render: where it goes and the scene conditions drawn for it."""
+
+    cell: str
+    index: int
+    seed: int
+    scene_seed: int
+    scenario: str
+    ballast: str
+    lighting: str
+    split: str
+    out: Path
+    imgsz: tuple[int, int]
+    config: SynthConfig
+
+    @property
+    def stem(self) -> str:
+        """File stem of the image and its label."""
+        return f"{self.cell}_{self.seed}_{self.index:06d}"
+
+
+def plan_jobs(
+    cell: str,
+    n: int,
+    seed: int,
+    out: Path,
+    imgsz: tuple[int, int],
+    sc: SynthConfig,
+    ballast: str | None,
+    lighting: str | None,
+) -> list[SceneJob]:
+    """Draw the conditions of all ``n`` scenes up front (so workers do not change the result)."""
+    from drivers.sim.scenes import Ballast, Lighting
+
+    rng = np.random.default_rng([seed, 7001])
+    lightings = [lt.value for lt in Lighting]
+    ballasts = [b.value for b in Ballast]
+    splits = split_indices(n, seed)
+    jobs = []
+    for i in range(n):
+        scene_seed = int(rng.integers(0, 2**31 - 1))
+        scenario = "B" if rng.random() < sc.scenario_b_share else "A"
+        light = Lighting(lighting).value if lighting else lightings[i % len(lightings)]
+        bal = Ballast(ballast).value if ballast else ballasts[int(rng.integers(len(ballasts)))]
+        jobs.append(
+            SceneJob(cell, i, seed, scene_seed, scenario, bal, light, splits[i], out, imgsz, sc)
+        )
+    return jobs
+
+
+def render_job(job: SceneJob) -> dict[str, str]:
+    """Render one scene, write its image and label file, return its conditions row."""
+    import pybullet as pb
+    from pybullet_utils import bullet_client
+
+    from drivers.sim.camera import SimCamera, SimCameraConfig
+    from drivers.sim.scenes import Ballast, Lighting, build_scene, default_config, generate_scene
+
+    sc = job.config
+    scene_cfg = replace(
+        default_config(job.cell),
+        camera_jitter_m=sc.camera_jitter_m,
+        camera_jitter_rad=sc.camera_jitter_rad,
+    )
+    spec = generate_scene(
+        job.cell,
+        job.scenario,
+        job.scene_seed,
+        scene_cfg,
+        ballast=Ballast(job.ballast),
+        lighting=Lighting(job.lighting),
+    )
+    client = bullet_client.BulletClient(connection_mode=pb.DIRECT)
+    try:
+        bodies = build_scene(client, spec)
+        cam_cfg = SimCameraConfig(width_px=job.imgsz[0], height_px=job.imgsz[1], seed=job.seed)
+        cam = SimCamera(cam_cfg, client, spec, bodies)
+        cam.connect(timeout_s=5.0)
+        frame = cam.capture(timeout_s=sc.render_timeout_s)
+    finally:
+        client.disconnect()
+    inst = frame.instance_mask
+    if inst is None:
+        raise PerceptionError("the simulated camera returned no instance mask")
+    classes = frame.extras.get("instance_classes", {})
+    assert isinstance(classes, dict)
+    lines: list[str] = []
+    for iid, cid in sorted(classes.items()):
+        m = inst == iid
+        if cid < 0 or int(m.sum()) < sc.min_visible_px:
+            continue
+        if job.cell == "tools":
+            line = mask_to_box_line(m, int(cid))
+        else:
+            line = mask_to_polygon_line(m, int(cid))
+        lines += [line] if line else []
+    img_rel = f"images/{job.split}/{job.stem}.jpg"
+    bgr = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)
+    cv2.imwrite(str(job.out / img_rel), bgr, [cv2.IMWRITE_JPEG_QUALITY, sc.jpeg_quality])
+    (job.out / "labels" / job.split / f"{job.stem}.txt").write_text(
+        "\n".join(lines) + ("\n" if lines else ""), encoding="utf-8"
+    )
+    return {
+        "image": img_rel,
+        "split": job.split,
+        "scenario": job.scenario,
+        "ballast": job.ballast,
+        "lighting": job.lighting,
+        "objects": str(len(lines)),
+        "scene_seed": str(job.scene_seed),
+    }
+
+
 def synth_main(
     cell: str,
     n: int,
@@ -146,24 +260,14 @@ def synth_main(
     ballast: str | None = None,
     lighting: str | None = None,
     config: SynthConfig | None = None,
+    workers: int = 0,
 ) -> Path:
     """Render ``n`` labelled scenes of ``cell`` ('tools' or 'logs') into ``out``; returns data.yaml.
 
     ``imgsz`` is (width, height) of the simulated D435i; ``ballast``/``lighting`` pin a
-    condition (e.g. a Table 12 test set: ballast='wet_other').
+    condition (e.g. a Table 12 test set: ballast='wet_other'). ``workers`` > 0 renders in
+    that many processes; the dataset is the same either way.
     """
-    import pybullet as pb
-    from pybullet_utils import bullet_client
-
-    from drivers.sim.camera import SimCamera, SimCameraConfig
-    from drivers.sim.scenes import (
-        Ballast,
-        Lighting,
-        Scenario,
-        build_scene,
-        default_config,
-        generate_scene,
-    )
     from drivers.sim.tools import CLASS_NAMES
 
     if cell not in ("tools", "logs"):
@@ -174,82 +278,20 @@ def synth_main(
     out = Path(out)
     _make_dirs(out)
     names = CLASS_NAMES if cell == "tools" else ("log",)
-    scene_cfg = replace(
-        default_config(cell),
-        camera_jitter_m=sc.camera_jitter_m,
-        camera_jitter_rad=sc.camera_jitter_rad,
-    )
-    rng = np.random.default_rng([seed, 7001])
-    lightings = list(Lighting)
-    ballasts = list(Ballast)
-    splits = split_indices(n, seed)
-    rows: list[dict[str, str]] = []
-    n_objects = 0
-    for i in range(n):
-        scene_seed = int(rng.integers(0, 2**31 - 1))
-        scenario = Scenario.B if rng.random() < sc.scenario_b_share else Scenario.A
-        light = Lighting(lighting) if lighting else lightings[i % len(lightings)]
-        bal = Ballast(ballast) if ballast else ballasts[int(rng.integers(len(ballasts)))]
-        spec = generate_scene(cell, scenario, scene_seed, scene_cfg, ballast=bal, lighting=light)
-        client = bullet_client.BulletClient(connection_mode=pb.DIRECT)
-        try:
-            bodies = build_scene(client, spec)
-            cam = SimCamera(
-                SimCameraConfig(width_px=imgsz[0], height_px=imgsz[1], seed=seed),
-                client,
-                spec,
-                bodies,
-            )
-            cam.connect(timeout_s=5.0)
-            frame = cam.capture(timeout_s=sc.render_timeout_s)
-        finally:
-            client.disconnect()
-        inst = frame.instance_mask
-        if inst is None:
-            raise PerceptionError("the simulated camera returned no instance mask")
-        classes = frame.extras.get("instance_classes", {})
-        assert isinstance(classes, dict)
-        lines: list[str] = []
-        for iid, cid in sorted(classes.items()):
-            if cid < 0:
-                continue
-            m = inst == iid
-            if int(m.sum()) < sc.min_visible_px:
-                continue
-            if cell == "tools":
-                line = mask_to_box_line(m, int(cid))
-                lines += [line] if line else []
-            else:
-                poly = mask_to_polygon_line(m, int(cid))
-                lines += [poly] if poly else []
-        n_objects += len(lines)
-        split = splits[i]
-        stem = f"{cell}_{seed}_{i:06d}"
-        bgr = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)
-        cv2.imwrite(
-            str(out / "images" / split / f"{stem}.jpg"),
-            bgr,
-            [cv2.IMWRITE_JPEG_QUALITY, sc.jpeg_quality],
-        )
-        (out / "labels" / split / f"{stem}.txt").write_text(
-            "\n".join(lines) + ("\n" if lines else ""), encoding="utf-8"
-        )
-        rows.append(
-            {
-                "image": f"images/{split}/{stem}.jpg",
-                "split": split,
-                "scenario": scenario.value,
-                "ballast": bal.value,
-                "lighting": light.value,
-                "objects": str(len(lines)),
-                "scene_seed": str(scene_seed),
-            }
-        )
+    jobs = plan_jobs(cell, n, seed, out, imgsz, sc, ballast, lighting)
+    if workers > 0:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            rows = list(pool.map(render_job, jobs, chunksize=4))
+    else:
+        rows = [render_job(j) for j in jobs]
     with (out / "conditions.csv").open("w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
     path = write_data_yaml(out, tuple(names))
+    n_objects = sum(int(r["objects"]) for r in rows)
     log.info(
         "synth_dataset_written", cell=cell, images=n, objects=n_objects, out=str(out), seed=seed
     )

@@ -71,7 +71,7 @@ def test_data_json_and_folder_lookup(tmp_path: Path) -> None:
 def test_data_yaml_errors_name_the_file(tmp_path: Path) -> None:
     """nc disagreeing with names, or a missing val split, raises DatasetError with the path."""
     bad = _write(tmp_path / "a.yaml", "train: t\nval: v\nnc: 2\nnames: [x]\n")
-    with pytest.raises(DatasetError, match="a.yaml"):
+    with pytest.raises(DatasetError, match=r"a\.yaml"):
         load_data_config(bad)
     no_val = _write(tmp_path / "b.yaml", "train: t\nnames: [x]\n")
     with pytest.raises(DatasetError, match="'train' and 'val'"):

@@ -167,3 +167,12 @@ def test_detect_rejects_wrong_images(tmp_path: Path) -> None:
         det.detect(np.zeros((64, 64), np.uint8))
     with pytest.raises(PerceptionError):
         det.detect(np.zeros((64, 64, 3), np.float32))  # type: ignore[arg-type]
+
+
+def test_input_shape_pads_short_side_to_stride() -> None:
+    """A 640x480 frame runs at 640x480; other frames pad their short side to a multiple of 32."""
+    from perception.infer import input_shape_for
+
+    assert input_shape_for(480, 640, 640) == (480, 640)
+    assert input_shape_for(480, 640, 320) == (256, 320)
+    assert input_shape_for(120, 200, 64) == (64, 64)

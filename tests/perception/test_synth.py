@@ -78,10 +78,10 @@ def test_shapes_dataset_round_trips_through_the_reader(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("cell", ["tools", "logs"])
-def test_synth_main_renders_labelled_sim_scenes(tmp_path: Path, cell: str) -> None:
+@pytest.mark.parametrize(("cell", "workers"), [("tools", 0), ("logs", 2)])
+def test_synth_main_renders_labelled_sim_scenes(tmp_path: Path, cell: str, workers: int) -> None:
     """Three rendered scenes give a readable dataset, labels inside images, conditions listed."""
-    data = synth_main(cell, 3, seed=5, out=tmp_path / cell)
+    data = synth_main(cell, 3, seed=5, out=tmp_path / cell, workers=workers)
     cfg = load_data_config(data)
     assert cfg.names == (
         ("drill", "hammer", "pliers", "screwdriver", "wrench") if cell == "tools" else ("log",)
@@ -101,7 +101,7 @@ def test_synth_main_renders_labelled_sim_scenes(tmp_path: Path, cell: str) -> No
         if cell == "logs":
             assert all(len(p) >= 3 for p in lab.polygons)
     assert total > 0
-    # Same seed, same dataset.
-    again = synth_main(cell, 1, seed=5, out=tmp_path / "again")
+    # Same seed, same dataset (with or without worker processes).
+    again = synth_main(cell, 1, seed=5, out=tmp_path / "again", workers=0)
     first = sorted((tmp_path / cell / "labels").rglob("*_000000.txt"))[0].read_text()
     assert sorted((again.parent / "labels").rglob("*_000000.txt"))[0].read_text() == first
