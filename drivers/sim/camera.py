@@ -377,33 +377,7 @@ class SimCamera:
         rgb = rgb + cfg.rgb_noise_std * rng.standard_normal(rgb.shape, dtype=np.float32)
         rgb_u8 = np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
-        # Depth: D435 noise growing with Z², then holes.
-        sigma = depth_rms_m(z, K.fx_px, cfg.subpixel, cfg.baseline_m) * look.depth_noise_scale
-        # Half white, half spatially correlated (the stereo matcher's window), unit variance.
-        white = rng.standard_normal(z.shape, dtype=np.float32)
-        corr = cv2.GaussianBlur(rng.standard_normal(z.shape, dtype=np.float32), (0, 0), 2.0)
-        unit = np.float32(np.sqrt(0.5)) * (white + corr * np.float32(2.0 * np.sqrt(np.pi) * 2.0))
-        depth = z + sigma * unit
-        p_hole = np.clip(
-            (cfg.grazing_cos_min + cfg.grazing_ramp - cos_inc) / cfg.grazing_ramp, 0, 1
-        )
-        # Shiny surfaces scatter little of the IR pattern back (sparse depth), and glints
-        # blind the stereo match (paper 001 §4: metal and strong sun leave depth voids).
-        p_spec = (
-            cfg.specular_hole_gain
-            * shine
-            * look.hole_scale
-            * (
-                cfg.specular_base_rate
-                + (1.0 - cfg.specular_base_rate) * np.clip((glint - 0.3) / 0.5, 0, 1)
-            )
-        )
-        dz = np.maximum(np.abs(np.gradient(z, axis=0)), np.abs(np.gradient(z, axis=1)))
-        p_edge = np.where(dz > cfg.edge_hole_rel * z, 0.7, 0.0)
-        p = 1.0 - (1.0 - p_hole) * (1.0 - np.clip(p_spec, 0, 1)) * (1.0 - p_edge)
-        holes = rng.random(z.shape, dtype=np.float32) < p
-        holes |= empty | (z < cfg.min_range_m) | (z > cfg.max_range_m)
-        depth = np.where(holes, 0.0, depth).astype(np.float32)
+        depth = _depth_model(z, (cos_inc, shine, glint, empty), rng, cfg, look, K.fx_px)
 
         class_mask = np.where(classes >= 0, classes + 1, 0).astype(np.uint8)
         depth_true = np.where(empty, 0.0, z).astype(np.float32)
@@ -444,6 +418,44 @@ class SimCamera:
                 "ballast": self._spec.ballast.value if self._spec is not None else "",
             },
         )
+
+
+def _depth_model(
+    z: NDArray[np.float32],
+    surface: tuple[
+        NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_]
+    ],
+    rng: np.random.Generator,
+    cfg: SimCameraConfig,
+    look: _LightingLook,
+    fx_px: float,
+) -> NDArray[np.float32]:
+    """Measured depth: D435 noise growing with Z², then holes (0) where the sensor fails.
+
+    ``surface`` is (|cos(normal, ray)|, shine 0..1, glint 0..1, no-surface mask) per pixel.
+    """
+    cos_inc, shine, glint, empty = surface
+    sigma = depth_rms_m(z, fx_px, cfg.subpixel, cfg.baseline_m) * look.depth_noise_scale
+    # Half white, half spatially correlated (the stereo matcher's window), unit variance.
+    white = rng.standard_normal(z.shape, dtype=np.float32)
+    corr = cv2.GaussianBlur(rng.standard_normal(z.shape, dtype=np.float32), (0, 0), 2.0)
+    unit = np.float32(np.sqrt(0.5)) * (white + corr * np.float32(2.0 * np.sqrt(np.pi) * 2.0))
+    depth = z + sigma * unit
+    p_hole = np.clip((cfg.grazing_cos_min + cfg.grazing_ramp - cos_inc) / cfg.grazing_ramp, 0, 1)
+    # Shiny surfaces scatter little of the IR pattern back (sparse depth), and glints
+    # blind the stereo match (paper 001 §4: metal and strong sun leave depth voids).
+    glare = np.clip((glint - 0.3) / 0.5, 0, 1)
+    p_spec = np.clip(
+        cfg.specular_hole_gain * shine * look.hole_scale
+        * (cfg.specular_base_rate + (1.0 - cfg.specular_base_rate) * glare),
+        0, 1,
+    )  # fmt: skip
+    dz = np.maximum(np.abs(np.gradient(z, axis=0)), np.abs(np.gradient(z, axis=1)))
+    p_edge = np.where(dz > cfg.edge_hole_rel * z, 0.7, 0.0)
+    p = 1.0 - (1.0 - p_hole) * (1.0 - p_spec) * (1.0 - p_edge)
+    holes = rng.random(z.shape, dtype=np.float32) < p
+    holes |= empty | (z < cfg.min_range_m) | (z > cfg.max_range_m)
+    return np.where(holes, 0.0, depth).astype(np.float32)
 
 
 def _distortion_maps(K: CameraIntrinsics) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
