@@ -10,7 +10,8 @@ the segmentation buffer to instance and class ids, then post-processes:
   on the ground (shadow), and Blinn-Phong highlights on metal and wet ballast;
 - depth noise after the D435 model, RMS = Z² · subpixel / (f_px · baseline) with
   subpixel 0.08 and baseline 50 mm, larger in strong sun; holes on grazing surfaces
-  (normal vs ray), on specular glints (metal, wet ballast), on depth edges and out of range.
+  (normal vs ray), on specular glints (metal, wet ballast), on depth edges, out of range,
+  and where the second imager is occluded (stereo shadows, the invalid left band).
 
 Deterministic: the noise draws from ``numpy.random.default_rng([seed, scene seed, frame])``.
 Intrinsics: D435 colour HFOV ≈ 69.4° across the 16:9 field; 640×480 is the 4:3 crop with
@@ -62,6 +63,7 @@ class SimCameraConfig:
     specular_hole_gain: float = 0.9  # hole probability at a full glint on a shiny surface
     specular_base_rate: float = 0.25  # share of that away from glints (sparse IR return)
     edge_hole_rel: float = 0.03  # depth jump (relative to z) per pixel that invalidates
+    stereo_occlusion: bool = True  # holes where the second imager is blocked, left band
     rgb_noise_std: float = 2.0 / 255.0
     shadows: bool = True  # cast shadows in direct sun (a shadow-map pass)
     shadow_map_px: int = 384
@@ -455,7 +457,29 @@ def _depth_model(
     p = 1.0 - (1.0 - p_hole) * (1.0 - p_spec) * (1.0 - p_edge)
     holes = rng.random(z.shape, dtype=np.float32) < p
     holes |= empty | (z < cfg.min_range_m) | (z > cfg.max_range_m)
+    if cfg.stereo_occlusion:
+        holes |= stereo_occlusion(z, empty, fx_px, cfg.baseline_m)
     return np.where(holes, 0.0, depth).astype(np.float32)
+
+
+def stereo_occlusion(
+    z: NDArray[np.float32], empty: NDArray[np.bool_], fx_px: float, baseline_m: float
+) -> NDArray[np.bool_]:
+    """Pixels the second imager (``baseline_m`` to the right) cannot see.
+
+    A surface point at column u appears at u − f·B/z in the right imager; it is hidden
+    when a point to its right lands at or left of that (the stereo shadow left of near
+    objects), or falls off the right imager (the D435's invalid band at the left edge).
+    """
+    W = z.shape[1]
+    x_right = np.arange(W, dtype=np.float32)[None, :] - np.float32(fx_px * baseline_m) / np.where(
+        empty, np.float32(1e6), z
+    )
+    # Smallest right-imager column among the pixels to the right of each pixel.
+    rev_min = np.minimum.accumulate(x_right[:, ::-1], axis=1)[:, ::-1]
+    to_right = np.concatenate([rev_min[:, 1:], np.full((z.shape[0], 1), np.inf, np.float32)], 1)
+    hidden = to_right < x_right - 0.5
+    return (hidden | (x_right < 0.0)) & ~empty
 
 
 def _distortion_maps(K: CameraIntrinsics) -> tuple[NDArray[np.float32], NDArray[np.float32]]:

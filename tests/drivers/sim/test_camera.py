@@ -175,6 +175,7 @@ def test_grazing_surfaces_lose_their_depth(client: int) -> None:
     rays = rays_cam @ T_cam[:3, :3].T
     cos = np.abs(rays[..., 2]) / np.linalg.norm(rays, axis=-1)
     on_bed = np.asarray(frame.extras["depth_true_m"]) > 0
+    on_bed[:, :120] = False  # the left band the second imager cannot see
     holes = frame.depth_m == 0
     grazing = on_bed & (cos < 0.15)
     steep = on_bed & (cos > 0.4)
@@ -383,3 +384,19 @@ def test_a_calibrated_lens_with_distortion_is_rendered_through_it(client: int) -
     # Without distortion the same tile would land measurably elsewhere (the lens matters).
     uv0, _ = cv2.projectPoints(top.reshape(1, 3), rvec, T_cam_base[:3, 3], K.K, None)
     assert np.linalg.norm(uv0[0, 0] - uv[0, 0]) > 5.0
+
+
+def test_stereo_occlusion_leaves_the_left_band_and_shadows_left_of_near_objects() -> None:
+    """The right imager misses the left f·B/z columns and the bed just left of a tall post."""
+    from drivers.sim.camera import stereo_occlusion
+
+    f, B = 616.0, 0.05
+    z = np.full((4, 200), 1.0, dtype=np.float32)
+    z[:, 100:110] = 0.5  # a near post: disparity 61.6 px against 30.8 px behind it
+    empty = np.zeros_like(z, dtype=bool)
+    occ = stereo_occlusion(z, empty, f, B)
+    assert occ[:, :30].all()  # u - 30.8 < 0
+    assert not occ[:, 32:60].any()
+    assert occ[:, 72:100].all()  # background left of the post, hidden behind it
+    assert not occ[:, 100:110].any()  # the post itself is seen
+    assert not occ[:, 112:].any()
