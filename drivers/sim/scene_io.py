@@ -229,7 +229,13 @@ def write_scene(
     return paths
 
 
-def sim_scene_main(cell: str, scenario: str, seed: int, out: Path | str) -> int:
+def sim_scene_main(
+    cell: str,
+    scenario: str,
+    seed: int,
+    out: Path | str,
+    resolution: tuple[int, int] = (640, 480),
+) -> int:
     """``cellctl sim scene``: write one scene, print its paths; 0 on success, 2 on bad input."""
     if cell not in ("tools", "logs"):
         print(f"error: --cell must be 'tools' or 'logs', not {cell!r}", file=sys.stderr)
@@ -238,7 +244,7 @@ def sim_scene_main(cell: str, scenario: str, seed: int, out: Path | str) -> int:
         print(f"error: --scenario must be 'A' or 'B', not {scenario!r}", file=sys.stderr)
         return 2
     try:
-        paths = write_scene(cell, scenario, int(seed), Path(out))
+        paths = write_scene(cell, scenario, int(seed), Path(out), resolution)
     except (CellError, ValueError, OSError, ImportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -133,3 +133,11 @@ def test_sim_scene_main_writes_and_rejects_bad_input(
     assert sim_scene_main("bricks", "A", 1, tmp_path) == 2
     assert sim_scene_main("tools", "C", 1, tmp_path) == 2
     assert "scenario" in capsys.readouterr().err
+
+
+def test_sim_scene_main_rejects_an_unsupported_resolution(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A resolution the D435 does not offer is a config error, reported with exit code 2."""
+    assert sim_scene_main("tools", "A", 1, tmp_path, (800, 600)) == 2
+    assert "resolution" in capsys.readouterr().err
