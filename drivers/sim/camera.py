@@ -32,8 +32,16 @@ from numpy.typing import NDArray
 
 from common.errors import ConfigError, DeviceUnavailable, DriverTimeout
 from drivers.base import CameraIntrinsics, RGBDFrame
-from drivers.sim.scenes import GROUND_INSTANCE_ID, SceneSpec, as_client
+from drivers.sim.scenes import (
+    GROUND_INSTANCE_ID,
+    ObjectKind,
+    SceneSpec,
+    as_client,
+    body_pose,
+    tool_for,
+)
 from drivers.sim.textures import Lighting
+from drivers.sim.tools import PartKind, ToolPart
 
 log = structlog.get_logger()
 
@@ -97,6 +105,8 @@ _LOOKS: dict[Lighting, _LightingLook] = {
         0.35, 0.85, 0.4, (1.0, 0.97, 0.9), 1.1, (1.03, 1.0, 0.94), 1.1, 0.8, 1.2, 1.0, True
     ),
 }
+METAL_SHINE = 1.0  # steel heads, jaws, shafts
+MATTE_SHINE = 0.05  # plastic housings, wooden and rubber handles
 _SHADOW_FACTOR = np.array([0.38, 0.41, 0.48], dtype=np.float32)  # skylight only: dim, blue
 
 
@@ -284,6 +294,29 @@ class SimCamera:
         lit[empty] = 1.0
         return lit
 
+    def _part_shine(
+        self, shiny: NDArray[np.float32], instance: NDArray[np.int32], P_base: NDArray[np.float32]
+    ) -> NDArray[np.float32]:
+        """Per-pixel shine of tools from the part each pixel lies on (steel head vs handle)."""
+        if self._spec is None:
+            return shiny
+        out = shiny.copy()
+        c = self._c
+        for obj in self._spec.objects:
+            body = self._bodies.get(obj.instance_id)
+            if obj.kind is not ObjectKind.TOOL or body is None:
+                continue
+            mask = instance == obj.instance_id
+            if not mask.any():
+                continue
+            parts = tool_for(obj).parts
+            T_obj_base = np.linalg.inv(body_pose(c, body))
+            p_obj = P_base[mask] @ T_obj_base[:3, :3].T.astype(np.float32) + T_obj_base[:3, 3]
+            dist = np.stack([_part_distance(part, p_obj) for part in parts])
+            metal = np.array([part.metallic for part in parts])[np.argmin(dist, axis=0)]
+            out[mask] = np.where(metal, METAL_SHINE, MATTE_SHINE)
+        return out
+
     def _lut(self, n_max: int) -> tuple[NDArray[np.int32], NDArray[np.int16], NDArray[np.float32]]:
         inst = np.zeros(n_max + 2, dtype=np.int32)  # index body + 1 (seg -1 is background)
         cls = np.full(n_max + 2, -1, dtype=np.int16)
@@ -347,6 +380,8 @@ class SimCamera:
 
         # Geometry per pixel: camera-frame points, normals, rays, light and half vectors.
         X, Y = self._rays_x * z, self._rays_y * z
+        P_base = (np.stack([X, Y, z], axis=-1) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+        shiny = self._part_shine(shiny, instance, P_base)
         cos_inc, n_dot_h = _surface_terms(X, Y, z, (T[:3, :3].T @ light_dir).astype(np.float32))
         glint = np.zeros_like(n_dot_h)
         has_shine = shiny > 0.0
@@ -354,7 +389,6 @@ class SimCamera:
         glint[has_shine] = n_dot_h[has_shine] ** expo
 
         scene_rng = np.random.default_rng([scene_seed & 0xFFFFFFFF, 99])
-        P_base = (np.stack([X, Y, z], axis=-1) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
         lit = np.ones((H, W), dtype=np.float32)
         if cfg.shadows and look.shadow:  # direct sun: shadows cast by the objects
             lit = self._cast_shadows(P_base, light_dir, empty)
@@ -494,6 +528,21 @@ def _distortion_maps(K: CameraIntrinsics) -> tuple[NDArray[np.float32], NDArray[
     mx = (ideal[:, 0] * K.fx_px + K.cx_px).reshape(H, W).astype(np.float32)
     my = (ideal[:, 1] * K.fy_px + K.cy_px).reshape(H, W).astype(np.float32)
     return mx, my
+
+
+def _part_distance(part: ToolPart, p_obj: NDArray[np.float32]) -> NDArray[np.float32]:
+    """Signed distance (m) of tool-frame points to a box or cylinder part."""
+    T_part_obj = np.linalg.inv(part.T_tool_part)
+    q = p_obj @ T_part_obj[:3, :3].T.astype(np.float32) + T_part_obj[:3, 3].astype(np.float32)
+    a, b, c = part.size_m
+    if part.kind is PartKind.BOX:
+        d = np.abs(q) - np.array([a / 2, b / 2, c / 2], dtype=np.float32)
+    else:  # cylinder along its z
+        radial = np.sqrt(q[:, 0] ** 2 + q[:, 1] ** 2) - a
+        d = np.stack([radial, np.abs(q[:, 2]) - c / 2], axis=1)
+    outside = np.linalg.norm(np.maximum(d, 0.0), axis=1)
+    inside = np.minimum(d.max(axis=1), 0.0)
+    return np.asarray(outside + inside, dtype=np.float32)
 
 
 def _surface_terms(

@@ -192,6 +192,13 @@ def _tool(class_name: str, seed: int) -> GeneratedTool:
     return generate_tool(class_name, seed)
 
 
+def tool_for(obj: SceneObject) -> GeneratedTool:
+    """The generated tool of a tool object (cached); ``ValueError`` for other kinds."""
+    if obj.kind is not ObjectKind.TOOL:
+        raise ValueError(f"instance {obj.instance_id} is a {obj.kind.value}, not a tool")
+    return _tool(obj.class_name, obj.seed)
+
+
 def _default_log_factory(seed: int) -> LogLike:
     from drivers.sim import logs
 

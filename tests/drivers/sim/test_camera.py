@@ -400,3 +400,27 @@ def test_stereo_occlusion_leaves_the_left_band_and_shadows_left_of_near_objects(
     assert occ[:, 72:100].all()  # background left of the post, hidden behind it
     assert not occ[:, 100:110].any()  # the post itself is seen
     assert not occ[:, 112:].any()
+
+
+def test_a_hammers_steel_head_loses_more_depth_than_its_handle(client: int) -> None:
+    """Shine follows the part under each pixel: the steel head has more holes than the handle."""
+    tool = generate_tool("hammer", 4)
+    T_obj = T_from_xyz_rpy((0.47, 0.0, 0.0005), (0.0, 0.0, 0.4))
+    obj = SceneObject(1, ObjectKind.TOOL, "hammer", tool.class_id, 4, T_obj, tool.specular)
+    spec = replace(ground_spec(T_base_cam=down_camera(0.5), lighting=Lighting.SUN), objects=(obj,))
+    frame, _ = render(client, spec, settle_physics=False)
+    K = frame.intrinsics
+    z = np.asarray(frame.extras["depth_true_m"])
+    vv, uu = np.nonzero(frame.instance_mask == 1)
+    zc = z[vv, uu]
+    p_cam = np.stack(
+        [(uu - K.cx_px) / K.fx_px * zc, (vv - K.cy_px) / K.fy_px * zc, zc, np.ones_like(zc)]
+    )
+    p_obj = (np.linalg.inv(T_obj) @ spec.T_base_cam @ p_cam)[:3].T
+    head = next(p for p in tool.parts if p.metallic)
+    q = (np.linalg.inv(head.T_tool_part) @ np.c_[p_obj, np.ones(len(p_obj))].T)[:3].T
+    on_head = np.all(np.abs(q) <= np.asarray(head.size_m) / 2 + 0.002, axis=1)
+    holes = frame.depth_m[vv, uu] == 0
+    assert on_head.sum() > 200
+    assert (~on_head).sum() > 200
+    assert holes[on_head].mean() > holes[~on_head].mean() + 0.1
