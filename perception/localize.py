@@ -1,0 +1,307 @@
+"""Localisation: from a 2-D detection and aligned depth to a pose in the robot base frame.
+
+Tools (paper 001): the detection's mask (or, for a box-only detector, the inner part of
+its box) is back-projected to base-frame points (``perception.geometry``). Mixed pixels
+on depth edges (depth far from the 3×3 median around them) and points at support height
+are dropped. The support height is the median base z of a ring of pixels around the mask.
+From the remaining points:
+
+- ``yaw_rad``: the principal axis (PCA) of the points projected to the base xy-plane,
+  wrapped to (-π/2, π/2] (an axis has no sign);
+- ``extent_m``: (length, width) of the footprint along and across that axis (robust
+  percentiles of the projections), height from the support to the top (the median
+  base z over the eroded mask: the dominant upper surface, unbiased by depth noise);
+- ``p_base_m``: the centre of that box — the footprint centre, halfway up; this is the
+  point ``planning.tool_grasp.ToolTarget`` calls "centre of the tool's box".
+
+Logs (paper 000): masked depth → base-frame cloud (eroded, box-filtered) → registration
+of the log's scanned mesh (``perception.registration``) → ``T_base_log``. A poor fit is
+``quality_ok=False`` with the reason (the controller maps it to ``perception_miss``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import cv2
+import numpy as np
+import structlog
+from numpy.typing import NDArray
+
+from common.errors import PerceptionError
+from drivers.base import CameraIntrinsics
+from perception.geometry import (
+    DepthConfig,
+    FloatArray,
+    masked_point_cloud,
+    pixels_to_base,
+    readonly,
+    readonly_mask,
+    robust_depth,
+)
+from perception.registration import ModelCloud, RegistrationConfig, register
+
+log = structlog.get_logger()
+
+REASON_NO_MASK = "no_mask"
+REASON_TOO_FEW_POINTS = "too_few_points"
+REASON_IMPLAUSIBLE_EXTENT = "implausible_extent"
+REASON_AT_IMAGE_BORDER = "at_image_border"
+
+
+class DetectionLike(Protocol):
+    """What localisation needs of a detection (``perception.infer.Detection2D``)."""
+
+    @property
+    def class_name(self) -> str: ...
+    @property
+    def score(self) -> float: ...
+    @property
+    def box_xyxy_px(self) -> tuple[float, float, float, float]: ...
+    @property
+    def mask(self) -> NDArray[np.bool_] | None: ...
+
+
+@dataclass(frozen=True)
+class ToolLocalizerConfig:
+    """Settings of tool localisation (SI units; pixels where named ``_px``)."""
+
+    depth: DepthConfig = field(default_factory=DepthConfig)
+    box_shrink: float = 0.2  # box-only detections: keep the inner (1 - 2·shrink) of the box
+    max_depth_jump_m: float = 0.012  # mixed pixels: |depth − 3×3 median| above this
+    ring_inner_px: int = 4  # support ring: between these dilations of the mask
+    ring_outer_px: int = 12
+    min_support_px: int = 30
+    above_support_m: float = 0.002  # points lower than support + this are ground
+    footprint_percentile: float = 0.5  # robust extremes of the footprint (each end, %)
+    min_points: int = 20
+    max_length_m: float = 0.6
+    min_height_m: float = 0.002
+    border_px: int = 2  # a mask this close to the image edge is cut off: not localised
+
+
+@dataclass(frozen=True, eq=False)
+class ToolLocalization:
+    """A tool in the base frame: box centre, principal-axis yaw, extent, and quality."""
+
+    class_name: str
+    score: float
+    mask: NDArray[np.bool_]
+    p_base_m: FloatArray  # (3,) centre of the tool's box
+    yaw_rad: float  # principal axis in the base xy-plane, (-π/2, π/2]
+    extent_m: tuple[float, float, float]  # (length, width, height)
+    quality_ok: bool
+    reason: str = ""
+    depth_m: float = 0.0  # robust z-depth over the eroded mask
+    support_z_m: float = 0.0  # base z of the surface the tool lies on
+    n_points: int = 0
+
+
+@dataclass(frozen=True)
+class LogLocalizerConfig:
+    """Settings of log localisation: cloud extraction and registration."""
+
+    depth: DepthConfig = field(default_factory=lambda: DepthConfig(erode_px=2))
+    block_px: int = 4  # box filter of the cloud (noise down, fewer points)
+    registration: RegistrationConfig = field(
+        default_factory=lambda: RegistrationConfig(voxel_m=0.0)
+    )
+
+
+@dataclass(frozen=True)
+class LogLocalization:
+    """A log's 6-DOF pose ``T_base_log`` (log frame of its scan) and the fit's quality."""
+
+    log_id: str
+    T_base_log: FloatArray
+    fitness: float
+    rmse_m: float
+    quality_ok: bool
+    reason: str = ""
+    margin: float = 0.0  # relative score gap to the best other pose (symmetry)
+    n_points: int = 0
+
+
+def detection_mask(
+    det: DetectionLike, shape: tuple[int, ...], box_shrink: float
+) -> NDArray[np.bool_]:
+    """The detection's mask, or the inner part of its box when it has none."""
+    if det.mask is not None:
+        m = np.asarray(det.mask, dtype=bool)
+        if m.shape != shape:
+            raise PerceptionError(f"mask shape {m.shape} does not match depth shape {shape}")
+        return m
+    x0, y0, x1, y1 = det.box_xyxy_px
+    dx, dy = (x1 - x0) * box_shrink, (y1 - y0) * box_shrink
+    out = np.zeros(shape, dtype=bool)
+    r0, r1 = max(int(np.ceil(y0 + dy)), 0), min(int(np.floor(y1 - dy)) + 1, shape[0])
+    c0, c1 = max(int(np.ceil(x0 + dx)), 0), min(int(np.floor(x1 - dx)) + 1, shape[1])
+    out[r0:r1, c0:c1] = True
+    return out
+
+
+def _dilate(mask: NDArray[np.bool_], r: int) -> NDArray[np.bool_]:
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    out: NDArray[np.bool_] = cv2.dilate(mask.astype(np.uint8), k).astype(bool)
+    return out
+
+
+def principal_yaw(xy: FloatArray) -> float:
+    """Direction of the principal axis of 2-D points, wrapped to (-π/2, π/2]."""
+    p = np.asarray(xy, dtype=np.float64)
+    c = np.cov((p - p.mean(axis=0)).T)
+    w, V = np.linalg.eigh(c)
+    a = V[:, int(np.argmax(w))]
+    yaw = float(np.arctan2(a[1], a[0]))
+    if yaw <= -np.pi / 2:
+        yaw += np.pi
+    elif yaw > np.pi / 2:
+        yaw -= np.pi
+    return yaw
+
+
+def localize_tool(
+    det: DetectionLike,
+    depth_m: NDArray[np.floating],
+    intr: CameraIntrinsics,
+    T_base_cam: FloatArray,
+    cfg: ToolLocalizerConfig | None = None,
+) -> ToolLocalization:
+    """Base-frame box centre, yaw and extent of a detected tool (see the module doc)."""
+    cfg = cfg or ToolLocalizerConfig()
+    d = np.asarray(depth_m, dtype=np.float32)
+    if d.ndim != 2:
+        raise PerceptionError(f"depth must be (H, W), got {d.shape}")
+    T = np.asarray(T_base_cam, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise PerceptionError(f"T_base_cam must be 4x4, got {T.shape}")
+    mask = detection_mask(det, (d.shape[0], d.shape[1]), cfg.box_shrink)
+
+    def out(reason: str, **kw: object) -> ToolLocalization:
+        base: dict[str, object] = {
+            "class_name": det.class_name,
+            "score": float(det.score),
+            "mask": readonly_mask(mask),
+            "p_base_m": readonly(np.zeros(3)),
+            "yaw_rad": 0.0,
+            "extent_m": (0.0, 0.0, 0.0),
+            "quality_ok": reason == "",
+            "reason": reason,
+        }
+        base.update(kw)
+        res = ToolLocalization(**base)  # type: ignore[arg-type]
+        log.debug("tool_localized", tool=det.class_name, ok=res.quality_ok, reason=reason)
+        return res
+
+    if not mask.any():
+        return out(REASON_NO_MASK)
+    b = cfg.border_px
+    if b > 0 and (mask[:b].any() or mask[-b:].any() or mask[:, :b].any() or mask[:, -b:].any()):
+        return out(REASON_AT_IMAGE_BORDER)
+    est = robust_depth(d, mask, cfg.depth)
+    if not est.ok:
+        return out(est.reason)
+
+    # Support height from a ring around the mask (around the whole box for box-only).
+    outline = mask if det.mask is not None else detection_mask(det, mask.shape, 0.0)
+    ring = _dilate(outline, cfg.ring_outer_px) & ~_dilate(outline, cfg.ring_inner_px)
+    support = masked_point_cloud(d, ring, intr, T, DepthConfig(erode_px=0, min_valid_px=1))
+    # Tool points: the whole mask (the silhouette carries the footprint), minus mixed
+    # pixels on depth edges.
+    med = cv2.medianBlur(d, 3)
+    clean = mask & (np.abs(d - med) <= cfg.max_depth_jump_m)
+    pc = masked_point_cloud(d, clean, intr, T, DepthConfig(erode_px=0, min_valid_px=1))
+    pts = pc.points_base_m
+    if support.n_points >= cfg.min_support_px:
+        support_z = float(np.median(support.points_base_m[:, 2]))
+        pts = pts[pts[:, 2] > support_z + cfg.above_support_m]
+    else:
+        support_z = float(np.min(pts[:, 2])) if pts.shape[0] else 0.0
+    if pts.shape[0] < cfg.min_points:
+        # Too thin for a cloud: the centre pixel at the robust depth, no yaw.
+        v, u = np.nonzero(mask)
+        p = pixels_to_base(np.array([[u.mean(), v.mean()]]), est.z_m, intr, T)[0]
+        return out(
+            REASON_TOO_FEW_POINTS,
+            p_base_m=readonly(p),
+            depth_m=est.z_m,
+            support_z_m=support_z,
+            n_points=int(pts.shape[0]),
+        )
+
+    yaw = principal_yaw(pts[:, :2])
+    axis = np.array([np.cos(yaw), np.sin(yaw)])
+    across = np.array([-axis[1], axis[0]])
+    q = cfg.footprint_percentile
+    s_a = np.percentile(pts[:, :2] @ axis, [q, 100.0 - q])
+    s_c = np.percentile(pts[:, :2] @ across, [q, 100.0 - q])
+    # Top: the median base z over the eroded mask (noise-free for a flat top; a high
+    # percentile would ride on the depth noise).
+    core = masked_point_cloud(d, mask, intr, T, cfg.depth)
+    top = float(np.median(core.points_base_m[:, 2])) if core.n_points else float(pts[:, 2].max())
+    length, width = float(s_a[1] - s_a[0]), float(s_c[1] - s_c[0])
+    height = top - support_z
+    xy = axis * float(s_a.mean()) + across * float(s_c.mean())
+    p = np.array([xy[0], xy[1], support_z + height / 2.0])
+    reason = ""
+    if length > cfg.max_length_m or height < cfg.min_height_m:
+        reason = REASON_IMPLAUSIBLE_EXTENT
+    return out(
+        reason,
+        p_base_m=readonly(p),
+        yaw_rad=yaw,
+        extent_m=(length, width, height),
+        depth_m=est.z_m,
+        support_z_m=support_z,
+        n_points=int(pts.shape[0]),
+    )
+
+
+def localize_log(
+    mask: NDArray[np.bool_],
+    depth_m: NDArray[np.floating],
+    intr: CameraIntrinsics,
+    T_base_cam: FloatArray,
+    model: ModelCloud,
+    log_id: str,
+    cfg: LogLocalizerConfig | None = None,
+) -> LogLocalization:
+    """``T_base_log`` of a log seen under ``mask`` by registering its scanned ``model``."""
+    cfg = cfg or LogLocalizerConfig()
+    T = np.asarray(T_base_cam, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise PerceptionError(f"T_base_cam must be 4x4, got {T.shape}")
+    pc = masked_point_cloud(depth_m, mask, intr, T, cfg.depth, block_px=cfg.block_px)
+    res = register(model, pc.points_base_m, cfg.registration, view_origin_m=T[:3, 3])
+    log.info(
+        "log_localized",
+        log_id=log_id,
+        ok=res.quality_ok,
+        reason=res.reason,
+        fitness=res.fitness,
+        rmse_m=res.rmse_m,
+        n_points=res.n_scene_points,
+    )
+    return LogLocalization(
+        log_id=log_id,
+        T_base_log=res.T_scene_model,
+        fitness=res.fitness,
+        rmse_m=res.rmse_m,
+        quality_ok=res.quality_ok,
+        reason=res.reason,
+        margin=res.margin,
+        n_points=res.n_scene_points,
+    )
+
+
+__all__ = [
+    "DetectionLike",
+    "LogLocalization",
+    "LogLocalizerConfig",
+    "ToolLocalization",
+    "ToolLocalizerConfig",
+    "localize_log",
+    "localize_tool",
+    "principal_yaw",
+]

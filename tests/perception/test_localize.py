@@ -1,0 +1,181 @@
+"""Tests of perception.localize on ray-cast depth of boxes on a plane (no simulator)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from drivers.base import CameraIntrinsics
+from perception.geometry import invert_T
+from perception.localize import (
+    ToolLocalizerConfig,
+    localize_log,
+    localize_tool,
+    principal_yaw,
+)
+from perception.registration import ModelCloud
+
+K = CameraIntrinsics(640, 480, 615.0, 615.0, 319.5, 239.5)
+T_BASE_CAM = np.array(
+    [[0.0, -1.0, 0.0, 0.45], [-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.90], [0.0, 0.0, 0.0, 1.0]]
+)
+
+
+@dataclass(frozen=True)
+class Det:
+    """A detection as the detector hands it over."""
+
+    class_name: str
+    score: float
+    box_xyxy_px: tuple[float, float, float, float]
+    mask: NDArray[np.bool_] | None
+
+
+def render_box(
+    centre_m: tuple[float, float], size_m: tuple[float, float, float], yaw_rad: float
+) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """Exact z-depth and mask of a box lying on the plane z = 0 (slab ray casting)."""
+    v, u = np.mgrid[0 : K.height_px, 0 : K.width_px].astype(np.float64)
+    d_cam = np.stack([(u - K.cx_px) / K.fx_px, (v - K.cy_px) / K.fy_px, np.ones_like(u)], -1)
+    R, o = T_BASE_CAM[:3, :3], T_BASE_CAM[:3, 3]
+    d = d_cam @ R.T  # ray directions in the base frame, scaled so that z_cam = 1
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    R_box = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    p_box = np.array([centre_m[0], centre_m[1], size_m[2] / 2])
+    o_b = R_box.T @ (o - p_box)
+    d_b = d @ R_box
+    half = np.asarray(size_m) / 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (-half - o_b) / d_b
+        t2 = (half - o_b) / d_b
+    t_near = np.nanmax(np.minimum(t1, t2), axis=-1)
+    t_far = np.nanmin(np.maximum(t1, t2), axis=-1)
+    hit = (t_near <= t_far) & (t_near > 0)
+    t_ground = -o[2] / d[..., 2]
+    depth = np.where(hit, t_near, t_ground).astype(np.float32)
+    return depth, hit
+
+
+def _bbox(mask: NDArray[np.bool_]) -> tuple[float, float, float, float]:
+    v, u = np.nonzero(mask)
+    return (float(u.min()), float(v.min()), float(u.max()), float(v.max()))
+
+
+def test_principal_yaw_of_rotated_rectangle() -> None:
+    """PCA of points filling a rectangle rotated by θ returns θ (as an axis, mod π)."""
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-0.08, -0.015], [0.08, 0.015], (4000, 2))
+    for theta in (-1.2, -0.3, 0.0, 0.7, 1.5):
+        c, s = np.cos(theta), np.sin(theta)
+        rot = pts @ np.array([[c, -s], [s, c]]).T
+        assert principal_yaw(rot) == pytest.approx(theta, abs=0.02)
+    flipped = pts @ np.array([[np.cos(2.5), -np.sin(2.5)], [np.sin(2.5), np.cos(2.5)]]).T
+    assert principal_yaw(flipped) == pytest.approx(2.5 - np.pi, abs=0.02)
+
+
+@pytest.mark.parametrize(
+    ("centre", "size", "yaw"),
+    [
+        ((0.45, 0.0), (0.12, 0.03, 0.02), 0.4),
+        ((0.30, 0.15), (0.09, 0.04, 0.03), -1.1),
+        ((0.55, -0.20), (0.15, 0.02, 0.015), 1.3),
+    ],
+)
+def test_tool_box_centre_yaw_and_extent(
+    centre: tuple[float, float], size: tuple[float, float, float], yaw: float
+) -> None:
+    """A box seen off-centre with noisy, holed depth localises to its centre within 2 mm."""
+    depth, mask = render_box(centre, size, yaw)
+    rng = np.random.default_rng(1)
+    depth = depth + rng.normal(0.0, 0.0015, depth.shape).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.1] = 0.0
+    loc = localize_tool(Det("wrench", 0.9, _bbox(mask), mask), depth, K, T_BASE_CAM)
+    assert loc.quality_ok, loc.reason
+    truth = np.array([centre[0], centre[1], size[2] / 2])
+    assert np.linalg.norm(np.asarray(loc.p_base_m) - truth) < 0.002
+    d_yaw = (loc.yaw_rad - yaw + np.pi / 2) % np.pi - np.pi / 2
+    assert abs(d_yaw) < np.deg2rad(1.5)
+    assert loc.extent_m[0] == pytest.approx(size[0], abs=0.004)
+    assert loc.extent_m[1] == pytest.approx(size[1], abs=0.004)
+    assert loc.extent_m[2] == pytest.approx(size[2], abs=0.002)
+    assert loc.support_z_m == pytest.approx(0.0, abs=0.001)
+
+
+def test_box_only_detection_uses_inner_box() -> None:
+    """Without a mask the inner part of the box still gives the top height and centre."""
+    depth, mask = render_box((0.45, 0.05), (0.06, 0.06, 0.03), 0.0)
+    loc = localize_tool(Det("drill", 0.8, _bbox(mask), None), depth, K, T_BASE_CAM)
+    assert loc.quality_ok
+    assert loc.p_base_m[0] == pytest.approx(0.45, abs=0.003)
+    assert loc.p_base_m[1] == pytest.approx(0.05, abs=0.003)
+
+
+def test_tool_without_depth_is_flagged() -> None:
+    """A mask whose depth is all holes is quality_ok False with a reason, not a pose."""
+    depth, mask = render_box((0.45, 0.0), (0.1, 0.03, 0.02), 0.0)
+    depth[mask] = 0.0
+    loc = localize_tool(Det("hammer", 0.9, _bbox(mask), mask), depth, K, T_BASE_CAM)
+    assert not loc.quality_ok
+    assert loc.reason == "too_few_depth_px"
+
+
+def test_tool_cut_by_image_border_is_flagged() -> None:
+    """A tool running off the image is not localised (its centre would be wrong)."""
+    depth, mask = render_box((0.45, 0.42), (0.14, 0.03, 0.02), np.pi / 2)
+    assert mask[:, 0].any()
+    loc = localize_tool(Det("wrench", 0.9, _bbox(mask), mask), depth, K, T_BASE_CAM)
+    assert not loc.quality_ok
+    assert loc.reason == "at_image_border"
+    ok = localize_tool(
+        Det("wrench", 0.9, _bbox(mask), mask),
+        depth,
+        K,
+        T_BASE_CAM,
+        ToolLocalizerConfig(border_px=0),
+    )
+    assert ok.quality_ok
+
+
+def test_log_localisation_from_a_rendered_cylinder_top() -> None:
+    """localize_log registers a model to the depth of its own top and returns T_base_log."""
+    import trimesh
+
+    rng = np.random.default_rng(4)
+    mesh = trimesh.creation.cylinder(radius=0.04, height=0.5, sections=64).subdivide_to_size(0.006)
+    # Make it asymmetric: a bump near one end and a taper.
+    v = np.asarray(mesh.vertices).copy()
+    v[:, :2] *= 1.0 - 0.12 * (v[:, 2:3] + 0.25) / 0.5
+    bump = np.exp(-((v[:, 2] - 0.15) ** 2 + (v[:, 0] - 0.04) ** 2) / 0.03**2)
+    v[:, 0] += 0.015 * bump
+    mesh = trimesh.Trimesh(v, mesh.faces, process=False)
+    # Log frame with x along the axis.
+    T_cyl_log = np.array([[0, 0, 1, 0], [0, 1, 0, 0], [-1, 0, 0, 0], [0, 0, 0, 1]], float)
+    mesh.apply_transform(invert_T(T_cyl_log))
+    T_base_log = np.eye(4)
+    a = 0.6
+    T_base_log[:3, :3] = np.array(
+        [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+    )
+    T_base_log[:3, 3] = (0.45, 0.0, 0.05)
+    # Depth by a z-buffer of densely sampled surface points of the posed mesh.
+    pts, _ = trimesh.sample.sample_surface(mesh, 600_000, seed=1)
+    p_base = np.asarray(pts) @ T_base_log[:3, :3].T + T_base_log[:3, 3]
+    p_cam = (p_base - T_BASE_CAM[:3, 3]) @ T_BASE_CAM[:3, :3]
+    u = np.round(K.fx_px * p_cam[:, 0] / p_cam[:, 2] + K.cx_px).astype(int)
+    v = np.round(K.fy_px * p_cam[:, 1] / p_cam[:, 2] + K.cy_px).astype(int)
+    inside = (u >= 0) & (u < K.width_px) & (v >= 0) & (v < K.height_px)
+    assert inside.all()
+    zbuf = np.full(K.height_px * K.width_px, np.inf)
+    np.minimum.at(zbuf, v * K.width_px + u, p_cam[:, 2])
+    depth = np.where(np.isfinite(zbuf), zbuf, 0.0).reshape(K.height_px, K.width_px)
+    depth = (depth + rng.normal(0.0, 0.001, depth.shape) * (depth > 0)).astype(np.float32)
+    mask = depth > 0
+    model = ModelCloud.from_mesh(mesh, 8000, seed=0)
+    loc = localize_log(mask, depth, K, T_BASE_CAM, model, "log-test")
+    assert loc.quality_ok, loc.reason
+    dR = np.asarray(loc.T_base_log)[:3, :3].T @ T_base_log[:3, :3]
+    assert np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))) < 2.0
+    assert np.linalg.norm(np.asarray(loc.T_base_log)[:3, 3] - T_base_log[:3, 3]) < 0.005
