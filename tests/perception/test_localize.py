@@ -179,3 +179,15 @@ def test_log_localisation_from_a_rendered_cylinder_top() -> None:
     dR = np.asarray(loc.T_base_log)[:3, :3].T @ T_base_log[:3, :3]
     assert np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))) < 2.0
     assert np.linalg.norm(np.asarray(loc.T_base_log)[:3, 3] - T_base_log[:3, 3]) < 0.005
+
+
+def test_bench_localize_small_run() -> None:
+    """After calibrating from rendered views, eight rendered targets localise within mm."""
+    from perception.bench_geo import bench_localize, format_localize
+
+    r = bench_localize(n_points=8, seed=3)
+    assert r["n_localized"] + r["n_flagged"] == 8
+    assert r["n_localized"] >= 7
+    assert r["mean_euclidean_err_m"] < 0.002
+    assert r["max_component_err_m"] < 0.003
+    assert "mean Euclidean error" in format_localize(r)
