@@ -13,6 +13,7 @@ PR-curve and confusion-matrix PNGs next to the weights and returns a JSON-able d
 
 from __future__ import annotations
 
+import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -190,6 +191,17 @@ class ConfusionMatrix:
             self.matrix[pred_cls[p], self.nc] += 1
 
 
+@dataclass(frozen=True)
+class ImageStats:
+    """Matching results of one image, kept so that subsets can be scored afterwards."""
+
+    path: str
+    tp: NDArray[np.bool_]
+    conf: NDArray[np.float64]
+    pred_cls: NDArray[np.int64]
+    gt_cls: NDArray[np.int64]
+
+
 @dataclass
 class EvalResult:
     """Metrics of one split; ``mask`` holds the mask-IoU scores of segmentation models."""
@@ -200,6 +212,30 @@ class EvalResult:
     images: int
     mask: ApResult | None = None
     per_class: list[ClassMetrics] = field(default_factory=list)
+    per_image: list[ImageStats] = field(default_factory=list)
+
+    def subset(self, paths: set[str]) -> dict[str, float]:
+        """Overall box metrics over only the images whose path is in ``paths``."""
+        sel = [s for s in self.per_image if s.path in paths]
+        nc = len(self.names)
+        if not sel:
+            return self.summary(
+                ap_per_class(
+                    np.zeros((0, 10), bool),
+                    np.zeros(0),
+                    np.zeros(0, np.int64),
+                    np.zeros(0, np.int64),
+                    nc,
+                )
+            )
+        r = ap_per_class(
+            np.concatenate([s.tp for s in sel]),
+            np.concatenate([s.conf for s in sel]),
+            np.concatenate([s.pred_cls for s in sel]),
+            np.concatenate([s.gt_cls for s in sel]),
+            nc,
+        )
+        return {**self.summary(r), "images": float(len(sel))}
 
     @staticmethod
     def summary(r: ApResult) -> dict[str, float]:
@@ -288,6 +324,7 @@ def evaluate(
     tps, tpm, confs, pcls, gcls = [], [], [], [], []
     cm = ConfusionMatrix(nc)
     n_images = 0
+    per_image: list[ImageStats] = []
     for batch in loader:
         assert isinstance(batch, Batch)
         imgs = batch.images.to(device).float() / 255.0
@@ -307,6 +344,15 @@ def evaluate(
             sc = det[:, 4].double().cpu().numpy()
             iou = box_iou(det[:, :4], gt_boxes).double().cpu().numpy()
             tps.append(match_predictions(iou, pc, gc, sc))
+            per_image.append(
+                ImageStats(
+                    str(Path(batch.paths[i]).resolve()),
+                    tps[-1],
+                    sc,
+                    pc.astype(np.int64),
+                    gc.astype(np.int64),
+                )
+            )
             cm.update(iou, pc, sc, gc)
             if segment and protos is not None and batch.masks is not None:
                 gt_m = batch.masks.to(device)[sel]
@@ -328,7 +374,7 @@ def evaluate(
     gc_all = np.concatenate(gcls).astype(np.int64) if gcls else np.zeros(0, np.int64)
     box = ap_per_class(tp, conf, pc_all, gc_all, nc)
     mask = ap_per_class(np.concatenate(tpm), conf, pc_all, gc_all, nc) if tpm else None
-    res = EvalResult(names, box, cm.matrix, n_images, mask)
+    res = EvalResult(names, box, cm.matrix, n_images, mask, per_image=per_image)
     res.per_class = [
         ClassMetrics(
             n,
@@ -342,6 +388,33 @@ def evaluate(
         for i, n in enumerate(names)
     ]
     return res
+
+
+CONDITION_KEYS: tuple[str, ...] = ("ballast", "lighting", "scenario")
+
+
+def by_condition(res: EvalResult, conditions_csv: Path) -> dict[str, dict[str, dict[str, float]]]:
+    """Box metrics per ballast, lighting and scenario value (paper 001 Table 12 style).
+
+    ``conditions_csv`` is the synth generator's table (``image`` relative to the dataset
+    root, one column per condition); an absent file gives an empty result.
+    """
+    if not conditions_csv.is_file():
+        return {}
+    root = conditions_csv.parent.resolve()
+    with conditions_csv.open(newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for key in CONDITION_KEYS:
+        groups: dict[str, set[str]] = {}
+        for r in rows:
+            if key in r and "image" in r:
+                groups.setdefault(r[key], set()).add(str((root / r["image"]).resolve()))
+        scored = {v: res.subset(paths) for v, paths in sorted(groups.items())}
+        scored = {v: s for v, s in scored.items() if s.get("images", 0) > 0}
+        if scored:
+            out[key] = scored
+    return out
 
 
 def eval_main(
@@ -379,6 +452,9 @@ def eval_main(
     result.update(
         {"weights": str(weights), "data": str(data), "split": split, "model": meta.model_name}
     )
+    conditions = by_condition(res, cfg.root / "conditions.csv")
+    if conditions:
+        result["by_condition"] = conditions
     if json_out:
         (out_dir / f"{stem}.json").write_text(json.dumps(result, indent=2), encoding="utf-8")
     overall = result["box"]["overall"]

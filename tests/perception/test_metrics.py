@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from perception.metrics import (
     ConfusionMatrix,
     EvalResult,
+    ImageStats,
     ap_per_class,
     average_precision_101,
+    by_condition,
     match_predictions,
 )
 
@@ -100,3 +104,40 @@ def test_summary_means_over_classes_with_instances() -> None:
     s = EvalResult.summary(res)
     assert s["map50"] == pytest.approx(1.0)
     assert s["map50_95"] == pytest.approx(1.0)
+
+
+def test_by_condition_scores_each_ballast_group(tmp_path: Path) -> None:
+    """Per-condition rows of conditions.csv split the images; each group is scored alone."""
+    names = ("tool",)
+    hit = ImageStats(
+        str((tmp_path / "images/test/a.jpg").resolve()),
+        np.ones((1, 10), bool),
+        np.array([0.9]),
+        np.zeros(1, np.int64),
+        np.zeros(1, np.int64),
+    )
+    miss = ImageStats(
+        str((tmp_path / "images/test/b.jpg").resolve()),
+        np.zeros((1, 10), bool),
+        np.array([0.9]),
+        np.zeros(1, np.int64),
+        np.zeros(1, np.int64),
+    )
+    all_tp = np.concatenate([hit.tp, miss.tp])
+    box = ap_per_class(
+        all_tp, np.array([0.9, 0.9]), np.zeros(2, np.int64), np.zeros(2, np.int64), 1
+    )
+    res = EvalResult(names, box, np.zeros((2, 2), np.int64), 2, per_image=[hit, miss])
+    (tmp_path / "conditions.csv").write_text(
+        "image,split,ballast,lighting,scenario\n"
+        "images/test/a.jpg,test,dry,sun,A\n"
+        "images/test/b.jpg,test,wet,sun,A\n"
+        "images/train/c.jpg,train,wet,sun,A\n",
+        encoding="utf-8",
+    )
+    out = by_condition(res, tmp_path / "conditions.csv")
+    assert out["ballast"]["dry"]["map50"] == pytest.approx(1.0)
+    assert out["ballast"]["wet"]["map50"] == pytest.approx(0.0)
+    assert out["ballast"]["wet"]["images"] == 1
+    assert out["lighting"]["sun"]["images"] == 2
+    assert by_condition(res, tmp_path / "missing.csv") == {}

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from perception.assigner import box_iou
 from perception.data import Batch, YoloDataset, collate, list_images, load_data_config
 from perception.infer import Detector
 from perception.loss import DetectionLoss
@@ -33,29 +34,41 @@ def _total(row: dict[str, str]) -> float:
     return sum(float(v) for k, v in row.items() if k.startswith("train/"))
 
 
-def test_loss_falls_on_repeated_batch_and_reaches_every_parameter(tmp_path: Path) -> None:
-    """A few SGD steps on one batch lower the loss, and every parameter gets a gradient."""
-    data = load_data_config(draw_shapes_dataset(tmp_path / "d", 10, seed=3, imgsz_hw=(64, 64)))
-    ds = YoloDataset(list_images(data.splits["train"]), 3, 64, augment=False, segment=False)
+@pytest.mark.slow
+def test_head_overfits_one_batch_and_finds_its_boxes(tmp_path: Path) -> None:
+    """Eighty Adam steps on one batch make the head find every GT box (IoU > 0.5, score > 0.5)."""
+    s = 96
+    data = load_data_config(draw_shapes_dataset(tmp_path / "d", 10, seed=3, imgsz_hw=(s, s)))
+    ds = YoloDataset(list_images(data.splits["train"]), 3, s, augment=False, segment=False)
     batch = collate([ds[i] for i in range(2)])
     assert isinstance(batch, Batch)
     torch.manual_seed(0)
     model = build_model("yolov8n", 3)
     crit = DetectionLoss(model)
-    opt = torch.optim.SGD(model.parameters(), lr=0.01, momentum=0.9)
+    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
     x = batch.images.float() / 255
-    first = None
-    for step in range(4):
+    losses = []
+    for step in range(80):
         loss, _ = crit(model(x), batch.targets)
         opt.zero_grad()
         loss.backward()
         if step == 0:
-            first = float(loss.detach())
             assert all(p.grad is not None for p in model.parameters())
         opt.step()
-    last, _ = crit(model(x), batch.targets)
-    assert first is not None
-    assert float(last.detach()) < first
+        losses.append(float(loss.detach()))
+    assert losses[-1] < 0.7 * losses[0]
+    # Train-mode forward: batch-norm statistics of this very batch (running stats lag).
+    with torch.no_grad():
+        dec = model.decode(model(x)[0])
+    t = batch.targets
+    for i in range(2):
+        g = t[t[:, 0] == i]
+        cxcy, wh = g[:, 2:4] * s, g[:, 4:6] * s
+        gt = torch.cat((cxcy - wh / 2, cxcy + wh / 2), 1)
+        for k in range(len(g)):
+            iou = box_iou(gt[k : k + 1], dec[i, :4].T)[0]
+            score = dec[i, 4 + int(g[k, 1])]
+            assert bool(((iou > 0.5) & (score > 0.5)).any()), (i, k)
 
 
 def test_seg_loss_trains_the_mask_head(tmp_path: Path) -> None:
