@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -41,6 +41,20 @@ class Detection2D:
     score: float
     box_xyxy_px: tuple[float, float, float, float]
     mask: NDArray[np.bool_] | None = None
+
+
+@runtime_checkable
+class ObjectDetector(Protocol):
+    """The seam states use: an RGB frame in, detections out (``Detector`` or a test fake)."""
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        """Class names in id order."""
+        ...
+
+    def detect(self, rgb: NDArray[np.uint8]) -> list[Detection2D]:
+        """Detections in the frame's pixels, highest score first."""
+        ...
 
 
 @dataclass(frozen=True)

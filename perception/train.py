@@ -122,7 +122,13 @@ class DistInfo:
 
 
 def setup_distributed(device: str) -> DistInfo:
-    """Join the process group described by torchrun's env vars, or run alone."""
+    """Join the process group described by torchrun's env vars, or run alone.
+
+    ``device``: "cpu", "cuda", "cuda:N", "N" (GPU N) or "auto" (CUDA when present).
+    Under torchrun each process takes GPU ``LOCAL_RANK``.
+    """
+    if device.isdigit():  # Ultralytics-style "0" means the first GPU
+        device = f"cuda:{device}"
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local = int(os.environ.get("LOCAL_RANK", "0"))
@@ -525,3 +531,36 @@ def config_dict(cfg: TrainConfig) -> dict[str, Any]:
     """A JSON-able view of a config (paths as strings)."""
     d = asdict(cfg)
     return {k: (str(v) if isinstance(v, Path) else v) for k, v in d.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m perception.train`` / ``torchrun -m perception.train``: the same arguments."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="perception.train", description=__doc__.splitlines()[0])
+    p.add_argument("--data", type=Path, required=True, help="data.yaml / data.json or its folder")
+    p.add_argument(
+        "--model", default="ra-yolo-n", help="ra-yolo-{n,s,m}[-seg], yolov8{n,s,m}[-seg]"
+    )
+    p.add_argument("--epochs", type=int, default=120)
+    p.add_argument("--imgsz", type=int, default=640, help="square input side, px (multiple of 32)")
+    p.add_argument("--batch", type=int, default=16, help="total batch over all processes")
+    p.add_argument("--device", default="auto", help="cpu, cuda, cuda:N, N or auto")
+    p.add_argument("--out", type=Path, required=True, help="run folder (weights/, results.csv)")
+    p.add_argument("--attention", default=None, help="none, se, eca, ca, cbam (default: by name)")
+    p.add_argument("--no-mosaic", action="store_true")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=0, help="data-loader processes per rank")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/weights/last.pt")
+    a = p.parse_args(argv)
+    best = train_main(
+        a.data, a.model, a.epochs, a.imgsz, a.batch, a.device, a.resume, a.out,
+        attention=a.attention, mosaic=not a.no_mosaic, seed=a.seed, workers=a.workers,
+    )  # fmt: skip
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(best)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

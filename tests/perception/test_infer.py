@@ -176,3 +176,11 @@ def test_input_shape_pads_short_side_to_stride() -> None:
     assert input_shape_for(480, 640, 640) == (480, 640)
     assert input_shape_for(480, 640, 320) == (256, 320)
     assert input_shape_for(120, 200, 64) == (64, 64)
+
+
+def test_detector_satisfies_the_protocol(tmp_path: Path) -> None:
+    """Detector is an ObjectDetector, so states can take either it or a fake."""
+    from perception.infer import ObjectDetector
+
+    path = save_weights(tmp_path / "d.pt", build_model("yolov8n", 1), _meta("yolov8n", ("x",)))
+    assert isinstance(Detector.load(path, threads=1), ObjectDetector)

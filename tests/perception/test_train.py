@@ -6,7 +6,6 @@ import csv
 import os
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import pytest
@@ -124,37 +123,21 @@ def test_two_epoch_training_writes_outputs_and_evaluates(tmp_path: Path) -> None
 
 @pytest.mark.slow
 def test_two_process_ddp_epoch_on_cpu(tmp_path: Path) -> None:
-    """torchrun with 2 gloo processes trains one epoch; only rank 0 writes results."""
+    """torchrun -m perception.train with 2 gloo processes trains one epoch; only rank 0 writes."""
     data = draw_shapes_dataset(tmp_path / "data", 10, seed=1, imgsz_hw=(64, 64))
     out = tmp_path / "run"
-    script = tmp_path / "ddp_train.py"
-    script.write_text(
-        textwrap.dedent(
-            f"""
-            import os
-            from pathlib import Path
-            from perception.train import train_main
-            data, out = Path({str(data)!r}), Path({str(out)!r})
-            best = train_main(data, "yolov8n", 1, 64, 4, "cpu", False, out)
-            print("rank", os.environ["RANK"], "world", os.environ["WORLD_SIZE"], "done", best)
-            """
-        ),
-        encoding="utf-8",
-    )
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
     cmd = [
-        sys.executable,
-        "-m",
-        "torch.distributed.run",
-        "--standalone",
-        "--nproc_per_node=2",
-        str(script),
-    ]
+        sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+        "-m", "perception.train", "--data", str(data), "--model", "yolov8n", "--epochs", "1",
+        "--imgsz", "64", "--batch", "4", "--device", "cpu", "--out", str(out),
+    ]  # fmt: skip
     proc = subprocess.run(
         cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=240, check=False
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "rank 0 world 2 done" in proc.stdout
-    assert "rank 1 world 2 done" in proc.stdout
+    best = out / "weights" / "best.pt"
+    assert proc.stdout.splitlines().count(str(best)) == 1  # printed by rank 0 only
+    assert "world=2" in proc.stdout + proc.stderr
     assert len(_rows(out / "results.csv")) == 1
-    assert (out / "weights" / "best.pt").is_file()
+    assert best.is_file()
