@@ -196,6 +196,7 @@ def bench_localize(n_points: int = 50, seed: int = 0, per_frame: int = 4) -> dic
     c = _bullet()
     errs: list[FloatArray] = []
     yaw_errs: list[float] = []
+    radial: list[float] = []  # xy error along the direction away from the camera's nadir
     n_flagged = 0
     try:
         _ground(c, (0.45, 0.0))
@@ -248,6 +249,8 @@ def bench_localize(n_points: int = 50, seed: int = 0, per_frame: int = 4) -> dic
                     n_flagged += 1
                     continue
                 errs.append(np.asarray(loc.p_base_m) - p_true)
+                out_dir = p_true[:2] - T_true[:2, 3]
+                radial.append(float(errs[-1][:2] @ out_dir / max(np.linalg.norm(out_dir), 1e-9)))
                 d_yaw = (loc.yaw_rad - yaw_true + np.pi / 2) % np.pi - np.pi / 2
                 yaw_errs.append(abs(d_yaw))
             for b in bodies.values():
@@ -265,6 +268,10 @@ def bench_localize(n_points: int = 50, seed: int = 0, per_frame: int = 4) -> dic
         "mean_abs_err_y_m": float(e[:, 1].mean()),
         "mean_abs_err_z_m": float(e[:, 2].mean()),
         "max_component_err_m": float(e.max()),
+        "mean_err_x_m": float(np.mean(np.asarray(errs)[:, 0])),
+        "mean_err_y_m": float(np.mean(np.asarray(errs)[:, 1])),
+        "mean_err_z_m": float(np.mean(np.asarray(errs)[:, 2])),
+        "mean_radial_err_m": float(np.mean(radial)),
         "std_err_x_m": float(np.std(np.asarray(errs)[:, 0])),
         "std_err_y_m": float(np.std(np.asarray(errs)[:, 1])),
         "mean_yaw_err_deg": float(np.degrees(np.mean(yaw_errs))),

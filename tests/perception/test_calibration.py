@@ -169,3 +169,28 @@ def test_malformed_toml_names_the_key(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as e2:
         read_calibration_toml(bad)
     assert e2.value.key == "calibration.distortion"
+
+
+def test_zhang_recovers_distortion_from_rendered_views() -> None:
+    """Views rendered through a distorted lens give back K within 1 % and k1, k2 closely."""
+    from perception.calibration import IntrinsicsConfig, calibrate_intrinsics
+
+    board = Checkerboard()
+    rng = np.random.default_rng(9)
+    corners = []
+    while len(corners) < 16:
+        T = _random_board_pose(rng, board)
+        if not board_visible(board, T, INTR):
+            continue
+        uv = detect_corners(render_checkerboard(board, INTR, T, rng), board)
+        assert uv is not None
+        corners.append(uv)
+    cal = calibrate_intrinsics(corners, board, (640, 480), IntrinsicsConfig(min_views=15))
+    k = cal.intrinsics
+    assert abs(k.fx_px - INTR.fx_px) / INTR.fx_px < 0.01
+    assert abs(k.fy_px - INTR.fy_px) / INTR.fy_px < 0.01
+    assert k.distortion[0] == pytest.approx(INTR.distortion[0], abs=0.02)
+    assert k.distortion[1] == pytest.approx(INTR.distortion[1], abs=0.08)
+    assert cal.reprojection_error_px < 0.3
+    with pytest.raises(PerceptionError):
+        calibrate_intrinsics(corners[:10], board, (640, 480))

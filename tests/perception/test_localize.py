@@ -191,3 +191,15 @@ def test_bench_localize_small_run() -> None:
     assert r["mean_euclidean_err_m"] < 0.002
     assert r["max_component_err_m"] < 0.003
     assert "mean Euclidean error" in format_localize(r)
+
+
+def test_detector_output_type_is_accepted() -> None:
+    """perception.infer.Detection2D, the detector's own type, feeds localize_tool as is."""
+    from perception.infer import Detection2D
+
+    depth, mask = render_box((0.45, 0.0), (0.1, 0.03, 0.02), 0.2)
+    det = Detection2D(3, "wrench", 0.88, _bbox(mask), mask)
+    loc = localize_tool(det, depth, K, T_BASE_CAM)
+    assert loc.quality_ok
+    assert loc.class_name == "wrench"
+    assert loc.score == pytest.approx(0.88)
