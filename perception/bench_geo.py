@@ -250,7 +250,8 @@ def bench_localize(n_points: int = 50, seed: int = 0, per_frame: int = 4) -> dic
                     continue
                 errs.append(np.asarray(loc.p_base_m) - p_true)
                 out_dir = p_true[:2] - T_true[:2, 3]
-                radial.append(float(errs[-1][:2] @ out_dir / max(np.linalg.norm(out_dir), 1e-9)))
+                out_dir = out_dir / max(float(np.linalg.norm(out_dir)), 1e-9)
+                radial.append(float(errs[-1][:2] @ out_dir))
                 d_yaw = (loc.yaw_rad - yaw_true + np.pi / 2) % np.pi - np.pi / 2
                 yaw_errs.append(abs(d_yaw))
             for b in bodies.values():
