@@ -279,13 +279,22 @@ def synth_main(
     _make_dirs(out)
     names = CLASS_NAMES if cell == "tools" else ("log",)
     jobs = plan_jobs(cell, n, seed, out, imgsz, sc, ballast, lighting)
+    from tqdm import tqdm
+
+    bar = tqdm(total=n, desc=f"render {cell}", unit="img")
+    rows: list[dict[str, str]] = []
     if workers > 0:
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            rows = list(pool.map(render_job, jobs, chunksize=4))
+            for row in pool.map(render_job, jobs, chunksize=4):
+                rows.append(row)
+                bar.update()
     else:
-        rows = [render_job(j) for j in jobs]
+        for job in jobs:
+            rows.append(render_job(job))
+            bar.update()
+    bar.close()
     with (out / "conditions.csv").open("w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()

@@ -348,8 +348,8 @@ def train(cfg: TrainConfig) -> Path:
         bar.close()
         lrs = [g["lr"] for g in optimizer.param_groups]
         with warnings.catch_warnings():
-            # On a resumed run the scheduler's step counter predates this optimizer step.
-            warnings.filterwarnings("ignore", message="Detected call of `lr_scheduler.step()`")
+            # With accumulation to the nominal batch, a short epoch may hold no optimizer step.
+            warnings.filterwarnings("ignore", message=r"Detected call of `lr_scheduler\.step\(\)`")
             scheduler.step()
         if di.main:
             val = evaluate(
@@ -560,6 +560,42 @@ def main(argv: list[str] | None = None) -> int:
     if int(os.environ.get("RANK", "0")) == 0:
         print(best)
     return 0
+
+
+def bench_train_step(
+    model_name: str = "ra-yolo-n",
+    imgsz: int = 320,
+    batch: int = 8,
+    n_steps: int = 3,
+    threads: int = 2,
+) -> dict[str, float]:
+    """Seconds per SGD step (forward, loss, backward, update) on random images, CPU.
+
+    Use it to size a training run: epoch time ≈ steps per epoch x this (plus data loading).
+    """
+    torch.set_num_threads(threads)
+    model = build_model(model_name, 5)
+    crit = DetectionLoss(model)
+    opt = torch.optim.SGD(model.parameters(), lr=1e-3, momentum=0.9)
+    x = torch.rand(batch, 3, imgsz, imgsz)
+    t = torch.tensor([[i, i % 5, 0.5, 0.5, 0.2, 0.3] for i in range(batch)])
+    times = []
+    for _ in range(n_steps + 1):
+        t0 = time.perf_counter()
+        loss, _ = crit(model(x), t)
+        opt.zero_grad()
+        loss.backward()  # type: ignore[no-untyped-call]
+        opt.step()
+        times.append(time.perf_counter() - t0)
+    arr = np.asarray(times[1:])  # the first step warms up the allocator
+    return {
+        "imgsz_px": float(imgsz),
+        "batch": float(batch),
+        "threads": float(threads),
+        "s_per_step_mean": float(arr.mean()),
+        "s_per_step_min": float(arr.min()),
+        "s_per_image_min": float(arr.min() / batch),
+    }
 
 
 if __name__ == "__main__":

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+import torch
+from torch.utils.data import DataLoader
 
+from perception.data import YoloDataset, collate, list_images, load_data_config
 from perception.metrics import (
     ConfusionMatrix,
     EvalResult,
@@ -14,8 +19,13 @@ from perception.metrics import (
     ap_per_class,
     average_precision_101,
     by_condition,
+    evaluate,
     match_predictions,
 )
+from perception.model import parse_model_name
+from perception.synth import draw_shapes_dataset
+
+torch.set_num_threads(1)
 
 
 def test_ap_of_three_gt_four_predictions_by_hand() -> None:
@@ -141,3 +151,47 @@ def test_by_condition_scores_each_ballast_group(tmp_path: Path) -> None:
     assert out["ballast"]["wet"]["images"] == 1
     assert out["lighting"]["sun"]["images"] == 2
     assert by_condition(res, tmp_path / "missing.csv") == {}
+
+
+class _OracleModel:
+    """Predicts each image's ground truth exactly (score 0.9), in the decoded head layout."""
+
+    def __init__(self, batches: list[Any], nc: int) -> None:
+        self.nc = nc
+        self.spec = parse_model_name("yolov8n")
+        self._targets = [b.targets for b in batches]
+        self._i = 0
+
+    def eval(self) -> _OracleModel:
+        return self
+
+    def predict(self, imgs: torch.Tensor) -> tuple[torch.Tensor, None]:
+        t = self._targets[self._i]
+        self._i += 1
+        b, _, h, w = imgs.shape
+        n_max = max(int((t[:, 0] == i).sum()) for i in range(b))
+        out = torch.zeros(b, 4 + self.nc, max(n_max, 1))
+        for i in range(b):
+            g = t[t[:, 0] == i]
+            cxcy, wh = g[:, 2:4] * torch.tensor([w, h]), g[:, 4:6] * torch.tensor([w, h])
+            out[i, :4, : len(g)] = torch.cat((cxcy - wh / 2, cxcy + wh / 2), 1).T
+            out[i, 4 + g[:, 1].long(), torch.arange(len(g))] = 0.9
+        return out, None
+
+
+def test_evaluate_scores_an_oracle_as_perfect(tmp_path: Path) -> None:
+    """Predictions equal to the labels give P = R = mAP = 1 and a diagonal confusion matrix."""
+    cfg = load_data_config(draw_shapes_dataset(tmp_path / "d", 12, seed=1, imgsz_hw=(64, 96)))
+    ds = YoloDataset(list_images(cfg.splits["train"]), 3, 64, augment=False, segment=False)
+    loader = DataLoader(ds, batch_size=4, shuffle=False, collate_fn=collate)
+    oracle = _OracleModel(list(loader), 3)
+    res = evaluate(oracle, loader, cfg.names, torch.device("cpu"))  # type: ignore[arg-type]
+    s = EvalResult.summary(res.box)
+    assert s["map50"] == pytest.approx(1.0)
+    assert s["map50_95"] == pytest.approx(1.0)
+    assert s["precision"] == pytest.approx(1.0)
+    assert s["recall"] == pytest.approx(1.0)
+    n_gt = int(res.box.instances.sum())
+    assert int(np.trace(res.confusion)) == n_gt
+    assert int(res.confusion.sum()) == n_gt
+    json.dumps(res.to_dict())

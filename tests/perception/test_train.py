@@ -141,3 +141,18 @@ def test_two_process_ddp_epoch_on_cpu(tmp_path: Path) -> None:
     assert "world=2" in proc.stdout + proc.stderr
     assert len(_rows(out / "results.csv")) == 1
     assert best.is_file()
+
+
+@pytest.mark.slow
+def test_seg_training_epoch_and_mask_metrics(tmp_path: Path) -> None:
+    """One seg epoch writes mask columns in the CSV, and eval reports box and mask scores."""
+    data = draw_shapes_dataset(tmp_path / "data", 8, seed=2, imgsz_hw=(64, 64), segment=True)
+    out = tmp_path / "run"
+    best = train_main(data, "yolov8n-seg", 1, 64, 4, "cpu", False, out, mosaic=False)
+    row = _rows(out / "results.csv")[0]
+    assert float(row["train/seg_loss"]) > 0
+    assert "metrics/mAP50(M)" in row
+    res = eval_main(best, data, split="val")
+    assert set(res["mask"]["overall"]) == {"precision", "recall", "f1", "map50", "map50_95"}
+    det = Detector.load(best, threads=1)
+    assert det.class_names == ("circle", "rectangle", "triangle")
