@@ -43,7 +43,7 @@ from perception.data import Batch, Sample, YoloDataset, collate, list_images, lo
 from perception.infer import WeightsMeta, save_weights
 from perception.loss import DetectionLoss
 from perception.metrics import EvalResult, evaluate
-from perception.model import YOLOModel, build_model
+from perception.model import YOLOModel, build_model, parse_model_name
 from perception.plots import plot_confusion, plot_pr_curves, plot_results
 
 log = structlog.get_logger()
@@ -459,6 +459,16 @@ def _resume(
     st = blob.get("train_state")
     if not isinstance(st, dict):
         raise PerceptionError(f"{last_pt} has no training state to resume from")
+    saved = (
+        parse_model_name(str(blob["model_name"]), str(blob["attention"])),
+        len(blob["class_names"]),
+    )
+    if saved != (model.spec, model.nc):
+        raise PerceptionError(
+            f"{last_pt} holds {blob['model_name']} ({blob['attention']}, "
+            f"{len(blob['class_names'])} classes), not {model.spec.name} "
+            f"({model.spec.attention}, {model.nc} classes); use another out_dir"
+        )
     model.load_state_dict(st["model"])
     ema.ema.load_state_dict(blob["state_dict"])
     ema.updates = int(st["ema_updates"])

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from common.errors import PerceptionError
 from perception.assigner import box_iou
 from perception.data import Batch, YoloDataset, collate, list_images, load_data_config
 from perception.infer import Detector
@@ -119,6 +120,9 @@ def test_two_epoch_training_writes_outputs_and_evaluates(tmp_path: Path) -> None
     # Resume from last.pt continues with the third epoch and appends to the CSV.
     train_main(data, "ra-yolo-n", 3, 160, 4, "cpu", True, out, seed=0)
     assert [r["epoch"] for r in _rows(out / "results.csv")] == ["0", "1", "2"]
+    # Resuming another model from these checkpoints is refused.
+    with pytest.raises(PerceptionError, match="use another out_dir"):
+        train_main(data, "yolov8n", 4, 160, 4, "cpu", True, out)
 
 
 @pytest.mark.slow
