@@ -368,6 +368,9 @@ def bench_registration(
                     ),
                     "trans_err_m": float(np.linalg.norm(p_est - p_true)),
                     "axial_err_m": float((p_est - p_true) @ T_true[:3, 0]),
+                    "axis_err_deg": float(
+                        np.degrees(np.arccos(np.clip(T_est[:3, 0] @ T_true[:3, 0], -1.0, 1.0)))
+                    ),
                     "fitness": loc.fitness,
                     "rmse_m": loc.rmse_m,
                     "margin": loc.margin,
@@ -385,6 +388,7 @@ def bench_registration(
     return {
         "n_logs": n_logs,
         "median_rot_err_deg": float(np.median(rot)),
+        "median_axis_err_deg": float(np.median([r["axis_err_deg"] for r in rows])),
         "median_trans_err_m": float(np.median(tr)),
         "p90_rot_err_deg": float(np.percentile(rot, 90)),
         "p90_trans_err_m": float(np.percentile(tr, 90)),
@@ -408,7 +412,8 @@ def format_registration(r: dict[str, Any]) -> str:
     lines = [
         f"registration of {r['n_logs']} logs (log-cell camera 2.2 m, 1280x720, D435 noise)",
         f"  rotation error    median {r['median_rot_err_deg']:.3f} deg  "
-        f"p90 {r['p90_rot_err_deg']:.3f}  max {r['max_rot_err_deg']:.3f}",
+        f"p90 {r['p90_rot_err_deg']:.3f}  max {r['max_rot_err_deg']:.3f} "
+        f"(axis direction alone: median {r['median_axis_err_deg']:.3f})",
         f"  translation error median {r['median_trans_err_m'] * 1e3:.2f} mm  "
         f"p90 {r['p90_trans_err_m'] * 1e3:.2f}  max {r['max_trans_err_m'] * 1e3:.2f}",
         f"  flagged {r['n_flagged']}  wrong end/turn {r['n_wrong_flip']} "
@@ -416,7 +421,8 @@ def format_registration(r: dict[str, Any]) -> str:
     ]
     for row in r["per_log"]:
         lines.append(
-            f"    {row['log_id']:<28} rot {row['rot_err_deg']:7.3f} deg  "
+            f"    {row['log_id']:<28} rot {row['rot_err_deg']:6.3f} deg "
+            f"(axis {row['axis_err_deg']:5.3f})  "
             f"t {row['trans_err_m'] * 1e3:6.2f} mm (axial {row['axial_err_m'] * 1e3:6.2f})  "
             f"fit {row['fitness']:.3f}  "
             f"rmse {row['rmse_m'] * 1e3:5.2f} mm  margin {row['margin']:7.3f}  "
