@@ -1,4 +1,7 @@
-"""PNG plots of training and evaluation (matplotlib, Agg backend, no display needed)."""
+"""Records and plots of training and evaluation: the per-epoch results CSV and PNGs.
+
+Plots use matplotlib on the Agg backend (no display needed), imported lazily.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
-    from perception.metrics import ApResult
+    from perception.metrics import ApResult, EvalResult
 
 
 def _pyplot() -> Any:
@@ -94,3 +97,36 @@ def plot_confusion(matrix: NDArray[np.int64], names: tuple[str, ...], out_png: P
     fig.savefig(out_png, dpi=110)
     plt.close(fig)
     return out_png
+
+
+def results_row(
+    epoch: int, loss_names: list[str], losses: list[float], val: EvalResult, lrs: list[float]
+) -> dict[str, float]:
+    """One results.csv row: train losses, val box (and mask) metrics, learning rates."""
+    row: dict[str, float] = {"epoch": float(epoch)}
+    row.update({f"train/{n}": v for n, v in zip(loss_names, losses, strict=True)})
+    s = val.summary(val.box)
+    row.update(
+        {
+            "metrics/precision(B)": s["precision"],
+            "metrics/recall(B)": s["recall"],
+            "metrics/f1(B)": s["f1"],
+            "metrics/mAP50(B)": s["map50"],
+            "metrics/mAP50-95(B)": s["map50_95"],
+        }
+    )
+    if val.mask is not None:
+        m = val.summary(val.mask)
+        row.update({"metrics/mAP50(M)": m["map50"], "metrics/mAP50-95(M)": m["map50_95"]})
+    row.update({f"lr/pg{j}": lr for j, lr in enumerate(lrs)})
+    return row
+
+
+def append_results_csv(path: Path, row: dict[str, float]) -> None:
+    """Append a row, writing the header when the file is new."""
+    new = not path.is_file()
+    with path.open("a", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow({k: (int(v) if k == "epoch" else f"{v:.6g}") for k, v in row.items()})

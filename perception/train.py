@@ -18,7 +18,6 @@ Outputs in ``out_dir``: ``weights/last.pt`` (with optimizer state, for ``resume`
 from __future__ import annotations
 
 import copy
-import csv
 import math
 import os
 import sys
@@ -44,7 +43,13 @@ from perception.infer import WeightsMeta, save_weights
 from perception.loss import DetectionLoss
 from perception.metrics import EvalResult, evaluate
 from perception.model import YOLOModel, build_model, parse_model_name
-from perception.plots import plot_confusion, plot_pr_curves, plot_results
+from perception.plots import (
+    append_results_csv,
+    plot_confusion,
+    plot_pr_curves,
+    plot_results,
+    results_row,
+)
 
 log = structlog.get_logger()
 
@@ -361,8 +366,8 @@ def train(cfg: TrainConfig) -> Path:
                 iou_thr=cfg.val_iou,
             )
             fitness = val.fitness()
-            row = _csv_row(epoch, loss_names, mean_items.tolist(), val, lrs)
-            _append_csv(csv_path, row)
+            row = results_row(epoch, loss_names, mean_items.tolist(), val, lrs)
+            append_results_csv(csv_path, row)
             ckpt_extra = {
                 "train_state": {
                     "epoch": epoch,
@@ -414,39 +419,6 @@ def _float_outputs(
         None if coef is None else coef.float(),
         None if protos is None else protos.float(),
     )
-
-
-def _csv_row(
-    epoch: int, loss_names: list[str], losses: list[float], val: EvalResult, lrs: list[float]
-) -> dict[str, float]:
-    """One results.csv row: train losses, val box (and mask) metrics, learning rates."""
-    row: dict[str, float] = {"epoch": float(epoch)}
-    row.update({f"train/{n}": v for n, v in zip(loss_names, losses, strict=True)})
-    s = EvalResult.summary(val.box)
-    row.update(
-        {
-            "metrics/precision(B)": s["precision"],
-            "metrics/recall(B)": s["recall"],
-            "metrics/f1(B)": s["f1"],
-            "metrics/mAP50(B)": s["map50"],
-            "metrics/mAP50-95(B)": s["map50_95"],
-        }
-    )
-    if val.mask is not None:
-        m = EvalResult.summary(val.mask)
-        row.update({"metrics/mAP50(M)": m["map50"], "metrics/mAP50-95(M)": m["map50_95"]})
-    row.update({f"lr/pg{j}": lr for j, lr in enumerate(lrs)})
-    return row
-
-
-def _append_csv(path: Path, row: dict[str, float]) -> None:
-    """Append a row, writing the header when the file is new."""
-    new = not path.is_file()
-    with path.open("a", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow({k: (int(v) if k == "epoch" else f"{v:.6g}") for k, v in row.items()})
 
 
 def _resume(
