@@ -21,6 +21,7 @@ of the log's scanned mesh (``perception.registration``) → ``T_base_log``. A po
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -61,6 +62,22 @@ class DetectionLike(Protocol):
     def box_xyxy_px(self) -> tuple[float, float, float, float]: ...
     @property
     def mask(self) -> NDArray[np.bool_] | None: ...
+
+
+class FrameLike(Protocol):
+    """What localisation needs of a frame (``drivers.base.RGBDFrame``)."""
+
+    @property
+    def depth_m(self) -> NDArray[np.float32]: ...
+
+
+class CalibrationLike(Protocol):
+    """What a localiser needs of a calibration (``perception.calibration.CellCalibration``)."""
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics: ...
+    @property
+    def T_base_cam(self) -> FloatArray: ...
 
 
 @dataclass(frozen=True)
@@ -295,8 +312,76 @@ def localize_log(
     )
 
 
+class Localizer:
+    """Localisation bound to one camera's calibration: what the controller holds.
+
+    ``intrinsics`` and ``T_base_cam`` come from the calibration TOML (not from the
+    device: a D435's factory intrinsics are not the calibrated ones). Frames of another
+    size break the contract.
+    """
+
+    def __init__(
+        self,
+        intrinsics: CameraIntrinsics,
+        T_base_cam: FloatArray,
+        tool_config: ToolLocalizerConfig | None = None,
+        log_config: LogLocalizerConfig | None = None,
+    ) -> None:
+        T = np.asarray(T_base_cam, dtype=np.float64)
+        if T.shape != (4, 4):
+            raise PerceptionError(f"T_base_cam must be 4x4, got {T.shape}")
+        self.intrinsics = intrinsics
+        self.T_base_cam = readonly(T)
+        self.tool_config = tool_config or ToolLocalizerConfig()
+        self.log_config = log_config or LogLocalizerConfig()
+
+    @classmethod
+    def from_calibration(
+        cls,
+        cal: CalibrationLike,
+        tool_config: ToolLocalizerConfig | None = None,
+        log_config: LogLocalizerConfig | None = None,
+    ) -> Localizer:
+        """From ``perception.calibration.CellCalibration`` (or anything with both fields)."""
+        return cls(cal.intrinsics, cal.T_base_cam, tool_config, log_config)
+
+    def _depth(self, frame: FrameLike) -> NDArray[np.float32]:
+        d = np.asarray(frame.depth_m, dtype=np.float32)
+        if d.shape != (self.intrinsics.height_px, self.intrinsics.width_px):
+            raise PerceptionError(
+                f"frame {d.shape} does not match the calibrated "
+                f"{self.intrinsics.width_px}x{self.intrinsics.height_px} camera"
+            )
+        return d
+
+    def tools(
+        self, detections: Sequence[DetectionLike], frame: FrameLike
+    ) -> list[ToolLocalization]:
+        """Every detection of a frame localised (failures kept, with their reasons)."""
+        d = self._depth(frame)
+        return [
+            localize_tool(det, d, self.intrinsics, self.T_base_cam, self.tool_config)
+            for det in detections
+        ]
+
+    def log(
+        self, mask: NDArray[np.bool_], frame: FrameLike, model: ModelCloud, log_id: str
+    ) -> LogLocalization:
+        """``T_base_log`` of the log under ``mask`` in ``frame``."""
+        return localize_log(
+            mask,
+            self._depth(frame),
+            self.intrinsics,
+            self.T_base_cam,
+            model,
+            log_id,
+            self.log_config,
+        )
+
+
 __all__ = [
     "DetectionLike",
+    "Localizer",
     "LogLocalization",
     "LogLocalizerConfig",
     "ToolLocalization",

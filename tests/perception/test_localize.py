@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from common.errors import PerceptionError
 from drivers.base import CameraIntrinsics
 from perception.geometry import invert_T
 from perception.localize import (
@@ -203,3 +205,30 @@ def test_detector_output_type_is_accepted() -> None:
     assert loc.quality_ok
     assert loc.class_name == "wrench"
     assert loc.score == pytest.approx(0.88)
+
+
+def test_localizer_bound_to_calibration(tmp_path: Path) -> None:
+    """A Localizer built from a calibration TOML localises a frame's detections."""
+    from drivers.base import RGBDFrame
+    from perception.calibration import read_calibration_toml
+    from perception.localize import Localizer
+
+    cal = read_calibration_toml(
+        Path(__file__).resolve().parents[2] / "config/calibration/tool_cell.toml"
+    )
+    loc = Localizer.from_calibration(cal)
+    depth, mask = render_box((0.40, 0.05), (0.1, 0.03, 0.02), -0.5)
+    frame = RGBDFrame(np.zeros((480, 640, 3), np.uint8), depth, cal.intrinsics, 0.0, 0)
+    dets = [
+        Det("wrench", 0.9, _bbox(mask), mask),
+        Det("hammer", 0.5, (0, 0, 5, 5), np.zeros_like(mask)),
+    ]
+    out = loc.tools(dets, frame)
+    assert [o.quality_ok for o in out] == [True, False]
+    assert out[1].reason == "no_mask"
+    assert out[0].p_base_m[0] == pytest.approx(0.40, abs=0.003)
+    small = RGBDFrame(
+        np.zeros((10, 10, 3), np.uint8), np.zeros((10, 10), np.float32), cal.intrinsics, 0.0, 0
+    )
+    with pytest.raises(PerceptionError):
+        loc.tools(dets, small)
