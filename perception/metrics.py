@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -425,8 +426,14 @@ def eval_main(
     *,
     batch: int = 8,
     device: str = "cpu",
+    out_dir: Path | None = None,
 ) -> dict[str, Any]:
-    """Evaluate a weights file on a split; writes PNGs (and metrics JSON) beside the weights."""
+    """Evaluate a weights file on a split; returns the metrics as a JSON-able dict.
+
+    PR-curve and confusion-matrix PNGs (and with ``json_out`` the dict as
+    ``eval_<split>.json``) go to ``out_dir``: by default beside the weights, or
+    ``./runs/eval`` when that folder is not writable (installed package weights).
+    """
     from perception.plots import plot_confusion, plot_pr_curves
 
     cfg = load_data_config(Path(data))
@@ -444,13 +451,23 @@ def eval_main(
     )
     loader: DataLoader[Any] = DataLoader(ds, batch_size=batch, shuffle=False, collate_fn=collate)
     res = evaluate(model, loader, cfg.names, torch.device(device))
-    out_dir = Path(weights).parent
+    if out_dir is None:
+        out_dir = Path(weights).parent
+        if not os.access(out_dir, os.W_OK):
+            out_dir = Path.cwd() / "runs" / "eval"
+    out_dir.mkdir(parents=True, exist_ok=True)
     stem = f"eval_{split}"
     plot_pr_curves(res.box, cfg.names, out_dir / f"{stem}_PR_curve.png")
     plot_confusion(res.confusion, cfg.names, out_dir / f"{stem}_confusion_matrix.png")
     result = res.to_dict()
     result.update(
-        {"weights": str(weights), "data": str(data), "split": split, "model": meta.model_name}
+        {
+            "weights": str(weights),
+            "data": str(data),
+            "split": split,
+            "model": meta.model_name,
+            "plots_dir": str(out_dir),
+        }
     )
     conditions = by_condition(res, cfg.root / "conditions.csv")
     if conditions:

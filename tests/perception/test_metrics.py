@@ -195,3 +195,20 @@ def test_evaluate_scores_an_oracle_as_perfect(tmp_path: Path) -> None:
     assert int(np.trace(res.confusion)) == n_gt
     assert int(res.confusion.sum()) == n_gt
     json.dumps(res.to_dict())
+
+
+def test_eval_main_writes_plots_to_an_explicit_out_dir(tmp_path: Path) -> None:
+    """With out_dir given, the PNGs go there and not beside the weights."""
+    from perception.infer import WeightsMeta, save_weights
+    from perception.metrics import eval_main
+    from perception.model import build_model
+
+    data = draw_shapes_dataset(tmp_path / "d", 6, seed=0, imgsz_hw=(64, 64))
+    meta = WeightsMeta("yolov8n", "none", ("circle", "rectangle", "triangle"), 64, "test")
+    weights = save_weights(tmp_path / "pkg" / "w.pt", build_model("yolov8n", 3), meta)
+    res = eval_main(weights, data, split="val", out_dir=tmp_path / "plots")
+    assert (tmp_path / "plots" / "eval_val_PR_curve.png").is_file()
+    assert (tmp_path / "plots" / "eval_val_confusion_matrix.png").is_file()
+    assert not list((tmp_path / "pkg").glob("*.png"))
+    assert res["split"] == "val"
+    assert res["images"] == 1
