@@ -250,10 +250,10 @@ def _default_factory(opts: RunOptions) -> Callable[[CellConfig, Path, int | None
 def _sim_factory(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Wiring:
     if cfg.sim.backend == "fakes":
         return build_fake_services(cfg, run_dir, max_jobs)
-    raise CellError(
-        f"{cfg.source_file}: sim.backend = {cfg.sim.backend!r} is not available in this build; "
-        'use "fakes"'
-    )
+    from controller.simcell import build_emulated_services
+
+    wiring: Wiring = build_emulated_services(cfg, run_dir, max_jobs)
+    return wiring
 
 
 def _real_factory(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Wiring:

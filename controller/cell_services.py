@@ -1,0 +1,418 @@
+"""Real perception, planning and milling services behind the Protocols the states call.
+
+- ``CellPerception``: one frame from the cell camera; ``source = "ground_truth"`` takes
+  the instance masks the simulated camera renders (the labels are the rendered classes),
+  ``"model"`` takes the masks and classes of ``perception.infer.Detector`` with the
+  shipped weights. Either way the 3-D comes from the mask and the *measured* depth
+  through ``T_base_cam`` (``perception.geometry``), never from the world's true poses,
+  so the localisation error is real. Tools: the masked points on the bed give the
+  principal axis (yaw), length, height and centre; the points go along in
+  ``Target.data`` so the planner can measure the width where it grasps.
+- ``ToolPlanner``: ``planning.tool_grasp`` from a ``Target`` to a ``CellPlan`` (approach =
+  pregrasp + descend, lift, carry = carry + release over the class's bin), the grasp
+  force from the Fin Ray force plan; ``retreat`` goes straight up, ``home`` to the
+  configured home joints.
+- ``HostMilling``: the milling error of the last cut as the simulator measured it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import structlog
+from numpy.typing import NDArray
+
+from common.errors import PerceptionError
+from drivers.base import Camera, JointPath, RGBDFrame
+from states.faults import FaultCause
+from states.services import CellPlan, GraspSpec, Percept, Segment, Target
+from states.table import CellKind
+
+log = structlog.get_logger()
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ToolPerceptionConfig:
+    """How tools are found on the bed."""
+
+    bed_z_m: float = 0.0
+    min_height_m: float = 0.004  # points this far above the bed belong to the tool
+    min_points: int = 40
+    min_score: float = 0.5
+    max_points_kept: int = 3000
+    stone_instance_base: int = 1001  # simulated distractor stones (not targets)
+
+
+def _rot_z(yaw: float) -> FloatArray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def silhouette_on_plane(
+    mask: NDArray[np.bool_], intr: Any, T_base_cam: FloatArray, z_m: float
+) -> FloatArray:
+    """Base-frame points (N, 3) where the rays of the mask's pixels meet the plane z = z_m.
+
+    The silhouette keeps a rounded tool's flanks, which the depth misses (grazing holes).
+    """
+    from perception.geometry import undistort_pixels
+
+    v, u = np.nonzero(mask)
+    if u.size == 0:
+        return np.zeros((0, 3))
+    xy = undistort_pixels(np.column_stack([u, v]).astype(np.float64), intr)
+    rays = np.column_stack([xy, np.ones(len(xy))]) @ np.asarray(T_base_cam)[:3, :3].T
+    o = np.asarray(T_base_cam)[:3, 3]
+    ok = np.abs(rays[:, 2]) > 1e-9
+    t = (z_m - o[2]) / rays[ok, 2]
+    out: FloatArray = o + rays[ok] * t[:, None]
+    return out
+
+
+def localise_tool(
+    depth_points_base_m: FloatArray, silhouette_base_m: FloatArray, cfg: ToolPerceptionConfig
+) -> tuple[FloatArray, tuple[float, float, float], FloatArray, FloatArray] | None:
+    """``T_base_obj`` (x along the principal axis, toward the bulkier end), extent
+    (length and width from the silhouette, height from depth), silhouette and depth points.
+
+    ``None`` when too few depth points stand above the bed.
+    """
+    p = np.asarray(depth_points_base_m, dtype=np.float64)
+    p = p[p[:, 2] > cfg.bed_z_m + cfg.min_height_m]
+    sil = np.asarray(silhouette_base_m, dtype=np.float64)
+    if p.shape[0] < cfg.min_points or sil.shape[0] < cfg.min_points:
+        return None
+    h = p[:, 2] - cfg.bed_z_m
+    height = float(np.percentile(h, 98.0))
+    xy = sil[:, :2]
+    mean = xy.mean(axis=0)
+    w, v = np.linalg.eigh(np.cov((xy - mean).T))
+    u = v[:, int(np.argmax(w))]
+    if float(h @ ((p[:, :2] - mean) @ u)) < 0.0:  # +x toward the heavier end
+        u = -u
+    n = np.array([-u[1], u[0]])
+    a, b = (xy - mean) @ u, (xy - mean) @ n
+    lo, hi = np.percentile(a, [0.5, 99.5])
+    blo, bhi = np.percentile(b, [0.5, 99.5])
+    centre = mean + u * (lo + hi) / 2.0 + n * (blo + bhi) / 2.0
+    T = np.eye(4)
+    T[:3, :3] = _rot_z(math.atan2(u[1], u[0]))
+    T[:3, 3] = (centre[0], centre[1], cfg.bed_z_m + height / 2.0)
+    return T, (float(hi - lo), float(bhi - blo), height), sil, p
+
+
+def visible_centroid(points_base_m: FloatArray, bed_z_m: float) -> FloatArray:
+    """Height-weighted centroid of the seen points: the centre of mass of the visible
+    volume (a column under each point), where a top-down grasp balances the tool."""
+    p = np.asarray(points_base_m, dtype=np.float64)
+    h = np.maximum(p[:, 2] - bed_z_m, 0.0)
+    c = (p[:, :2] * h[:, None]).sum(axis=0) / max(float(h.sum()), 1e-12)
+    return np.array([c[0], c[1], bed_z_m + float(np.percentile(h, 98.0)) / 2.0])
+
+
+def width_at(points_base_m: FloatArray, T_base_obj: FloatArray, x_obj_m: float,
+             half_window_m: float = 0.012) -> tuple[float, float] | None:  # fmt: skip
+    """The object's extent across its axis near ``x_obj_m`` along it, and the middle of
+    that extent (object-frame y), from robust percentiles; None with too few points."""
+    p = np.asarray(points_base_m, dtype=np.float64)
+    T = np.asarray(T_base_obj, dtype=np.float64)
+    q = (p - T[:3, 3]) @ T[:3, :3]
+    sel = np.abs(q[:, 0] - x_obj_m) <= half_window_m
+    if int(sel.sum()) < 8:
+        return None
+    lo, hi = np.percentile(q[sel, 1], [2.0, 98.0])
+    return float(hi - lo), float((lo + hi) / 2.0)
+
+
+def grasp_station(
+    points_base_m: FloatArray,
+    T_base_obj: FloatArray,
+    length_m: float,
+    x_pref_m: float,
+    width_range_m: tuple[float, float],
+    step_m: float = 0.01,
+) -> tuple[float, float, float] | None:
+    """Where along the axis to close: the station nearest ``x_pref_m`` whose measured width
+    lies in ``width_range_m``; (x, y-middle, width) in the object frame, or None."""
+    xs = np.arange(-length_m / 2.0, length_m / 2.0 + 1e-9, step_m)
+    best: tuple[float, float, float] | None = None
+    for x in sorted(xs, key=lambda v: abs(v - x_pref_m)):
+        w = width_at(points_base_m, T_base_obj, float(x))
+        if w is not None and width_range_m[0] <= w[0] <= width_range_m[1]:
+            best = (float(x), w[1], w[0])
+            break
+    return best
+
+
+class CellPerception:
+    """``states.services.Perception`` from the cell camera's masks and depth."""
+
+    def __init__(
+        self,
+        camera: Camera,
+        T_base_cam: FloatArray,
+        source: str,
+        class_names: tuple[str, ...],
+        tool_cfg: ToolPerceptionConfig | None = None,
+        detector: Any = None,
+        log_localiser: Callable[[RGBDFrame, FloatArray], list[Target]] | None = None,
+    ) -> None:
+        if source not in ("ground_truth", "model"):
+            raise PerceptionError(f"perception source {source!r}: ground_truth or model")
+        if source == "model" and detector is None:
+            raise PerceptionError("perception source 'model' needs a detector with weights")
+        self.source = source
+        self._camera = camera
+        self._T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
+        self._names = class_names
+        self._cfg = tool_cfg or ToolPerceptionConfig()
+        self._detector = detector
+        self._log_localiser = log_localiser
+
+    def perceive(self, cell: CellKind, timeout_s: float) -> Percept:
+        """One frame, masks, localisation; ``quality_ok`` False when nothing has depth."""
+        frame = self._camera.capture(timeout_s)
+        if cell == "logs":
+            if self._log_localiser is None:
+                raise PerceptionError("no log localiser configured")
+            targets = self._log_localiser(frame, self._T_base_cam)
+            return Percept(tuple(targets), True, 1, self.source)
+        masks = self._masks(frame)
+        targets = []
+        missed = 0
+        for key, label, score, mask in masks:
+            t = self._tool_target(frame, key, label, score, mask)
+            if t is None:
+                missed += 1
+            else:
+                targets.append(t)
+        quality_ok = not masks or bool(targets)
+        detail = f"{missed} of {len(masks)} masks without enough depth" if missed else ""
+        return Percept(tuple(targets), quality_ok, 1, self.source, detail)
+
+    def _masks(self, frame: RGBDFrame) -> list[tuple[str, str, float, NDArray[np.bool_]]]:
+        if self.source == "ground_truth":
+            inst = frame.instance_mask
+            if inst is None:
+                raise PerceptionError("ground_truth perception needs a camera that renders masks")
+            classes: Mapping[int, int] = frame.extras.get("instance_classes", {})  # type: ignore[assignment]
+            out = []
+            for i in sorted(
+                int(v) for v in np.unique(inst) if 0 < v < self._cfg.stone_instance_base
+            ):
+                cid = int(classes.get(i, -1))
+                if not 0 <= cid < len(self._names):
+                    continue
+                out.append((str(i), self._names[cid], 1.0, inst == i))
+            return out
+        dets = self._detector.detect(frame.rgb)
+        out = []
+        for k, d in enumerate(dets):
+            if d.score < self._cfg.min_score or d.mask is None:
+                continue
+            out.append(
+                (f"det{k}", self._names[d.class_id], float(d.score), np.asarray(d.mask, bool))
+            )
+        return out
+
+    def _tool_target(
+        self, frame: RGBDFrame, key: str, label: str, score: float, mask: NDArray[np.bool_]
+    ) -> Target | None:
+        from perception.geometry import DepthConfig, masked_point_cloud
+
+        cloud = masked_point_cloud(
+            frame.depth_m, mask, frame.intrinsics, self._T_base_cam, DepthConfig(erode_px=1)
+        )
+        depth_pts = np.asarray(cloud.points_base_m)
+        above = depth_pts[depth_pts[:, 2] > self._cfg.bed_z_m + self._cfg.min_height_m]
+        if above.shape[0] < self._cfg.min_points:
+            return None
+        z_mid = self._cfg.bed_z_m + float(np.percentile(above[:, 2] - self._cfg.bed_z_m, 98)) / 2
+        sil = silhouette_on_plane(mask, frame.intrinsics, self._T_base_cam, z_mid)
+        found = localise_tool(depth_pts, sil, self._cfg)
+        if found is None:
+            return None
+        T, extent, pts, depth_above = found
+        if pts.shape[0] > self._cfg.max_points_kept:
+            pts = pts[:: math.ceil(pts.shape[0] / self._cfg.max_points_kept)]
+        com = visible_centroid(depth_above, self._cfg.bed_z_m)
+        pts = np.array(pts)
+        pts.setflags(write=False)
+        return Target(key, label, score, T, extent, {"points_base_m": pts, "com_base_m": com})
+
+
+# ------------------------------------------------------------------------------- planning
+
+
+@dataclass(frozen=True)
+class ToolPlannerConfig:
+    """What the tool planner adds to ``planning.tool_grasp``."""
+
+    picker_role: str = "picker"
+    gripper_role: str = "finray"
+    home_rad: tuple[float, ...] = (0.0, -0.26, 1.74, 0.43, 1.57, 0.0)
+    tcp_depth_m: float = 0.14  # flange to the point between the fingertip pads
+    pad_below_tcp_m: float = 0.03  # the pads reach this far past the TCP
+    bed_clearance_m: float = 0.004  # fingertips stay this high over the bed
+    bed_z_m: float = 0.0
+    release_width_m: float = 0.12  # open fully over the bin (clear for the next descent)
+    grip_speed_m_s: float = 0.05
+    width_tolerance_m: float = 0.015  # depth misses the rounded flanks of a tool
+    width_range_m: tuple[float, float] = (0.012, 0.095)  # leaves 12 mm a side when open
+    retreat_m: float = 0.10
+    carry_height_m: float = 0.25  # over the bin's top edge
+    release_height_m: float = 0.23  # a short descent: lower, the upper arm meets the bin walls
+    a_max_m_s2: float = 2.0  # peak TCP acceleration of the carry (joint moves at 2 rad/s²)
+    # Grip for this much acceleration when the fingers can press that hard (the simulated
+    # arm's tracking shows short TCP acceleration peaks of ~6 m/s²), else for a_max_m_s2.
+    a_margin_m_s2: float = 6.0
+    carry_speed_scale: float = 0.4  # the carry's joint speed (centripetal load on the grip)
+    bins_base_m: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
+
+
+class ToolPlanner:
+    """``states.services.Planner`` for the tool cell over ``planning.tool_grasp``."""
+
+    source = "planning.tool_grasp"
+
+    def __init__(self, config: ToolPlannerConfig) -> None:
+        from drivers.gripper.units import PAPER_001_FINRAY
+        from planning.kinematics import AUBO_I5
+        from planning.tool_grasp import ToolGraspConfig, ToolGraspPlanner
+
+        self.config = config
+        T_ft = np.eye(4)  # planning's TCP closes along x; the gripper's fingers along y
+        T_ft[:3, :3] = _rot_z(math.pi / 2)
+        T_ft[2, 3] = config.tcp_depth_m
+        T_ft.setflags(write=False)
+        kw: dict[str, Any] = {
+            "T_flange_tcp": T_ft,
+            "carry_height_m": config.carry_height_m,
+            "release_height_m": config.release_height_m,
+            "a_max_m_s2": config.a_max_m_s2,
+        }
+        if config.bins_base_m:
+            kw["bins_base_m"] = dict(config.bins_base_m)
+        self._grasp_cfg = ToolGraspConfig(**kw)
+        self._planner = ToolGraspPlanner(self._grasp_cfg, AUBO_I5)
+        kw["a_max_m_s2"] = max(config.a_margin_m_s2, config.a_max_m_s2)
+        self._firm = ToolGraspPlanner(ToolGraspConfig(**kw), AUBO_I5)
+        self._robot = AUBO_I5
+        self._T_ft = T_ft
+        self._finray = PAPER_001_FINRAY
+
+    def plan(self, target: Target, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
+        """Grasp at the class's centre of mass, width measured there, lift, carry, release."""
+        from planning.tool_grasp import ToolTarget
+
+        cfg = self.config
+        role = cfg.picker_role
+        q_now = np.asarray(q_by_role.get(role, cfg.home_rad), dtype=np.float64)
+        params = self._grasp_cfg.classes.get(target.label)
+        offset = np.asarray(params.com_offset_m if params is not None else (0.0, 0.0, 0.0))
+        T0 = np.asarray(target.T_base_obj, dtype=np.float64)
+        com = target.data.get("com_base_m")
+        # Close at the seen centre of mass (not the class's prior offset), or the station
+        # nearest to it where the measured width suits the gripper.
+        x_pref = float((np.asarray(com) - T0[:3, 3]) @ T0[:3, 0]) if com is not None else 0.0
+        if com is None:
+            x_pref = float(offset[0])
+        width, y_mid, x_grasp = target.extent_m[1], 0.0, x_pref
+        pts = target.data.get("points_base_m")
+        if pts is not None:
+            found = grasp_station(pts, T0, target.extent_m[0], x_pref, cfg.width_range_m)
+            if found is None:
+                return CellPlan(
+                    False, FaultCause.IK_UNREACHABLE,
+                    "tool grasp: no station along the tool fits the gripper",
+                    meta={"extent_m": [round(v, 4) for v in target.extent_m]},
+                )  # fmt: skip
+            x_grasp, y_mid, width = found
+        p_grasp = T0[:3, 3] + T0[:3, :3] @ np.array([x_grasp, y_mid, 0.0])
+        T = T0.copy()
+        T[:3, 3] = p_grasp - T0[:3, :3] @ offset  # the planner adds the class offset back
+        T[2, 3] = max(T0[2, 3], cfg.bed_z_m + cfg.pad_below_tcp_m + cfg.bed_clearance_m)
+        tt = ToolTarget(
+            target.label,
+            target.score,
+            T[:3, 3].copy(),
+            math.atan2(T[1, 0], T[0, 0]),
+            (target.extent_m[0], width, target.extent_m[2]),
+            T,
+        )
+        gp = self._firm.plan(tt, q_now)
+        if not gp.ok and gp.reason in ("force_beyond_finger_range", "torque_over_rating"):
+            gp = self._planner.plan(tt, q_now)
+        meta = {"width_m": round(width, 4), "force_n": round(gp.force_n, 2),
+                "x_grasp_m": round(x_grasp, 4)}  # fmt: skip
+        if not gp.ok:
+            cause = (
+                FaultCause.COLLISION_RISK if gp.reason == "collision_risk"
+                else FaultCause.IK_UNREACHABLE
+            )  # fmt: skip
+            return CellPlan(False, cause, f"tool grasp: {gp.reason}", meta=meta)
+        seg = {s.name: s for s in gp.waypoints}
+
+        def path(name: str) -> Segment:
+            s = seg[name]
+            scale = min(s.max_speed_scale, cfg.carry_speed_scale if name == "carry" else 1.0)
+            return Segment(role, JointPath(s.waypoints(), scale, f"{name}:{target.key}"))
+
+        # The Fin Ray closes 2δ past contact; its position shows all of it when the fingers
+        # deform, none when they stay rigid: expect anything in between (and the error of
+        # the measured width).
+        squeeze = self._finray.closing_past_contact_m(gp.force_n)
+        grasp = GraspSpec(
+            gripper_role=cfg.gripper_role,
+            open_width_m=max(gp.width_open_m, cfg.release_width_m),
+            grasp_width_m=0.0,
+            force_n=gp.force_n,
+            speed_m_s=cfg.grip_speed_m_s,
+            expected_width_m=max(width - squeeze / 2.0, 0.0),
+            width_tolerance_m=cfg.width_tolerance_m + squeeze / 2.0,
+        )
+        return CellPlan(
+            ok=True,
+            grasp_label="top_com",
+            approach=(path("pregrasp"), path("grasp")),
+            grasp=grasp,
+            lift=(path("lift"),),
+            carry=(path("carry"), path("release")),
+            release_width_m=cfg.release_width_m,
+            meta=meta,
+        )
+
+    def retreat(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
+        """Straight up by ``retreat_m``; nothing when even that is out of reach."""
+        from planning.trajectory import plan_cartesian_line
+
+        q = np.asarray(q_rad, dtype=np.float64)
+        T = self._robot.fk(q) @ self._T_ft
+        T[2, 3] += self.config.retreat_m
+        line = plan_cartesian_line(self._robot, q, T, T_flange_tcp=self._T_ft, step_m=0.02)
+        if not line.ok:
+            log.warning("retreat_unplanned", role=role, reason=line.reason)
+            return ()
+        wps = tuple(tuple(float(v) for v in row) for row in line.q_rad[1:])
+        return (Segment(role, JointPath(wps, 0.3, "retreat")),) if wps else ()
+
+    def home(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
+        """One joint move to the home configuration."""
+        return (Segment(role, JointPath((tuple(self.config.home_rad),), 1.0, "home")),)
+
+
+class HostMilling:
+    """``states.services.Milling``: the clamp deflection the simulator saw during the cut."""
+
+    def __init__(self, read_error_m: Callable[[], float]) -> None:
+        self._read = read_error_m
+
+    def joint_error_m(self, joint_id: str) -> float:
+        """Largest deflection of the held log during the last spindle-on period (m)."""
+        return float(self._read())

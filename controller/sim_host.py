@@ -1,0 +1,471 @@
+"""The simulated cell's hardware in its own process: the pybullet world and the emulators.
+
+``SimHost.start()`` spawns one child process (``spawn`` context) that builds the world
+(``drivers.sim.world``) for the cell's layout, loads the seeded scene (scenario, seed,
+object count), starts the physics thread and the device emulators on loopback and a
+pseudo-terminal:
+
+- tools: the AUBO ARCS emulator (TCP) on the world's AUBO, the Fin Ray gripper's Modbus
+  RTU slave (pty) on the world's jaw;
+- logs: one RSI robot emulator (UDP) per KUKA, started when its driver listens (as the
+  robot program would be started by the operator), the rail dual gripper's three slaves
+  (spacing, jaw A, jaw B) on one pty; while the milling robot's spindle output is on,
+  the host applies the cut at the cutter tip each ``cut_period_s`` and keeps the largest
+  clamp deflection of the cut (the milling error).
+
+The controller process talks to it over one ``Pipe`` (``request``): camera frames are
+rendered in the host from the world's current state (``render``: ~0.5 s per 640x480
+frame; the pickled frame, ~5 MB, crosses the pipe in a few ms), RSI start/stop, milling
+error, and a world snapshot for tests. The child ends when asked, when the pipe closes
+(the controller died), or on its own error; ``stop()`` then kills it if needed and
+removes the temporary directory that holds the pty link and the URDF cache, so nothing
+is left behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import shutil
+import signal
+import tempfile
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import structlog
+
+from common.errors import DeviceUnavailable, DriverError, DriverTimeout
+
+log = structlog.get_logger()
+
+_DEVICE = "sim_host"
+
+
+@dataclass(frozen=True)
+class RsiRobotSpec:
+    """One emulated KUKA: the device name, the world robot, its RSI context."""
+
+    device: str
+    robot: str  # "kuka1" | "kuka2"
+    axiscorr_min_deg: tuple[float, ...]
+    axiscorr_max_deg: tuple[float, ...]
+    cycle_s: float
+    output_names: tuple[str, ...] = ()
+    late_limit: int = 250
+
+
+@dataclass(frozen=True)
+class SpindleSpec:
+    """The spindle: which RSI output switches it, who holds the log, what is cut."""
+
+    device: str  # the RSI device whose output it is
+    element: str
+    gripper_robot: str = "kuka1"
+    spindle_robot: str = "kuka2"
+    feed_m_s: float = 450.0 / 60000.0
+    depth_m: float = 0.004  # radial engagement of one pass
+    log_diameter_m: float = 0.10
+    species: str = "pine"
+    cut_period_s: float = 0.05
+
+
+@dataclass(frozen=True)
+class SimHostConfig:
+    """What the host builds: cell, scene, emulator addresses and the camera."""
+
+    cell: str  # "tools" | "logs"
+    scenario: str = "A"
+    seed: int = 1
+    n_objects: int = 5
+    real_time: bool = True
+    aubo_port: int = 0  # 0: a free port, reported back
+    finray_slave_id: int = 9
+    rail_slave_ids: tuple[int, int, int] = (1, 2, 3)  # spacing, jaw A, jaw B
+    rsi: tuple[RsiRobotSpec, ...] = ()
+    spindle: SpindleSpec | None = None
+    camera_width_px: int = 640
+    camera_height_px: int = 480
+    T_base_cam: tuple[float, ...] | None = None  # 16 floats row-major; None: the scene's
+    startup_timeout_s: float = 120.0
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class HostAddresses:
+    """Where the drivers find the emulators."""
+
+    aubo_port: int | None
+    gripper_port: str | None
+    n_objects: int
+    instance_labels: Mapping[int, str]
+
+
+class SimHost:
+    """Parent side of the host process: ``start``, ``request``, ``stop``; a context manager."""
+
+    def __init__(self, config: SimHostConfig) -> None:
+        self.config = config
+        self._proc: Any = None
+        self._conn: Any = None
+        self._lock = threading.Lock()
+        self._dir: Path | None = None
+        self.addresses: HostAddresses | None = None
+
+    def __enter__(self) -> SimHost:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def pid(self) -> int | None:
+        """The child's process id while it runs."""
+        return None if self._proc is None else int(self._proc.pid)
+
+    @property
+    def alive(self) -> bool:
+        """True while the child runs."""
+        return self._proc is not None and bool(self._proc.is_alive())
+
+    @property
+    def work_dir(self) -> Path | None:
+        """The temporary directory of the pty link and the URDF cache."""
+        return self._dir
+
+    def start(self) -> HostAddresses:
+        """Spawn the host and wait until the world and the emulators are up."""
+        if self.addresses is not None:
+            return self.addresses
+        t0 = time.monotonic()
+        self._dir = Path(tempfile.mkdtemp(prefix="cellctl-simhost-"))
+        ctx = multiprocessing.get_context("spawn")
+        parent, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_child_main, args=(child, self.config, str(self._dir)), name="cellctl-sim-host"
+        )
+        self._proc.daemon = True
+        self._proc.start()
+        child.close()
+        self._conn = parent
+        try:
+            if not parent.poll(self.config.startup_timeout_s):
+                raise DriverTimeout(
+                    "sim host did not start", _DEVICE, self.config.startup_timeout_s
+                )
+            ok, value = parent.recv()
+        except (EOFError, OSError) as exc:
+            self.stop()
+            raise DeviceUnavailable(f"sim host died while starting: {exc}", _DEVICE) from exc
+        except DriverTimeout:
+            self.stop()
+            raise
+        if not ok:
+            self.stop()
+            raise DeviceUnavailable(f"sim host failed to start: {value}", _DEVICE)
+        self.addresses = addr = value if isinstance(value, HostAddresses) else None
+        if addr is None:
+            self.stop()
+            raise DeviceUnavailable(f"sim host answered {value!r}", _DEVICE)
+        log.info(
+            "sim_host_started",
+            pid=self.pid,
+            cell=self.config.cell,
+            n_objects=addr.n_objects,
+            startup_s=round(time.monotonic() - t0, 3),
+        )
+        return addr
+
+    def request(self, name: str, *args: Any, timeout_s: float = 30.0) -> Any:
+        """Ask the host; its errors come back as ``DriverError``, no answer as a timeout."""
+        with self._lock:
+            conn = self._conn
+            if conn is None or not self.alive:
+                raise DeviceUnavailable("sim host is not running", _DEVICE)
+            try:
+                conn.send((name, args))
+                if not conn.poll(timeout_s):
+                    raise DriverTimeout(f"sim host did not answer {name}", _DEVICE, timeout_s)
+                ok, value = conn.recv()
+            except (EOFError, OSError, BrokenPipeError) as exc:
+                raise DeviceUnavailable(f"sim host link lost: {exc}", _DEVICE) from exc
+        if not ok:
+            raise DriverError(f"sim host {name} failed: {value}", _DEVICE)
+        return value
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Stop the child (kill it if it does not end), remove the work dir; idempotent."""
+        proc, conn = self._proc, self._conn
+        if proc is not None:
+            with self._lock:
+                if conn is not None and proc.is_alive():
+                    with contextlib.suppress(OSError, ValueError, BrokenPipeError):
+                        conn.send(("__stop__", ()))
+                proc.join(timeout_s)
+                if proc.is_alive():
+                    proc.kill()
+                    proc.join(5.0)
+                if conn is not None:
+                    conn.close()
+                self._proc = self._conn = None
+            log.info("sim_host_stopped", exitcode=proc.exitcode)
+        if self._dir is not None:
+            shutil.rmtree(self._dir, ignore_errors=True)
+            self._dir = None
+        self.addresses = None
+
+
+# ---------------------------------------------------------------------------- the child
+
+
+class _Host:
+    """Child side: the world, the scene, the emulators (host process only)."""
+
+    def __init__(self, config: SimHostConfig, work_dir: Path) -> None:
+        self.cfg = config
+        self.dir = work_dir
+        self.world: Any = None
+        self.camera: Any = None
+        self.bodies: dict[int, int] = {}
+        self.labels: dict[int, str] = {}
+        self.aubo: Any = None
+        self.gripper: Any = None
+        self.rsi: dict[str, Any] = {}
+        self._stop = threading.Event()
+        self._cut_thread: threading.Thread | None = None
+        self._cut_lock = threading.Lock()
+        self.cut_max_m = 0.0
+        self.cut_count = 0
+        self.cutting = False
+
+    def open(self) -> HostAddresses:
+        from drivers.sim.camera import SimCamera, SimCameraConfig
+        from drivers.sim.layout import default_log_cell, default_tool_cell
+        from drivers.sim.scenes import build_scene, default_config, generate_scene
+        from drivers.sim.world import SimWorld, WorldConfig
+
+        cfg = self.cfg
+        layout = default_tool_cell() if cfg.cell == "tools" else default_log_cell()
+        wcfg = WorldConfig(real_time=cfg.real_time, cache_dir=self.dir / "urdf")
+        self.world = SimWorld(layout, wcfg)
+        self.world.open()
+        n = max(int(cfg.n_objects), 1)
+        scfg = default_config(cfg.cell)
+        scfg = (
+            replace(scfg, tools_a=(n, n), tools_b=(n, n))
+            if cfg.cell == "tools"
+            else replace(scfg, logs=(n, n))
+        )
+        spec = generate_scene(cfg.cell, cfg.scenario, cfg.seed, scfg)
+        with self.world.lock:
+            self.bodies = build_scene(self.world.client, spec)
+        self.labels = {o.instance_id: o.class_name for o in spec.objects}
+        cam_cfg = SimCameraConfig(
+            width_px=cfg.camera_width_px,
+            height_px=cfg.camera_height_px,
+            T_base_cam=cfg.T_base_cam,
+            seed=cfg.seed,
+        )
+        self.camera = SimCamera(cam_cfg, self.world.client, spec, self.bodies)
+        self.camera.connect(1.0)
+        self.world.start()
+        aubo_port = None
+        gripper_port = None
+        if cfg.cell == "tools":
+            aubo_port = self._start_aubo()
+            gripper_port = self._start_finray()
+        else:
+            gripper_port = self._start_rail()
+            if cfg.spindle is not None:
+                self._cut_thread = threading.Thread(target=self._cut_loop, daemon=True)
+                self._cut_thread.start()
+        return HostAddresses(aubo_port, gripper_port, len(spec.objects), dict(self.labels))
+
+    def _start_aubo(self) -> int:
+        from drivers.sim.aubo_emulator import AuboEmulator, AuboEmulatorConfig
+        from drivers.sim.physics_plants import WorldJointPlant
+
+        emu = AuboEmulator(
+            WorldJointPlant(self.world, "aubo"),
+            # Two controller ticks per physics step: setpoints that beat against the
+            # step show up as acceleration spikes in the holding rule.
+            AuboEmulatorConfig(port=self.cfg.aubo_port, tick_s=self.world.config.dt_s / 2.0),
+        )
+        emu.start()
+        self.aubo = emu
+        return int(emu.port)
+
+    def _start_finray(self) -> str:
+        from drivers.sim.gripper_emulator import EmulatedAxis, GripperEmulator
+        from drivers.sim.physics_plants import WorldJawPlant
+
+        axis = EmulatedAxis(self.cfg.finray_slave_id, WorldJawPlant(self.world, "aubo", 0))
+        emu = GripperEmulator([axis], link_dir=self.dir)
+        emu.start()
+        self.gripper = emu
+        return str(emu.port)
+
+    def _start_rail(self) -> str:
+        from drivers.gripper.rail import RAIL_JAW_SCALE, RAIL_SPACING_SCALE
+        from drivers.sim.gripper_emulator import EmulatedAxis, GripperEmulator
+        from drivers.sim.physics_plants import WorldAxisPlant, WorldJawPlant
+
+        s, a, b = self.cfg.rail_slave_ids
+        axes = [
+            EmulatedAxis(s, WorldAxisPlant(self.world, "kuka1", "spacing"),
+                         scale=RAIL_SPACING_SCALE, calibration=None),
+            EmulatedAxis(a, WorldJawPlant(self.world, "kuka1", 0),
+                         scale=RAIL_JAW_SCALE, calibration=None),
+            EmulatedAxis(b, WorldJawPlant(self.world, "kuka1", 1),
+                         scale=RAIL_JAW_SCALE, calibration=None),
+        ]  # fmt: skip
+        emu = GripperEmulator(axes, link_dir=self.dir)
+        emu.start()
+        self.gripper = emu
+        return str(emu.port)
+
+    # -- requests ------------------------------------------------------------------------
+    def handle(self, name: str, args: tuple[Any, ...]) -> Any:
+        fn = getattr(self, f"do_{name}", None)
+        if fn is None:
+            raise ValueError(f"unknown sim host request {name!r}")
+        return fn(*args)
+
+    def do_ping(self) -> float:
+        return float(self.world.sim_time_s)
+
+    def do_render(self, timeout_s: float) -> Any:
+        with self.world.lock:
+            return self.camera.capture(timeout_s)
+
+    def do_camera_intrinsics(self) -> Any:
+        return self.camera.intrinsics()
+
+    def do_start_rsi(self, device: str, driver_port: int) -> tuple[str, int]:
+        from drivers.sim.physics_plants import WorldJointPlant
+        from drivers.sim.rsi_emulator import RsiEmulator, RsiEmulatorConfig
+
+        spec = next((r for r in self.cfg.rsi if r.device == device), None)
+        if spec is None:
+            raise ValueError(f"no emulated RSI robot {device!r}")
+        old = self.rsi.pop(device, None)
+        if old is not None:
+            old.stop()
+        emu = RsiEmulator(
+            RsiEmulatorConfig(
+                driver_host="127.0.0.1",
+                driver_port=int(driver_port),
+                axiscorr_min_deg=spec.axiscorr_min_deg,
+                axiscorr_max_deg=spec.axiscorr_max_deg,
+                cycle_s=spec.cycle_s,
+                late_limit=spec.late_limit,
+                output_names=spec.output_names,
+            ),
+            WorldJointPlant(self.world, spec.robot),
+        )
+        emu.start()
+        self.rsi[device] = emu
+        return emu.local_address
+
+    def do_stop_rsi(self, device: str) -> str:
+        emu = self.rsi.pop(device, None)
+        if emu is None:
+            return "not running"
+        emu.stop()
+        return str(emu.stop_reason)
+
+    def do_rsi_outputs(self, device: str) -> dict[str, int]:
+        emu = self.rsi.get(device)
+        return {} if emu is None else dict(emu.outputs())
+
+    def do_milling_error(self) -> tuple[float, int]:
+        with self._cut_lock:
+            return float(self.cut_max_m), int(self.cut_count)
+
+    def do_world_state(self) -> dict[str, Any]:
+        with self.world.lock:
+            poses = {i: self.world.object_pose(b).tolist() for i, b in self.bodies.items() if i}
+            robots = {r: self.world.joint_positions_rad(r).tolist() for r in self.world.robots}
+            held = {r: self.world.held_body(r) for r in self.world.robots}
+            events = [(e.kind, e.robot, e.body) for e in self.world.hold_events()]
+        inst_of_body = {b: i for i, b in self.bodies.items()}
+        return {
+            "poses": poses,
+            "labels": dict(self.labels),
+            "robots": robots,
+            "held": {r: inst_of_body.get(b) if b is not None else None for r, b in held.items()},
+            "hold_events": events,
+            "sim_time_s": self.world.sim_time_s,
+        }
+
+    # -- spindle -------------------------------------------------------------------------
+    def _cut_loop(self) -> None:
+        sp = self.cfg.spindle
+        assert sp is not None
+        while not self._stop.wait(sp.cut_period_s):
+            emu = self.rsi.get(sp.device)
+            on = emu is not None and bool(emu.outputs().get(sp.element, 0))
+            if on and not self.cutting:
+                with self._cut_lock:
+                    self.cut_max_m, self.cut_count = 0.0, 0
+            self.cutting = on
+            if not on:
+                continue
+            try:
+                res = self.world.spindle_cut(
+                    sp.gripper_robot, sp.spindle_robot, sp.feed_m_s, sp.depth_m,
+                    sp.log_diameter_m, sp.species,
+                )  # fmt: skip
+            except DriverError as exc:
+                log.warning("sim_cut_failed", error=str(exc))
+                continue
+            with self._cut_lock:
+                self.cut_max_m = max(self.cut_max_m, float(res.deflection_m))
+                self.cut_count += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._cut_thread is not None:
+            self._cut_thread.join(2.0)
+        for emu in self.rsi.values():
+            with contextlib.suppress(Exception):
+                emu.stop()
+        for emu in (self.aubo, self.gripper):
+            if emu is not None:
+                with contextlib.suppress(Exception):
+                    emu.stop()
+        if self.world is not None:
+            with contextlib.suppress(Exception):
+                self.world.close()
+
+
+def _child_main(conn: Any, config: SimHostConfig, work_dir: str) -> None:
+    """Host process entry point: build, report the addresses, serve until told to stop."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the controller decides when we stop
+    host = _Host(config, Path(work_dir))
+    try:
+        try:
+            addresses = host.open()
+        except Exception as exc:  # reported to the parent, which raises
+            conn.send((False, f"{type(exc).__name__}: {exc}"))
+            return
+        conn.send((True, addresses))
+        while True:
+            try:
+                name, args = conn.recv()
+            except (EOFError, OSError):
+                return  # the controller is gone: shut down, leave nothing behind
+            if name == "__stop__":
+                return
+            try:
+                conn.send((True, host.handle(name, args)))
+            except Exception as exc:  # one failed request; the host keeps serving
+                conn.send((False, f"{type(exc).__name__}: {exc}"))
+    finally:
+        host.close()
+        with contextlib.suppress(OSError):
+            conn.close()

@@ -1,0 +1,228 @@
+"""``sim.backend = "emulated"``: the real drivers against the emulators and the pybullet world.
+
+``build_emulated_services(cfg, run_dir, max_jobs)`` starts the sim host
+(``controller.sim_host``: world, scene, emulators in their own process), builds
+``CellDevices`` from the config's ``[devices.*]`` tables with the emulators' addresses
+put in (the AUBO over the codec link, the grippers on the host's pty, each KUKA's RSI
+program started when its driver listens), a ``HostCamera`` that asks the host for
+frames rendered from the world's current state, and the perception, planning and
+milling services of ``controller.cell_services``. It returns the same ``Wiring`` as the
+fakes; its closers release the drivers, then stop the host.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import structlog
+from numpy.typing import NDArray
+
+from common.errors import CellError, ConfigError, DeviceUnavailable, DriverError
+from controller.cell_services import CellPerception, ToolPlanner, ToolPlannerConfig
+from controller.config import CellConfig
+from controller.devices import CellDevices, DeviceEntry, DeviceOverrides, parse_entries
+from controller.sim_host import SimHost, SimHostConfig
+from drivers.base import CameraIntrinsics, RGBDFrame
+from states.services import Services
+
+log = structlog.get_logger()
+
+_RENDER_MARGIN_S = 10.0
+SIM_SETTLE_S = 3.0
+
+
+class HostCamera:
+    """A ``Camera`` whose frames the sim host renders from the world as it is now."""
+
+    def __init__(self, host: SimHost, name: str = "camera") -> None:
+        self.name = name
+        self._host = host
+        self._K: CameraIntrinsics | None = None
+
+    def connect(self, timeout_s: float) -> None:
+        """Check the host answers and read the intrinsics."""
+        self._K = self._host.request("camera_intrinsics", timeout_s=max(timeout_s, 1.0))
+
+    def close(self) -> None:
+        """Nothing to release: the host owns the renderer."""
+
+    def intrinsics(self) -> CameraIntrinsics:
+        """Intrinsics of the rendered colour stream."""
+        if self._K is None:
+            raise DeviceUnavailable("camera not connected", self.name)
+        return self._K
+
+    def capture(self, timeout_s: float) -> RGBDFrame:
+        """One frame of the world now; ``DriverTimeout`` when rendering is too slow."""
+        frame: RGBDFrame = self._host.request(
+            "render", timeout_s + _RENDER_MARGIN_S, timeout_s=timeout_s + _RENDER_MARGIN_S
+        )
+        return frame
+
+
+def _raw(cfg: CellConfig, name: str) -> tuple[Mapping[str, Any], str]:
+    sec = cfg.section(name)
+    if sec is None:
+        return {}, cfg.source_file
+    return sec.data, sec.file
+
+
+def T_base_cam_from(cfg: CellConfig) -> NDArray[np.float64]:
+    """``[calibration].T_base_cam`` as a 4x4 array."""
+    data, file = _raw(cfg, "calibration")
+    cal = data.get("calibration", data)
+    try:
+        T = np.asarray(cal["T_base_cam"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError):
+        raise ConfigError(file, "calibration.T_base_cam", "a 4x4 list of rows") from None
+    if T.shape != (4, 4):
+        raise ConfigError(file, "calibration.T_base_cam", "a 4x4 list of rows")
+    return T
+
+
+def _entries(cfg: CellConfig) -> list[DeviceEntry]:
+    data, file = _raw(cfg, "devices")
+    if not data:
+        raise ConfigError(cfg.source_file, "devices", "at least one [devices.<name>] table")
+    return parse_entries(data, file)
+
+
+def _robots(cfg: CellConfig) -> Mapping[str, Any]:
+    data, _ = _raw(cfg, "robots")
+    return data
+
+
+def _camera_size(entries: list[DeviceEntry]) -> tuple[int, int]:
+    for e in entries:
+        if e.kind == "realsense":
+            return int(e.table.get("width_px", 640)), int(e.table.get("height_px", 480))
+    return 640, 480
+
+
+def perception_source(cfg: CellConfig) -> str:
+    """The configured source; ``fake`` means ground truth on the emulated cell."""
+    src = cfg.perception.source
+    return "ground_truth" if src == "fake" else src
+
+
+def build_emulated_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Any:
+    """The ``Wiring`` of an emulated run (see the module docstring)."""
+    from controller.runner import Wiring, _policy
+
+    entries = _entries(cfg)
+    T_base_cam = T_base_cam_from(cfg)
+    if cfg.cell.kind != "tools":
+        return build_log_cell(cfg, run_dir, max_jobs, entries, T_base_cam)
+    w, h = _camera_size(entries)
+    finray = next((e for e in entries if e.kind == "finray"), None)
+    host_cfg = SimHostConfig(
+        cell="tools",
+        scenario=cfg.sim.scenario,
+        seed=cfg.sim.seed,
+        n_objects=cfg.sim.n_objects,
+        finray_slave_id=int(finray.table.get("slave_id", 9)) if finray else 9,
+        camera_width_px=w,
+        camera_height_px=h,
+        T_base_cam=tuple(float(v) for v in T_base_cam.reshape(-1)),
+    )
+    host = SimHost(host_cfg)
+    addr = host.start()
+    try:
+        camera = HostCamera(host)
+        tables: dict[str, dict[str, Any]] = {}
+        for e in entries:
+            if e.kind == "aubo":
+                # The codec link (the SDK holds the GIL); the world's physics may lag the
+                # wall clock on a loaded machine, so the arm gets longer to settle.
+                tables[e.name] = {
+                    "host": "127.0.0.1",
+                    "port": addr.aubo_port,
+                    "link": "codec",
+                    "settle_s": SIM_SETTLE_S,
+                }
+            elif e.kind == "finray":
+                tables[e.name] = {"port": addr.gripper_port}
+        pcfg = _tool_planner_config(cfg, entries)
+        devices = CellDevices(
+            entries,
+            _robots(cfg),
+            DeviceOverrides(tables, camera),
+            approach_interlock={pcfg.picker_role: (pcfg.gripper_role, pcfg.release_width_m)},
+        )
+        source = perception_source(cfg)
+        planner = ToolPlanner(pcfg)
+        from planning.tool_grasp import TOOL_CLASSES
+
+        perception = CellPerception(camera, T_base_cam, source, TOOL_CLASSES)
+        services = Services(
+            devices=devices,
+            perception=perception,
+            planner=planner,
+            jobs=_not_wired(),
+            policy=_policy(cfg),
+            arm_roles=tuple(devices.arms),
+            gripper_role=next(iter(devices.grippers)),
+            milling=None,
+            hold_s=cfg.run.hold_s,
+            max_jobs=max_jobs,
+        )
+    except Exception:
+        host.stop()
+        raise
+    sources = {
+        "devices": f"real drivers on emulators (sim host pid {host.pid})",
+        "perception": f"{source}: masks + measured depth via T_base_cam",
+        "planning": planner.source,
+    }
+    return Wiring(services, sources, [_quiet(devices.close_all), host.stop])
+
+
+def _tool_planner_config(cfg: CellConfig, entries: list[DeviceEntry]) -> ToolPlannerConfig:
+    from drivers.sim.layout import default_tool_cell
+
+    robots = _robots(cfg)
+    picker = next(e for e in entries if e.kind == "aubo")
+    gripper = next((e for e in entries if e.kind == "finray"), None)
+    home = robots.get(picker.name, robots.get("aubo", {})).get("home_rad")
+    layout = default_tool_cell()
+    bins = {
+        b.class_name: (b.pose.xyz_m[0], b.pose.xyz_m[1], b.pose.xyz_m[2] + b.size_m[2])
+        for b in layout.bins
+    }
+    kw: dict[str, Any] = {
+        "picker_role": picker.role,
+        "gripper_role": gripper.role if gripper else "finray",
+        "bins_base_m": bins,
+    }
+    if home is not None:
+        kw["home_rad"] = tuple(float(v) for v in home)
+    return ToolPlannerConfig(**kw)
+
+
+def _not_wired() -> Any:
+    from controller.runner import _NOT_WIRED
+
+    return _NOT_WIRED
+
+
+def _quiet(fn: Any) -> Any:
+    def call() -> None:
+        with contextlib.suppress(DriverError):
+            fn()
+
+    return call
+
+
+def build_log_cell(
+    cfg: CellConfig,
+    run_dir: Path,
+    max_jobs: int | None,
+    entries: list[DeviceEntry],
+    T_base_cam: NDArray[np.float64],
+) -> Any:
+    """The emulated log cell (not wired yet: its planner is still landing)."""
+    raise CellError(f"{cfg.source_file}: the emulated log cell is not wired yet; use the fakes")
