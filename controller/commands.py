@@ -143,6 +143,24 @@ def cmd_bench_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_localize(args: argparse.Namespace) -> int:
+    """Calibrate from rendered views, then localise tools against ground truth."""
+    from perception.bench_geo import bench_localize, format_localize
+
+    res = bench_localize(args.points, args.seed)
+    _print(res, args.json, format_localize(res))
+    return 0
+
+
+def cmd_bench_registration(args: argparse.Namespace) -> int:
+    """Register scanned log meshes to rendered scene clouds."""
+    from perception.bench_geo import bench_registration, format_registration
+
+    res = bench_registration(args.logs, args.seed)
+    _print(res, args.json, format_registration(res))
+    return 0
+
+
 def _add_bench(sub: Any) -> None:
     b = sub.add_parser("bench", help="benchmarks (numbers, never pass/fail)")
     bs = b.add_subparsers(dest="bench", required=True)
@@ -169,6 +187,18 @@ def _add_bench(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0)
     common(p)
     p.set_defaults(func=cmd_bench_grasp_logs)
+
+    p = bs.add_parser("localize", help="tool localisation error after calibration")
+    p.add_argument("--points", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0)
+    common(p)
+    p.set_defaults(func=cmd_bench_localize)
+
+    p = bs.add_parser("registration", help="log registration error on generated logs")
+    p.add_argument("--logs", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0)
+    common(p)
+    p.set_defaults(func=cmd_bench_registration)
 
     p = bs.add_parser("physics", help="physics steps per second")
     p.add_argument("--cell", choices=("tools", "logs"), default="tools")

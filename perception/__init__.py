@@ -1,1 +1,17 @@
-"""Perception: detector, training, datasets, metrics, 3-D geometry, calibration, registration."""
+"""Perception: detector, training, datasets, metrics, 3-D geometry, calibration, registration.
+
+- ``blocks``, ``attention``, ``model``: the YOLOv8 layout in plain torch (Conv-BN-SiLU, C2f,
+  SPPF, PAN neck, decoupled DFL head, mask prototypes) with a switchable attention block
+  between the last backbone C2f and SPPF (RA-YOLO: CBAM).
+- ``assigner``, ``loss``: task-aligned assigner; BCE + CIoU + DFL (+ mask) losses.
+- ``data``, ``augment``: the YOLO txt layout (boxes, polygons); Mosaic, HSV, flip, affine.
+- ``train``: ``cellctl train`` (SGD, warm-up, EMA, checkpoints, resume, DDP under torchrun).
+- ``metrics``, ``plots``: P, R, F1, mAP@0.5 and @0.5:0.95 (101-point), confusion, PR curves.
+- ``infer``: letterbox, Conv+BN fusion, batched NMS in torch, mask decoding; ``Detector``.
+- ``synth``: ``cellctl dataset synth`` from the simulated cells.
+- ``geometry``: pixel + depth → camera → base; robust depth over masks; point clouds.
+- ``localize``: tool centre, yaw, extent; log pose by registration, with a quality flag.
+- ``registration``: PCA coarse alignment + ICP of a scanned log mesh to the scene cloud.
+- ``calibration``: Zhang intrinsics and eye-to-hand ``T_base_cam`` from checkerboard views.
+- ``bench_geo``: localisation and registration benchmarks.
+"""
