@@ -34,7 +34,7 @@ import pybullet as pb
 import structlog
 import trimesh
 from numpy.typing import NDArray
-from pybullet_utils.bullet_client import BulletClient  # type: ignore[import-untyped]
+from pybullet_utils.bullet_client import BulletClient
 from scipy.spatial.transform import Rotation
 
 from common.errors import DriverError
