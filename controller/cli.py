@@ -185,7 +185,7 @@ def _load_plugins() -> None:
     """Import the modules that register further subcommands."""
     import importlib
 
-    for mod in ("controller.commands",):
+    for mod in ("controller.commands", "controller.commands_ops", "controller.commands_report"):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as exc:
