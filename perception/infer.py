@@ -184,6 +184,40 @@ def decode_masks(
     return up.sigmoid() * inside
 
 
+def masks_in_image(
+    protos: torch.Tensor,
+    coefs: torch.Tensor,
+    boxes_img_px: torch.Tensor,
+    input_hw: tuple[int, int],
+    gain: float,
+    pad_xy: tuple[float, float],
+    image_hw: tuple[int, int],
+) -> list[NDArray[np.bool_]]:
+    """(H, W) bool masks in the original image for each detection.
+
+    Logits are built at prototype resolution, the letterbox padding is cut away there, and
+    each mask is resized straight to the image (logit > 0 is probability > 0.5), then
+    limited to its box: no full-size float stack is ever held.
+    """
+    nm, mh, mw = protos.shape
+    h0, w0 = image_hw
+    logits = (coefs @ protos.view(nm, -1)).view(-1, mh, mw).float().cpu().numpy()
+    sy, sx = mh / input_hw[0], mw / input_hw[1]
+    top, left = round(pad_xy[1] * sy), round(pad_xy[0] * sx)
+    nh, nw = max(1, round(h0 * gain * sy)), max(1, round(w0 * gain * sx))
+    out = []
+    for logit, box in zip(logits, boxes_img_px.cpu().tolist(), strict=True):
+        full = cv2.resize(
+            logit[top : top + nh, left : left + nw], (w0, h0), interpolation=cv2.INTER_LINEAR
+        )
+        mask = np.zeros((h0, w0), dtype=bool)
+        x1, y1 = int(np.floor(box[0])), int(np.floor(box[1]))
+        x2, y2 = int(np.ceil(box[2])), int(np.ceil(box[3]))
+        mask[y1:y2, x1:x2] = full[y1:y2, x1:x2] > 0.0
+        out.append(mask)
+    return out
+
+
 def input_shape_for(h: int, w: int, imgsz: int, stride: int = 32) -> tuple[int, int]:
     """Network input (h, w): long side ``imgsz``, short side padded up to a stride multiple."""
     gain = imgsz / max(h, w)
@@ -252,17 +286,16 @@ class Detector:
         x = x[None].float() / 255.0
         preds, protos = self.model.predict(x)
         det = non_max_suppression(preds, self.model.nc, self.conf_thr, self.iou_thr)[0]
-        masks_full: list[NDArray[np.bool_] | None] = [None] * det.shape[0]
-        if protos is not None and det.shape[0]:
-            probs = decode_masks(protos[0], det[:, 6 : 6 + NUM_MASKS], det[:, :4], in_hw)
-            top, left = round(py - 0.1), round(px - 0.1)
-            nh, nw = round(h0 * gain), round(w0 * gain)
-            crop = probs[:, top : top + nh, left : left + nw]
-            for i, m in enumerate(crop.cpu().numpy()):
-                masks_full[i] = cv2.resize(m, (w0, h0), interpolation=cv2.INTER_LINEAR) > 0.5
         boxes = det[:, :4].clone()
         boxes[:, [0, 2]] = ((boxes[:, [0, 2]] - px) / gain).clamp(0, w0)
         boxes[:, [1, 3]] = ((boxes[:, [1, 3]] - py) / gain).clamp(0, h0)
+        masks_full: list[NDArray[np.bool_] | None] = [None] * det.shape[0]
+        if protos is not None and det.shape[0]:
+            masks_full = list(
+                masks_in_image(
+                    protos[0], det[:, 6 : 6 + NUM_MASKS], boxes, in_hw, gain, (px, py), (h0, w0)
+                )
+            )
         out = []
         for i, row in enumerate(det.cpu()):
             cid = int(row[5].item())

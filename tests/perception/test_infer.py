@@ -184,3 +184,22 @@ def test_detector_satisfies_the_protocol(tmp_path: Path) -> None:
 
     path = save_weights(tmp_path / "d.pt", build_model("yolov8n", 1), _meta("yolov8n", ("x",)))
     assert isinstance(Detector.load(path, threads=1), ObjectDetector)
+
+
+def test_masks_in_image_removes_letterbox_padding_and_crops_to_box() -> None:
+    """A prototype lit in the image's top half gives a top-half mask; boxes limit it."""
+    from perception.infer import masks_in_image
+
+    # A 32x64 image letterboxed into 64x64: gain 1, 16 px pad top and bottom.
+    # Prototypes are at 1/4: 16x16, the image occupies rows 4..11.
+    protos = torch.full((32, 16, 16), -1.0)
+    protos[0, 4:8] = 1.0  # top half of the image area
+    coefs = torch.zeros((2, 32))
+    coefs[:, 0] = 1.0
+    boxes = torch.tensor([[0.0, 0.0, 64.0, 32.0], [0.0, 0.0, 32.0, 8.0]])
+    masks = masks_in_image(protos, coefs, boxes, (64, 64), 1.0, (0.0, 16.0), (32, 64))
+    assert masks[0].shape == (32, 64)
+    assert masks[0][:14].all()
+    assert not masks[0][18:].any()
+    assert masks[1][:8, :32].all()
+    assert int(masks[1].sum()) == 8 * 32
