@@ -60,6 +60,12 @@ CREATE TABLE IF NOT EXISTS grasp_candidates (
     candidate_json TEXT NOT NULL,
     PRIMARY KEY (job_id, rank)
 );
+CREATE TABLE IF NOT EXISTS log_plans (
+    log_id TEXT PRIMARY KEY,
+    model_json TEXT NOT NULL,
+    candidates_json TEXT NOT NULL,
+    created_ts REAL NOT NULL
+);
 """
 
 
@@ -385,3 +391,46 @@ class JobStore:
                 .fetchall()
             )
         return [json.loads(r[0]) for r in rows]
+
+    # -- log plans (log cell, planned ahead of production) ----------------------
+
+    def store_log_plan(self, log_id: str, model_json: str, candidates_json: str) -> None:
+        """Store (or replace) the serialised log model and ranked grasps of one log."""
+        with self._tx() as conn:
+            conn.execute(
+                "INSERT INTO log_plans (log_id, model_json, candidates_json, created_ts) "
+                "VALUES (?, ?, ?, ?) ON CONFLICT (log_id) DO UPDATE SET "
+                "model_json=excluded.model_json, candidates_json=excluded.candidates_json, "
+                "created_ts=excluded.created_ts",
+                (log_id, model_json, candidates_json, time.time()),
+            )
+
+    def log_plan(self, log_id: str) -> tuple[str, str] | None:
+        """``(model_json, candidates_json)`` of a planned log, or ``None`` if unplanned."""
+        with self._lock:
+            row = (
+                self._require()
+                .execute(
+                    "SELECT model_json, candidates_json FROM log_plans WHERE log_id=?", (log_id,)
+                )
+                .fetchone()
+            )
+        return None if row is None else (str(row[0]), str(row[1]))
+
+    def log_plan_created_ts(self, log_id: str) -> float | None:
+        """When the plan of a log was stored (UNIX seconds), or ``None`` if unplanned."""
+        with self._lock:
+            row = (
+                self._require()
+                .execute("SELECT created_ts FROM log_plans WHERE log_id=?", (log_id,))
+                .fetchone()
+            )
+        return None if row is None else float(row[0])
+
+    def log_plans(self) -> list[str]:
+        """Ids of every planned log, sorted."""
+        with self._lock:
+            rows = (
+                self._require().execute("SELECT log_id FROM log_plans ORDER BY log_id").fetchall()
+            )
+        return [str(r[0]) for r in rows]
