@@ -343,7 +343,15 @@ class CellDevices:
                 dev = AuboArm(AuboConfig.from_table(t, e.file, ignore=frozenset()))
                 self.arms[e.role] = dev
             elif e.kind == "kuka_rsi":
-                cfg = rsi_config(e, self._robots, self.overrides.tables.get(e.name, {}))
+                extra = dict(self.overrides.tables.get(e.name, {}))
+                wanted = [
+                    str(o.table.get("element", o.role))
+                    for o in self.entries
+                    if o.kind == "rsi_output" and o.table.get("robot") == e.name
+                ]
+                have = list(extra.get("digital_outputs", e.table.get("digital_outputs", [])))
+                extra["digital_outputs"] = have + [w for w in wanted if w not in have]
+                cfg = rsi_config(e, self._robots, extra)
                 dev = KukaRsiDriver(cfg, on_fault=self._rsi_fault(e.name))
                 self.arms[e.role] = dev
             elif e.kind == "finray":
@@ -420,15 +428,12 @@ class CellDevices:
         return checks
 
     def self_check(self, timeout_s: float) -> list[DeviceCheck]:
-        """Arm state, gripper open-close (when empty), one camera frame."""
-        deadline = time.monotonic() + timeout_s
-        checks = []
-        for arm in self.arms.values():
-            checks.append(self._check_arm(arm))
-        for g in self.grippers.values():
-            checks.append(self._check_gripper(g, max(deadline - time.monotonic(), 1.0)))
+        """Arm state, gripper open-close (when empty), one camera frame; ``timeout_s`` is
+        each step's (a gripper's close and its open get it each)."""
+        checks = [self._check_arm(arm) for arm in self.arms.values()]
+        checks += [self._check_gripper(g, timeout_s) for g in self.grippers.values()]
         if self.cam is not None:
-            checks.append(self._check_camera(self.cam, max(deadline - time.monotonic(), 1.0)))
+            checks.append(self._check_camera(self.cam, timeout_s))
         return checks
 
     def _check_arm(self, arm: Any) -> DeviceCheck:
@@ -454,9 +459,9 @@ class CellDevices:
                 return DeviceCheck(name, True, "holds an object; open-close test skipped")
             t0 = time.monotonic()
             w_open = max(st.width_m, 0.0)
-            g.grip(0.0, 5.0, 0.05, timeout_s)
+            g.grip(0.0, 5.0, 0.05, timeout_s)  # each move has the whole timeout
             closed = g.status()
-            g.open(max(w_open, closed.width_m + 0.02), max(timeout_s - (time.monotonic() - t0), 1))
+            g.open(max(w_open, closed.width_m + 0.02), timeout_s)
             opened = g.status()
             if closed.object_detected:
                 return DeviceCheck(name, False, "closed on something during the test")

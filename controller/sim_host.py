@@ -91,6 +91,8 @@ class SimHostConfig:
     camera_height_px: int = 480
     T_base_cam: tuple[float, ...] | None = None  # 16 floats row-major; None: the scene's
     startup_timeout_s: float = 120.0
+    log_level: str = "warning"  # the host process's own lines, to stderr
+    layout: Any = None  # a drivers.sim.layout cell layout; None: the default of the cell
     extra: Mapping[str, Any] = field(default_factory=dict)
 
 
@@ -249,7 +251,9 @@ class _Host:
         from drivers.sim.world import SimWorld, WorldConfig
 
         cfg = self.cfg
-        layout = default_tool_cell() if cfg.cell == "tools" else default_log_cell()
+        layout = cfg.layout
+        if layout is None:
+            layout = default_tool_cell() if cfg.cell == "tools" else default_log_cell()
         wcfg = WorldConfig(real_time=cfg.real_time, cache_dir=self.dir / "urdf")
         self.world = SimWorld(layout, wcfg)
         self.world.open()
@@ -443,9 +447,29 @@ class _Host:
                 self.world.close()
 
 
+def _quiet_logging(level: str) -> None:
+    """The host's own log lines: ``level`` and above, to stderr (the controller's file
+    and console stay the controller's)."""
+    import logging
+    import sys
+
+    structlog.configure(
+        processors=[
+            structlog.processors.add_log_level,
+            structlog.processors.TimeStamper(fmt="iso", utc=True, key="ts"),
+            structlog.processors.JSONRenderer(),
+        ],
+        wrapper_class=structlog.make_filtering_bound_logger(
+            getattr(logging, level.upper(), logging.WARNING)
+        ),
+        logger_factory=structlog.PrintLoggerFactory(sys.stderr),
+    )
+
+
 def _child_main(conn: Any, config: SimHostConfig, work_dir: str) -> None:
     """Host process entry point: build, report the addresses, serve until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the controller decides when we stop
+    _quiet_logging(config.log_level)
     host = _Host(config, Path(work_dir))
     try:
         try:

@@ -25,7 +25,7 @@ from common.errors import CellError, ConfigError, DeviceUnavailable, DriverError
 from controller.cell_services import CellPerception, ToolPlanner, ToolPlannerConfig
 from controller.config import CellConfig
 from controller.devices import CellDevices, DeviceEntry, DeviceOverrides, parse_entries
-from controller.sim_host import SimHost, SimHostConfig
+from controller.sim_host import RsiRobotSpec, SimHost, SimHostConfig, SpindleSpec
 from drivers.base import CameraIntrinsics, RGBDFrame
 from states.services import Services
 
@@ -109,30 +109,87 @@ def perception_source(cfg: CellConfig) -> str:
     return "ground_truth" if src == "fake" else src
 
 
-def build_emulated_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Any:
-    """The ``Wiring`` of an emulated run (see the module docstring)."""
-    from controller.runner import Wiring, _policy
+def _rsi_specs(cfg: CellConfig, entries: list[DeviceEntry]) -> tuple[RsiRobotSpec, ...]:
+    """One emulated robot per ``kuka_rsi`` device: handling -> kuka1, milling -> kuka2."""
+    from controller.devices import rsi_config
 
+    robots = _robots(cfg)
+    outputs = _rsi_outputs(entries)
+    specs = []
+    for e in entries:
+        if e.kind != "kuka_rsi":
+            continue
+        rc = rsi_config(e, robots, _rsi_sim_overrides(e.name, outputs))
+        specs.append(
+            RsiRobotSpec(
+                device=e.name,
+                robot=SIM_ROBOT_OF_ROLE.get(e.role, "kuka1"),
+                axiscorr_min_deg=tuple(rc.axiscorr_min_deg),
+                axiscorr_max_deg=tuple(rc.axiscorr_max_deg),
+                cycle_s=rc.cycle_s,
+                output_names=tuple(rc.digital_outputs),
+            )
+        )
+    return tuple(specs)
+
+
+def _rsi_outputs(entries: list[DeviceEntry]) -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for e in entries:
+        if e.kind == "rsi_output":
+            out.setdefault(str(e.table.get("robot", "")), []).append(
+                str(e.table.get("element", e.role))
+            )
+    return out
+
+
+def _rsi_sim_overrides(name: str, outputs: Mapping[str, list[str]]) -> dict[str, Any]:
+    # An OS-assigned port (no clash with another run), the 12 ms cycle and a longer
+    # silence allowance: the host renders frames in the process that plays the robots.
+    return {
+        "listen_host": "127.0.0.1",
+        "listen_port": 0,
+        "robot_host": "127.0.0.1",
+        "cycle_s": 0.012,
+        "silent_cycles_fault": 120,
+        "rt_priority": 0,
+        "digital_outputs": outputs.get(name, []),
+    }
+
+
+SIM_ROBOT_OF_ROLE = {"handling": "kuka1", "milling": "kuka2"}
+
+
+def start_sim_devices(
+    cfg: CellConfig, interlock: Mapping[str, tuple[str, float]] | None = None
+) -> tuple[CellDevices, SimHost, HostCamera]:
+    """Start the sim host for ``cfg``'s cell and build ``CellDevices`` on its emulators."""
     entries = _entries(cfg)
     T_base_cam = T_base_cam_from(cfg)
-    if cfg.cell.kind != "tools":
-        return build_log_cell(cfg, run_dir, max_jobs, entries, T_base_cam)
     w, h = _camera_size(entries)
+    cell = cfg.cell.kind
     finray = next((e for e in entries if e.kind == "finray"), None)
+    spindle = next((e for e in entries if e.kind == "rsi_output"), None)
     host_cfg = SimHostConfig(
-        cell="tools",
+        cell=cell,
         scenario=cfg.sim.scenario,
         seed=cfg.sim.seed,
         n_objects=cfg.sim.n_objects,
         finray_slave_id=int(finray.table.get("slave_id", 9)) if finray else 9,
+        rsi=_rsi_specs(cfg, entries) if cell == "logs" else (),
+        spindle=SpindleSpec(str(spindle.table.get("robot")), str(spindle.table.get("element")))
+        if spindle is not None
+        else None,
         camera_width_px=w,
         camera_height_px=h,
         T_base_cam=tuple(float(v) for v in T_base_cam.reshape(-1)),
+        layout=sim_layout(cfg),
     )
     host = SimHost(host_cfg)
     addr = host.start()
     try:
         camera = HostCamera(host)
+        outputs = _rsi_outputs(entries)
         tables: dict[str, dict[str, Any]] = {}
         for e in entries:
             if e.kind == "aubo":
@@ -144,15 +201,39 @@ def build_emulated_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None
                     "link": "codec",
                     "settle_s": SIM_SETTLE_S,
                 }
-            elif e.kind == "finray":
+            elif e.kind in ("finray", "rail"):
                 tables[e.name] = {"port": addr.gripper_port}
-        pcfg = _tool_planner_config(cfg, entries)
+            elif e.kind == "kuka_rsi":
+                tables[e.name] = _rsi_sim_overrides(e.name, outputs)
+
+        def rsi_listening(device: str, port: int) -> None:
+            host.request("start_rsi", device, port)
+
         devices = CellDevices(
             entries,
             _robots(cfg),
-            DeviceOverrides(tables, camera),
-            approach_interlock={pcfg.picker_role: (pcfg.gripper_role, pcfg.release_width_m)},
+            DeviceOverrides(tables, camera, rsi_listening),
+            approach_interlock=interlock,
         )
+    except Exception:
+        host.stop()
+        raise
+    return devices, host, camera
+
+
+def build_emulated_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Any:
+    """The ``Wiring`` of an emulated run (see the module docstring)."""
+    from controller.runner import Wiring, _policy
+
+    entries = _entries(cfg)
+    T_base_cam = T_base_cam_from(cfg)
+    if cfg.cell.kind != "tools":
+        return build_log_cell(cfg, run_dir, max_jobs, entries, T_base_cam)
+    pcfg = _tool_planner_config(cfg, entries)
+    devices, host, camera = start_sim_devices(
+        cfg, {pcfg.picker_role: (pcfg.gripper_role, pcfg.release_width_m)}
+    )
+    try:
         source = perception_source(cfg)
         planner = ToolPlanner(pcfg)
         from planning.tool_grasp import TOOL_CLASSES
@@ -171,6 +252,7 @@ def build_emulated_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None
             max_jobs=max_jobs,
         )
     except Exception:
+        devices.close_all()
         host.stop()
         raise
     sources = {
@@ -181,14 +263,48 @@ def build_emulated_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None
     return Wiring(services, sources, [_quiet(devices.close_all), host.stop])
 
 
-def _tool_planner_config(cfg: CellConfig, entries: list[DeviceEntry]) -> ToolPlannerConfig:
-    from drivers.sim.layout import default_tool_cell
+def sim_layout(cfg: CellConfig) -> Any:
+    """The simulated cell's layout: the default, with ``[layout]`` keys applied.
 
+    Tool cell: ``bin_radius_m`` (bins on an arc behind the AUBO; at the default 0.5 m the
+    folded arm's forearm meets a held tool above the bins), ``bin_first_deg``,
+    ``bin_step_deg``.
+    """
+    import math
+    from dataclasses import replace
+
+    from drivers.sim.layout import BinSpec, Pose, default_log_cell, default_tool_cell
+
+    data, file = _raw(cfg, "layout")
+    if cfg.cell.kind != "tools":
+        return default_log_cell()
+    lay = default_tool_cell()
+    known = {"bin_radius_m", "bin_first_deg", "bin_step_deg"}
+    for k, v in data.items():
+        if k not in known:
+            raise ConfigError(file, f"layout.{k}", "one of " + ", ".join(sorted(known)))
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ConfigError(file, f"layout.{k}", "a number (unit in the key name)")
+    if not data:
+        return lay
+    r = float(data.get("bin_radius_m", 0.5))
+    a0 = float(data.get("bin_first_deg", 120.0))
+    da = float(data.get("bin_step_deg", 30.0))
+    bins = []
+    for i, b in enumerate(lay.bins):
+        a = math.radians(a0 + da * i)
+        bins.append(BinSpec(b.class_name, b.size_m,
+                            Pose((r * math.cos(a), r * math.sin(a), 0.0), (0.0, 0.0, a)),
+                            b.wall_m))  # fmt: skip
+    return replace(lay, bins=tuple(bins))
+
+
+def _tool_planner_config(cfg: CellConfig, entries: list[DeviceEntry]) -> ToolPlannerConfig:
     robots = _robots(cfg)
     picker = next(e for e in entries if e.kind == "aubo")
     gripper = next((e for e in entries if e.kind == "finray"), None)
     home = robots.get(picker.name, robots.get("aubo", {})).get("home_rad")
-    layout = default_tool_cell()
+    layout = sim_layout(cfg)
     bins = {
         b.class_name: (b.pose.xyz_m[0], b.pose.xyz_m[1], b.pose.xyz_m[2] + b.size_m[2])
         for b in layout.bins
