@@ -5,10 +5,11 @@
 import ``drivers.sim``) with domain randomisation: paper 001's three lighting conditions
 in equal shares (its 1210/1220/1210 images), the four ballast conditions of Table 12,
 scenario A (isolated) and B (cluttered) of Table 19, camera pose jitter, distractor stones.
-Tools get boxes from the visible instance mask; logs get polygons from the instance mask
-(``cv2.findContours``). Images are split 8:1:1 into images/{train,val,test}; ``data.yaml``
-and ``conditions.csv`` (scenario, ballast, lighting per image, for Table 12-style
-evaluation) are written beside them. Same arguments, same dataset.
+Tools get boxes from the visible instance mask (or polygons, for a tool segmenter); logs
+get polygons from the instance mask (``cv2.findContours``). Images are split 8:1:1 into
+images/{train,val,test}; ``data.yaml`` and ``conditions.csv`` (scenario, ballast,
+lighting per image, for Table 12-style evaluation) are written beside them. Same
+arguments, same dataset.
 
 ``draw_shapes_dataset`` draws a tiny dataset of coloured shapes on noise with OpenCV, for
 tests and smoke runs of training without the simulator.
@@ -151,6 +152,7 @@ class SceneJob:
     out: Path
     imgsz: tuple[int, int]
     config: SynthConfig
+    labels: str = "boxes"  # "boxes" or "polygons"
 
     @property
     def stem(self) -> str:
@@ -167,6 +169,7 @@ def plan_jobs(
     sc: SynthConfig,
     ballast: str | None,
     lighting: str | None,
+    labels: str = "boxes",
 ) -> list[SceneJob]:
     """Draw the conditions of all ``n`` scenes up front (so workers do not change the result)."""
     from drivers.sim.scenes import Ballast, Lighting
@@ -182,7 +185,9 @@ def plan_jobs(
         light = Lighting(lighting).value if lighting else lightings[i % len(lightings)]
         bal = Ballast(ballast).value if ballast else ballasts[int(rng.integers(len(ballasts)))]
         jobs.append(
-            SceneJob(cell, i, seed, scene_seed, scenario, bal, light, splits[i], out, imgsz, sc)
+            SceneJob(
+                cell, i, seed, scene_seed, scenario, bal, light, splits[i], out, imgsz, sc, labels
+            )
         )
     return jobs
 
@@ -228,7 +233,7 @@ def render_job(job: SceneJob) -> dict[str, str]:
         m = inst == iid
         if cid < 0 or int(m.sum()) < sc.min_visible_px:
             continue
-        if job.cell == "tools":
+        if job.labels == "boxes":
             line = mask_to_box_line(m, int(cid))
         else:
             line = mask_to_polygon_line(m, int(cid))
@@ -261,12 +266,15 @@ def synth_main(
     lighting: str | None = None,
     config: SynthConfig | None = None,
     workers: int = 0,
+    labels: str | None = None,
 ) -> Path:
     """Render ``n`` labelled scenes of ``cell`` ('tools' or 'logs') into ``out``; returns data.yaml.
 
     ``imgsz`` is (width, height) of the simulated D435i; ``ballast``/``lighting`` pin a
     condition (e.g. a Table 12 test set: ballast='wet_other'). ``workers`` > 0 renders in
-    that many processes; the dataset is the same either way.
+    that many processes; the dataset is the same either way. ``labels`` is "boxes"
+    (default for tools: paper 001's detector) or "polygons" (default for logs; for tools
+    it feeds a ``ra-yolo-*-seg`` model, whose masks the tool localiser wants).
     """
     from drivers.sim.tools import CLASS_NAMES
 
@@ -274,11 +282,14 @@ def synth_main(
         raise PerceptionError(f"unknown cell {cell!r}; expected 'tools' or 'logs'")
     if n < 1:
         raise PerceptionError(f"n must be >= 1, got {n}")
+    kind = labels or ("boxes" if cell == "tools" else "polygons")
+    if kind not in ("boxes", "polygons"):
+        raise PerceptionError(f"labels must be 'boxes' or 'polygons', got {labels!r}")
     sc = config or SynthConfig()
     out = Path(out)
     _make_dirs(out)
     names = CLASS_NAMES if cell == "tools" else ("log",)
-    jobs = plan_jobs(cell, n, seed, out, imgsz, sc, ballast, lighting)
+    jobs = plan_jobs(cell, n, seed, out, imgsz, sc, ballast, lighting, kind)
     from tqdm import tqdm
 
     bar = tqdm(total=n, desc=f"render {cell}", unit="img")

@@ -78,10 +78,15 @@ def test_shapes_dataset_round_trips_through_the_reader(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("cell", "workers"), [("tools", 0), ("logs", 2)])
-def test_synth_main_renders_labelled_sim_scenes(tmp_path: Path, cell: str, workers: int) -> None:
+@pytest.mark.parametrize(
+    ("cell", "workers", "labels"), [("tools", 0, None), ("logs", 2, None), ("tools", 0, "polygons")]
+)
+def test_synth_main_renders_labelled_sim_scenes(
+    tmp_path: Path, cell: str, workers: int, labels: str | None
+) -> None:
     """Three rendered scenes give a readable dataset, labels inside images, conditions listed."""
-    data = synth_main(cell, 3, seed=5, out=tmp_path / cell, workers=workers)
+    data = synth_main(cell, 3, seed=5, out=tmp_path / cell, workers=workers, labels=labels)
+    polygons = labels == "polygons" or cell == "logs"
     cfg = load_data_config(data)
     assert cfg.names == (
         ("drill", "hammer", "pliers", "screwdriver", "wrench") if cell == "tools" else ("log",)
@@ -98,10 +103,14 @@ def test_synth_main_renders_labelled_sim_scenes(tmp_path: Path, cell: str, worke
         lab = read_labels(label, cfg.num_classes)
         total += len(lab.cls)
         assert int(r["objects"]) == len(lab.cls)
-        if cell == "logs":
+        text = label.read_text()
+        if polygons:
             assert all(len(p) >= 3 for p in lab.polygons)
+            assert all(len(ln.split()) >= 7 for ln in text.splitlines())
+        else:
+            assert all(len(ln.split()) == 5 for ln in text.splitlines())
     assert total > 0
     # Same seed, same dataset (with or without worker processes).
-    again = synth_main(cell, 1, seed=5, out=tmp_path / "again", workers=0)
+    again = synth_main(cell, 1, seed=5, out=tmp_path / "again", workers=0, labels=labels)
     first = sorted((tmp_path / cell / "labels").rglob("*_000000.txt"))[0].read_text()
     assert sorted((again.parent / "labels").rglob("*_000000.txt"))[0].read_text() == first
