@@ -314,6 +314,7 @@ class CalibrationResult:
     reprojection_error_px: float  # Zhang RMS (intrinsics) or the chain's RMS (hand-eye)
     extra_keys: Mapping[str, float]
     truth_errors: Mapping[str, float] | None = None  # --sim only
+    intrinsics_nominal: bool = False  # hand-eye ran on never-calibrated K (RMS 0 in the file)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready summary."""
@@ -500,6 +501,10 @@ def calibrate_main(
     target = out or setup.file
     _check_target(target, cfg.source_file)
     previous = read_calibration_toml(setup.file)
+    if n_views is not None and n_views < setup.procedure.min_views:
+        raise ConfigError(
+            setup.file.as_posix(), "--views", f"at least {setup.procedure.min_views}, got {n_views}"
+        )
     sim_views = None
     if sim:
         views_dir = views_dir or cfg.run.run_dir / "calibration_views"
@@ -507,7 +512,8 @@ def calibrate_main(
         sim_views = _render_sim_views(cfg, setup, previous, n, seed, views_dir)
     elif views_dir is None:
         raise ConfigError(cfg.source_file, "--views-dir", "a views directory (or --sim)")
-    if action == "handeye" and previous.reprojection_error_px == 0.0:
+    nominal = action == "handeye" and previous.reprojection_error_px == 0.0
+    if nominal:
         log.warning("calibration_intrinsics_nominal", file=str(setup.file))
     views = read_views_dir(views_dir, setup.procedure.min_views, action == "handeye", n_views)
     cal, rms, n_used, extra = calibrate_views(action, views, setup, previous)
@@ -524,7 +530,7 @@ def calibrate_main(
         reprojection_error_px=rms,
     )
     return CalibrationResult(
-        action, cal, target, views.directory, len(views.images), n_used, rms, extra, truth
+        action, cal, target, views.directory, len(views.images), n_used, rms, extra, truth, nominal
     )
 
 
@@ -549,6 +555,8 @@ def format_calibration(r: CalibrationResult) -> str:
     ]
     if r.action == "intrinsics":
         lines.append("note: T_base_cam depends on K; run `cellctl calibrate handeye` next")
+    if r.intrinsics_nominal:
+        lines.append("note: K is nominal (never calibrated); run `cellctl calibrate intrinsics`")
     if r.truth_errors is not None:
         e = r.truth_errors
         parts = [

@@ -4,7 +4,8 @@ A job is one object to handle (a tool, a log) and moves ``pending → active →
 done | skipped | failed``. Every status change is one transaction guarded by the
 expected previous status, so a crash at any instant leaves each job in exactly one
 state; after a crash ``recover_after_crash`` returns ``active`` jobs to ``pending``
-(their attempt was counted when they became active).
+(their attempt was counted when they became active). Logs planned ahead of production
+(``cellctl plan logs``) keep their model and ranked grasps in ``log_plans``, by log id.
 """
 
 from __future__ import annotations

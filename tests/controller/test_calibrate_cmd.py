@@ -245,3 +245,21 @@ def test_views_without_a_board_fail_with_one_line(
     rc = main(["calibrate", "intrinsics", "--config", str(cell), "--views-dir", str(views)])
     assert rc == 1
     assert "found in 0 of 15 views" in _err_line(capsys)
+
+
+def test_views_below_the_minimum_is_a_usage_error(
+    cell: Path, sim_views: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--views 10`` is refused before anything runs: Zhang here needs 15."""
+    args = ["calibrate", "intrinsics", "--config", str(cell), "--views-dir", str(sim_views)]
+    assert main([*args, "--views", "10"]) == 2
+    assert "--views" in _err_line(capsys)
+
+
+def test_handeye_on_nominal_intrinsics_says_so(
+    cell: Path, sim_views: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Hand-eye before any intrinsics calibration runs, and tells to calibrate K first."""
+    args = ["calibrate", "handeye", "--config", str(cell), "--views-dir", str(sim_views)]
+    assert main(args) == 0
+    assert "K is nominal" in capsys.readouterr().out
