@@ -58,6 +58,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         attention=args.attention,
         mosaic=not args.no_mosaic,
         seed=args.seed,
+        workers=args.workers,
+        nominal_batch=args.nominal_batch,
     )
     print(f"best weights: {best}")
     return 0
@@ -245,6 +247,13 @@ def add_commands(sub: Any) -> None:
     tr.add_argument("--attention", default=None, choices=("none", "se", "eca", "ca", "cbam"))
     tr.add_argument("--no-mosaic", action="store_true")
     tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--workers", type=int, default=0, help="data loader processes")
+    tr.add_argument(
+        "--nominal-batch",
+        type=int,
+        default=None,
+        help="accumulate gradients to this batch before a step (default 64)",
+    )
     tr.set_defaults(func=cmd_train)
 
     ev = sub.add_parser("eval", help="evaluate weights on a dataset split")

@@ -488,8 +488,13 @@ def train_main(
     mosaic: bool = True,
     seed: int = 0,
     workers: int = 0,
+    nominal_batch: int | None = None,
 ) -> Path:
-    """Train ``model`` on ``data`` and return the best weights path (see module docstring)."""
+    """Train ``model`` on ``data`` and return the best weights path (see module docstring).
+
+    ``nominal_batch`` (default 64) is the batch gradients are accumulated to before a step;
+    small CPU runs set it to ``batch`` so that every batch is an optimiser step.
+    """
     if epochs < 1 or batch < 1:
         raise PerceptionError(f"epochs and batch must be >= 1, got {epochs} and {batch}")
     cfg = TrainConfig(
@@ -505,6 +510,7 @@ def train_main(
         mosaic=mosaic,
         seed=seed,
         workers=workers,
+        **({"nominal_batch": nominal_batch} if nominal_batch is not None else {}),
     )
     return train(cfg)
 
