@@ -18,6 +18,7 @@ Outputs in ``out_dir``: ``weights/last.pt`` (with optimizer state, for ``resume`
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import os
 import sys
@@ -510,8 +511,9 @@ def train_main(
         mosaic=mosaic,
         seed=seed,
         workers=workers,
-        **({"nominal_batch": nominal_batch} if nominal_batch is not None else {}),
     )
+    if nominal_batch is not None:
+        cfg = dataclasses.replace(cfg, nominal_batch=nominal_batch)
     return train(cfg)
 
 
