@@ -44,7 +44,14 @@ import structlog
 from common.errors import ConfigError, PlanningError
 from controller.config import CellConfig, load_section
 from controller.jobs import JobStore
-from planning.log_grasp import N_OBJ, LogGraspConfig, candidates_to_json, plan_log_grasps
+from planning.log_grasp import (
+    N_OBJ,
+    LogGraspCandidate,
+    LogGraspConfig,
+    candidates_from_json,
+    candidates_to_json,
+    plan_log_grasps,
+)
 from planning.log_model import (
     MAX_JOINT_DEPTH_M,
     SPECIES,
@@ -362,6 +369,16 @@ def plan_logs(
         best = cands[0].score if cands else None
         rows.append(LogPlanRow(src.log_id, "planned", dt, len(cands), n_feasible, best))
     return tuple(rows)
+
+
+def load_log_plan(
+    store: JobStore, log_id: str
+) -> tuple[LogModel, tuple[LogGraspCandidate, ...]] | None:
+    """The stored model and ranked grasps of ``log_id`` (best first), or ``None``."""
+    plan = store.log_plan(log_id)
+    if plan is None:
+        return None
+    return LogModel.from_json(plan[0]), candidates_from_json(plan[1])
 
 
 def plan_logs_main(

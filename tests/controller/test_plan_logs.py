@@ -14,7 +14,7 @@ import pytest
 from controller.cli import main
 from controller.config import load_config
 from controller.jobs import JobStore
-from controller.plan_logs import plan_logs, sim_catalogue
+from controller.plan_logs import load_log_plan, plan_logs, sim_catalogue
 from drivers.sim.logs import generate_log
 from drivers.sim.scenes import default_config, generate_scene
 from planning.log_grasp import LogGraspConfig, candidates_from_json, candidates_to_json
@@ -87,6 +87,11 @@ def test_plans_two_scene_logs_that_round_trip(
             scores = [c.score for c in cands if c.feasible]
             assert scores == sorted(scores)
             assert len(model.design_joints) >= 1
+            loaded = load_log_plan(store, log_id)
+            assert loaded is not None
+            assert loaded[0].to_json() == model_json
+            assert candidates_to_json(loaded[1]) == cands_json
+        assert load_log_plan(store, "log-unplanned") is None
 
 
 def test_rerun_skips_and_all_replans(
