@@ -123,9 +123,11 @@ def plot_tct(a: Analysis, path: Path, cfg: ReportConfig) -> bool:
         for y, label, style in refs:
             _ref(ax, y, label, style)
         if refs:
-            ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+            ax.legend(loc="best", fontsize=8, framealpha=0.9)
         if log_y:
             ax.set_yscale("log")
+        else:
+            ax.set_ylim(bottom=0)
         ax.set_title(title)
         ax.tick_params(axis="x", rotation=20)
         ax.grid(axis="y", alpha=0.3)
@@ -498,7 +500,7 @@ def _arrow(
 
 def plot_timeline(a: Analysis, path: Path, cfg: ReportConfig) -> bool:
     """States of the last N jobs over time since each job's first state."""
-    jobs = sorted({s.job for s in a.segments if s.job is not None})[-cfg.timeline_jobs :]
+    jobs = sorted({s.job for s in a.segments if s.job is not None})[-max(1, cfg.timeline_jobs) :]
     if not jobs:
         return False
     info = {j.id: j for j in a.data.jobs}
@@ -654,7 +656,15 @@ def draw_all(a: Analysis, out: Path, cfg: ReportConfig) -> tuple[dict[str, str],
         try:
             if fn(a, out / fname, cfg):
                 plots[name] = fname
-        except (ValueError, TypeError, KeyError, IndexError, OSError) as exc:
+        except (
+            ValueError,
+            TypeError,
+            KeyError,
+            IndexError,
+            OSError,
+            RuntimeError,
+            ArithmeticError,
+        ) as exc:
             plt.close("all")
             log.warning("report_plot_failed", plot=name, error=str(exc))
             problems.append(f"plot {name} could not be drawn: {exc}")
@@ -679,6 +689,7 @@ h1{margin-bottom:4px}h2{border-bottom:2px solid #cfd8dc;padding-bottom:4px;margi
 img{max-width:100%;border:1px solid #eceff1}table{border-collapse:collapse;margin:8px 0}
 td,th{border:1px solid #cfd8dc;padding:3px 8px;font-size:13px;text-align:left}
 th{background:#eceff1}td.n{text-align:right;font-variant-numeric:tabular-nums}
+code{background:#eceff1;padding:0 3px;font-size:12px}
 .note{color:#bf360c}
 """
 
@@ -732,15 +743,30 @@ def _pct(v: float | None) -> str:
 
 
 _CELL = re.compile(r"(?<!\\)\|")
+_CODE = re.compile(r"`([^`]+)`")
 
 
 def _md_table_html(md: str) -> str:
+    """A Markdown table (ours) as HTML, code spans kept as ``<code>``."""
     rows = [
-        [c.strip().strip("`").replace("\\|", "|") for c in _CELL.split(line.strip()[1:-1])]
+        [_CODE.sub(r"<code>\1</code>", _e(c.strip().replace("\\|", "|"))) for c in cells]
         for line in md.strip().splitlines()
         if not line.startswith("| ---")
+        for cells in [_CELL.split(line.strip()[1:-1])]
     ]
-    return _table(rows[0], rows[1:])
+    head = "".join(f"<th>{c}</th>" for c in rows[0])
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows[1:])
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+_TITLES = {
+    "success": "Success",
+    "tct": "Task completion time",
+    "failures": "Failures and recoveries",
+    "states": "State diagram",
+    "timeline": "Timeline of the last jobs",
+    "pareto": "Log grasp candidates (Pareto front)",
+}
 
 
 def write_html(a: Analysis, out: Path, plots: Mapping[str, str]) -> Path:
@@ -777,7 +803,7 @@ def write_html(a: Analysis, out: Path, plots: Mapping[str, str]) -> Path:
         )
     for name in ("success", "tct", "failures", "states", "timeline", "pareto"):
         if name in plots:
-            parts.append(f"<h2>{_e(name.capitalize())}</h2><p>{_e(_CAPTIONS[name])}</p>")
+            parts.append(f"<h2>{_TITLES[name]}</h2><p>{_e(_CAPTIONS[name])}</p>")
             parts.append(f"<img src='{_e(plots[name])}' alt='{_e(name)}'>")
     per_class = s["jobs"]["per_class"]
     if per_class:

@@ -276,3 +276,46 @@ def test_readme_table_shape(tools_report: Path) -> None:
     assert by["tools: mAP@0.5"][2] == "–"
     merged = readme_results_table([s, {"measured": {"logs_stable_grasp": 0.5}}])
     assert "| logs: stable grasp rate (lifted / grasps) | 71 % | 50.0 % |" in merged
+
+
+def test_rotated_logs_in_another_folder(tools_run: CellRun, tmp_path: Path) -> None:
+    """Logs split over ``cellctl.jsonl.1`` and ``cellctl.jsonl`` in ``--log-dir`` read in order."""
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copyfile(tools_run.run_dir / "jobs.sqlite", run / "jobs.sqlite")
+    lines = (tools_run.run_dir / "logs" / "cellctl.jsonl").read_text().splitlines(keepends=True)
+    logs = tmp_path / "elsewhere"
+    logs.mkdir()
+    half = len(lines) // 2
+    (logs / "cellctl.jsonl.1").write_text("".join(lines[:half]))
+    (logs / "cellctl.jsonl").write_text("".join(lines[half:]))
+    res = _report(run, "--log-dir", str(logs))
+    assert res.returncode == 0, res.stderr
+    s = json.loads((run / "report" / "summary.json").read_text())
+    assert s["visits"] == tools_run.summary.visits
+    assert len(s["sources"]["log_files"]) == 2
+    _images(run / "report" / "index.html")
+
+
+def test_odd_values_become_notes_not_tracebacks(tmp_path: Path) -> None:
+    """Wrongly typed log fields and unplottable candidates: the report renders with a note."""
+    from controller.report import ReportConfig, build_report
+
+    with JobStore(tmp_path) as store:
+        job = store.add("logs", "log000", hint={"scenario": 3})
+        store.activate(job.id)
+        store.store_candidates(job.id, [{"objectives": ["x", 1], "feasible": True}])
+    (tmp_path / "logs").mkdir()
+    recs = [
+        {"event": "state_entered", "state": 7, "job": "1", "ts": "2026-12-12T10:00:00Z"},
+        {"event": "fault_raised", "cause": None, "ts": "yesterday"},
+        {"event": "job_done", "job_id": 1, "milling_error_mm": {"J0": "big"}, "ts": 5},
+        {"event": "recovery_diagnosed", "action": ["x"], "ts": "2026-12-12T10:00:01Z"},
+    ]
+    (tmp_path / "logs" / "cellctl.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    index = build_report(tmp_path, config=ReportConfig(weights_dir=tmp_path / "none"))
+    s = json.loads((index.parent / "summary.json").read_text())
+    assert s["jobs"]["active"] == 1
+    assert s["faults"]["by_cause"] == {"unknown": 1}
+    assert any("pareto" in n for n in s["notes"])
+    _images(index)
