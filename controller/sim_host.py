@@ -390,7 +390,9 @@ class _Host:
         with self._cut_lock:
             return float(self.cut_max_m), int(self.cut_count)
 
-    def do_world_state(self) -> dict[str, Any]:
+    def do_world_state(self, wait_s: float = 0.0) -> dict[str, Any]:
+        if wait_s > 0:  # let what is falling land first (the physics thread runs on)
+            time.sleep(wait_s)
         with self.world.lock:
             poses = {i: self.world.object_pose(b).tolist() for i, b in self.bodies.items() if i}
             robots = {r: self.world.joint_positions_rad(r).tolist() for r in self.world.robots}
@@ -491,5 +493,6 @@ def _child_main(conn: Any, config: SimHostConfig, work_dir: str) -> None:
                 conn.send((False, f"{type(exc).__name__}: {exc}"))
     finally:
         host.close()
+        shutil.rmtree(work_dir, ignore_errors=True)  # also when the controller died
         with contextlib.suppress(OSError):
             conn.close()

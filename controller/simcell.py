@@ -33,6 +33,7 @@ log = structlog.get_logger()
 
 _RENDER_MARGIN_S = 10.0
 SIM_SETTLE_S = 3.0
+FINAL_STATE_WAIT_S = 2.0  # a tool let go over its bin is still falling when the run ends
 
 
 class HostCamera:
@@ -221,8 +222,17 @@ def start_sim_devices(
     return devices, host, camera
 
 
-def build_emulated_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Any:
-    """The ``Wiring`` of an emulated run (see the module docstring)."""
+def build_emulated_services(
+    cfg: CellConfig,
+    run_dir: Path,
+    max_jobs: int | None,
+    final_state: dict[str, Any] | None = None,
+) -> Any:
+    """The ``Wiring`` of an emulated run (see the module docstring).
+
+    ``final_state``: filled with the host's ``world_state`` just before it stops (tests,
+    and whoever wants to know where the objects ended up).
+    """
     from controller.runner import Wiring, _policy
 
     entries = _entries(cfg)
@@ -260,7 +270,12 @@ def build_emulated_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None
         "perception": f"{source}: masks + measured depth via T_base_cam",
         "planning": planner.source,
     }
-    return Wiring(services, sources, [_quiet(devices.close_all), host.stop])
+
+    def snapshot() -> None:
+        if final_state is not None:
+            final_state.update(host.request("world_state", FINAL_STATE_WAIT_S))
+
+    return Wiring(services, sources, [_quiet(devices.close_all), snapshot, host.stop])
 
 
 def sim_layout(cfg: CellConfig) -> Any:
