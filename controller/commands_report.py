@@ -8,6 +8,7 @@ exit status 2; the report's pieces live in ``controller.report`` (numbers) and
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,7 @@ from controller.cli import register
 
 def cmd_report(args: argparse.Namespace) -> int:
     """Write the report of a run directory."""
-    from controller.report import ReportConfig, ReportError, build_report
+    from controller.report import ReportConfig, ReportError, build_report, readme_results_table
 
     cfg = ReportConfig(
         log_dir=Path(args.log_dir) if args.log_dir else None,
@@ -30,6 +31,9 @@ def cmd_report(args: argparse.Namespace) -> int:
         print(f"cellctl report: {exc}", file=sys.stderr)
         return 2
     print(f"report written: {index}")
+    if args.readme:
+        summary = json.loads((index.parent / "summary.json").read_text(encoding="utf-8"))
+        print(readme_results_table(summary), end="")
     return 0
 
 
@@ -40,6 +44,7 @@ def _add(sub: Any) -> None:
     p.add_argument("--log-dir", default=None, help="JSON-lines logs (default RUN_DIR/logs)")
     p.add_argument("--weights-dir", default=None, help="PR curves / metrics JSON folder")
     p.add_argument("--last", type=int, default=12, help="jobs on the state timeline")
+    p.add_argument("--readme", action="store_true", help="also print the README results table")
     p.set_defaults(func=cmd_report)
 
 

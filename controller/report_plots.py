@@ -462,13 +462,25 @@ def _arrow(
     (x0, y0), (x1, y1) = leaves[s], leaves[d]
     same_row = abs(y0 - y1) < 1e-6
     adjacent = same_row and 0 < x1 - x0 < _BW + _GAP + 0.5
-    rad = 0.0 if adjacent else (-0.35 if same_row else (0.18 if x1 >= x0 else -0.18))
+    if same_row:
+        # Along the row: straight to the neighbour, else an arc clipped at the boxes.
+        rad = 0.0 if adjacent else -0.35
+        ends: dict[str, Any] = {"patchA": rects[s], "patchB": rects[d]}
+    else:
+        # Between rows: leave by the bottom (top) edge and enter by the top (bottom) edge,
+        # the port shifted toward the other box, so arrows never end on a box's side.
+        down = y1 < y0
+        half = _BH / 2 + 0.02
+        shift = max(-0.35 * _BW, min(0.35 * _BW, 0.12 * (x1 - x0)))
+        x0, y0 = x0 + shift, y0 - half if down else y0 + half
+        x1, y1 = x1 - shift, y1 + half if down else y1 - half
+        rows = round(abs(y1 - y0) / _ROW_H)
+        rad = 0.0 if rows <= 1 else (0.15 if x1 >= x0 else -0.15)
+        ends = {"shrinkA": 0.0, "shrinkB": 0.0}
     ax.add_patch(
         FancyArrowPatch(
             (x0, y0),
             (x1, y1),
-            patchA=rects[s],
-            patchB=rects[d],
             connectionstyle=f"arc3,rad={rad}",
             arrowstyle="-|>",
             mutation_scale=9,
@@ -476,6 +488,7 @@ def _arrow(
             color=colour,
             ls=style,
             zorder=2,
+            **ends,
         )
     )
     if count is not None:

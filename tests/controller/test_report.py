@@ -289,8 +289,9 @@ def test_rotated_logs_in_another_folder(tools_run: CellRun, tmp_path: Path) -> N
     half = len(lines) // 2
     (logs / "cellctl.jsonl.1").write_text("".join(lines[:half]))
     (logs / "cellctl.jsonl").write_text("".join(lines[half:]))
-    res = _report(run, "--log-dir", str(logs))
+    res = _report(run, "--log-dir", str(logs), "--readme")
     assert res.returncode == 0, res.stderr
+    assert "| tools: grasp success, overall, per attempt | 91.8 % |" in res.stdout
     s = json.loads((run / "report" / "summary.json").read_text())
     assert s["visits"] == tools_run.summary.visits
     assert len(s["sources"]["log_files"]) == 2
