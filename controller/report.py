@@ -21,7 +21,7 @@ import sqlite3
 import statistics
 from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -305,6 +305,12 @@ def load_run(run_dir: Path, config: ReportConfig | None = None) -> RunData:
         )
     if not jobs and records:
         jobs = _jobs_from_logs(records)
+    run_scen = {
+        str(r["scenario"]) for r in records if r.get("event") == "run_started" and r.get("scenario")
+    }
+    if len(run_scen) == 1:  # one scenario for the whole run: jobs without their own get it
+        only = run_scen.pop()
+        jobs = tuple(j if j.scenario else replace(j, scenario=only) for j in jobs)
     bench, bench_notes = read_bench(run_dir / "bench")
     notes.extend(bench_notes)
     wdir = cfg.weights_dir or Path(__file__).resolve().parents[1] / "perception" / "weights"

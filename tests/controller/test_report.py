@@ -320,3 +320,21 @@ def test_odd_values_become_notes_not_tracebacks(tmp_path: Path) -> None:
     assert s["faults"]["by_cause"] == {"unknown": 1}
     assert any("pareto" in n for n in s["notes"])
     _images(index)
+
+
+def test_run_level_scenario_splits_the_completion_times(tools_run: CellRun, tmp_path: Path) -> None:
+    """A ``scenario`` on ``run_started`` applies to the run's jobs: TCT and success for A."""
+    from controller.report import ReportConfig, build_report
+
+    shutil.copytree(tools_run.run_dir, tmp_path / "run", ignore=shutil.ignore_patterns("report"))
+    log = tmp_path / "run" / "logs" / "cellctl.jsonl"
+    recs = [json.loads(x) for x in log.read_text().splitlines()]
+    for r in recs:
+        if r["event"] == "run_started":
+            r["scenario"] = "A"
+    log.write_text("".join(json.dumps(r) + "\n" for r in recs))
+    index = build_report(tmp_path / "run", config=ReportConfig(weights_dir=tmp_path))
+    s = json.loads((index.parent / "summary.json").read_text())
+    assert s["tct_s"]["per_scenario"]["A"]["n"] == s["tct_s"]["overall"]["n"]
+    assert s["measured"]["tools_success_A"] == s["measured"]["tools_success_overall"]
+    assert s["measured"]["tools_tct_B_s"] is None
