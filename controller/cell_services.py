@@ -213,12 +213,17 @@ class CellPerception:
             return out
         dets = self._detector.detect(frame.rgb)
         out = []
+        h, w = frame.depth_m.shape[:2]
         for k, d in enumerate(dets):
-            if d.score < self._cfg.min_score or d.mask is None:
+            if d.score < self._cfg.min_score or d.class_name not in self._names:
                 continue
-            out.append(
-                (f"det{k}", self._names[d.class_id], float(d.score), np.asarray(d.mask, bool))
-            )
+            if d.mask is not None:
+                mask = np.asarray(d.mask, dtype=bool)
+            else:  # a detection-only model: the box, the bed's points drop out by height
+                x1, y1, x2, y2 = (round(v) for v in d.box_xyxy_px)
+                mask = np.zeros((h, w), dtype=bool)
+                mask[max(y1, 0) : min(y2, h), max(x1, 0) : min(x2, w)] = True
+            out.append((f"det{k}", d.class_name, float(d.score), mask))
         return out
 
     def _tool_target(
@@ -269,9 +274,9 @@ class ToolPlannerConfig:
     carry_height_m: float = 0.25  # over the bin's top edge
     release_height_m: float = 0.23  # a short descent: lower, the upper arm meets the bin walls
     a_max_m_s2: float = 2.0  # peak TCP acceleration of the carry (joint moves at 2 rad/s²)
-    # Grip for this much acceleration when the fingers can press that hard (the simulated
-    # arm's tracking shows short TCP acceleration peaks of ~6 m/s²), else for a_max_m_s2.
-    a_margin_m_s2: float = 6.0
+    # Grip for the first of these accelerations the fingers can press hard enough for (a
+    # loaded machine lets the simulated arm's TCP peak at 6-8 m/s²), else for a_max_m_s2.
+    a_margins_m_s2: tuple[float, ...] = (12.0, 8.0, 6.0, 4.0)
     carry_speed_scale: float = 0.4  # the carry's joint speed (centripetal load on the grip)
     bins_base_m: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
 
@@ -301,8 +306,10 @@ class ToolPlanner:
             kw["bins_base_m"] = dict(config.bins_base_m)
         self._grasp_cfg = ToolGraspConfig(**kw)
         self._planner = ToolGraspPlanner(self._grasp_cfg, AUBO_I5)
-        kw["a_max_m_s2"] = max(config.a_margin_m_s2, config.a_max_m_s2)
-        self._firm = ToolGraspPlanner(ToolGraspConfig(**kw), AUBO_I5)
+        self._firm = []
+        for a in sorted((a for a in config.a_margins_m_s2 if a > config.a_max_m_s2), reverse=True):
+            kw["a_max_m_s2"] = a
+            self._firm.append(ToolGraspPlanner(ToolGraspConfig(**kw), AUBO_I5))
         self._robot = AUBO_I5
         self._T_ft = T_ft
         self._finray = PAPER_001_FINRAY
@@ -346,9 +353,10 @@ class ToolPlanner:
             (target.extent_m[0], width, target.extent_m[2]),
             T,
         )
-        gp = self._firm.plan(tt, q_now)
-        if not gp.ok and gp.reason in ("force_beyond_finger_range", "torque_over_rating"):
-            gp = self._planner.plan(tt, q_now)
+        for planner in (*self._firm, self._planner):
+            gp = planner.plan(tt, q_now)
+            if gp.ok or gp.reason not in ("force_beyond_finger_range", "torque_over_rating"):
+                break
         meta = {"width_m": round(width, 4), "force_n": round(gp.force_n, 2),
                 "x_grasp_m": round(x_grasp, 4)}  # fmt: skip
         if not gp.ok:

@@ -22,7 +22,12 @@ import structlog
 from numpy.typing import NDArray
 
 from common.errors import CellError, ConfigError, DeviceUnavailable, DriverError
-from controller.cell_services import CellPerception, ToolPlanner, ToolPlannerConfig
+from controller.cell_services import (
+    CellPerception,
+    ToolPerceptionConfig,
+    ToolPlanner,
+    ToolPlannerConfig,
+)
 from controller.config import CellConfig
 from controller.devices import CellDevices, DeviceEntry, DeviceOverrides, parse_entries
 from controller.sim_host import RsiRobotSpec, SimHost, SimHostConfig, SpindleSpec
@@ -102,6 +107,25 @@ def _camera_size(entries: list[DeviceEntry]) -> tuple[int, int]:
         if e.kind == "realsense":
             return int(e.table.get("width_px", 640)), int(e.table.get("height_px", 480))
     return 640, 480
+
+
+def load_detector(cfg: CellConfig) -> Any:
+    """``perception.infer.Detector`` from ``perception.weights`` (or the first shipped
+    ``perception/weights/*.pt``); ``ConfigError`` when there are none."""
+    path = cfg.perception.weights
+    if path is None:
+        shipped = sorted(
+            (Path(__file__).resolve().parents[1] / "perception" / "weights").glob("*.pt")
+        )
+        path = shipped[0] if shipped else None
+    if path is None or not Path(path).exists():
+        raise ConfigError(
+            cfg.source_file, "perception.weights",
+            "a weights file (none given and none shipped in perception/weights/)",
+        )  # fmt: skip
+    from perception.infer import Detector
+
+    return Detector.load(Path(path))
 
 
 def perception_source(cfg: CellConfig) -> str:
@@ -248,7 +272,11 @@ def build_emulated_services(
         planner = ToolPlanner(pcfg)
         from planning.tool_grasp import TOOL_CLASSES
 
-        perception = CellPerception(camera, T_base_cam, source, TOOL_CLASSES)
+        detector = load_detector(cfg) if source == "model" else None
+        perception = CellPerception(
+            camera, T_base_cam, source, TOOL_CLASSES,
+            ToolPerceptionConfig(min_score=cfg.perception.min_score), detector,
+        )  # fmt: skip
         services = Services(
             devices=devices,
             perception=perception,
@@ -279,39 +307,14 @@ def build_emulated_services(
 
 
 def sim_layout(cfg: CellConfig) -> Any:
-    """The simulated cell's layout: the default, with ``[layout]`` keys applied.
-
-    Tool cell: ``bin_radius_m`` (bins on an arc behind the AUBO; at the default 0.5 m the
-    folded arm's forearm meets a held tool above the bins), ``bin_first_deg``,
-    ``bin_step_deg``.
-    """
-    import math
-    from dataclasses import replace
-
-    from drivers.sim.layout import BinSpec, Pose, default_log_cell, default_tool_cell
+    """The simulated cell's layout: ``[layout]`` read as ``drivers.sim.layout``'s
+    ``ToolCellLayout`` / ``LogCellLayout`` (defaults for keys not given)."""
+    from controller.config_loader import load_dataclass
+    from drivers.sim.layout import LogCellLayout, ToolCellLayout
 
     data, file = _raw(cfg, "layout")
-    if cfg.cell.kind != "tools":
-        return default_log_cell()
-    lay = default_tool_cell()
-    known = {"bin_radius_m", "bin_first_deg", "bin_step_deg"}
-    for k, v in data.items():
-        if k not in known:
-            raise ConfigError(file, f"layout.{k}", "one of " + ", ".join(sorted(known)))
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ConfigError(file, f"layout.{k}", "a number (unit in the key name)")
-    if not data:
-        return lay
-    r = float(data.get("bin_radius_m", 0.5))
-    a0 = float(data.get("bin_first_deg", 120.0))
-    da = float(data.get("bin_step_deg", 30.0))
-    bins = []
-    for i, b in enumerate(lay.bins):
-        a = math.radians(a0 + da * i)
-        bins.append(BinSpec(b.class_name, b.size_m,
-                            Pose((r * math.cos(a), r * math.sin(a), 0.0), (0.0, 0.0, a)),
-                            b.wall_m))  # fmt: skip
-    return replace(lay, bins=tuple(bins))
+    cls = ToolCellLayout if cfg.cell.kind == "tools" else LogCellLayout
+    return load_dataclass(cls, dict(data), file, "layout")
 
 
 def _tool_planner_config(cfg: CellConfig, entries: list[DeviceEntry]) -> ToolPlannerConfig:

@@ -1,0 +1,160 @@
+"""The cell services on synthetic inputs: tool localisation, grasp stations, tool plans,
+the approach interlock, and the model source's weights check."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from common.errors import ConfigError
+from controller.cell_services import (
+    ToolPerceptionConfig,
+    ToolPlanner,
+    ToolPlannerConfig,
+    grasp_station,
+    localise_tool,
+    visible_centroid,
+)
+from controller.config import load_config
+from controller.devices import InterlockedArm
+from controller.simcell import load_detector
+from drivers.base import GripperStatus, GripResult, JointPath, MotionOutcome, MotionResult
+from states.services import Target
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _box_points(yaw: float, length: float, width: float, height: float) -> np.ndarray:
+    """Top-surface and silhouette samples of a box lying on the bed at (0.5, 0.1)."""
+    u = np.linspace(-length / 2, length / 2, 60)
+    v = np.linspace(-width / 2, width / 2, 12)
+    uu, vv = np.meshgrid(u, v)
+    c, s = math.cos(yaw), math.sin(yaw)
+    x = 0.5 + c * uu - s * vv
+    y = 0.1 + s * uu + c * vv
+    return np.column_stack([x.ravel(), y.ravel(), np.full(x.size, height)])
+
+
+def test_localise_tool_finds_axis_extent_and_height() -> None:
+    """A 200 x 40 x 30 mm box at 30° is found at its centre with its yaw and extent."""
+    pts = _box_points(math.radians(30.0), 0.20, 0.04, 0.03)
+    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    assert found is not None
+    T, extent, _, _ = found
+    yaw = math.degrees(math.atan2(T[1, 0], T[0, 0])) % 180.0
+    assert yaw == pytest.approx(30.0, abs=1.0)
+    assert extent[0] == pytest.approx(0.20, abs=0.01)
+    assert extent[1] == pytest.approx(0.04, abs=0.005)
+    assert extent[2] == pytest.approx(0.03, abs=1e-6)
+    np.testing.assert_allclose(T[:3, 3], (0.5, 0.1, 0.015), atol=0.005)
+
+
+def test_localise_tool_needs_points_above_the_bed() -> None:
+    """Points on the bed itself are no tool."""
+    pts = _box_points(0.0, 0.2, 0.04, 0.001)
+    assert localise_tool(pts, pts, ToolPerceptionConfig()) is None
+
+
+def test_grasp_station_moves_off_a_head_too_wide_for_the_gripper() -> None:
+    """A hammer-like T: the preferred station on the 110 mm head moves to the 25 mm handle."""
+    handle = _box_points(0.0, 0.20, 0.025, 0.02)
+    head = _box_points(0.0, 0.04, 0.11, 0.03)
+    head[:, 0] += 0.10
+    pts = np.vstack([handle, head])
+    T = np.eye(4)
+    T[:3, 3] = (0.5, 0.1, 0.0)
+    found = grasp_station(pts, T, 0.24, 0.10, (0.012, 0.095))
+    assert found is not None
+    x, _, width = found
+    assert x < 0.08
+    assert width == pytest.approx(0.025, abs=0.004)
+    assert visible_centroid(pts, 0.0)[0] > 0.5  # the heavier head pulls the centroid
+
+
+def test_tool_planner_plans_pick_lift_and_bin() -> None:
+    """A reachable screwdriver gets approach, lift and carry segments and a width band."""
+    planner = ToolPlanner(ToolPlannerConfig(bins_base_m={
+        "drill": (-0.33, 0.56, 0.12), "hammer": (-0.56, 0.33, 0.12), "pliers": (-0.65, 0.0, 0.12),
+        "screwdriver": (-0.56, -0.33, 0.12), "wrench": (-0.33, -0.56, 0.12)}))  # fmt: skip
+    pts = _box_points(0.3, 0.18, 0.025, 0.025)
+    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    assert found is not None
+    T, extent, sil, depth = found
+    target = Target("7", "screwdriver", 1.0, T, extent,
+                    {"points_base_m": sil, "com_base_m": visible_centroid(depth, 0.0)})  # fmt: skip
+    plan = planner.plan(target, {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)})
+    assert plan.ok, plan.reason
+    assert [s.path.label for s in plan.approach] == ["pregrasp:7", "grasp:7"]
+    assert [s.path.label for s in plan.carry] == ["carry:7", "release:7"]
+    assert plan.carry[0].path.max_speed_scale == pytest.approx(0.4)
+    assert plan.grasp is not None
+    g = plan.grasp
+    assert (
+        g.expected_width_m - g.width_tolerance_m < 0.025 < g.expected_width_m + g.width_tolerance_m
+    )
+    assert g.open_width_m == pytest.approx(0.12)
+
+
+def test_tool_planner_refuses_a_tool_without_a_graspable_station() -> None:
+    """A 150 mm wide object has no station within the gripper's range: ik_unreachable."""
+    pts = _box_points(0.0, 0.2, 0.15, 0.03)
+    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    assert found is not None
+    T, extent, sil, _ = found
+    plan = ToolPlanner(ToolPlannerConfig()).plan(
+        Target("1", "drill", 1.0, T, extent, {"points_base_m": sil}), {}
+    )
+    assert not plan.ok
+    assert "no station" in plan.reason
+
+
+class _Jaws:
+    def __init__(self, width_m: float) -> None:
+        self.width_m = width_m
+        self.opened: list[float] = []
+
+    def status(self) -> GripperStatus:
+        return GripperStatus(True, False, self.width_m)
+
+    def open(self, width_m: float, timeout_s: float) -> GripResult:
+        self.opened.append(width_m)
+        self.width_m = width_m
+        return GripResult(False, width_m, 0.0)
+
+
+class _Arm:
+    name = "arm"
+
+    def __init__(self) -> None:
+        self.paths: list[str] = []
+
+    def move_path(self, path: JointPath, timeout_s: float) -> MotionResult:
+        self.paths.append(path.label)
+        return MotionResult(MotionOutcome.FINISHED, (0.0,) * 6, 0.0)
+
+
+def test_interlock_opens_closed_jaws_before_an_approach_only() -> None:
+    """Closed jaws open before a ``pregrasp`` path; other paths and open jaws are left alone."""
+    jaws, arm = _Jaws(0.01), _Arm()
+    guarded: Any = InterlockedArm(arm, jaws, 0.12)
+    guarded.move_path(JointPath(((0.0,) * 6,), 1.0, "lift:1"), 5.0)
+    assert jaws.opened == []
+    guarded.move_path(JointPath(((0.0,) * 6,), 1.0, "pregrasp:1"), 5.0)
+    assert jaws.opened == [0.12]
+    guarded.move_path(JointPath(((0.0,) * 6,), 1.0, "pregrasp:2"), 5.0)
+    assert jaws.opened == [0.12]
+    assert arm.paths == ["lift:1", "pregrasp:1", "pregrasp:2"]
+
+
+def test_model_source_without_weights_is_a_config_error(tmp_path: Path) -> None:
+    """``perception.source = "model"`` names the missing weights file."""
+    cfg = load_config(ROOT / "config" / "tool_sorting.toml")
+    cfg = replace(cfg, perception=replace(cfg.perception, source="model",
+                                          weights=tmp_path / "none.pt"))  # fmt: skip
+    with pytest.raises(ConfigError, match=r"perception\.weights"):
+        load_detector(cfg)
