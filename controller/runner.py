@@ -257,7 +257,7 @@ def _sim_factory(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Wiring
 
 
 def _real_factory(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Wiring:
-    raise CellError(
-        f"{cfg.source_file}: running against real devices needs the device drivers of "
-        "[devices]; this build runs the cell with --sim only"
-    )
+    from controller.simcell import build_real_services
+
+    wiring: Wiring = build_real_services(cfg, run_dir, max_jobs)
+    return wiring

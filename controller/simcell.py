@@ -306,6 +306,53 @@ def build_emulated_services(
     return Wiring(services, sources, [_quiet(devices.close_all), snapshot, host.stop])
 
 
+def build_real_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Any:
+    """The ``Wiring`` of a real tool cell: ``CellDevices`` at the configured addresses,
+    ``model`` perception on the RealSense, the tool planner with the ``[layout]`` bins.
+
+    The log cell is not wired (its planner is still landing); ``ground_truth`` needs the
+    simulator's masks. Both are ``CellError`` / ``ConfigError`` before anything connects.
+    """
+    from controller.runner import Wiring, _policy
+    from planning.tool_grasp import TOOL_CLASSES
+
+    if cfg.cell.kind != "tools":
+        raise CellError(f"{cfg.source_file}: the real log cell is not wired yet")
+    if cfg.perception.source != "model":
+        raise ConfigError(
+            cfg.source_file, "perception.source",
+            '"model" on a real cell (ground truth exists only in the simulator)',
+        )  # fmt: skip
+    entries = _entries(cfg)
+    T_base_cam = T_base_cam_from(cfg)
+    detector = load_detector(cfg)
+    pcfg = _tool_planner_config(cfg, entries)
+    devices = CellDevices(
+        entries,
+        _robots(cfg),
+        approach_interlock={pcfg.picker_role: (pcfg.gripper_role, pcfg.release_width_m)},
+    )
+    perception = CellPerception(
+        devices.camera(), T_base_cam, "model", TOOL_CLASSES,
+        ToolPerceptionConfig(min_score=cfg.perception.min_score), detector,
+    )  # fmt: skip
+    planner = ToolPlanner(pcfg)
+    services = Services(
+        devices=devices,
+        perception=perception,
+        planner=planner,
+        jobs=_not_wired(),
+        policy=_policy(cfg),
+        arm_roles=tuple(devices.arms),
+        gripper_role=next(iter(devices.grippers)),
+        milling=None,
+        hold_s=cfg.run.hold_s,
+        max_jobs=max_jobs,
+    )
+    sources = {"devices": "real drivers", "perception": "model", "planning": planner.source}
+    return Wiring(services, sources, [_quiet(devices.close_all)])
+
+
 def sim_layout(cfg: CellConfig) -> Any:
     """The simulated cell's layout: ``[layout]`` read as ``drivers.sim.layout``'s
     ``ToolCellLayout`` / ``LogCellLayout`` (defaults for keys not given)."""

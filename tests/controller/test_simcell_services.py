@@ -158,3 +158,12 @@ def test_model_source_without_weights_is_a_config_error(tmp_path: Path) -> None:
                                           weights=tmp_path / "none.pt"))  # fmt: skip
     with pytest.raises(ConfigError, match=r"perception\.weights"):
         load_detector(cfg)
+
+
+def test_real_tool_cell_needs_the_model_source(tmp_path: Path) -> None:
+    """A real run with ground-truth perception stops at the config, before any device."""
+    from controller.simcell import build_real_services
+
+    cfg = load_config(ROOT / "config" / "tool_sorting.toml")
+    with pytest.raises(ConfigError, match=r"perception\.source"):
+        build_real_services(cfg, tmp_path, None)
