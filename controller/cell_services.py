@@ -277,7 +277,7 @@ class ToolPlannerConfig:
     # Grip for the first of these accelerations the fingers can press hard enough for (a
     # loaded machine lets the simulated arm's TCP peak at 6-8 m/s²), else for a_max_m_s2.
     a_margins_m_s2: tuple[float, ...] = (12.0, 8.0, 6.0, 4.0)
-    carry_speed_scale: float = 0.4  # the carry's joint speed (centripetal load on the grip)
+    carry_speed_scale: float = 0.3  # the carry's joint speed (centripetal load on the grip)
     bins_base_m: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
 
 

@@ -91,7 +91,7 @@ def test_tool_planner_plans_pick_lift_and_bin() -> None:
     assert plan.ok, plan.reason
     assert [s.path.label for s in plan.approach] == ["pregrasp:7", "grasp:7"]
     assert [s.path.label for s in plan.carry] == ["carry:7", "release:7"]
-    assert plan.carry[0].path.max_speed_scale == pytest.approx(0.4)
+    assert plan.carry[0].path.max_speed_scale == pytest.approx(0.3)
     assert plan.grasp is not None
     g = plan.grasp
     assert (
