@@ -185,7 +185,12 @@ def _load_plugins() -> None:
     """Import the modules that register further subcommands."""
     import importlib
 
-    for mod in ("controller.commands", "controller.commands_ops", "controller.commands_report"):
+    for mod in (
+        "controller.commands",
+        "controller.commands_ops",
+        "controller.commands_report",
+        "controller.commands_sim",
+    ):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as exc:

@@ -175,9 +175,9 @@ def test_handeye_needs_a_pose_per_view(
 def test_board_table_is_read_and_kept(cell: Path, sim_views: Path) -> None:
     """[calibration.board] is used (a wrong square size breaks the chain) and is kept."""
     f = _calib_file(cell)
-    f.write_text(
-        f.read_text() + "\n[calibration.board]\nsquares_x = 10\nsquares_y = 7\nsquare_m = 0.05\n"
-    )
+    text = f.read_text()
+    assert "square_m = 0.025" in text  # the shipped board table
+    f.write_text(text.replace("square_m = 0.025", "square_m = 0.05"))
     args = ["calibrate", "handeye", "--config", str(cell), "--views-dir", str(sim_views)]
     assert main(args) == 0
     raw = tomllib.loads(f.read_text())["calibration"]
@@ -185,14 +185,14 @@ def test_board_table_is_read_and_kept(cell: Path, sim_views: Path) -> None:
     f.write_text(f.read_text().replace("square_m = 0.05", "square_m = 0.025"))
     assert main(args) == 0
     raw = tomllib.loads(f.read_text())["calibration"]
-    assert raw["board"] == {"squares_x": 10, "squares_y": 7, "square_m": 0.025}
+    assert raw["board"] == {"squares_x": 10, "squares_y": 7, "square_m": 0.025, "margin_m": 0.02}
     assert raw["hand_eye_reprojection_error_px"] < 0.5
 
 
 def test_bad_board_config_is_one_line(cell: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A symmetric board (both counts even) is a config error naming the table."""
     f = _calib_file(cell)
-    f.write_text(f.read_text() + "\n[calibration.board]\nsquares_x = 10\nsquares_y = 8\n")
+    f.write_text(f.read_text().replace("squares_y = 7", "squares_y = 8"))
     assert main(["calibrate", "intrinsics", "--config", str(cell), "--sim"]) == 2
     assert "calibration.board" in _err_line(capsys)
 
