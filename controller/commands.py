@@ -163,6 +163,24 @@ def cmd_bench_registration(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_perception(args: argparse.Namespace) -> int:
+    """Shipped models' ms per frame, ours beside the unoptimised network."""
+    from perception.bench_infer import bench_perception, format_perception_bench
+
+    weights = (
+        [Path(w) for w in args.weights]
+        if args.weights
+        else [
+            _shipped_weights("tools"),
+            _shipped_weights("logs"),
+        ]
+    )
+    frames = Path(args.frames_dir) if args.frames_dir else None
+    res = bench_perception(weights, args.frames, args.threads, frames)
+    _print(res, args.json, format_perception_bench(res))
+    return 0
+
+
 def _add_bench(sub: Any) -> None:
     b = sub.add_parser("bench", help="benchmarks (numbers, never pass/fail)")
     bs = b.add_subparsers(dest="bench", required=True)
@@ -189,6 +207,14 @@ def _add_bench(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0)
     common(p)
     p.set_defaults(func=cmd_bench_grasp_logs)
+
+    p = bs.add_parser("perception", help="detector/segmenter ms per frame and FPS")
+    p.add_argument("--weights", nargs="*", default=None, help="default: the shipped models")
+    p.add_argument("--frames", type=int, default=20)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--frames-dir", default=None, help="images to run on (default: noise)")
+    common(p)
+    p.set_defaults(func=cmd_bench_perception)
 
     p = bs.add_parser("localize", help="tool localisation error after calibration")
     p.add_argument("--points", type=int, default=50)
