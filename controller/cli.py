@@ -190,6 +190,7 @@ def _load_plugins() -> None:
         "controller.commands_ops",
         "controller.commands_report",
         "controller.commands_sim",
+        "controller.commands_device",
     ):
         try:
             importlib.import_module(mod)
