@@ -94,6 +94,33 @@ def save_weights(
     return path
 
 
+def export_weights(src: Path, dst: Path, half: bool = True, note: str = "") -> Path:
+    """Copy a weights file for shipping: float16 tensors (half the size) and a note.
+
+    ``load_weights`` copies them back into float32 parameters, so inference is unchanged
+    but for float16 rounding of the weights.
+    """
+    blob = torch.load(Path(src), map_location="cpu", weights_only=True)
+    if not isinstance(blob, dict) or blob.get("format") != WEIGHTS_FORMAT:
+        raise PerceptionError(f"{src}: not a {WEIGHTS_FORMAT} weights file")
+    state = blob["state_dict"]
+    if half:
+        state = {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
+    out = {k: v for k, v in blob.items() if k in _SHIPPED_KEYS}
+    out["state_dict"] = state
+    if note:
+        out["export_note"] = note
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_suffix(dst.suffix + ".tmp")
+    torch.save(out, tmp)
+    tmp.replace(dst)
+    return dst
+
+
+_SHIPPED_KEYS = ("format", "model_name", "attention", "class_names", "imgsz", "train_command")
+
+
 def load_weights(path: Path, device: str = "cpu") -> tuple[YOLOModel, WeightsMeta, dict[str, Any]]:
     """Rebuild the model of a weights file (torch only, ``weights_only=True``)."""
     path = Path(path)
