@@ -161,7 +161,7 @@ class CellPerception:
         class_names: tuple[str, ...],
         tool_cfg: ToolPerceptionConfig | None = None,
         detector: Any = None,
-        log_localiser: Callable[[RGBDFrame, FloatArray], list[Target]] | None = None,
+        log_localiser: Callable[[RGBDFrame, FloatArray], tuple[list[Target], str]] | None = None,
     ) -> None:
         if source not in ("ground_truth", "model"):
             raise PerceptionError(f"perception source {source!r}: ground_truth or model")
@@ -181,8 +181,11 @@ class CellPerception:
         if cell == "logs":
             if self._log_localiser is None:
                 raise PerceptionError("no log localiser configured")
-            targets = self._log_localiser(frame, self._T_base_cam)
-            return Percept(tuple(targets), True, 1, self.source)
+            # Poor registrations are left out; only when they leave nothing to work on is
+            # the percept poor (perception_miss: look again).
+            targets, poor = self._log_localiser(frame, self._T_base_cam)
+            return Percept(tuple(targets), bool(targets) or not poor, 1, self.source, poor,
+                           keys_stable=self.source == "ground_truth")  # fmt: skip
         masks = self._masks(frame)
         targets = []
         missed = 0

@@ -88,6 +88,9 @@ class SimSection:
     scenario: Literal["A", "B"] = "A"
     motion_time_s: float = field(default=0.02, metadata={"min": 0.0, "max": 10.0, "unit": "s"})
     fault_rate: float = field(default=0.0, metadata={"min": 0.0, "max": 1.0})
+    # Emulated log cell only: the cutter runs this many times the plan's feed (a pocket
+    # at 400-500 mm/min takes 10+ minutes); the plans keep the real feed.
+    milling_feed_scale: float = field(default=1.0, metadata={"min": 1.0, "max": 1000.0})
 
 
 @dataclass(frozen=True)

@@ -90,7 +90,8 @@ class InterlockedArm:
         """Open the jaws first when the path starts an approach and they are not open."""
         if path.label.startswith("pregrasp"):
             st = self._gripper.status()
-            if not st.object_detected and st.width_m < self._open_width_m - 0.005:
+            pending = getattr(self._gripper, "spacing_pending", False)
+            if not st.object_detected and (st.width_m < self._open_width_m - 0.005 or pending):
                 log.info("interlock_opened_gripper", arm=self.name, width_m=st.width_m)
                 self._gripper.open(self._open_width_m, min(self._timeout_s, timeout_s))
         return self._arm.move_path(path, timeout_s)
@@ -119,6 +120,16 @@ class RailGripper:
     def __init__(self, rail: Any, timeout_s: float = 10.0) -> None:
         self.rail = rail
         self.name = str(rail.name)
+        self._spacing_m: float | None = None
+
+    @property
+    def spacing_pending(self) -> bool:
+        """True while a requested jaw distance waits for the next ``open``."""
+        return self._spacing_m is not None
+
+    def request_spacing_m(self, spacing_m: float | None) -> None:
+        """Jaw distance L for the next ``open`` (a plan's ``GraspSpec.spacing_m``)."""
+        self._spacing_m = spacing_m
 
     def connect(self, timeout_s: float) -> None:
         """Open the line and activate all three axes."""
@@ -141,8 +152,13 @@ class RailGripper:
         )
 
     def open(self, width_m: float, timeout_s: float) -> GripResult:
-        """Open both jaws."""
+        """Open both jaws; first move them to a requested jaw distance (empty jaws only)."""
         deadline = time.monotonic() + timeout_s
+        want = self._spacing_m
+        if want is not None and not self.status().object_detected:
+            if abs(self.rail.spacing_m() - want) > 0.005:
+                self.rail.set_spacing_m(want, timeout_s)
+            self._spacing_m = None
         ra = self.rail.jaw_a.open(width_m, timeout_s)
         rb = self.rail.jaw_b.open(width_m, max(deadline - time.monotonic(), 0.01))
         return GripResult(False, (ra.width_m + rb.width_m) / 2.0, 0.0)

@@ -13,6 +13,7 @@ fakes; its closers release the drivers, then stop the host.
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,7 @@ from numpy.typing import NDArray
 from common.errors import CellError, ConfigError, DeviceUnavailable, DriverError
 from controller.cell_services import (
     CellPerception,
+    HostMilling,
     ToolPerceptionConfig,
     ToolPlanner,
     ToolPlannerConfig,
@@ -171,7 +173,12 @@ def _rsi_outputs(entries: list[DeviceEntry]) -> dict[str, list[str]]:
 def _rsi_sim_overrides(name: str, outputs: Mapping[str, list[str]]) -> dict[str, Any]:
     # An OS-assigned port (no clash with another run), the 12 ms cycle and a longer
     # silence allowance: the host renders frames in the process that plays the robots.
+    # The world's joint motors under a held log (or jaws brushing it) sit a few hundredths
+    # of a degree off the setpoint: settling allows 0.1 deg (the real robot's 0.01 deg
+    # stays the driver default) and 2 s.
     return {
+        "settle_tolerance_deg": 0.1,
+        "settle_timeout_s": 2.0,
         "listen_host": "127.0.0.1",
         "listen_port": 0,
         "robot_host": "127.0.0.1",
@@ -405,5 +412,88 @@ def build_log_cell(
     entries: list[DeviceEntry],
     T_base_cam: NDArray[np.float64],
 ) -> Any:
-    """The emulated log cell (not wired yet: its planner is still landing)."""
-    raise CellError(f"{cfg.source_file}: the emulated log cell is not wired yet; use the fakes")
+    """The emulated log cell: both KUKAs over RSI on their emulators, the rail gripper on
+    its pty, ground-truth masks + measured depth registered against the scans, the log
+    planner (``controller.log_cell``) and the host's milling error."""
+    from controller.jobs import JobStore
+    from controller.log_cell import LogLocaliser, LogPlanner, sim_instances
+    from controller.runner import Wiring, _policy
+
+    source = perception_source(cfg)
+    if source != "ground_truth":
+        raise ConfigError(
+            cfg.source_file, "perception.source",
+            '"fake" (ground truth) on the emulated log cell: no log detector is shipped',
+        )  # fmt: skip
+    pcfg = log_planner_config(cfg, entries)
+    catalogue = sim_instances(cfg)
+    devices, host, camera = start_sim_devices(
+        cfg, {pcfg.handling_role: (pcfg.gripper_role, pcfg.open_width_m)}
+    )
+    store = JobStore(run_dir).open()
+    try:
+        rail = devices.grippers.get(pcfg.gripper_role)
+
+        def apply_spacing(plan: Any) -> None:
+            if rail is not None and plan.grasp is not None:
+                rail.request_spacing_m(plan.grasp.spacing_m)
+
+        planner = LogPlanner(pcfg, {c.log_id: c for c in catalogue.values()}, store, apply_spacing)
+        perception = CellPerception(camera, T_base_cam, source, (), None, None,
+                                    LogLocaliser(catalogue))  # fmt: skip
+        services = Services(
+            devices=devices,
+            perception=perception,
+            planner=planner,
+            jobs=_not_wired(),
+            policy=_policy(cfg),
+            arm_roles=(pcfg.handling_role, pcfg.milling_role),
+            gripper_role=pcfg.gripper_role,
+            milling=HostMilling(lambda: float(host.request("milling_error")[0])),
+            hold_s=cfg.run.hold_s,
+            max_jobs=max_jobs,
+        )
+    except Exception:
+        store.close()
+        devices.close_all()
+        host.stop()
+        raise
+    sources = {
+        "devices": f"real drivers on emulators (sim host pid {host.pid})",
+        "perception": f"{source}: masks + measured depth registered to the scanned mesh",
+        "planning": planner.source,
+        "milling": "sim host clamp deflection"
+        + (
+            f"; sim cutting feed scaled x{cfg.sim.milling_feed_scale:g} (plans keep the real feed)"
+            if cfg.sim.milling_feed_scale != 1.0
+            else ""
+        ),
+    }
+    return Wiring(services, sources, [_quiet(devices.close_all), store.close, host.stop])
+
+
+def log_planner_config(cfg: CellConfig, entries: list[DeviceEntry]) -> Any:
+    """``LogPlannerConfig`` from the devices (roles, spindle output), robots (homes),
+    layout (outfeed) and ``[sim] milling_feed_scale``."""
+    from controller.log_cell import LogPlannerConfig
+
+    robots = _robots(cfg)
+    kw: dict[str, Any] = {"feed_scale": float(cfg.sim.milling_feed_scale)}
+    for e in entries:
+        if e.kind == "kuka_rsi" and e.role in ("handling", "milling"):
+            kw[f"{e.role}_role"] = e.role
+            home = robots.get(e.name, {}).get("home_deg")
+            if home is not None:
+                kw[f"{e.role}_home_rad"] = tuple(math.radians(float(v)) for v in home)
+        elif e.kind == "rail":
+            kw["gripper_role"] = e.role
+        elif e.kind == "rsi_output":
+            kw["spindle_output"] = str(e.table.get("element", e.role))
+    lay = sim_layout(cfg)
+    box = lay.outfeed
+    kw["outfeed_top_m"] = (
+        box.pose.xyz_m[0],
+        box.pose.xyz_m[1],
+        box.pose.xyz_m[2] + box.size_m[2] / 2,
+    )
+    return LogPlannerConfig(**kw)

@@ -118,6 +118,9 @@ class GraspSpec:
     speed_m_s: float
     expected_width_m: float
     width_tolerance_m: float
+    # A gripper with a second axis (the log cell's rail: jaw distance L) sets it before
+    # it opens; None leaves it where it is.
+    spacing_m: float | None = None
 
 
 @dataclass(frozen=True)
