@@ -167,7 +167,7 @@ def _raised(cands: tuple[Any, ...], dz_m: float) -> tuple[Any, ...]:
     return tuple(replace(c, T_log_grasp=np.asarray(c.T_log_grasp) @ T_up) for c in cands)
 
 
-def thin(q_rad: FloatArray, max_n: int = 300) -> list[FloatArray]:
+def thin(q_rad: FloatArray, max_n: int = 120) -> list[FloatArray]:
     """Every k-th row of a dense path (and its last), at most about ``max_n`` rows: the
     driver blends through waypoints anyway, and a pass is straight between them."""
     q = np.asarray(q_rad, dtype=np.float64)

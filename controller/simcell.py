@@ -269,7 +269,7 @@ def build_emulated_services(
     entries = _entries(cfg)
     T_base_cam = T_base_cam_from(cfg)
     if cfg.cell.kind != "tools":
-        return build_log_cell(cfg, run_dir, max_jobs, entries, T_base_cam)
+        return build_log_cell(cfg, run_dir, max_jobs, entries, T_base_cam, final_state)
     pcfg = _tool_planner_config(cfg, entries)
     devices, host, camera = start_sim_devices(
         cfg, {pcfg.picker_role: (pcfg.gripper_role, pcfg.release_width_m)}
@@ -411,6 +411,7 @@ def build_log_cell(
     max_jobs: int | None,
     entries: list[DeviceEntry],
     T_base_cam: NDArray[np.float64],
+    final_state: dict[str, Any] | None = None,
 ) -> Any:
     """The emulated log cell: both KUKAs over RSI on their emulators, the rail gripper on
     its pty, ground-truth masks + measured depth registered against the scans, the log
@@ -469,7 +470,12 @@ def build_log_cell(
             else ""
         ),
     }
-    return Wiring(services, sources, [_quiet(devices.close_all), store.close, host.stop])
+
+    def snapshot() -> None:
+        if final_state is not None:
+            final_state.update(host.request("world_state", FINAL_STATE_WAIT_S))
+
+    return Wiring(services, sources, [_quiet(devices.close_all), store.close, snapshot, host.stop])
 
 
 def log_planner_config(cfg: CellConfig, entries: list[DeviceEntry]) -> Any:
