@@ -167,15 +167,19 @@ def _raised(cands: tuple[Any, ...], dz_m: float) -> tuple[Any, ...]:
     return tuple(replace(c, T_log_grasp=np.asarray(c.T_log_grasp) @ T_up) for c in cands)
 
 
-def thin(q_rad: FloatArray, max_n: int = 120) -> list[FloatArray]:
-    """Every k-th row of a dense path (and its last), at most about ``max_n`` rows: the
-    driver blends through waypoints anyway, and a pass is straight between them."""
+def corners(path_m: FloatArray, q_rad: FloatArray) -> list[FloatArray]:
+    """The rows of ``q_rad`` where the tip path ``path_m`` turns (and its ends): the
+    driver comes almost to rest at each waypoint, so a straight pass gets only its ends
+    and runs joint-interpolated between them."""
+    p = np.asarray(path_m, dtype=np.float64)
     q = np.asarray(q_rad, dtype=np.float64)
-    k = max(math.ceil(len(q) / max_n), 1)
-    rows = list(q[::k])
-    if len(q) and (len(q) - 1) % k:
-        rows.append(q[-1])
-    return rows
+    if len(p) < 3:
+        return list(q)
+    d = np.diff(p, axis=0)
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    turn = np.nonzero(np.einsum("ij,ij->i", d[1:], d[:-1]) < 1.0 - 1e-6)[0] + 1
+    keep = sorted({0, *turn.tolist(), len(q) - 1})
+    return [q[i] for i in keep]
 
 
 def feed_speed_scale(
@@ -319,7 +323,7 @@ class LogPlanner:
                     joint_id=jid,
                     present=(seg(hr, [m.q_handling_rad], cfg.present_speed_scale, "present"),),
                     cut=(seg(mr, [m.q_milling_rad[0]], cfg.approach_speed_scale, "cut_entry"),
-                         seg(mr, thin(m.q_milling_rad[1:]), scale, "cut")),
+                         seg(mr, corners(m.path_log_m, m.q_milling_rad)[1:], scale, "cut")),
                     retract=(seg(mr, [cfg.milling_home_rad], cfg.approach_speed_scale,
                                  "retract"),),
                     spindle_output=cfg.spindle_output,

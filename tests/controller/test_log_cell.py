@@ -17,7 +17,7 @@ import pytest
 
 from controller.config import load_config
 from controller.jobs import JobStore
-from controller.log_cell import LogPlanner, feed_speed_scale, sim_instances, thin
+from controller.log_cell import LogPlanner, corners, feed_speed_scale, sim_instances
 from controller.runner import RunOptions, run_cell
 from controller.simcell import (
     _entries,
@@ -51,13 +51,14 @@ def test_feed_speed_scale_makes_the_joint_path_take_the_feed_time() -> None:
     assert feed_speed_scale(q, path, 10.0, vmax) == 1.0  # never above the limits
 
 
-def test_thin_keeps_the_ends_and_bounds_the_count() -> None:
-    """A dense path is cut to about ``max_n`` rows, first and last kept."""
-    q = np.arange(1001 * 6, dtype=float).reshape(1001, 6)
-    rows = thin(q, 100)
-    assert len(rows) <= 102
-    assert np.array_equal(rows[0], q[0])
-    assert np.array_equal(rows[-1], q[-1])
+def test_corners_keep_the_turns_of_a_zig_zag() -> None:
+    """A zig-zag of straight passes keeps its ends and the rows where it turns."""
+    x = np.linspace(0.0, 0.1, 11)
+    path = np.vstack([np.column_stack([x, np.zeros(11), np.zeros(11)]),
+                      np.column_stack([x[::-1], np.full(11, 0.01), np.zeros(11)])])  # fmt: skip
+    q = np.column_stack([path, np.zeros((22, 3))])
+    rows = corners(path, q)
+    assert [tuple(r[:2]) for r in rows] == [(0.0, 0.0), (0.1, 0.0), (0.1, 0.01), (0.0, 0.01)]
 
 
 def _plans(tmp_path: Path, **kw: Any) -> tuple[Any, list[Any]]:
