@@ -140,7 +140,7 @@ class LogPlannerConfig:
     release_above_m: float = 0.30  # log axis over the outfeed top at release
     carry_above_m: float = 0.60  # the carry's waypoint over the outfeed
     gripper_theta_rad: tuple[float, ...] = (0.0,)  # the rail driver has no θ axis
-    open_width_m: float = 0.19  # the stroke ends at 0.20: a jaw brushing the log may stop short
+    open_width_m: float = 0.20
     grasp_width_m: float = 0.04
     force_n: float = 600.0
     grip_speed_m_s: float = 0.03
