@@ -4,7 +4,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.cellctl-installed
-RUN_DIR ?= runs/tool_sorting
+# Each `make run` starts a fresh simulated scene, so it gets a fresh run directory too.
+RUN_DIR ?= runs/tool_sorting-$(shell date +%Y%m%d-%H%M%S)
 
 .PHONY: run test lint typecheck unit install clean
 
