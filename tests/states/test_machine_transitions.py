@@ -42,6 +42,16 @@ def _once(path: str, action: Any) -> Any:
     return hook
 
 
+def _enter_recover_for(state: str) -> Any:
+    """For a Recover state, a hook that raises one drift in Approach so Recover is entered."""
+    first = _once("Approach", lambda m: Fault(FaultCause.COORDINATE_DRIFT, "Approach", "x"))
+
+    def pre(machine: CellMachine, path: str) -> Fault | None:
+        return first(machine, path) if state.startswith("Recover") else None  # type: ignore[no-any-return]
+
+    return pre
+
+
 def _cells_with(state: str) -> list[str]:
     return [c for c in ("tools", "logs") if state in working_states(c)]  # type: ignore[arg-type]
 
@@ -208,14 +218,10 @@ def test_every_state_times_out(cell: str, state: str) -> None:
         time.sleep(0.12)
 
     slow_hook = _once(state, slow)
-    first = _once("Approach", lambda m: Fault(FaultCause.COORDINATE_DRIFT, "Approach", "x"))
+    pre = _enter_recover_for(state)
 
     def hook(machine: CellMachine, path: str) -> Fault | None:
-        if state.startswith("Recover"):
-            f = first(machine, path)
-            if f is not None:
-                return f
-        return slow_hook(machine, path)  # type: ignore[no-any-return]
+        return pre(machine, path) or slow_hook(machine, path)  # type: ignore[no-any-return]
 
     run = run_fake_cell(cell=cell, n_objects=1, timeouts=timeouts, hook=hook)
     _record(cell, run, f"timeout_{cell}_{state}")
@@ -282,20 +288,18 @@ ESTOP_CASES = [(c, s) for c in ("tools", "logs") for s in [*WORKING[c], "Paused"
 def test_estop_from_every_state_and_reset(cell: str, state: str) -> None:
     """An estop goes to EStop from any state; only reset leaves it, to SelfCheck."""
     flags: set[str] = set()
-    first_fault = _once("Approach", lambda m: Fault(FaultCause.COORDINATE_DRIFT, "Approach", "x"))
+    pre = _enter_recover_for(state)
 
     def hook(machine: CellMachine, path: str) -> Fault | None:
-        if state.startswith("Recover"):
-            f = first_fault(machine, path)
-            if f is not None:
-                return f
+        f = pre(machine, path)
+        if f is not None:
+            return f  # type: ignore[no-any-return]
         if state == "Paused" and path == "Approach" and "pp" not in flags:
             flags.add("pp")
             machine.request("pause")
             return None
         if path == state and "e" not in flags:
             flags.add("e")
-            assert machine.request("resume")["ok"] or True
             assert machine.request("estop")["ok"]
             return None
         if path == "EStop" and "r" not in flags:
@@ -319,13 +323,12 @@ ABORT_CASES = TIMEOUT_CASES
 def test_step_crash_fails_cell_without_losing_job(cell: str, state: str) -> None:
     """A bug in a step sends the cell to Failed; the job returns to pending; reset resumes."""
     flags: set[str] = set()
-    first_fault = _once("Approach", lambda m: Fault(FaultCause.COORDINATE_DRIFT, "Approach", "x"))
+    pre = _enter_recover_for(state)
 
     def hook(machine: CellMachine, path: str) -> Fault | None:
-        if state.startswith("Recover"):
-            f = first_fault(machine, path)
-            if f is not None:
-                return f
+        f = pre(machine, path)
+        if f is not None:
+            return f  # type: ignore[no-any-return]
         if path == state and "c" not in flags:
             flags.add("c")
             raise RuntimeError("bug in a step")
