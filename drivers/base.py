@@ -10,7 +10,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, Self, cast, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -196,6 +196,17 @@ class DigitalOut(Protocol):
 
     def outputs(self) -> dict[str, bool]:
         """Current values of all configured outputs."""
+
+
+class ClosesOnExit:
+    """``with driver:`` releases the device on exit; connecting stays an explicit
+    ``connect(timeout_s=...)`` (no hardware in ``__init__`` or ``__enter__``)."""
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        cast(Any, self).close()
 
 
 def as_q_tuple(q: Sequence[float] | NDArray[np.float64]) -> tuple[float, ...]:

@@ -12,13 +12,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from types import TracebackType
 from typing import Any
 
 import structlog
 
 from common.errors import ConfigError
-from drivers.base import GripResult
+from drivers.base import ClosesOnExit, GripResult
 from drivers.gripper.axis import JawGripper, RegisterAxis
 from drivers.gripper.config import (
     LINE_KEYS,
@@ -81,7 +80,7 @@ def finray_config_from_mapping(
     return FinRayGripperConfig(line=line, axis=axis, name=name)
 
 
-class FinRayGripper(JawGripper):
+class FinRayGripper(JawGripper, ClosesOnExit):
     """Fin Ray gripper over Modbus RTU; implements ``drivers.base.Gripper``."""
 
     def __init__(self, config: FinRayGripperConfig) -> None:
@@ -104,17 +103,6 @@ class FinRayGripper(JawGripper):
     def close(self) -> None:
         """Release the serial line (the jaws keep their state); safe to call twice."""
         self.client.close()
-
-    def __enter__(self) -> FinRayGripper:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def actuation_displacement_m(self, force_n: float) -> float:
         """Fingertip displacement past contact (m) the firmware adds for ``force_n``."""

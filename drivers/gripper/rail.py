@@ -19,13 +19,12 @@ import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from types import TracebackType
 from typing import Any
 
 import structlog
 
 from common.errors import ConfigError, DriverError
-from drivers.base import GripperStatus
+from drivers.base import ClosesOnExit, GripperStatus
 from drivers.gripper.axis import JawGripper, RegisterAxis
 from drivers.gripper.config import (
     LINE_KEYS,
@@ -152,7 +151,7 @@ class RailJaw(JawGripper):
         super().connect(timeout_s)
 
 
-class RailDualGripper:
+class RailDualGripper(ClosesOnExit):
     """Spacing axis plus two jaws, three slaves on one Modbus RTU line."""
 
     def __init__(self, config: RailDualGripperConfig) -> None:
@@ -185,17 +184,6 @@ class RailDualGripper:
     def close(self) -> None:
         """Release the line; safe to call twice."""
         self.client.close()
-
-    def __enter__(self) -> RailDualGripper:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def spacing_m(self) -> float:
         """Measured jaw distance L (m)."""

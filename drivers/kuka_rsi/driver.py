@@ -25,7 +25,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from types import TracebackType
 from typing import Any
 
 import numpy as np
@@ -33,7 +32,7 @@ import structlog
 from numpy.typing import NDArray
 
 from common.errors import DriverError, DriverTimeout
-from drivers.base import ArmStatus, JointPath, MotionOutcome, MotionResult
+from drivers.base import ArmStatus, ClosesOnExit, JointPath, MotionOutcome, MotionResult
 from drivers.kuka_rsi import responder as rsp
 from drivers.kuka_rsi import shared as shm
 from drivers.kuka_rsi.config import RsiConfig
@@ -67,7 +66,7 @@ class RsiStats:
     rt_policy: str
 
 
-class KukaRsiDriver:
+class KukaRsiDriver(ClosesOnExit):
     """One KUKA KR 270 over RSI; construct offline, then ``connect``."""
 
     def __init__(self, config: RsiConfig, on_fault: FaultCallback | None = None) -> None:
@@ -95,16 +94,6 @@ class KukaRsiDriver:
         self._closing = False
 
     # -- lifecycle ---------------------------------------------------------------------
-    def __enter__(self) -> KukaRsiDriver:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def listen(self, timeout_s: float) -> int:
         """Start the responder process, bind the UDP server; return the bound port."""
