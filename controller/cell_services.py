@@ -43,6 +43,9 @@ class ToolPerceptionConfig:
 
     bed_z_m: float = 0.0
     min_height_m: float = 0.004  # points this far above the bed belong to the tool
+    # ... and no higher: the tallest tool lying on the bed is well below this; what
+    # stands higher inside a detector's box is the arm or something held over the bed
+    max_height_m: float = 0.15
     min_points: int = 40
     min_score: float = 0.5
     max_points_kept: int = 3000
@@ -150,6 +153,61 @@ def grasp_station(
     return best
 
 
+def box_height_mask(
+    frame: RGBDFrame,
+    box_xyxy_px: tuple[float, float, float, float],
+    T_base_cam: FloatArray,
+    bed_z_m: float,
+    min_height_m: float,
+    max_height_m: float = math.inf,
+    close_px: int = 5,
+    min_px: int = 40,
+) -> NDArray[np.bool_] | None:
+    """The object's mask inside a detector's box, from the measured depth: the pixels that
+    stand between ``min_height_m`` and ``max_height_m`` above the bed (the arm reaching
+    into the box stands higher), closed over depth holes and small
+    gaps, the largest connected part kept (a stone or a neighbour's corner in the box
+    drops out). ``None`` when less than ``min_px`` pixels stand up.
+
+    A box alone makes a rectangle whose width across the tool is the box's, which the
+    grasp planner would take for the tool's; the relief gives the tool's own outline.
+    """
+    import cv2
+
+    from perception.geometry import pixels_to_camera, transform_points
+
+    h, w = frame.depth_m.shape[:2]
+    x1, y1, x2, y2 = box_xyxy_px
+    u0, v0 = max(math.floor(x1), 0), max(math.floor(y1), 0)
+    u1, v1 = min(math.ceil(x2), w), min(math.ceil(y2), h)
+    if u1 - u0 < 2 or v1 - v0 < 2:
+        return None
+    d = np.asarray(frame.depth_m[v0:v1, u0:u1], dtype=np.float64)
+    vv, uu = np.nonzero(np.isfinite(d) & (d > 0.0))
+    up = np.zeros(d.shape, dtype=np.uint8)
+    if vv.size:
+        uv = np.column_stack([uu + u0, vv + v0]).astype(np.float64)
+        z_base = transform_points(T_base_cam, pixels_to_camera(uv, d[vv, uu], frame.intrinsics))
+        h_m = z_base[:, 2] - bed_z_m
+        up[vv, uu] = (h_m > min_height_m) & (h_m < max_height_m)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px, close_px))
+    closed = cv2.morphologyEx(up, cv2.MORPH_CLOSE, k)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(closed, connectivity=8)
+    if n < 2:
+        return None
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if int(stats[best, cv2.CC_STAT_AREA]) < min_px:
+        return None
+    part = (lab == best).astype(np.uint8)
+    # Depth holes inside the outline (shiny or grazing faces) belong to the object.
+    _, lab2 = cv2.connectedComponents((1 - part).astype(np.uint8), connectivity=4)
+    edge = np.unique(np.concatenate([lab2[0], lab2[-1], lab2[:, 0], lab2[:, -1]]))
+    filled = part.astype(bool) | ((lab2 > 0) & ~np.isin(lab2, edge))
+    mask = np.zeros((h, w), dtype=bool)
+    mask[v0:v1, u0:u1] = filled
+    return mask
+
+
 class CellPerception:
     """``states.services.Perception`` from the cell camera's masks and depth."""
 
@@ -174,6 +232,7 @@ class CellPerception:
         self._cfg = tool_cfg or ToolPerceptionConfig()
         self._detector = detector
         self._log_localiser = log_localiser
+        self._frames = 0  # detections are keyed per frame: "f<frame>d<index>"
 
     def perceive(self, cell: CellKind, timeout_s: float) -> Percept:
         """One frame, masks, localisation; ``quality_ok`` False when nothing has depth."""
@@ -215,18 +274,25 @@ class CellPerception:
                 out.append((str(i), self._names[cid], 1.0, inst == i))
             return out
         dets = self._detector.detect(frame.rgb)
+        self._frames += 1
         out = []
-        h, w = frame.depth_m.shape[:2]
         for k, d in enumerate(dets):
             if d.score < self._cfg.min_score or d.class_name not in self._names:
                 continue
+            mask: NDArray[np.bool_] | None = None
             if d.mask is not None:
                 mask = np.asarray(d.mask, dtype=bool)
-            else:  # a detection-only model: the box, the bed's points drop out by height
-                x1, y1, x2, y2 = (round(v) for v in d.box_xyxy_px)
-                mask = np.zeros((h, w), dtype=bool)
-                mask[max(y1, 0) : min(y2, h), max(x1, 0) : min(x2, w)] = True
-            out.append((f"det{k}", d.class_name, float(d.score), mask))
+            else:  # a detection-only model: what stands above the bed inside the box
+                mask = box_height_mask(
+                    frame, d.box_xyxy_px, self._T_base_cam, self._cfg.bed_z_m,
+                    self._cfg.min_height_m, self._cfg.max_height_m,
+                )  # fmt: skip
+            if mask is None:
+                log.info("detection_without_relief", label=d.class_name, box=d.box_xyxy_px)
+                continue
+            # A detection's index means nothing in the next frame: a key unique to this
+            # frame makes the job book match jobs to detections by label and position.
+            out.append((f"f{self._frames}d{k}", d.class_name, float(d.score), mask))
         return out
 
     def _tool_target(

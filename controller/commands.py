@@ -188,6 +188,9 @@ def _add_bench(sub: Any) -> None:
     def common(p: argparse.ArgumentParser) -> None:
         p.add_argument("--json", action="store_true", help="last line: the result as JSON")
 
+    from controller.bench_cell import add_parser as add_cell_bench
+
+    add_cell_bench(bs)
     p = bs.add_parser("rsi", help="RSI response latency against the emulator")
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--cycle-ms", type=int, choices=(4, 12), default=4)

@@ -93,6 +93,11 @@ class SimHostConfig:
     startup_timeout_s: float = 120.0
     log_level: str = "warning"  # the host process's own lines, to stderr
     layout: Any = None  # a drivers.sim.layout cell layout; None: the default of the cell
+    # Where the host keeps the objects' poses (every ``state_period_s``) and, when the file
+    # exists at start, puts them back: a controller killed and restarted finds the cell as
+    # it left it (tools already in their bins stay there), as a real cell would be.
+    state_file: str | None = None
+    state_period_s: float = 0.5
     extra: Mapping[str, Any] = field(default_factory=dict)
 
 
@@ -224,6 +229,25 @@ class SimHost:
 # ---------------------------------------------------------------------------- the child
 
 
+class _BurstLoss:
+    """An RSI datagram filter that loses the next ``n`` datagrams once armed."""
+
+    def __init__(self) -> None:
+        self._left = 0
+        self._lock = threading.Lock()
+
+    def arm(self, n: int) -> None:
+        with self._lock:
+            self._left += max(int(n), 0)
+
+    def __call__(self, k: int, data: bytes) -> list[bytes]:
+        with self._lock:
+            if self._left > 0:
+                self._left -= 1
+                return []
+        return [data]
+
+
 class _Host:
     """Child side: the world, the scene, the emulators (host process only)."""
 
@@ -243,6 +267,10 @@ class _Host:
         self.cut_max_m = 0.0
         self.cut_count = 0
         self.cutting = False
+        self._state_thread: threading.Thread | None = None
+        self._camera_drops = 0
+        self._rsi_drops: dict[str, _BurstLoss] = {}
+        self.injected: dict[str, int] = {}
 
     def open(self) -> HostAddresses:
         from drivers.sim.camera import SimCamera, SimCameraConfig
@@ -276,7 +304,14 @@ class _Host:
         )
         self.camera = SimCamera(cam_cfg, self.world.client, spec, self.bodies)
         self.camera.connect(1.0)
+        if cfg.state_file is not None:
+            self._restore_objects(Path(cfg.state_file))
         self.world.start()
+        if cfg.state_file is not None:
+            self._state_thread = threading.Thread(
+                target=self._keep_state, args=(Path(cfg.state_file),), daemon=True
+            )
+            self._state_thread.start()
         aubo_port = None
         gripper_port = None
         if cfg.cell == "tools":
@@ -343,6 +378,9 @@ class _Host:
         return float(self.world.sim_time_s)
 
     def do_render(self, timeout_s: float) -> Any:
+        if self._camera_drops > 0:
+            self._camera_drops -= 1
+            raise TimeoutError("injected fault: camera frame dropped")
         with self.world.lock:
             return self.camera.capture(timeout_s)
 
@@ -370,10 +408,86 @@ class _Host:
                 output_names=spec.output_names,
             ),
             WorldJointPlant(self.world, spec.robot),
+            datagram_filter=self._rsi_drops.setdefault(device, _BurstLoss()),
         )
         emu.start()
         self.rsi[device] = emu
         return emu.local_address
+
+    # -- fault injection (``cellctl bench cell --faults``) -------------------------------
+    def do_inject(self, kind: str, *args: Any) -> bool:
+        """Put one fault on the cell; False when it does not apply now (nothing held,
+        no such device). ``camera_drop n``: the next n frames are lost;
+        ``gripper_mute s``: the gripper's Modbus slaves stop answering for s seconds;
+        ``slip robot``: the held object slips out of the robot's gripper;
+        ``rsi_burst device n``: the next n ``<Rob>`` datagrams of that robot are lost."""
+        from drivers.sim.gripper_emulator import LinkFault
+
+        applied = False
+        if kind == "camera_drop":
+            self._camera_drops += int(args[0]) if args else 1
+            applied = True
+        elif kind == "gripper_mute" and self.gripper is not None:
+            self.gripper.set_link_fault(LinkFault.SILENT)
+            timer = threading.Timer(
+                float(args[0]) if args else 2.0, self.gripper.set_link_fault, (LinkFault.NONE,)
+            )
+            timer.daemon = True
+            timer.start()
+            applied = True
+        elif kind == "slip":
+            applied = bool(self.world.inject_slip(str(args[0])))
+        elif kind == "rsi_burst":
+            loss = self._rsi_drops.get(str(args[0]))
+            if loss is not None and str(args[0]) in self.rsi:
+                loss.arm(int(args[1]) if len(args) > 1 else 25)
+                applied = True
+        else:
+            raise ValueError(f"unknown fault {kind!r}")
+        if applied:
+            self.injected[kind] = self.injected.get(kind, 0) + 1
+        return applied
+
+    # -- the cell's state across a controller restart -----------------------------------
+    def _object_states(self) -> dict[str, Any]:
+        c = self.world.client
+        with self.world.lock:
+            return {
+                str(i): [list(p) for p in c.getBasePositionAndOrientation(b)]
+                for i, b in self.bodies.items()
+                if i
+            }
+
+    def _keep_state(self, path: Path) -> None:
+        import json
+        import os
+
+        tmp = path.with_name(path.name + ".tmp")
+        while not self._stop.wait(self.cfg.state_period_s):
+            try:
+                tmp.write_text(json.dumps({"objects": self._object_states()}))
+                os.replace(tmp, path)
+            except (OSError, ValueError) as exc:  # a full disk must not stop the cell
+                log.warning("sim_state_not_saved", file=str(path), error=str(exc))
+
+    def _restore_objects(self, path: Path) -> None:
+        import json
+
+        if not path.exists():
+            return
+        try:
+            saved = json.loads(path.read_text())["objects"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            log.warning("sim_state_unreadable", file=str(path), error=str(exc))
+            return
+        c = self.world.client
+        with self.world.lock:
+            for i, b in self.bodies.items():
+                pose = saved.get(str(i))
+                if pose is not None:
+                    c.resetBasePositionAndOrientation(b, pose[0], pose[1])
+                    c.resetBaseVelocity(b, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+        log.warning("sim_state_restored", file=str(path), objects=len(saved))
 
     def do_stop_rsi(self, device: str) -> str:
         emu = self.rsi.pop(device, None)
@@ -390,6 +504,9 @@ class _Host:
         with self._cut_lock:
             return float(self.cut_max_m), int(self.cut_count)
 
+    def do_injected(self) -> dict[str, int]:
+        return dict(self.injected)
+
     def do_world_state(self, wait_s: float = 0.0) -> dict[str, Any]:
         if wait_s > 0:  # let what is falling land first (the physics thread runs on)
             time.sleep(wait_s)
@@ -397,8 +514,9 @@ class _Host:
             poses = {i: self.world.object_pose(b).tolist() for i, b in self.bodies.items() if i}
             robots = {r: self.world.joint_positions_rad(r).tolist() for r in self.world.robots}
             held = {r: self.world.held_body(r) for r in self.world.robots}
-            events = [(e.kind, e.robot, e.body) for e in self.world.hold_events()]
+            raw_events = [(e.kind, e.robot, e.body) for e in self.world.hold_events()]
         inst_of_body = {b: i for i, b in self.bodies.items()}
+        events = [(k, r, inst_of_body.get(b)) for k, r, b in raw_events]  # instance ids
         return {
             "poses": poses,
             "labels": dict(self.labels),
@@ -435,8 +553,9 @@ class _Host:
 
     def close(self) -> None:
         self._stop.set()
-        if self._cut_thread is not None:
-            self._cut_thread.join(2.0)
+        for t in (self._cut_thread, self._state_thread):
+            if t is not None:
+                t.join(2.0)
         for emu in self.rsi.values():
             with contextlib.suppress(Exception):
                 emu.stop()

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,7 @@ log = structlog.get_logger()
 
 _RENDER_MARGIN_S = 10.0
 SIM_SETTLE_S = 3.0
+SIM_STATE_FILE = "sim_world.json"  # the objects' poses, kept by the sim host
 FINAL_STATE_WAIT_S = 2.0  # a tool let go over its bin is still falling when the run ends
 
 
@@ -111,15 +112,17 @@ def _camera_size(entries: list[DeviceEntry]) -> tuple[int, int]:
     return 640, 480
 
 
+# The model each cell loads when ``perception.weights`` is not set.
+SHIPPED_WEIGHTS = {"tools": "ra-yolo-n-tools.pt", "logs": "ra-yolo-n-seg-logs.pt"}
+
+
 def load_detector(cfg: CellConfig) -> Any:
-    """``perception.infer.Detector`` from ``perception.weights`` (or the first shipped
-    ``perception/weights/*.pt``); ``ConfigError`` when there are none."""
+    """``perception.infer.Detector`` from ``perception.weights`` (or the cell's shipped
+    model in ``perception/weights/``); ``ConfigError`` when there is none."""
     path = cfg.perception.weights
     if path is None:
-        shipped = sorted(
-            (Path(__file__).resolve().parents[1] / "perception" / "weights").glob("*.pt")
-        )
-        path = shipped[0] if shipped else None
+        shipped = Path(__file__).resolve().parents[1] / "perception" / "weights"
+        path = shipped / SHIPPED_WEIGHTS[cfg.cell.kind]
     if path is None or not Path(path).exists():
         raise ConfigError(
             cfg.source_file, "perception.weights",
@@ -193,9 +196,15 @@ SIM_ROBOT_OF_ROLE = {"handling": "kuka1", "milling": "kuka2"}
 
 
 def start_sim_devices(
-    cfg: CellConfig, interlock: Mapping[str, tuple[str, float]] | None = None
+    cfg: CellConfig,
+    interlock: Mapping[str, tuple[str, float]] | None = None,
+    state_file: Path | None = None,
 ) -> tuple[CellDevices, SimHost, HostCamera]:
-    """Start the sim host for ``cfg``'s cell and build ``CellDevices`` on its emulators."""
+    """Start the sim host for ``cfg``'s cell and build ``CellDevices`` on its emulators.
+
+    ``state_file``: where the host keeps the objects' poses, so that a controller that is
+    killed and restarted on the same run directory finds the scene as it left it.
+    """
     entries = _entries(cfg)
     T_base_cam = T_base_cam_from(cfg)
     w, h = _camera_size(entries)
@@ -216,6 +225,7 @@ def start_sim_devices(
         camera_height_px=h,
         T_base_cam=tuple(float(v) for v in T_base_cam.reshape(-1)),
         layout=sim_layout(cfg),
+        state_file=None if state_file is None else str(state_file),
     )
     host = SimHost(host_cfg)
     addr = host.start()
@@ -258,11 +268,13 @@ def build_emulated_services(
     run_dir: Path,
     max_jobs: int | None,
     final_state: dict[str, Any] | None = None,
+    on_host: Callable[[SimHost], None] | None = None,
 ) -> Any:
     """The ``Wiring`` of an emulated run (see the module docstring).
 
     ``final_state``: filled with the host's ``world_state`` just before it stops (tests,
-    and whoever wants to know where the objects ended up).
+    and whoever wants to know where the objects ended up). ``on_host``: called with the
+    started sim host (the cell benchmark reads the scene and injects faults through it).
     """
     from controller.runner import Wiring, _policy
 
@@ -272,9 +284,13 @@ def build_emulated_services(
         return build_log_cell(cfg, run_dir, max_jobs, entries, T_base_cam, final_state)
     pcfg = _tool_planner_config(cfg, entries)
     devices, host, camera = start_sim_devices(
-        cfg, {pcfg.picker_role: (pcfg.gripper_role, pcfg.release_width_m)}
+        cfg,
+        {pcfg.picker_role: (pcfg.gripper_role, pcfg.release_width_m)},
+        state_file=run_dir / SIM_STATE_FILE,
     )
     try:
+        if on_host is not None:
+            on_host(host)
         source = perception_source(cfg)
         planner = ToolPlanner(pcfg)
         from planning.tool_grasp import TOOL_CLASSES

@@ -577,6 +577,16 @@ class SimWorld:
             h = self._robot(robot).hold
             return None if h is None else h.body
 
+    def inject_slip(self, robot: str) -> bool:
+        """Make the held object slip out of ``robot``'s gripper now (fault injection);
+        False when it holds nothing."""
+        with self.lock:
+            r = self._robot(robot)
+            if r.hold is None:
+                return False
+            self._end_hold(r, "dropped", 0.0, 0.0)
+            return True
+
     def hold_events(self) -> list[HoldEvent]:
         """Every grasp change so far, oldest first."""
         with self.lock:

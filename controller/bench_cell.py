@@ -1,0 +1,769 @@
+"""``cellctl bench cell``: the whole cell in simulation, trial by trial, scored by the world.
+
+Each scene is one ``cellctl run`` of the emulated cell (real drivers on the emulators, the
+shipped models, planning, recovery) in its own process and run directory, on a freshly
+generated scene (``seed``, ``seed + 1``, ...). The verdict does not come from the
+controller's own bookkeeping but from the simulated world at the end:
+
+- tools (paper 001's criterion): a trial is one tool on the bed; it succeeds when the
+  tool lies in its own class's bin at the end and its job was booked done, which the
+  controller only does after the 20 cm lift, the ``hold_s`` = 5 s hold without slip and
+  the release over the bin. Failures are put in paper 001's classes from what happened
+  to the tool: never found or put in the wrong bin → perception interference; its job's
+  last fault ``coordinate_drift`` → coordinate drift; it slipped out of the gripper (the
+  world's hold events) or ``slip`` → dynamic slippage; anything else → other.
+- logs (paper 000): a log's grasp is stable when the log was presented to the cutter
+  and no slip or drift was raised while it was worked; task-relevant success when its
+  job is done with every joint milled within tolerance and no collision fault. Joint-fit
+  error is the milling error of each joint; preparation time is the time spent in
+  Perceive, Plan, Approach and Grasp against the job's whole time.
+
+``--faults RATE`` injects faults at RATE per minute of cell time (a Poisson process):
+camera frames dropped, the gripper's Modbus slaves silent for 2 s, the held object slipping
+during transfer, bursts of lost RSI datagrams (log cell), and the controller killed with
+SIGKILL and restarted on the same run directory (the job store and the sim host's kept
+world state carry over). Every injected fault is appended to ``faults.jsonl`` before it
+happens, so a kill is counted too. Lost jobs (a tool moved with no done job, a job left
+open) and duplicated jobs (two done jobs for one tool) are counted from the world.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import json
+import math
+import os
+import random
+import signal
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import structlog
+
+log = structlog.get_logger()
+
+TOOLS_PER_SCENE = {"A": 5, "B": 6}
+LOGS_PER_SCENE = 3
+MATCH_RADIUS_M = 0.10  # a job's first perceived centre to a tool's start pose
+SCENE_TIMEOUT_S = 1500.0
+MAX_RESTARTS = 50
+FAILURE_CLASSES = (
+    "perception interference",
+    "coordinate drift",
+    "dynamic slippage",
+    "other",
+)
+_CAUSE_CLASS = {
+    "perception_miss": "perception interference",
+    "coordinate_drift": "coordinate drift",
+    "slip": "dynamic slippage",
+}
+TOOL_FAULTS = ("camera_drop", "gripper_mute", "slip", "controller_kill")
+LOG_FAULTS = ("camera_drop", "gripper_mute", "rsi_burst", "controller_kill")
+PREP_STATES = ("Perceive", "Plan", "Approach", "Grasp")
+PAPER: dict[str, dict[str, float]] = {
+    # paper 001 Table 20 and section 3.4.3 (mean TCT 4.12 s in A, 4.94 s in B)
+    "tools": {"A": 0.952, "B": 0.884, "tct_A_s": 4.12, "tct_B_s": 4.94},
+    "logs": {"stable": 0.71, "task_relevant": 0.65},
+}
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """One scene of a benchmark: what the child process runs."""
+
+    cell: str
+    config: str
+    run_dir: str
+    seed: int
+    scenario: str
+    n_objects: int
+    hold_s: float
+    source: str
+    faults_per_min: float
+    fault_seed: int
+
+
+# ----------------------------------------------------------------------------- the child
+
+
+def scene_config(spec: SceneSpec) -> Any:
+    """The cell config of ``spec.config`` with the scene's overrides."""
+    from controller.config import load_config
+
+    cfg = load_config(Path(spec.config))
+    run_dir = Path(spec.run_dir)
+    return replace(
+        cfg,
+        run=replace(cfg.run, hold_s=spec.hold_s, run_dir=run_dir),
+        logging=replace(cfg.logging, dir=run_dir / "logs"),
+        perception=replace(cfg.perception, source=spec.source),  # type: ignore[arg-type]
+        sim=replace(
+            cfg.sim,
+            backend="emulated",
+            seed=spec.seed,
+            scenario=spec.scenario,  # type: ignore[arg-type]
+            n_objects=spec.n_objects,
+        ),
+    )
+
+
+def _append_jsonl(path: Path, row: Mapping[str, Any]) -> None:
+    with path.open("a", encoding="utf-8") as f:
+        f.write(json.dumps(dict(row)) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _write_json(path: Path, data: Mapping[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(dict(data), indent=1, default=str))
+    os.replace(tmp, path)
+
+
+class FaultInjector:
+    """Injects the cell's faults at a Poisson rate while a scene runs (child process)."""
+
+    def __init__(self, spec: SceneSpec, host: Any, machine_state: Any) -> None:
+        self._spec = spec
+        self._host = host
+        self._state = machine_state
+        self._kinds = TOOL_FAULTS if spec.cell == "tools" else LOG_FAULTS
+        n_restarts = _count_lines(Path(spec.run_dir) / "faults.jsonl")
+        self._rng = random.Random(spec.fault_seed * 1009 + n_restarts)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="fault-injector", daemon=True)
+        self._log = Path(spec.run_dir) / "faults.jsonl"
+
+    def start(self) -> None:
+        if self._spec.faults_per_min > 0:
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _record(self, kind: str, applied: bool, **detail: Any) -> None:
+        _append_jsonl(
+            self._log,
+            {"ts": time.time(), "kind": kind, "applied": applied, "state": self._state(), **detail},
+        )
+
+    def _run(self) -> None:
+        rate_s = self._spec.faults_per_min / 60.0
+        # Give the cell its start-up first (SelfCheck): faults there only stop the run.
+        if self._stop.wait(20.0):
+            return
+        while not self._stop.wait(self._rng.expovariate(rate_s)):
+            kind = self._rng.choice(self._kinds)
+            try:
+                self._inject(kind)
+            except Exception as exc:  # the host may be going down with the run
+                log.warning("fault_injection_failed", kind=kind, error=str(exc))
+
+    def _inject(self, kind: str) -> None:
+        state = str(self._state())
+        if state in ("Done", "Failed", "Init", "SelfCheck", "EStop"):
+            return
+        if kind == "controller_kill":
+            self._record(kind, True)
+            os.kill(os.getpid(), signal.SIGKILL)
+        elif kind == "slip":
+            deadline = time.monotonic() + 30.0
+            while not str(self._state()).startswith("Work_Transfer"):
+                if self._stop.wait(0.05) or time.monotonic() > deadline:
+                    return
+            time.sleep(self._rng.uniform(0.2, 1.0))
+            ok = bool(self._host.request("inject", "slip", "aubo"))
+            if ok:
+                self._record(kind, True)
+        elif kind == "camera_drop":
+            self._record(kind, True, frames=1)
+            self._host.request("inject", "camera_drop", 1)
+        elif kind == "gripper_mute":
+            self._record(kind, True, seconds=2.0)
+            self._host.request("inject", "gripper_mute", 2.0)
+        elif kind == "rsi_burst":
+            device = self._rng.choice(("kuka_handling", "kuka_milling"))
+            if self._host.request("inject", "rsi_burst", device, 25):
+                self._record(kind, True, device=device, datagrams=25)
+
+
+def _count_lines(path: Path) -> int:
+    if not path.exists():
+        return 0
+    with path.open(encoding="utf-8") as f:
+        return sum(1 for _ in f)
+
+
+def run_scene(spec: SceneSpec) -> int:
+    """Run one scene to its end in this process; writes ``scene.json`` in the run dir."""
+    from functools import partial
+
+    from controller.runner import RunOptions, run_cell
+    from controller.simcell import build_emulated_services, sim_layout
+
+    cfg = scene_config(spec)
+    run_dir = Path(spec.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    initial_file = run_dir / "initial.json"
+    final: dict[str, Any] = {}
+    holder: dict[str, Any] = {}
+
+    def machine_state() -> str:
+        m = holder.get("machine")
+        return "Init" if m is None else str(m.state)
+
+    def on_host(host: Any) -> None:
+        holder["host"] = host
+        if not initial_file.exists():  # the first start, not a restart after a kill
+            _write_json(initial_file, host.request("world_state"))
+
+    def on_machine(machine: Any, _wiring: Any) -> None:
+        holder["machine"] = machine
+        injector = FaultInjector(spec, holder["host"], machine_state)
+        holder["injector"] = injector
+        injector.start()
+
+    t0 = time.time()
+    try:
+        summary = run_cell(
+            cfg,
+            RunOptions(run_dir, sim=True, max_jobs=None, log_dir=run_dir / "logs"),
+            wiring_factory=partial(build_emulated_services, final_state=final, on_host=on_host),
+            on_machine=on_machine,
+        )
+    finally:
+        inj = holder.get("injector")
+        if inj is not None:
+            inj.stop()
+    layout = sim_layout(cfg)
+    bins = (
+        {b.class_name: {"pose": asdict(b.pose), "size_m": list(b.size_m)} for b in layout.bins}
+        if spec.cell == "tools"
+        else {}
+    )
+    _write_json(
+        run_dir / "scene.json",
+        {
+            "spec": asdict(spec),
+            "summary": summary.as_dict(),
+            "final": final,
+            "bins": bins,
+            "wall_s": time.time() - t0,
+        },
+    )
+    return 0
+
+
+# ---------------------------------------------------------------------------- scoring
+
+
+def _in_bin(T_list: Sequence[Sequence[float]], bin_spec: Mapping[str, Any]) -> bool:
+    """Over the bin's floor and below its rim plus a tool's size (a drill may lean out)."""
+    T = np.asarray(T_list, dtype=np.float64)
+    x, y, _ = bin_spec["pose"]["xyz_m"]
+    a = float(bin_spec["pose"]["rpy_rad"][2])
+    size = bin_spec["size_m"]
+    d = T[:2, 3] - np.array([x, y])
+    c, s = math.cos(a), math.sin(a)
+    local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+    return bool(
+        np.all(np.abs(local) <= np.asarray(size[:2]) / 2) and -0.01 < T[2, 3] < size[2] + 0.12
+    )
+
+
+def _bin_of(T_list: Sequence[Sequence[float]], bins: Mapping[str, Any]) -> str | None:
+    return next((name for name, b in bins.items() if _in_bin(T_list, b)), None)
+
+
+def _cause(fault: str | None) -> str:
+    """``"slip in Work_Transfer_Carry: ..."`` → ``slip``."""
+    return "" if not fault else fault.split(" ", 1)[0]
+
+
+def score_tool_scene(
+    initial: Mapping[str, Any],
+    final: Mapping[str, Any],
+    bins: Mapping[str, Any],
+    jobs: Sequence[Mapping[str, Any]],
+    fault_counts: Mapping[int, Counter[str]],
+) -> list[dict[str, Any]]:
+    """One row per tool on the bed: class, success, failure class, TCT, recoveries.
+
+    ``jobs``: the job store's rows (``JobRecord.as_dict``); ``fault_counts``: faults per
+    job id (from the job events); ``initial``/``final``: the sim host's world states.
+    """
+    labels = {int(k): str(v) for k, v in initial["labels"].items()}
+    start = {int(k): np.asarray(v)[:2, 3] for k, v in initial["poses"].items()}
+    end = {int(k): v for k, v in final["poses"].items()}
+    dropped = Counter(
+        int(inst)
+        for kind, _robot, inst in final.get("hold_events", [])
+        if kind == "dropped" and inst is not None
+    )
+    by_inst: dict[int, list[Mapping[str, Any]]] = {i: [] for i in labels}
+    for j in jobs:
+        p = j.get("hint", {}).get("p_base_m")
+        if p is None:
+            continue
+        d = {i: float(np.linalg.norm(np.asarray(p[:2]) - s)) for i, s in start.items()}
+        i = min(d, key=d.__getitem__) if d else None
+        if i is not None and d[i] <= MATCH_RADIUS_M:
+            by_inst[i].append(j)
+    rows = []
+    for i, label in sorted(labels.items()):
+        js = by_inst[i]
+        done = [j for j in js if j["status"] == "done"]
+        landed = _bin_of(end[i], bins) if i in end else None
+        ok = bool(done) and landed == label
+        faults = Counter[str]()
+        for j in js:
+            faults.update(fault_counts.get(int(j["id"]), Counter()))
+        if ok:
+            failure = ""
+        elif not js:
+            failure = "perception interference"  # never detected
+        elif landed is not None and landed != label:
+            failure = "perception interference"  # classified as another tool
+        elif dropped[i] or any(_cause(j.get("last_fault")) == "slip" for j in js):
+            failure = "dynamic slippage"
+        else:
+            last = next((_cause(j.get("last_fault")) for j in reversed(js) if j.get("last_fault")),
+                        "")  # fmt: skip
+            failure = _CAUSE_CLASS.get(last, "other")
+        rows.append(
+            {
+                "instance": i,
+                "class": label,
+                "success": ok,
+                "failure": failure,
+                "landed_in": landed,
+                "jobs": len(js),
+                "done_jobs": len(done),
+                "tct_s": done[-1]["cycle_time_s"] if ok else None,
+                "faults": dict(faults),
+                "recovered": ok and sum(faults.values()) > 0,
+            }
+        )
+    return rows
+
+
+def job_ledger(
+    rows: Sequence[Mapping[str, Any]], jobs: Sequence[Mapping[str, Any]]
+) -> dict[str, int]:
+    """Lost and duplicated jobs of a tool scene.
+
+    Lost: a job left pending or active at the end, or a tool that lies in a bin with no
+    done job for it. Duplicated: a tool with more than one done job.
+    """
+    open_jobs = sum(1 for j in jobs if j["status"] in ("pending", "active"))
+    unbooked = sum(1 for r in rows if r["landed_in"] is not None and r["done_jobs"] == 0)
+    dup = sum(max(int(r["done_jobs"]) - 1, 0) for r in rows)
+    return {"lost": open_jobs + unbooked, "duplicated": dup, "open": open_jobs}
+
+
+def _iso_s(ts: str) -> float:
+    from datetime import datetime
+
+    return datetime.fromisoformat(ts.replace("Z", "+00:00")).timestamp()
+
+
+def read_log_lines(log_dir: Path) -> list[dict[str, Any]]:
+    """Every JSON line of a run's log files, oldest file first."""
+    files = sorted(log_dir.glob("*.jsonl*"), key=lambda p: (-_backup_no(p), p.name))
+    out = []
+    for f in files:
+        for line in f.read_text(encoding="utf-8", errors="replace").splitlines():
+            with contextlib.suppress(ValueError):
+                out.append(json.loads(line))
+    return out
+
+
+def _backup_no(p: Path) -> int:
+    tail = p.name.rsplit(".", 1)[-1]
+    return int(tail) if tail.isdigit() else 0
+
+
+def score_log_jobs(
+    lines: Sequence[Mapping[str, Any]], jobs: Sequence[Mapping[str, Any]], tolerance_mm: float
+) -> list[dict[str, Any]]:
+    """One row per log job: stable grasp, task-relevant success, joint errors, prep time."""
+    by_job: dict[int, list[Mapping[str, Any]]] = {}
+    for ln in lines:
+        j = ln.get("job")
+        if isinstance(j, int):
+            by_job.setdefault(j, []).append(ln)
+    rows = []
+    for job in jobs:
+        jl = by_job.get(int(job["id"]), [])
+        entered = [(ln["state"], _iso_s(ln["ts"])) for ln in jl if ln["event"] == "state_entered"]
+        presented = any(s.startswith("Work_Mill") for s, _ in entered)
+        faults = [(ln.get("cause"), str(ln.get("from_state", ""))) for ln in jl
+                  if ln["event"] == "fault_raised"]  # fmt: skip
+        unstable = any(c in ("slip", "coordinate_drift") and fs.startswith("Work")
+                       for c, fs in faults)  # fmt: skip
+        errors = [float(ln["error_mm"]) for ln in jl if ln["event"] == "joint_milled"]
+        collided = any(c == "collision_risk" for c, _ in faults)
+        done = job["status"] == "done"
+        prep = 0.0
+        for (s, t), (_, t_next) in itertools.pairwise(entered):
+            if s.split("_", 1)[0] in PREP_STATES:
+                prep += t_next - t
+        total = (entered[-1][1] - entered[0][1]) if len(entered) > 1 else None
+        rows.append(
+            {
+                "job": int(job["id"]),
+                "log": job.get("label"),
+                "status": job["status"],
+                "stable_grasp": presented and not unstable,
+                "task_relevant": done
+                and bool(errors)
+                and max(errors) <= tolerance_mm
+                and not collided,
+                "joint_errors_mm": errors,
+                "prep_s": round(prep, 3),
+                "total_s": None if total is None else round(total, 3),
+                "faults": [c for c, _ in faults],
+            }
+        )
+    return rows
+
+
+# ----------------------------------------------------------------------------- parent
+
+
+def scene_spec(args: argparse.Namespace, out: Path, k: int) -> SceneSpec:
+    """The ``k``-th scene of a benchmark (seed ``args.seed + k``)."""
+    cell = args.cell
+    per = args.per_scene or (TOOLS_PER_SCENE[args.scenario] if cell == "tools" else LOGS_PER_SCENE)
+    config = args.config or (
+        "config/tool_sorting.toml" if cell == "tools" else "config/log_milling.toml"
+    )
+    return SceneSpec(
+        cell=cell,
+        config=str(Path(config).resolve()),
+        run_dir=str((out / f"scene-{args.seed + k:05d}").resolve()),
+        seed=args.seed + k,
+        scenario=args.scenario if cell == "tools" else "A",
+        n_objects=per,
+        hold_s=args.hold_s,
+        source=args.source,
+        faults_per_min=args.faults,
+        fault_seed=args.seed + k,
+    )
+
+
+def _job_rows(run_dir: Path) -> tuple[list[dict[str, Any]], dict[int, Counter[str]]]:
+    from controller.jobs import JobStore
+
+    with JobStore(run_dir) as store:
+        jobs = [j.as_dict() for j in store.all()]
+        faults = {
+            int(j["id"]): Counter(
+                _cause(detail) for _, ev, detail in store.events(int(j["id"])) if ev == "fault"
+            )
+            for j in jobs
+        }
+    return jobs, faults
+
+
+def _run_child(spec: SceneSpec, timeout_s: float) -> dict[str, Any]:
+    """Run one scene's child, restarting it after each injected kill."""
+    run_dir = Path(spec.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "spec.json").write_text(json.dumps(asdict(spec)))
+    restarts = 0
+    t0 = time.monotonic()
+    rc: int | None = None
+    err = ""
+    while True:
+        left = timeout_s - (time.monotonic() - t0)
+        with (run_dir / "child.log").open("ab") as out:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "controller.bench_cell", "--scene", str(run_dir)],
+                stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
+            )  # fmt: skip
+            try:
+                rc = proc.wait(max(left, 1.0))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+                rc, err = None, f"scene did not finish in {timeout_s:.0f} s"
+                break
+        with contextlib.suppress(ProcessLookupError):  # the sim host and any helper
+            os.killpg(proc.pid, signal.SIGKILL)
+        if rc == -signal.SIGKILL and restarts < MAX_RESTARTS:
+            restarts += 1
+            continue
+        if rc != 0:
+            err = f"scene process ended with {rc} (see {run_dir / 'child.log'})"
+        break
+    return {"rc": rc, "restarts": restarts, "error": err, "wall_s": time.monotonic() - t0}
+
+
+def _score_scene(spec: SceneSpec, child: Mapping[str, Any]) -> dict[str, Any]:
+    run_dir = Path(spec.run_dir)
+    res: dict[str, Any] = {"seed": spec.seed, **child}
+    faults = (
+        [json.loads(x) for x in (run_dir / "faults.jsonl").read_text().splitlines() if x]
+        if (run_dir / "faults.jsonl").exists()
+        else []
+    )
+    res["injected"] = dict(Counter(f["kind"] for f in faults if f.get("applied")))
+    scene_file = run_dir / "scene.json"
+    if not scene_file.exists():
+        res["error"] = res["error"] or "no scene.json"
+        return res
+    scene = json.loads(scene_file.read_text())
+    jobs, fault_counts = _job_rows(run_dir)
+    res["summary"] = {k: scene["summary"][k] for k in ("done", "skipped", "failed", "faults")}
+    res["visits"] = scene["summary"].get("visits", {})
+    if spec.cell == "tools":
+        initial = json.loads((run_dir / "initial.json").read_text())
+        rows = score_tool_scene(initial, scene["final"], scene["bins"], jobs, fault_counts)
+        res["trials"] = rows
+        res["ledger"] = job_ledger(rows, jobs)
+    else:
+        lines = read_log_lines(run_dir / "logs")
+        res["trials"] = score_log_jobs(lines, jobs, tolerance_mm=2.0)
+        open_jobs = sum(1 for j in jobs if j["status"] in ("pending", "active"))
+        res["ledger"] = {"lost": open_jobs, "duplicated": 0, "open": open_jobs}
+    return res
+
+
+def _pct(xs: Sequence[float], q: float) -> float | None:
+    return float(np.percentile(xs, q)) if xs else None
+
+
+def aggregate(cell: str, scenes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """The benchmark's numbers from the scored scenes."""
+    trials = [t for s in scenes for t in s.get("trials", [])]
+    injected = Counter[str]()
+    for s in scenes:
+        injected.update(s.get("injected", {}))
+    ledger = Counter[str]()
+    for s in scenes:
+        ledger.update(s.get("ledger", {}))
+    out: dict[str, Any] = {
+        "cell": cell,
+        "scenes": len(scenes),
+        "scene_errors": [s["error"] for s in scenes if s.get("error")],
+        "restarts": sum(int(s.get("restarts", 0)) for s in scenes),
+        "injected_faults": dict(injected),
+        "injected_total": sum(injected.values()),
+        "lost_jobs": ledger["lost"],
+        "duplicated_jobs": ledger["duplicated"],
+        "wall_s": round(sum(float(s.get("wall_s", 0.0)) for s in scenes), 1),
+    }
+    if cell == "tools":
+        ok = [t for t in trials if t["success"]]
+        tct = [float(t["tct_s"]) for t in ok if t["tct_s"] is not None]
+        per_class: dict[str, Any] = {}
+        for name in sorted({t["class"] for t in trials}):
+            ts = [t for t in trials if t["class"] == name]
+            ct = [float(t["tct_s"]) for t in ts if t["success"] and t["tct_s"] is not None]
+            per_class[name] = {
+                "trials": len(ts),
+                "success_rate": sum(t["success"] for t in ts) / len(ts),
+                "tct_median_s": statistics.median(ct) if ct else None,
+            }
+        failures = Counter(t["failure"] for t in trials if not t["success"])
+        recovered = [t for t in trials if sum(t["faults"].values()) > 0]
+        out.update(
+            trials=len(trials),
+            success_rate=len(ok) / len(trials) if trials else None,
+            tct_median_s=statistics.median(tct) if tct else None,
+            tct_p90_s=_pct(tct, 90),
+            tct_s=tct,
+            per_class=per_class,
+            failures={k: failures.get(k, 0) for k in FAILURE_CLASSES},
+            trials_with_recovery=len(recovered),
+            recoveries_saved=sum(t["success"] for t in recovered),
+        )
+    else:
+        n = len(trials)
+        errs = [e for t in trials for e in t["joint_errors_mm"]]
+        prep = [t["prep_s"] for t in trials if t["total_s"]]
+        total = [t["total_s"] for t in trials if t["total_s"]]
+        out.update(
+            logs=n,
+            stable_grasp_rate=sum(t["stable_grasp"] for t in trials) / n if n else None,
+            task_relevant_rate=sum(t["task_relevant"] for t in trials) / n if n else None,
+            joint_error_mean_mm=statistics.fmean(errs) if errs else None,
+            joint_error_max_mm=max(errs) if errs else None,
+            prep_median_s=statistics.median(prep) if prep else None,
+            total_median_s=statistics.median(total) if total else None,
+        )
+    return out
+
+
+def format_cell_bench(res: Mapping[str, Any], scenario: str) -> str:
+    """Readable lines."""
+
+    def f(v: Any, unit: str = "", pct: bool = False) -> str:
+        if v is None:
+            return "-"
+        return f"{100 * v:.1f} %" if pct else f"{v:.2f}{unit}"
+
+    lines = [f"bench cell {res['cell']}: {res['scenes']} scenes, wall {res['wall_s']:.0f} s"]
+    if res["cell"] == "tools":
+        paper = PAPER["tools"].get(scenario)
+        lines += [
+            f"  scenario {scenario}: {res['trials']} trials, success "
+            f"{f(res['success_rate'], pct=True)} (paper 001: {f(paper, pct=True)})",
+            f"  task completion time: median {f(res['tct_median_s'], ' s')}, "
+            f"p90 {f(res['tct_p90_s'], ' s')} (paper 001 mean: "
+            f"{f(PAPER['tools'].get(f'tct_{scenario}_s'), ' s')}; ours includes the 5 s hold)",
+        ]
+        for name, c in res["per_class"].items():
+            lines.append(
+                f"    {name:12s} {c['trials']:4d} trials  success "
+                f"{f(c['success_rate'], pct=True):>8s}  TCT median {f(c['tct_median_s'], ' s')}"
+            )
+        fails = ", ".join(f"{k} {v}" for k, v in res["failures"].items())
+        lines.append(f"  failures: {fails}")
+        lines.append(
+            f"  trials with a recovery: {res['trials_with_recovery']}, "
+            f"saved by it: {res['recoveries_saved']}"
+        )
+    else:
+        lines += [
+            f"  logs: {res['logs']}, stable grasp {f(res['stable_grasp_rate'], pct=True)} "
+            f"(paper 000: 71 %), task-relevant {f(res['task_relevant_rate'], pct=True)} "
+            f"(paper 000: 65 %)",
+            f"  joint-fit error: mean {f(res['joint_error_mean_mm'], ' mm')}, "
+            f"max {f(res['joint_error_max_mm'], ' mm')}",
+            f"  preparation per log: median {f(res['prep_median_s'], ' s')} of "
+            f"{f(res['total_median_s'], ' s')} in all",
+        ]
+    inj = ", ".join(f"{k} {v}" for k, v in sorted(res["injected_faults"].items())) or "none"
+    lines.append(
+        f"  injected faults: {res['injected_total']} ({inj}); controller restarts "
+        f"{res['restarts']}; lost jobs {res['lost_jobs']}, duplicated jobs "
+        f"{res['duplicated_jobs']}"
+    )
+    for e in res["scene_errors"]:
+        lines.append(f"  scene error: {e}")
+    return "\n".join(lines)
+
+
+def bench_cell(args: argparse.Namespace) -> dict[str, Any]:
+    """Run every scene (``args.workers`` at a time), score them, aggregate."""
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    out = Path(args.out or f"runs/bench/{args.cell}-{args.scenario}-{args.seed}")
+    out.mkdir(parents=True, exist_ok=True)
+
+    def one(spec: SceneSpec) -> dict[str, Any]:
+        scored_file = Path(spec.run_dir) / "scored.json"
+        if scored_file.exists() and not args.rerun:  # an interrupted benchmark goes on
+            return dict(json.loads(scored_file.read_text()))
+        child = _run_child(spec, args.scene_timeout_s)
+        try:
+            res = _score_scene(spec, child)
+        except (OSError, ValueError, KeyError) as exc:
+            res = {"seed": spec.seed, **child, "error": f"scoring failed: {exc}"}
+        _write_json(scored_file, res)
+        if not args.json:
+            n_ok = sum(
+                bool(t.get("success", t.get("task_relevant"))) for t in res.get("trials", [])
+            )
+            print(
+                f"  scene seed {spec.seed}: {n_ok}/{len(res.get('trials', []))} ok, "
+                f"{res['wall_s']:.0f} s, injected {sum(res.get('injected', {}).values())}"
+                + (f", {res['error']}" if res.get("error") else ""),
+                flush=True,
+            )
+        return res
+
+    # Scenes until the trials are there: a generated scene may hold fewer objects than
+    # asked (the isolated scenario rejects crowded placements), so the count is kept.
+    wanted = args.trials if args.cell == "tools" else args.logs
+    workers = max(int(args.workers), 1)
+    scenes: list[dict[str, Any]] = []
+    k = 0
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        running: dict[Any, int] = {}
+        while True:
+            have = sum(len(s.get("trials", [])) for s in scenes)
+            in_flight = len(running) * int(scene_spec(args, out, 0).n_objects)
+            broken = sum(1 for s in scenes if not s.get("trials"))
+            while have + in_flight < wanted and len(running) < workers and broken < 5:
+                running[pool.submit(one, scene_spec(args, out, k))] = k
+                k += 1
+                in_flight = len(running) * int(scene_spec(args, out, 0).n_objects)
+            if not running:
+                break
+            done_f, _ = wait(list(running), return_when=FIRST_COMPLETED)
+            for fut in done_f:
+                running.pop(fut)
+                scenes.append(fut.result())
+    scenes.sort(key=lambda s: int(s["seed"]))
+    res = aggregate(args.cell, scenes)
+    res["scenario"] = args.scenario if args.cell == "tools" else None
+    res["seed"] = args.seed
+    res["faults_per_min"] = args.faults
+    res["source"] = args.source
+    res["out"] = str(out)
+    res["command"] = " ".join(["cellctl", *sys.argv[1:]]) if sys.argv else ""
+    _write_json(out / "bench.json", res)
+    return res
+
+
+def add_parser(sub: Any) -> None:
+    """``bench cell`` under ``cellctl bench``."""
+    p = sub.add_parser("cell", help="the whole cell in simulation, scored by the world")
+    p.add_argument("--cell", choices=("tools", "logs"), required=True)
+    p.add_argument("--scenario", choices=("A", "B"), default="A")
+    p.add_argument("--trials", type=int, default=200, help="tools: tools to pick")
+    p.add_argument("--logs", type=int, default=20, help="logs: logs to mill")
+    p.add_argument("--seed", type=int, default=1, help="the first scene's seed")
+    p.add_argument("--faults", type=float, default=0.0, help="injected faults per minute")
+    p.add_argument("--workers", type=int, default=1, help="scenes run side by side")
+    p.add_argument("--per-scene", type=int, default=0, help="objects per scene (0: default)")
+    p.add_argument("--hold-s", type=float, default=5.0, help="the hold test (paper 001: 5 s)")
+    p.add_argument("--source", choices=("model", "ground_truth"), default="model")
+    p.add_argument("--config", default=None, help="cell config (default: the cell's)")
+    p.add_argument("--out", default=None, help="benchmark folder (default runs/bench/...)")
+    p.add_argument("--scene-timeout-s", type=float, default=SCENE_TIMEOUT_S)
+    p.add_argument("--rerun", action="store_true", help="run scenes already scored again")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bench_cell)
+
+
+def cmd_bench_cell(args: argparse.Namespace) -> int:
+    """Run the benchmark and print its numbers."""
+    if args.cell == "logs" and args.workers > 1:
+        print("bench cell: the log cell's RSI ports allow one scene at a time (--workers 1)",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    res = bench_cell(args)
+    if args.json:
+        print(json.dumps({k: v for k, v in res.items() if k != "tct_s"}))
+    else:
+        print(format_cell_bench(res, args.scenario))
+    return 0 if not res["scene_errors"] else 1
+
+
+def _scene_main(run_dir: str) -> int:
+    spec = SceneSpec(**json.loads((Path(run_dir) / "spec.json").read_text()))
+    return run_scene(spec)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--scene":
+        sys.exit(_scene_main(sys.argv[2]))
+    print("usage: python -m controller.bench_cell --scene RUN_DIR", file=sys.stderr)
+    sys.exit(2)
