@@ -93,6 +93,7 @@ class SceneSpec:
     source: str
     faults_per_min: float
     fault_seed: int
+    fault_kinds: tuple[str, ...] = ()  # empty: every kind of the cell
 
 
 # ----------------------------------------------------------------------------- the child
@@ -139,7 +140,7 @@ class FaultInjector:
         self._spec = spec
         self._host = host
         self._state = machine_state
-        self._kinds = TOOL_FAULTS if spec.cell == "tools" else LOG_FAULTS
+        self._kinds = spec.fault_kinds or (TOOL_FAULTS if spec.cell == "tools" else LOG_FAULTS)
         n_restarts = _count_lines(Path(spec.run_dir) / "faults.jsonl")
         self._rng = random.Random(spec.fault_seed * 1009 + n_restarts)
         self._stop = threading.Event()
@@ -309,7 +310,7 @@ def score_tool_scene(
     end = {int(k): v for k, v in final["poses"].items()}
     dropped = Counter(
         int(inst)
-        for kind, _robot, inst in final.get("hold_events", [])
+        for kind, _robot, inst, *_ in final.get("hold_events", [])
         if kind == "dropped" and inst is not None
     )
     by_inst: dict[int, list[Mapping[str, Any]]] = {i: [] for i in labels}
@@ -461,6 +462,7 @@ def scene_spec(args: argparse.Namespace, out: Path, k: int) -> SceneSpec:
         source=args.source,
         faults_per_min=args.faults,
         fault_seed=args.seed + k,
+        fault_kinds=tuple(k for k in (args.fault_kinds or "").split(",") if k),
     )
 
 
@@ -513,7 +515,9 @@ def _run_child(spec: SceneSpec, timeout_s: float) -> dict[str, Any]:
     return {"rc": rc, "restarts": restarts, "error": err, "wall_s": time.monotonic() - t0}
 
 
-def _score_scene(spec: SceneSpec, child: Mapping[str, Any]) -> dict[str, Any]:
+def _score_scene(
+    spec: SceneSpec, child: Mapping[str, Any], tolerance_mm: float = 0.5
+) -> dict[str, Any]:
     run_dir = Path(spec.run_dir)
     res: dict[str, Any] = {"seed": spec.seed, **child}
     faults = (
@@ -537,7 +541,7 @@ def _score_scene(spec: SceneSpec, child: Mapping[str, Any]) -> dict[str, Any]:
         res["ledger"] = job_ledger(rows, jobs)
     else:
         lines = read_log_lines(run_dir / "logs")
-        res["trials"] = score_log_jobs(lines, jobs, tolerance_mm=2.0)
+        res["trials"] = score_log_jobs(lines, jobs, tolerance_mm=tolerance_mm)
         open_jobs = sum(1 for j in jobs if j["status"] in ("pending", "active"))
         res["ledger"] = {"lost": open_jobs, "duplicated": 0, "open": open_jobs}
     return res
@@ -604,6 +608,7 @@ def aggregate(cell: str, scenes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             joint_error_mean_mm=statistics.fmean(errs) if errs else None,
             joint_error_max_mm=max(errs) if errs else None,
             prep_median_s=statistics.median(prep) if prep else None,
+            prep_mean_s=statistics.fmean(prep) if prep else None,
             total_median_s=statistics.median(total) if total else None,
         )
     return out
@@ -672,7 +677,7 @@ def bench_cell(args: argparse.Namespace) -> dict[str, Any]:
             return dict(json.loads(scored_file.read_text()))
         child = _run_child(spec, args.scene_timeout_s)
         try:
-            res = _score_scene(spec, child)
+            res = _score_scene(spec, child, args.tolerance_mm)
         except (OSError, ValueError, KeyError) as exc:
             res = {"seed": spec.seed, **child, "error": f"scoring failed: {exc}"}
         _write_json(scored_file, res)
@@ -731,6 +736,11 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--logs", type=int, default=20, help="logs: logs to mill")
     p.add_argument("--seed", type=int, default=1, help="the first scene's seed")
     p.add_argument("--faults", type=float, default=0.0, help="injected faults per minute")
+    p.add_argument(
+        "--fault-kinds", default="",
+        help=f"comma list (default all): tools {','.join(TOOL_FAULTS)}; "
+        f"logs {','.join(LOG_FAULTS)}",
+    )  # fmt: skip
     p.add_argument("--workers", type=int, default=1, help="scenes run side by side")
     p.add_argument("--per-scene", type=int, default=0, help="objects per scene (0: default)")
     p.add_argument("--hold-s", type=float, default=5.0, help="the hold test (paper 001: 5 s)")
@@ -738,6 +748,10 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--config", default=None, help="cell config (default: the cell's)")
     p.add_argument("--out", default=None, help="benchmark folder (default runs/bench/...)")
     p.add_argument("--scene-timeout-s", type=float, default=SCENE_TIMEOUT_S)
+    p.add_argument(
+        "--tolerance-mm", type=float, default=0.5,
+        help="logs: joint-fit tolerance of a task-relevant grasp (paper 000: ±0.5 mm)",
+    )  # fmt: skip
     p.add_argument("--rerun", action="store_true", help="run scenes already scored again")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench_cell)
@@ -745,6 +759,12 @@ def add_parser(sub: Any) -> None:
 
 def cmd_bench_cell(args: argparse.Namespace) -> int:
     """Run the benchmark and print its numbers."""
+    kinds = TOOL_FAULTS if args.cell == "tools" else LOG_FAULTS
+    bad = [k for k in (args.fault_kinds or "").split(",") if k and k not in kinds]
+    if bad:
+        print(f"bench cell: --fault-kinds {','.join(bad)}: not a fault of the {args.cell} "
+              f"cell (choose from {', '.join(kinds)})", file=sys.stderr)  # fmt: skip
+        return 2
     if args.cell == "logs" and args.workers > 1:
         print("bench cell: the log cell's RSI ports allow one scene at a time (--workers 1)",
               file=sys.stderr)  # fmt: skip
@@ -758,7 +778,9 @@ def cmd_bench_cell(args: argparse.Namespace) -> int:
 
 
 def _scene_main(run_dir: str) -> int:
-    spec = SceneSpec(**json.loads((Path(run_dir) / "spec.json").read_text()))
+    raw = json.loads((Path(run_dir) / "spec.json").read_text())
+    raw["fault_kinds"] = tuple(raw.get("fault_kinds", ()))
+    spec = SceneSpec(**raw)
     return run_scene(spec)
 
 

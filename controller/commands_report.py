@@ -18,7 +18,13 @@ from controller.cli import register
 
 def cmd_report(args: argparse.Namespace) -> int:
     """Write the report of a run directory."""
-    from controller.report import ReportConfig, ReportError, build_report, readme_results_table
+    from controller.report import (
+        ReportConfig,
+        ReportError,
+        bench_measured,
+        build_report,
+        readme_results_table,
+    )
 
     cfg = ReportConfig(
         log_dir=Path(args.log_dir) if args.log_dir else None,
@@ -31,10 +37,44 @@ def cmd_report(args: argparse.Namespace) -> int:
         print(f"cellctl report: {exc}", file=sys.stderr)
         return 2
     print(f"report written: {index}")
-    if args.readme:
+    if args.readme or args.update_readme:
         summary = json.loads((index.parent / "summary.json").read_text(encoding="utf-8"))
-        print(readme_results_table(summary), end="")
+        benches = []
+        for b in args.bench:
+            f = Path(b) / "bench.json" if Path(b).is_dir() else Path(b)
+            try:
+                benches.append(json.loads(f.read_text(encoding="utf-8")))
+            except (OSError, ValueError) as exc:
+                print(f"cellctl report: --bench {b}: no readable bench.json ({exc})",
+                      file=sys.stderr)  # fmt: skip
+                return 2
+        table = readme_results_table([bench_measured(benches), summary])
+        if args.readme:
+            print(table, end="")
+        if args.update_readme:
+            try:
+                replace_results_block(Path(args.update_readme), table)
+            except (OSError, ValueError) as exc:
+                print(f"cellctl report: --update-readme {args.update_readme}: {exc}",
+                      file=sys.stderr)  # fmt: skip
+                return 2
+            print(f"results table written into {args.update_readme}")
     return 0
+
+
+BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+
+
+def replace_results_block(readme: Path, table: str) -> None:
+    """Put ``table`` between the results markers of ``readme`` (atomically)."""
+    text = readme.read_text(encoding="utf-8")
+    if BEGIN not in text or END not in text:
+        raise ValueError(f"no {BEGIN} ... {END} block to replace")
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    tmp = readme.with_name(readme.name + ".tmp")
+    tmp.write_text(f"{head}{BEGIN}\n{table}{END}{tail}", encoding="utf-8")
+    tmp.replace(readme)
 
 
 def _add(sub: Any) -> None:
@@ -45,6 +85,14 @@ def _add(sub: Any) -> None:
     p.add_argument("--weights-dir", default=None, help="PR curves / metrics JSON folder")
     p.add_argument("--last", type=int, default=12, help="jobs on the state timeline")
     p.add_argument("--readme", action="store_true", help="also print the README results table")
+    p.add_argument(
+        "--bench", action="append", default=[],
+        help="a `cellctl bench cell` folder (or its bench.json) for the table; repeatable",
+    )  # fmt: skip
+    p.add_argument(
+        "--update-readme", default=None, metavar="README",
+        help="write the table between the results markers of this file",
+    )  # fmt: skip
     p.set_defaults(func=cmd_report)
 
 

@@ -706,7 +706,7 @@ _ROWS: tuple[tuple[str, str, str, str, str], ...] = (
     ("logs_stable_grasp", "logs: stable grasp rate (lifted / grasps)", "71 %", "%", _RUN_L),
     (
         "logs_task_relevant_grasp",
-        "logs: task-relevant grasp rate (joints within ±0.5 mm / grasps)",
+        "logs: task-relevant grasp rate (every joint within ±0.5 mm, no collision)",
         "65 %",
         "%",
         _RUN_L,
@@ -736,23 +736,65 @@ def _fmt(v: float | None, unit: str) -> str:
     return f"{v:.2f} s" if v >= 0.1 else f"{1e3 * v:.1f} ms"
 
 
+def bench_measured(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """A summary-like ``{"measured", "commands"}`` from ``cellctl bench cell`` results
+    (their ``bench.json``): success per scenario and overall, mean TCT, the log cell's
+    grasp rates, preparation time and joint fit; each row's command is the bench's own."""
+    measured: dict[str, float | None] = {}
+    commands: dict[str, str] = {}
+    ok = trials = 0
+    tct_all: list[float] = []
+    tools_cmds: list[str] = []
+    for r in results:
+        cmd = f"`{r.get('command') or 'cellctl bench cell'}`"
+        if r.get("cell") == "tools" and r.get("trials"):
+            sc = str(r.get("scenario"))
+            tct = [float(x) for x in r.get("tct_s") or []]
+            measured[f"tools_success_{sc}"] = r.get("success_rate")
+            measured[f"tools_tct_{sc}_s"] = statistics.fmean(tct) if tct else None
+            commands[f"tools_success_{sc}"] = commands[f"tools_tct_{sc}_s"] = cmd
+            ok += round(float(r["success_rate"]) * int(r["trials"]))
+            trials += int(r["trials"])
+            tct_all += tct
+            tools_cmds.append(cmd)
+        elif r.get("cell") == "logs" and r.get("logs"):
+            for key, field_name in (
+                ("logs_stable_grasp", "stable_grasp_rate"),
+                ("logs_task_relevant_grasp", "task_relevant_rate"),
+                ("logs_preparation_s", "prep_mean_s"),
+            ):
+                measured[key] = r.get(field_name)
+                commands[key] = cmd
+            err = r.get("joint_error_max_mm")
+            measured["logs_joint_fit_m"] = None if err is None else float(err) * 1e-3
+            commands["logs_joint_fit_m"] = cmd
+    if trials:
+        measured["tools_success_overall"] = ok / trials
+        measured["tools_tct_all_s"] = statistics.fmean(tct_all) if tct_all else None
+        commands["tools_success_overall"] = commands["tools_tct_all_s"] = " + ".join(tools_cmds)
+    return {"measured": measured, "commands": commands}
+
+
 def readme_results_table(summary: Mapping[str, Any] | Sequence[Mapping[str, Any]]) -> str:
     """Markdown table of measured numbers beside the papers' ('–' where there is no data).
 
-    ``summary`` is one ``summary.json`` dict or several (a tools run and a logs run); a
-    measured value is taken from the first summary that has it.
+    ``summary`` is one ``summary.json`` dict or several (a tools run and a logs run, the
+    ``bench_measured`` of benchmark results); a measured value is taken from the first
+    summary that has it, with that summary's command for the row where it gives one.
     """
     summaries = [summary] if isinstance(summary, Mapping) else list(summary)
     lines = ["| metric | paper | measured | command |", "| --- | --- | --- | --- |"]
-    for key, metric, paper, unit, command in _ROWS:
-        value = next(
+    for key, metric, paper, unit, default_command in _ROWS:
+        src = next(
             (
-                s["measured"][key]
+                s
                 for s in summaries
                 if isinstance(s.get("measured"), Mapping) and s["measured"].get(key) is not None
             ),
             None,
         )
+        value = None if src is None else src["measured"][key]
+        command = (src or {}).get("commands", {}).get(key, default_command)
         cells = (metric, paper, _fmt(value, unit), command)
         lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     return "\n".join(lines) + "\n"

@@ -514,9 +514,14 @@ class _Host:
             poses = {i: self.world.object_pose(b).tolist() for i, b in self.bodies.items() if i}
             robots = {r: self.world.joint_positions_rad(r).tolist() for r in self.world.robots}
             held = {r: self.world.held_body(r) for r in self.world.robots}
-            raw_events = [(e.kind, e.robot, e.body) for e in self.world.hold_events()]
+            raw_events = self.world.hold_events()
         inst_of_body = {b: i for i, b in self.bodies.items()}
-        events = [(k, r, inst_of_body.get(b)) for k, r, b in raw_events]  # instance ids
+        # (kind, robot, instance id, sim time s, required N, available N, TCP accel m/s²)
+        events = [
+            (e.kind, e.robot, inst_of_body.get(e.body), round(e.time_s, 3),
+             round(e.required_n, 3), round(e.available_n, 3), round(e.accel_m_s2, 3))
+            for e in raw_events
+        ]  # fmt: skip
         return {
             "poses": poses,
             "labels": dict(self.labels),

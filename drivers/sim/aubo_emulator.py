@@ -515,10 +515,15 @@ class AuboEmulator:
         self._servo_target = None
 
     def _motion_loop(self) -> None:
-        last = time.monotonic()
+        # The plant's own clock where it has one (the simulated world's time), else the
+        # wall clock: the controller's interpolator runs on the time the arm moves in.
+        clock = getattr(self._plant, "clock_s", None) or time.monotonic
+        last = clock()
         while not self._stop.wait(self.config.tick_s):
-            now = time.monotonic()
+            now = clock()
             dt = min(now - last, 0.05)
+            if dt <= 0.0:
+                continue
             last = now
             with self._lock:
                 moved = self._advance(dt)

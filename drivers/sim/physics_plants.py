@@ -152,6 +152,12 @@ class WorldJointPlant:
         """Measured joint positions (rad)."""
         return self._world.joint_positions_rad(self._robot)
 
+    def clock_s(self) -> float:
+        """The world's simulated time: a controller emulator paces its trajectories by it,
+        so a physics thread that falls behind the wall clock (a loaded CPU) slows the
+        motion down instead of letting the setpoint run ahead of the arm."""
+        return float(self._world.sim_time_s)
+
     def command_joint_positions_rad(self, q_rad: Sequence[float]) -> None:
         """Set the position setpoint; the world's joint motors track it."""
         self._world.command_joints_rad(self._robot, q_rad)
