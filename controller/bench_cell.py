@@ -18,7 +18,8 @@ controller's own bookkeeping but from the simulated world at the end:
   error is the milling error of each joint; preparation time is the time spent in
   Perceive, Plan, Approach and Grasp against the job's whole time.
 
-``--faults RATE`` injects faults at RATE per minute of cell time (a Poisson process):
+``--faults RATE`` injects faults at RATE per minute of cell time (a Poisson process,
+from the end of SelfCheck; kinds drawn by ``FAULT_WEIGHTS``):
 camera frames dropped, the gripper's Modbus slaves silent for 2 s, the held object slipping
 during transfer, bursts of lost RSI datagrams (log cell), and the controller killed with
 SIGKILL and restarted on the same run directory (the job store and the sim host's kept
@@ -71,6 +72,9 @@ _CAUSE_CLASS = {
 }
 TOOL_FAULTS = ("camera_drop", "gripper_mute", "slip", "controller_kill")
 LOG_FAULTS = ("camera_drop", "gripper_mute", "rsi_burst", "controller_kill")
+# How often each kind is drawn: a kill costs a restart (~10 s), so it comes less often.
+FAULT_WEIGHTS = {"camera_drop": 3.0, "gripper_mute": 3.0, "slip": 2.5, "rsi_burst": 3.0,
+                 "controller_kill": 1.5}  # fmt: skip
 PREP_STATES = ("Perceive", "Plan", "Approach", "Grasp")
 PAPER: dict[str, dict[str, float]] = {
     # paper 001 Table 20 and section 3.4.3 (mean TCT 4.12 s in A, 4.94 s in B)
@@ -162,11 +166,13 @@ class FaultInjector:
 
     def _run(self) -> None:
         rate_s = self._spec.faults_per_min / 60.0
-        # Give the cell its start-up first (SelfCheck): faults there only stop the run.
-        if self._stop.wait(20.0):
-            return
+        weights = [FAULT_WEIGHTS.get(k, 1.0) for k in self._kinds]
+        # Let the cell start first (Init, SelfCheck): faults there only stop the run.
+        while str(self._state()) in ("Init", "SelfCheck"):
+            if self._stop.wait(0.2):
+                return
         while not self._stop.wait(self._rng.expovariate(rate_s)):
-            kind = self._rng.choice(self._kinds)
+            kind = self._rng.choices(self._kinds, weights)[0]
             try:
                 self._inject(kind)
             except Exception as exc:  # the host may be going down with the run
@@ -306,7 +312,7 @@ def score_tool_scene(
     job id (from the job events); ``initial``/``final``: the sim host's world states.
     """
     labels = {int(k): str(v) for k, v in initial["labels"].items()}
-    start = {int(k): np.asarray(v)[:2, 3] for k, v in initial["poses"].items()}
+    start = {int(k): np.asarray(v)[:2, 3] for k, v in initial["poses"].items() if int(k) in labels}
     end = {int(k): v for k, v in final["poses"].items()}
     dropped = Counter(
         int(inst)
@@ -365,13 +371,20 @@ def job_ledger(
 ) -> dict[str, int]:
     """Lost and duplicated jobs of a tool scene.
 
-    Lost: a job left pending or active at the end, or a tool that lies in a bin with no
-    done job for it. Duplicated: a tool with more than one done job.
+    Lost: a job left pending or active at the end, or a tool that was moved into a bin
+    with no job at all for it. Duplicated: a tool with more than one done job.
+    Unbooked: a tool in its own bin whose jobs were all closed otherwise (a controller
+    killed between the release and the booking: the restarted one cannot find it again
+    on the bed and skips the job, which says so).
     """
     open_jobs = sum(1 for j in jobs if j["status"] in ("pending", "active"))
-    unbooked = sum(1 for r in rows if r["landed_in"] is not None and r["done_jobs"] == 0)
+    jobless = sum(1 for r in rows if r["landed_in"] is not None and r["jobs"] == 0)
+    unbooked = sum(
+        1 for r in rows if r["landed_in"] == r["class"] and r["jobs"] and not r["done_jobs"]
+    )
     dup = sum(max(int(r["done_jobs"]) - 1, 0) for r in rows)
-    return {"lost": open_jobs + unbooked, "duplicated": dup, "open": open_jobs}
+    return {"lost": open_jobs + jobless, "duplicated": dup, "open": open_jobs,
+            "unbooked": unbooked}  # fmt: skip
 
 
 def _iso_s(ts: str) -> float:
@@ -543,7 +556,7 @@ def _score_scene(
         lines = read_log_lines(run_dir / "logs")
         res["trials"] = score_log_jobs(lines, jobs, tolerance_mm=tolerance_mm)
         open_jobs = sum(1 for j in jobs if j["status"] in ("pending", "active"))
-        res["ledger"] = {"lost": open_jobs, "duplicated": 0, "open": open_jobs}
+        res["ledger"] = {"lost": open_jobs, "duplicated": 0, "open": open_jobs, "unbooked": 0}
     return res
 
 
@@ -569,6 +582,7 @@ def aggregate(cell: str, scenes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "injected_total": sum(injected.values()),
         "lost_jobs": ledger["lost"],
         "duplicated_jobs": ledger["duplicated"],
+        "unbooked_deliveries": ledger["unbooked"],
         "wall_s": round(sum(float(s.get("wall_s", 0.0)) for s in scenes), 1),
     }
     if cell == "tools":
@@ -657,7 +671,7 @@ def format_cell_bench(res: Mapping[str, Any], scenario: str) -> str:
     lines.append(
         f"  injected faults: {res['injected_total']} ({inj}); controller restarts "
         f"{res['restarts']}; lost jobs {res['lost_jobs']}, duplicated jobs "
-        f"{res['duplicated_jobs']}"
+        f"{res['duplicated_jobs']}, delivered but not booked {res['unbooked_deliveries']}"
     )
     for e in res["scene_errors"]:
         lines.append(f"  scene error: {e}")

@@ -347,6 +347,13 @@ class ToolPlannerConfig:
     # loaded machine lets the simulated arm's TCP peak at 6-8 m/s²), else for a_max_m_s2.
     a_margins_m_s2: tuple[float, ...] = (12.0, 8.0, 6.0, 4.0)
     carry_speed_scale: float = 0.3  # the carry's joint speed (centripetal load on the grip)
+    # The loaded moves' (lift, carry, release) TCP acceleration peak at full joint
+    # acceleration (measured on the simulated AUBO: 6-8 m/s²); a grip that holds its tool
+    # only to a lower acceleration (4 μ F_n / m - g, over hold_margin) gets the joint
+    # acceleration scaled down to match, never below min_accel_scale.
+    loaded_tcp_accel_m_s2: float = 8.0
+    hold_margin: float = 1.3
+    min_accel_scale: float = 0.1
     bins_base_m: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
 
 
@@ -435,11 +442,14 @@ class ToolPlanner:
             )  # fmt: skip
             return CellPlan(False, cause, f"tool grasp: {gp.reason}", meta=meta)
         seg = {s.name: s for s in gp.waypoints}
+        accel_scale = self.loaded_accel_scale(target.label, gp.force_n)
+        meta["loaded_accel_scale"] = round(accel_scale, 3)
 
         def path(name: str) -> Segment:
             s = seg[name]
             scale = min(s.max_speed_scale, cfg.carry_speed_scale if name == "carry" else 1.0)
-            return Segment(role, JointPath(s.waypoints(), scale, f"{name}:{target.key}"))
+            a = accel_scale if name in ("lift", "carry", "release") else 1.0
+            return Segment(role, JointPath(s.waypoints(), scale, f"{name}:{target.key}", a))
 
         # The Fin Ray closes 2δ past contact; its position shows all of it when the fingers
         # deform, none when they stay rigid: expect anything in between (and the error of
@@ -464,6 +474,21 @@ class ToolPlanner:
             release_width_m=cfg.release_width_m,
             meta=meta,
         )
+
+    def loaded_accel_scale(self, label: str, force_n: float) -> float:
+        """Joint-acceleration scale for the moves that carry a tool gripped with
+        ``force_n``: 1 when the grip holds at the arm's full acceleration, else the share
+        that keeps the TCP below the grip's limit 4 μ F_n / m - g (over ``hold_margin``);
+        paper 001's friction condition, the transfer acceleration counted."""
+        cfg = self.config
+        params = self._grasp_cfg.classes.get(label)
+        if params is None or params.mass_kg <= 0.0:
+            return 1.0
+        a_hold = 4.0 * params.mu * force_n / params.mass_kg - 9.81
+        a_allowed = a_hold / cfg.hold_margin
+        if a_allowed >= cfg.loaded_tcp_accel_m_s2:
+            return 1.0
+        return float(max(a_allowed / cfg.loaded_tcp_accel_m_s2, cfg.min_accel_scale))
 
     def retreat(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
         """Straight up by ``retreat_m``; nothing when even that is out of reach."""

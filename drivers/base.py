@@ -54,12 +54,14 @@ class JointPath:
     """Joint waypoints (rad) to pass through in order; the driver times them with ruckig.
 
     ``waypoints_rad`` has shape (n, dof). ``max_speed_scale`` in (0, 1] scales the
-    configured velocity limits (for approach and cutting segments).
+    configured velocity limits (for approach and cutting segments); ``max_accel_scale``
+    in (0, 1] the acceleration limits (a heavy load that the grip holds only so fast).
     """
 
     waypoints_rad: tuple[tuple[float, ...], ...]
     max_speed_scale: float = 1.0
     label: str = ""
+    max_accel_scale: float = 1.0
 
 
 @runtime_checkable

@@ -175,9 +175,13 @@ class AuboArm:
         self._stop_requested.clear()
         try:
             if self.config.use_servo:
-                outcome, detail = self._servo_path(waypoints, path.max_speed_scale, deadline)
+                outcome, detail = self._servo_path(
+                    waypoints, path.max_speed_scale, deadline, path.max_accel_scale
+                )
             else:
-                outcome, detail = self._queued_path(waypoints, path.max_speed_scale, deadline)
+                outcome, detail = self._queued_path(
+                    waypoints, path.max_speed_scale, deadline, path.max_accel_scale
+                )
         except DriverError:
             self.stop_now()  # never leave queued motion running behind an error
             raise
@@ -206,14 +210,20 @@ class AuboArm:
             raise DriverError("path leaves the joint limits", self.name)
         if not 0.0 < path.max_speed_scale <= 1.0:
             raise DriverError("max_speed_scale must lie in (0, 1]", self.name)
+        if not 0.0 < path.max_accel_scale <= 1.0:
+            raise DriverError("max_accel_scale must lie in (0, 1]", self.name)
         return wps
 
     def _queued_path(
-        self, waypoints: NDArray[np.float64], scale: float, deadline: float
+        self,
+        waypoints: NDArray[np.float64],
+        scale: float,
+        deadline: float,
+        accel_scale: float = 1.0,
     ) -> tuple[MotionOutcome, str]:
         cfg = self.config
         speed = min(cfg.max_velocity_rad_s) * scale
-        accel = min(cfg.max_acceleration_rad_s2)
+        accel = min(cfg.max_acceleration_rad_s2) * accel_scale
         pending = [w.tolist() for w in waypoints]
         idle_retries = 0
         seen_running = False
@@ -279,7 +289,11 @@ class AuboArm:
         return MotionOutcome.STOPPED
 
     def _servo_path(
-        self, waypoints: NDArray[np.float64], scale: float, deadline: float
+        self,
+        waypoints: NDArray[np.float64],
+        scale: float,
+        deadline: float,
+        accel_scale: float = 1.0,
     ) -> tuple[MotionOutcome, str]:
         cfg = self.config
         code = self._call(_MC, "setServoMode", {"enable": True})
@@ -302,7 +316,9 @@ class AuboArm:
 
         streamer = ServoStreamer(cfg, send, read_q)
         try:
-            run = streamer.run(waypoints.tolist(), scale, deadline, self._stop_requested)
+            run = streamer.run(
+                waypoints.tolist(), scale, deadline, self._stop_requested, accel_scale
+            )
         except DriverError as exc:
             fault = self._motion_fault()
             if fault and not isinstance(exc, DriverTimeout):

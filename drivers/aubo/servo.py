@@ -58,6 +58,7 @@ class ServoStreamer:
         speed_scale: float,
         deadline: float,
         stop: threading.Event,
+        accel_scale: float = 1.0,
     ) -> ServoRun:
         """Stream through ``waypoints``; ``deadline`` is on ``time.monotonic()``."""
         cfg = self._cfg
@@ -69,7 +70,7 @@ class ServoStreamer:
         inp.current_velocity = [0.0] * dof
         inp.current_acceleration = [0.0] * dof
         inp.max_velocity = [v * speed_scale for v in cfg.max_velocity_rad_s]
-        inp.max_acceleration = list(cfg.max_acceleration_rad_s2)
+        inp.max_acceleration = [a * accel_scale for a in cfg.max_acceleration_rad_s2]
         inp.max_jerk = list(cfg.max_jerk_rad_s3)
         lower, upper = np.asarray(cfg.lower_rad), np.asarray(cfg.upper_rad)
         cycles = late = retries = 0

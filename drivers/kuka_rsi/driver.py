@@ -276,6 +276,8 @@ class KukaRsiDriver(ClosesOnExit):
             raise DriverError("waypoints are not finite", self.name)
         if not 0.0 < path.max_speed_scale <= 1.0:
             raise DriverError("max_speed_scale must be in (0, 1]", self.name)
+        if not 0.0 < path.max_accel_scale <= 1.0:
+            raise DriverError("max_accel_scale must be in (0, 1]", self.name)
         ak_deg = np.degrees(wps - np.asarray(self.start_pose_rad))
         lo = np.asarray(self.config.axiscorr_min_deg)
         hi = np.asarray(self.config.axiscorr_max_deg)
@@ -309,7 +311,10 @@ class KukaRsiDriver(ClosesOnExit):
                 motion_id = self._next_motion
                 self._next_motion += 1
             stop_seq = int(self._views[0][shm.STOP_REQ])
-            self._cmd.send(("move", motion_id, wps.tolist(), path.max_speed_scale, stop_seq))
+            self._cmd.send(
+                ("move", motion_id, wps.tolist(), path.max_speed_scale, stop_seq,
+                 path.max_accel_scale)
+            )  # fmt: skip
             log.info("rsi_move_started", robot=self.name, waypoints=len(wps), label=path.label)
             result = self._wait_motion(motion_id, t0 + timeout_s)
             if result is None:

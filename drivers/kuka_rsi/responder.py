@@ -11,7 +11,8 @@ Talks to its owner (``driver.KukaRsiDriver``) through
 - ``SharedBlock``: two lock-free arrays (``RawArray``) — counters and joint vectors under a
   sequence lock written only here, plus owner-written cells (stop request, outputs,
   close-with-Stop) and a ring of response latencies (ns);
-- a command pipe (``("move", id, waypoints_rad, speed_scale, stop_seq)``, ``("close",)``);
+- a command pipe (``("move", id, waypoints_rad, speed_scale, stop_seq, accel_scale)``,
+  ``("close",)``);
 - an event pipe (``ready``, ``connected``, ``done``, ``stopped``, ``fault``, ``dropped``).
 
 Documented handling of bad input, all counted and never answered: datagrams from any
@@ -118,7 +119,8 @@ class _Responder:
         self.inp = InputParameter(6)
         self.out = OutputParameter(6)
         self.vmax = [math.radians(v) for v in cfg.max_velocity_deg_s]
-        self.inp.max_acceleration = [math.radians(v) for v in cfg.max_acceleration_deg_s2]
+        self.amax = [math.radians(v) for v in cfg.max_acceleration_deg_s2]
+        self.inp.max_acceleration = list(self.amax)
         self.inp.max_jerk = [math.radians(v) for v in cfg.max_jerk_deg_s3]
         self.inp.max_velocity = self.vmax
         self.blend_rad = math.radians(cfg.waypoint_blend_deg)
@@ -380,7 +382,8 @@ class _Responder:
                 else:
                     return False
             elif msg[0] == "move":
-                _, motion_id, waypoints, speed_scale, stop_seq = msg
+                _, motion_id, waypoints, speed_scale, stop_seq, *rest = msg
+                accel_scale = float(rest[0]) if rest else 1.0
                 if self.waypoints:
                     self._end_motion("stopped", "superseded by a new motion")
                 if self.faulted or not self.connected:
@@ -395,6 +398,7 @@ class _Responder:
                 self.stopping = False
                 self.inp.control_interface = ControlInterface.Position
                 self.inp.max_velocity = [v * speed_scale for v in self.vmax]
+                self.inp.max_acceleration = [a * accel_scale for a in self.amax]
                 self.inp.target_position = self.waypoints[0]
                 self.inp.target_velocity = [0.0] * 6
                 self.inp.target_acceleration = [0.0] * 6

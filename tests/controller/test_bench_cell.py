@@ -49,7 +49,8 @@ def test_tool_scene_verdicts_come_from_where_each_tool_ended() -> None:
     initial = {
         "labels": {"1": "drill", "2": "wrench", "3": "drill", "4": "wrench", "5": "drill"},
         "poses": {"1": _T(0.5, 0.0), "2": _T(0.5, 0.3), "3": _T(0.3, -0.2),
-                  "4": _T(0.6, -0.3), "5": _T(0.7, 0.2)},
+                  "4": _T(0.6, -0.3), "5": _T(0.7, 0.2),
+                  "1001": _T(0.51, 0.0, 0.01)},  # a ballast stone: no label, no trial
     }  # fmt: skip
     final = {
         "poses": {
@@ -83,7 +84,7 @@ def test_tool_scene_verdicts_come_from_where_each_tool_ended() -> None:
     assert by[4]["jobs"] == 0
     assert by[5]["failure"] == "dynamic slippage"
     ledger = job_ledger(rows, jobs)
-    assert ledger == {"lost": 0, "duplicated": 0, "open": 0}
+    assert ledger == {"lost": 0, "duplicated": 0, "open": 0, "unbooked": 0}
 
 
 def test_ledger_counts_duplicates_open_jobs_and_unbooked_tools() -> None:
@@ -98,8 +99,8 @@ def test_ledger_counts_duplicates_open_jobs_and_unbooked_tools() -> None:
     rows = score_tool_scene(initial, final, BINS, jobs, {})
     assert [r["done_jobs"] for r in rows] == [2, 0]
     ledger = job_ledger(rows, jobs)
-    # the wrench lies in its bin with no done job: lost; the active job: lost too
-    assert ledger == {"lost": 2, "duplicated": 1, "open": 1}
+    # the wrench lies in its bin with no job for it: lost; the active job: lost too
+    assert ledger == {"lost": 2, "duplicated": 1, "open": 1, "unbooked": 0}
 
 
 def _line(ts: float, job: int, event: str, **kw: Any) -> dict[str, Any]:

@@ -167,3 +167,57 @@ def test_real_tool_cell_needs_the_model_source(tmp_path: Path) -> None:
     cfg = load_config(ROOT / "config" / "tool_sorting.toml")
     with pytest.raises(ConfigError, match=r"perception\.source"):
         build_real_services(cfg, tmp_path, None)
+
+
+_BINS = {
+    "drill": (-0.33, 0.56, 0.12), "hammer": (-0.56, 0.33, 0.12), "pliers": (-0.65, 0.0, 0.12),
+    "screwdriver": (-0.56, -0.33, 0.12), "wrench": (-0.33, -0.56, 0.12),
+}  # fmt: skip
+
+
+def test_loaded_moves_slow_down_only_for_a_grip_too_weak_for_full_acceleration() -> None:
+    """4 μ F / m - g is the acceleration the grip holds: the drill at 15 N holds 5.5 m/s²,
+    below the arm's 8 m/s² peak over the 1.3 margin, so its loaded moves get
+    5.54 / 1.3 / 8 of the joint acceleration; a screwdriver at 5.3 N holds 18 m/s²."""
+    planner = ToolPlanner(ToolPlannerConfig(bins_base_m=_BINS))
+    a_hold = 4 * 0.46 * 15.0 / 1.80 - 9.81
+    assert planner.loaded_accel_scale("drill", 15.0) == pytest.approx(a_hold / 1.3 / 8.0)
+    assert planner.loaded_accel_scale("screwdriver", 5.3) == 1.0
+    assert planner.loaded_accel_scale("drill", 1.0) == pytest.approx(0.1)  # the floor
+    assert planner.loaded_accel_scale("no-such-tool", 1.0) == 1.0
+
+
+def test_box_height_mask_keeps_the_tool_not_the_bed_the_arm_or_a_stone() -> None:
+    """A depth image of a flat bed with a 20 mm bar, a 5 px stone and the arm (0.4 m up)
+    inside the detector's box: the mask is the bar, filled over a depth hole."""
+    from controller.cell_services import box_height_mask
+    from drivers.base import CameraIntrinsics, RGBDFrame
+
+    K = CameraIntrinsics(200, 160, 300.0, 300.0, 100.0, 80.0, (0.0,) * 5)
+    T_base_cam = np.eye(4)
+    T_base_cam[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down
+    T_base_cam[2, 3] = 1.0  # 1 m above the bed
+    depth = np.full((160, 200), 1.0)
+    depth[70:90, 40:160] = 0.98  # the bar: 20 mm tall
+    depth[78:81, 90:93] = 0.0  # a hole on its shiny top
+    depth[40:45, 60:65] = 0.99  # a small stone, 10 mm
+    depth[20:30, 150:190] = 0.6  # the arm, 0.4 m above the bed
+    frame = RGBDFrame(np.zeros((160, 200, 3), np.uint8), depth.astype(np.float32), K, 0.0, 0)
+    mask = box_height_mask(frame, (30.0, 10.0, 195.0, 100.0), T_base_cam, 0.0, 0.004, 0.15)
+    assert mask is not None
+    expected = np.zeros_like(mask)
+    expected[70:90, 40:160] = True
+    assert np.array_equal(mask, expected)
+    flat = RGBDFrame(frame.rgb, np.full((160, 200), 1.0, np.float32), K, 0.0, 0)
+    assert box_height_mask(flat, (30.0, 10.0, 195.0, 100.0), T_base_cam, 0.0, 0.004, 0.15) is None
+
+
+def test_each_cell_loads_its_own_shipped_model() -> None:
+    """Without ``perception.weights`` the tool cell gets the tool detector, not the first
+    file in the folder (the log segmenter sorts first)."""
+    from controller.simcell import SHIPPED_WEIGHTS
+
+    cfg = load_config(ROOT / "config" / "tool_sorting.toml")
+    det = load_detector(replace(cfg, perception=replace(cfg.perception, weights=None)))
+    assert SHIPPED_WEIGHTS["tools"] == "ra-yolo-n-tools.pt"
+    assert set(det.class_names) == {"drill", "hammer", "pliers", "screwdriver", "wrench"}
