@@ -75,9 +75,13 @@ class DualGripperGeometry:
     carriage_bottom_above_axis_m: float = 0.14
     carriage_half_width_m: float = 0.13
     carriage_half_length_m: float = 0.04
+    carriage_half_height_m: float = 0.06
     jaw_distance_min_m: float = 0.20
     jaw_distance_max_m: float = 1.00
     pad_width_m: float = 0.06  # along the log
+    pad_thickness_m: float = 0.03  # across the log, outward from the pad's gripping face
+    pad_height_m: float = 0.22
+    pad_centre_above_axis_m: float = 0.05  # a pad reaches 6 cm below the gripper's axis
     theta_joint_limit_rad: float = np.pi / 2
     clamp_force_n: float = 1500.0
 

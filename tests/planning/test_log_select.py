@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,15 +11,21 @@ import pytest
 from common.errors import PlanningError
 from common.frames import make_T, rot_x
 from planning.kinematics import KR270
-from planning.log_grasp import LogGraspConfig, plan_log_grasps
-from planning.log_model import SPECIES, HalfLapJoint, cylinder_log_model
+from planning.log_grasp import LogGraspConfig, LogGraspProblem, plan_log_grasps
+from planning.log_model import SPECIES, HalfLapJoint, Knot, cylinder_log_model
 from planning.log_select import (
     REASON_IK_UNREACHABLE,
     REJECT_APPROACH,
     REJECT_IK,
+    REJECT_JAWS_FLOOR,
+    REJECT_JAWS_LOG,
+    REJECT_JAWS_NEIGHBOUR,
     REJECT_OFFLINE,
+    GraspScene,
     LogSelectConfig,
+    gripper_boxes,
     select_log_grasp,
+    upright_variants,
 )
 from planning.moead import MOEADConfig
 
@@ -117,3 +124,89 @@ def test_bad_pose_shape_raises(model, candidates):
     """A pose that is not 4x4 breaks the contract."""
     with pytest.raises(PlanningError):
         select_log_grasp(candidates, np.eye(3), model)
+
+
+FLOOR = GraspScene(floor_z_m=0.0)  # the infeed top the log of ``_on_infeed`` lies on
+RAISED = LogSelectConfig(grasp_raise_m=0.03, grasp_raise_max_m=0.045)  # as the log cell
+
+
+def _lowest_pad_z(sel, cfg: LogSelectConfig) -> float:
+    centres, halves = gripper_boxes(cfg.gripper, sel.candidate.L_m, cfg.open_width_m)
+    R, t = sel.T_base_grasp[:3, :3], sel.T_base_grasp[:3, 3]
+    return float((centres[:4] @ R[2] + t[2] - np.abs(R[2]) @ halves[:4].T).min())
+
+
+def test_a_tilted_rail_drives_the_lower_jaw_into_the_floor(model, candidates):
+    """Rolled 30° off upright the best candidate's lower pad would reach under the infeed
+    top: it is rejected; upright the same candidate comes down clear of it."""
+    theta = candidates[0].theta_rad
+    tilted = select_log_grasp(candidates, _on_infeed(np.pi / 2 - theta + np.radians(30)),
+                              model, RAISED, scene=FLOOR)  # fmt: skip
+    assert (0, REJECT_JAWS_FLOOR) in tilted.rejections
+    upright = select_log_grasp(candidates, _rail_up(candidates), model, RAISED, scene=FLOOR)
+    assert upright.ok
+    assert upright.index == 0
+    assert _lowest_pad_z(upright, RAISED) >= RAISED.jaw_clearance_m - 1e-9
+
+
+def test_a_neighbour_beside_the_jaws_blocks_the_grasp(model, candidates):
+    """Points of another log where an opened pad comes down reject the grasp; the same
+    log 0.5 m away does not."""
+    T = _rail_up(candidates)
+    sel = select_log_grasp(candidates, T, model, RAISED, scene=FLOOR)
+    T_g = sel.T_base_grasp
+    jaw = T_g[:3, 3] - 0.5 * sel.candidate.L_m * T_g[:3, 0]  # the first jaw's centre
+    side = T_g[:3, 1]
+    for offset_m, blocked in ((0.12, True), (0.5, False)):
+        wall = np.array([jaw + offset_m * side + np.array([0.0, 0.0, z])
+                         for z in np.linspace(0.0, 0.15, 16)])  # fmt: skip
+        again = select_log_grasp(candidates, T, model, RAISED, scene=GraspScene(0.0, wall))
+        assert ((sel.index, REJECT_JAWS_NEIGHBOUR) in again.rejections) is blocked
+        assert again.ok
+
+
+def test_a_branch_stub_under_a_pad_blocks_the_grasp(candidates):
+    """A stub sticking out of the log's flank where a pad comes down rejects the grasp."""
+    plain = cylinder_log_model("cyl", 1.2, 0.05, SPECIES["spruce"], (JOINT,))
+    T = _rail_up(candidates)
+    sel = select_log_grasp(candidates, T, plain, RAISED, scene=FLOOR)
+    T_log_g = sel.candidate.T_log_grasp
+    jaw = T_log_g[:3, 3] - 0.5 * sel.candidate.L_m * T_log_g[:3, 0]
+    out = T_log_g[:3, 1]  # toward a pad, in the log frame
+    stub = Knot(jaw + 0.05 * out, out, 0.012, 0.08, True)
+    stubby = cylinder_log_model("cyl", 1.2, 0.05, SPECIES["spruce"], (JOINT,), (stub,))
+    again = select_log_grasp(candidates, T, stubby, RAISED, scene=FLOOR)
+    assert (sel.index, REJECT_JAWS_LOG) in again.rejections
+
+
+def test_over_a_thin_log_the_grasp_rises_until_the_pads_clear_the_floor(candidates):
+    """A 7 cm log lies lower: the grasp goes up from 3 cm (the pads would stop 5 mm over
+    the infeed) by as much as the clearance needs, within the allowed 4.5 cm."""
+    thin = cylinder_log_model("thin", 1.2, 0.035, SPECIES["spruce"], (JOINT,))
+    T = _rail_up(candidates)
+    T[2, 3] = 0.035
+    cfg = RAISED
+    sel = select_log_grasp(candidates, T, thin, cfg, scene=FLOOR)
+    assert sel.ok
+    dz = (np.linalg.inv(sel.candidate.T_log_grasp) @ candidates[sel.index].T_log_grasp)[2, 3]
+    assert -dz == pytest.approx(0.035, abs=1e-6)  # 0.035 axis + 0.035 − 0.06 = 0.01 m
+    assert _lowest_pad_z(sel, cfg) == pytest.approx(cfg.jaw_clearance_m, abs=1e-6)
+    capped = select_log_grasp(candidates, T, thin, replace(cfg, grasp_raise_max_m=0.03),
+                              scene=FLOOR)  # fmt: skip
+    assert (sel.index, REJECT_JAWS_FLOOR) in capped.rejections
+
+
+def test_upright_variants_stand_the_rail_straight_up(model, candidates):
+    """Each variant keeps its candidate's (d, L), turns θ so the rail points up for the
+    log as it lies, and carries the offline constraints evaluated at that θ."""
+    T = _on_infeed(0.7)
+    variants = upright_variants(candidates, T, model, LogGraspConfig())
+    assert len(variants) == len(candidates)
+    problem = LogGraspProblem(model, LogGraspConfig())
+    for c, v in zip(candidates, variants, strict=True):
+        assert (v.d_m, v.L_m) == (c.d_m, c.L_m)
+        assert (T @ v.T_log_grasp)[2, 2] > np.cos(np.radians(0.5))
+        x = np.array([[v.d_m, v.L_m, v.theta_rad]])
+        _, G = problem.evaluate(x)
+        assert v.feasible == bool(np.all(G <= 0))
+        assert np.allclose(v.T_log_grasp, problem.grasp_frames(x)[0])
