@@ -6,7 +6,9 @@ cones) and branch stubs (short, tilted cylinders) pushed out of the surface. The
 surface is tessellated twice: finely for the world (``mesh``) and coarser with ~1 mm
 scan noise (``scanned_mesh``, what the scanner of paper 000 would return). Both meshes
 are watertight tubes with flat end faces; no boolean operations are needed because
-knots and stubs displace the tube's own vertices.
+knots and stubs displace the tube's own vertices. The design joints face sideways or
+down as the scene lays the log (``LogGeneratorConfig.joint_top_clearance_rad``): the
+cell takes a lying log from above and cannot mill a pocket under its rail.
 
 Log frame: x along the chord from the centre of the first end face; angles about the
 axis follow ``planning.log_model.section_frames``.
@@ -58,6 +60,12 @@ class LogGeneratorConfig:
     n_joints_range: tuple[int, int] = (2, 4)
     joint_depth_range_m: tuple[float, float] = (0.030, MAX_JOINT_DEPTH_M)
     joint_gap_m: float = 0.15  # solid wood left between neighbouring pockets
+    # Least angle between a pocket's normal and the log frame's +z (up as the scene lays
+    # the log on the infeed; 0 puts pockets anywhere around the log). The rail dual
+    # gripper can take a lying log only from straight above, and its rail then shadows
+    # the upper side from the spindle, so the joints are designed on the flanks and the
+    # underside of the log as it lies (the log may still roll a little as it settles).
+    joint_top_clearance_rad: float = np.pi / 2
     ring_spacing_m: float = 0.006
     n_around: int = 96
     scan_ring_spacing_m: float = 0.009
@@ -190,6 +198,14 @@ def _tube_mesh(
     return verts, faces
 
 
+def _away_from_top(angle_rad: float, clearance_rad: float) -> float:
+    """``angle_rad`` (section-frame angle, +z at π/2) squeezed into the angles at least
+    ``clearance_rad`` from +z; the identity for a clearance of 0."""
+    d = float(np.angle(np.exp(1j * (angle_rad - np.pi / 2))))
+    d = float(np.sign(d)) * (clearance_rad + abs(d) * (np.pi - clearance_rad) / np.pi)
+    return float(np.angle(np.exp(1j * (np.pi / 2 + d))))
+
+
 def _seed_for(seed: int, salt: str) -> int:
     return (seed * 1_000_003 + zlib.crc32(salt.encode())) % (2**63)
 
@@ -262,7 +278,7 @@ def generate_log(
             continue
         r_loc = float(np.interp(s_j, s_line, radii))
         depth = min(float(rng.uniform(*cfg.joint_depth_range_m)), 0.9 * r_loc)
-        angle = float(rng.uniform(-np.pi, np.pi))
+        angle = _away_from_top(float(rng.uniform(-np.pi, np.pi)), cfg.joint_top_clearance_rad)
         joints.append(HalfLapJoint(s_j, angle, depth, width, 2.0 * r_loc + 0.04))
     joints.sort(key=lambda j: j.s_m)
 

@@ -9,7 +9,7 @@ import pytest
 
 from common.errors import PlanningError
 from common.frames import make_T
-from drivers.sim.logs import generate_log
+from drivers.sim.logs import LogGeneratorConfig, generate_log
 from planning.log_grasp import (
     CONSTRAINT_NAMES,
     LogGraspCandidate,
@@ -36,7 +36,8 @@ def _cyl(joints=(POCKET_UP,), knots=()):
 
 @pytest.fixture(scope="module")
 def scanned_model():
-    g = generate_log(0)
+    # Pockets anywhere around the log, as when the golden values were recorded.
+    g = generate_log(0, config=LogGeneratorConfig(joint_top_clearance_rad=0.0))
     return build_log_model(g.log_id, g.scanned_mesh.vertices, g.species, g.design_joints)
 
 

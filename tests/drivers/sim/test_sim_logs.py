@@ -147,3 +147,34 @@ def test_section_frames_are_orthonormal(logs):
     for a, b in ((t, n1), (t, n2), (n1, n2)):
         assert np.allclose(np.sum(a * b, axis=1), 0.0, atol=1e-9)
     assert np.allclose(np.linalg.norm(n2, axis=1), 1.0)
+
+
+def test_design_joints_open_sideways_or_down():
+    """Every pocket's normal points at least 90° away from the log frame's +z (up as the
+    scene lays the log; 1° of slack for the bowed centre line), while with no clearance
+    some pockets open upward."""
+    anywhere = LogGeneratorConfig(joint_top_clearance_rad=0.0)
+    up = []
+    for seed in range(12):
+        for config in (None, anywhere):
+            g = generate_log(seed, config=config)
+            _, n1, n2 = section_frames(g.centreline_m)
+            s = arc_length(g.centreline_m)
+            for joint in g.design_joints:
+                k = int(np.argmin(np.abs(s - joint.s_m)))
+                normal = np.cos(joint.angle_rad) * n1[k] + np.sin(joint.angle_rad) * n2[k]
+                if config is None:
+                    assert normal[2] <= np.sin(np.radians(1.0)), (seed, joint)
+                else:
+                    up.append(normal[2])
+    assert max(up) > 0.5
+
+
+def test_joint_clearance_changes_only_the_design():
+    """The pocket clearance leaves meshes, knots and joint positions as they were."""
+    a = generate_log(3)
+    b = generate_log(3, config=LogGeneratorConfig(joint_top_clearance_rad=0.0))
+    assert np.array_equal(a.mesh.vertices, b.mesh.vertices)
+    assert np.array_equal(a.scanned_mesh.vertices, b.scanned_mesh.vertices)
+    assert [j.s_m for j in a.design_joints] == [j.s_m for j in b.design_joints]
+    assert [j.angle_rad for j in a.design_joints] != [j.angle_rad for j in b.design_joints]
