@@ -118,6 +118,7 @@ class AuboEmulator:
         )
         self._safety_mode = p.SafetyMode.NORMAL
         self._q_cmd = np.zeros(_DOF)
+        self._step_last: float | None = None  # plant clock at the last step tick
         self._queue: collections.deque[_Motion] = collections.deque()
         self._segment: _Segment | None = None
         self._next_id = 1
@@ -146,9 +147,14 @@ class AuboEmulator:
         self._q_cmd = np.asarray(self._plant.joint_positions_rad(), dtype=np.float64).copy()
         self._stop.clear()
         self._open_listener()
-        motion = threading.Thread(target=self._motion_loop, name="aubo-emu-motion", daemon=True)
-        motion.start()
-        self._threads.append(motion)
+        on_step = getattr(self._plant, "on_step", None)
+        if on_step is not None:  # a simulated plant: interpolate on its physics steps
+            self._step_last = None
+            on_step(self._on_plant_step)
+        else:
+            motion = threading.Thread(target=self._motion_loop, name="aubo-emu-motion", daemon=True)
+            motion.start()
+            self._threads.append(motion)
         log.info("aubo_emulator_started", port=self._port)
 
     def stop(self) -> None:
@@ -513,6 +519,24 @@ class AuboEmulator:
         self._queue.clear()
         self._segment = None
         self._servo_target = None
+
+    def _on_plant_step(self) -> None:
+        """One interpolation tick on the plant's step (its lock held). The emulator's lock
+        is only tried: an RPC thread holding it may be waiting for the plant's lock, and
+        the step must not wait for it (the next step catches up by the clock)."""
+        if self._stop.is_set() or not self._lock.acquire(blocking=False):
+            return
+        try:
+            now = float(self._plant.clock_s())  # type: ignore[attr-defined]
+            last, self._step_last = self._step_last, now
+            if last is None or now <= last:
+                return
+            moved = self._advance(min(now - last, 0.05))
+            q = self._q_cmd.copy()
+        finally:
+            self._lock.release()
+        if moved:
+            self._plant.command_joint_positions_rad(q.tolist())
 
     def _motion_loop(self) -> None:
         # The plant's own clock where it has one (the simulated world's time), else the

@@ -20,7 +20,7 @@ The models, pure functions the world calls each step or on a cut:
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -157,6 +157,12 @@ class WorldJointPlant:
         so a physics thread that falls behind the wall clock (a loaded CPU) slows the
         motion down instead of letting the setpoint run ahead of the arm."""
         return float(self._world.sim_time_s)
+
+    def on_step(self, fn: Callable[[], None]) -> None:
+        """Call ``fn()`` after every physics step (with the world's lock held): an
+        emulated controller that interpolates there sets a new setpoint every step, as a
+        real one does every servo tick, instead of whenever its thread gets the CPU."""
+        self._world.add_step_hook(lambda _world: fn())
 
     def command_joint_positions_rad(self, q_rad: Sequence[float]) -> None:
         """Set the position setpoint; the world's joint motors track it."""
