@@ -98,6 +98,7 @@ class SceneSpec:
     faults_per_min: float
     fault_seed: int
     fault_kinds: tuple[str, ...] = ()  # empty: every kind of the cell
+    max_kills: int = 0  # controller kills per scene at most (0: no limit)
 
 
 # ----------------------------------------------------------------------------- the child
@@ -145,11 +146,11 @@ class FaultInjector:
         self._host = host
         self._state = machine_state
         self._kinds = spec.fault_kinds or (TOOL_FAULTS if spec.cell == "tools" else LOG_FAULTS)
-        n_restarts = _count_lines(Path(spec.run_dir) / "faults.jsonl")
-        self._rng = random.Random(spec.fault_seed * 1009 + n_restarts)
+        self._log = Path(spec.run_dir) / "faults.jsonl"
+        self._kills = _count_kills(self._log)
+        self._rng = random.Random(spec.fault_seed * 1009 + _count_lines(self._log))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fault-injector", daemon=True)
-        self._log = Path(spec.run_dir) / "faults.jsonl"
 
     def start(self) -> None:
         if self._spec.faults_per_min > 0:
@@ -183,6 +184,8 @@ class FaultInjector:
         if state in ("Done", "Failed", "Init", "SelfCheck", "EStop"):
             return
         if kind == "controller_kill":
+            if 0 < self._spec.max_kills <= self._kills:
+                return
             self._record(kind, True)
             os.kill(os.getpid(), signal.SIGKILL)
         elif kind == "slip":
@@ -204,6 +207,12 @@ class FaultInjector:
             device = self._rng.choice(("kuka_handling", "kuka_milling"))
             if self._host.request("inject", "rsi_burst", device, 25):
                 self._record(kind, True, device=device, datagrams=25)
+
+
+def _count_kills(path: Path) -> int:
+    if not path.exists():
+        return 0
+    return sum('"controller_kill"' in line for line in path.read_text().splitlines())
 
 
 def _count_lines(path: Path) -> int:
@@ -476,6 +485,7 @@ def scene_spec(args: argparse.Namespace, out: Path, k: int) -> SceneSpec:
         faults_per_min=args.faults,
         fault_seed=args.seed + k,
         fault_kinds=tuple(k for k in (args.fault_kinds or "").split(",") if k),
+        max_kills=int(args.max_kills),
     )
 
 
@@ -755,6 +765,7 @@ def add_parser(sub: Any) -> None:
         help=f"comma list (default all): tools {','.join(TOOL_FAULTS)}; "
         f"logs {','.join(LOG_FAULTS)}",
     )  # fmt: skip
+    p.add_argument("--max-kills", type=int, default=0, help="controller kills per scene (0: any)")
     p.add_argument("--workers", type=int, default=1, help="scenes run side by side")
     p.add_argument("--per-scene", type=int, default=0, help="objects per scene (0: default)")
     p.add_argument("--hold-s", type=float, default=5.0, help="the hold test (paper 001: 5 s)")

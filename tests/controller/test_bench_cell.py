@@ -172,14 +172,16 @@ def test_unknown_fault_kind_is_refused_with_exit_2(tmp_path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_bench_cell_with_controller_kills_loses_and_duplicates_nothing(tmp_path: Path) -> None:
-    """Two tools, the shipped detector, and the controller SIGKILLed every ~25 s of cell
-    time and restarted on the same run directory: every tool is accounted for, no job is
-    lost or duplicated, and each kill was followed by a restart."""
+    """Two tools, the shipped detector, and the controller SIGKILLed at 12 a minute (from
+    the end of SelfCheck; P(no kill in the first 40 s) = e^-8) twice at most, restarted
+    each time on the same run directory: every tool is accounted for, no job is lost or
+    duplicated, and each kill was followed by a restart."""
     out = tmp_path / "bench"
     r = subprocess.run(
         [CELLCTL, "bench", "cell", "--cell", "tools",
          "--scenario", "A", "--trials", "2", "--per-scene", "2", "--seed", "31",
-         "--faults", "2.5", "--fault-kinds", "controller_kill,camera_drop", "--hold-s", "1",
+         "--faults", "12", "--fault-kinds", "controller_kill", "--max-kills", "2",
+         "--hold-s", "1",
          "--out", str(out), "--json"],
         check=False, cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=880,
     )  # fmt: skip
