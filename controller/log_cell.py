@@ -6,14 +6,24 @@
   Which log an instance is comes from the catalogue (the simulated scene regenerated
   from ``[sim]``: instance id → the log's seed → ``generate_log(seed)``), exactly the
   scan a real cell would have; the pose comes only from the registration. A poor fit
-  is left out (and reported in the percept's ``detail``).
+  is left out (and reported in the percept's ``detail``), except that a fit flagged
+  only as ambiguous (a log is nearly symmetric end to end and about its axis) is kept
+  when it agrees with the pose an earlier, unambiguous view gave the same log: the
+  earlier view decided between the look-alike poses. Each target carries, in
+  ``data["obstacles_base_m"]``, the measured points of every other object in the frame
+  (what the opened jaws must not come down on).
 - ``LogPlanner``: the log's ranked grasp candidates from the job store (``cellctl plan
   logs``) or, when absent, from a small on-the-fly MOEA/D run (stored for the next
-  attempt); ``planning.log_select.select_log_grasp`` for the log as seen, then
-  ``planning.milling.plan_log_milling``. The plan: handling robot approach (pregrasp,
-  grasp), lift (back to the pregrasp), per joint present (handling) / cut and retract
-  (milling), carry to over the outfeed. ``GraspSpec.spacing_m`` carries the chosen jaw
-  distance L; the rail gripper applies it before it opens.
+  attempt), followed by their upright variants (``planning.log_select.upright_variants``:
+  θ turned so the rail stands straight above the log as it lies);
+  ``planning.log_select.select_log_grasp`` for the log as seen, in its scene (the
+  surface it lies on, ``floor_z_m``, and the other objects' points), then
+  ``planning.milling.plan_joint_milling`` per joint (of the two presentations, the one
+  KUKA #1 reaches with the least travel from the previous one). The plan: handling
+  robot approach (pregrasp, grasp), lift (back to the pregrasp), per joint present
+  (handling) / cut and retract (milling), carry to over the outfeed.
+  ``GraspSpec.spacing_m`` carries the chosen jaw distance L; the rail gripper applies
+  it before it opens.
 - ``feed_speed_scale``: how fast the driver may run a cut path so that the cutter tip
   keeps the plan's feed (times ``feed_scale``, which only the simulated cell sets > 1).
 """
@@ -21,6 +31,7 @@
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
@@ -72,11 +83,30 @@ def sim_instances(cfg: Any) -> dict[int, CatalogueLog]:
 class LogLocaliser:
     """``CellPerception``'s log localiser: masks + depth + scanned mesh → targets."""
 
-    def __init__(self, catalogue: Mapping[int, CatalogueLog], model_points: int = 6000) -> None:
+    def __init__(
+        self,
+        catalogue: Mapping[int, CatalogueLog],
+        model_points: int = 6000,
+        same_pose_m: float = 0.01,
+        same_pose_rad: float = math.radians(3.0),
+    ) -> None:
         self._catalogue = dict(catalogue)
         self._n = model_points
         self._models: dict[int, Any] = {}
+        self._same = (same_pose_m, same_pose_rad)
+        self._decided: dict[int, FloatArray] = {}  # instance -> last unambiguous T_base_log
         self.last_detail = ""
+
+    def _agrees(self, iid: int, T_base_log: FloatArray) -> bool:
+        """True when ``T_base_log`` is the pose an unambiguous view gave ``iid`` before."""
+        from common.frames import rotation_angle_rad
+
+        T0 = self._decided.get(iid)
+        if T0 is None:
+            return False
+        d = float(np.linalg.norm(T_base_log[:3, 3] - T0[:3, 3]))
+        a = rotation_angle_rad(T_base_log[:3, :3], T0[:3, :3])
+        return d <= self._same[0] and a <= self._same[1]
 
     def _model(self, iid: int) -> Any:
         from perception.registration import ModelCloud
@@ -89,30 +119,49 @@ class LogLocaliser:
 
     def __call__(self, frame: RGBDFrame, T_base_cam: FloatArray) -> tuple[list[Target], str]:
         """Targets of the well-fitted logs and a note of the poor fits ("" when none)."""
+        from perception.geometry import DepthConfig, masked_point_cloud
         from perception.localize import localize_log
+        from perception.registration import REASON_AMBIGUOUS
 
         inst = frame.instance_mask
         if inst is None:
             raise PlanningError("log perception needs a camera that renders instance masks")
+        seen = sorted(int(v) for v in np.unique(inst) if int(v) > 0)
+        clouds = {
+            iid: masked_point_cloud(frame.depth_m, inst == iid, frame.intrinsics, T_base_cam,
+                                    DepthConfig(erode_px=0), block_px=4).points_base_m
+            for iid in seen
+        }  # fmt: skip
         targets, poor = [], []
-        for iid in sorted(int(v) for v in np.unique(inst) if int(v) in self._catalogue):
+        for iid in (i for i in seen if i in self._catalogue):
             entry = self._catalogue[iid]
             loc = localize_log(
                 inst == iid, frame.depth_m, frame.intrinsics, T_base_cam, self._model(iid),
                 entry.log_id,
             )  # fmt: skip
-            if not loc.quality_ok:
+            T_base_log = np.asarray(loc.T_base_log, dtype=np.float64)
+            if loc.quality_ok:
+                self._decided[iid] = T_base_log
+            elif not (loc.reason == REASON_AMBIGUOUS and self._agrees(iid, T_base_log)):
                 poor.append(f"{entry.log_id}: {loc.reason}")
                 continue
             ext = self._model(iid).extent_m
+            others = [c for j, c in clouds.items() if j != iid]
+            obstacles = np.concatenate(others) if others else np.zeros((0, 3))
+            obstacles.setflags(write=False)
             targets.append(
                 Target(
                     key=str(iid),
                     label=entry.log_id,
                     score=float(loc.fitness),
-                    T_base_obj=np.asarray(loc.T_base_log, dtype=np.float64),
+                    T_base_obj=T_base_log,
                     extent_m=(float(ext[0]), float(ext[1]), float(ext[2])),
-                    data={"rmse_m": float(loc.rmse_m), "n_points": int(loc.n_points)},
+                    data={
+                        "rmse_m": float(loc.rmse_m),
+                        "n_points": int(loc.n_points),
+                        "pose_from": "this view" if loc.quality_ok else "an earlier view",
+                        "obstacles_base_m": obstacles,
+                    },
                 )
             )
         self.last_detail = "; ".join(poor)
@@ -137,17 +186,21 @@ class LogPlannerConfig:
     handling_home_rad: tuple[float, ...] = _deg((0.0, -90.0, 90.0, 0.0, 90.0, 0.0))
     milling_home_rad: tuple[float, ...] = _deg((0.0, -90.0, 90.0, 0.0, 90.0, 0.0))
     outfeed_top_m: tuple[float, float, float] = (-1.8, 0.0, 0.5)
+    floor_z_m: float | None = 0.0  # top of the infeed the logs lie on (None: not checked)
     release_above_m: float = 0.30  # log axis over the outfeed top at release
     carry_above_m: float = 0.60  # the carry's waypoint over the outfeed
     gripper_theta_rad: tuple[float, ...] = (0.0,)  # the rail driver has no θ axis
     open_width_m: float = 0.20
+    jaw_clearance_m: float = 0.01  # least gap of the opened jaws to the scene on the way down
     grasp_width_m: float = 0.04
     force_n: float = 600.0
     grip_speed_m_s: float = 0.03
     width_tolerance_m: float = 0.04
     # The jaws close this far above the log axis (along the grasp z): centred on the
-    # axis, the fingertips of the simulated gripper reach the infeed under a lying log.
+    # axis, the fingertips of the simulated gripper reach the infeed under a lying log;
+    # over a thin part of a log up to grasp_raise_max_m (planning.log_select).
     grasp_raise_m: float = 0.03
+    grasp_raise_max_m: float = 0.045
     approach_speed_scale: float = 0.5
     descend_speed_scale: float = 0.2
     present_speed_scale: float = 0.3  # the log swings 1-2 m: go gently
@@ -156,15 +209,6 @@ class LogPlannerConfig:
     n_candidates: int = 10
     moead_n_gen: int = 8
     moead_n_partitions: int = 2
-
-
-def _raised(cands: tuple[Any, ...], dz_m: float) -> tuple[Any, ...]:
-    """The candidates with their grasp frames moved ``dz_m`` along their own z."""
-    if dz_m == 0.0:
-        return cands
-    T_up = np.eye(4)
-    T_up[2, 3] = dz_m
-    return tuple(replace(c, T_log_grasp=np.asarray(c.T_log_grasp) @ T_up) for c in cands)
 
 
 def corners(path_m: FloatArray, q_rad: FloatArray) -> list[FloatArray]:
@@ -228,7 +272,11 @@ class LogPlanner:
             moead=MOEADConfig(n_gen=config.moead_n_gen, n_partitions=config.moead_n_partitions,
                               n_neighbors=6),
         )  # fmt: skip
-        self._select_cfg = LogSelectConfig(station=station)
+        self._select_cfg = LogSelectConfig(
+            station=station, open_width_m=config.open_width_m,
+            jaw_clearance_m=config.jaw_clearance_m, grasp_raise_m=config.grasp_raise_m,
+            grasp_raise_max_m=config.grasp_raise_max_m,
+        )  # fmt: skip
         self._mill_cfg = MillingConfig(station=station)
         self._plans: dict[str, _LogPlans] = {}
         self.sources_used: dict[str, str] = {}
@@ -264,8 +312,7 @@ class LogPlanner:
 
     def plan(self, target: Target, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
         """Select a grasp for the log as seen, plan its joints, build the segments."""
-        from planning.log_select import select_log_grasp
-        from planning.milling import plan_log_milling
+        from planning.log_select import GraspScene, select_log_grasp, upright_variants
 
         cfg = self.config
         try:
@@ -274,17 +321,21 @@ class LogPlanner:
             return CellPlan(False, FaultCause.IK_UNREACHABLE, f"log grasp: {exc}")
         T_base_log = np.asarray(target.T_base_obj, dtype=np.float64)
         q_hand = q_by_role.get(cfg.handling_role, cfg.handling_home_rad)
+        upright = upright_variants(lp.candidates, T_base_log, lp.model, self._grasp_cfg,
+                                   self._select_cfg.up_base)  # fmt: skip
+        obstacles = np.asarray(target.data.get("obstacles_base_m", np.zeros((0, 3))))
+        scene = GraspScene(cfg.floor_z_m, obstacles.reshape(-1, 3))
         sel = select_log_grasp(
-            _raised(lp.candidates, cfg.grasp_raise_m), T_base_log, lp.model,
-            self._select_cfg, q_hand,
+            (*lp.candidates, *upright), T_base_log, lp.model,
+            self._select_cfg, q_hand, scene=scene,
         )  # fmt: skip
         meta: dict[str, Any] = {"candidates": len(lp.candidates), "plans": lp.source}
         if not sel.ok or sel.candidate is None:
-            meta["rejections"] = [list(r) for r in sel.rejections[:10]]
+            meta["rejections"] = dict(Counter(r for _, r in sel.rejections))
             return CellPlan(False, FaultCause.IK_UNREACHABLE, f"log grasp: {sel.reason}",
                             meta=meta)  # fmt: skip
         cand = sel.candidate
-        mills = plan_log_milling(lp.model, cand.T_log_grasp, self._mill_cfg)
+        mills = self._presented_in_turn(lp.model, cand.T_log_grasp, sel.q_pregrasp_rad)
         bad = [m for m in mills if not m.ok]
         if bad:
             return CellPlan(
@@ -332,6 +383,9 @@ class LogPlanner:
                 )
             )  # fmt: skip
         cand = sel.candidate
+        n_stored = int(meta["candidates"])
+        label = (f"moead#{sel.index}" if sel.index < n_stored
+                 else f"moead#{sel.index - n_stored}:upright")  # fmt: skip
         diam = 2.0 * float(np.mean(model.radius_at(np.array([cand.d_m, cand.d_m + cand.L_m]))))
         grasp = GraspSpec(
             gripper_role=cfg.gripper_role,
@@ -344,13 +398,13 @@ class LogPlanner:
             spacing_m=float(np.clip(cand.L_m, 0.2, 1.0)),
         )
         meta.update(
-            index=sel.index, score=round(cand.score, 4), L_m=round(cand.L_m, 4),
-            d_m=round(cand.d_m, 4), theta_rad=round(cand.theta_rad, 4),
+            index=sel.index, upright=sel.index >= n_stored, score=round(cand.score, 4),
+            L_m=round(cand.L_m, 4), d_m=round(cand.d_m, 4), theta_rad=round(cand.theta_rad, 4),
             n_joints=len(steps), planned_cut_time_s=round(cut_s, 1), feed_scale=cfg.feed_scale,
         )  # fmt: skip
         plan = CellPlan(
             ok=True,
-            grasp_label=f"moead#{sel.index}",
+            grasp_label=label,
             approach=(seg(hr, [sel.q_pregrasp_rad], cfg.approach_speed_scale, "pregrasp"),
                       seg(hr, [sel.q_grasp_rad], cfg.descend_speed_scale, "grasp")),
             grasp=grasp,
@@ -363,6 +417,54 @@ class LogPlanner:
         if self._on_plan is not None:
             self._on_plan(plan)
         return plan
+
+    def _presented_in_turn(
+        self, model: Any, T_log_grasp: FloatArray, q_from: FloatArray
+    ) -> tuple[Any, ...]:
+        """One milling plan per design joint, KUKA #1 presenting them in turn: each joint's
+        presentations (yaws) are offered to the milling planner nearest first (KUKA #1's
+        joint travel from where it is), and the presenting joints are re-solved on the IK
+        branch nearest that pose. The milling planner alone solves each joint from home,
+        which can turn the whole arm by 150-240° with the log in the jaws between one
+        pocket and the next (and the world's physics lags such moves on a loaded machine)."""
+        from common.frames import make_T, rot_z
+        from planning.kinematics import KR270
+        from planning.milling import plan_joint_milling
+
+        cfg, st, g = self._mill_cfg, self._mill_cfg.station, self._mill_cfg.gripper
+        vmax = np.asarray(KR270.limits.max_speed_rad_s, dtype=np.float64)
+        T_b1_world = np.linalg.inv(np.asarray(st.T_world_handling_base, dtype=np.float64))
+
+        def flange(T_world_log: FloatArray, theta_rad: float) -> FloatArray:
+            T: FloatArray = T_b1_world @ T_world_log @ T_log_grasp @ g.T_grasp_flange(theta_rad)
+            return T
+
+        def travel_s(yaw: float, joint: Any, q_prev: FloatArray) -> float:
+            T_world_log = (
+                st.T_world_station @ make_T(rot_z(yaw), np.zeros(3))
+                @ np.linalg.inv(model.T_log_joint(joint))
+            )  # fmt: skip
+            for theta in st.gripper_theta_options_rad:
+                r = KR270.ik(flange(T_world_log, theta), q_prev)
+                if r.ok:
+                    return float(np.max(np.abs(np.asarray(r.best_rad) - q_prev) / vmax))
+            return math.inf
+
+        out, q_prev = [], np.asarray(q_from, dtype=np.float64)
+        for joint in model.design_joints:
+            travel = {y: travel_s(y, joint, q_prev) for y in st.presentation_yaws_rad}
+            yaws = sorted(st.presentation_yaws_rad, key=travel.__getitem__)
+            ordered = replace(cfg, station=replace(st, presentation_yaws_rad=tuple(yaws)))
+            m = plan_joint_milling(model, joint, T_log_grasp, ordered)
+            if m.ok:
+                r = KR270.ik(flange(m.T_world_log, m.gripper_theta_rad), q_prev)
+                if r.ok:
+                    q = np.asarray(r.best_rad, dtype=np.float64)
+                    q.setflags(write=False)
+                    m = replace(m, q_handling_rad=q)
+                q_prev = np.asarray(m.q_handling_rad, dtype=np.float64)
+            out.append(m)
+        return tuple(out)
 
     def _carry(self, q_from: FloatArray) -> list[FloatArray] | None:
         """Flange joints over the outfeed (log axis along the outfeed's long side, y)."""

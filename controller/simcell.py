@@ -40,6 +40,7 @@ log = structlog.get_logger()
 
 _RENDER_MARGIN_S = 10.0
 SIM_SETTLE_S = 3.0
+SIM_RSI_SETTLE_S = 6.0
 SIM_STATE_FILE = "sim_world.json"  # the objects' poses, kept by the sim host
 FINAL_STATE_WAIT_S = 2.0  # a tool let go over its bin is still falling when the run ends
 
@@ -178,10 +179,12 @@ def _rsi_sim_overrides(name: str, outputs: Mapping[str, list[str]]) -> dict[str,
     # silence allowance: the host renders frames in the process that plays the robots.
     # The world's joint motors under a held log (or jaws brushing it) sit a few hundredths
     # of a degree off the setpoint: settling allows 0.1 deg (the real robot's 0.01 deg
-    # stays the driver default) and 2 s.
+    # stays the driver default), and SIM_RSI_SETTLE_S: on a loaded machine the world's
+    # physics falls behind the wall clock the RSI cycle runs on, and a long move (the log
+    # turned from one pocket to the next) ends tens of degrees behind its setpoint.
     return {
         "settle_tolerance_deg": 0.1,
-        "settle_timeout_s": 2.0,
+        "settle_timeout_s": SIM_RSI_SETTLE_S,
         "listen_host": "127.0.0.1",
         "listen_port": 0,
         "robot_host": "127.0.0.1",
@@ -496,7 +499,8 @@ def build_log_cell(
 
 def log_planner_config(cfg: CellConfig, entries: list[DeviceEntry]) -> Any:
     """``LogPlannerConfig`` from the devices (roles, spindle output), robots (homes),
-    layout (outfeed) and ``[sim] milling_feed_scale``."""
+    layout (outfeed; the infeed's top, which the opened jaws must clear) and
+    ``[sim] milling_feed_scale``."""
     from controller.log_cell import LogPlannerConfig
 
     robots = _robots(cfg)
@@ -518,4 +522,5 @@ def log_planner_config(cfg: CellConfig, entries: list[DeviceEntry]) -> Any:
         box.pose.xyz_m[1],
         box.pose.xyz_m[2] + box.size_m[2] / 2,
     )
+    kw["floor_z_m"] = lay.infeed.pose.xyz_m[2] + lay.infeed.size_m[2] / 2
     return LogPlannerConfig(**kw)

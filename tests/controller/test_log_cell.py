@@ -1,8 +1,10 @@
-"""The emulated log cell: the log planner's plans (feed, spacing, AXISCORR) and one log
-taken through Mill and Transfer by ``run_cell`` over the real KUKA RSI and rail drivers."""
+"""The emulated log cell: the log planner's plans (feed, spacing, AXISCORR, grasps from
+straight above, presentations in turn), the log localiser, and three logs taken through
+Mill and Transfer by ``run_cell`` over the real KUKA RSI and rail drivers."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import re
@@ -17,7 +19,14 @@ import pytest
 
 from controller.config import load_config
 from controller.jobs import JobStore
-from controller.log_cell import LogPlanner, corners, feed_speed_scale, sim_instances
+from controller.log_cell import (
+    CatalogueLog,
+    LogLocaliser,
+    LogPlanner,
+    corners,
+    feed_speed_scale,
+    sim_instances,
+)
 from controller.runner import RunOptions, run_cell
 from controller.simcell import (
     _entries,
@@ -26,6 +35,7 @@ from controller.simcell import (
     log_planner_config,
     sim_layout,
 )
+from drivers.base import CameraIntrinsics, RGBDFrame
 from drivers.sim.scenes import default_config, generate_scene
 from states.services import Target
 
@@ -78,6 +88,38 @@ def _plans(tmp_path: Path, **kw: Any) -> tuple[Any, list[Any]]:
     return cfg, plans
 
 
+def _settled_plans(tmp_path: Path) -> tuple[Any, list[Any]]:
+    """Plans for the scene's logs as they come to rest on the infeed (rolled by up to a
+    third of a turn), each with the other logs' surface points as obstacles."""
+    from drivers.sim.logs import generate_log
+    from drivers.sim.scenes import build_scene, rest_poses
+    from drivers.sim.world import SimWorld, WorldConfig
+
+    cfg = load_config(log_config(tmp_path))
+    pcfg = log_planner_config(cfg, _entries(cfg))
+    inst = sim_instances(cfg)
+    n = int(cfg.sim.n_objects)
+    spec = generate_scene("logs", cfg.sim.scenario, cfg.sim.seed,
+                          replace(default_config("logs"), logs=(n, n)))  # fmt: skip
+    with SimWorld(sim_layout(cfg), WorldConfig(real_time=False)) as world, world.lock:
+        poses = rest_poses(world.client, build_scene(world.client, spec))
+    surface = {
+        o.instance_id: np.asarray(generate_log(o.seed).mesh.vertices)
+        @ poses[o.instance_id][:3, :3].T
+        + poses[o.instance_id][:3, 3]
+        for o in spec.objects
+        if o.instance_id in inst
+    }
+    planner = LogPlanner(pcfg, {c.log_id: c for c in inst.values()})
+    plans = []
+    for iid in surface:
+        others = np.concatenate([v for j, v in surface.items() if j != iid])
+        t = Target(str(iid), inst[iid].log_id, 1.0, poses[iid], (1.0, 0.1, 0.1),
+                   {"obstacles_base_m": others})  # fmt: skip
+        plans.append(planner.plan(t, {pcfg.handling_role: pcfg.handling_home_rad}))
+    return cfg, plans
+
+
 def test_log_plans_stay_in_axiscorr_and_carry_the_jaw_spacing(tmp_path: Path) -> None:
     """Every waypoint of a planned log lies inside its robot's AXISCORR box around home,
     the grasp asks for the candidate's jaw distance, and each joint has a cut."""
@@ -122,6 +164,101 @@ def test_sim_feed_scale_speeds_the_cut_only(tmp_path: Path) -> None:
     assert a.approach[0].path.max_speed_scale == b.approach[0].path.max_speed_scale
 
 
+def test_moving_from_one_pocket_to_the_next_does_not_swing_the_arm(tmp_path: Path) -> None:
+    """Between two presentations KUKA #1 turns its wrist, not its arm: A1-A3 change by
+    less than 90° (each solved from home, a log of this scene at rest swung A1 by 154°
+    and A3 by 238° with the log in the jaws)."""
+    _, plans = _settled_plans(tmp_path)
+    ok = [p for p in plans if p.ok]
+    assert len(ok) == len(plans), [p.reason for p in plans]
+    for p in ok:
+        q = [np.asarray(m.present[-1].path.waypoints_rad[-1]) for m in p.mill]
+        for a, b in itertools.pairwise(q):
+            assert np.degrees(np.abs(b - a)[:3]).max() < 90.0, np.degrees(b - a)
+
+
+def test_the_opened_jaws_of_every_plan_stay_clear_of_the_infeed(tmp_path: Path) -> None:
+    """At each planned grasp (FK of the planned joints) the opened gripper's lowest point
+    is at least the planner's clearance above the infeed top, so the rail hangs nearly
+    straight over the log (tilted by 30-40° as before, a pad reached 3-5 cm into the
+    infeed and the jaw jammed)."""
+    from planning.kinematics import KR270
+    from planning.log_grasp import DualGripperGeometry
+    from planning.log_select import gripper_boxes
+
+    cfg, plans = _settled_plans(tmp_path)
+    pcfg = log_planner_config(cfg, _entries(cfg))
+    g = DualGripperGeometry()
+    for p in plans:
+        assert p.ok, p.reason
+        assert p.grasp is not None
+        T_flange = KR270.fk(np.asarray(p.approach[-1].path.waypoints_rad[-1]))
+        T_grasp = T_flange @ np.linalg.inv(g.T_grasp_flange(0.0))
+        centres, halves = gripper_boxes(g, p.grasp.spacing_m or 0.0, p.grasp.open_width_m)
+        R, t = T_grasp[:3, :3], T_grasp[:3, 3]
+        lowest = float((centres @ R[2] + t[2] - np.abs(R[2]) @ halves.T).min())
+        assert pcfg.floor_z_m is not None
+        assert lowest >= pcfg.floor_z_m + pcfg.jaw_clearance_m - 1e-6, p.meta
+        assert T_grasp[2, 2] > np.cos(np.radians(15.0)), p.meta
+
+
+def _frame(inst: np.ndarray) -> RGBDFrame:
+    h, w = inst.shape
+    K = CameraIntrinsics(w, h, 100.0, 100.0, w / 2, h / 2)
+    depth = np.full((h, w), 2.0, dtype=np.float32)
+    return RGBDFrame(np.zeros((h, w, 3), np.uint8), depth, K, 0.0, 0, inst.astype(np.int32))
+
+
+def test_localiser_keeps_an_ambiguous_fit_an_earlier_view_decided(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A fit flagged only as ambiguous is kept when an earlier unambiguous view gave the
+    same pose, and left out when it does not agree; each target carries the other
+    objects' measured points."""
+    import trimesh
+
+    from perception import localize
+    from perception.localize import LogLocalization
+
+    inst = np.zeros((40, 60), dtype=np.int32)
+    inst[5:15, 5:25] = 1
+    inst[25:35, 35:55] = 2
+    mesh = trimesh.creation.cylinder(radius=0.05, height=1.0)
+    cat = {i: CatalogueLog(f"log{i}", mesh, None, ()) for i in (1, 2)}
+    T0 = np.eye(4)
+    answers = {
+        1: [(T0, True, ""), (T0 + _shift(0.002), False, "ambiguous_symmetry"),
+            (T0 + _shift(0.05), False, "ambiguous_symmetry")],
+        2: [(T0 + _shift(1.0), True, "")] * 3,
+    }  # fmt: skip
+
+    def fake(mask: Any, depth: Any, intr: Any, T: Any, model: Any, log_id: str) -> Any:
+        pose, ok, reason = answers[int(log_id[-1])].pop(0)
+        return LogLocalization(log_id, pose, 0.99, 0.005, ok, reason, 0.0, int(mask.sum()))
+
+    monkeypatch.setattr(localize, "localize_log", fake)
+    loc = LogLocaliser(cat, model_points=500)
+    frame = _frame(inst)
+    first, _ = loc(frame, np.eye(4))
+    assert [t.key for t in first] == ["1", "2"]
+    obst = first[0].data["obstacles_base_m"]
+    u = obst[:, 0] / obst[:, 2] * 100.0 + 30.0  # back to pixel columns of instance 2
+    assert len(obst) > 0
+    assert np.all((u >= 34) & (u <= 56))
+    second, _ = loc(frame, np.eye(4))
+    assert [t.key for t in second] == ["1", "2"]
+    assert second[0].data["pose_from"] == "an earlier view"
+    third, detail = loc(frame, np.eye(4))
+    assert [t.key for t in third] == ["2"]
+    assert "log1: ambiguous_symmetry" in detail
+
+
+def _shift(dx_m: float) -> np.ndarray:
+    T = np.zeros((4, 4))
+    T[0, 3] = dx_m
+    return T
+
+
 def _on_outfeed(pose: list[list[float]], cfg: Any) -> bool:
     box = sim_layout(cfg).outfeed
     p = np.asarray(pose)[:3, 3] - np.asarray(box.pose.xyz_m)
@@ -130,37 +267,37 @@ def _on_outfeed(pose: list[list[float]], cfg: Any) -> bool:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(300)
-def test_run_sim_mills_one_log_and_lays_it_on_the_outfeed(tmp_path: Path) -> None:
+@pytest.mark.timeout(900)
+def test_run_sim_mills_three_logs_and_lays_them_on_the_outfeed(tmp_path: Path) -> None:
     """``run_cell`` on the emulated log cell (both KUKAs over RSI, rail gripper on its pty,
-    registered ground-truth masks) mills every design joint of a log and leaves it on the
-    outfeed; the summary says the sim's cutting feed is scaled.
-
-    Two jobs are allowed because a rail jaw can still land on a log's flank and the job is
-    then skipped after its retries (an open problem of the sim grasp, see the issue note):
-    at least one log must go all the way through, and every job must be accounted for.
-    """
+    registered ground-truth masks) takes all three logs of the scene through: every job
+    done, each log milled in every design joint and left on the outfeed; the summary
+    says the sim's cutting feed is scaled."""
     cfg = load_config(log_config(tmp_path))
     final: dict[str, Any] = {}
     t0 = time.monotonic()
     summary = run_cell(
         cfg,
-        RunOptions(tmp_path / "run", sim=True, max_jobs=2, log_dir=tmp_path / "logs"),
+        RunOptions(tmp_path / "run", sim=True, max_jobs=3, log_dir=tmp_path / "logs"),
         wiring_factory=partial(build_emulated_services, final_state=final),
     )
     print(f"log run: {summary.done} done in {time.monotonic() - t0:.1f} s\n{summary.text()}")
-    assert summary.done >= 1, summary.text()
-    assert summary.pending == 0
+    assert summary.done == 3, summary.text()
+    assert summary.skipped == summary.failed == summary.pending == 0
     assert "feed scaled x200" in summary.sources["milling"]
     store = JobStore(tmp_path / "run").open()
     try:
-        job = store.by_status("done")[0]
+        jobs = store.by_status("done")
     finally:
         store.close()
     events = [json.loads(line) for line in (tmp_path / "logs" / "cellctl.jsonl").open()]
-    plan = next(e for e in events if e["event"] == "plan_made" and e.get("job") == job.id)
-    milled = [e for e in events if e["event"] == "joint_milled" and e.get("job") == job.id]
-    assert len(milled) >= plan["n_joints"] >= 1
-    assert all(math.isfinite(e["error_mm"]) for e in milled)
-    assert job.object_key is not None
-    assert _on_outfeed(final["poses"][int(job.object_key)], cfg), final["poses"]
+    assert not [e for e in events if e["event"] == "fault_raised"
+                and e.get("from_state", "").startswith("Grasp")]  # fmt: skip
+    assert len({j.object_key for j in jobs}) == 3
+    for job in jobs:
+        plan = [e for e in events if e["event"] == "plan_made" and e.get("job") == job.id][-1]
+        milled = [e for e in events if e["event"] == "joint_milled" and e.get("job") == job.id]
+        assert len(milled) >= plan["n_joints"] >= 1
+        assert all(math.isfinite(e["error_mm"]) for e in milled)
+        assert job.object_key is not None
+        assert _on_outfeed(final["poses"][int(job.object_key)], cfg), final["poses"]
