@@ -69,7 +69,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     """Evaluate weights on a dataset split."""
     from perception.metrics import eval_main
 
-    res = eval_main(Path(args.weights), Path(args.data), args.split, args.json)
+    res = eval_main(Path(args.weights), Path(args.data), args.split, args.json, imgsz=args.imgsz)
     if args.json:
         print(json.dumps(res, sort_keys=True, default=str))
     return 0
@@ -289,6 +289,7 @@ def add_commands(sub: Any) -> None:
     ev.add_argument("--weights", required=True)
     ev.add_argument("--data", required=True)
     ev.add_argument("--split", default="test")
+    ev.add_argument("--imgsz", type=int, default=None, help="input side (default: trained)")
     ev.add_argument("--json", action="store_true")
     ev.set_defaults(func=cmd_eval)
 

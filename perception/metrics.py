@@ -427,8 +427,11 @@ def eval_main(
     batch: int = 8,
     device: str = "cpu",
     out_dir: Path | None = None,
+    imgsz: int | None = None,
 ) -> dict[str, Any]:
     """Evaluate a weights file on a split; returns the metrics as a JSON-able dict.
+
+    ``imgsz``: the network's input side (default: the one it was trained at).
 
     PR-curve and confusion-matrix PNGs (and with ``json_out`` the dict as
     ``eval_<split>.json``) go to ``out_dir``: by default beside the weights, or
@@ -445,7 +448,7 @@ def eval_main(
     ds = YoloDataset(
         list_images(cfg.splits[split]),
         cfg.num_classes,
-        meta.imgsz,
+        imgsz or meta.imgsz,
         augment=False,
         segment=model.spec.segment,
     )
