@@ -41,6 +41,10 @@ log = structlog.get_logger()
 _RENDER_MARGIN_S = 10.0
 SIM_SETTLE_S = 3.0
 SIM_RSI_SETTLE_S = 6.0
+# 6 s at 12 ms: pybullet holds the GIL while it renders a frame, and on a loaded machine
+# one frame has kept both emulated KUKAs silent for 1.45 s (the driver then faults for good).
+SIM_RSI_SILENT_CYCLES = 500
+SIM_MODBUS_LINE = {"timeout_s": 1.0, "retries": 2}  # the emulated grippers' serial line
 SIM_STATE_FILE = "sim_world.json"  # the objects' poses, kept by the sim host
 FINAL_STATE_WAIT_S = 2.0  # a tool let go over its bin is still falling when the run ends
 
@@ -189,7 +193,7 @@ def _rsi_sim_overrides(name: str, outputs: Mapping[str, list[str]]) -> dict[str,
         "listen_port": 0,
         "robot_host": "127.0.0.1",
         "cycle_s": 0.012,
-        "silent_cycles_fault": 120,
+        "silent_cycles_fault": SIM_RSI_SILENT_CYCLES,
         "rt_priority": 0,
         "digital_outputs": outputs.get(name, []),
     }
@@ -247,7 +251,9 @@ def start_sim_devices(
                     "settle_s": SIM_SETTLE_S,
                 }
             elif e.kind in ("finray", "rail"):
-                tables[e.name] = {"port": addr.gripper_port}
+                # The emulated slaves answer from a Python thread in the sim host: on a
+                # loaded machine an answer can take longer than a real slave's few ms.
+                tables[e.name] = {"port": addr.gripper_port, **SIM_MODBUS_LINE}
             elif e.kind == "kuka_rsi":
                 tables[e.name] = _rsi_sim_overrides(e.name, outputs)
 
