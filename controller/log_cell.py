@@ -89,8 +89,18 @@ class LogLocaliser:
         model_points: int = 6000,
         same_pose_m: float = 0.01,
         same_pose_rad: float = math.radians(3.0),
+        detector: Any = None,
+        min_score: float = 0.5,
+        candidates_per_mask: int = 2,
+        model_mask_erode_px: int = 6,
     ) -> None:
         self._catalogue = dict(catalogue)
+        self._detector = detector  # None: the rendered instance masks (ground truth)
+        self._min_score = min_score
+        self._candidates = candidates_per_mask
+        # A segmenter's mask, upsampled from its input (~2.5 image px per network px at
+        # 256), bleeds onto the infeed at its edge: erode more before registering.
+        self._erode_model_px = model_mask_erode_px
         self._n = model_points
         self._models: dict[int, Any] = {}
         self._same = (same_pose_m, same_pose_rad)
@@ -123,21 +133,26 @@ class LogLocaliser:
         from perception.localize import localize_log
         from perception.registration import REASON_AMBIGUOUS
 
-        inst = frame.instance_mask
-        if inst is None:
-            raise PlanningError("log perception needs a camera that renders instance masks")
-        seen = sorted(int(v) for v in np.unique(inst) if int(v) > 0)
+        if self._detector is not None:
+            masks, located, unknown = self._identify(frame, T_base_cam)
+        else:
+            inst = frame.instance_mask
+            if inst is None:
+                raise PlanningError("log perception needs a camera that renders instance masks")
+            masks = {int(v): inst == v for v in np.unique(inst) if int(v) > 0}
+            located, unknown = {}, []
+        seen = sorted(masks)
         clouds = {
-            iid: masked_point_cloud(frame.depth_m, inst == iid, frame.intrinsics, T_base_cam,
+            iid: masked_point_cloud(frame.depth_m, masks[iid], frame.intrinsics, T_base_cam,
                                     DepthConfig(erode_px=0), block_px=4).points_base_m
             for iid in seen
         }  # fmt: skip
-        targets, poor = [], []
+        targets, poor = [], list(unknown)
         for iid in (i for i in seen if i in self._catalogue):
             entry = self._catalogue[iid]
-            loc = localize_log(
-                inst == iid, frame.depth_m, frame.intrinsics, T_base_cam, self._model(iid),
-                entry.log_id,
+            loc = located.get(iid) or localize_log(
+                masks[iid], frame.depth_m, frame.intrinsics, T_base_cam, self._model(iid),
+                entry.log_id, self._loc_cfg(),
             )  # fmt: skip
             T_base_log = np.asarray(loc.T_base_log, dtype=np.float64)
             if loc.quality_ok:
@@ -166,6 +181,58 @@ class LogLocaliser:
             )
         self.last_detail = "; ".join(poor)
         return targets, self.last_detail
+
+    def _loc_cfg(self) -> Any:
+        from perception.geometry import DepthConfig
+        from perception.localize import LogLocalizerConfig
+
+        if self._detector is None:
+            return LogLocalizerConfig()
+        return LogLocalizerConfig(depth=DepthConfig(erode_px=self._erode_model_px))
+
+    def _identify(
+        self, frame: RGBDFrame, T_base_cam: FloatArray
+    ) -> tuple[dict[int, NDArray[np.bool_]], dict[int, Any], list[str]]:
+        """The segmenter's masks, each named by registration: which scanned log of the
+        catalogue fits it best (paper 000 scans every log before fabrication, so the cell
+        knows which logs lie on the infeed). Candidates are tried in the order of how
+        well their length matches the mask's visible length, ``candidates_per_mask`` of
+        them; a mask no candidate fits is left out and said so."""
+        from perception.geometry import DepthConfig, masked_point_cloud
+        from perception.localize import localize_log
+
+        dets = [d for d in self._detector.detect(frame.rgb)
+                if d.mask is not None and d.score >= self._min_score]  # fmt: skip
+        masks: dict[int, NDArray[np.bool_]] = {}
+        located: dict[int, Any] = {}
+        unknown: list[str] = []
+        free = set(self._catalogue)
+        for k, d in enumerate(sorted(dets, key=lambda d: -d.score)):
+            mask = np.asarray(d.mask, dtype=bool)
+            pts = masked_point_cloud(frame.depth_m, mask, frame.intrinsics, T_base_cam,
+                                     DepthConfig(erode_px=0), block_px=4).points_base_m  # fmt: skip
+            if len(pts) < 20 or not free:
+                unknown.append(f"detection {k}: {len(pts)} points, {len(free)} logs unnamed")
+                continue
+            xy = np.asarray(pts)[:, :2] - np.asarray(pts)[:, :2].mean(axis=0)
+            axis = np.linalg.eigh(np.cov(xy.T))[1][:, -1]
+            along = xy @ axis
+            seen_len = float(np.percentile(along, 99) - np.percentile(along, 1))
+            order = sorted(free, key=lambda i: abs(float(self._model(i).extent_m[0]) - seen_len))
+            best: tuple[tuple[bool, float, float], int, Any] | None = None
+            for iid in order[: self._candidates]:
+                loc = localize_log(mask, frame.depth_m, frame.intrinsics, T_base_cam,
+                                   self._model(iid), self._catalogue[iid].log_id,
+                                   self._loc_cfg())  # fmt: skip
+                rank = (bool(loc.quality_ok), float(loc.fitness), -float(loc.rmse_m))
+                if best is None or rank > best[0]:
+                    best = (rank, iid, loc)
+            assert best is not None
+            _, iid, loc = best
+            free.discard(iid)
+            masks[iid] = mask
+            located[iid] = loc
+        return masks, located, unknown
 
 
 # -------------------------------------------------------------------------------- planning

@@ -446,11 +446,7 @@ def build_log_cell(
     from controller.runner import Wiring, _policy
 
     source = perception_source(cfg)
-    if source != "ground_truth":
-        raise ConfigError(
-            cfg.source_file, "perception.source",
-            '"fake" (ground truth) on the emulated log cell: no log detector is shipped',
-        )  # fmt: skip
+    detector = load_detector(cfg) if source == "model" else None
     pcfg = log_planner_config(cfg, entries)
     catalogue = sim_instances(cfg)
     devices, host, camera = start_sim_devices(
@@ -465,8 +461,8 @@ def build_log_cell(
                 rail.request_spacing_m(plan.grasp.spacing_m)
 
         planner = LogPlanner(pcfg, {c.log_id: c for c in catalogue.values()}, store, apply_spacing)
-        perception = CellPerception(camera, T_base_cam, source, (), None, None,
-                                    LogLocaliser(catalogue))  # fmt: skip
+        localiser = LogLocaliser(catalogue, detector=detector, min_score=cfg.perception.min_score)
+        perception = CellPerception(camera, T_base_cam, source, (), None, detector, localiser)
         services = Services(
             devices=devices,
             perception=perception,
@@ -486,7 +482,8 @@ def build_log_cell(
         raise
     sources = {
         "devices": f"real drivers on emulators (sim host pid {host.pid})",
-        "perception": f"{source}: masks + measured depth registered to the scanned mesh",
+        "perception": f"{source}: masks + measured depth registered to the scanned mesh"
+        + (" (each mask named by the scan that fits it)" if detector is not None else ""),
         "planning": planner.source,
         "milling": "sim host clamp deflection"
         + (
