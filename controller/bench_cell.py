@@ -329,6 +329,7 @@ def score_tool_scene(
         if kind == "dropped" and inst is not None
     )
     by_inst: dict[int, list[Mapping[str, Any]]] = {i: [] for i in labels}
+    unmatched_done: list[Mapping[str, Any]] = []
     for j in jobs:
         p = j.get("hint", {}).get("p_base_m")
         if p is None:
@@ -337,6 +338,17 @@ def score_tool_scene(
         i = min(d, key=d.__getitem__) if d else None
         if i is not None and d[i] <= MATCH_RADIUS_M:
             by_inst[i].append(j)
+        elif j["status"] == "done":
+            unmatched_done.append(j)
+    # A job opened after its tool was pushed from where it lay has a first position far
+    # from the tool's start: a done one is the tool of its class that lies in that
+    # class's bin with no done job of its own.
+    for j in unmatched_done:
+        for i, label in sorted(labels.items()):
+            if (label == j["label"] and i in end and _bin_of(end[i], bins) == label
+                    and not any(x["status"] == "done" for x in by_inst[i])):  # fmt: skip
+                by_inst[i].append(j)
+                break
     rows = []
     for i, label in sorted(labels.items()):
         js = by_inst[i]
@@ -380,8 +392,10 @@ def job_ledger(
 ) -> dict[str, int]:
     """Lost and duplicated jobs of a tool scene.
 
-    Lost: a job left pending or active at the end, or a tool that was moved into a bin
-    with no job at all for it. Duplicated: a tool with more than one done job.
+    Lost: a tool that was moved into a bin with no job at all for it (the work was done
+    and no record says so). Duplicated: a tool with more than one done job. Open: jobs
+    left pending or active (a run that ended in ``Failed`` puts its job back to pending:
+    kept in the store for the next run, not lost).
     Unbooked: a tool in its own bin whose jobs were all closed otherwise (a controller
     killed between the release and the booking: the restarted one cannot find it again
     on the bed and skips the job, which says so).
@@ -392,7 +406,7 @@ def job_ledger(
         1 for r in rows if r["landed_in"] == r["class"] and r["jobs"] and not r["done_jobs"]
     )
     dup = sum(max(int(r["done_jobs"]) - 1, 0) for r in rows)
-    return {"lost": open_jobs + jobless, "duplicated": dup, "open": open_jobs,
+    return {"lost": jobless, "duplicated": dup, "open": open_jobs,
             "unbooked": unbooked}  # fmt: skip
 
 
@@ -593,6 +607,7 @@ def aggregate(cell: str, scenes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "lost_jobs": ledger["lost"],
         "duplicated_jobs": ledger["duplicated"],
         "unbooked_deliveries": ledger["unbooked"],
+        "open_jobs": ledger["open"],
         "wall_s": round(sum(float(s.get("wall_s", 0.0)) for s in scenes), 1),
     }
     if cell == "tools":
@@ -681,7 +696,8 @@ def format_cell_bench(res: Mapping[str, Any], scenario: str) -> str:
     lines.append(
         f"  injected faults: {res['injected_total']} ({inj}); controller restarts "
         f"{res['restarts']}; lost jobs {res['lost_jobs']}, duplicated jobs "
-        f"{res['duplicated_jobs']}, delivered but not booked {res['unbooked_deliveries']}"
+        f"{res['duplicated_jobs']}, delivered but not booked {res['unbooked_deliveries']}, "
+        f"left open (runs ended in Failed) {res['open_jobs']}"
     )
     for e in res["scene_errors"]:
         lines.append(f"  scene error: {e}")
@@ -698,7 +714,13 @@ def bench_cell(args: argparse.Namespace) -> dict[str, Any]:
     def one(spec: SceneSpec) -> dict[str, Any]:
         scored_file = Path(spec.run_dir) / "scored.json"
         if scored_file.exists() and not args.rerun:  # an interrupted benchmark goes on
-            return dict(json.loads(scored_file.read_text()))
+            old = dict(json.loads(scored_file.read_text()))
+            if not args.rescore:
+                return old
+            child = {k: old[k] for k in ("rc", "restarts", "error", "wall_s") if k in old}
+            res = _score_scene(spec, child, args.tolerance_mm)
+            _write_json(scored_file, res)
+            return res
         child = _run_child(spec, args.scene_timeout_s)
         try:
             res = _score_scene(spec, child, args.tolerance_mm)
@@ -778,6 +800,7 @@ def add_parser(sub: Any) -> None:
         help="logs: joint-fit tolerance of a task-relevant grasp (paper 000: ±0.5 mm)",
     )  # fmt: skip
     p.add_argument("--rerun", action="store_true", help="run scenes already scored again")
+    p.add_argument("--rescore", action="store_true", help="score the scenes run before again")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench_cell)
 

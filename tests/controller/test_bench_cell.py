@@ -99,8 +99,19 @@ def test_ledger_counts_duplicates_open_jobs_and_unbooked_tools() -> None:
     rows = score_tool_scene(initial, final, BINS, jobs, {})
     assert [r["done_jobs"] for r in rows] == [2, 0]
     ledger = job_ledger(rows, jobs)
-    # the wrench lies in its bin with no job for it: lost; the active job: lost too
-    assert ledger == {"lost": 2, "duplicated": 1, "open": 1, "unbooked": 0}
+    # the wrench lies in its bin with no job for it: lost; the active job stays open
+    assert ledger == {"lost": 1, "duplicated": 1, "open": 1, "unbooked": 0}
+
+
+def test_a_done_job_opened_after_its_tool_moved_is_matched_by_its_bin() -> None:
+    """The job's first position is 0.3 m from where the drill lay (pushed first): the
+    drill in the drill bin with no done job of its own is that job's."""
+    initial = {"labels": {"1": "drill"}, "poses": {"1": _T(0.5, 0.0)}}
+    final = {"poses": {"1": _T(-0.3, 0.5, 0.05)}, "hold_events": []}
+    jobs = [_job(1, "drill", "done", (0.5, 0.3))]
+    rows = score_tool_scene(initial, final, BINS, jobs, {})
+    assert rows[0]["success"]
+    assert job_ledger(rows, jobs)["lost"] == 0
 
 
 def _line(ts: float, job: int, event: str, **kw: Any) -> dict[str, Any]:
