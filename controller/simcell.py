@@ -290,7 +290,7 @@ def build_emulated_services(
     entries = _entries(cfg)
     T_base_cam = T_base_cam_from(cfg)
     if cfg.cell.kind != "tools":
-        return build_log_cell(cfg, run_dir, max_jobs, entries, T_base_cam, final_state)
+        return build_log_cell(cfg, run_dir, max_jobs, entries, T_base_cam, final_state, on_host)
     pcfg = _tool_planner_config(cfg, entries)
     devices, host, camera = start_sim_devices(
         cfg,
@@ -437,6 +437,7 @@ def build_log_cell(
     entries: list[DeviceEntry],
     T_base_cam: NDArray[np.float64],
     final_state: dict[str, Any] | None = None,
+    on_host: Callable[[SimHost], None] | None = None,
 ) -> Any:
     """The emulated log cell: both KUKAs over RSI on their emulators, the rail gripper on
     its pty, ground-truth masks + measured depth registered against the scans, the log
@@ -450,10 +451,14 @@ def build_log_cell(
     pcfg = log_planner_config(cfg, entries)
     catalogue = sim_instances(cfg)
     devices, host, camera = start_sim_devices(
-        cfg, {pcfg.handling_role: (pcfg.gripper_role, pcfg.open_width_m)}
+        cfg,
+        {pcfg.handling_role: (pcfg.gripper_role, pcfg.open_width_m)},
+        state_file=run_dir / SIM_STATE_FILE,
     )
     store = JobStore(run_dir).open()
     try:
+        if on_host is not None:
+            on_host(host)
         rail = devices.grippers.get(pcfg.gripper_role)
 
         def apply_spacing(plan: Any) -> None:
