@@ -768,7 +768,9 @@ def bench_cell(args: argparse.Namespace) -> dict[str, Any]:
     res["faults_per_min"] = args.faults
     res["source"] = args.source
     res["out"] = str(out)
-    res["command"] = " ".join(["cellctl", *sys.argv[1:]]) if sys.argv else ""
+    # The command that reproduces the numbers (a --rescore or --rerun only rescored them).
+    argv = [a for a in sys.argv[1:] if a not in ("--rescore", "--rerun")]
+    res["command"] = " ".join(["cellctl", *argv])
     _write_json(out / "bench.json", res)
     return res
 
