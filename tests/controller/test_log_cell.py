@@ -232,7 +232,9 @@ def test_localiser_keeps_an_ambiguous_fit_an_earlier_view_decided(
         2: [(T0 + _shift(1.0), True, "")] * 3,
     }  # fmt: skip
 
-    def fake(mask: Any, depth: Any, intr: Any, T: Any, model: Any, log_id: str) -> Any:
+    def fake(
+        mask: Any, depth: Any, intr: Any, T: Any, model: Any, log_id: str, cfg: Any = None
+    ) -> Any:
         pose, ok, reason = answers[int(log_id[-1])].pop(0)
         return LogLocalization(log_id, pose, 0.99, 0.005, ok, reason, 0.0, int(mask.sum()))
 
