@@ -150,6 +150,7 @@ class FaultInjector:
         self._kills = _count_kills(self._log)
         self._rng = random.Random(spec.fault_seed * 1009 + _count_lines(self._log))
         self._stop = threading.Event()
+        self._slip_pending = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fault-injector", daemon=True)
 
     def start(self) -> None:
@@ -179,6 +180,21 @@ class FaultInjector:
             except Exception as exc:  # the host may be going down with the run
                 log.warning("fault_injection_failed", kind=kind, error=str(exc))
 
+    def _slip_at_transfer(self) -> None:
+        """Wait (60 s at most) for a transfer, then let the held tool slip."""
+        try:
+            deadline = time.monotonic() + 60.0
+            while not str(self._state()).startswith("Work_Transfer"):
+                if self._stop.wait(0.05) or time.monotonic() > deadline:
+                    return
+            time.sleep(random.uniform(0.2, 1.0))
+            if bool(self._host.request("inject", "slip", "aubo")):
+                self._record("slip", True)
+        except Exception as exc:  # the host may be going down with the run
+            log.warning("fault_injection_failed", kind="slip", error=str(exc))
+        finally:
+            self._slip_pending.clear()
+
     def _inject(self, kind: str) -> None:
         state = str(self._state())
         if state in ("Done", "Failed", "Init", "SelfCheck", "EStop"):
@@ -188,15 +204,10 @@ class FaultInjector:
                 return
             self._record(kind, True)
             os.kill(os.getpid(), signal.SIGKILL)
-        elif kind == "slip":
-            deadline = time.monotonic() + 30.0
-            while not str(self._state()).startswith("Work_Transfer"):
-                if self._stop.wait(0.05) or time.monotonic() > deadline:
-                    return
-            time.sleep(self._rng.uniform(0.2, 1.0))
-            ok = bool(self._host.request("inject", "slip", "aubo"))
-            if ok:
-                self._record(kind, True)
+        elif kind == "slip":  # at the next transfer, without holding the other kinds up
+            if not self._slip_pending.is_set():
+                self._slip_pending.set()
+                threading.Thread(target=self._slip_at_transfer, daemon=True).start()
         elif kind == "camera_drop":
             self._record(kind, True, frames=1)
             self._host.request("inject", "camera_drop", 1)
