@@ -29,6 +29,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     cfg = ReportConfig(
         log_dir=Path(args.log_dir) if args.log_dir else None,
         weights_dir=Path(args.weights_dir) if args.weights_dir else None,
+        bench_dir=Path(args.bench_json_dir) if args.bench_json_dir else None,
         timeline_jobs=args.last,
     )
     try:
@@ -83,6 +84,10 @@ def _add(sub: Any) -> None:
     p.add_argument("--out", default=None, help="output folder (default RUN_DIR/report)")
     p.add_argument("--log-dir", default=None, help="JSON-lines logs (default RUN_DIR/logs)")
     p.add_argument("--weights-dir", default=None, help="PR curves / metrics JSON folder")
+    p.add_argument(
+        "--bench-json-dir", default=None,
+        help="folder of `cellctl bench perception|localize --json` outputs (default RUN_DIR/bench)",
+    )  # fmt: skip
     p.add_argument("--last", type=int, default=12, help="jobs on the state timeline")
     p.add_argument("--readme", action="store_true", help="also print the README results table")
     p.add_argument(

@@ -79,6 +79,7 @@ class ReportConfig:
 
     log_dir: Path | None = None  # default RUN_DIR/logs
     weights_dir: Path | None = None  # default perception/weights of this checkout
+    bench_dir: Path | None = None  # `cellctl bench ... --json` files; default RUN_DIR/bench
     timeline_jobs: int = 12  # the last N jobs on the state timeline
     joint_tolerance_m: float = 0.5e-3  # paper 000: joints fit within ±0.5 mm
     pareto_objectives: tuple[int, int] = (3, 5)  # f4 dynamic displacement, f6 torque
@@ -238,6 +239,9 @@ def _flatten(obj: Any, prefix: str = "") -> dict[str, float]:
     if isinstance(obj, Mapping):
         for k, v in obj.items():
             out.update(_flatten(v, f"{prefix}{k}."))
+    elif isinstance(obj, list):  # `bench perception` lists its models: models.0.fps
+        for i, v in enumerate(obj):
+            out.update(_flatten(v, f"{prefix}{i}."))
     elif isinstance(obj, int | float) and not isinstance(obj, bool):
         out[prefix[:-1]] = float(obj)
     return out
@@ -263,7 +267,9 @@ def read_perception(folders: Iterable[Path]) -> tuple[list[Path], dict[str, dict
         if not f.is_dir():
             continue
         images.extend(sorted(f.glob("*PR*.png")))
-        for p in sorted([*f.glob("metrics*.json"), *f.glob("eval_*.json")]):
+        # eval_<split>.json as `cellctl eval` writes it, <model>_eval_<split>.json as
+        # shipped beside the weights (the held-out file sorts before the test split's)
+        for p in sorted({*f.glob("metrics*.json"), *f.glob("*eval_*.json")}):
             try:
                 v = json.loads(p.read_text(encoding="utf-8"))
             except (OSError, UnicodeDecodeError, json.JSONDecodeError):
@@ -311,7 +317,7 @@ def load_run(run_dir: Path, config: ReportConfig | None = None) -> RunData:
     if len(run_scen) == 1:  # one scenario for the whole run: jobs without their own get it
         only = run_scen.pop()
         jobs = tuple(j if j.scenario else replace(j, scenario=only) for j in jobs)
-    bench, bench_notes = read_bench(run_dir / "bench")
+    bench, bench_notes = read_bench(cfg.bench_dir or run_dir / "bench")
     notes.extend(bench_notes)
     wdir = cfg.weights_dir or Path(__file__).resolve().parents[1] / "perception" / "weights"
     images, metrics = read_perception([wdir, run_dir / "perception", run_dir / "eval"])
@@ -589,7 +595,7 @@ def _summary(
     for kind, keys in (("tools", ("map50", "map50_95")), ("logs", ("precision", "recall", "f1"))):
         for k in keys:
             measured[f"{kind}_{k}"] = perception.get(kind, {}).get(k)
-    fps = _bench_pick(data.bench, lambda k: "fps" in k)
+    fps = _bench_pick(data.bench, lambda k: k == "fps" or k.endswith(".fps"))
     loc = _bench_pick(data.bench, lambda k: k.endswith("mean_euclidean_err_m"))
     measured["tools_fps"] = fps[1] if fps else None
     measured["tools_localisation_err_m"] = loc[1] if loc else None
