@@ -488,6 +488,21 @@ def score_log_jobs(
     return rows
 
 
+def per_log(rows: Sequence[Mapping[str, Any]], n_logs: int) -> list[dict[str, Any]]:
+    """One trial per log of the scene: its done job's row (else its last job's), and a
+    failed row for each log that never got a job (not recognised)."""
+    by_log: dict[str, Mapping[str, Any]] = {}
+    for r in rows:
+        if r["status"] == "done" or by_log.get(str(r["log"]), {}).get("status") != "done":
+            by_log[str(r["log"])] = r
+    out = [dict(r) for r in by_log.values()]
+    for k in range(max(n_logs - len(out), 0)):
+        out.append({"job": None, "log": f"unrecognised-{k}", "status": "no job",
+                    "stable_grasp": False, "task_relevant": False, "joint_errors_mm": [],
+                    "prep_s": 0.0, "total_s": None, "faults": []})  # fmt: skip
+    return out
+
+
 # ----------------------------------------------------------------------------- parent
 
 
@@ -589,7 +604,8 @@ def _score_scene(
         res["ledger"] = job_ledger(rows, jobs)
     else:
         lines = read_log_lines(run_dir / "logs")
-        res["trials"] = score_log_jobs(lines, jobs, tolerance_mm=tolerance_mm)
+        initial = json.loads((run_dir / "initial.json").read_text())
+        res["trials"] = per_log(score_log_jobs(lines, jobs, tolerance_mm), len(initial["labels"]))
         open_jobs = sum(1 for j in jobs if j["status"] in ("pending", "active"))
         res["ledger"] = {"lost": open_jobs, "duplicated": 0, "open": open_jobs, "unbooked": 0}
     return res

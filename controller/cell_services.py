@@ -243,8 +243,10 @@ class CellPerception:
             # Poor registrations are left out; only when they leave nothing to work on is
             # the percept poor (perception_miss: look again).
             targets, poor = self._log_localiser(frame, self._T_base_cam)
+            # Each log is named by its scan (the rendered instance, or the scan whose
+            # registration fits the segmenter's mask): the keys hold across frames.
             return Percept(tuple(targets), bool(targets) or not poor, 1, self.source, poor,
-                           keys_stable=self.source == "ground_truth")  # fmt: skip
+                           keys_stable=True)  # fmt: skip
         masks = self._masks(frame)
         targets = []
         missed = 0

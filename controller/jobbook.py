@@ -81,9 +81,14 @@ class JobBook:
         return _info(self.store.count_attempt(job_id))
 
     def given_up(self, target: Target, keys_stable: bool = False) -> bool:
-        """Same object as a skipped or failed job: same key, or same label close by."""
+        """Same object as a skipped or failed job: same key, or same label close by.
+
+        With stable keys (a log named by its scan) a done job's object counts too: a
+        milled log seen again on the outfeed is not new work."""
         from states.perceive import MATCH_RADIUS_M
 
+        if keys_stable and any(r.object_key == target.key for r in self.store.by_status("done")):
+            return True
         for rec in (*self.store.by_status("skipped"), *self.store.by_status("failed")):
             if rec.object_key is not None and rec.object_key == target.key:
                 return True

@@ -16,6 +16,7 @@ from controller.bench_cell import (
     aggregate,
     format_cell_bench,
     job_ledger,
+    per_log,
     score_log_jobs,
     score_tool_scene,
 )
@@ -144,6 +145,8 @@ def test_log_jobs_stable_task_relevant_and_prep_time() -> None:
     assert rows[0]["total_s"] == pytest.approx(50.0)
     assert not rows[1]["stable_grasp"]
     assert not rows[1]["task_relevant"]
+    trials = per_log([*rows, {**rows[1], "job": 3, "status": "skipped"}], n_logs=3)
+    assert [t["log"] for t in trials] == ["log-1", "log-2", "unrecognised-0"]
     res = aggregate("logs", [{"seed": 1, "trials": rows, "wall_s": 90.0}])
     assert res["stable_grasp_rate"] == 0.5
     assert res["task_relevant_rate"] == 0.5

@@ -85,3 +85,26 @@ def test_grasp_candidates_round_trip(tmp_path: Path) -> None:
         job = store.add("logs", "log7")
         store.store_candidates(job.id, [{"d_m": 0.3, "score": 0.9}, {"d_m": 0.5, "score": 0.7}])
         assert [c["d_m"] for c in store.candidates(job.id)] == [0.3, 0.5]
+
+
+def test_given_up_counts_a_done_object_only_where_keys_hold(tmp_path: Path) -> None:
+    """A log named by its scan whose job is done is not new work when seen again (on the
+    outfeed); a tool (per-frame keys) at another place with the same label still is."""
+    import numpy as np
+
+    from controller.jobbook import JobBook
+    from states.services import Target
+
+    def target(key: str, label: str, x: float) -> Target:
+        T = np.eye(4)
+        T[0, 3] = x
+        return Target(key, label, 1.0, T, (0.1, 0.03, 0.02), {})
+
+    with JobStore(tmp_path) as store:
+        book = JobBook(store, "logs")
+        job = book.create(target("3", "log-7-pine", 0.5))
+        book.activate(job.id, target("3", "log-7-pine", 0.5))
+        book.finish(job.id, "done", 90.0, "g0", "")
+        assert book.given_up(target("3", "log-7-pine", -1.8), keys_stable=True)
+        assert not book.given_up(target("4", "log-9-oak", 0.5), keys_stable=True)
+        assert not book.given_up(target("f9d0", "log-7-pine", 0.5), keys_stable=False)
