@@ -740,6 +740,15 @@ def bench_cell(args: argparse.Namespace) -> dict[str, Any]:
 
     def one(spec: SceneSpec) -> dict[str, Any]:
         scored_file = Path(spec.run_dir) / "scored.json"
+        scene_file = Path(spec.run_dir) / "scene.json"
+        if args.rescore and not scored_file.exists() and scene_file.exists():
+            # the scene ran to its end but its benchmark process was stopped first
+            kills = _count_kills(Path(spec.run_dir) / "faults.jsonl")
+            child = {"rc": 0, "restarts": kills, "error": "",
+                     "wall_s": json.loads(scene_file.read_text()).get("wall_s", 0.0)}  # fmt: skip
+            res = _score_scene(spec, child, args.tolerance_mm)
+            _write_json(scored_file, res)
+            return res
         if scored_file.exists() and not args.rerun:  # an interrupted benchmark goes on
             old = dict(json.loads(scored_file.read_text()))
             if not args.rescore:
