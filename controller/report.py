@@ -709,7 +709,13 @@ _ROWS: tuple[tuple[str, str, str, str, str], ...] = (
     ("logs_precision", "logs: segmentation precision", "97 %", "%", _EVAL),
     ("logs_recall", "logs: segmentation recall", "94 %", "%", _EVAL),
     ("logs_f1", "logs: segmentation F1", "93 %", "%", _EVAL),
-    ("logs_stable_grasp", "logs: stable grasp rate (lifted / grasps)", "71 %", "%", _RUN_L),
+    (
+        "logs_stable_grasp",
+        "logs: stable grasp rate (held through milling, no slip or drift)",
+        "71 %",
+        "%",
+        _RUN_L,
+    ),
     (
         "logs_task_relevant_grasp",
         "logs: task-relevant grasp rate (every joint within ±0.5 mm, no collision)",
@@ -719,7 +725,7 @@ _ROWS: tuple[tuple[str, str, str, str, str], ...] = (
     ),
     (
         "logs_preparation_s",
-        "logs: preparation time per log (perceive → first cut)",
+        "logs: preparation time per log (recognition, registration, grasp choice, grasp)",
         "8 min",
         "min",
         _RUN_L,

@@ -272,10 +272,13 @@ def test_readme_table_shape(tools_report: Path) -> None:
     overall = by["tools: grasp success, overall, per attempt"]
     assert overall[1] == "91.8 %"
     assert overall[2] == f"{100 * s['jobs']['success_per_attempt']:.1f} %"
-    assert by["logs: stable grasp rate (lifted / grasps)"][2] == "–"
+    assert by["logs: stable grasp rate (held through milling, no slip or drift)"][2] == "–"
     assert by["tools: mAP@0.5"][2] == "–"
     merged = readme_results_table([s, {"measured": {"logs_stable_grasp": 0.5}}])
-    assert "| logs: stable grasp rate (lifted / grasps) | 71 % | 50.0 % |" in merged
+    assert (
+        "| logs: stable grasp rate (held through milling, no slip or drift) | 71 % | 50.0 % |"
+        in merged
+    )
 
 
 def test_rotated_logs_in_another_folder(tools_run: CellRun, tmp_path: Path) -> None:
@@ -338,3 +341,51 @@ def test_run_level_scenario_splits_the_completion_times(tools_run: CellRun, tmp_
     assert s["tct_s"]["per_scenario"]["A"]["n"] == s["tct_s"]["overall"]["n"]
     assert s["measured"]["tools_success_A"] == s["measured"]["tools_success_overall"]
     assert s["measured"]["tools_tct_B_s"] is None
+
+
+def test_bench_results_fill_the_table_with_their_own_commands(tmp_path: Path) -> None:
+    """`bench cell` results give the success, TCT and log rows, each with the command
+    that produced it; overall success weighs the scenarios by their trials; the README
+    block between the markers is replaced and nothing else."""
+    from controller.commands_report import BEGIN, END, replace_results_block
+    from controller.report import bench_measured, readme_results_table
+
+    a = {
+        "cell": "tools",
+        "scenario": "A",
+        "trials": 200,
+        "success_rate": 0.56,
+        "tct_s": [20.0, 24.0],
+        "command": "cellctl bench cell --cell tools --scenario A",
+    }
+    b = {
+        "cell": "tools",
+        "scenario": "B",
+        "trials": 50,
+        "success_rate": 0.2,
+        "tct_s": [30.0],
+        "command": "cellctl bench cell --cell tools --scenario B",
+    }
+    logs = {
+        "cell": "logs", "logs": 18, "stable_grasp_rate": 0.5, "task_relevant_rate": 0.25,
+        "prep_mean_s": 23.0, "joint_error_max_mm": 1.9, "command": "cellctl bench cell --cell logs",
+    }  # fmt: skip
+    m = bench_measured([a, b, logs])
+    assert m["measured"]["tools_success_overall"] == pytest.approx((112 + 10) / 250)
+    assert m["measured"]["tools_tct_A_s"] == pytest.approx(22.0)
+    assert m["measured"]["logs_joint_fit_m"] == pytest.approx(1.9e-3)
+    table = readme_results_table([m, {"measured": {}}])
+    row = next(r for r in table.splitlines() if "scenario B (cluttered)" in r)
+    assert "20.0 %" in row
+    assert "`cellctl bench cell --cell tools --scenario B`" in row
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\nbefore\n{BEGIN}\nold\n{END}\nafter\n", encoding="utf-8")
+    replace_results_block(readme, table)
+    text = readme.read_text(encoding="utf-8")
+    assert text.startswith("# x\n\nbefore\n")
+    assert text.endswith(f"{END}\nafter\n")
+    assert "old" not in text
+    assert table in text
+    (tmp_path / "bare.md").write_text("no markers\n", encoding="utf-8")
+    with pytest.raises(ValueError, match="results:begin"):
+        replace_results_block(tmp_path / "bare.md", table)
