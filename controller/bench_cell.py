@@ -187,7 +187,7 @@ class FaultInjector:
             while not str(self._state()).startswith("Work_Transfer"):
                 if self._stop.wait(0.05) or time.monotonic() > deadline:
                     return
-            time.sleep(random.uniform(0.2, 1.0))
+            time.sleep(self._rng.uniform(0.2, 1.0))
             if bool(self._host.request("inject", "slip", "aubo")):
                 self._record("slip", True)
         except Exception as exc:  # the host may be going down with the run
@@ -209,11 +209,11 @@ class FaultInjector:
                 self._slip_pending.set()
                 threading.Thread(target=self._slip_at_transfer, daemon=True).start()
         elif kind == "camera_drop":
-            self._record(kind, True, frames=1)
-            self._host.request("inject", "camera_drop", 1)
+            if self._host.request("inject", "camera_drop", 1):
+                self._record(kind, True, frames=1)
         elif kind == "gripper_mute":
-            self._record(kind, True, seconds=2.0)
-            self._host.request("inject", "gripper_mute", 2.0)
+            if self._host.request("inject", "gripper_mute", 2.0):
+                self._record(kind, True, seconds=2.0)
         elif kind == "rsi_burst":
             device = self._rng.choice(("kuka_handling", "kuka_milling"))
             if self._host.request("inject", "rsi_burst", device, 25):
