@@ -285,7 +285,7 @@ def build_emulated_services(
     and whoever wants to know where the objects ended up). ``on_host``: called with the
     started sim host (the cell benchmark reads the scene and injects faults through it).
     """
-    from controller.runner import Wiring, _policy
+    from controller.runner import Wiring
 
     entries = _entries(cfg)
     T_base_cam = T_base_cam_from(cfg)
@@ -309,18 +309,7 @@ def build_emulated_services(
             camera, T_base_cam, source, TOOL_CLASSES,
             ToolPerceptionConfig(min_score=cfg.perception.min_score), detector,
         )  # fmt: skip
-        services = Services(
-            devices=devices,
-            perception=perception,
-            planner=planner,
-            jobs=_not_wired(),
-            policy=_policy(cfg),
-            arm_roles=tuple(devices.arms),
-            gripper_role=next(iter(devices.grippers)),
-            milling=None,
-            hold_s=cfg.run.hold_s,
-            max_jobs=max_jobs,
-        )
+        services = _tool_services(cfg, devices, perception, planner, max_jobs)
     except Exception:
         devices.close_all()
         host.stop()
@@ -345,7 +334,7 @@ def build_real_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) ->
     The log cell is not wired (its planner is still landing); ``ground_truth`` needs the
     simulator's masks. Both are ``CellError`` / ``ConfigError`` before anything connects.
     """
-    from controller.runner import Wiring, _policy
+    from controller.runner import Wiring
     from planning.tool_grasp import TOOL_CLASSES
 
     if cfg.cell.kind != "tools":
@@ -369,18 +358,7 @@ def build_real_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) ->
         ToolPerceptionConfig(min_score=cfg.perception.min_score), detector,
     )  # fmt: skip
     planner = ToolPlanner(pcfg)
-    services = Services(
-        devices=devices,
-        perception=perception,
-        planner=planner,
-        jobs=_not_wired(),
-        policy=_policy(cfg),
-        arm_roles=tuple(devices.arms),
-        gripper_role=next(iter(devices.grippers)),
-        milling=None,
-        hold_s=cfg.run.hold_s,
-        max_jobs=max_jobs,
-    )
+    services = _tool_services(cfg, devices, perception, planner, max_jobs)
     sources = {"devices": "real drivers", "perception": "model", "planning": planner.source}
     return Wiring(services, sources, [_quiet(devices.close_all)])
 
@@ -414,6 +392,26 @@ def _tool_planner_config(cfg: CellConfig, entries: list[DeviceEntry]) -> ToolPla
     if home is not None:
         kw["home_rad"] = tuple(float(v) for v in home)
     return ToolPlannerConfig(**kw)
+
+
+def _tool_services(
+    cfg: CellConfig, devices: CellDevices, perception: Any, planner: Any, max_jobs: int | None
+) -> Services:
+    """The tool cell's ``Services`` (emulated or real: the same arm, gripper and policy)."""
+    from controller.runner import _policy
+
+    return Services(
+        devices=devices,
+        perception=perception,
+        planner=planner,
+        jobs=_not_wired(),
+        policy=_policy(cfg),
+        arm_roles=tuple(devices.arms),
+        gripper_role=next(iter(devices.grippers)),
+        milling=None,
+        hold_s=cfg.run.hold_s,
+        max_jobs=max_jobs,
+    )
 
 
 def _not_wired() -> Any:
