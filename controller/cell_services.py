@@ -250,8 +250,8 @@ class CellPerception:
         masks = self._masks(frame)
         targets = []
         missed = 0
-        for key, label, score, mask in masks:
-            t = self._tool_target(frame, key, label, score, mask)
+        for key, label, score, mask, outline in masks:
+            t = self._tool_target(frame, key, label, score, mask, outline)
             if t is None:
                 missed += 1
             else:
@@ -260,7 +260,9 @@ class CellPerception:
         detail = f"{missed} of {len(masks)} masks without enough depth" if missed else ""
         return Percept(tuple(targets), quality_ok, 1, self.source, detail)
 
-    def _masks(self, frame: RGBDFrame) -> list[tuple[str, str, float, NDArray[np.bool_]]]:
+    def _masks(self, frame: RGBDFrame) -> list[tuple[str, str, float, NDArray[np.bool_], str]]:
+        """(key, label, score, mask, outline) per object; outline ``mask`` for a rendered or
+        segmented mask, ``relief`` for a box-only detection's depth relief."""
         if self.source == "ground_truth":
             inst = frame.instance_mask
             if inst is None:
@@ -273,7 +275,7 @@ class CellPerception:
                 cid = int(classes.get(i, -1))
                 if not 0 <= cid < len(self._names):
                     continue
-                out.append((str(i), self._names[cid], 1.0, inst == i))
+                out.append((str(i), self._names[cid], 1.0, inst == i, "mask"))
             return out
         dets = self._detector.detect(frame.rgb)
         self._frames += 1
@@ -282,9 +284,11 @@ class CellPerception:
             if d.score < self._cfg.min_score or d.class_name not in self._names:
                 continue
             mask: NDArray[np.bool_] | None = None
+            outline = "mask"
             if d.mask is not None:
                 mask = np.asarray(d.mask, dtype=bool)
-            else:  # a detection-only model: what stands above the bed inside the box
+            else:
+                outline = "relief"  # a detection-only model: what stands up inside the box
                 mask = box_height_mask(
                     frame, d.box_xyxy_px, self._T_base_cam, self._cfg.bed_z_m,
                     self._cfg.min_height_m, self._cfg.max_height_m,
@@ -294,11 +298,17 @@ class CellPerception:
                 continue
             # A detection's index means nothing in the next frame: a key unique to this
             # frame makes the job book match jobs to detections by label and position.
-            out.append((f"f{self._frames}d{k}", d.class_name, float(d.score), mask))
+            out.append((f"f{self._frames}d{k}", d.class_name, float(d.score), mask, outline))
         return out
 
     def _tool_target(
-        self, frame: RGBDFrame, key: str, label: str, score: float, mask: NDArray[np.bool_]
+        self,
+        frame: RGBDFrame,
+        key: str,
+        label: str,
+        score: float,
+        mask: NDArray[np.bool_],
+        outline: str = "mask",
     ) -> Target | None:
         from perception.geometry import DepthConfig, masked_point_cloud
 
@@ -320,7 +330,8 @@ class CellPerception:
         com = visible_centroid(depth_above, self._cfg.bed_z_m)
         pts = np.array(pts)
         pts.setflags(write=False)
-        return Target(key, label, score, T, extent, {"points_base_m": pts, "com_base_m": com})
+        data = {"points_base_m": pts, "com_base_m": com, "outline": outline}
+        return Target(key, label, score, T, extent, data)
 
 
 # ------------------------------------------------------------------------------- planning
@@ -332,7 +343,9 @@ class ToolPlannerConfig:
 
     picker_role: str = "picker"
     gripper_role: str = "finray"
-    home_rad: tuple[float, ...] = (0.0, -0.26, 1.74, 0.43, 1.57, 0.0)
+    # The park pose out of the fixed camera's view (``drivers.sim.layout.PARK_Q_RAD``): the
+    # arm goes here to rehome, and a Perceive from here sees the whole bed.
+    home_rad: tuple[float, ...] = (-1.57, 0.3, 1.9, 0.0, 1.57, 0.0)
     tcp_depth_m: float = 0.14  # flange to the point between the fingertip pads
     pad_below_tcp_m: float = 0.03  # the pads reach this far past the TCP
     bed_clearance_m: float = 0.004  # fingertips stay this high over the bed
@@ -435,8 +448,8 @@ class ToolPlanner:
             gp = planner.plan(tt, q_now)
             if gp.ok or gp.reason not in ("force_beyond_finger_range", "torque_over_rating"):
                 break
-        meta = {"width_m": round(width, 4), "force_n": round(gp.force_n, 2),
-                "x_grasp_m": round(x_grasp, 4)}  # fmt: skip
+        meta: dict[str, Any] = {"width_m": round(width, 4), "force_n": round(gp.force_n, 2),
+                                "x_grasp_m": round(x_grasp, 4)}  # fmt: skip
         if not gp.ok:
             cause = (
                 FaultCause.COLLISION_RISK if gp.reason == "collision_risk"
@@ -457,14 +470,24 @@ class ToolPlanner:
         # deform, none when they stay rigid: expect anything in between (and the error of
         # the measured width).
         squeeze = self._finray.closing_past_contact_m(gp.force_n)
+        expected_m = max(width - squeeze / 2.0, 0.0)
+        tolerance_m = cfg.width_tolerance_m + squeeze / 2.0
+        if target.data.get("outline") == "relief":
+            # A depth-relief outline bounds the width from above only: depth noise and a
+            # stone touching the tool join its outline (measured: 36 mm wrenches seen 60-98
+            # mm wide). Any held width from the gripper's smallest up to it is the tool.
+            hi_m = expected_m + tolerance_m
+            lo_m = min(cfg.width_range_m[0], hi_m)
+            expected_m, tolerance_m = (hi_m + lo_m) / 2.0, (hi_m - lo_m) / 2.0
+            meta["width_check"] = "relief_upper_bound"
         grasp = GraspSpec(
             gripper_role=cfg.gripper_role,
             open_width_m=max(gp.width_open_m, cfg.release_width_m),
             grasp_width_m=0.0,
             force_n=gp.force_n,
             speed_m_s=cfg.grip_speed_m_s,
-            expected_width_m=max(width - squeeze / 2.0, 0.0),
-            width_tolerance_m=cfg.width_tolerance_m + squeeze / 2.0,
+            expected_width_m=expected_m,
+            width_tolerance_m=tolerance_m,
         )
         return CellPlan(
             ok=True,

@@ -45,8 +45,11 @@ class JobBook:
         return _info(self.store.add(self.cell, target.label, target.key, _hint(target)))
 
     def activate(self, job_id: int, target: Target | None) -> JobInfo:
-        """Make a pending job active, bound to ``target`` if found."""
-        return _info(self.store.activate(job_id, target.key if target else None))
+        """Make a pending job active, bound to ``target`` if found; the job's hint follows
+        the object (a failed attempt may have pushed it)."""
+        if target is None:
+            return _info(self.store.activate(job_id, None))
+        return _info(self.store.activate(job_id, target.key, _hint(target)))
 
     def finish(
         self, job_id: int, status: str, cycle_time_s: float | None, grasp_used: str, fault: str

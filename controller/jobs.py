@@ -297,8 +297,11 @@ class JobStore:
             now = row[0] if row else "missing"
             raise JobStoreError(f"job {job_id}: cannot go {now} → {new}")
 
-    def activate(self, job_id: int, object_key: str | None = None) -> JobRecord:
-        """``pending → active``: one more attempt; the object it is bound to may change."""
+    def activate(
+        self, job_id: int, object_key: str | None = None, hint: Mapping[str, Any] | None = None
+    ) -> JobRecord:
+        """``pending → active``: one more attempt; the object it is bound to may change, and
+        ``hint`` (where it was seen this time) replaces the last one."""
         with self._tx() as conn:
             self._move(
                 conn,
@@ -306,8 +309,8 @@ class JobStore:
                 ("pending",),
                 "active",
                 ", attempts=attempts+1, started_ts=COALESCE(started_ts, ?), "
-                "object_key=COALESCE(?, object_key)",
-                (time.time(), object_key),
+                "object_key=COALESCE(?, object_key), hint_json=COALESCE(?, hint_json)",
+                (time.time(), object_key, None if hint is None else json.dumps(dict(hint))),
             )
             self._event(conn, job_id, "activated", object_key or "")
         return self.get(job_id)

@@ -391,7 +391,12 @@ class ToolGraspPlanner:
         b = np.asarray(cfg.bins_base_m[class_name], dtype=np.float64)
         T_lift_tcp = self.robot.fk(q_lift) @ cfg.T_flange_tcp
         yaw = math.atan2(T_lift_tcp[1, 0], T_lift_tcp[0, 0])
-        for dyaw in (0.0, math.pi / 2, -math.pi / 2, math.pi):
+        # The bins face the robot, their long side radial: a long tool (a 0.35 m drill in a
+        # 0.26 m bin) goes in along it, so the TCP (which closes across the tool) turns
+        # square to the radius first; the other turns only where that is unreachable.
+        along = math.atan2(b[1], b[0]) + math.pi / 2
+        d0 = _wrap_half_turn(along - yaw)
+        for dyaw in (d0, d0 + math.pi, 0.0, math.pi / 2, -math.pi / 2, math.pi):
             T_carry = _top_down(b + np.array([0.0, 0.0, cfg.carry_height_m]), yaw + dyaw)
             carry = self.robot.ik(T_carry @ invert_se3(cfg.T_flange_tcp), q_lift)
             if not carry.ok:
@@ -408,6 +413,11 @@ class ToolGraspPlanner:
                 ),
             )
         return None
+
+
+def _wrap_half_turn(a_rad: float) -> float:
+    """An axis angle (direction without sign) wrapped to [-π/2, π/2)."""
+    return (a_rad + math.pi / 2) % math.pi - math.pi / 2
 
 
 def plan_tool_grasp(

@@ -19,13 +19,17 @@ from states.faults import FaultCause
 from states.services import JobInfo, Target
 
 MATCH_RADIUS_M = 0.10
+# A detection of another class this close to where the job's object was last seen is that
+# object with its class flipped (a detector's near-tie; a push by a failed grasp turns it).
+MATCH_RADIUS_ANY_LABEL_M = 0.04
 
 
 def match_target(
     job: JobInfo, targets: tuple[Target, ...], keys_stable: bool = False
 ) -> Target | None:
     """The target that is ``job``'s object: same key, else (when keys are per-frame
-    detection indices) the same label nearest its last known position."""
+    detection indices) the same label nearest its last known position, else any label
+    within ``MATCH_RADIUS_ANY_LABEL_M`` of it."""
     for t in targets:
         if job.object_key is not None and t.key == job.object_key:
             return t
@@ -40,6 +44,13 @@ def match_target(
     for t in targets:
         if t.label != job.label:
             continue
+        d = float(np.linalg.norm(t.p_base_m - p_hint))
+        if d <= best_d:
+            best, best_d = t, d
+    if best is not None:
+        return best
+    best_d = MATCH_RADIUS_ANY_LABEL_M
+    for t in targets:
         d = float(np.linalg.norm(t.p_base_m - p_hint))
         if d <= best_d:
             best, best_d = t, d

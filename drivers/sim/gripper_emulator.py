@@ -104,6 +104,11 @@ class EmulatedAxis:
     calibration: FinRayCalibration | None = PAPER_001_FINRAY
     drive: StepperDrive = field(default_factory=StepperDrive)
     position_tolerance_m: float = 1e-4
+    # A closing axis that gains less than ``stall_progress_m`` in ``stall_s`` has stalled
+    # (the drive's current limit): it reports contact, whatever the fingers rest on, as the
+    # real controller does; it does not wait for both pads to touch one object.
+    stall_s: float = 0.4
+    stall_progress_m: float = 2e-4
 
 
 class _Firmware:
@@ -126,6 +131,10 @@ class _Firmware:
         self.squeezed = False
         self.object_status = ObjectStatus.MOVING
         self._command: tuple[int, int, int] | None = None
+        self._stall_width_m = self.target_m
+        self._stall_s = 0.0
+        self._stall_clock_s = 0.0
+        self.stalled = False
 
     # register access -------------------------------------------------------------
 
@@ -211,10 +220,35 @@ class _Firmware:
         self.position_echo = req.position
         self._command = command
         self.object_status = ObjectStatus.MOVING
+        self._stall_width_m = plant.width_m()
+        self._stall_s = 0.0
+        self._stall_clock_s = 0.0
+        self.stalled = False
         plant.command(self.target_m, self.force_n, self.speed_m_s)
 
-    def update(self) -> None:
-        """Refresh activation and gOBJ from the plant (after it advanced)."""
+    def _watch_stall(self, width: float, dt_s: float) -> None:
+        """Closing without progress for ``stall_s``: stalled (until the next command)."""
+        a = self.axis
+        if not (self.closing and self.go_to) or self.squeezed or self.stalled:
+            return
+        if abs(width - self.target_m) <= a.position_tolerance_m:
+            return
+        if self._stall_width_m - width > a.stall_progress_m:
+            self._stall_width_m, self._stall_s, self._stall_clock_s = width, 0.0, 0.0
+            return
+        # On the simulation's clock where the plant has one: a physics thread held up by a
+        # render (a loaded CPU) must not read as a stall.
+        clock = getattr(a.plant, "clock_s", None)
+        if callable(clock):
+            now = float(clock())
+            self._stall_s += max(now - self._stall_clock_s, 0.0) if self._stall_clock_s else 0.0
+            self._stall_clock_s = now
+        else:
+            self._stall_s += dt_s
+        self.stalled = self._stall_s >= a.stall_s
+
+    def update(self, dt_s: float = 0.0) -> None:
+        """Refresh activation and gOBJ from the plant (after it advanced ``dt_s``)."""
         a = self.axis
         plant = a.plant
         width = plant.width_m()
@@ -225,6 +259,7 @@ class _Firmware:
             _log.debug("emulator_axis_homed", slave_id=a.slave_id, width_m=width)
         if not (self.activated and self.go_to):
             return
+        self._watch_stall(width, dt_s)
         if plant.contact():
             if self.closing and not self.squeezed and a.calibration is not None:
                 squeeze_m = a.calibration.closing_past_contact_m(self.force_n)
@@ -239,6 +274,8 @@ class _Firmware:
             self.object_status = ObjectStatus.MOVING
         elif abs(width - self.target_m) <= a.position_tolerance_m:
             self.object_status = ObjectStatus.AT_POSITION
+        elif self.stalled:
+            self.object_status = ObjectStatus.CONTACT_CLOSING
         else:
             self.object_status = ObjectStatus.MOVING
 
@@ -423,7 +460,7 @@ class GripperEmulator:
     def _advance(self, dt_s: float) -> None:
         for fw in self._firmware.values():
             fw.axis.plant.advance(dt_s)
-            fw.update()
+            fw.update(dt_s)
 
     def feed(self, data: bytes, now_s: float) -> list[bytes]:
         """Take ``data`` as received at ``now_s``; return the response frames to send.

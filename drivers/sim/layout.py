@@ -130,6 +130,11 @@ def _tilted_eye(target: Vec3, distance_m: float, tilt_rad: float) -> Vec3:
     )
 
 
+# The AUBO's park pose: turned to -y, forearm folded, tool down. Every Perceive of the tool
+# cell happens from here or from over a bin, so the camera sees the bed with no arm in it.
+PARK_Q_RAD: tuple[float, ...] = (-1.57, 0.3, 1.9, 0.0, 1.57, 0.0)
+
+
 def _default_bins() -> tuple[BinSpec, ...]:
     # Behind the robot (−x), on an arc of 0.5 m, each bin facing the base.
     bins = []
@@ -155,7 +160,10 @@ class ToolCellLayout:
     camera: CameraMount = CameraMount(
         eye_m=_tilted_eye((0.45, 0.0, 0.0), 0.85, math.radians(14.0)), target_m=(0.45, 0.0, 0.0)
     )
-    home_q_rad: tuple[float, ...] = (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)
+    # Where the arm starts: the park pose beside the bed (TCP at -0.12, -0.35, 0.26 m,
+    # between the bins and the table), out of the fixed camera's view. At the old home over
+    # the bed the arm hid a fifth of the image, tools under it included.
+    home_q_rad: tuple[float, ...] = PARK_Q_RAD
 
     def bin_for(self, class_name: str) -> BinSpec:
         """The bin of a tool class; ``KeyError`` for an unknown class."""

@@ -193,6 +193,10 @@ class WorldJawPlant:
     def advance(self, dt_s: float) -> None:
         """Nothing: the world steps itself."""
 
+    def clock_s(self) -> float:
+        """The world's simulated time (the emulator times a stalled jaw by it)."""
+        return float(self._world.sim_time_s)
+
     def width_m(self) -> float:
         """Opening between the finger pads (m)."""
         return self._world.jaw_width_m(self._robot, self._jaw)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sqlite3
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -108,3 +109,46 @@ def test_given_up_counts_a_done_object_only_where_keys_hold(tmp_path: Path) -> N
         assert book.given_up(target("3", "log-7-pine", -1.8), keys_stable=True)
         assert not book.given_up(target("4", "log-9-oak", 0.5), keys_stable=True)
         assert not book.given_up(target("f9d0", "log-7-pine", 0.5), keys_stable=False)
+
+
+def _tool(key: str, label: str, x_m: float, y_m: float = 0.0) -> Any:
+    import numpy as np
+
+    from states.services import Target
+
+    T = np.eye(4)
+    T[0, 3], T[1, 3] = x_m, y_m
+    return Target(key, label, 0.8, T, (0.2, 0.03, 0.02), {})
+
+
+def test_a_pending_tool_is_found_where_it_was_last_seen(tmp_path: Path) -> None:
+    """The job's hint follows its object across attempts (a failed grasp pushes a tool),
+    and a detection of another class right there is the same object, class flipped."""
+    from controller.jobbook import JobBook
+    from states.perceive import MATCH_RADIUS_ANY_LABEL_M, MATCH_RADIUS_M, match_target
+
+    with JobStore(tmp_path) as store:
+        book = JobBook(store, "tool_sorting")
+        job = book.create(_tool("f1d0", "hammer", 0.50))
+        book.activate(job.id, _tool("f1d0", "hammer", 0.50))
+        book.requeue(job.id, "coordinate_drift")
+        # Pushed 8 cm by the first attempt: found, and the hint moves with it.
+        pushed = _tool("f2d3", "hammer", 0.58)
+        first = book.next_pending()
+        assert first is not None
+        assert match_target(first, (pushed,)) is pushed
+        book.activate(job.id, pushed)
+        assert store.get(job.id).hint["p_base_m"][0] == pytest.approx(0.58)
+        book.requeue(job.id, "coordinate_drift")
+        # 8 cm further on from where it was last seen is still within reach of the match.
+        again = _tool("f3d0", "hammer", 0.58 + 0.8 * MATCH_RADIUS_M)
+        pending = book.next_pending()
+        assert pending is not None
+        assert match_target(pending, (again,)) is again
+        # Seen as pliers 2 cm from the last place: the same object; at 6 cm it is not.
+        flipped = _tool("f3d1", "pliers", 0.58, 0.02)
+        assert match_target(pending, (flipped,)) is flipped
+        far = _tool("f3d2", "pliers", 0.58, MATCH_RADIUS_ANY_LABEL_M + 0.02)
+        assert match_target(pending, (far,)) is None
+        # Its own class wins over a nearer detection of another class.
+        assert match_target(pending, (flipped, again)) is again

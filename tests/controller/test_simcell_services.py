@@ -100,6 +100,30 @@ def test_tool_planner_plans_pick_lift_and_bin() -> None:
     assert g.open_width_m == pytest.approx(0.12)
 
 
+def test_a_relief_outline_bounds_the_held_width_from_above_only() -> None:
+    """The same screwdriver seen through a box-only detector's depth relief (which a stone
+    beside it widens to 60 mm): the grasp check accepts the 25 mm the jaws will hold, but
+    still nothing wider than the outline allows."""
+    planner = ToolPlanner(ToolPlannerConfig())
+    pts = np.vstack([_box_points(0.3, 0.18, 0.025, 0.025), _box_points(0.3, 0.03, 0.06, 0.008)])
+    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    assert found is not None
+    T, extent, sil, depth = found
+    data = {"points_base_m": sil, "com_base_m": visible_centroid(depth, 0.0)}
+    seen = {}
+    for outline in ("mask", "relief"):
+        target = Target("7", "screwdriver", 1.0, T, extent, {**data, "outline": outline})
+        plan = planner.plan(target, {"picker": planner.config.home_rad})
+        assert plan.ok, plan.reason
+        g = plan.grasp
+        assert g is not None
+        seen[outline] = (g.expected_width_m - g.width_tolerance_m,
+                         g.expected_width_m + g.width_tolerance_m)  # fmt: skip
+    assert seen["mask"][0] > 0.025  # the outline's width: 25 mm would be coordinate drift
+    assert seen["relief"][0] == pytest.approx(planner.config.width_range_m[0])
+    assert seen["relief"][1] == pytest.approx(seen["mask"][1])
+
+
 def test_tool_planner_refuses_a_tool_without_a_graspable_station() -> None:
     """A 150 mm wide object has no station within the gripper's range: ik_unreachable."""
     pts = _box_points(0.0, 0.2, 0.15, 0.03)

@@ -231,3 +231,19 @@ def test_obstacle_over_tool_is_collision_risk() -> None:
     plan = planner.plan(tgt)
     assert not plan.ok
     assert plan.reason == REASON_COLLISION
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7, -1.2, 2.5])
+def test_release_lays_the_tool_along_its_bins_long_side(yaw: float) -> None:
+    """Over the bin the tool's axis (square to the closing TCP x) runs radially, along the
+    long side of a bin that faces the robot, however the tool lay on the bed."""
+    planner = ToolGraspPlanner()
+    tgt = _target("drill", yaw=yaw)
+    plan = planner.plan(tgt)
+    assert plan.ok, plan.reason
+    release = next(s for s in plan.waypoints if s.name == "release")
+    T = _tcp(release.q_rad[-1:])[0]
+    tool_axis = math.atan2(T[1, 0], T[0, 0]) - math.pi / 2
+    bx, by, _ = CFG.bins_base_m["drill"]
+    off = (tool_axis - math.atan2(by, bx) + math.pi / 2) % math.pi - math.pi / 2
+    assert abs(off) < math.radians(1.0)

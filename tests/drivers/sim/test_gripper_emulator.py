@@ -208,3 +208,46 @@ def test_an_independent_master_interoperates(rig: Rig) -> None:
             inst.read_registers(0x0100, 2, functioncode=4)
     finally:
         inst.serial.close()
+
+
+class BlockedPlant(RecordingPlant):
+    """Jaws that stop at ``blocked_at_m`` without any contact signal (a finger on a stone,
+    the other in the air): only the drive notices that nothing moves."""
+
+    blocked_at_m: float | None = None
+
+    def advance(self, dt_s: float) -> None:
+        super().advance(dt_s)
+        if self.blocked_at_m is not None:
+            with self._lock:
+                self._width_m = max(self._width_m, self.blocked_at_m)
+
+    def contact(self) -> bool:
+        return False
+
+
+def test_a_stalled_closing_axis_reports_contact_at_its_width() -> None:
+    """A close that stops short without a contact signal is a stall: gOBJ says contact
+    while closing at the stalled width (not MOVING until the master times out)."""
+    plant = BlockedPlant(0.119, 0.010, 0.120)
+    emu = GripperEmulator([EmulatedAxis(9, plant, scale=FAST, stall_s=0.2)])
+    emu.start()
+    port = serial.Serial(emu.port, 115200, timeout=0.2)
+    try:
+        _command(port, ActionRequest(activate=True, go_to=False))
+        _wait(port, ActivationStatus.ACTIVATED)
+        plant.blocked_at_m = 0.060
+        _command(port, ActionRequest(True, True, FAST.position_byte(0.010), 255, 128))
+        s = decode_status(_status(port), M)
+        assert s.object_status is ObjectStatus.MOVING
+        _wait(port, (ObjectStatus.CONTACT_CLOSING,))
+        s = decode_status(_status(port), M)
+        assert s.position == FAST.position_byte(0.060)
+        # A new command (open) clears the stall and moves.
+        plant.blocked_at_m = None
+        _command(port, ActionRequest(True, True, FAST.position_byte(0.110), 255, 128))
+        _wait(port, (ObjectStatus.AT_POSITION,))
+        assert decode_status(_status(port), M).position == FAST.position_byte(0.110)
+    finally:
+        port.close()
+        emu.stop()

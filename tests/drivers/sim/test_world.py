@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -20,12 +21,16 @@ from drivers.sim.world import SimWorld, WorldConfig, bench_physics
 G = 9.81
 DRILL_KG = 1.8  # paper 001 Table 17
 DRILL_MU = 0.46
+OVER_BED_Q_RAD = (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)  # TCP at (0.55, -0.12, 0.12) m
 
 
 @pytest.fixture
 def tool_world() -> Iterator[SimWorld]:
     """An open tool cell, stepped by hand."""
-    with SimWorld(default_tool_cell(), WorldConfig(real_time=False)) as world:
+    # The arm starts over the bed (not at its park pose beside it): the tests put objects
+    # between its open fingers.
+    lay = dataclasses.replace(default_tool_cell(), home_q_rad=OVER_BED_Q_RAD)
+    with SimWorld(lay, WorldConfig(real_time=False)) as world:
         yield world
 
 

@@ -107,3 +107,45 @@ def test_controller_config_loader_fills_a_layout() -> None:
     with pytest.raises(ConfigError, match=r"layout\.camera\.eye_mm"):
         load_dataclass(ToolCellLayout, {"camera": {"eye_mm": [0, 0, 1], "target_m": [0, 0, 0]}},
                        "tool_sorting.toml", "layout")  # fmt: skip
+
+
+def _arm_corners_in_view(world: SimWorld, q_rad: tuple[float, ...]) -> int:
+    """How many corners of the AUBO's link boxes at ``q_rad`` project into the image."""
+    from drivers.sim.camera import intrinsics_for
+
+    K = intrinsics_for(640, 480)
+    T_cam_base = np.linalg.inv(world.layout.camera.T_base_cam())
+    world.command_joints_rad("aubo", q_rad)
+    world.step(1500)
+    body = world.robot_body("aubo")
+    with world.lock:
+        n = world.client.getNumJoints(body)
+        boxes = [world.client.getAABB(body, i) for i in range(-1, n)]
+    seen = 0
+    for lo, hi in boxes:
+        corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                            for z in (lo[2], hi[2])])  # fmt: skip
+        p = (T_cam_base @ corners.T)[:3]
+        ahead = p[2] > 0.05
+        u = K.fx_px * p[0, ahead] / p[2, ahead] + K.cx_px
+        v = K.fy_px * p[1, ahead] / p[2, ahead] + K.cy_px
+        seen += int(np.sum((u >= 0) & (u < 640) & (v >= 0) & (v < 480)))
+    return seen
+
+
+def test_the_arm_parks_out_of_the_tool_cameras_view() -> None:
+    """At its home (the park pose) no part of the AUBO or its gripper lies inside the fixed
+    camera's image: a Perceive from home sees the whole bed. The old home over the bed hid
+    a fifth of the image. The controller's home is the same pose."""
+    from controller.cell_services import ToolPlannerConfig
+    from drivers.sim.layout import PARK_Q_RAD
+
+    lay = default_tool_cell()
+    assert lay.home_q_rad == PARK_Q_RAD == ToolPlannerConfig().home_rad
+    from pathlib import Path
+
+    with (Path(__file__).resolve().parents[3] / "config/robots/aubo_i5.toml").open("rb") as f:
+        assert tuple(tomllib.load(f)["robots"]["aubo"]["home_rad"]) == PARK_Q_RAD
+    with SimWorld(lay, WorldConfig(real_time=False)) as world:
+        assert _arm_corners_in_view(world, PARK_Q_RAD) == 0
+        assert _arm_corners_in_view(world, (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)) > 10

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -64,7 +65,10 @@ def test_aubo_plant_moves_the_arm_in_the_running_world() -> None:
 
 def test_jaw_plant_closes_on_object_and_reports_current() -> None:
     """The Fin Ray plant stops on a box, reports contact and force current, then opens."""
-    with SimWorld(default_tool_cell(), WorldConfig(real_time=False)) as world:
+    over_bed = dataclasses.replace(
+        default_tool_cell(), home_q_rad=(0.0, -0.26, 1.75, 0.44, 1.57, 0.0)
+    )
+    with SimWorld(over_bed, WorldConfig(real_time=False)) as world:
         T = world.tcp_pose("aubo")
         T_obj = np.eye(4)
         T_obj[:3, 3] = [T[0, 3], T[1, 3], 0.08]
