@@ -48,6 +48,10 @@ class ToolPerceptionConfig:
     max_height_m: float = 0.15
     min_points: int = 40
     min_score: float = 0.5
+    # Frames looked at before the bed counts as empty: a detector's score for a tool near
+    # the threshold moves with each frame's noise (measured: a pair of pliers at 0.47 in one
+    # frame and under 0.3 in the next), and "empty" ends the run.
+    empty_confirm_frames: int = 3
     max_points_kept: int = 3000
     stone_instance_base: int = 1001  # simulated distractor stones (not targets)
 
@@ -247,18 +251,24 @@ class CellPerception:
             # registration fits the segmenter's mask): the keys hold across frames.
             return Percept(tuple(targets), bool(targets) or not poor, 1, self.source, poor,
                            keys_stable=True)  # fmt: skip
-        masks = self._masks(frame)
-        targets = []
-        missed = 0
-        for key, label, score, mask, outline in masks:
-            t = self._tool_target(frame, key, label, score, mask, outline)
-            if t is None:
-                missed += 1
-            else:
-                targets.append(t)
+        frames = 1
+        while True:
+            masks = self._masks(frame)
+            targets = []
+            missed = 0
+            for key, label, score, mask, outline in masks:
+                t = self._tool_target(frame, key, label, score, mask, outline)
+                if t is None:
+                    missed += 1
+                else:
+                    targets.append(t)
+            if masks or frames >= max(self._cfg.empty_confirm_frames, 1):
+                break
+            frame = self._camera.capture(timeout_s)  # nothing seen: look again first
+            frames += 1
         quality_ok = not masks or bool(targets)
         detail = f"{missed} of {len(masks)} masks without enough depth" if missed else ""
-        return Percept(tuple(targets), quality_ok, 1, self.source, detail)
+        return Percept(tuple(targets), quality_ok, frames, self.source, detail)
 
     def _masks(self, frame: RGBDFrame) -> list[tuple[str, str, float, NDArray[np.bool_], str]]:
         """(key, label, score, mask, outline) per object; outline ``mask`` for a rendered or

@@ -245,3 +245,69 @@ def test_each_cell_loads_its_own_shipped_model() -> None:
     det = load_detector(replace(cfg, perception=replace(cfg.perception, weights=None)))
     assert SHIPPED_WEIGHTS["tools"] == "ra-yolo-n-tools.pt"
     assert set(det.class_names) == {"drill", "hammer", "pliers", "screwdriver", "wrench"}
+
+
+class _BedCamera:
+    """A camera 0.8 m over the bed looking straight down at a 25 mm tall bar; counts frames."""
+
+    name = "bed"
+
+    def __init__(self) -> None:
+        from drivers.base import CameraIntrinsics
+
+        self.K = CameraIntrinsics(160, 120, 150.0, 150.0, 80.0, 60.0)
+        self.captured = 0
+
+    def connect(self, timeout_s: float) -> None:
+        """Nothing to open."""
+
+    def close(self) -> None:
+        """Nothing to close."""
+
+    def intrinsics(self) -> Any:
+        """The pinhole model."""
+        return self.K
+
+    def capture(self, timeout_s: float) -> Any:
+        from drivers.base import RGBDFrame
+
+        depth = np.full((120, 160), 0.8, dtype=np.float32)
+        depth[55:65, 40:120] = 0.775  # a bar 25 mm above the bed
+        self.captured += 1
+        rgb = np.zeros((120, 160, 3), dtype=np.uint8)
+        return RGBDFrame(rgb, depth, self.K, float(self.captured), self.captured)
+
+
+class _ShyDetector:
+    """Finds the bar from the ``n``-th frame on (a score near the threshold)."""
+
+    def __init__(self, n: int) -> None:
+        self.n, self.calls = n, 0
+
+    def detect(self, rgb: np.ndarray) -> list[Any]:
+        from perception.infer import Detection2D
+
+        self.calls += 1
+        if self.calls < self.n:
+            return []
+        return [Detection2D(3, "screwdriver", 0.45, (38.0, 53.0, 122.0, 67.0))]
+
+
+def test_an_empty_looking_bed_is_looked_at_again_before_it_counts_as_empty() -> None:
+    """No detection in a frame is not yet an empty bed: up to ``empty_confirm_frames``
+    frames are taken; the third finds the tool. An empty bed costs exactly that many."""
+    from controller.cell_services import CellPerception
+
+    T_base_cam = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_base_cam[:3, 3] = (0.5, 0.0, 0.8)
+    for n, expect_targets, expect_frames in ((3, 1, 3), (9, 0, 3), (1, 1, 1)):
+        cam, det = _BedCamera(), _ShyDetector(n)
+        cfg = ToolPerceptionConfig(min_score=0.3, min_points=20, empty_confirm_frames=3)
+        perception = CellPerception(cam, T_base_cam, "model", ("screwdriver",), cfg, det)
+        p = perception.perceive("tools", 5.0)
+        assert (len(p.targets), p.frames_used, cam.captured) == (
+            expect_targets, expect_frames, expect_frames,
+        )  # fmt: skip
+        if expect_targets:
+            assert p.targets[0].label == "screwdriver"
+            assert p.targets[0].data["outline"] == "relief"
