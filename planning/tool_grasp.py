@@ -107,6 +107,10 @@ class ToolGraspConfig:
     bins_base_m: Mapping[str, tuple[float, float, float]] = field(default_factory=_default_bins)
     lift_height_m: float = 0.20  # paper 001: lifted 20 cm and held
     approach_height_m: float = 0.10  # pregrasp above the grasp
+    # The free move to the pregrasp goes through a pose this high over it (TCP z in the
+    # base frame): a straight joint-space line from the park pose or a bin dips, and the
+    # open fingers swept a 75 mm drill 8 cm along the bed on the way to its neighbour.
+    transit_height_m: float = 0.25
     carry_height_m: float = 0.25  # above the bin opening before release
     release_height_m: float = 0.10  # above the bin opening, where the fingers open
     min_width_m: float = 0.010  # Table 1 size range
@@ -369,6 +373,8 @@ class ToolGraspPlanner:
         pre = self.robot.ik_tcp(T_pre, cfg.T_flange_tcp, q_ref)
         if not pre.ok:
             return None
+        T_above = T_pre.copy()
+        T_above[2, 3] = max(T_pre[2, 3], cfg.transit_height_m)
         for q_pre in pre.solutions_rad[:4]:  # the closest few branches
             down = self._line(q_pre, T_grasp)
             if down is None:
@@ -376,9 +382,11 @@ class ToolGraspPlanner:
             up = self._line(down[-1], T_lift)
             if up is None:
                 continue
+            above = self.robot.ik_tcp(T_above, cfg.T_flange_tcp, q_pre)
+            via = [above.best_rad] if above.ok and T_above[2, 3] > T_pre[2, 3] + 1e-6 else []
             s = cfg.approach_speed_scale
             return (
-                self._segment("pregrasp", q_pre, T_pre, "joint", 1.0, "open"),
+                self._segment("pregrasp", np.array([*via, q_pre]), T_pre, "joint", 1.0, "open"),
                 self._segment("grasp", down, T_grasp, "cartesian", s, "close"),
                 self._segment("lift", up, T_lift, "cartesian", s, "none"),
             )

@@ -200,7 +200,7 @@ def test_golden_seeded_scene() -> None:
         assert plan.force_n == pytest.approx(force, abs=1e-3)
         assert plan.actuation_mm == pytest.approx(act, abs=1e-3)
         assert plan.motor_torque_nm == pytest.approx(torque, abs=1e-4)
-        np.testing.assert_allclose(plan.waypoints[0].q_rad[0], q_pre, atol=1e-4)
+        np.testing.assert_allclose(plan.waypoints[0].q_rad[-1], q_pre, atol=1e-4)
 
 
 def _cell(extra: tuple[Box, ...] = ()) -> CellCollisionModel:
@@ -247,3 +247,19 @@ def test_release_lays_the_tool_along_its_bins_long_side(yaw: float) -> None:
     bx, by, _ = CFG.bins_base_m["drill"]
     off = (tool_axis - math.atan2(by, bx) + math.pi / 2) % math.pi - math.pi / 2
     assert abs(off) < math.radians(1.0)
+
+
+def test_the_free_move_to_the_pregrasp_passes_over_the_transit_height() -> None:
+    """The pregrasp segment first reaches a pose at ``transit_height_m`` over the pregrasp,
+    then drops to it: the open fingers never sweep low across the bed's other tools."""
+    plan = ToolGraspPlanner().plan(_target("drill"))
+    assert plan.ok, plan.reason
+    pre = plan.waypoints[0]
+    assert pre.name == "pregrasp"
+    assert len(pre.q_rad) == 2
+    above, at = _tcp(pre.q_rad)
+    assert above[2, 3] == pytest.approx(CFG.transit_height_m, abs=1e-6)
+    np.testing.assert_allclose(above[:2, 3], at[:2, 3], atol=1e-6)
+    assert at[2, 3] == pytest.approx(plan.T_base_tcp_grasp[2, 3] + CFG.approach_height_m, abs=1e-6)
+    high = dataclasses.replace(CFG, transit_height_m=0.0)  # no higher than the pregrasp: none
+    assert len(ToolGraspPlanner(high).plan(_target("drill")).waypoints[0].q_rad) == 1
