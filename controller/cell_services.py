@@ -356,6 +356,10 @@ class ToolPlannerConfig:
     # The park pose out of the fixed camera's view (``drivers.sim.layout.PARK_Q_RAD``): the
     # arm goes here to rehome, and a Perceive from here sees the whole bed.
     home_rad: tuple[float, ...] = (-1.57, 0.3, 1.9, 0.0, 1.57, 0.0)
+    # The arm over the bed's middle, facing it: the IK branch of every pick is the one
+    # nearest this, not the one nearest wherever the arm is. From the park pose the
+    # nearest branch reached over the shoulder (A1 -160°) and its upper arm hit the tools.
+    work_reference_rad: tuple[float, ...] = (0.0, -0.26, 1.74, 0.43, 1.57, 0.0)
     tcp_depth_m: float = 0.14  # flange to the point between the fingertip pads
     pad_below_tcp_m: float = 0.03  # the pads reach this far past the TCP
     bed_clearance_m: float = 0.004  # fingertips stay this high over the bed
@@ -421,7 +425,7 @@ class ToolPlanner:
 
         cfg = self.config
         role = cfg.picker_role
-        q_now = np.asarray(q_by_role.get(role, cfg.home_rad), dtype=np.float64)
+        q_ref = np.asarray(cfg.work_reference_rad, dtype=np.float64)
         params = self._grasp_cfg.classes.get(target.label)
         offset = np.asarray(params.com_offset_m if params is not None else (0.0, 0.0, 0.0))
         T0 = np.asarray(target.T_base_obj, dtype=np.float64)
@@ -455,7 +459,7 @@ class ToolPlanner:
             T,
         )
         for planner in (*self._firm, self._planner):
-            gp = planner.plan(tt, q_now)
+            gp = planner.plan(tt, q_ref)
             if gp.ok or gp.reason not in ("force_beyond_finger_range", "torque_over_rating"):
                 break
         meta: dict[str, Any] = {"width_m": round(width, 4), "force_n": round(gp.force_n, 2),

@@ -311,3 +311,23 @@ def test_an_empty_looking_bed_is_looked_at_again_before_it_counts_as_empty() -> 
         if expect_targets:
             assert p.targets[0].label == "screwdriver"
             assert p.targets[0].data["outline"] == "relief"
+
+
+def test_picks_take_the_forward_ik_branch_from_the_park_pose() -> None:
+    """A drill at (0.35, 0.24) planned with the arm parked at A1 = -90°: the pick faces
+    the bed (A1 within 1.2 rad of the target's bearing), not the over-the-shoulder branch
+    (A1 -160°, shoulder past vertical) that lies nearer the park pose in joint space and
+    swept the upper arm through the tools."""
+    planner = ToolPlanner(ToolPlannerConfig())
+    pts = _box_points(-2.22, 0.33, 0.08, 0.066)
+    pts[:, :2] += np.array([0.35, 0.24]) - np.array([0.5, 0.1])
+    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    assert found is not None
+    T, extent, sil, depth = found
+    target = Target("1", "drill", 0.9, T, extent,
+                    {"points_base_m": sil, "com_base_m": visible_centroid(depth, 0.0)})  # fmt: skip
+    plan = planner.plan(target, {"picker": planner.config.home_rad})
+    assert plan.ok, plan.reason
+    for q in plan.approach[0].path.waypoints_rad:
+        assert abs(q[0] - math.atan2(0.24, 0.35)) < 1.2
+        assert q[1] < 1.0  # the shoulder leans toward the bed, not back over the base
