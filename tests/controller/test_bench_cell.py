@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from conftest import CELLCTL, ENV
 
-from controller.bench_cell import (
+from controller.bench_score import (
     aggregate,
     format_cell_bench,
     job_ledger,

@@ -1,0 +1,368 @@
+"""Scoring of ``cellctl bench cell``: the simulated world's verdict on each trial.
+
+A tools trial is one tool on the bed: success when it lies in its own class's bin and its
+job was booked done (after the 20 cm lift, the 5 s hold and the release), failures put in
+paper 001's classes from what happened to it. A logs trial is one log: stable grasp and
+task-relevant success as paper 000 counts them, joint-fit error and preparation time.
+``aggregate`` folds the scenes into the numbers ``format_cell_bench`` prints.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import math
+import statistics
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+MATCH_RADIUS_M = 0.10  # a job's first perceived centre to a tool's start pose
+FAILURE_CLASSES = (
+    "perception interference",
+    "coordinate drift",
+    "dynamic slippage",
+    "other",
+)
+_CAUSE_CLASS = {
+    "perception_miss": "perception interference",
+    "coordinate_drift": "coordinate drift",
+    "slip": "dynamic slippage",
+}
+PREP_STATES = ("Perceive", "Plan", "Approach", "Grasp")
+PAPER: dict[str, dict[str, float]] = {
+    # paper 001 Table 20 and section 3.4.3 (mean TCT 4.12 s in A, 4.94 s in B)
+    "tools": {"A": 0.952, "B": 0.884, "tct_A_s": 4.12, "tct_B_s": 4.94},
+    "logs": {"stable": 0.71, "task_relevant": 0.65},
+}
+
+
+def _in_bin(T_list: Sequence[Sequence[float]], bin_spec: Mapping[str, Any]) -> bool:
+    """Over the bin's floor and below its rim plus a tool's size (a drill may lean out)."""
+    T = np.asarray(T_list, dtype=np.float64)
+    x, y, _ = bin_spec["pose"]["xyz_m"]
+    a = float(bin_spec["pose"]["rpy_rad"][2])
+    size = bin_spec["size_m"]
+    d = T[:2, 3] - np.array([x, y])
+    c, s = math.cos(a), math.sin(a)
+    local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+    return bool(
+        np.all(np.abs(local) <= np.asarray(size[:2]) / 2) and -0.01 < T[2, 3] < size[2] + 0.12
+    )
+
+
+def _bin_of(T_list: Sequence[Sequence[float]], bins: Mapping[str, Any]) -> str | None:
+    return next((name for name, b in bins.items() if _in_bin(T_list, b)), None)
+
+
+def cause_of(fault: str | None) -> str:
+    """``"slip in Work_Transfer_Carry: ..."`` → ``slip``."""
+    return "" if not fault else fault.split(" ", 1)[0]
+
+
+def score_tool_scene(
+    initial: Mapping[str, Any],
+    final: Mapping[str, Any],
+    bins: Mapping[str, Any],
+    jobs: Sequence[Mapping[str, Any]],
+    fault_counts: Mapping[int, Counter[str]],
+) -> list[dict[str, Any]]:
+    """One row per tool on the bed: class, success, failure class, TCT, recoveries.
+
+    ``jobs``: the job store's rows (``JobRecord.as_dict``); ``fault_counts``: faults per
+    job id (from the job events); ``initial``/``final``: the sim host's world states.
+    """
+    labels = {int(k): str(v) for k, v in initial["labels"].items()}
+    start = {int(k): np.asarray(v)[:2, 3] for k, v in initial["poses"].items() if int(k) in labels}
+    end = {int(k): v for k, v in final["poses"].items()}
+    dropped = Counter(
+        int(inst)
+        for kind, _robot, inst, *_ in final.get("hold_events", [])
+        if kind == "dropped" and inst is not None
+    )
+    by_inst: dict[int, list[Mapping[str, Any]]] = {i: [] for i in labels}
+    unmatched_done: list[Mapping[str, Any]] = []
+    for j in jobs:
+        p = j.get("hint", {}).get("p_base_m")
+        if p is None:
+            continue
+        d = {i: float(np.linalg.norm(np.asarray(p[:2]) - s)) for i, s in start.items()}
+        i = min(d, key=d.__getitem__) if d else None
+        if i is not None and d[i] <= MATCH_RADIUS_M:
+            by_inst[i].append(j)
+        elif j["status"] == "done":
+            unmatched_done.append(j)
+    # A job opened after its tool was pushed from where it lay has a first position far
+    # from the tool's start: a done one is the tool of its class that lies in that
+    # class's bin with no done job of its own.
+    for j in unmatched_done:
+        for i, label in sorted(labels.items()):
+            if (label == j["label"] and i in end and _bin_of(end[i], bins) == label
+                    and not any(x["status"] == "done" for x in by_inst[i])):  # fmt: skip
+                by_inst[i].append(j)
+                break
+    rows = []
+    for i, label in sorted(labels.items()):
+        js = by_inst[i]
+        done = [j for j in js if j["status"] == "done"]
+        landed = _bin_of(end[i], bins) if i in end else None
+        ok = bool(done) and landed == label
+        faults = Counter[str]()
+        for j in js:
+            faults.update(fault_counts.get(int(j["id"]), Counter()))
+        if ok:
+            failure = ""
+        elif not js:
+            failure = "perception interference"  # never detected
+        elif landed is not None and landed != label:
+            failure = "perception interference"  # classified as another tool
+        elif dropped[i] or any(cause_of(j.get("last_fault")) == "slip" for j in js):
+            failure = "dynamic slippage"
+        else:
+            causes = [cause_of(j.get("last_fault")) for j in js if j.get("last_fault")]
+            last = causes[-1] if causes else ""
+            failure = _CAUSE_CLASS.get(last, "other")
+        rows.append(
+            {
+                "instance": i,
+                "class": label,
+                "success": ok,
+                "failure": failure,
+                "landed_in": landed,
+                "jobs": len(js),
+                "done_jobs": len(done),
+                "tct_s": done[-1]["cycle_time_s"] if ok else None,
+                "faults": dict(faults),
+                "recovered": ok and sum(faults.values()) > 0,
+            }
+        )
+    return rows
+
+
+def job_ledger(
+    rows: Sequence[Mapping[str, Any]], jobs: Sequence[Mapping[str, Any]]
+) -> dict[str, int]:
+    """Lost and duplicated jobs of a tool scene.
+
+    Lost: a tool that was moved into a bin with no job at all for it (the work was done
+    and no record says so). Duplicated: a tool with more than one done job. Open: jobs
+    left pending or active (a run that ended in ``Failed`` puts its job back to pending:
+    kept in the store for the next run, not lost).
+    Unbooked: a tool in its own bin whose jobs were all closed otherwise (a controller
+    killed between the release and the booking: the restarted one cannot find it again
+    on the bed and skips the job, which says so).
+    """
+    open_jobs = sum(1 for j in jobs if j["status"] in ("pending", "active"))
+    jobless = sum(1 for r in rows if r["landed_in"] is not None and r["jobs"] == 0)
+    unbooked = sum(
+        1 for r in rows if r["landed_in"] == r["class"] and r["jobs"] and not r["done_jobs"]
+    )
+    dup = sum(max(int(r["done_jobs"]) - 1, 0) for r in rows)
+    return {"lost": jobless, "duplicated": dup, "open": open_jobs,
+            "unbooked": unbooked}  # fmt: skip
+
+
+def _iso_s(ts: str) -> float:
+    from datetime import datetime
+
+    return datetime.fromisoformat(ts.replace("Z", "+00:00")).timestamp()
+
+
+def read_log_lines(log_dir: Path) -> list[dict[str, Any]]:
+    """Every JSON line of a run's log files, oldest file first."""
+    files = sorted(log_dir.glob("*.jsonl*"), key=lambda p: (-_backup_no(p), p.name))
+    out = []
+    for f in files:
+        for line in f.read_text(encoding="utf-8", errors="replace").splitlines():
+            with contextlib.suppress(ValueError):
+                out.append(json.loads(line))
+    return out
+
+
+def _backup_no(p: Path) -> int:
+    tail = p.name.rsplit(".", 1)[-1]
+    return int(tail) if tail.isdigit() else 0
+
+
+def score_log_jobs(
+    lines: Sequence[Mapping[str, Any]], jobs: Sequence[Mapping[str, Any]], tolerance_mm: float
+) -> list[dict[str, Any]]:
+    """One row per log job: stable grasp, task-relevant success, joint errors, prep time."""
+    by_job: dict[int, list[Mapping[str, Any]]] = {}
+    for ln in lines:
+        j = ln.get("job")
+        if isinstance(j, int):
+            by_job.setdefault(j, []).append(ln)
+    rows = []
+    for job in jobs:
+        jl = by_job.get(int(job["id"]), [])
+        entered = [(ln["state"], _iso_s(ln["ts"])) for ln in jl if ln["event"] == "state_entered"]
+        presented = any(s.startswith("Work_Mill") for s, _ in entered)
+        faults = [(ln.get("cause"), str(ln.get("from_state", ""))) for ln in jl
+                  if ln["event"] == "fault_raised"]  # fmt: skip
+        unstable = any(c in ("slip", "coordinate_drift") and fs.startswith("Work")
+                       for c, fs in faults)  # fmt: skip
+        errors = [float(ln["error_mm"]) for ln in jl if ln["event"] == "joint_milled"]
+        collided = any(c == "collision_risk" for c, _ in faults)
+        done = job["status"] == "done"
+        prep = 0.0
+        for (s, t), (_, t_next) in itertools.pairwise(entered):
+            if s.split("_", 1)[0] in PREP_STATES:
+                prep += t_next - t
+        total = (entered[-1][1] - entered[0][1]) if len(entered) > 1 else None
+        rows.append(
+            {
+                "job": int(job["id"]),
+                "log": job.get("label"),
+                "status": job["status"],
+                "stable_grasp": presented and not unstable,
+                "task_relevant": done
+                and bool(errors)
+                and max(errors) <= tolerance_mm
+                and not collided,
+                "joint_errors_mm": errors,
+                "prep_s": round(prep, 3),
+                "total_s": None if total is None else round(total, 3),
+                "faults": [c for c, _ in faults],
+            }
+        )
+    return rows
+
+
+def per_log(rows: Sequence[Mapping[str, Any]], n_logs: int) -> list[dict[str, Any]]:
+    """One trial per log of the scene: its done job's row (else its last job's), and a
+    failed row for each log that never got a job (not recognised)."""
+    by_log: dict[str, Mapping[str, Any]] = {}
+    for r in rows:
+        if r["status"] == "done" or by_log.get(str(r["log"]), {}).get("status") != "done":
+            by_log[str(r["log"])] = r
+    out = [dict(r) for r in by_log.values()]
+    for k in range(max(n_logs - len(out), 0)):
+        out.append({"job": None, "log": f"unrecognised-{k}", "status": "no job",
+                    "stable_grasp": False, "task_relevant": False, "joint_errors_mm": [],
+                    "prep_s": 0.0, "total_s": None, "faults": []})  # fmt: skip
+    return out
+
+
+def _pct(xs: Sequence[float], q: float) -> float | None:
+    return float(np.percentile(xs, q)) if xs else None
+
+
+def aggregate(cell: str, scenes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """The benchmark's numbers from the scored scenes."""
+    trials = [t for s in scenes for t in s.get("trials", [])]
+    injected = Counter[str]()
+    for s in scenes:
+        injected.update(s.get("injected", {}))
+    ledger = Counter[str]()
+    for s in scenes:
+        ledger.update(s.get("ledger", {}))
+    out: dict[str, Any] = {
+        "cell": cell,
+        "scenes": len(scenes),
+        "scene_errors": [s["error"] for s in scenes if s.get("error")],
+        "restarts": sum(int(s.get("restarts", 0)) for s in scenes),
+        "injected_faults": dict(injected),
+        "injected_total": sum(injected.values()),
+        "lost_jobs": ledger["lost"],
+        "duplicated_jobs": ledger["duplicated"],
+        "unbooked_deliveries": ledger["unbooked"],
+        "open_jobs": ledger["open"],
+        "wall_s": round(sum(float(s.get("wall_s", 0.0)) for s in scenes), 1),
+    }
+    if cell == "tools":
+        ok = [t for t in trials if t["success"]]
+        tct = [float(t["tct_s"]) for t in ok if t["tct_s"] is not None]
+        per_class: dict[str, Any] = {}
+        for name in sorted({t["class"] for t in trials}):
+            ts = [t for t in trials if t["class"] == name]
+            ct = [float(t["tct_s"]) for t in ts if t["success"] and t["tct_s"] is not None]
+            per_class[name] = {
+                "trials": len(ts),
+                "success_rate": sum(t["success"] for t in ts) / len(ts),
+                "tct_median_s": statistics.median(ct) if ct else None,
+            }
+        failures = Counter(t["failure"] for t in trials if not t["success"])
+        recovered = [t for t in trials if sum(t["faults"].values()) > 0]
+        out.update(
+            trials=len(trials),
+            success_rate=len(ok) / len(trials) if trials else None,
+            tct_median_s=statistics.median(tct) if tct else None,
+            tct_p90_s=_pct(tct, 90),
+            tct_s=tct,
+            per_class=per_class,
+            failures={k: failures.get(k, 0) for k in FAILURE_CLASSES},
+            trials_with_recovery=len(recovered),
+            recoveries_saved=sum(t["success"] for t in recovered),
+        )
+    else:
+        n = len(trials)
+        errs = [e for t in trials for e in t["joint_errors_mm"]]
+        prep = [t["prep_s"] for t in trials if t["total_s"]]
+        total = [t["total_s"] for t in trials if t["total_s"]]
+        out.update(
+            logs=n,
+            stable_grasp_rate=sum(t["stable_grasp"] for t in trials) / n if n else None,
+            task_relevant_rate=sum(t["task_relevant"] for t in trials) / n if n else None,
+            joint_error_mean_mm=statistics.fmean(errs) if errs else None,
+            joint_error_max_mm=max(errs) if errs else None,
+            prep_median_s=statistics.median(prep) if prep else None,
+            prep_mean_s=statistics.fmean(prep) if prep else None,
+            total_median_s=statistics.median(total) if total else None,
+        )
+    return out
+
+
+def format_cell_bench(res: Mapping[str, Any], scenario: str) -> str:
+    """Readable lines."""
+
+    def f(v: Any, unit: str = "", pct: bool = False) -> str:
+        if v is None:
+            return "-"
+        return f"{100 * v:.1f} %" if pct else f"{v:.2f}{unit}"
+
+    lines = [f"bench cell {res['cell']}: {res['scenes']} scenes, wall {res['wall_s']:.0f} s"]
+    if res["cell"] == "tools":
+        paper = PAPER["tools"].get(scenario)
+        lines += [
+            f"  scenario {scenario}: {res['trials']} trials, success "
+            f"{f(res['success_rate'], pct=True)} (paper 001: {f(paper, pct=True)})",
+            f"  task completion time: median {f(res['tct_median_s'], ' s')}, "
+            f"p90 {f(res['tct_p90_s'], ' s')} (paper 001 mean: "
+            f"{f(PAPER['tools'].get(f'tct_{scenario}_s'), ' s')}; ours includes the 5 s hold)",
+        ]
+        for name, c in res["per_class"].items():
+            lines.append(
+                f"    {name:12s} {c['trials']:4d} trials  success "
+                f"{f(c['success_rate'], pct=True):>8s}  TCT median {f(c['tct_median_s'], ' s')}"
+            )
+        fails = ", ".join(f"{k} {v}" for k, v in res["failures"].items())
+        lines.append(f"  failures: {fails}")
+        lines.append(
+            f"  trials with a recovery: {res['trials_with_recovery']}, "
+            f"saved by it: {res['recoveries_saved']}"
+        )
+    else:
+        lines += [
+            f"  logs: {res['logs']}, stable grasp {f(res['stable_grasp_rate'], pct=True)} "
+            f"(paper 000: 71 %), task-relevant {f(res['task_relevant_rate'], pct=True)} "
+            f"(paper 000: 65 %)",
+            f"  joint-fit error: mean {f(res['joint_error_mean_mm'], ' mm')}, "
+            f"max {f(res['joint_error_max_mm'], ' mm')}",
+            f"  preparation per log: median {f(res['prep_median_s'], ' s')} of "
+            f"{f(res['total_median_s'], ' s')} in all",
+        ]
+    inj = ", ".join(f"{k} {v}" for k, v in sorted(res["injected_faults"].items())) or "none"
+    lines.append(
+        f"  injected faults: {res['injected_total']} ({inj}); controller restarts "
+        f"{res['restarts']}; lost jobs {res['lost_jobs']}, duplicated jobs "
+        f"{res['duplicated_jobs']}, delivered but not booked {res['unbooked_deliveries']}, "
+        f"left open (runs ended in Failed) {res['open_jobs']}"
+    )
+    for e in res["scene_errors"]:
+        lines.append(f"  scene error: {e}")
+    return "\n".join(lines)
