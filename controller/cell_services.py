@@ -52,6 +52,10 @@ class ToolPerceptionConfig:
     # the threshold moves with each frame's noise (measured: a pair of pliers at 0.47 in one
     # frame and under 0.3 in the next), and "empty" ends the run.
     empty_confirm_frames: int = 3
+    # ... and in those frames a detection down to this score counts: once nothing above
+    # ``min_score`` is left, a tool scored just under it (pliers at 0.29-0.31 in clutter
+    # the detector was trained on less) is worth a pick before the run ends.
+    min_score_when_empty: float = 0.25
     max_points_kept: int = 3000
     stone_instance_base: int = 1001  # simulated distractor stones (not targets)
 
@@ -237,6 +241,8 @@ class CellPerception:
         self._detector = detector
         self._log_localiser = log_localiser
         self._frames = 0  # detections are keyed per frame: "f<frame>d<index>"
+        # The last frame's detections under ``min_score`` but above ``min_score_when_empty``.
+        self._low_scored: list[tuple[str, str, float, NDArray[np.bool_], str]] = []
 
     def perceive(self, cell: CellKind, timeout_s: float) -> Percept:
         """One frame, masks, localisation; ``quality_ok`` False when nothing has depth."""
@@ -254,6 +260,8 @@ class CellPerception:
         frames = 1
         while True:
             masks = self._masks(frame)
+            if not masks and self.source == "model":
+                masks = self._low_scored
             targets = []
             missed = 0
             for key, label, score, mask, outline in masks:
@@ -290,8 +298,10 @@ class CellPerception:
         dets = self._detector.detect(frame.rgb)
         self._frames += 1
         out = []
+        self._low_scored = []
+        floor = min(self._cfg.min_score, self._cfg.min_score_when_empty)
         for k, d in enumerate(dets):
-            if d.score < self._cfg.min_score or d.class_name not in self._names:
+            if d.score < floor or d.class_name not in self._names:
                 continue
             mask: NDArray[np.bool_] | None = None
             outline = "mask"
@@ -308,7 +318,8 @@ class CellPerception:
                 continue
             # A detection's index means nothing in the next frame: a key unique to this
             # frame makes the job book match jobs to detections by label and position.
-            out.append((f"f{self._frames}d{k}", d.class_name, float(d.score), mask, outline))
+            row = (f"f{self._frames}d{k}", d.class_name, float(d.score), mask, outline)
+            (out if d.score >= self._cfg.min_score else self._low_scored).append(row)
         return out
 
     def _tool_target(

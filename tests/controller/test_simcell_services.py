@@ -281,8 +281,8 @@ class _BedCamera:
 class _ShyDetector:
     """Finds the bar from the ``n``-th frame on (a score near the threshold)."""
 
-    def __init__(self, n: int) -> None:
-        self.n, self.calls = n, 0
+    def __init__(self, n: int, score: float = 0.45) -> None:
+        self.n, self.calls, self.score = n, 0, score
 
     def detect(self, rgb: np.ndarray) -> list[Any]:
         from perception.infer import Detection2D
@@ -290,7 +290,7 @@ class _ShyDetector:
         self.calls += 1
         if self.calls < self.n:
             return []
-        return [Detection2D(3, "screwdriver", 0.45, (38.0, 53.0, 122.0, 67.0))]
+        return [Detection2D(3, "screwdriver", self.score, (38.0, 53.0, 122.0, 67.0))]
 
 
 def test_an_empty_looking_bed_is_looked_at_again_before_it_counts_as_empty() -> None:
@@ -311,6 +311,15 @@ def test_an_empty_looking_bed_is_looked_at_again_before_it_counts_as_empty() -> 
         if expect_targets:
             assert p.targets[0].label == "screwdriver"
             assert p.targets[0].data["outline"] == "relief"
+    # Under ``min_score`` a detection counts only where nothing scores above it, and only
+    # down to ``min_score_when_empty``.
+    cfg = ToolPerceptionConfig(min_score=0.3, min_points=20, min_score_when_empty=0.25)
+    for score, expect_targets, expect_frames in ((0.27, 1, 1), (0.22, 0, 3)):
+        cam, det = _BedCamera(), _ShyDetector(1, score)
+        p = CellPerception(cam, T_base_cam, "model", ("screwdriver",), cfg, det).perceive(
+            "tools", 5.0
+        )
+        assert (len(p.targets), p.frames_used) == (expect_targets, expect_frames)
 
 
 def test_picks_take_the_forward_ik_branch_from_the_park_pose() -> None:
