@@ -69,7 +69,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     """Evaluate weights on a dataset split."""
     from perception.metrics import eval_main
 
-    res = eval_main(Path(args.weights), Path(args.data), args.split, args.json, imgsz=args.imgsz)
+    res = eval_main(
+        Path(args.weights), Path(args.data), args.split, args.json, imgsz=args.imgsz,
+        flip_tta=args.flip_tta,
+    )  # fmt: skip
     if args.json:
         print(json.dumps(res, sort_keys=True, default=str))
     return 0
@@ -290,6 +293,7 @@ def add_commands(sub: Any) -> None:
     ev.add_argument("--data", required=True)
     ev.add_argument("--split", default="test")
     ev.add_argument("--imgsz", type=int, default=None, help="input side (default: trained)")
+    ev.add_argument("--flip-tta", action="store_true", help="add the mirrored image's boxes")
     ev.add_argument("--json", action="store_true")
     ev.set_defaults(func=cmd_eval)
 

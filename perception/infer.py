@@ -168,6 +168,24 @@ def batched_nms(
     return nms(boxes + offset, scores, iou_thr)
 
 
+def predict_boxes(
+    model: YOLOModel, x: torch.Tensor, flip_tta: bool = False
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``model.predict``; with ``flip_tta`` (box-only models) the mirrored batch's boxes,
+    mirrored back, join the candidates before NMS: a tool the network scores near the
+    threshold one way round often scores above it the other."""
+    preds, protos = model.predict(x)
+    if not flip_tta or protos is not None:
+        return preds, protos
+    mirrored, _ = model.predict(x.flip(-1))
+    w = float(x.shape[-1])
+    x1 = w - mirrored[:, 2]
+    x2 = w - mirrored[:, 0]
+    mirrored = mirrored.clone()
+    mirrored[:, 0], mirrored[:, 2] = x1, x2
+    return torch.cat((preds, mirrored), dim=2), None
+
+
 def non_max_suppression(
     preds: torch.Tensor,
     num_classes: int,
@@ -264,8 +282,10 @@ class Detector:
         device: str = "cpu",
         conf_thr: float = 0.25,
         iou_thr: float = 0.7,
+        flip_tta: bool = False,
     ) -> None:
         self.model = model.to(device).eval()
+        self.flip_tta = flip_tta
         self.meta = meta
         self.device = torch.device(device)
         self.conf_thr = conf_thr
@@ -311,7 +331,7 @@ class Detector:
         img, gain, (px, py) = letterbox(rgb, in_hw)
         x = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))).to(self.device)
         x = x[None].float() / 255.0
-        preds, protos = self.model.predict(x)
+        preds, protos = predict_boxes(self.model, x, self.flip_tta)
         det = non_max_suppression(preds, self.model.nc, self.conf_thr, self.iou_thr)[0]
         boxes = det[:, :4].clone()
         boxes[:, [0, 2]] = ((boxes[:, [0, 2]] - px) / gain).clamp(0, w0)

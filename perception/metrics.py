@@ -35,7 +35,7 @@ from perception.data import (
     list_images,
     load_data_config,
 )
-from perception.infer import load_weights, non_max_suppression
+from perception.infer import load_weights, non_max_suppression, predict_boxes
 from perception.loss import crop_mask_region
 from perception.model import NUM_MASKS, YOLOModel
 
@@ -317,6 +317,7 @@ def evaluate(
     *,
     conf_thr: float = 0.001,
     iou_thr: float = 0.7,
+    flip_tta: bool = False,
 ) -> EvalResult:
     """Run ``model`` over a loader of un-augmented batches and score it."""
     model.eval()
@@ -330,7 +331,7 @@ def evaluate(
         assert isinstance(batch, Batch)
         imgs = batch.images.to(device).float() / 255.0
         s_h, s_w = imgs.shape[2:]
-        preds, protos = model.predict(imgs)
+        preds, protos = predict_boxes(model, imgs, flip_tta)
         dets = non_max_suppression(preds, nc, conf_thr, iou_thr)
         t = batch.targets.to(device)
         scale = torch.tensor([s_w, s_h, s_w, s_h], device=device, dtype=t.dtype)
@@ -428,10 +429,12 @@ def eval_main(
     device: str = "cpu",
     out_dir: Path | None = None,
     imgsz: int | None = None,
+    flip_tta: bool = False,
 ) -> dict[str, Any]:
     """Evaluate a weights file on a split; returns the metrics as a JSON-able dict.
 
-    ``imgsz``: the network's input side (default: the one it was trained at).
+    ``imgsz``: the network's input side (default: the one it was trained at);
+    ``flip_tta``: add the mirrored image's boxes (``perception.infer.predict_boxes``).
 
     PR-curve and confusion-matrix PNGs (and with ``json_out`` the dict as
     ``eval_<split>.json``) go to ``out_dir``: by default beside the weights, or
@@ -453,7 +456,7 @@ def eval_main(
         segment=model.spec.segment,
     )
     loader: DataLoader[Any] = DataLoader(ds, batch_size=batch, shuffle=False, collate_fn=collate)
-    res = evaluate(model, loader, cfg.names, torch.device(device))
+    res = evaluate(model, loader, cfg.names, torch.device(device), flip_tta=flip_tta)
     if out_dir is None:
         out_dir = Path(weights).parent
         if not os.access(out_dir, os.W_OK):
@@ -468,6 +471,7 @@ def eval_main(
             "weights": str(weights),
             "data": str(data),
             "split": split,
+            "flip_tta": flip_tta,
             "model": meta.model_name,
             "plots_dir": str(out_dir),
         }

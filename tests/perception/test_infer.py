@@ -203,3 +203,30 @@ def test_masks_in_image_removes_letterbox_padding_and_crops_to_box() -> None:
     assert not masks[0][18:].any()
     assert masks[1][:8, :32].all()
     assert int(masks[1].sum()) == 8 * 32
+
+
+class _ColumnModel:
+    """A stand-in network: one candidate box (xyxy, input pixels) around the brightest
+    column of each image, class 0 at 0.9."""
+
+    def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, None]:
+        col = x.sum(dim=(1, 2)).argmax(dim=-1).float()  # (b,)
+        boxes = torch.stack([col - 2, torch.zeros_like(col), col + 3, torch.full_like(col, 8)], 1)
+        scores = torch.full((x.shape[0], 1), 0.9)
+        return torch.cat([boxes, scores], 1)[:, :, None], None
+
+
+def test_flip_tta_mirrors_the_mirrored_boxes_back() -> None:
+    """With ``flip_tta`` the candidates are the image's and the mirrored image's, the
+    latter mapped back into the original's pixels: both land on the same column."""
+    from perception.infer import predict_boxes
+
+    x = torch.zeros((1, 3, 16, 64))
+    x[..., 10] = 1.0
+    plain, _ = predict_boxes(_ColumnModel(), x)  # type: ignore[arg-type]
+    both, _ = predict_boxes(_ColumnModel(), x, flip_tta=True)  # type: ignore[arg-type]
+    assert plain.shape == (1, 5, 1)
+    assert both.shape == (1, 5, 2)
+    torch.testing.assert_close(both[0, :4, 0], torch.tensor([8.0, 0.0, 13.0, 8.0]))
+    # The mirrored image's column is 53: its box [51, 56] maps back to [8, 13].
+    torch.testing.assert_close(both[0, :4, 1], torch.tensor([8.0, 0.0, 13.0, 8.0]))
