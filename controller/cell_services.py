@@ -379,6 +379,7 @@ class ToolPlannerConfig:
     grip_speed_m_s: float = 0.05
     width_tolerance_m: float = 0.015  # depth misses the rounded flanks of a tool
     width_range_m: tuple[float, float] = (0.012, 0.095)  # leaves 12 mm a side when open
+    relief_width_max_m: float = 0.11  # a relief outline's station, when none is in range
     retreat_m: float = 0.10
     carry_height_m: float = 0.25  # over the bin's top edge
     release_height_m: float = 0.23  # a short descent: lower, the upper arm meets the bin walls
@@ -450,6 +451,11 @@ class ToolPlanner:
         pts = target.data.get("points_base_m")
         if pts is not None:
             found = grasp_station(pts, T0, target.extent_m[0], x_pref, cfg.width_range_m)
+            if found is None and target.data.get("outline") == "relief":
+                # A relief that a neighbour joins (a heap) is wider than the tool all
+                # along: close at full opening where it is narrowest enough to try.
+                found = grasp_station(pts, T0, target.extent_m[0], x_pref,
+                                      (cfg.width_range_m[0], cfg.relief_width_max_m))  # fmt: skip
             if found is None:
                 return CellPlan(
                     False, FaultCause.IK_UNREACHABLE,

@@ -88,7 +88,7 @@ class JobBook:
 
         With stable keys (a log named by its scan) a done job's object counts too: a
         milled log seen again on the outfeed is not new work."""
-        from states.perceive import MATCH_RADIUS_M
+        from states.perceive import GIVEN_UP_RADIUS_M
 
         if keys_stable and any(r.object_key == target.key for r in self.store.by_status("done")):
             return True
@@ -100,7 +100,7 @@ class JobBook:
             hint = rec.hint.get("p_base_m")
             if rec.label == target.label and hint is not None:
                 d = sum((a - float(b)) ** 2 for a, b in zip(hint, target.p_base_m, strict=True))
-                if d**0.5 <= MATCH_RADIUS_M:
+                if d**0.5 <= GIVEN_UP_RADIUS_M:
                     return True
         return False
 

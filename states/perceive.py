@@ -22,6 +22,9 @@ MATCH_RADIUS_M = 0.10
 # A detection of another class this close to where the job's object was last seen is that
 # object with its class flipped (a detector's near-tie; a push by a failed grasp turns it).
 MATCH_RADIUS_ANY_LABEL_M = 0.04
+# A skipped or failed job's object, seen again, is this close to where it was last seen;
+# another tool of its class further away is new work (in a heap, tools lie 5-10 cm apart).
+GIVEN_UP_RADIUS_M = 0.04
 
 
 def match_target(

@@ -152,3 +152,19 @@ def test_a_pending_tool_is_found_where_it_was_last_seen(tmp_path: Path) -> None:
         assert match_target(pending, (far,)) is None
         # Its own class wins over a nearer detection of another class.
         assert match_target(pending, (flipped, again)) is again
+
+
+def test_a_skipped_tool_blocks_only_its_own_place(tmp_path: Path) -> None:
+    """After a job is skipped, the same class 2 cm away is that tool (given up); 6 cm
+    away it is another one (new work), as in a heap of drills."""
+    from controller.jobbook import JobBook
+    from states.perceive import GIVEN_UP_RADIUS_M
+
+    with JobStore(tmp_path) as store:
+        book = JobBook(store, "tool_sorting")
+        job = book.create(_tool("f1d0", "drill", 0.50))
+        book.activate(job.id, _tool("f1d0", "drill", 0.50))
+        book.finish(job.id, "skipped", None, "", "ik_unreachable")
+        assert book.given_up(_tool("f2d0", "drill", 0.52))
+        assert not book.given_up(_tool("f2d1", "drill", 0.50 + GIVEN_UP_RADIUS_M + 0.02))
+        assert not book.given_up(_tool("f2d2", "hammer", 0.50))

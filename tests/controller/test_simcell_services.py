@@ -124,6 +124,23 @@ def test_a_relief_outline_bounds_the_held_width_from_above_only() -> None:
     assert seen["relief"][1] == pytest.approx(seen["mask"][1])
 
 
+def test_a_relief_wider_than_the_range_everywhere_is_tried_at_full_opening() -> None:
+    """A 100 mm relief (a tool with its neighbour joined to it) has no station in the
+    95 mm range: a rendered mask of that width is refused, a relief is grasped where it
+    is narrowest, with the jaws fully open."""
+    pts = _box_points(0.0, 0.2, 0.10, 0.03)
+    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    assert found is not None
+    T, extent, sil, _ = found
+    planner = ToolPlanner(ToolPlannerConfig())
+    for outline, ok in (("mask", False), ("relief", True)):
+        target = Target("1", "hammer", 1.0, T, extent, {"points_base_m": sil, "outline": outline})
+        plan = planner.plan(target, {})
+        assert plan.ok is ok, plan.reason
+    assert plan.grasp is not None
+    assert plan.grasp.open_width_m == pytest.approx(0.12)
+
+
 def test_tool_planner_refuses_a_tool_without_a_graspable_station() -> None:
     """A 150 mm wide object has no station within the gripper's range: ik_unreachable."""
     pts = _box_points(0.0, 0.2, 0.15, 0.03)
