@@ -380,7 +380,7 @@ def _score_scene(
         initial = json.loads((run_dir / "initial.json").read_text())
         rows = score_tool_scene(initial, scene["final"], scene["bins"], jobs, fault_counts)
         res["trials"] = rows
-        res["ledger"] = job_ledger(rows, jobs)
+        res["ledger"] = job_ledger(rows, jobs, scene["final"].get("hold_events"))
     else:
         lines = read_log_lines(run_dir / "logs")
         initial = json.loads((run_dir / "initial.json").read_text())

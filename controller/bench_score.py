@@ -134,6 +134,7 @@ def score_tool_scene(
                 "failure": failure,
                 "landed_in": landed,
                 "jobs": len(js),
+                "job_ids": [int(j["id"]) for j in js],
                 "done_jobs": len(done),
                 "tct_s": done[-1]["cycle_time_s"] if ok else None,
                 "faults": dict(faults),
@@ -144,26 +145,41 @@ def score_tool_scene(
 
 
 def job_ledger(
-    rows: Sequence[Mapping[str, Any]], jobs: Sequence[Mapping[str, Any]]
+    rows: Sequence[Mapping[str, Any]],
+    jobs: Sequence[Mapping[str, Any]],
+    hold_events: Sequence[Sequence[Any]] | None = None,
 ) -> dict[str, int]:
     """Lost and duplicated jobs of a tool scene.
 
-    Lost: a tool that was moved into a bin with no job at all for it (the work was done
-    and no record says so). Duplicated: a tool with more than one done job. Open: jobs
-    left pending or active (a run that ended in ``Failed`` puts its job back to pending:
-    kept in the store for the next run, not lost).
+    Lost: a tool moved into a bin with no job for it (the work was done and no record
+    says so), unless a done job that no tool claims explains it (a tool booked under
+    another class, its job too far from where it lay to be matched by position).
+    Duplicated: a tool booked done more than once that the arm also picked more than once
+    (the world's ``held`` events); a second done job on a tool picked once carried
+    something else (``done_on_other``: a stone lying on it). Without hold events every
+    extra done job counts as a duplicate. Open: jobs left pending or active (a run that
+    ended in ``Failed`` puts its job back to pending: kept for the next run, not lost).
     Unbooked: a tool in its own bin whose jobs were all closed otherwise (a controller
     killed between the release and the booking: the restarted one cannot find it again
     on the bed and skips the job, which says so).
     """
     open_jobs = sum(1 for j in jobs if j["status"] in ("pending", "active"))
+    claimed = {int(i) for r in rows for i in r.get("job_ids", [])}
+    spare_done = sum(1 for j in jobs if j["status"] == "done" and int(j["id"]) not in claimed)
     jobless = sum(1 for r in rows if r["landed_in"] is not None and r["jobs"] == 0)
     unbooked = sum(
         1 for r in rows if r["landed_in"] == r["class"] and r["jobs"] and not r["done_jobs"]
     )
-    dup = sum(max(int(r["done_jobs"]) - 1, 0) for r in rows)
-    return {"lost": jobless, "duplicated": dup, "open": open_jobs,
-            "unbooked": unbooked}  # fmt: skip
+    if hold_events is None:
+        dup = sum(max(int(r["done_jobs"]) - 1, 0) for r in rows)
+        other = 0
+    else:
+        picked = Counter(int(e[2]) for e in hold_events if e[0] == "held" and e[2] is not None)
+        dup = sum(max(min(int(r["done_jobs"]), picked[int(r["instance"])]) - 1, 0) for r in rows)
+        other = sum(max(int(r["done_jobs"]) - max(picked[int(r["instance"])], 1), 0)
+                    for r in rows)  # fmt: skip
+    return {"lost": max(jobless - spare_done, 0), "duplicated": dup, "open": open_jobs,
+            "unbooked": unbooked, "done_on_other": other}  # fmt: skip
 
 
 def _iso_s(ts: str) -> float:
@@ -272,6 +288,7 @@ def aggregate(cell: str, scenes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "duplicated_jobs": ledger["duplicated"],
         "unbooked_deliveries": ledger["unbooked"],
         "open_jobs": ledger["open"],
+        "done_on_other_objects": ledger["done_on_other"],
         "wall_s": round(sum(float(s.get("wall_s", 0.0)) for s in scenes), 1),
     }
     if cell == "tools":
@@ -361,7 +378,8 @@ def format_cell_bench(res: Mapping[str, Any], scenario: str) -> str:
         f"  injected faults: {res['injected_total']} ({inj}); controller restarts "
         f"{res['restarts']}; lost jobs {res['lost_jobs']}, duplicated jobs "
         f"{res['duplicated_jobs']}, delivered but not booked {res['unbooked_deliveries']}, "
-        f"left open (runs ended in Failed) {res['open_jobs']}"
+        f"left open (runs ended in Failed) {res['open_jobs']}, done jobs that carried "
+        f"something else (a stone) {res.get('done_on_other_objects', 0)}"
     )
     for e in res["scene_errors"]:
         lines.append(f"  scene error: {e}")

@@ -84,8 +84,8 @@ def test_tool_scene_verdicts_come_from_where_each_tool_ended() -> None:
     assert by[4]["failure"] == "perception interference"
     assert by[4]["jobs"] == 0
     assert by[5]["failure"] == "dynamic slippage"
-    ledger = job_ledger(rows, jobs)
-    assert ledger == {"lost": 0, "duplicated": 0, "open": 0, "unbooked": 0}
+    ledger = job_ledger(rows, jobs, final["hold_events"])
+    assert ledger == {"lost": 0, "duplicated": 0, "open": 0, "unbooked": 0, "done_on_other": 0}
 
 
 def test_ledger_counts_duplicates_open_jobs_and_unbooked_tools() -> None:
@@ -99,9 +99,32 @@ def test_ledger_counts_duplicates_open_jobs_and_unbooked_tools() -> None:
     ]
     rows = score_tool_scene(initial, final, BINS, jobs, {})
     assert [r["done_jobs"] for r in rows] == [2, 0]
-    ledger = job_ledger(rows, jobs)
-    # the wrench lies in its bin with no job for it: lost; the active job stays open
-    assert ledger == {"lost": 1, "duplicated": 1, "open": 1, "unbooked": 0}
+    # the drill picked twice: a duplicate; the wrench lies in its bin with no job for it:
+    # lost; the active job stays open
+    twice = [["held", "aubo", 1], ["released", "aubo", 1], ["held", "aubo", 1],
+             ["released", "aubo", 1], ["held", "aubo", 2], ["released", "aubo", 2]]  # fmt: skip
+    ledger = job_ledger(rows, jobs, twice)
+    assert ledger == {"lost": 1, "duplicated": 1, "open": 1, "unbooked": 0, "done_on_other": 0}
+    # picked once, booked twice: the second job carried something else, not the drill
+    once = [e for k, e in enumerate(twice) if k not in (2, 3)]
+    ledger = job_ledger(rows, jobs, once)
+    assert (ledger["duplicated"], ledger["done_on_other"]) == (0, 1)
+
+
+def test_a_tool_booked_under_another_class_is_not_lost() -> None:
+    """Pliers taken for a screwdriver, its job opened 0.2 m from where it lay: no tool
+    claims the done job, and the pliers in the screwdriver bin have no job. That job is
+    theirs: nothing was lost (the trial still fails, as perception interference)."""
+    bins = {**BINS, "screwdriver": {"pose": {"xyz_m": [-0.6, 0.0, 0.0],
+                                            "rpy_rad": [0.0, 0.0, 0.0]},
+                                   "size_m": [0.26, 0.20, 0.12]}}  # fmt: skip
+    initial = {"labels": {"1": "pliers"}, "poses": {"1": _T(0.5, 0.0)}}
+    final = {"poses": {"1": _T(-0.6, 0.0, 0.05)}, "hold_events": [["held", "aubo", 1]]}
+    jobs = [_job(1, "screwdriver", "done", (0.5, 0.2))]
+    rows = score_tool_scene(initial, final, bins, jobs, {})
+    assert rows[0]["failure"] == "perception interference"
+    assert job_ledger(rows, jobs, final["hold_events"])["lost"] == 0
+    assert job_ledger(rows, [], final["hold_events"])["lost"] == 1
 
 
 def test_a_done_job_opened_after_its_tool_moved_is_matched_by_its_bin() -> None:
