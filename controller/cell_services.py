@@ -216,6 +216,10 @@ def box_height_mask(
     return mask
 
 
+# (key, label, score, mask, outline) of one object in a frame.
+_Mask = tuple[str, str, float, NDArray[np.bool_], str]
+
+
 class CellPerception:
     """``states.services.Perception`` from the cell camera's masks and depth."""
 
@@ -241,8 +245,6 @@ class CellPerception:
         self._detector = detector
         self._log_localiser = log_localiser
         self._frames = 0  # detections are keyed per frame: "f<frame>d<index>"
-        # The last frame's detections under ``min_score`` but above ``min_score_when_empty``.
-        self._low_scored: list[tuple[str, str, float, NDArray[np.bool_], str]] = []
 
     def perceive(self, cell: CellKind, timeout_s: float) -> Percept:
         """One frame, masks, localisation; ``quality_ok`` False when nothing has depth."""
@@ -259,9 +261,8 @@ class CellPerception:
                            keys_stable=True)  # fmt: skip
         frames = 1
         while True:
-            masks = self._masks(frame)
-            if not masks and self.source == "model":
-                masks = self._low_scored
+            masks, low_scored = self._masks(frame)
+            masks = masks or low_scored
             targets = []
             missed = 0
             for key, label, score, mask, outline in masks:
@@ -278,27 +279,28 @@ class CellPerception:
         detail = f"{missed} of {len(masks)} masks without enough depth" if missed else ""
         return Percept(tuple(targets), quality_ok, frames, self.source, detail)
 
-    def _masks(self, frame: RGBDFrame) -> list[tuple[str, str, float, NDArray[np.bool_], str]]:
-        """(key, label, score, mask, outline) per object; outline ``mask`` for a rendered or
-        segmented mask, ``relief`` for a box-only detection's depth relief."""
+    def _masks(self, frame: RGBDFrame) -> tuple[list[_Mask], list[_Mask]]:
+        """(key, label, score, mask, outline) per object, and those of the detections scored
+        under ``min_score`` but not under ``min_score_when_empty``; outline ``mask`` for a
+        rendered or segmented mask, ``relief`` for a box-only detection's depth relief."""
         if self.source == "ground_truth":
             inst = frame.instance_mask
             if inst is None:
                 raise PerceptionError("ground_truth perception needs a camera that renders masks")
             classes: Mapping[int, int] = frame.extras.get("instance_classes", {})  # type: ignore[assignment]
-            out = []
+            rendered: list[_Mask] = []
             for i in sorted(
                 int(v) for v in np.unique(inst) if 0 < v < self._cfg.stone_instance_base
             ):
                 cid = int(classes.get(i, -1))
                 if not 0 <= cid < len(self._names):
                     continue
-                out.append((str(i), self._names[cid], 1.0, inst == i, "mask"))
-            return out
+                rendered.append((str(i), self._names[cid], 1.0, inst == i, "mask"))
+            return rendered, []
         dets = self._detector.detect(frame.rgb)
         self._frames += 1
-        out = []
-        self._low_scored = []
+        out: list[_Mask] = []
+        low: list[_Mask] = []
         floor = min(self._cfg.min_score, self._cfg.min_score_when_empty)
         for k, d in enumerate(dets):
             if d.score < floor or d.class_name not in self._names:
@@ -319,8 +321,8 @@ class CellPerception:
             # A detection's index means nothing in the next frame: a key unique to this
             # frame makes the job book match jobs to detections by label and position.
             row = (f"f{self._frames}d{k}", d.class_name, float(d.score), mask, outline)
-            (out if d.score >= self._cfg.min_score else self._low_scored).append(row)
-        return out
+            (out if d.score >= self._cfg.min_score else low).append(row)
+        return out, low
 
     def _tool_target(
         self,
