@@ -399,9 +399,9 @@ class ToolGraspPlanner:
         b = np.asarray(cfg.bins_base_m[class_name], dtype=np.float64)
         T_lift_tcp = self.robot.fk(q_lift) @ cfg.T_flange_tcp
         yaw = math.atan2(T_lift_tcp[1, 0], T_lift_tcp[0, 0])
-        # The bins face the robot, their long side radial: a long tool (a 0.35 m drill in a
-        # 0.26 m bin) goes in along it, so the TCP (which closes across the tool) turns
-        # square to the radius first; the other turns only where that is unreachable.
+        # The bins face the robot, their long side radial: a long tool (a drill up to 0.41 m)
+        # goes in along it, so the TCP (which closes across the tool) turns square to the
+        # radius first; the other turns only where that is unreachable.
         along = math.atan2(b[1], b[0]) + math.pi / 2
         d0 = _wrap_half_turn(along - yaw)
         for dyaw in (d0, d0 + math.pi, 0.0, math.pi / 2, -math.pi / 2, math.pi):

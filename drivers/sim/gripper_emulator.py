@@ -132,8 +132,7 @@ class _Firmware:
         self.object_status = ObjectStatus.MOVING
         self._command: tuple[int, int, int] | None = None
         self._stall_width_m = self.target_m
-        self._stall_s = 0.0
-        self._stall_clock_s = 0.0
+        self._stall_since_s: float | None = None  # plant clock at the last progress
         self.stalled = False
 
     # register access -------------------------------------------------------------
@@ -221,34 +220,27 @@ class _Firmware:
         self._command = command
         self.object_status = ObjectStatus.MOVING
         self._stall_width_m = plant.width_m()
-        self._stall_s = 0.0
-        self._stall_clock_s = 0.0
+        self._stall_since_s = None
         self.stalled = False
         plant.command(self.target_m, self.force_n, self.speed_m_s)
 
-    def _watch_stall(self, width: float, dt_s: float) -> None:
-        """Closing without progress for ``stall_s``: stalled (until the next command)."""
+    def _watch_stall(self, width: float) -> None:
+        """Closing without progress for ``stall_s`` of the plant's clock (the simulation's,
+        so a physics thread held up by a render does not read as a stall): stalled, until
+        the next command."""
         a = self.axis
         if not (self.closing and self.go_to) or self.squeezed or self.stalled:
             return
         if abs(width - self.target_m) <= a.position_tolerance_m:
             return
-        if self._stall_width_m - width > a.stall_progress_m:
-            self._stall_width_m, self._stall_s, self._stall_clock_s = width, 0.0, 0.0
+        now = a.plant.clock_s()
+        if self._stall_since_s is None or self._stall_width_m - width > a.stall_progress_m:
+            self._stall_width_m, self._stall_since_s = width, now
             return
-        # On the simulation's clock where the plant has one: a physics thread held up by a
-        # render (a loaded CPU) must not read as a stall.
-        clock = getattr(a.plant, "clock_s", None)
-        if callable(clock):
-            now = float(clock())
-            self._stall_s += max(now - self._stall_clock_s, 0.0) if self._stall_clock_s else 0.0
-            self._stall_clock_s = now
-        else:
-            self._stall_s += dt_s
-        self.stalled = self._stall_s >= a.stall_s
+        self.stalled = now - self._stall_since_s >= a.stall_s
 
-    def update(self, dt_s: float = 0.0) -> None:
-        """Refresh activation and gOBJ from the plant (after it advanced ``dt_s``)."""
+    def update(self) -> None:
+        """Refresh activation and gOBJ from the plant (after it advanced)."""
         a = self.axis
         plant = a.plant
         width = plant.width_m()
@@ -259,7 +251,7 @@ class _Firmware:
             _log.debug("emulator_axis_homed", slave_id=a.slave_id, width_m=width)
         if not (self.activated and self.go_to):
             return
-        self._watch_stall(width, dt_s)
+        self._watch_stall(width)
         if plant.contact():
             if self.closing and not self.squeezed and a.calibration is not None:
                 squeeze_m = a.calibration.closing_past_contact_m(self.force_n)
@@ -460,7 +452,7 @@ class GripperEmulator:
     def _advance(self, dt_s: float) -> None:
         for fw in self._firmware.values():
             fw.axis.plant.advance(dt_s)
-            fw.update(dt_s)
+            fw.update()
 
     def feed(self, data: bytes, now_s: float) -> list[bytes]:
         """Take ``data`` as received at ``now_s``; return the response frames to send.

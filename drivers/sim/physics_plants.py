@@ -231,6 +231,10 @@ class WorldAxisPlant:
     def advance(self, dt_s: float) -> None:
         """Nothing: the world steps itself."""
 
+    def clock_s(self) -> float:
+        """The world's simulated time."""
+        return float(self._world.sim_time_s)
+
     def width_m(self) -> float:
         """Current value (m or rad)."""
         return self._world.axis_value(self._robot, self._axis)

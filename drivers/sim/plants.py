@@ -35,6 +35,9 @@ class JawPlant(Protocol):
     def advance(self, dt_s: float) -> None:
         """Advance the plant by ``dt_s`` (the world steps itself and may ignore this)."""
 
+    def clock_s(self) -> float:
+        """The plant's own time (s): the sum of ``advance`` steps, or the world's clock."""
+
     def width_m(self) -> float:
         """Current opening (m)."""
 
@@ -88,6 +91,7 @@ class KinematicJawPlant:
         self._amps_per_newton = amps_per_newton
         self._idle_current_a = idle_current_a
         self.object_width_m: float | None = None
+        self._time_s = 0.0
 
     def command(self, width_m: float, force_n: float, speed_m_s: float) -> None:
         """Drive toward ``width_m``, clamped to the stroke."""
@@ -99,6 +103,7 @@ class KinematicJawPlant:
     def advance(self, dt_s: float) -> None:
         """Move toward the target; stop at the object's width when closing on it."""
         with self._lock:
+            self._time_s += dt_s
             step = self._speed_m_s * dt_s
             target = self._target_m
             obj = self.object_width_m
@@ -108,6 +113,11 @@ class KinematicJawPlant:
                 self._width_m = target
             else:
                 self._width_m += step if target > self._width_m else -step
+
+    def clock_s(self) -> float:
+        """The time advanced so far (s)."""
+        with self._lock:
+            return self._time_s
 
     def width_m(self) -> float:
         """Current opening (m)."""
