@@ -172,8 +172,8 @@ def predict_boxes(
     model: YOLOModel, x: torch.Tensor, flip_tta: bool = False
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """``model.predict``; with ``flip_tta`` (box-only models) the mirrored batch's boxes,
-    mirrored back, join the candidates before NMS: a tool the network scores near the
-    threshold one way round often scores above it the other."""
+    mirrored back, join the candidates before NMS (on the held-out tools set: mAP@0.5
+    0.739 -> 0.741, mAP@0.5:0.95 0.464 -> 0.475, so the cell leaves it off)."""
     preds, protos = model.predict(x)
     if not flip_tta or protos is not None:
         return preds, protos
