@@ -19,14 +19,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 import structlog
 from numpy.typing import NDArray
 
-from common.errors import PerceptionError
+from common.errors import DriverError, PerceptionError
 from drivers.base import Camera, JointPath, RGBDFrame
 from states.faults import FaultCause
 from states.services import CellPlan, GraspSpec, Percept, Segment, Target
@@ -232,6 +232,7 @@ class CellPerception:
         tool_cfg: ToolPerceptionConfig | None = None,
         detector: Any = None,
         log_localiser: Callable[[RGBDFrame, FloatArray], tuple[list[Target], str]] | None = None,
+        log_depth_frames: int = 6,
     ) -> None:
         if source not in ("ground_truth", "model"):
             raise PerceptionError(f"perception source {source!r}: ground_truth or model")
@@ -245,6 +246,9 @@ class CellPerception:
         self._detector = detector
         self._log_localiser = log_localiser
         self._frames = 0  # detections are keyed per frame: "f<frame>d<index>"
+        if log_depth_frames < 1:
+            raise PerceptionError(f"log_depth_frames must be >= 1, got {log_depth_frames}")
+        self._log_depth_frames = log_depth_frames
 
     def perceive(self, cell: CellKind, timeout_s: float) -> Percept:
         """One frame, masks, localisation; ``quality_ok`` False when nothing has depth."""
@@ -252,12 +256,13 @@ class CellPerception:
         if cell == "logs":
             if self._log_localiser is None:
                 raise PerceptionError("no log localiser configured")
+            frame, n = self._still_depth(frame, timeout_s)
             # Poor registrations are left out; only when they leave nothing to work on is
             # the percept poor (perception_miss: look again).
             targets, poor = self._log_localiser(frame, self._T_base_cam)
             # Each log is named by its scan (the rendered instance, or the scan whose
             # registration fits the segmenter's mask): the keys hold across frames.
-            return Percept(tuple(targets), bool(targets) or not poor, 1, self.source, poor,
+            return Percept(tuple(targets), bool(targets) or not poor, n, self.source, poor,
                            keys_stable=True)  # fmt: skip
         frames = 1
         while True:
@@ -278,6 +283,25 @@ class CellPerception:
         quality_ok = not masks or bool(targets)
         detail = f"{missed} of {len(masks)} masks without enough depth" if missed else ""
         return Percept(tuple(targets), quality_ok, frames, self.source, detail)
+
+    def _still_depth(self, frame: RGBDFrame, timeout_s: float) -> tuple[RGBDFrame, int]:
+        """``frame`` with the mean depth of ``log_depth_frames`` frames (the sensor's
+        temporal filter): logs lie still on the infeed while they are looked at, and a
+        log's fit tells its ends and its turn apart by a few millimetres of shape, under
+        the D435's ~7 mm of depth noise at 2 m. A frame that fails after the first ends
+        the average early (the frames so far are used, and it is logged)."""
+        depths = [frame.depth_m]
+        while len(depths) < self._log_depth_frames:
+            try:
+                depths.append(self._camera.capture(timeout_s).depth_m)
+            except DriverError as exc:
+                log.warning("depth_average_cut_short", frames=len(depths), error=str(exc))
+                break
+        if len(depths) == 1:
+            return frame, 1
+        from perception.geometry import temporal_mean_depth
+
+        return replace(frame, depth_m=temporal_mean_depth(depths)), len(depths)
 
     def _masks(self, frame: RGBDFrame) -> tuple[list[_Mask], list[_Mask]]:
         """(key, label, score, mask, outline) per object, and those of the detections scored

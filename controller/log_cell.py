@@ -92,15 +92,19 @@ class LogLocaliser:
         detector: Any = None,
         min_score: float = 0.5,
         candidates_per_mask: int = 2,
-        model_mask_erode_px: int = 6,
+        model_mask_erode_px: int = 0,
+        mask_config: Any = None,
     ) -> None:
         self._catalogue = dict(catalogue)
         self._detector = detector  # None: the rendered instance masks (ground truth)
         self._min_score = min_score
         self._candidates = candidates_per_mask
         # A segmenter's mask, upsampled from its input (~2.5 image px per network px at
-        # 256), bleeds onto the infeed at its edge: erode more before registering.
+        # 256), bleeds onto the infeed at its edge and falls short at the ends: it is
+        # made exact by depth (perception.localize.refine_log_mask), so it needs no
+        # erosion beyond that.
         self._erode_model_px = model_mask_erode_px
+        self._mask_cfg = mask_config
         self._n = model_points
         self._models: dict[int, Any] = {}
         self._same = (same_pose_m, same_pose_rad)
@@ -197,9 +201,10 @@ class LogLocaliser:
         catalogue fits it best (paper 000 scans every log before fabrication, so the cell
         knows which logs lie on the infeed). Candidates are tried in the order of how
         well their length matches the mask's visible length, ``candidates_per_mask`` of
-        them; a mask no candidate fits is left out and said so."""
-        from perception.geometry import DepthConfig, masked_point_cloud
-        from perception.localize import localize_log
+        them; a mask no candidate fits is left out and said so. Each mask is first made
+        exact by depth (``refine_log_mask``: the raised log under it, not the infeed)."""
+        from perception.geometry import DepthConfig, base_z_map, masked_point_cloud
+        from perception.localize import localize_log, refine_log_mask
 
         dets = [d for d in self._detector.detect(frame.rgb)
                 if d.mask is not None and d.score >= self._min_score]  # fmt: skip
@@ -207,8 +212,9 @@ class LogLocaliser:
         located: dict[int, Any] = {}
         unknown: list[str] = []
         free = set(self._catalogue)
+        z_base = base_z_map(frame.depth_m, frame.intrinsics, T_base_cam)
         for k, d in enumerate(sorted(dets, key=lambda d: -d.score)):
-            mask = np.asarray(d.mask, dtype=bool)
+            mask = refine_log_mask(np.asarray(d.mask, dtype=bool), z_base, self._mask_cfg)
             pts = masked_point_cloud(frame.depth_m, mask, frame.intrinsics, T_base_cam,
                                      DepthConfig(erode_px=0), block_px=4).points_base_m  # fmt: skip
             if len(pts) < 20 or not free:

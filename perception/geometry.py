@@ -14,6 +14,7 @@ the wrong shape is a broken contract (``PerceptionError``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -94,6 +95,40 @@ def pixels_to_base(
 ) -> FloatArray:
     """Base-frame points (N, 3) of pixels at z-depths: ``T_base_cam @ p_cam``."""
     return transform_points(T_base_cam, pixels_to_camera(uv_px, z_m, intr))
+
+
+def base_z_map(
+    depth_m: NDArray[np.floating], intr: CameraIntrinsics, T_base_cam: FloatArray
+) -> FloatArray:
+    """Base-frame height z (m) of every pixel of a depth image; NaN where it has no depth."""
+    d = np.asarray(depth_m, dtype=np.float64)
+    H, W = d.shape
+    v, u = np.mgrid[0:H, 0:W]
+    xy = undistort_pixels(np.column_stack([u.ravel(), v.ravel()]), intr).reshape(H, W, 2)
+    T = np.asarray(T_base_cam, dtype=np.float64)
+    # z_base = row 2 of T applied to (x d, y d, d, 1).
+    z: FloatArray = d * (T[2, 0] * xy[..., 0] + T[2, 1] * xy[..., 1] + T[2, 2]) + T[2, 3]
+    z[~(d > 0.0)] = np.nan
+    return z
+
+
+def temporal_mean_depth(
+    depths_m: Sequence[NDArray[np.floating]], min_valid_fraction: float = 0.5
+) -> NDArray[np.float32]:
+    """Per-pixel mean of depth frames of a still scene over the frames with a value
+    (0 = none), and 0 where fewer than ``min_valid_fraction`` of them had one: the
+    sensor's temporal filter, noise down by √n."""
+    if not depths_m:
+        raise PerceptionError("temporal_mean_depth needs at least one frame")
+    shapes = {np.shape(d) for d in depths_m}
+    if len(shapes) != 1 or len(next(iter(shapes))) != 2:
+        raise PerceptionError(f"depth frames must be (H, W) of one size, got {sorted(shapes)}")
+    D = np.stack([np.asarray(d, dtype=np.float64) for d in depths_m])
+    valid = D > 0.0
+    n = valid.sum(axis=0)
+    mean = np.where(valid, D, 0.0).sum(axis=0) / np.maximum(n, 1)
+    keep = n >= max(1, int(np.ceil(min_valid_fraction * D.shape[0])))
+    return np.where(keep, mean, 0.0).astype(np.float32)
 
 
 def project_camera_points(p_cam: ArrayLike, intr: CameraIntrinsics) -> FloatArray:

@@ -127,6 +127,69 @@ class LogLocalizerConfig:
 
 
 @dataclass(frozen=True)
+class LogMaskConfig:
+    """How a segmenter's log mask is made exact by depth (``refine_log_mask``)."""
+
+    min_height_m: float = 0.02  # above the support: the log, not the infeed under it
+    ring_inner_px: int = 12  # the support ring around the mask
+    ring_outer_px: int = 30
+    support_percentile: float = 20.0  # of the ring's base z (low: a neighbour is no support)
+    min_overlap: float = 0.3  # share of a raised region under the mask for it to join
+    max_growth: float = 1.6  # grown mask / raised part of the mask; beyond: a neighbour
+
+    def __post_init__(self) -> None:
+        if not (
+            0 < self.ring_inner_px < self.ring_outer_px
+            and 0 < self.min_overlap <= 1
+            and self.max_growth >= 1.0
+            and self.min_height_m >= 0
+            and 0 <= self.support_percentile <= 100
+        ):
+            raise PerceptionError(f"invalid LogMaskConfig {self}")
+
+
+def refine_log_mask(
+    mask: NDArray[np.bool_], z_base_m: FloatArray, cfg: LogMaskConfig | None = None
+) -> NDArray[np.bool_]:
+    """A segmenter's log mask made exact by depth.
+
+    A low-resolution mask bleeds onto the infeed at its edges and falls short at the
+    log's ends. A log stands out of its support by its diameter, so: drop the mask's
+    pixels within ``min_height_m`` of the support (a low percentile of the base z of a
+    ring around the mask: the infeed is the lowest thing around a log), then take the
+    whole raised regions (connected, 8-neighbour) that lie at least ``min_overlap``
+    under the mask. A region mostly outside the mask (one that runs on into a touching
+    neighbour) adds nothing, and when the regions grow the mask past ``max_growth``
+    only the raised part of the mask is kept.
+    ``z_base_m`` is ``perception.geometry.base_z_map`` of the frame (NaN: no depth).
+    """
+    cfg = cfg or LogMaskConfig()
+    m = np.asarray(mask, dtype=bool)
+    z = np.asarray(z_base_m, dtype=np.float64)
+    if m.shape != z.shape:
+        raise PerceptionError(f"mask shape {m.shape} does not match the height map {z.shape}")
+    ring = _dilate(m, cfg.ring_outer_px) & ~_dilate(m, cfg.ring_inner_px) & np.isfinite(z)
+    if not ring.any():
+        return m
+    with np.errstate(invalid="ignore"):
+        support_z = float(np.percentile(z[ring], cfg.support_percentile))
+        raised = z > support_z + cfg.min_height_m
+    core = m & raised
+    if not core.any():
+        return core
+    _, label = cv2.connectedComponents(raised.astype(np.uint8), connectivity=8)
+    ids, under = np.unique(label[core], return_counts=True)
+    area = np.bincount(label.ravel())
+    join = [
+        int(i) for i, c in zip(ids, under, strict=True) if i > 0 and c >= cfg.min_overlap * area[i]
+    ]
+    grown: NDArray[np.bool_] = np.isin(label, join) | core
+    if grown.sum() > cfg.max_growth * core.sum():
+        return core
+    return grown
+
+
+@dataclass(frozen=True)
 class LogLocalization:
     """A log's 6-DOF pose ``T_base_log`` (log frame of its scan) and the fit's quality."""
 
@@ -384,9 +447,11 @@ __all__ = [
     "Localizer",
     "LogLocalization",
     "LogLocalizerConfig",
+    "LogMaskConfig",
     "ToolLocalization",
     "ToolLocalizerConfig",
     "localize_log",
     "localize_tool",
     "principal_yaw",
+    "refine_log_mask",
 ]

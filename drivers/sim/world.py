@@ -56,6 +56,7 @@ Layout = ToolCellLayout | LogCellLayout
 MeshInput = trimesh.Trimesh | Sequence[trimesh.Trimesh] | str | Path
 _DEVICE = "sim_world"
 DUAL_JAW_PAD_M = urdf.DUAL_PAD_SIZE_M[0]  # a dual-gripper pad's length along the log
+CUTTER_LINK = "cutter"  # the spindle's milling cutter (drivers/sim/urdf.spindle)
 
 
 @dataclass(frozen=True)
@@ -768,10 +769,15 @@ class SimWorld:
     ) -> CutResult:
         """``cut`` at the spindle robot's cutter tip, pushing along its motion (the feed).
 
-        A cutter standing still pushes along its own axis (a plunge).
+        A cutter standing still pushes along its own axis (a plunge). A cutter that turns
+        in the air (on its way to the pocket, or run out past the log's side) cuts
+        nothing: the force is zero and the log springs back.
         """
         with self.lock:
             s = self._robot(spindle_robot)
+            held = self._robot(gripper_robot).hold
+            if held is not None and not self.cutter_in(spindle_robot, held.body):
+                depth_m = 0.0
             T = self.tcp_pose(spindle_robot)
             p = s.history
             step = p[-1] - p[-2] if len(p) >= 2 else np.zeros(3)
@@ -783,6 +789,18 @@ class SimWorld:
                 feed_m_s, depth_m, log_diameter_m, species,
             )  # fmt: skip
             return self.cut(gripper_robot, cut)
+
+    def cutter_in(self, spindle_robot: str, body: int) -> bool:
+        """True when the cutter of ``spindle_robot`` touches or is inside ``body``'s
+        collision shape (a log's hull: wood already milled away still counts)."""
+        with self.lock:
+            s = self._robot(spindle_robot)
+            link = s.index.get(CUTTER_LINK)
+            if link is None:
+                raise DriverError(f"{spindle_robot} has no {CUTTER_LINK!r} link", _DEVICE)
+            pts = self.client.getClosestPoints(bodyA=body, bodyB=s.body, distance=0.0,
+                                               linkIndexB=link)  # fmt: skip
+            return any(float(c[8]) <= 0.0 for c in pts or ())
 
     def milling_error_m(self, robot: str) -> float:
         """Deflection of the held log at the last cut (inf if nothing held it)."""

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from common.errors import ConfigError
+from common.errors import ConfigError, PerceptionError
 from controller.cell_services import (
     ToolPerceptionConfig,
     ToolPlanner,
@@ -337,6 +337,53 @@ def test_an_empty_looking_bed_is_looked_at_again_before_it_counts_as_empty() -> 
             "tools", 5.0
         )
         assert (len(p.targets), p.frames_used) == (expect_targets, expect_frames)
+
+
+class _NoisyCamera(_BedCamera):
+    """``_BedCamera`` with frame-to-frame depth noise; fails from frame ``fail_from`` on."""
+
+    def __init__(self, fail_from: int = 99) -> None:
+        super().__init__()
+        self.fail_from = fail_from
+        self.depths: list[np.ndarray] = []
+
+    def capture(self, timeout_s: float) -> Any:
+        from common.errors import DriverTimeout
+
+        if self.captured + 1 >= self.fail_from:
+            raise DriverTimeout("no frame", "bed")
+        f = super().capture(timeout_s)
+        noise = np.random.default_rng(self.captured).normal(0.0, 0.01, f.depth_m.shape)
+        depth = (f.depth_m + noise).astype(np.float32)
+        self.depths.append(depth)
+        return replace(f, depth_m=depth)
+
+
+def test_logs_are_looked_at_over_several_frames_of_depth() -> None:
+    """The log localiser gets one frame whose depth is the mean of ``log_depth_frames``
+    frames (noise down by their root); a camera that fails after the first frame cuts
+    the average short instead of failing the look."""
+    from controller.cell_services import CellPerception
+
+    seen: list[Any] = []
+
+    def localiser(frame: Any, T_base_cam: Any) -> tuple[list[Target], str]:
+        seen.append(frame)
+        return [], ""
+
+    T = np.eye(4)
+    for fail_from, frames in ((99, 6), (3, 2)):
+        cam = _NoisyCamera(fail_from)
+        p = CellPerception(cam, T, "ground_truth", (), log_localiser=localiser).perceive(
+            "logs", 5.0
+        )
+        assert p.frames_used == frames
+        np.testing.assert_allclose(seen[-1].depth_m, np.mean(cam.depths, axis=0), atol=1e-6)
+    bed = slice(0, 50)  # rows of bare bed at 0.8 m
+    one_frame = float(np.std(cam.depths[0][bed] - 0.8))
+    assert float(np.std(seen[0].depth_m[bed] - 0.8)) < 0.5 * one_frame  # 1/sqrt(6) = 0.41
+    with pytest.raises(PerceptionError, match="log_depth_frames"):
+        CellPerception(cam, T, "ground_truth", (), log_localiser=localiser, log_depth_frames=0)
 
 
 def test_picks_take_the_forward_ik_branch_from_the_park_pose() -> None:

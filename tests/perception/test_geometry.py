@@ -114,3 +114,20 @@ def test_voxel_downsample_averages_each_voxel() -> None:
     out = voxel_downsample(p, 0.01)
     assert out.shape == (2, 3)
     assert np.any(np.all(np.isclose(out, [0.002, 0.002, 0.002]), axis=1))
+
+
+def test_temporal_mean_depth_averages_the_frames_with_a_value() -> None:
+    """The mean over the frames that measured a pixel; a pixel most frames missed is a
+    hole; no frames, or frames of different sizes, are refused."""
+    from perception.geometry import temporal_mean_depth
+
+    a = np.array([[1.0, 2.0, 0.0]], dtype=np.float32)
+    b = np.array([[3.0, 0.0, 0.0]], dtype=np.float32)
+    c = np.array([[2.0, 4.0, 5.0]], dtype=np.float32)
+    out = temporal_mean_depth([a, b, c])
+    assert out.dtype == np.float32
+    np.testing.assert_allclose(out, [[2.0, 3.0, 0.0]])
+    with pytest.raises(PerceptionError):
+        temporal_mean_depth([])
+    with pytest.raises(PerceptionError, match="one size"):
+        temporal_mean_depth([a, np.zeros((2, 3), dtype=np.float32)])

@@ -11,12 +11,14 @@ from numpy.typing import NDArray
 
 from common.errors import PerceptionError
 from drivers.base import CameraIntrinsics
-from perception.geometry import invert_T
+from perception.geometry import base_z_map, invert_T, pixels_to_base
 from perception.localize import (
+    LogMaskConfig,
     ToolLocalizerConfig,
     localize_log,
     localize_tool,
     principal_yaw,
+    refine_log_mask,
 )
 from perception.registration import ModelCloud
 
@@ -232,3 +234,60 @@ def test_localizer_bound_to_calibration(tmp_path: Path) -> None:
     )
     with pytest.raises(PerceptionError):
         loc.tools(dets, small)
+
+
+def _infeed_heights() -> NDArray[np.float64]:
+    """Base z of a 200 x 400 px view: an infeed at 0.5 m, a log (raised 0.1 m) lying
+    along columns 100-299 of rows 80-119, and a second log far from it."""
+    z = np.full((200, 400), 0.5)
+    z[80:120, 100:300] = 0.6
+    z[160:190, 50:350] = 0.6
+    return z
+
+
+def test_refine_log_mask_drops_the_bleed_and_fills_the_ends() -> None:
+    """A segmenter's mask that bleeds onto the infeed and stops short of both ends
+    becomes the raised log under it, and only that log."""
+    z = _infeed_heights()
+    mask = np.zeros(z.shape, dtype=bool)
+    mask[74:126, 130:270] = True  # 6 px of bleed above and below, 30 px short per end
+    out = refine_log_mask(mask, z)
+    log = np.zeros(z.shape, dtype=bool)
+    log[80:120, 100:300] = True
+    np.testing.assert_array_equal(out, log)
+
+
+def test_refine_log_mask_keeps_only_the_raised_part_when_a_neighbour_touches() -> None:
+    """A log whose raised region runs on into a touching neighbour is not grown into it."""
+    z = _infeed_heights()
+    z[120:160, 100:300] = 0.6  # the two logs touch: one raised region
+    mask = np.zeros(z.shape, dtype=bool)
+    mask[74:126, 130:270] = True
+    out = refine_log_mask(mask, z)
+    np.testing.assert_array_equal(out, mask & (z > 0.52))
+
+
+def test_refine_log_mask_without_depth_or_height() -> None:
+    """No depth around the mask leaves it as it is; a mask over flat infeed empties."""
+    z = _infeed_heights()
+    mask = np.zeros(z.shape, dtype=bool)
+    mask[20:40, 20:60] = True  # flat infeed
+    assert not refine_log_mask(mask, z).any()
+    blind = np.full(z.shape, np.nan)
+    np.testing.assert_array_equal(refine_log_mask(mask, blind), mask)
+    with pytest.raises(PerceptionError, match="does not match"):
+        refine_log_mask(mask, z[:100])
+    with pytest.raises(PerceptionError, match="invalid LogMaskConfig"):
+        LogMaskConfig(ring_inner_px=30, ring_outer_px=12)
+
+
+def test_base_z_map_matches_pixels_to_base() -> None:
+    """Every pixel's base height equals pixels_to_base at its depth; holes are NaN."""
+    rng = np.random.default_rng(3)
+    d = rng.uniform(0.5, 1.0, (K.height_px, K.width_px)).astype(np.float32)
+    d[10, 20] = 0.0
+    z = base_z_map(d, K, T_BASE_CAM)
+    for v, u in ((0, 0), (239, 319), (400, 600)):
+        p = pixels_to_base(np.array([[u, v]], dtype=np.float64), float(d[v, u]), K, T_BASE_CAM)
+        assert z[v, u] == pytest.approx(p[0, 2], abs=1e-9)
+    assert np.isnan(z[10, 20])

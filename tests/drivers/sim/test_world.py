@@ -266,13 +266,36 @@ def test_log_hold_uses_both_jaws_and_one_jaw_holds_worse() -> None:
 
 
 def test_spindle_cut_uses_the_cutter_tip() -> None:
-    """A cut at KUKA #2's cutter tip equals an explicit cut at that point along its axis."""
+    """A cut at KUKA #2's cutter tip in the wood equals an explicit cut at that point
+    along its axis; the same spindle turning in the air cuts nothing."""
+    with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:
+        log_body = _held_log(world, 0.6)
+        T = world.tcp_pose("kuka2")
+        assert not world.cutter_in("kuka2", log_body)  # at home, far from the log
+        explicit = world.cut("kuka1", CutInput(tuple(T[:3, 3]), tuple(T[:3, 2]), 0.0075, 0.03, 0.1))
+        assert explicit.deflection_m > 0
+        in_air = world.spindle_cut("kuka1", "kuka2", 0.0075, 0.03, 0.1)
+        assert in_air.held
+        assert in_air.force_n == 0.0
+        assert in_air.deflection_m == 0.0
+        assert world.milling_error_m("kuka1") == 0.0
+        # A block of wood around the tip (placed, not stepped): the cutter is in it.
+        T_block = T.copy()
+        T_block[:3, 3] = T[:3, 3] - 0.03 * T[:3, 2]
+        wood = world.add_object(trimesh.creation.box((0.1, 0.1, 0.1)), 1.0, None, 0.7, T_block)
+        assert world.cutter_in("kuka2", wood)
+
+
+def test_spindle_cut_in_the_wood_equals_the_explicit_cut(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the cutter in the held log, the spindle cut is the explicit cut at its tip."""
     with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:
         _held_log(world, 0.6)
+        monkeypatch.setattr(world, "cutter_in", lambda _robot, _body: True)
         T = world.tcp_pose("kuka2")
         explicit = world.cut("kuka1", CutInput(tuple(T[:3, 3]), tuple(T[:3, 2]), 0.0075, 0.03, 0.1))
         via = world.spindle_cut("kuka1", "kuka2", 0.0075, 0.03, 0.1)
         assert via.held
+        assert via.force_n > 0
         assert via.deflection_m == pytest.approx(explicit.deflection_m, rel=1e-6)
         assert via.position_m == pytest.approx(explicit.position_m, abs=1e-6)
 
