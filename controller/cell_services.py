@@ -557,6 +557,46 @@ class ToolPlanner:
             meta=meta,
         )
 
+    def resume_transfer(self, label: str, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
+        """Straight up by ``retreat_m``, then carry and release into ``label``'s bin, for a
+        tool already held at start-up. The grip force it was closed with is not known:
+        the loaded moves go at the slowest acceleration (``min_accel_scale``)."""
+        cfg = self.config
+        role = cfg.picker_role
+        q = q_by_role.get(role)
+        if q is None or label not in self._grasp_cfg.bins_base_m:
+            return CellPlan(False, FaultCause.IK_UNREACHABLE,
+                            f"resume: no {role} joints or no bin for {label!r}")  # fmt: skip
+        up = self.retreat(role, q)
+        q_up = np.asarray(up[-1].path.waypoints_rad[-1] if up else q, dtype=np.float64)
+        place = self._planner.place_segments(label, q_up)
+        if place is None:
+            return CellPlan(False, FaultCause.IK_UNREACHABLE, f"resume: {label}'s bin unreachable")
+        a = cfg.min_accel_scale
+        segs = tuple(
+            Segment(role, JointPath(s.waypoints(), min(s.max_speed_scale, cfg.carry_speed_scale
+                                                        if s.name == "carry" else 1.0),
+                                    f"{s.name}:resume", a))
+            for s in place
+        )  # fmt: skip
+        grasp = GraspSpec(
+            gripper_role=cfg.gripper_role,
+            open_width_m=cfg.release_width_m,
+            grasp_width_m=0.0,
+            force_n=0.0,
+            speed_m_s=cfg.grip_speed_m_s,
+            expected_width_m=0.0,
+            width_tolerance_m=0.0,
+        )
+        return CellPlan(
+            ok=True,
+            grasp_label="resumed",
+            grasp=grasp,
+            carry=(*up, *segs),
+            release_width_m=cfg.release_width_m,
+            meta={"loaded_accel_scale": round(a, 3)},
+        )
+
     def loaded_accel_scale(self, label: str, force_n: float) -> float:
         """Joint-acceleration scale for the moves that carry a tool gripped with
         ``force_n``: 1 when the grip holds at the arm's full acceleration, else the share

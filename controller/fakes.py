@@ -496,6 +496,13 @@ class FakePlanner:
             release_width_m=width + 0.03,
         )
 
+    def resume_transfer(self, label: str, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
+        """Carry to ``label``'s bin and release."""
+        picker = self._spec.arm_roles[0]
+        grasp = GraspSpec(self._spec.gripper_role, 0.12, 0.0, 0.0, 0.05, 0.0, 0.0)
+        return CellPlan(ok=True, grasp_label="resumed", grasp=grasp,
+                        carry=(_seg(picker, f"bin:{label}"),), release_width_m=0.12)  # fmt: skip
+
     def retreat(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
         """Straight up."""
         return (_seg(role, "retreat"),)

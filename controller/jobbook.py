@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Literal
 
 from controller.jobs import JobRecord, JobStore
@@ -25,10 +26,11 @@ def _hint(target: Target) -> dict[str, object]:
 class JobBook:
     """Jobs for one cell, with a count of jobs closed by this process."""
 
-    def __init__(self, store: JobStore, cell: str) -> None:
+    def __init__(self, store: JobStore, cell: str, interrupted_ids: Sequence[int] = ()) -> None:
         self.store = store
         self.cell = cell
         self._finished = 0
+        self._interrupted = tuple(interrupted_ids)  # ``JobStore.recover_after_crash``
 
     def active(self) -> JobInfo | None:
         """The active job, if any."""
@@ -39,6 +41,14 @@ class JobBook:
         """The oldest pending job."""
         recs = self.store.by_status("pending")
         return _info(recs[0]) if recs else None
+
+    def interrupted(self) -> JobInfo | None:
+        """The job a crash left active (returned to pending at start-up), while pending."""
+        for job_id in self._interrupted:
+            rec = self.store.get(job_id)
+            if rec.status == "pending":
+                return _info(rec)
+        return None
 
     def create(self, target: Target) -> JobInfo:
         """A new pending job for ``target``."""

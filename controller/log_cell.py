@@ -559,6 +559,11 @@ class LogPlanner:
             out.append(q_ref)
         return out
 
+    def resume_transfer(self, label: str, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
+        """Not for logs: which pockets a log held at start-up already has is not known."""
+        return CellPlan(False, FaultCause.IK_UNREACHABLE,
+                        f"{label}: a log held at start-up is not resumed")  # fmt: skip
+
     def retreat(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
         """No straight retreat is planned for the KUKAs: recovery goes home directly."""
         return ()

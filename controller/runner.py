@@ -188,7 +188,7 @@ def run_cell(
         factory = wiring_factory or _default_factory(opts)
         wiring = factory(cfg, run_dir, opts.max_jobs)
         closers[:0] = wiring.closers
-        book = JobBook(store, cfg.cell.kind)
+        book = JobBook(store, cfg.cell.kind, [j.id for j in recovered])
         services = _with_jobs(wiring.services, book)
         machine = CellMachine(
             cfg.cell.kind, build_states(cfg.cell.kind), services, cfg.timeout_for, store.counts

@@ -273,7 +273,7 @@ class ToolGraspPlanner:
             if pick is None:
                 continue
             saw_pick = True
-            place = self._place_segments(target.class_name, pick[-1].q_rad[-1])
+            place = self.place_segments(target.class_name, pick[-1].q_rad[-1])
             if place is None:
                 reason = REASON_BIN_UNREACHABLE
                 continue
@@ -392,9 +392,11 @@ class ToolGraspPlanner:
             )
         return None
 
-    def _place_segments(
+    def place_segments(
         self, class_name: str, q_lift: FloatArray
     ) -> tuple[PlannedSegment, PlannedSegment] | None:
+        """``carry`` (a joint move over ``class_name``'s bin) and ``release`` (straight
+        down into it) from the arm at ``q_lift``; None when no turn of the TCP reaches."""
         cfg = self.config
         b = np.asarray(cfg.bins_base_m[class_name], dtype=np.float64)
         T_lift_tcp = self.robot.fk(q_lift) @ cfg.T_flange_tcp

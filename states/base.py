@@ -50,9 +50,11 @@ class RunState:
     forced_action: str | None = None
     jobless_faults: int = 0
     milling_errors_m: dict[str, float] = field(default_factory=dict)
+    resuming: bool = False  # the job's object was already in the gripper at start-up
 
     def clear_job(self) -> None:
         """Forget the current job's working data."""
+        self.resuming = False
         self.job = None
         self.target = None
         self.plan = None

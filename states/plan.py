@@ -14,17 +14,23 @@ class Plan(State):
     path = "Plan"
 
     def on_enter(self, ctx: StepContext) -> Outcome:
-        """Plan from the arms' current joints."""
-        target = ctx.run.target
-        if target is None:
+        """Plan from the arms' current joints (only the carry, for an object already held
+        at start-up)."""
+        target, job = ctx.run.target, ctx.run.job
+        resume_label = job.label if ctx.run.resuming and job is not None else None
+        if target is None and resume_label is None:
             return self.fail(FaultCause.PERCEPTION_MISS, "no target to plan for")
         devices = ctx.services.devices
+        planner = ctx.services.planner
         try:
             q_by_role = {
                 role: as_q_tuple(devices.arm(role).joint_positions_rad())
                 for role in ctx.services.arm_roles
             }
-            plan = ctx.services.planner.plan(target, q_by_role)
+            if resume_label is not None:
+                plan = planner.resume_transfer(resume_label, q_by_role)
+            elif target is not None:
+                plan = planner.plan(target, q_by_role)
         except DriverError as exc:
             return self.fail(FaultCause.DRIVER_FAULT, str(exc))
         except PlanningError as exc:
@@ -33,5 +39,10 @@ class Plan(State):
             return self.fail(plan.cause or FaultCause.IK_UNREACHABLE, plan.reason)
         ctx.run.plan = plan
         ctx.run.joint_index = 0
-        self.log.info("plan_made", grasp=plan.grasp_label, joints=len(plan.mill), **plan.meta)
+        resumed = resume_label is not None
+        self.log.info("plan_made", grasp=plan.grasp_label, joints=len(plan.mill),
+                      resumed=resumed, **plan.meta)  # fmt: skip
+        if resumed:
+            ctx.run.resuming = False
+            return Outcome("resume_planned")
         return Outcome("planned")

@@ -1,7 +1,11 @@
 """``SelfCheck``: paper 001's S0 — arm state, gripper open-close test, one camera frame.
 
 Entered at start-up, after an emergency-stop reset and after every restart: a restart
-never assumes anything about the world.
+never assumes anything about the world. It asks: a tool cell whose gripper holds an
+object while the job a crash left active is pending again was killed mid-transfer, so
+that job goes on from its carry (``holding_at_start`` → ``Plan`` → ``Work_Transfer``)
+instead of the object being dropped wherever the arm stands. A log held mid-milling is
+not resumed (which pockets are cut is not known): Recover handles it as before.
 """
 
 from __future__ import annotations
@@ -25,4 +29,22 @@ class SelfCheck(State):
             return self.fail(
                 FaultCause.DRIVER_FAULT, "; ".join(f"{c.device}: {c.detail}" for c in bad)
             )
-        return Outcome("self_check_passed")
+        return self._resume_held(ctx) or Outcome("self_check_passed")
+
+    def _resume_held(self, ctx: StepContext) -> Outcome | None:
+        svc = ctx.services
+        if ctx.cell != "tools" or not svc.gripper_role:
+            return None
+        job = svc.jobs.interrupted()
+        if job is None:
+            return None
+        st, fault = self.driver_call(ctx, svc.devices.gripper(svc.gripper_role).status)
+        if fault:
+            return fault
+        if not st.object_detected:
+            return None
+        ctx.run.job = svc.jobs.activate(job.id, None)
+        ctx.run.resuming = True
+        self.log.warning("holding_at_start", job_id=job.id, label=job.label,
+                         width_mm=round(st.width_m * 1e3, 1))  # fmt: skip
+        return Outcome("holding_at_start")

@@ -161,6 +161,11 @@ class Planner(Protocol):
     def plan(self, target: Target, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
         """A full plan for one target from the arms' current joints."""
 
+    def resume_transfer(self, label: str, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
+        """Carry and release only, for an object the gripper already holds when the
+        controller starts (it was restarted mid-transfer): from wherever the arm stands
+        to ``label``'s drop point."""
+
     def retreat(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
         """A safe move away from wherever ``role``'s arm stopped (straight up, as a rule)."""
 
@@ -194,6 +199,10 @@ class Jobs(Protocol):
 
     def next_pending(self) -> JobInfo | None:
         """The oldest pending job."""
+
+    def interrupted(self) -> JobInfo | None:
+        """The job that was active when the previous controller process died (pending
+        again since this one started), while it is still pending."""
 
     def create(self, target: Target) -> JobInfo:
         """A new pending job for ``target``."""

@@ -130,6 +130,9 @@ def transition_table(cell: CellKind) -> tuple[Transition, ...]:
         ]
     else:
         common.append(t("lifted", "Grasp_Lift", "Work_Transfer_Carry"))
+        # Restarted with a tool in the jaws: carry it on (states.selfcheck).
+        common.append(t("holding_at_start", "SelfCheck", "Plan"))
+        common.append(t("resume_planned", "Plan", "Work_Transfer_Carry"))
     recover = [
         t("halted", "Recover_Halt", "Recover_Diagnose"),
         t("diagnosed", "Recover_Diagnose", "Recover_Retreat"),

@@ -100,6 +100,35 @@ def test_tool_planner_plans_pick_lift_and_bin() -> None:
     assert g.open_width_m == pytest.approx(0.12)
 
 
+def test_a_tool_held_at_start_up_is_carried_up_and_on_to_its_bin() -> None:
+    """From wherever the arm stopped with a tool in the jaws: straight up, over the
+    class's bin, down into it, slowly (the grip force is not known); no approach."""
+    from planning.kinematics import AUBO_I5
+
+    bins = {"drill": (-0.33, 0.56, 0.12), "hammer": (-0.56, 0.33, 0.12),
+            "pliers": (-0.65, 0.0, 0.12), "screwdriver": (-0.56, -0.33, 0.12),
+            "wrench": (-0.33, -0.56, 0.12)}  # fmt: skip
+    cfg = ToolPlannerConfig(bins_base_m=bins)
+    planner = ToolPlanner(cfg)
+    q0 = (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)
+    plan = planner.resume_transfer("hammer", {"picker": q0})
+    assert plan.ok, plan.reason
+    assert plan.approach == ()
+    assert plan.lift == ()
+    assert plan.grasp is not None
+    labels = [s.path.label for s in plan.carry]
+    assert labels == ["retreat", "carry:resume", "release:resume"]
+    z0 = AUBO_I5.fk(np.asarray(q0))[2, 3]
+    z_up = AUBO_I5.fk(np.asarray(plan.carry[0].path.waypoints_rad[-1]))[2, 3]
+    assert z_up == pytest.approx(z0 + cfg.retreat_m, abs=2e-3)
+    end = AUBO_I5.fk(np.asarray(plan.carry[-1].path.waypoints_rad[-1]))  # top-down: the
+    assert np.linalg.norm(end[:2, 3] - np.asarray(bins["hammer"][:2])) < 0.05  # flange over the TCP
+    assert all(s.path.max_accel_scale == pytest.approx(cfg.min_accel_scale) for s in plan.carry[1:])
+    refused = planner.resume_transfer("anvil", {"picker": q0})
+    assert not refused.ok
+    assert "anvil" in refused.reason
+
+
 def test_a_relief_outline_bounds_the_held_width_from_above_only() -> None:
     """The same screwdriver seen through a box-only detector's depth relief (which a stone
     beside it widens to 60 mm): the grasp check accepts the 25 mm the jaws will hold, but

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -389,6 +390,49 @@ def test_skip_skips_current_job() -> None:
     run = run_fake_cell(n_objects=2, hook=_once("Approach", skip))
     assert run.machine.faults_seen["operator_stop"] == 1
     assert (run.summary.done, run.summary.skipped) == (1, 1)
+
+
+def test_a_restart_holding_a_tool_finishes_its_transfer(tmp_path: Path) -> None:
+    """A controller killed mid-transfer left its job active and the tool in the jaws: the
+    next one carries that tool on to its bin and books the job done, without a new
+    approach, and then works the rest of the bed as usual."""
+    from controller.fakes import FakeWorld
+    from controller.jobs import JobStore
+
+    world = FakeWorld(tmp_path, "tools", 3, seed=3)
+    obj = world.grab("obj000")
+    assert obj is not None
+    store = JobStore(tmp_path).open()
+    job = store.add("tools", obj["label"], "obj000", {"p_base_m": obj["p_base_m"]})
+    store.activate(job.id)
+    store.close()
+    run = run_fake_cell(n_objects=3, keep_dir=tmp_path)
+    _record("tools", run, "resume_held_tools")
+    fired = run.machine.fired
+    assert fired[("SelfCheck", "holding_at_start", "Plan")] == 1
+    assert fired[("Plan", "resume_planned", "Work_Transfer_Carry")] == 1
+    assert (run.summary.done, run.summary.recovered_after_crash) == (3, 1)
+    after = FakeWorld(tmp_path, "tools", 3, seed=3)
+    held = after.find("obj000")
+    assert held is not None
+    assert (held["state"], held["drops"]) == ("binned", 1)
+    with JobStore(tmp_path).open() as s:
+        rec = s.get(job.id)
+    assert (rec.status, rec.grasp_used, rec.crash_recoveries) == ("done", "resumed", 1)
+
+
+def test_a_restart_with_empty_jaws_looks_for_the_interrupted_job_again(tmp_path: Path) -> None:
+    """The same crash, but the tool fell back onto the bed: the job is found and picked
+    again from Perceive (no resume)."""
+    from controller.jobs import JobStore
+
+    store = JobStore(tmp_path).open()
+    job = store.add("tools", "drill", "obj000", {})
+    store.activate(job.id)
+    store.close()
+    run = run_fake_cell(n_objects=3, keep_dir=tmp_path)
+    assert run.machine.fired[("SelfCheck", "holding_at_start", "Plan")] == 0
+    assert run.summary.done == 3
 
 
 def test_table_fully_covered() -> None:
