@@ -32,7 +32,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -271,6 +271,7 @@ class _Host:
         self._camera_drops = 0
         self._rsi_drops: dict[str, _BurstLoss] = {}
         self.injected: dict[str, int] = {}
+        self._restored_grip: dict[str, float] = {}  # robot -> grip force carried over
 
     def open(self) -> HostAddresses:
         from drivers.sim.camera import SimCamera, SimCameraConfig
@@ -342,7 +343,13 @@ class _Host:
         from drivers.sim.gripper_emulator import EmulatedAxis, GripperEmulator
         from drivers.sim.physics_plants import WorldJawPlant
 
-        axis = EmulatedAxis(self.cfg.finray_slave_id, WorldJawPlant(self.world, "aubo", 0))
+        held = self._restored_grip.get("aubo")
+        axis = EmulatedAxis(
+            self.cfg.finray_slave_id,
+            WorldJawPlant(self.world, "aubo", 0),
+            powered_holding=held is not None,
+            holding_force_n=held or 0.0,
+        )
         emu = GripperEmulator([axis], link_dir=self.dir)
         emu.start()
         self.gripper = emu
@@ -458,6 +465,22 @@ class _Host:
                 if i
             }
 
+    def _robot_states(self) -> dict[str, Any]:
+        """The tool cell's arm and gripper (``SimWorld.snapshot_robot``), the held object
+        by instance id. The log cell's KUKAs are not carried over: a log held mid-milling
+        is not resumed, and they restart at home as before."""
+        if self.cfg.cell != "tools":
+            return {}
+        inst_of_body = {b: i for i, b in self.bodies.items()}
+        with self.world.lock:
+            out = {}
+            for r in self.world.robots:
+                s = self.world.snapshot_robot(r)
+                d = asdict(s)
+                d["held_body"] = None if s.held_body is None else inst_of_body.get(s.held_body)
+                out[r] = d
+            return out
+
     def _keep_state(self, path: Path) -> None:
         import json
         import os
@@ -465,7 +488,9 @@ class _Host:
         tmp = path.with_name(path.name + ".tmp")
         while not self._stop.wait(self.cfg.state_period_s):
             try:
-                tmp.write_text(json.dumps({"objects": self._object_states()}))
+                with self.world.lock:  # objects and robots from the same instant
+                    state = {"objects": self._object_states(), "robots": self._robot_states()}
+                tmp.write_text(json.dumps(state))
                 os.replace(tmp, path)
             except (OSError, ValueError) as exc:  # a full disk must not stop the cell
                 log.warning("sim_state_not_saved", file=str(path), error=str(exc))
@@ -488,6 +513,30 @@ class _Host:
                     c.resetBasePositionAndOrientation(b, pose[0], pose[1])
                     c.resetBaseVelocity(b, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
         log.warning("sim_state_restored", file=str(path), objects=len(saved))
+        try:
+            robots = json.loads(path.read_text()).get("robots", {})
+            self._restore_robots(robots if self.cfg.cell == "tools" else {})
+        except (OSError, ValueError, KeyError, TypeError, DriverError) as exc:
+            log.warning("sim_robots_not_restored", file=str(path), error=str(exc))
+
+    def _restore_robots(self, saved: dict[str, Any]) -> None:
+        from drivers.sim.world import RobotSnapshot
+
+        for name, d in saved.items():
+            inst = d.get("held_body")
+            body = None if inst is None else self.bodies.get(int(inst))
+            snap = RobotSnapshot(
+                tuple(float(v) for v in d["q_rad"]),
+                tuple(tuple(float(v) for v in j) for j in d["jaws"]),  # type: ignore[misc]
+                body,
+                None if d.get("T_tcp_obj") is None else tuple(float(v) for v in d["T_tcp_obj"]),
+                tuple((int(k), float(w)) for k, w in d.get("hold_widths_m", ())),
+            )
+            self.world.restore_robot(name, snap)
+            if body is not None and snap.hold_widths_m:
+                self._restored_grip[name] = max(snap.jaws[k][1] for k, _ in snap.hold_widths_m)
+            log.warning("sim_robot_restored", robot=name, held=inst,
+                        q_rad=[round(v, 3) for v in snap.q_rad])  # fmt: skip
 
     def do_stop_rsi(self, device: str) -> str:
         emu = self.rsi.pop(device, None)

@@ -109,6 +109,11 @@ class EmulatedAxis:
     # real controller does; it does not wait for both pads to touch one object.
     stall_s: float = 0.4
     stall_progress_m: float = 2e-4
+    # The drive kept power and its grip while its master restarted (a simulation resumed
+    # from its state file): where the plant holds an object at start-up, the slave starts
+    # activated and in contact, squeezing with ``holding_force_n``, as a real one would be.
+    powered_holding: bool = False
+    holding_force_n: float = 0.0
 
 
 class _Firmware:
@@ -134,6 +139,10 @@ class _Firmware:
         self._stall_width_m = self.target_m
         self._stall_since_s: float | None = None  # plant clock at the last progress
         self.stalled = False
+        if axis.powered_holding and axis.plant.contact():
+            self.activated = self.go_to = self.closing = self.squeezed = True
+            self.force_n = axis.holding_force_n
+            self.object_status = ObjectStatus.CONTACT_CLOSING
 
     # register access -------------------------------------------------------------
 

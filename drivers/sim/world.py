@@ -97,6 +97,18 @@ class HoldEvent:
     accel_m_s2: float
 
 
+@dataclass(frozen=True)
+class RobotSnapshot:
+    """A robot's hardware state, to carry over a controller restart: the arm stays where
+    its brakes hold it, a powered gripper keeps its jaws and its grip."""
+
+    q_rad: tuple[float, ...]  # the controller's joint convention
+    jaws: tuple[tuple[float, float, float, float], ...]  # (target m, force N, speed m/s, width m)
+    held_body: int | None = None
+    T_tcp_obj: tuple[float, ...] | None = None  # 16 values, row-major
+    hold_widths_m: tuple[tuple[int, float], ...] = ()  # (jaw, width it closed at)
+
+
 @dataclass
 class _Jaw:
     model: urdf.JawModel
@@ -700,25 +712,85 @@ class SimWorld:
         self._ghost(r, h.body, enable=False, jaws=[k])
         self._grip_jaw(r, k, h.widths_m[k])
 
-    def _start_hold(
-        self, r: _Robot, body: int, jaws: list[int], required: float, available: float
-    ) -> None:
+    def _T_tcp_obj(self, r: _Robot, body: int) -> NDArray[np.float64]:
         c = self.client
         st = c.getLinkState(r.body, r.tcp, computeForwardKinematics=True)
-        T_tcp = _matrix(st[4], st[5])
         T_obj = _matrix(*c.getBasePositionAndOrientation(body))
-        T_tcp_obj = np.linalg.inv(T_tcp) @ T_obj
-        cid = int(c.createConstraint(
+        return np.asarray(np.linalg.inv(_matrix(st[4], st[5])) @ T_obj, dtype=np.float64)
+
+    def _attach(self, r: _Robot, body: int) -> _Hold:
+        """Fix ``body`` to the TCP where it is now: the constraint is the grasp (the
+        fingers stop where they touched and no longer collide with the object, so
+        contacts do not fight the constraint)."""
+        T_tcp_obj = self._T_tcp_obj(r, body)
+        cid = int(self.client.createConstraint(
             r.body, r.tcp, body, -1, pb.JOINT_FIXED, [0, 0, 0],
             T_tcp_obj[:3, 3].tolist(), [0, 0, 0], _quat(T_tcp_obj), [0, 0, 0, 1],
         ))  # fmt: skip
-        c.changeConstraint(cid, maxForce=1e6)
-        # The constraint is the grasp: the fingers stop where they touched and no longer
-        # collide with the object, so contacts do not fight the constraint.
+        self.client.changeConstraint(cid, maxForce=1e6)
         r.hold = _Hold(body, cid, {}, np.zeros(3))
+        return r.hold
+
+    def _start_hold(
+        self, r: _Robot, body: int, jaws: list[int], required: float, available: float
+    ) -> None:
+        h = self._attach(r, body)
         for k in jaws:
-            self._join_hold(r, r.hold, k)
+            self._join_hold(r, h, k)
         self._event(r, body, "held", required, available)
+
+    # ------------------------------------------------------------------ restarts
+
+    def snapshot_robot(self, robot: str) -> RobotSnapshot:
+        """``robot``'s joints, jaws and grip now (for ``restore_robot`` after a restart)."""
+        with self.lock:
+            r = self._robot(robot)
+            q = self.joint_positions_rad(robot)
+            jaws = tuple(
+                (j.target_m, j.force_n, j.speed_m_s, self._width(r, k))
+                for k, j in enumerate(r.jaws)
+            )
+            h = r.hold
+            if h is None:
+                return RobotSnapshot(tuple(float(v) for v in q), jaws)
+            T = self._T_tcp_obj(r, h.body)
+            return RobotSnapshot(
+                tuple(float(v) for v in q), jaws, h.body,
+                tuple(float(v) for v in T.reshape(-1)), tuple(sorted(h.widths_m.items())),
+            )  # fmt: skip
+
+    def restore_robot(self, robot: str, snap: RobotSnapshot) -> None:
+        """Put ``robot`` back as ``snap`` found it, before the world runs: joints and jaws
+        where they were, driven to stay there, and the held object (if any) in the jaws
+        again. A restored grip is not a new pick (no ``held`` event)."""
+        with self.lock:
+            r = self._robot(robot)
+            c = self.client
+            if len(snap.q_rad) != len(r.arm) or len(snap.jaws) != len(r.jaws):
+                raise DriverError(f"{robot}: snapshot does not fit this robot", _DEVICE)
+            if r.hold is not None:
+                self._end_hold(r, "released", 0.0, 0.0)
+            q_urdf = r.signs * np.asarray(snap.q_rad, dtype=np.float64)
+            for i, q in zip(r.arm, q_urdf, strict=True):
+                c.resetJointState(r.body, i, float(q), 0.0)
+            self._drive_arm(r, q_urdf)
+            for k, (target, force, speed, width) in enumerate(snap.jaws):
+                j = r.jaws[k]
+                j.target_m, j.force_n, j.speed_m_s = target, force, speed
+                for f in j.fingers:
+                    c.resetJointState(r.body, f, width / 2, 0.0)
+                self._drive_jaw(r, k)
+            if snap.held_body is None or snap.T_tcp_obj is None:
+                return
+            st = c.getLinkState(r.body, r.tcp, computeForwardKinematics=True)
+            T_obj = _matrix(st[4], st[5]) @ np.asarray(snap.T_tcp_obj).reshape(4, 4)
+            c.resetBasePositionAndOrientation(snap.held_body, T_obj[:3, 3].tolist(), _quat(T_obj))
+            c.resetBaseVelocity(snap.held_body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+            h = self._attach(r, snap.held_body)
+            for k, width in snap.hold_widths_m:
+                h.widths_m[k] = width
+                self._ghost(r, h.body, enable=False, jaws=[k])
+                self._grip_jaw(r, k, width)
 
     # ------------------------------------------------------------------ milling
 

@@ -251,3 +251,37 @@ def test_a_stalled_closing_axis_reports_contact_at_its_width() -> None:
     finally:
         port.close()
         emu.stop()
+
+
+class HoldingPlant(RecordingPlant):
+    """Jaws closed on an object at 0.040 m (a grip that outlived the master's restart)."""
+
+    def contact(self) -> bool:
+        return True
+
+
+@pytest.mark.parametrize("powered", [True, False])
+def test_a_powered_drive_starts_activated_and_holding(powered: bool) -> None:
+    """A slave that kept power over its master's restart starts activated, in contact
+    while closing, and commands nothing (it does not home open and drop the object); a
+    slave that lost power starts reset, as after a power-up."""
+    plant = HoldingPlant(0.040, 0.010, 0.120)
+    axis = EmulatedAxis(9, plant, scale=FAST, powered_holding=powered, holding_force_n=12.0)
+    emu = GripperEmulator([axis])
+    emu.start()
+    port = serial.Serial(emu.port, 115200, timeout=0.2)
+    try:
+        s = decode_status(_status(port), M)
+        if powered:
+            assert s.activation is ActivationStatus.ACTIVATED
+            assert s.object_status is ObjectStatus.CONTACT_CLOSING
+            # The master's activation request of an activated slave changes nothing.
+            _command(port, ActionRequest(activate=True, go_to=False))
+            assert decode_status(_status(port), M).activation is ActivationStatus.ACTIVATED
+            assert all(c[0] < 0.05 for c in plant.commands)  # never opened
+        else:
+            assert s.activation is ActivationStatus.RESET
+        assert s.position == FAST.position_byte(0.040)
+    finally:
+        port.close()
+        emu.stop()

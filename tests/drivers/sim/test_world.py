@@ -110,6 +110,36 @@ def test_enough_force_survives_transfer(tool_world: SimWorld) -> None:
     assert [e.kind for e in tool_world.hold_events()] == ["held"]
 
 
+def test_a_restored_robot_holds_its_object_where_it_was() -> None:
+    """A held drill, lifted, snapshot, and restored in a fresh world (a restart): the arm
+    stands where it was, the jaws keep their width and force, the drill hangs in them
+    and stays through a transfer, and the restore is no new pick."""
+    lay = dataclasses.replace(default_tool_cell(), home_q_rad=OVER_BED_Q_RAD)
+    with SimWorld(lay, WorldConfig(real_time=False)) as world:
+        body = _grasp_box(world, _force_for(1.3))
+        _move_joint(world, 1, 0.25, 2.0)
+        snap = world.snapshot_robot("aubo")
+        T_obj = world.object_pose(body)
+    assert snap.held_body == body
+    assert snap.hold_widths_m
+    with SimWorld(default_tool_cell(), WorldConfig(real_time=False)) as fresh:
+        box = trimesh.creation.box((0.05, 0.05, 0.16))
+        again = fresh.add_object(box, DRILL_KG, None, DRILL_MU, T_obj)
+        assert again == body  # same scene, same body ids
+        fresh.restore_robot("aubo", snap)
+        np.testing.assert_allclose(fresh.joint_positions_rad("aubo"), snap.q_rad, atol=1e-9)
+        assert fresh.held_body("aubo") == body
+        assert fresh.jaw_contact("aubo", 0)
+        np.testing.assert_allclose(fresh.object_pose(body)[:3, 3], T_obj[:3, 3], atol=1e-6)
+        fresh.step(120)
+        _move_joint(fresh, 0, 0.4, 1.0)
+        assert fresh.held_body("aubo") == body
+        assert fresh.object_pose(body)[2, 3] > 0.2
+        assert fresh.hold_events() == []
+        with pytest.raises(DriverError, match="does not fit"):
+            fresh.restore_robot("aubo", dataclasses.replace(snap, q_rad=(0.0,)))
+
+
 def test_too_little_force_drops_during_transfer(tool_world: SimWorld) -> None:
     """A drill held enough for a slow lift but under m (g + 1 m/s²) drops in the transfer."""
     body = _grasp_box(tool_world, _force_for(0.8))
