@@ -64,7 +64,7 @@ _MOTION = (
 # Which causes each working state can raise by itself (``estop`` can arrive anywhere).
 FAULTS_BY_STATE: dict[str, tuple[FaultCause, ...]] = {
     "Init": (FaultCause.DRIVER_FAULT, FaultCause.TIMEOUT),
-    "SelfCheck": (FaultCause.DRIVER_FAULT, FaultCause.TIMEOUT),
+    "SelfCheck": _MOTION,  # it may first take an arm home (states.selfcheck)
     "Perceive": (
         FaultCause.PERCEPTION_MISS,
         FaultCause.DRIVER_FAULT,

@@ -6,12 +6,23 @@ object while the job a crash left active is pending again was killed mid-transfe
 that job goes on from its carry (``holding_at_start`` → ``Plan`` → ``Work_Transfer``)
 instead of the object being dropped wherever the arm stands. A log held mid-milling is
 not resumed (which pockets are cut is not known): Recover handles it as before.
+
+An arm found away from its home (a restart finds it where it stopped, over the bed,
+perhaps between its open fingers and a tool) first goes straight up and home, jaws
+as they are: the open-close test then closes on air, and Perceive sees the bed.
 """
 
 from __future__ import annotations
 
+import numpy as np
+
+from common.errors import DriverError
+from drivers.base import as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
+from states.services import Segment
+
+AT_HOME_RAD = 1e-2  # an arm closer than this (every joint) to its home is there
 
 
 class SelfCheck(State):
@@ -20,7 +31,16 @@ class SelfCheck(State):
     path = "SelfCheck"
 
     def on_enter(self, ctx: StepContext) -> Outcome:
-        """Check each device and log the table."""
+        """Clear the arms, check each device and log the table."""
+        if not self._holding(ctx):
+            segments, fault = self._clearance(ctx)
+            if fault:
+                return fault
+            if segments:
+                self.log.warning("arm_away_from_home", moves=[s.path.label for s in segments])
+                fault = self.run_segments(ctx, segments)
+                if fault:
+                    return fault
         checks = ctx.services.devices.self_check(timeout_s=ctx.remaining_s())
         for c in checks:
             self.log.info("self_check_item", device=c.device, ok=c.ok, detail=c.detail)
@@ -30,6 +50,36 @@ class SelfCheck(State):
                 FaultCause.DRIVER_FAULT, "; ".join(f"{c.device}: {c.detail}" for c in bad)
             )
         return self._resume_held(ctx) or Outcome("self_check_passed")
+
+    def _holding(self, ctx: StepContext) -> bool:
+        """True when the gripper reports an object (it is carried on, not homed first)."""
+        svc = ctx.services
+        if not svc.gripper_role:
+            return False
+        try:
+            return bool(svc.devices.gripper(svc.gripper_role).status().object_detected)
+        except DriverError:
+            return False  # the device check below says what is wrong
+
+    def _clearance(self, ctx: StepContext) -> tuple[tuple[Segment, ...], Outcome | None]:
+        """Retreat and home moves of every arm that is away from its home."""
+        svc = ctx.services
+        out: list[Segment] = []
+        for role in svc.arm_roles:
+            q, fault = self.driver_call(ctx, svc.devices.arm(role).joint_positions_rad)
+            if fault:
+                return (), fault
+            q_now = as_q_tuple(q)
+            home = svc.planner.home(role, q_now)
+            if not home:
+                continue
+            q_home = np.asarray(home[-1].path.waypoints_rad[-1], dtype=np.float64)
+            if q_home.shape == np.shape(q_now) and np.max(np.abs(q_home - q_now)) < AT_HOME_RAD:
+                continue
+            up = svc.planner.retreat(role, q_now)
+            q_up = up[-1].path.waypoints_rad[-1] if up else q_now
+            out += [*up, *svc.planner.home(role, tuple(q_up))]
+        return tuple(out), None
 
     def _resume_held(self, ctx: StepContext) -> Outcome | None:
         svc = ctx.services

@@ -435,6 +435,31 @@ def test_a_restart_with_empty_jaws_looks_for_the_interrupted_job_again(tmp_path:
     assert run.summary.done == 3
 
 
+@pytest.mark.parametrize("cell", ["tools", "logs"])
+def test_an_arm_found_away_from_home_goes_home_before_the_self_check(
+    cell: str, tmp_path: Path
+) -> None:
+    """A restart finds the arm where it stopped: SelfCheck first takes it straight up and
+    home (the open-close test then closes on air), then the run goes on as usual."""
+    import json
+
+    import numpy as np
+
+    def setup(machine: CellMachine, wiring: Any) -> None:
+        role = wiring.services.arm_roles[0]
+        wiring.services.devices.arm(role)._q = np.full(6, 0.5)
+
+    run = run_fake_cell(cell=cell, n_objects=2, setup=setup, keep_dir=tmp_path)
+    _record(cell, run, f"away_from_home_{cell}")
+    lines = [
+        json.loads(ln) for ln in (tmp_path / "logs" / "cellctl.jsonl").read_text().splitlines()
+    ]
+    moved = [ln for ln in lines if ln["event"] == "arm_away_from_home"]
+    assert [m["moves"] for m in moved] == [["retreat", "home"]]
+    assert moved[0]["state"] == "SelfCheck"
+    assert run.summary.done == 2
+
+
 def test_table_fully_covered() -> None:
     """Together the tests above fire every transition of both cells' tables."""
     if len(SCENARIOS_RUN) < 100:
