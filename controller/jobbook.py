@@ -8,6 +8,10 @@ from typing import Literal
 from controller.jobs import JobRecord, JobStore
 from states.services import JobInfo, Target
 
+# A log skipped for this is retried after the scene changed (``JobBook.given_up``).
+BLOCKED_PLAN_FAULT = "ik_unreachable in Plan"
+RETRY_BLOCKED_MAX = 2
+
 
 def _info(rec: JobRecord) -> JobInfo:
     return JobInfo(
@@ -97,22 +101,38 @@ class JobBook:
         """Same object as a skipped or failed job: same key, or same label close by.
 
         With stable keys (a log named by its scan) a done job's object counts too: a
-        milled log seen again on the outfeed is not new work."""
+        milled log seen again on the outfeed is not new work. And a log skipped because
+        no grasp of it was clear of its neighbours (``ik_unreachable`` in ``Plan``) is
+        tried again once another job has been done since (a neighbour may have left),
+        ``RETRY_BLOCKED_MAX`` skips at most."""
         from states.perceive import GIVEN_UP_RADIUS_M
 
-        if keys_stable and any(r.object_key == target.key for r in self.store.by_status("done")):
-            return True
+        if keys_stable:
+            return self._log_given_up(target.key)
         for rec in (*self.store.by_status("skipped"), *self.store.by_status("failed")):
             if rec.object_key is not None and rec.object_key == target.key:
                 return True
-            if keys_stable:
-                continue
             hint = rec.hint.get("p_base_m")
             if rec.label == target.label and hint is not None:
                 d = sum((a - float(b)) ** 2 for a, b in zip(hint, target.p_base_m, strict=True))
                 if d**0.5 <= GIVEN_UP_RADIUS_M:
                     return True
         return False
+
+    def _log_given_up(self, key: str) -> bool:
+        done = self.store.by_status("done")
+        if any(r.object_key == key for r in done):
+            return True
+        if any(r.object_key == key for r in self.store.by_status("failed")):
+            return True
+        skipped = [r for r in self.store.by_status("skipped") if r.object_key == key]
+        if not skipped:
+            return False
+        last = max(skipped, key=lambda r: r.finished_ts or 0.0)
+        blocked = (last.last_fault or "").startswith(BLOCKED_PLAN_FAULT)
+        since = last.finished_ts or 0.0
+        changed = any((r.finished_ts or 0.0) > since for r in done)
+        return not (blocked and changed and len(skipped) < RETRY_BLOCKED_MAX)
 
     def finished_this_run(self) -> int:
         """Jobs closed since this process started."""

@@ -404,9 +404,11 @@ class LogPlanner:
         )  # fmt: skip
         meta: dict[str, Any] = {"candidates": len(lp.candidates), "plans": lp.source}
         if not sel.ok or sel.candidate is None:
-            meta["rejections"] = dict(Counter(r for _, r in sel.rejections))
-            return CellPlan(False, FaultCause.IK_UNREACHABLE, f"log grasp: {sel.reason}",
-                            meta=meta)  # fmt: skip
+            why = Counter(r for _, r in sel.rejections)
+            meta["rejections"] = dict(why)
+            told = ", ".join(f"{n} {r}" for r, n in why.most_common()) or "no candidates"
+            return CellPlan(False, FaultCause.IK_UNREACHABLE,
+                            f"log grasp: {sel.reason} ({told})", meta=meta)  # fmt: skip
         cand = sel.candidate
         mills = self._presented_in_turn(lp.model, cand.T_log_grasp, sel.q_pregrasp_rad)
         bad = [m for m in mills if not m.ok]

@@ -111,6 +111,43 @@ def test_given_up_counts_a_done_object_only_where_keys_hold(tmp_path: Path) -> N
         assert not book.given_up(target("f9d0", "log-7-pine", 0.5), keys_stable=False)
 
 
+def test_a_log_skipped_for_its_neighbours_is_tried_again_once_one_has_gone(
+    tmp_path: Path,
+) -> None:
+    """A log whose every grasp hit a neighbour is skipped; once another log is done it
+    is new work again, up to two skips; a log skipped for another reason stays given up."""
+    import time
+
+    import numpy as np
+
+    from controller.jobbook import BLOCKED_PLAN_FAULT, JobBook
+    from states.services import Target
+
+    def log(key: str) -> Target:
+        return Target(key, f"log-{key}", 1.0, np.eye(4), (1.0, 0.1, 0.1), {})
+
+    blocked = f"{BLOCKED_PLAN_FAULT}: log grasp: ik_unreachable (7 jaws_on_neighbour)"
+    with JobStore(tmp_path) as store:
+        book = JobBook(store, "logs")
+
+        def work(key: str, status: str, fault: str = "") -> None:
+            job = book.create(log(key))
+            book.activate(job.id, log(key))
+            book.finish(job.id, status, 90.0 if status == "done" else None, "g0", fault)
+            time.sleep(0.01)  # finished_ts orders the jobs
+
+        work("1", "skipped", blocked)
+        work("2", "skipped", "collision_risk in Approach: jaws")
+        assert book.given_up(log("1"), keys_stable=True)  # nothing changed yet
+        work("3", "done")
+        assert not book.given_up(log("1"), keys_stable=True)  # a neighbour has gone
+        assert book.given_up(log("2"), keys_stable=True)  # not a blocked grasp
+        assert book.given_up(log("3"), keys_stable=True)  # done
+        work("1", "skipped", blocked)
+        work("4", "done")
+        assert book.given_up(log("1"), keys_stable=True)  # two skips: given up
+
+
 def _tool(key: str, label: str, x_m: float, y_m: float = 0.0) -> Any:
     import numpy as np
 

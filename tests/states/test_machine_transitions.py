@@ -122,7 +122,11 @@ def test_fault_is_routed_to_recover_and_policy_applied(
         # estop as a cause goes straight to EStop, never through Recover.
         pytest.fail("estop is not a state fault")
     job_bound = state not in ("Init", "SelfCheck", "Perceive")
-    if action == "skip_job" and job_bound:
+    if (state, cause) == ("Plan", FaultCause.IK_UNREACHABLE):
+        # The fakes' keys are stable (as a log's scan name): an object skipped for want of a
+        # grasp is tried again once the other one is done (controller.jobbook.given_up).
+        assert (s.done, s.skipped) == (2, 1)
+    elif action == "skip_job" and job_bound:
         assert (s.done, s.skipped) == (1, 1)
     else:
         assert (s.done, s.skipped) == (2, 0)
