@@ -15,7 +15,12 @@ RETRY_BLOCKED_MAX = 2
 
 def _info(rec: JobRecord) -> JobInfo:
     return JobInfo(
-        id=rec.id, label=rec.label, object_key=rec.object_key, attempts=rec.attempts, hint=rec.hint
+        id=rec.id,
+        label=rec.label,
+        object_key=rec.object_key,
+        attempts=rec.attempts,
+        hint=rec.hint,
+        last_fault=rec.last_fault or "",
     )
 
 

@@ -27,12 +27,17 @@ MATCH_RADIUS_ANY_LABEL_M = 0.04
 GIVEN_UP_RADIUS_M = 0.04
 
 
+# A job whose object fell while carried: where it lies now is not where it was seen.
+FELL_WHILE_CARRIED = ("slip in Grasp_Lift", "slip in Work_")
+
+
 def match_target(
     job: JobInfo, targets: tuple[Target, ...], keys_stable: bool = False
 ) -> Target | None:
     """The target that is ``job``'s object: same key, else (when keys are per-frame
     detection indices) the same label nearest its last known position, else any label
-    within ``MATCH_RADIUS_ANY_LABEL_M`` of it."""
+    within ``MATCH_RADIUS_ANY_LABEL_M`` of it — unless the object fell while carried
+    (its last place says nothing then: another tool lying there is not it)."""
     for t in targets:
         if job.object_key is not None and t.key == job.object_key:
             return t
@@ -50,7 +55,7 @@ def match_target(
         d = float(np.linalg.norm(t.p_base_m - p_hint))
         if d <= best_d:
             best, best_d = t, d
-    if best is not None:
+    if best is not None or job.last_fault.startswith(FELL_WHILE_CARRIED):
         return best
     best_d = MATCH_RADIUS_ANY_LABEL_M
     for t in targets:

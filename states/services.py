@@ -189,6 +189,7 @@ class JobInfo:
     object_key: str | None
     attempts: int
     hint: Mapping[str, Any]
+    last_fault: str = ""  # "<cause> in <state>: <detail>" of its last fault, if any
 
 
 class Jobs(Protocol):

@@ -191,6 +191,33 @@ def test_a_pending_tool_is_found_where_it_was_last_seen(tmp_path: Path) -> None:
         assert match_target(pending, (flipped, again)) is again
 
 
+def test_a_tool_that_fell_while_carried_is_not_another_class_at_its_old_place(
+    tmp_path: Path,
+) -> None:
+    """After a slip in transfer the job's object may lie anywhere (in another bin): a tool
+    of another class where it was seen is not it; one of its own class near it still is."""
+    from controller.jobbook import JobBook
+    from states.perceive import match_target
+
+    with JobStore(tmp_path) as store:
+        book = JobBook(store, "tool_sorting")
+        job = book.create(_tool("f1d0", "hammer", 0.50))
+        book.activate(job.id, _tool("f1d0", "hammer", 0.50))
+        book.requeue(job.id, "slip in Work_Transfer_Carry: object lost in transfer")
+        pending = book.next_pending()
+        assert pending is not None
+        assert pending.last_fault.startswith("slip in Work_Transfer_Carry")
+        wrench = _tool("f2d0", "wrench", 0.52)
+        assert match_target(pending, (wrench,)) is None
+        hammer = _tool("f2d1", "hammer", 0.56)
+        assert match_target(pending, (wrench, hammer)) is hammer
+        book.activate(job.id, hammer)
+        book.requeue(job.id, "coordinate_drift in Grasp_Verify: jaws")
+        pending = book.next_pending()
+        assert pending is not None
+        assert match_target(pending, (_tool("f3d0", "wrench", 0.57),)) is not None
+
+
 def test_a_skipped_tool_blocks_only_its_own_place(tmp_path: Path) -> None:
     """After a job is skipped, the same class 2 cm away is that tool (given up); 6 cm
     away it is another one (new work), as in a heap of drills."""
