@@ -10,7 +10,7 @@ from states.services import JobInfo, Target
 
 # A log skipped for this is retried after the scene changed (``JobBook.given_up``).
 BLOCKED_PLAN_FAULT = "ik_unreachable in Plan"
-RETRY_BLOCKED_MAX = 2
+RETRY_BLOCKED_MAX = 4  # skips of one log: it may take that many neighbours to clear
 
 
 def _info(rec: JobRecord) -> JobInfo:
@@ -109,7 +109,7 @@ class JobBook:
         milled log seen again on the outfeed is not new work. And a log skipped because
         no grasp of it was clear of its neighbours (``ik_unreachable`` in ``Plan``) is
         tried again once another job has been done since (a neighbour may have left),
-        ``RETRY_BLOCKED_MAX`` skips at most."""
+        ``RETRY_BLOCKED_MAX`` skips at most (one more neighbour gone before each try)."""
         from states.perceive import GIVEN_UP_RADIUS_M
 
         if keys_stable:

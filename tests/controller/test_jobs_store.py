@@ -115,12 +115,13 @@ def test_a_log_skipped_for_its_neighbours_is_tried_again_once_one_has_gone(
     tmp_path: Path,
 ) -> None:
     """A log whose every grasp hit a neighbour is skipped; once another log is done it
-    is new work again, up to two skips; a log skipped for another reason stays given up."""
+    is new work again (after each one that leaves), up to ``RETRY_BLOCKED_MAX`` skips; a
+    log skipped for another reason stays given up."""
     import time
 
     import numpy as np
 
-    from controller.jobbook import BLOCKED_PLAN_FAULT, JobBook
+    from controller.jobbook import BLOCKED_PLAN_FAULT, RETRY_BLOCKED_MAX, JobBook
     from states.services import Target
 
     def log(key: str) -> Target:
@@ -143,9 +144,12 @@ def test_a_log_skipped_for_its_neighbours_is_tried_again_once_one_has_gone(
         assert not book.given_up(log("1"), keys_stable=True)  # a neighbour has gone
         assert book.given_up(log("2"), keys_stable=True)  # not a blocked grasp
         assert book.given_up(log("3"), keys_stable=True)  # done
-        work("1", "skipped", blocked)
-        work("4", "done")
-        assert book.given_up(log("1"), keys_stable=True)  # two skips: given up
+        for k in range(RETRY_BLOCKED_MAX - 1):  # still blocked after each neighbour left
+            work("1", "skipped", blocked)
+            assert book.given_up(log("1"), keys_stable=True)
+            work(f"n{k}", "done")
+            assert not book.given_up(log("1"), keys_stable=True) or k == RETRY_BLOCKED_MAX - 2
+        assert book.given_up(log("1"), keys_stable=True)  # skipped RETRY_BLOCKED_MAX times
 
 
 def _tool(key: str, label: str, x_m: float, y_m: float = 0.0) -> Any:
