@@ -93,9 +93,11 @@ class SimHostConfig:
     startup_timeout_s: float = 120.0
     log_level: str = "warning"  # the host process's own lines, to stderr
     layout: Any = None  # a drivers.sim.layout cell layout; None: the default of the cell
-    # Where the host keeps the objects' poses (every ``state_period_s``) and, when the file
-    # exists at start, puts them back: a controller killed and restarted finds the cell as
-    # it left it (tools already in their bins stay there), as a real cell would be.
+    # Where the host keeps the objects' poses (every ``state_period_s``), and in the tool
+    # cell the arm's joints and the gripper's grip; when the file exists at start it puts
+    # them back: a controller killed and restarted finds the cell as it left it (tools in
+    # their bins stay there, the arm where it stopped, a held tool still in the jaws), as
+    # a real cell would be.
     state_file: str | None = None
     state_period_s: float = 0.5
     extra: Mapping[str, Any] = field(default_factory=dict)
