@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from states.faults import fault_origin
+
 MATCH_RADIUS_M = 0.10  # a job's first perceived centre to a tool's start pose
 FAILURE_CLASSES = (
     "perception interference",
@@ -60,8 +62,8 @@ def _bin_of(T_list: Sequence[Sequence[float]], bins: Mapping[str, Any]) -> str |
 
 
 def cause_of(fault: str | None) -> str:
-    """``"slip in Work_Transfer_Carry: ..."`` → ``slip``."""
-    return "" if not fault else fault.split(" ", 1)[0]
+    """``"slip in Work_Transfer_Carry: ..."`` → ``slip`` (``states.faults.fault_origin``)."""
+    return fault_origin(fault)[0]
 
 
 def score_tool_scene(

@@ -6,10 +6,9 @@ from collections.abc import Sequence
 from typing import Literal
 
 from controller.jobs import JobRecord, JobStore
+from states.faults import FaultCause, fault_origin
 from states.services import JobInfo, Target
 
-# A log skipped for this is retried after the scene changed (``JobBook.given_up``).
-BLOCKED_PLAN_FAULT = "ik_unreachable in Plan"
 RETRY_BLOCKED_MAX = 4  # skips of one log: it may take that many neighbours to clear
 
 
@@ -134,7 +133,7 @@ class JobBook:
         if not skipped:
             return False
         last = max(skipped, key=lambda r: r.finished_ts or 0.0)
-        blocked = (last.last_fault or "").startswith(BLOCKED_PLAN_FAULT)
+        blocked = fault_origin(last.last_fault) == (FaultCause.IK_UNREACHABLE.value, "Plan")
         since = last.finished_ts or 0.0
         changed = any((r.finished_ts or 0.0) > since for r in done)
         return not (blocked and changed and len(skipped) < RETRY_BLOCKED_MAX)

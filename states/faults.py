@@ -43,6 +43,23 @@ class Fault:
     detail: str = ""
 
 
+def fault_text(f: Fault) -> str:
+    """How a job records a fault: ``"<cause> in <state>[: <detail>]"``."""
+    return (
+        f"{f.cause.value} in {f.state}: {f.detail}" if f.detail else f"{f.cause.value} in {f.state}"
+    )
+
+
+def fault_origin(text: str | None) -> tuple[str, str]:
+    """(cause, state) of a ``fault_text``; ``("", "")`` for other text (a note such as
+    "attempt budget spent", or nothing)."""
+    head = (text or "").split(": ", 1)[0]
+    cause, sep, state = head.partition(" in ")
+    if not sep or cause not in {c.value for c in FaultCause}:
+        return "", ""
+    return cause, state
+
+
 def failure_category(cause: FaultCause) -> str:
     """Paper 001's failure-mode category of a fault cause."""
     if cause is FaultCause.PERCEPTION_MISS:

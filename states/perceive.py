@@ -15,7 +15,7 @@ import numpy as np
 
 from common.errors import DriverError, DriverTimeout, PerceptionError
 from states.base import Outcome, State, StepContext
-from states.faults import FaultCause
+from states.faults import FaultCause, fault_origin
 from states.services import JobInfo, Target
 
 MATCH_RADIUS_M = 0.10
@@ -27,8 +27,11 @@ MATCH_RADIUS_ANY_LABEL_M = 0.04
 GIVEN_UP_RADIUS_M = 0.04
 
 
-# A job whose object fell while carried: where it lies now is not where it was seen.
-FELL_WHILE_CARRIED = ("slip in Grasp_Lift", "slip in Work_")
+def fell_while_carried(job: JobInfo) -> bool:
+    """True when the job's last fault was a slip after the lift: where its object lies
+    now is not where it was seen."""
+    cause, state = fault_origin(job.last_fault)
+    return cause == FaultCause.SLIP.value and (state == "Grasp_Lift" or state.startswith("Work_"))
 
 
 def match_target(
@@ -55,7 +58,7 @@ def match_target(
         d = float(np.linalg.norm(t.p_base_m - p_hint))
         if d <= best_d:
             best, best_d = t, d
-    if best is not None or job.last_fault.startswith(FELL_WHILE_CARRIED):
+    if best is not None or fell_while_carried(job):
         return best
     best_d = MATCH_RADIUS_ANY_LABEL_M
     for t in targets:

@@ -12,7 +12,7 @@ import functools
 
 from drivers.base import as_q_tuple
 from states.base import Outcome, State, StepContext
-from states.faults import FaultCause, RecoveryAction
+from states.faults import FaultCause, RecoveryAction, fault_text
 
 A = RecoveryAction
 
@@ -175,11 +175,7 @@ class RecoverRehome(State):
 
 def _fault_text(ctx: StepContext) -> str:
     f = ctx.run.fault
-    if f is None:
-        return ""
-    return (
-        f"{f.cause.value} in {f.state}: {f.detail}" if f.detail else f"{f.cause.value} in {f.state}"
-    )
+    return "" if f is None else fault_text(f)
 
 
 __all__ = [

@@ -121,13 +121,16 @@ def test_a_log_skipped_for_its_neighbours_is_tried_again_once_one_has_gone(
 
     import numpy as np
 
-    from controller.jobbook import BLOCKED_PLAN_FAULT, RETRY_BLOCKED_MAX, JobBook
+    from controller.jobbook import RETRY_BLOCKED_MAX, JobBook
+    from states.faults import Fault, FaultCause, fault_text
     from states.services import Target
 
     def log(key: str) -> Target:
         return Target(key, f"log-{key}", 1.0, np.eye(4), (1.0, 0.1, 0.1), {})
 
-    blocked = f"{BLOCKED_PLAN_FAULT}: log grasp: ik_unreachable (7 jaws_on_neighbour)"
+    blocked = fault_text(
+        Fault(FaultCause.IK_UNREACHABLE, "Plan", "log grasp: ik_unreachable (7 jaws_on_neighbour)")
+    )
     with JobStore(tmp_path) as store:
         book = JobBook(store, "logs")
 
@@ -236,3 +239,15 @@ def test_a_skipped_tool_blocks_only_its_own_place(tmp_path: Path) -> None:
         assert book.given_up(_tool("f2d0", "drill", 0.52))
         assert not book.given_up(_tool("f2d1", "drill", 0.50 + GIVEN_UP_RADIUS_M + 0.02))
         assert not book.given_up(_tool("f2d2", "hammer", 0.50))
+
+
+def test_fault_text_round_trips_to_its_cause_and_state() -> None:
+    """The text a job records for a fault gives back its cause and state; other notes
+    give nothing."""
+    from states.faults import Fault, FaultCause, fault_origin, fault_text
+
+    f = Fault(FaultCause.SLIP, "Work_Transfer_Carry", "object lost in transfer: in the air")
+    assert fault_origin(fault_text(f)) == ("slip", "Work_Transfer_Carry")
+    assert fault_origin(fault_text(Fault(FaultCause.TIMEOUT, "Plan"))) == ("timeout", "Plan")
+    assert fault_origin("attempt budget spent") == ("", "")
+    assert fault_origin(None) == ("", "")
