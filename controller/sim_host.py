@@ -308,7 +308,7 @@ class _Host:
         self.camera = SimCamera(cam_cfg, self.world.client, spec, self.bodies)
         self.camera.connect(1.0)
         if cfg.state_file is not None:
-            self._restore_objects(Path(cfg.state_file))
+            self._restore_state(Path(cfg.state_file))
         self.world.start()
         if cfg.state_file is not None:
             self._state_thread = threading.Thread(
@@ -497,14 +497,15 @@ class _Host:
             except (OSError, ValueError) as exc:  # a full disk must not stop the cell
                 log.warning("sim_state_not_saved", file=str(path), error=str(exc))
 
-    def _restore_objects(self, path: Path) -> None:
+    def _restore_state(self, path: Path) -> None:
         import json
 
         if not path.exists():
             return
         try:
-            saved = json.loads(path.read_text())["objects"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+            state = json.loads(path.read_text())
+            saved, robots = state["objects"], state.get("robots", {})
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
             log.warning("sim_state_unreadable", file=str(path), error=str(exc))
             return
         c = self.world.client
@@ -516,9 +517,8 @@ class _Host:
                     c.resetBaseVelocity(b, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
         log.warning("sim_state_restored", file=str(path), objects=len(saved))
         try:
-            robots = json.loads(path.read_text()).get("robots", {})
-            self._restore_robots(robots if self.cfg.cell == "tools" else {})
-        except (OSError, ValueError, KeyError, TypeError, DriverError) as exc:
+            self._restore_robots(robots)  # the tool cell's only (``_robot_states``)
+        except (ValueError, KeyError, TypeError, DriverError) as exc:
             log.warning("sim_robots_not_restored", file=str(path), error=str(exc))
 
     def _restore_robots(self, saved: dict[str, Any]) -> None:
