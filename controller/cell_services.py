@@ -462,7 +462,6 @@ class ToolPlanner:
         from planning.tool_grasp import ToolTarget
 
         cfg = self.config
-        role = cfg.picker_role
         q_ref = np.asarray(cfg.work_reference_rad, dtype=np.float64)
         params = self._grasp_cfg.classes.get(target.label)
         offset = np.asarray(params.com_offset_m if params is not None else (0.0, 0.0, 0.0))
@@ -518,10 +517,7 @@ class ToolPlanner:
         meta["loaded_accel_scale"] = round(accel_scale, 3)
 
         def path(name: str) -> Segment:
-            s = seg[name]
-            scale = min(s.max_speed_scale, cfg.carry_speed_scale if name == "carry" else 1.0)
-            a = accel_scale if name in ("lift", "carry", "release") else 1.0
-            return Segment(role, JointPath(s.waypoints(), scale, f"{name}:{target.key}", a))
+            return self._segment(seg[name], target.key, accel_scale)
 
         # The Fin Ray closes 2δ past contact; its position shows all of it when the fingers
         # deform, none when they stay rigid: expect anything in between (and the error of
@@ -573,12 +569,7 @@ class ToolPlanner:
         if place is None:
             return CellPlan(False, FaultCause.IK_UNREACHABLE, f"resume: {label}'s bin unreachable")
         a = cfg.min_accel_scale
-        segs = tuple(
-            Segment(role, JointPath(s.waypoints(), min(s.max_speed_scale, cfg.carry_speed_scale
-                                                        if s.name == "carry" else 1.0),
-                                    f"{s.name}:resume", a))
-            for s in place
-        )  # fmt: skip
+        segs = tuple(self._segment(s, "resume", a) for s in place)
         grasp = GraspSpec(
             gripper_role=cfg.gripper_role,
             open_width_m=cfg.release_width_m,
@@ -596,6 +587,16 @@ class ToolPlanner:
             release_width_m=cfg.release_width_m,
             meta={"loaded_accel_scale": round(a, 3)},
         )
+
+    def _segment(self, s: Any, key: str, loaded_accel_scale: float) -> Segment:
+        """A planned segment (``planning.tool_grasp.PlannedSegment``) as the picker's move:
+        the carry at ``carry_speed_scale``, the loaded moves (lift, carry, release) at
+        ``loaded_accel_scale``."""
+        cfg = self.config
+        name = s.name
+        scale = min(s.max_speed_scale, cfg.carry_speed_scale if name == "carry" else 1.0)
+        a = loaded_accel_scale if name in ("lift", "carry", "release") else 1.0
+        return Segment(cfg.picker_role, JointPath(s.waypoints(), scale, f"{name}:{key}", a))
 
     def loaded_accel_scale(self, label: str, force_n: float) -> float:
         """Joint-acceleration scale for the moves that carry a tool gripped with
