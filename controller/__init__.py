@@ -1,1 +1,13 @@
-"""The controller process: CLI, wiring, the machine, job store, operator socket, logs."""
+"""The controller process: the command line, wiring, the machine, job store, operator
+socket, logs and tail.
+
+- ``cli``: ``cellctl`` and its core subcommands; ``commands``, ``commands_ops``,
+  ``commands_report``, ``commands_sim``, ``commands_device``: the further subcommands.
+- ``config``, ``config_loader``: TOML → frozen dataclasses, every error located.
+- ``runner``: one run — logging, job store, wiring, machine, operator socket, summary.
+- ``wiring``: the real cell's ``Services`` (and the in-process fakes');
+  ``simwiring``: the emulated cell's, the one door to ``drivers.sim``.
+- ``machine``: the ``transitions`` machine, its dispatcher and visit counts.
+- ``jobs``: the SQLite job store (WAL); ``jobbook``: the states' view of it.
+- ``control``: the operator socket; ``logs``: structlog set-up; ``tail``: ``cellctl tail``.
+"""

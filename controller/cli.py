@@ -21,12 +21,20 @@ from controller.tail import LogFilter, parse_since, tail_main
 DEFAULT_CONFIG = Path("config/tool_sorting.toml")
 
 Handler = Callable[[argparse.Namespace], int]
-_EXTRA: list[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None]] = []
+Adder = Callable[["argparse._SubParsersAction[argparse.ArgumentParser]"], None]
 
 
-def register(adder: Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None]) -> None:
-    """Let another module add subcommands (perception, planning, bench ...)."""
-    _EXTRA.append(adder)
+def _subcommand_adders() -> tuple[Adder, ...]:
+    """The modules that add the further subcommands (sim, dataset, train, bench, ...)."""
+    from controller import commands, commands_device, commands_ops, commands_report, commands_sim
+
+    return (
+        commands.add_commands,
+        commands_ops.add_ops_commands,
+        commands_report.add_report_command,
+        commands_sim.register_sim_commands,
+        commands_device.add_device_command,
+    )
 
 
 def _run_dir(args: argparse.Namespace, cfg_run_dir: Path | None = None) -> Path:
@@ -40,13 +48,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     from controller.runner import RunOptions, run_cell
 
     cfg = load_config(Path(args.config))
+    factory = None
+    if args.sim:
+        from controller.simwiring import sim_factory
+
+        factory = sim_factory
     opts = RunOptions(
         run_dir=_run_dir(args, cfg.run.run_dir),
         sim=args.sim,
         max_jobs=args.max_jobs,
         log_dir=Path(args.log_dir) if args.log_dir else None,
     )
-    summary = run_cell(cfg, opts)
+    summary = run_cell(cfg, opts, factory)
     print(summary.text())
     if args.json:
         print(json.dumps(summary.as_dict(), sort_keys=True))
@@ -158,14 +171,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--json", action="store_true", help="raw JSON lines")
     t.set_defaults(func=cmd_tail)
 
-    for adder in _EXTRA:
+    for adder in _subcommand_adders():
         adder(sub)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cellctl`` console script."""
-    _load_plugins()
     args = build_parser().parse_args(argv)
     func: Handler = args.func
     try:
@@ -186,24 +198,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 0
-
-
-def _load_plugins() -> None:
-    """Import the modules that register further subcommands."""
-    import importlib
-
-    for mod in (
-        "controller.commands",
-        "controller.commands_ops",
-        "controller.commands_report",
-        "controller.commands_sim",
-        "controller.commands_device",
-    ):
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as exc:
-            if exc.name != mod:
-                raise
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 from common.errors import CellError
-from controller.cli import register
 
 
 def _print(result: dict[str, Any], as_json: bool, text: str) -> None:
@@ -27,9 +26,9 @@ def _print(result: dict[str, Any], as_json: bool, text: str) -> None:
 
 def cmd_sim_scene(args: argparse.Namespace) -> int:
     """Write one rendered scene with ground truth."""
-    from drivers.sim.scene_io import sim_scene_main
+    from controller.simwiring import write_sim_scene
 
-    return sim_scene_main(args.cell, args.scenario, args.seed, Path(args.out))
+    return write_sim_scene(args.cell, args.scenario, args.seed, Path(args.out))
 
 
 def cmd_dataset_synth(args: argparse.Namespace) -> int:
@@ -67,7 +66,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     """Evaluate weights on a dataset split."""
-    from perception.metrics import eval_main
+    from perception.evaluate import eval_main
 
     res = eval_main(
         Path(args.weights), Path(args.data), args.split, args.json, imgsz=args.imgsz,
@@ -103,7 +102,7 @@ def _shipped_weights(cell: str) -> Path:
 
 def cmd_bench_rsi(args: argparse.Namespace) -> int:
     """RSI driver against the emulator: response latency and late answers."""
-    from drivers.kuka_rsi.bench import format_rsi_bench, run_rsi_bench
+    from bench.rsi import format_rsi_bench, run_rsi_bench
 
     load = _perception_load(Path(args.weights) if args.weights else None) if args.load else None
     res = run_rsi_bench(args.seconds, args.cycle_ms, load)
@@ -114,7 +113,7 @@ def cmd_bench_rsi(args: argparse.Namespace) -> int:
 
 def cmd_bench_trajectory(args: argparse.Namespace) -> int:
     """ruckig against the quintic baseline at equal limits."""
-    from planning.bench_trajectory import bench_trajectory, format_trajectory_bench
+    from bench.trajectory import bench_trajectory, format_trajectory_bench
 
     res = bench_trajectory(args.moves, args.seed)
     _print(res, args.json, format_trajectory_bench(res))
@@ -123,7 +122,7 @@ def cmd_bench_trajectory(args: argparse.Namespace) -> int:
 
 def cmd_bench_grasp_logs(args: argparse.Namespace) -> int:
     """MOEA/D log grasps: seconds per log and hypervolume against NSGA-II."""
-    from planning.bench_logs import bench_grasp_logs, format_grasp_bench
+    from bench.grasp_logs import bench_grasp_logs, format_grasp_bench
 
     res = bench_grasp_logs(args.logs, args.seed)
     _print(res, args.json, format_grasp_bench(res))
@@ -132,7 +131,7 @@ def cmd_bench_grasp_logs(args: argparse.Namespace) -> int:
 
 def cmd_bench_physics(args: argparse.Namespace) -> int:
     """Physics steps per second of a simulated cell."""
-    from drivers.sim.world import bench_physics
+    from bench.physics import bench_physics
 
     res = bench_physics(args.cell, args.seconds)
     _print(res, args.json, "  ".join(f"{k}={v}" for k, v in res.items()))
@@ -141,7 +140,7 @@ def cmd_bench_physics(args: argparse.Namespace) -> int:
 
 def cmd_bench_render(args: argparse.Namespace) -> int:
     """Render milliseconds per frame of the simulated D435i."""
-    from drivers.sim.camera import bench_render
+    from bench.render import bench_render
 
     res = bench_render(args.frames)
     _print(res, args.json, "  ".join(f"{k}={v}" for k, v in res.items()))
@@ -150,7 +149,7 @@ def cmd_bench_render(args: argparse.Namespace) -> int:
 
 def cmd_bench_localize(args: argparse.Namespace) -> int:
     """Calibrate from rendered views, then localise tools against ground truth."""
-    from perception.bench_geo import bench_localize, format_localize
+    from bench.geo import bench_localize, format_localize
 
     res = bench_localize(args.points, args.seed)
     _print(res, args.json, format_localize(res))
@@ -159,7 +158,7 @@ def cmd_bench_localize(args: argparse.Namespace) -> int:
 
 def cmd_bench_registration(args: argparse.Namespace) -> int:
     """Register scanned log meshes to rendered scene clouds."""
-    from perception.bench_geo import bench_registration, format_registration
+    from bench.geo import bench_registration, format_registration
 
     res = bench_registration(args.logs, args.seed)
     _print(res, args.json, format_registration(res))
@@ -168,7 +167,7 @@ def cmd_bench_registration(args: argparse.Namespace) -> int:
 
 def cmd_bench_perception(args: argparse.Namespace) -> int:
     """Shipped models' ms per frame, ours beside the unoptimised network."""
-    from perception.bench_infer import bench_perception, format_perception_bench
+    from bench.perception import bench_perception, format_perception_bench
 
     weights = (
         [Path(w) for w in args.weights]
@@ -191,7 +190,7 @@ def _add_bench(sub: Any) -> None:
     def common(p: argparse.ArgumentParser) -> None:
         p.add_argument("--json", action="store_true", help="last line: the result as JSON")
 
-    from controller.bench_cell import add_parser as add_cell_bench
+    from bench.cell import add_parser as add_cell_bench
 
     add_cell_bench(bs)
     p = bs.add_parser("rsi", help="RSI response latency against the emulator")
@@ -298,6 +297,3 @@ def add_commands(sub: Any) -> None:
     ev.set_defaults(func=cmd_eval)
 
     _add_bench(sub)
-
-
-register(add_commands)

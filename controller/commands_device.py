@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 from common.errors import ConfigError
-from controller.cli import register
 from controller.config import CellConfig, load_config
 from drivers.base import JointPath
 
@@ -55,12 +54,12 @@ def device_main(args: argparse.Namespace) -> int:
     target_deg = _parse_deg(args.deg) if args.action == "move-joints" else ()
     with contextlib.ExitStack() as stack:
         if args.sim:
-            from controller.simcell import start_sim_devices
+            from controller.simwiring import start_sim_devices
 
             devices, host, _ = start_sim_devices(cfg)
             stack.callback(host.stop)
         else:
-            from controller.devices import CellDevices, parse_entries
+            from cells.devices import CellDevices, parse_entries
 
             sec = cfg.section("devices")
             assert sec is not None
@@ -141,6 +140,3 @@ def add_device_command(sub: Any) -> None:
     p.add_argument("--speed-m-s", type=float, default=0.05)
     p.add_argument("--timeout-s", type=float, default=30.0)
     p.set_defaults(func=device_main)
-
-
-register(add_device_command)

@@ -12,7 +12,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-from controller.cli import register
 from controller.config import load_config
 
 
@@ -28,7 +27,7 @@ def _positive(text: str) -> int:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """Calibrate the camera (intrinsics or hand-eye) and rewrite the calibration file."""
-    from controller.calibrate import calibrate_main, format_calibration
+    from offline.calibrate import calibrate_main, format_calibration
 
     cfg = load_config(Path(args.config))
     res = calibrate_main(
@@ -48,9 +47,14 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 def cmd_plan_logs(args: argparse.Namespace) -> int:
     """Plan the grasps of every log in the catalogue and store them in the job store."""
-    from controller.plan_logs import plan_logs_main
+    from offline.plan_logs import plan_logs_main
 
     cfg = load_config(Path(args.config))
+    sim_sources = None
+    if not args.scans_dir:
+        from controller.simwiring import sim_catalogue
+
+        sim_sources = sim_catalogue
     res = plan_logs_main(
         cfg,
         run_dir=Path(args.run_dir) if args.run_dir else None,
@@ -59,6 +63,7 @@ def cmd_plan_logs(args: argparse.Namespace) -> int:
         max_logs=args.logs,
         seed=args.seed,
         progress=not args.no_progress,
+        sim_sources=sim_sources,
     )
     print(res.text())
     if args.json:
@@ -97,6 +102,3 @@ def add_ops_commands(sub: Any) -> None:
     pl.add_argument("--no-progress", action="store_true", help="no progress bar")
     pl.add_argument("--json", action="store_true", help="last line: the result as JSON")
     pl.set_defaults(func=cmd_plan_logs)
-
-
-register(add_ops_commands)

@@ -1,8 +1,8 @@
 """``cellctl report RUN_DIR``: an HTML report with plots of what a run left behind.
 
 A run directory that is missing or holds nothing to report on is one line on stderr and
-exit status 2; the report's pieces live in ``controller.report`` (numbers) and
-``controller.report_plots`` (plots and page).
+exit status 2; the report's pieces live in ``report.build`` (numbers) and
+``report.plots`` (plots and page).
 """
 
 from __future__ import annotations
@@ -13,18 +13,16 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from controller.cli import register
-
 
 def cmd_report(args: argparse.Namespace) -> int:
     """Write the report of a run directory."""
-    from controller.report import (
+    from report.analysis import (
         ReportConfig,
         ReportError,
         bench_measured,
-        build_report,
         readme_results_table,
     )
+    from report.build import build_report
 
     cfg = ReportConfig(
         log_dir=Path(args.log_dir) if args.log_dir else None,
@@ -78,7 +76,7 @@ def replace_results_block(readme: Path, table: str) -> None:
     tmp.replace(readme)
 
 
-def _add(sub: Any) -> None:
+def add_report_command(sub: Any) -> None:
     p = sub.add_parser("report", help="HTML report with plots of a run directory")
     p.add_argument("run_dir", help="the run directory (jobs.sqlite, logs/)")
     p.add_argument("--out", default=None, help="output folder (default RUN_DIR/report)")
@@ -99,6 +97,3 @@ def _add(sub: Any) -> None:
         help="write the table between the results markers of this file",
     )  # fmt: skip
     p.set_defaults(func=cmd_report)
-
-
-register(_add)

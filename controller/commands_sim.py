@@ -3,11 +3,11 @@
 ``cellctl selfcheck --config FILE [--sim] [--timeout-s S]`` prints one line per device,
 ``device | result | detail``: a device that cannot be reached (refused, no serial port,
 no RealSense, a robot that sends nothing) is one line saying so, never a traceback.
-With ``--sim`` the devices are the emulators of the sim host (``controller.simcell``).
+With ``--sim`` the devices are the emulators of the sim host (``controller.simwiring``).
 Exit status 0 when every device passed, 1 otherwise.
 
-``register_sim_commands(sub)`` adds the subcommand to ``cellctl``'s parser; importing
-this module registers it through ``controller.cli.register``.
+``register_sim_commands(sub)`` adds the subcommand to ``cellctl``'s parser
+(``controller.cli.build_parser`` calls it).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from cells.devices import CellDevices, parse_entries
 from controller.config import CellConfig, load_config
-from controller.devices import CellDevices, parse_entries
 from controller.logs import configure_logging, shutdown_logging
 from states.services import DeviceCheck
 
@@ -43,7 +43,7 @@ def _selfcheck(cfg: CellConfig, sim: bool, timeout_s: float) -> tuple[list[Devic
     t0 = time.monotonic()
     host: Any = None
     if sim:
-        from controller.simcell import start_sim_devices
+        from controller.simwiring import start_sim_devices
 
         devices, host, _ = start_sim_devices(cfg)
     else:
@@ -98,12 +98,3 @@ def register_sim_commands(sub: Any) -> None:
     p.add_argument("--timeout-s", type=float, default=10.0, help="per step (connect, check)")
     p.add_argument("--log-dir", default=None, help="where selfcheck.jsonl goes")
     p.set_defaults(func=cmd_selfcheck)
-
-
-def _register() -> None:
-    from controller.cli import register
-
-    register(register_sim_commands)
-
-
-_register()

@@ -1,4 +1,4 @@
-"""Wiring one run: config → logging, job store, services, machine, operator socket."""
+"""Running one cell: config → logging, job store, wiring, machine, operator socket, summary."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import statistics
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -18,21 +18,13 @@ import structlog
 from common.errors import CellError
 from controller.config import CellConfig
 from controller.control import ControlServer
-from controller.fakes import (
-    SPECS,
-    FakeDevices,
-    FakeMilling,
-    FakePerception,
-    FakePlanner,
-    FakeWorld,
-    FaultInjector,
-)
 from controller.jobbook import JobBook
 from controller.jobs import JobStore
 from controller.logs import CONTEXT, configure_logging, shutdown_logging
 from controller.machine import CellMachine
+from controller.wiring import Wiring, WiringFactory, build_fake_services, build_real_services
 from states.registry import build_states
-from states.services import RecoveryPolicy, Services
+from states.services import Services
 
 log = structlog.get_logger()
 
@@ -45,61 +37,6 @@ class RunOptions:
     sim: bool
     max_jobs: int | None
     log_dir: Path | None = None
-
-
-@dataclass
-class Wiring:
-    """The services of one run and what to release at the end."""
-
-    services: Services
-    sources: dict[str, str]
-    closers: list[Callable[[], None]] = field(default_factory=list)
-    injector: FaultInjector | None = None
-
-
-def build_fake_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Wiring:
-    """Services over the in-process fakes (``--sim`` until the emulated cell is wired)."""
-    cell = cfg.cell.kind
-    faults = FaultInjector(cfg.sim.fault_rate, cfg.sim.seed * 7919 + os.getpid())
-    world = FakeWorld(run_dir, cell, cfg.sim.n_objects, cfg.sim.seed)
-    devices = FakeDevices(cell, world, cfg.sim.motion_time_s, faults)
-    spec = SPECS[cell]
-    services = Services(
-        devices=devices,
-        perception=FakePerception(world, devices.cam, faults),
-        planner=FakePlanner(cell, faults),
-        jobs=_NOT_WIRED,
-        policy=_policy(cfg),
-        arm_roles=spec.arm_roles,
-        gripper_role=spec.gripper_role,
-        milling=FakeMilling(faults) if cell == "logs" else None,
-        hold_s=cfg.run.hold_s,
-        max_jobs=max_jobs,
-    )
-    return Wiring(
-        services,
-        {"devices": "in-process fakes", "perception": "fake", "planning": "fake"},
-        [devices.close_all],
-        faults,
-    )
-
-
-def _policy(cfg: CellConfig) -> RecoveryPolicy:
-    return RecoveryPolicy(
-        actions=cfg.recovery.policy,
-        max_attempts_per_job=cfg.run.max_attempts_per_job,
-        on_budget_spent=cfg.recovery.on_budget_spent,
-    )
-
-
-class _NotWired:
-    """Stands for the job book until ``run_cell`` plugs the real one in."""
-
-    def __getattr__(self, name: str) -> Any:
-        raise CellError("job book used before the run wired it")
-
-
-_NOT_WIRED: Any = _NotWired()
 
 
 @dataclass(frozen=True)
@@ -165,7 +102,7 @@ def _signals(on_signal: Callable[[], None]) -> Iterator[None]:
 def run_cell(
     cfg: CellConfig,
     opts: RunOptions,
-    wiring_factory: Callable[[CellConfig, Path, int | None], Wiring] | None = None,
+    wiring_factory: WiringFactory | None = None,
     on_machine: Callable[[CellMachine, Wiring], None] | None = None,
 ) -> RunSummary:
     """Run the cell until ``Done`` or ``Failed`` (``EStop`` waits for ``reset``)."""
@@ -241,23 +178,20 @@ def _with_jobs(services: Services, book: JobBook) -> Services:
     return replace(services, jobs=book)
 
 
-def _default_factory(opts: RunOptions) -> Callable[[CellConfig, Path, int | None], Wiring]:
-    if opts.sim:
-        return _sim_factory
-    return _real_factory
+def _default_factory(opts: RunOptions) -> WiringFactory:
+    """The real cell's wiring, or the in-process fakes for a ``--sim`` run with ``sim.backend
+    = "fakes"``; the emulated cell's wiring comes in from the caller
+    (``controller.simwiring.sim_factory``), so that the real cell's path never imports the
+    simulator."""
+    if not opts.sim:
+        return build_real_services
 
-
-def _sim_factory(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Wiring:
-    if cfg.sim.backend == "fakes":
+    def fakes_only(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Wiring:
+        if cfg.sim.backend != "fakes":
+            raise CellError(
+                f"{cfg.source_file}: sim.backend {cfg.sim.backend!r} needs the sim wiring "
+                "(run_cell(..., wiring_factory=controller.simwiring.sim_factory))"
+            )
         return build_fake_services(cfg, run_dir, max_jobs)
-    from controller.simcell import build_emulated_services
 
-    wiring: Wiring = build_emulated_services(cfg, run_dir, max_jobs)
-    return wiring
-
-
-def _real_factory(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Wiring:
-    from controller.simcell import build_real_services
-
-    wiring: Wiring = build_real_services(cfg, run_dir, max_jobs)
-    return wiring
+    return fakes_only

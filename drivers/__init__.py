@@ -6,6 +6,7 @@
 - ``gripper/``: Modbus RTU stepper grippers (Fin Ray, rail dual gripper).
 - ``camera/``: RealSense D435i through ``pyrealsense2``.
 - ``sim/``: simulated hardware; emulators speak the same wire protocols.
+- ``_template``: how to add a driver.
 
 Lifecycle of every driver: ``__init__`` only configures, ``connect(timeout_s=...)``
 touches the device, ``close()`` releases it; each is a context manager.

@@ -6,12 +6,13 @@
 - ``assigner``, ``loss``: task-aligned assigner; BCE + CIoU + DFL (+ mask) losses.
 - ``data``, ``augment``: the YOLO txt layout (boxes, polygons); Mosaic, HSV, flip, affine.
 - ``train``: ``cellctl train`` (SGD, warm-up, EMA, checkpoints, resume, DDP under torchrun).
-- ``metrics``, ``plots``: P, R, F1, mAP@0.5 and @0.5:0.95 (101-point), confusion, PR curves.
+- ``metrics``, ``plots``: P, R, F1, mAP@0.5 and @0.5:0.95 (101-point), confusion, PR curves;
+  ``evaluate``: ``cellctl eval`` over a weights file and a split.
 - ``infer``: letterbox, Conv+BN fusion, batched NMS in torch, mask decoding; ``Detector``.
-- ``synth``: ``cellctl dataset synth`` from the simulated cells.
+- ``synth``: ``cellctl dataset synth`` from the simulated cells; ``synth_calibration``:
+  checkerboard views of the simulated tool cell (the only modules that import ``drivers.sim``).
 - ``geometry``: pixel + depth → camera → base; robust depth over masks; point clouds.
 - ``localize``: tool centre, yaw, extent; log pose by registration, with a quality flag.
 - ``registration``: PCA coarse alignment + ICP of a scanned log mesh to the scene cloud.
 - ``calibration``: Zhang intrinsics and eye-to-hand ``T_base_cam`` from checkerboard views.
-- ``bench_geo``: localisation and registration benchmarks.
 """

@@ -7,15 +7,12 @@ or above the threshold. AP is COCO's 101-point interpolation: the mean, over rec
 P, R and F1 per class are read at the confidence that maximises the mean F1 over classes
 (at IoU 0.5). Segmentation models are scored on boxes and, with mask IoU, on masks.
 
-``eval_main(weights, data, split)`` evaluates a weights file on a dataset split, writes
-PR-curve and confusion-matrix PNGs next to the weights and returns a JSON-able dict.
+``perception.evaluate.eval_main`` runs these over a weights file and a dataset split.
 """
 
 from __future__ import annotations
 
 import csv
-import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,13 +26,8 @@ from torch.utils.data import DataLoader
 from perception.assigner import box_iou
 from perception.data import (
     Batch,
-    DatasetError,
-    YoloDataset,
-    collate,
-    list_images,
-    load_data_config,
 )
-from perception.infer import load_weights, non_max_suppression, predict_boxes
+from perception.infer import non_max_suppression, predict_boxes
 from perception.loss import crop_mask_region
 from perception.model import NUM_MASKS, YOLOModel
 
@@ -417,76 +409,3 @@ def by_condition(res: EvalResult, conditions_csv: Path) -> dict[str, dict[str, d
         if scored:
             out[key] = scored
     return out
-
-
-def eval_main(
-    weights: Path,
-    data: Path,
-    split: str = "test",
-    json_out: bool = False,
-    *,
-    batch: int = 8,
-    device: str = "cpu",
-    out_dir: Path | None = None,
-    imgsz: int | None = None,
-    flip_tta: bool = False,
-) -> dict[str, Any]:
-    """Evaluate a weights file on a split; returns the metrics as a JSON-able dict.
-
-    ``imgsz``: the network's input side (default: the one it was trained at);
-    ``flip_tta``: add the mirrored image's boxes (``perception.infer.predict_boxes``).
-
-    PR-curve and confusion-matrix PNGs (and with ``json_out`` the dict as
-    ``eval_<split>.json``) go to ``out_dir``: by default beside the weights, or
-    ``./runs/eval`` when that folder is not writable (installed package weights).
-    """
-    from perception.plots import plot_confusion, plot_pr_curves
-
-    cfg = load_data_config(Path(data))
-    if split not in cfg.splits:
-        raise DatasetError(f"split {split!r} not in the data file", cfg.source)
-    model, meta, _ = load_weights(Path(weights), device)
-    if meta.class_names != cfg.names:
-        log.warning("eval_class_names_differ", weights=list(meta.class_names), data=list(cfg.names))
-    ds = YoloDataset(
-        list_images(cfg.splits[split]),
-        cfg.num_classes,
-        imgsz or meta.imgsz,
-        augment=False,
-        segment=model.spec.segment,
-    )
-    loader: DataLoader[Any] = DataLoader(ds, batch_size=batch, shuffle=False, collate_fn=collate)
-    res = evaluate(model, loader, cfg.names, torch.device(device), flip_tta=flip_tta)
-    if out_dir is None:
-        out_dir = Path(weights).parent
-        if not os.access(out_dir, os.W_OK):
-            out_dir = Path.cwd() / "runs" / "eval"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    stem = f"eval_{split}"
-    plot_pr_curves(res.box, cfg.names, out_dir / f"{stem}_PR_curve.png")
-    plot_confusion(res.confusion, cfg.names, out_dir / f"{stem}_confusion_matrix.png")
-    result = res.to_dict()
-    result.update(
-        {
-            "weights": str(weights),
-            "data": str(data),
-            "split": split,
-            "flip_tta": flip_tta,
-            "model": meta.model_name,
-            "plots_dir": str(out_dir),
-        }
-    )
-    conditions = by_condition(res, cfg.root / "conditions.csv")
-    if conditions:
-        result["by_condition"] = conditions
-    if json_out:
-        (out_dir / f"{stem}.json").write_text(json.dumps(result, indent=2), encoding="utf-8")
-    overall = result["box"]["overall"]
-    log.info(
-        "eval_done",
-        split=split,
-        images=res.images,
-        map50=overall["map50"],
-        map50_95=overall["map50_95"],
-    )
-    return result

@@ -4,7 +4,7 @@
 - ``kinematics``: forward kinematics and closed-form IK (OPW for the KUKA, UR-type for the
   AUBO) returning every solution, batched.
 - ``trajectory``: ruckig jerk-limited joint motion, straight Cartesian segments, the
-  quintic baseline of paper 001; ``bench_trajectory`` compares them.
+  quintic baseline of paper 001 (``bench.trajectory`` compares them).
 - ``collision``: capsule–box distances of robot links against the cell along a path.
 - ``finray``: paper 001's Fin Ray force model (Eq. 3–9, Tables 14 and 17).
 - ``tool_grasp``: grasp, force plan and waypoints for a detected tool.
@@ -13,5 +13,4 @@
 - ``log_grasp``: paper 000's six objectives and three screening criteria over (d, L, θ).
 - ``log_select``: online choice of the best stored log grasp in the scene.
 - ``milling``: half-lap pocket toolpaths and the milling robot's joint paths.
-- ``bench_logs``: MOEA/D against NSGA-II on generated logs.
 """

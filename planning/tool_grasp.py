@@ -439,3 +439,37 @@ def plan_tool_grasp(
 ) -> ToolGraspPlan:
     """One-shot convenience around ToolGraspPlanner(config, robot).plan(target, q_ref)."""
     return ToolGraspPlanner(config, robot).plan(target, q_ref_rad)
+
+
+def width_at(points_base_m: FloatArray, T_base_obj: FloatArray, x_obj_m: float,
+             half_window_m: float = 0.012) -> tuple[float, float] | None:  # fmt: skip
+    """The object's extent across its axis near ``x_obj_m`` along it, and the middle of
+    that extent (object-frame y), from robust percentiles; None with too few points."""
+    p = np.asarray(points_base_m, dtype=np.float64)
+    T = np.asarray(T_base_obj, dtype=np.float64)
+    q = (p - T[:3, 3]) @ T[:3, :3]
+    sel = np.abs(q[:, 0] - x_obj_m) <= half_window_m
+    if int(sel.sum()) < 8:
+        return None
+    lo, hi = np.percentile(q[sel, 1], [2.0, 98.0])
+    return float(hi - lo), float((lo + hi) / 2.0)
+
+
+def grasp_station(
+    points_base_m: FloatArray,
+    T_base_obj: FloatArray,
+    length_m: float,
+    x_pref_m: float,
+    width_range_m: tuple[float, float],
+    step_m: float = 0.01,
+) -> tuple[float, float, float] | None:
+    """Where along the axis to close: the station nearest ``x_pref_m`` whose measured width
+    lies in ``width_range_m``; (x, y-middle, width) in the object frame, or None."""
+    xs = np.arange(-length_m / 2.0, length_m / 2.0 + 1e-9, step_m)
+    best: tuple[float, float, float] | None = None
+    for x in sorted(xs, key=lambda v: abs(v - x_pref_m)):
+        w = width_at(points_base_m, T_base_obj, float(x))
+        if w is not None and width_range_m[0] <= w[0] <= width_range_m[1]:
+            best = (float(x), w[1], w[0])
+            break
+    return best

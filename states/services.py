@@ -2,7 +2,7 @@
 
 States know these seams only. The controller wires real drivers (or emulator-backed
 ones in ``--sim``), perception and planning behind them; unit tests of states hand in
-the in-process fakes of ``controller.fakes``.
+the in-process fakes of ``cells.fakes``.
 """
 
 from __future__ import annotations

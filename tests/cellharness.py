@@ -13,7 +13,8 @@ from conftest import cell_toml, run_with_deadline
 
 from controller.config import load_config
 from controller.machine import CellMachine
-from controller.runner import RunOptions, RunSummary, Wiring, run_cell
+from controller.runner import RunOptions, RunSummary, run_cell
+from controller.wiring import Wiring
 from states.faults import Fault
 
 

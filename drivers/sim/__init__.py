@@ -7,7 +7,7 @@ camera, and device emulators that speak the real wire protocols.
   stations, camera mounts; defaults for a sensible cell.
 - ``world``: ``SimWorld``, one pybullet DIRECT client per run with the robots and
   furniture, ``add_object``, the physics thread, the friction holding rule, cuts on a
-  held log (milling error), and ``bench_physics``.
+  held log (milling error).
 - ``physics_plants``: ``JointPlant`` / ``JawPlant`` on the world's robots, and the
   holding, cutting-force and clamp-deflection models.
 - ``plants``: the seam between emulators and physics (joint chains, jaws), with
@@ -18,6 +18,10 @@ camera, and device emulators that speak the real wire protocols.
 - ``camera``: the simulated D435i (RGB, depth with noise, instance masks).
 - ``rsi_emulator``, ``aubo_emulator``, ``gripper_emulator``: the KUKA RSI robot (UDP),
   the AUBO controller (TCP JSON-RPC), the Modbus RTU grippers (pty).
+- ``host``: ``SimHost``, the world, scene and emulators in a process of their own,
+  answering the controller's requests (frames, world state, faults to inject).
 
-Only ``drivers.sim`` itself, tests and the synthetic-data generator import this package.
+Entered through one door, ``controller.simwiring``; besides it only ``bench``, the
+synthetic-data generators (``perception.synth``, ``perception.synth_calibration``) and
+tests import this package (import-linter).
 """

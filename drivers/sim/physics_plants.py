@@ -22,16 +22,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.sim.plants import JawPlant, JointPlant
-
-if TYPE_CHECKING:
-    from drivers.sim.world import SimWorld
-
+from drivers.sim.plants import JawPlant, JointPlant, RobotWorld
 
 # ------------------------------------------------------------------------------ models
 
@@ -144,7 +139,7 @@ def clamp_deflection_m(
 class WorldJointPlant:
     """A world robot's arm joints, in the controller's joint convention (rad)."""
 
-    def __init__(self, world: SimWorld, robot: str) -> None:
+    def __init__(self, world: RobotWorld, robot: str) -> None:
         self._world = world
         self._robot = robot
 
@@ -174,7 +169,7 @@ class WorldJawPlant:
 
     def __init__(
         self,
-        world: SimWorld,
+        world: RobotWorld,
         robot: str,
         jaw: int = 0,
         amps_per_newton: float = 0.02,
@@ -217,7 +212,7 @@ class WorldAxisPlant:
     The value travels in the ``width_m`` slot of the seam (for θ it is an angle).
     """
 
-    def __init__(self, world: SimWorld, robot: str, axis: str) -> None:
+    def __init__(self, world: RobotWorld, robot: str, axis: str) -> None:
         if axis not in ("spacing", "theta"):
             raise ValueError(f"unknown axis {axis!r}; expected 'spacing' or 'theta'")
         self._world = world
@@ -248,6 +243,6 @@ class WorldAxisPlant:
         return 0.1
 
 
-def _conforms(world: SimWorld) -> tuple[JointPlant, JawPlant, JawPlant]:
+def _conforms(world: RobotWorld) -> tuple[JointPlant, JawPlant, JawPlant]:
     """Never called: mypy checks here that the plants satisfy the seam's Protocols."""
     return WorldJointPlant(world, ""), WorldJawPlant(world, ""), WorldAxisPlant(world, "", "theta")

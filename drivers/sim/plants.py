@@ -9,8 +9,8 @@ protocol tests). Plants are called from the emulator's thread; implementations l
 from __future__ import annotations
 
 import threading
-from collections.abc import Sequence
-from typing import Protocol
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,6 +46,46 @@ class JawPlant(Protocol):
 
     def current_a(self) -> float:
         """Motor current (A), rising with the force pushed."""
+
+
+class RobotWorld(Protocol):
+    """What the world plants (``physics_plants``) use of ``world.SimWorld``: a robot's
+    joints, jaws and extra axes, the simulated clock and a hook after each step."""
+
+    @property
+    def sim_time_s(self) -> float:
+        """Simulated time since the world opened."""
+
+    def add_step_hook(self, hook: Callable[[Any], None]) -> None:
+        """Call ``hook(world)`` after every step."""
+
+    def command_joints_rad(self, robot: str, q_rad: Sequence[float]) -> None:
+        """Joint setpoint of ``robot``."""
+
+    def joint_positions_rad(self, robot: str) -> NDArray[np.float64]:
+        """Measured joints of ``robot``."""
+
+    def command_jaw(
+        self, robot: str, jaw: int, width_m: float, force_n: float, speed_m_s: float
+    ) -> None:
+        """Drive a jaw toward ``width_m`` with at most ``force_n``."""
+
+    def jaw_width_m(self, robot: str, jaw: int) -> float:
+        """Opening between a jaw's pads."""
+
+    def jaw_force_n(self, robot: str, jaw: int) -> float:
+        """The commanded per-finger force of a jaw."""
+
+    def jaw_contact(self, robot: str, jaw: int) -> bool:
+        """True when a closing jaw touches one object with both fingers."""
+
+    def command_axis(
+        self, robot: str, axis: str, value: float, force_n: float, speed: float
+    ) -> None:
+        """Drive an extra axis (the dual gripper's L or θ)."""
+
+    def axis_value(self, robot: str, axis: str) -> float:
+        """Current value of an extra axis."""
 
 
 class KinematicJointPlant:

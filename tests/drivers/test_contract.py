@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from controller.fakes import FakeArm, FakeCamera, FakeGripper, FakeWorld, FaultInjector
+from cells.fakes import FakeArm, FakeCamera, FakeGripper, FakeWorld, FaultInjector
 from drivers.base import (
     Arm,
     Camera,

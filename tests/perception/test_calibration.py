@@ -11,7 +11,6 @@ from scipy.spatial.transform import Rotation
 
 from common.errors import ConfigError, PerceptionError
 from drivers.base import CameraIntrinsics
-from perception.bench_geo import calibrate_sim_cell, calibration_errors
 from perception.calibration import (
     Checkerboard,
     HandEyeConfig,
@@ -23,6 +22,7 @@ from perception.calibration import (
     write_calibration_toml,
 )
 from perception.geometry import invert_T, project_camera_points, transform_points
+from perception.synth_calibration import calibrate_sim_cell, calibration_errors
 
 REPO = Path(__file__).resolve().parents[2]
 INTR = CameraIntrinsics(640, 480, 616.0, 616.0, 319.5, 239.5, (0.06, -0.12, 0.0, 0.0, 0.0))

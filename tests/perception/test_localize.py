@@ -187,7 +187,7 @@ def test_log_localisation_from_a_rendered_cylinder_top() -> None:
 
 def test_bench_localize_small_run() -> None:
     """After calibrating from rendered views, eight rendered targets localise within mm."""
-    from perception.bench_geo import bench_localize, format_localize
+    from bench.geo import bench_localize, format_localize
 
     r = bench_localize(n_points=8, seed=3)
     assert r["n_localized"] + r["n_flagged"] == 8

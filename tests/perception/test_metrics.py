@@ -199,8 +199,8 @@ def test_evaluate_scores_an_oracle_as_perfect(tmp_path: Path) -> None:
 
 def test_eval_main_writes_plots_to_an_explicit_out_dir(tmp_path: Path) -> None:
     """With out_dir given, the PNGs go there and not beside the weights."""
+    from perception.evaluate import eval_main
     from perception.infer import WeightsMeta, save_weights
-    from perception.metrics import eval_main
     from perception.model import build_model
 
     data = draw_shapes_dataset(tmp_path / "d", 6, seed=0, imgsz_hw=(64, 64))

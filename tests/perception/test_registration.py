@@ -119,7 +119,7 @@ def test_too_few_points_and_bad_input() -> None:
 @pytest.mark.slow
 def test_bench_registration_three_rendered_logs() -> None:
     """Three generated logs rendered by the simulated D435i register within 2° and 5 mm."""
-    from perception.bench_geo import bench_registration
+    from bench.geo import bench_registration
 
     r = bench_registration(n_logs=3, seed=0)
     assert r["median_rot_err_deg"] < 2.0

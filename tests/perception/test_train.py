@@ -14,9 +14,9 @@ import torch
 from common.errors import PerceptionError
 from perception.assigner import box_iou
 from perception.data import Batch, YoloDataset, collate, list_images, load_data_config
+from perception.evaluate import eval_main
 from perception.infer import Detector
 from perception.loss import DetectionLoss
-from perception.metrics import eval_main
 from perception.model import build_model
 from perception.synth import draw_shapes_dataset
 from perception.train import train_main

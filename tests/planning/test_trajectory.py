@@ -1,4 +1,4 @@
-"""Tests of planning.trajectory and planning.bench_trajectory."""
+"""Tests of planning.trajectory and bench.trajectory."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from bench.trajectory import bench_trajectory, format_trajectory_bench
 from common.errors import PlanningError
-from planning.bench_trajectory import bench_trajectory, format_trajectory_bench
 from planning.kinematics import AUBO_I5, rotation_error_rad
 from planning.trajectory import (
     AUBO_I5_MOTION_LIMITS,

@@ -400,7 +400,7 @@ def test_a_restart_holding_a_tool_finishes_its_transfer(tmp_path: Path) -> None:
     """A controller killed mid-transfer left its job active and the tool in the jaws: the
     next one carries that tool on to its bin and books the job done, without a new
     approach, and then works the rest of the bed as usual."""
-    from controller.fakes import FakeWorld
+    from cells.fakes import FakeWorld
     from controller.jobs import JobStore
 
     world = FakeWorld(tmp_path, "tools", 3, seed=3)

@@ -11,13 +11,13 @@ import pybullet as pb
 import pytest
 from numpy.typing import NDArray
 
+from bench.render import bench_render
 from common.errors import ConfigError, DeviceUnavailable, DriverTimeout
 from drivers.base import Camera, RGBDFrame
 from drivers.sim.camera import (
     SUPPORTED_RESOLUTIONS,
     SimCamera,
     SimCameraConfig,
-    bench_render,
     depth_rms_m,
     intrinsics_for,
 )

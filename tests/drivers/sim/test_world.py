@@ -13,10 +13,11 @@ import pybullet as pb
 import pytest
 import trimesh
 
+from bench.physics import bench_physics
 from common.errors import DriverError
 from drivers.sim.layout import default_log_cell, default_tool_cell
 from drivers.sim.physics_plants import CutInput
-from drivers.sim.world import SimWorld, WorldConfig, bench_physics
+from drivers.sim.world import SimWorld, WorldConfig
 
 G = 9.81
 DRILL_KG = 1.8  # paper 001 Table 17

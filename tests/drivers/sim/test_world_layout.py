@@ -137,7 +137,7 @@ def test_the_arm_parks_out_of_the_tool_cameras_view() -> None:
     """At its home (the park pose) no part of the AUBO or its gripper lies inside the fixed
     camera's image: a Perceive from home sees the whole bed. The old home over the bed hid
     a fifth of the image. The controller's home is the same pose."""
-    from controller.cell_services import ToolPlannerConfig
+    from cells.tool_planner import ToolPlannerConfig
     from drivers.sim.layout import PARK_Q_RAD
 
     lay = default_tool_cell()

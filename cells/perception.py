@@ -1,0 +1,341 @@
+"""The cells' perception service behind ``states.services.Perception``.
+
+- ``CellPerception``: one frame from the cell camera; ``source = "ground_truth"`` takes
+  the instance masks the simulated camera renders (the labels are the rendered classes),
+  ``"model"`` takes the masks and classes of ``perception.infer.Detector`` with the
+  shipped weights. Either way the 3-D comes from the mask and the *measured* depth
+  through ``T_base_cam`` (``perception.geometry``), never from the world's true poses,
+  so the localisation error is real. Tools: the masked points on the bed give the
+  principal axis (yaw), length, height and centre; the points go along in
+  ``Target.data`` so the planner can measure the width where it grasps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import structlog
+from numpy.typing import NDArray
+
+from common.errors import DriverError, PerceptionError
+from drivers.base import Camera, RGBDFrame
+from states.services import Percept, Target
+from states.table import CellKind
+
+log = structlog.get_logger()
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ToolPerceptionConfig:
+    """How tools are found on the bed."""
+
+    bed_z_m: float = 0.0
+    min_height_m: float = 0.004  # points this far above the bed belong to the tool
+    # ... and no higher: the tallest tool lying on the bed is well below this; what
+    # stands higher inside a detector's box is the arm or something held over the bed
+    max_height_m: float = 0.15
+    min_points: int = 40
+    min_score: float = 0.5
+    # Frames looked at before the bed counts as empty: a detector's score for a tool near
+    # the threshold moves with each frame's noise (measured: a pair of pliers at 0.47 in one
+    # frame and under 0.3 in the next), and "empty" ends the run.
+    empty_confirm_frames: int = 3
+    # ... and in those frames a detection down to this score counts: once nothing above
+    # ``min_score`` is left, a tool scored just under it (pliers at 0.29-0.31 in clutter
+    # the detector was trained on less) is worth a pick before the run ends.
+    min_score_when_empty: float = 0.25
+    max_points_kept: int = 3000
+    stone_instance_base: int = 1001  # simulated distractor stones (not targets)
+
+
+def _rot_z(yaw: float) -> FloatArray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def silhouette_on_plane(
+    mask: NDArray[np.bool_], intr: Any, T_base_cam: FloatArray, z_m: float
+) -> FloatArray:
+    """Base-frame points (N, 3) where the rays of the mask's pixels meet the plane z = z_m.
+
+    The silhouette keeps a rounded tool's flanks, which the depth misses (grazing holes).
+    """
+    from perception.geometry import undistort_pixels
+
+    v, u = np.nonzero(mask)
+    if u.size == 0:
+        return np.zeros((0, 3))
+    xy = undistort_pixels(np.column_stack([u, v]).astype(np.float64), intr)
+    rays = np.column_stack([xy, np.ones(len(xy))]) @ np.asarray(T_base_cam)[:3, :3].T
+    o = np.asarray(T_base_cam)[:3, 3]
+    ok = np.abs(rays[:, 2]) > 1e-9
+    t = (z_m - o[2]) / rays[ok, 2]
+    out: FloatArray = o + rays[ok] * t[:, None]
+    return out
+
+
+def localise_tool(
+    depth_points_base_m: FloatArray, silhouette_base_m: FloatArray, cfg: ToolPerceptionConfig
+) -> tuple[FloatArray, tuple[float, float, float], FloatArray, FloatArray] | None:
+    """``T_base_obj`` (x along the principal axis, toward the bulkier end), extent
+    (length and width from the silhouette, height from depth), silhouette and depth points.
+
+    ``None`` when too few depth points stand above the bed.
+    """
+    p = np.asarray(depth_points_base_m, dtype=np.float64)
+    p = p[p[:, 2] > cfg.bed_z_m + cfg.min_height_m]
+    sil = np.asarray(silhouette_base_m, dtype=np.float64)
+    if p.shape[0] < cfg.min_points or sil.shape[0] < cfg.min_points:
+        return None
+    h = p[:, 2] - cfg.bed_z_m
+    height = float(np.percentile(h, 98.0))
+    xy = sil[:, :2]
+    mean = xy.mean(axis=0)
+    w, v = np.linalg.eigh(np.cov((xy - mean).T))
+    u = v[:, int(np.argmax(w))]
+    if float(h @ ((p[:, :2] - mean) @ u)) < 0.0:  # +x toward the heavier end
+        u = -u
+    n = np.array([-u[1], u[0]])
+    a, b = (xy - mean) @ u, (xy - mean) @ n
+    lo, hi = np.percentile(a, [0.5, 99.5])
+    blo, bhi = np.percentile(b, [0.5, 99.5])
+    centre = mean + u * (lo + hi) / 2.0 + n * (blo + bhi) / 2.0
+    T = np.eye(4)
+    T[:3, :3] = _rot_z(math.atan2(u[1], u[0]))
+    T[:3, 3] = (centre[0], centre[1], cfg.bed_z_m + height / 2.0)
+    return T, (float(hi - lo), float(bhi - blo), height), sil, p
+
+
+def visible_centroid(points_base_m: FloatArray, bed_z_m: float) -> FloatArray:
+    """Height-weighted centroid of the seen points: the centre of mass of the visible
+    volume (a column under each point), where a top-down grasp balances the tool."""
+    p = np.asarray(points_base_m, dtype=np.float64)
+    h = np.maximum(p[:, 2] - bed_z_m, 0.0)
+    c = (p[:, :2] * h[:, None]).sum(axis=0) / max(float(h.sum()), 1e-12)
+    return np.array([c[0], c[1], bed_z_m + float(np.percentile(h, 98.0)) / 2.0])
+
+
+def box_height_mask(
+    frame: RGBDFrame,
+    box_xyxy_px: tuple[float, float, float, float],
+    T_base_cam: FloatArray,
+    bed_z_m: float,
+    min_height_m: float,
+    max_height_m: float = math.inf,
+    close_px: int = 5,
+    min_px: int = 40,
+) -> NDArray[np.bool_] | None:
+    """The object's mask inside a detector's box, from the measured depth: the pixels that
+    stand between ``min_height_m`` and ``max_height_m`` above the bed (the arm reaching
+    into the box stands higher), closed over depth holes and small
+    gaps, the largest connected part kept (a stone or a neighbour's corner in the box
+    drops out). ``None`` when less than ``min_px`` pixels stand up.
+
+    A box alone makes a rectangle whose width across the tool is the box's, which the
+    grasp planner would take for the tool's; the relief gives the tool's own outline.
+    """
+    import cv2
+
+    from perception.geometry import pixels_to_camera, transform_points
+
+    h, w = frame.depth_m.shape[:2]
+    x1, y1, x2, y2 = box_xyxy_px
+    u0, v0 = max(math.floor(x1), 0), max(math.floor(y1), 0)
+    u1, v1 = min(math.ceil(x2), w), min(math.ceil(y2), h)
+    if u1 - u0 < 2 or v1 - v0 < 2:
+        return None
+    d = np.asarray(frame.depth_m[v0:v1, u0:u1], dtype=np.float64)
+    vv, uu = np.nonzero(np.isfinite(d) & (d > 0.0))
+    up = np.zeros(d.shape, dtype=np.uint8)
+    if vv.size:
+        uv = np.column_stack([uu + u0, vv + v0]).astype(np.float64)
+        z_base = transform_points(T_base_cam, pixels_to_camera(uv, d[vv, uu], frame.intrinsics))
+        h_m = z_base[:, 2] - bed_z_m
+        up[vv, uu] = (h_m > min_height_m) & (h_m < max_height_m)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px, close_px))
+    closed = cv2.morphologyEx(up, cv2.MORPH_CLOSE, k)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(closed, connectivity=8)
+    if n < 2:
+        return None
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if int(stats[best, cv2.CC_STAT_AREA]) < min_px:
+        return None
+    part = (lab == best).astype(np.uint8)
+    # Depth holes inside the outline (shiny or grazing faces) belong to the object.
+    _, lab2 = cv2.connectedComponents((1 - part).astype(np.uint8), connectivity=4)
+    edge = np.unique(np.concatenate([lab2[0], lab2[-1], lab2[:, 0], lab2[:, -1]]))
+    filled = part.astype(bool) | ((lab2 > 0) & ~np.isin(lab2, edge))
+    mask = np.zeros((h, w), dtype=bool)
+    mask[v0:v1, u0:u1] = filled
+    return mask
+
+
+# (key, label, score, mask, outline) of one object in a frame.
+_Mask = tuple[str, str, float, NDArray[np.bool_], str]
+
+
+class CellPerception:
+    """``states.services.Perception`` from the cell camera's masks and depth."""
+
+    def __init__(
+        self,
+        camera: Camera,
+        T_base_cam: FloatArray,
+        source: str,
+        class_names: tuple[str, ...],
+        tool_cfg: ToolPerceptionConfig | None = None,
+        detector: Any = None,
+        log_localiser: Callable[[RGBDFrame, FloatArray], tuple[list[Target], str]] | None = None,
+        log_depth_frames: int = 6,
+    ) -> None:
+        if source not in ("ground_truth", "model"):
+            raise PerceptionError(f"perception source {source!r}: ground_truth or model")
+        if source == "model" and detector is None:
+            raise PerceptionError("perception source 'model' needs a detector with weights")
+        self.source = source
+        self._camera = camera
+        self._T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
+        self._names = class_names
+        self._cfg = tool_cfg or ToolPerceptionConfig()
+        self._detector = detector
+        self._log_localiser = log_localiser
+        self._frames = 0  # detections are keyed per frame: "f<frame>d<index>"
+        if log_depth_frames < 1:
+            raise PerceptionError(f"log_depth_frames must be >= 1, got {log_depth_frames}")
+        self._log_depth_frames = log_depth_frames
+
+    def perceive(self, cell: CellKind, timeout_s: float) -> Percept:
+        """One frame, masks, localisation; ``quality_ok`` False when nothing has depth."""
+        frame = self._camera.capture(timeout_s)
+        if cell == "logs":
+            if self._log_localiser is None:
+                raise PerceptionError("no log localiser configured")
+            frame, n = self._still_depth(frame, timeout_s)
+            # Poor registrations are left out; only when they leave nothing to work on is
+            # the percept poor (perception_miss: look again).
+            targets, poor = self._log_localiser(frame, self._T_base_cam)
+            # Each log is named by its scan (the rendered instance, or the scan whose
+            # registration fits the segmenter's mask): the keys hold across frames.
+            return Percept(tuple(targets), bool(targets) or not poor, n, self.source, poor,
+                           keys_stable=True)  # fmt: skip
+        frames = 1
+        while True:
+            masks, low_scored = self._masks(frame)
+            masks = masks or low_scored
+            targets = []
+            missed = 0
+            for key, label, score, mask, outline in masks:
+                t = self._tool_target(frame, key, label, score, mask, outline)
+                if t is None:
+                    missed += 1
+                else:
+                    targets.append(t)
+            if masks or frames >= max(self._cfg.empty_confirm_frames, 1):
+                break
+            frame = self._camera.capture(timeout_s)  # nothing seen: look again first
+            frames += 1
+        quality_ok = not masks or bool(targets)
+        detail = f"{missed} of {len(masks)} masks without enough depth" if missed else ""
+        return Percept(tuple(targets), quality_ok, frames, self.source, detail)
+
+    def _still_depth(self, frame: RGBDFrame, timeout_s: float) -> tuple[RGBDFrame, int]:
+        """``frame`` with the mean depth of ``log_depth_frames`` frames (the sensor's
+        temporal filter): logs lie still on the infeed while they are looked at, and a
+        log's fit tells its ends and its turn apart by a few millimetres of shape, under
+        the D435's ~7 mm of depth noise at 2 m. A frame that fails after the first ends
+        the average early (the frames so far are used, and it is logged)."""
+        depths = [frame.depth_m]
+        while len(depths) < self._log_depth_frames:
+            try:
+                depths.append(self._camera.capture(timeout_s).depth_m)
+            except DriverError as exc:
+                log.warning("depth_average_cut_short", frames=len(depths), error=str(exc))
+                break
+        if len(depths) == 1:
+            return frame, 1
+        from perception.geometry import temporal_mean_depth
+
+        return replace(frame, depth_m=temporal_mean_depth(depths)), len(depths)
+
+    def _masks(self, frame: RGBDFrame) -> tuple[list[_Mask], list[_Mask]]:
+        """(key, label, score, mask, outline) per object, and those of the detections scored
+        under ``min_score`` but not under ``min_score_when_empty``; outline ``mask`` for a
+        rendered or segmented mask, ``relief`` for a box-only detection's depth relief."""
+        if self.source == "ground_truth":
+            inst = frame.instance_mask
+            if inst is None:
+                raise PerceptionError("ground_truth perception needs a camera that renders masks")
+            classes: Mapping[int, int] = frame.extras.get("instance_classes", {})  # type: ignore[assignment]
+            rendered: list[_Mask] = []
+            for i in sorted(
+                int(v) for v in np.unique(inst) if 0 < v < self._cfg.stone_instance_base
+            ):
+                cid = int(classes.get(i, -1))
+                if not 0 <= cid < len(self._names):
+                    continue
+                rendered.append((str(i), self._names[cid], 1.0, inst == i, "mask"))
+            return rendered, []
+        dets = self._detector.detect(frame.rgb)
+        self._frames += 1
+        out: list[_Mask] = []
+        low: list[_Mask] = []
+        floor = min(self._cfg.min_score, self._cfg.min_score_when_empty)
+        for k, d in enumerate(dets):
+            if d.score < floor or d.class_name not in self._names:
+                continue
+            mask: NDArray[np.bool_] | None = None
+            outline = "mask"
+            if d.mask is not None:
+                mask = np.asarray(d.mask, dtype=bool)
+            else:
+                outline = "relief"  # a detection-only model: what stands up inside the box
+                mask = box_height_mask(
+                    frame, d.box_xyxy_px, self._T_base_cam, self._cfg.bed_z_m,
+                    self._cfg.min_height_m, self._cfg.max_height_m,
+                )  # fmt: skip
+            if mask is None:
+                log.info("detection_without_relief", label=d.class_name, box=d.box_xyxy_px)
+                continue
+            # A detection's index means nothing in the next frame: a key unique to this
+            # frame makes the job book match jobs to detections by label and position.
+            row = (f"f{self._frames}d{k}", d.class_name, float(d.score), mask, outline)
+            (out if d.score >= self._cfg.min_score else low).append(row)
+        return out, low
+
+    def _tool_target(
+        self,
+        frame: RGBDFrame,
+        key: str,
+        label: str,
+        score: float,
+        mask: NDArray[np.bool_],
+        outline: str = "mask",
+    ) -> Target | None:
+        from perception.geometry import DepthConfig, masked_point_cloud
+
+        cloud = masked_point_cloud(
+            frame.depth_m, mask, frame.intrinsics, self._T_base_cam, DepthConfig(erode_px=1)
+        )
+        depth_pts = np.asarray(cloud.points_base_m)
+        above = depth_pts[depth_pts[:, 2] > self._cfg.bed_z_m + self._cfg.min_height_m]
+        if above.shape[0] < self._cfg.min_points:
+            return None
+        z_mid = self._cfg.bed_z_m + float(np.percentile(above[:, 2] - self._cfg.bed_z_m, 98)) / 2
+        sil = silhouette_on_plane(mask, frame.intrinsics, self._T_base_cam, z_mid)
+        found = localise_tool(depth_pts, sil, self._cfg)
+        if found is None:
+            return None
+        T, extent, pts, depth_above = found
+        if pts.shape[0] > self._cfg.max_points_kept:
+            pts = pts[:: math.ceil(pts.shape[0] / self._cfg.max_points_kept)]
+        com = visible_centroid(depth_above, self._cfg.bed_z_m)
+        pts = np.array(pts)
+        pts.setflags(write=False)
+        data = {"points_base_m": pts, "com_base_m": com, "outline": outline}
+        return Target(key, label, score, T, extent, data)

@@ -1,0 +1,276 @@
+"""The tool cell's planner behind ``states.services.Planner``.
+
+``ToolPlanner``: ``planning.tool_grasp`` from a ``Target`` to a ``CellPlan`` (approach =
+pregrasp + descend, lift, carry = carry + release over the class's bin), the grasp
+force from the Fin Ray force plan; ``retreat`` goes straight up, ``home`` to the
+configured home joints; ``resume_transfer`` carries a tool held at start-up on to its bin.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import structlog
+from numpy.typing import NDArray
+
+from common.frames import rot_z
+from drivers.base import JointPath
+from planning.tool_grasp import grasp_station
+from states.faults import FaultCause
+from states.services import CellPlan, GraspSpec, Segment, Target
+
+log = structlog.get_logger()
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ToolPlannerConfig:
+    """What the tool planner adds to ``planning.tool_grasp``."""
+
+    picker_role: str = "picker"
+    gripper_role: str = "finray"
+    # The park pose out of the fixed camera's view (``drivers.sim.layout.PARK_Q_RAD``): the
+    # arm goes here to rehome, and a Perceive from here sees the whole bed.
+    home_rad: tuple[float, ...] = (-1.57, 0.3, 1.9, 0.0, 1.57, 0.0)
+    # The arm over the bed's middle, facing it: the IK branch of every pick is the one
+    # nearest this, not the one nearest wherever the arm is. From the park pose the
+    # nearest branch reached over the shoulder (A1 -160°) and its upper arm hit the tools.
+    work_reference_rad: tuple[float, ...] = (0.0, -0.26, 1.74, 0.43, 1.57, 0.0)
+    tcp_depth_m: float = 0.14  # flange to the point between the fingertip pads
+    pad_below_tcp_m: float = 0.03  # the pads reach this far past the TCP
+    bed_clearance_m: float = 0.004  # fingertips stay this high over the bed
+    bed_z_m: float = 0.0
+    release_width_m: float = 0.12  # open fully over the bin (clear for the next descent)
+    grip_speed_m_s: float = 0.05
+    width_tolerance_m: float = 0.015  # depth misses the rounded flanks of a tool
+    width_range_m: tuple[float, float] = (0.012, 0.095)  # leaves 12 mm a side when open
+    relief_width_max_m: float = 0.11  # a relief outline's station, when none is in range
+    retreat_m: float = 0.10
+    carry_height_m: float = 0.25  # over the bin's top edge
+    release_height_m: float = 0.23  # a short descent: lower, the upper arm meets the bin walls
+    a_max_m_s2: float = 2.0  # peak TCP acceleration of the carry (joint moves at 2 rad/s²)
+    # Grip for the first of these accelerations the fingers can press hard enough for (a
+    # loaded machine lets the simulated arm's TCP peak at 6-8 m/s²), else for a_max_m_s2.
+    a_margins_m_s2: tuple[float, ...] = (12.0, 8.0, 6.0, 4.0)
+    carry_speed_scale: float = 0.3  # the carry's joint speed (centripetal load on the grip)
+    # The loaded moves' (lift, carry, release) TCP acceleration peak at full joint
+    # acceleration (measured on the simulated AUBO: 6-8 m/s²); a grip that holds its tool
+    # only to a lower acceleration (4 μ F_n / m - g, over hold_margin) gets the joint
+    # acceleration scaled down to match, never below min_accel_scale.
+    loaded_tcp_accel_m_s2: float = 8.0
+    hold_margin: float = 1.3
+    min_accel_scale: float = 0.1
+    bins_base_m: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
+
+
+class ToolPlanner:
+    """``states.services.Planner`` for the tool cell over ``planning.tool_grasp``."""
+
+    source = "planning.tool_grasp"
+
+    def __init__(self, config: ToolPlannerConfig) -> None:
+        from drivers.gripper.units import PAPER_001_FINRAY
+        from planning.kinematics import AUBO_I5
+        from planning.tool_grasp import ToolGraspConfig, ToolGraspPlanner
+
+        self.config = config
+        T_ft = np.eye(4)  # planning's TCP closes along x; the gripper's fingers along y
+        T_ft[:3, :3] = rot_z(math.pi / 2)
+        T_ft[2, 3] = config.tcp_depth_m
+        T_ft.setflags(write=False)
+        kw: dict[str, Any] = {
+            "T_flange_tcp": T_ft,
+            "carry_height_m": config.carry_height_m,
+            "release_height_m": config.release_height_m,
+            "a_max_m_s2": config.a_max_m_s2,
+        }
+        if config.bins_base_m:
+            kw["bins_base_m"] = dict(config.bins_base_m)
+        self._grasp_cfg = ToolGraspConfig(**kw)
+        self._planner = ToolGraspPlanner(self._grasp_cfg, AUBO_I5)
+        self._firm = []
+        for a in sorted((a for a in config.a_margins_m_s2 if a > config.a_max_m_s2), reverse=True):
+            kw["a_max_m_s2"] = a
+            self._firm.append(ToolGraspPlanner(ToolGraspConfig(**kw), AUBO_I5))
+        self._robot = AUBO_I5
+        self._T_ft = T_ft
+        self._finray = PAPER_001_FINRAY
+
+    def plan(self, target: Target, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
+        """Grasp at the class's centre of mass, width measured there, lift, carry, release."""
+        from planning.tool_grasp import ToolTarget
+
+        cfg = self.config
+        q_ref = np.asarray(cfg.work_reference_rad, dtype=np.float64)
+        params = self._grasp_cfg.classes.get(target.label)
+        offset = np.asarray(params.com_offset_m if params is not None else (0.0, 0.0, 0.0))
+        T0 = np.asarray(target.T_base_obj, dtype=np.float64)
+        com = target.data.get("com_base_m")
+        # Close at the seen centre of mass (not the class's prior offset), or the station
+        # nearest to it where the measured width suits the gripper.
+        x_pref = float((np.asarray(com) - T0[:3, 3]) @ T0[:3, 0]) if com is not None else 0.0
+        if com is None:
+            x_pref = float(offset[0])
+        width, y_mid, x_grasp = target.extent_m[1], 0.0, x_pref
+        pts = target.data.get("points_base_m")
+        if pts is not None:
+            found = grasp_station(pts, T0, target.extent_m[0], x_pref, cfg.width_range_m)
+            if found is None and target.data.get("outline") == "relief":
+                # A relief that a neighbour joins (a heap) is wider than the tool all
+                # along: close at full opening where it is narrowest enough to try.
+                found = grasp_station(pts, T0, target.extent_m[0], x_pref,
+                                      (cfg.width_range_m[0], cfg.relief_width_max_m))  # fmt: skip
+            if found is None:
+                return CellPlan(
+                    False, FaultCause.IK_UNREACHABLE,
+                    "tool grasp: no station along the tool fits the gripper",
+                    meta={"extent_m": [round(v, 4) for v in target.extent_m]},
+                )  # fmt: skip
+            x_grasp, y_mid, width = found
+        p_grasp = T0[:3, 3] + T0[:3, :3] @ np.array([x_grasp, y_mid, 0.0])
+        T = T0.copy()
+        T[:3, 3] = p_grasp - T0[:3, :3] @ offset  # the planner adds the class offset back
+        T[2, 3] = max(T0[2, 3], cfg.bed_z_m + cfg.pad_below_tcp_m + cfg.bed_clearance_m)
+        tt = ToolTarget(
+            target.label,
+            target.score,
+            T[:3, 3].copy(),
+            math.atan2(T[1, 0], T[0, 0]),
+            (target.extent_m[0], width, target.extent_m[2]),
+            T,
+        )
+        for planner in (*self._firm, self._planner):
+            gp = planner.plan(tt, q_ref)
+            if gp.ok or gp.reason not in ("force_beyond_finger_range", "torque_over_rating"):
+                break
+        meta: dict[str, Any] = {"width_m": round(width, 4), "force_n": round(gp.force_n, 2),
+                                "x_grasp_m": round(x_grasp, 4)}  # fmt: skip
+        if not gp.ok:
+            cause = (
+                FaultCause.COLLISION_RISK if gp.reason == "collision_risk"
+                else FaultCause.IK_UNREACHABLE
+            )  # fmt: skip
+            return CellPlan(False, cause, f"tool grasp: {gp.reason}", meta=meta)
+        seg = {s.name: s for s in gp.waypoints}
+        accel_scale = self.loaded_accel_scale(target.label, gp.force_n)
+        meta["loaded_accel_scale"] = round(accel_scale, 3)
+
+        def path(name: str) -> Segment:
+            return self._segment(seg[name], target.key, accel_scale)
+
+        # The Fin Ray closes 2δ past contact; its position shows all of it when the fingers
+        # deform, none when they stay rigid: expect anything in between (and the error of
+        # the measured width).
+        squeeze = self._finray.closing_past_contact_m(gp.force_n)
+        expected_m = max(width - squeeze / 2.0, 0.0)
+        tolerance_m = cfg.width_tolerance_m + squeeze / 2.0
+        if target.data.get("outline") == "relief":
+            # A depth-relief outline bounds the width from above only: depth noise and a
+            # stone touching the tool join its outline (measured: 36 mm wrenches seen 60-98
+            # mm wide). Any held width from the gripper's smallest up to it is the tool.
+            hi_m = expected_m + tolerance_m
+            lo_m = min(cfg.width_range_m[0], hi_m)
+            expected_m, tolerance_m = (hi_m + lo_m) / 2.0, (hi_m - lo_m) / 2.0
+            meta["width_check"] = "relief_upper_bound"
+        grasp = GraspSpec(
+            gripper_role=cfg.gripper_role,
+            open_width_m=max(gp.width_open_m, cfg.release_width_m),
+            grasp_width_m=0.0,
+            force_n=gp.force_n,
+            speed_m_s=cfg.grip_speed_m_s,
+            expected_width_m=expected_m,
+            width_tolerance_m=tolerance_m,
+        )
+        return CellPlan(
+            ok=True,
+            grasp_label="top_com",
+            approach=(path("pregrasp"), path("grasp")),
+            grasp=grasp,
+            lift=(path("lift"),),
+            carry=(path("carry"), path("release")),
+            release_width_m=cfg.release_width_m,
+            meta=meta,
+        )
+
+    def resume_transfer(self, label: str, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
+        """Straight up by ``retreat_m``, then carry and release into ``label``'s bin, for a
+        tool already held at start-up. The grip force it was closed with is not known:
+        the loaded moves go at the slowest acceleration (``min_accel_scale``)."""
+        cfg = self.config
+        role = cfg.picker_role
+        q = q_by_role.get(role)
+        if q is None or label not in self._grasp_cfg.bins_base_m:
+            return CellPlan(False, FaultCause.IK_UNREACHABLE,
+                            f"resume: no {role} joints or no bin for {label!r}")  # fmt: skip
+        up = self.retreat(role, q)
+        q_up = np.asarray(up[-1].path.waypoints_rad[-1] if up else q, dtype=np.float64)
+        place = self._planner.place_segments(label, q_up)
+        if place is None:
+            return CellPlan(False, FaultCause.IK_UNREACHABLE, f"resume: {label}'s bin unreachable")
+        a = cfg.min_accel_scale
+        segs = tuple(self._segment(s, "resume", a) for s in place)
+        grasp = GraspSpec(
+            gripper_role=cfg.gripper_role,
+            open_width_m=cfg.release_width_m,
+            grasp_width_m=0.0,
+            force_n=0.0,
+            speed_m_s=cfg.grip_speed_m_s,
+            expected_width_m=0.0,
+            width_tolerance_m=0.0,
+        )
+        return CellPlan(
+            ok=True,
+            grasp_label="resumed",
+            grasp=grasp,
+            carry=(*up, *segs),
+            release_width_m=cfg.release_width_m,
+            meta={"loaded_accel_scale": round(a, 3)},
+        )
+
+    def _segment(self, s: Any, key: str, loaded_accel_scale: float) -> Segment:
+        """A planned segment (``planning.tool_grasp.PlannedSegment``) as the picker's move:
+        the carry at ``carry_speed_scale``, the loaded moves (lift, carry, release) at
+        ``loaded_accel_scale``."""
+        cfg = self.config
+        name = s.name
+        scale = min(s.max_speed_scale, cfg.carry_speed_scale if name == "carry" else 1.0)
+        a = loaded_accel_scale if name in ("lift", "carry", "release") else 1.0
+        return Segment(cfg.picker_role, JointPath(s.waypoints(), scale, f"{name}:{key}", a))
+
+    def loaded_accel_scale(self, label: str, force_n: float) -> float:
+        """Joint-acceleration scale for the moves that carry a tool gripped with
+        ``force_n``: 1 when the grip holds at the arm's full acceleration, else the share
+        that keeps the TCP below the grip's limit 4 μ F_n / m - g (over ``hold_margin``);
+        paper 001's friction condition, the transfer acceleration counted."""
+        cfg = self.config
+        params = self._grasp_cfg.classes.get(label)
+        if params is None or params.mass_kg <= 0.0:
+            return 1.0
+        a_hold = 4.0 * params.mu * force_n / params.mass_kg - 9.81
+        a_allowed = a_hold / cfg.hold_margin
+        if a_allowed >= cfg.loaded_tcp_accel_m_s2:
+            return 1.0
+        return float(max(a_allowed / cfg.loaded_tcp_accel_m_s2, cfg.min_accel_scale))
+
+    def retreat(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
+        """Straight up by ``retreat_m``; nothing when even that is out of reach."""
+        from planning.trajectory import plan_cartesian_line
+
+        q = np.asarray(q_rad, dtype=np.float64)
+        T = self._robot.fk(q) @ self._T_ft
+        T[2, 3] += self.config.retreat_m
+        line = plan_cartesian_line(self._robot, q, T, T_flange_tcp=self._T_ft, step_m=0.02)
+        if not line.ok:
+            log.warning("retreat_unplanned", role=role, reason=line.reason)
+            return ()
+        wps = tuple(tuple(float(v) for v in row) for row in line.q_rad[1:])
+        return (Segment(role, JointPath(wps, 0.3, "retreat")),) if wps else ()
+
+    def home(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
+        """One joint move to the home configuration."""
+        return (Segment(role, JointPath((tuple(self.config.home_rad),), 1.0, "home")),)

@@ -1,0 +1,272 @@
+"""Wiring a run: the ``Services`` the states are handed, from the config.
+
+- ``Wiring``: the services of one run and what to release at its end.
+- ``build_real_services``: a real tool cell — ``cells.devices.CellDevices`` at the
+  configured addresses, ``model`` perception on the RealSense, the tool planner with the
+  ``[[layout.bins]]`` of the config.
+- ``build_fake_services``: the in-process fakes of ``cells.fakes`` (``sim.backend =
+  "fakes"``), for the states' own tests.
+- Helpers both wirings share (the calibration's ``T_base_cam``, the device entries, the
+  shipped detector, the tool planner's config, the tool cell's ``Services``).
+
+The emulated cell is wired by ``controller.simwiring``, the one door to ``drivers.sim``;
+nothing here imports the simulator.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cells.devices import CellDevices, DeviceEntry, parse_entries
+from cells.fakes import (
+    SPECS,
+    FakeDevices,
+    FakeMilling,
+    FakePerception,
+    FakePlanner,
+    FakeWorld,
+    FaultInjector,
+)
+from cells.perception import CellPerception, ToolPerceptionConfig
+from cells.tool_planner import ToolPlanner, ToolPlannerConfig
+from common.errors import CellError, ConfigError, DriverError
+from controller.config import CellConfig
+from planning.tool_grasp import TOOL_CLASSES
+from states.services import RecoveryPolicy, Services
+
+if TYPE_CHECKING:
+    from perception.infer import Detector
+
+# The model each cell loads when ``perception.weights`` is not set.
+SHIPPED_WEIGHTS = {"tools": "ra-yolo-n-tools.pt", "logs": "ra-yolo-n-seg-logs.pt"}
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "perception" / "weights"
+
+
+@dataclass
+class Wiring:
+    """The services of one run and what to release at the end."""
+
+    services: Services
+    sources: dict[str, str]
+    closers: list[Callable[[], None]] = field(default_factory=list)
+    injector: FaultInjector | None = None
+
+
+WiringFactory = Callable[[CellConfig, Path, int | None], Wiring]
+
+
+def policy(cfg: CellConfig) -> RecoveryPolicy:
+    """The recovery policy table and attempt budget of ``cfg``."""
+    return RecoveryPolicy(
+        actions=cfg.recovery.policy,
+        max_attempts_per_job=cfg.run.max_attempts_per_job,
+        on_budget_spent=cfg.recovery.on_budget_spent,
+    )
+
+
+class _NotWired:
+    """Stands for the job book until ``run_cell`` plugs the real one in."""
+
+    def __getattr__(self, name: str) -> Any:
+        raise CellError("job book used before the run wired it")
+
+
+NOT_WIRED: Any = _NotWired()
+
+
+def build_fake_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Wiring:
+    """Services over the in-process fakes (``sim.backend = "fakes"``)."""
+    cell = cfg.cell.kind
+    faults = FaultInjector(cfg.sim.fault_rate, cfg.sim.seed * 7919 + os.getpid())
+    world = FakeWorld(run_dir, cell, cfg.sim.n_objects, cfg.sim.seed)
+    devices = FakeDevices(cell, world, cfg.sim.motion_time_s, faults)
+    spec = SPECS[cell]
+    services = Services(
+        devices=devices,
+        perception=FakePerception(world, devices.cam, faults),
+        planner=FakePlanner(cell, faults),
+        jobs=NOT_WIRED,
+        policy=policy(cfg),
+        arm_roles=spec.arm_roles,
+        gripper_role=spec.gripper_role,
+        milling=FakeMilling(faults) if cell == "logs" else None,
+        hold_s=cfg.run.hold_s,
+        max_jobs=max_jobs,
+    )
+    return Wiring(
+        services,
+        {"devices": "in-process fakes", "perception": "fake", "planning": "fake"},
+        [devices.close_all],
+        faults,
+    )
+
+
+def raw_section(cfg: CellConfig, name: str) -> tuple[Mapping[str, Any], str]:
+    """The raw table ``[name]`` of ``cfg`` and the file it came from (empty if absent)."""
+    sec = cfg.section(name)
+    if sec is None:
+        return {}, cfg.source_file
+    return sec.data, sec.file
+
+
+def T_base_cam_from(cfg: CellConfig) -> NDArray[np.float64]:
+    """``[calibration].T_base_cam`` as a 4x4 array."""
+    data, file = raw_section(cfg, "calibration")
+    cal = data.get("calibration", data)
+    try:
+        T = np.asarray(cal["T_base_cam"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError):
+        raise ConfigError(file, "calibration.T_base_cam", "a 4x4 list of rows") from None
+    if T.shape != (4, 4):
+        raise ConfigError(file, "calibration.T_base_cam", "a 4x4 list of rows")
+    return T
+
+
+def device_entries(cfg: CellConfig) -> list[DeviceEntry]:
+    """The ``[devices.*]`` tables of ``cfg``; ``ConfigError`` when there are none."""
+    data, file = raw_section(cfg, "devices")
+    if not data:
+        raise ConfigError(cfg.source_file, "devices", "at least one [devices.<name>] table")
+    return parse_entries(data, file)
+
+
+def robots_table(cfg: CellConfig) -> Mapping[str, Any]:
+    """The ``[robots.*]`` tables of ``cfg``."""
+    data, _ = raw_section(cfg, "robots")
+    return data
+
+
+def load_detector(cfg: CellConfig) -> Detector:
+    """``perception.infer.Detector`` from ``perception.weights`` (or the cell's shipped
+    model in ``perception/weights/``); ``ConfigError`` when there is none."""
+    path = cfg.perception.weights
+    if path is None:
+        path = WEIGHTS_DIR / SHIPPED_WEIGHTS[cfg.cell.kind]
+    if path is None or not Path(path).exists():
+        raise ConfigError(
+            cfg.source_file, "perception.weights",
+            "a weights file (none given and none shipped in perception/weights/)",
+        )  # fmt: skip
+    from perception.infer import Detector
+
+    return Detector.load(Path(path))
+
+
+def perception_source(cfg: CellConfig) -> str:
+    """The configured source; ``fake`` means ground truth on the emulated cell."""
+    src = cfg.perception.source
+    return "ground_truth" if src == "fake" else src
+
+
+def _bin_tops(cfg: CellConfig) -> dict[str, tuple[float, float, float]]:
+    """Class → the top centre of its bin (base frame, m), from ``[[layout.bins]]``."""
+    data, file = raw_section(cfg, "layout")
+    bins = data.get("bins")
+    if not isinstance(bins, list) or not bins:
+        raise ConfigError(file, "layout.bins", "one [[layout.bins]] table per tool class")
+    out: dict[str, tuple[float, float, float]] = {}
+    for i, b in enumerate(bins):
+        key = f"layout.bins[{i}]"
+        try:
+            name = str(b["class_name"])
+            x, y, z = (float(v) for v in b["pose"]["xyz_m"])
+            height = float(b["size_m"][2])
+        except (KeyError, TypeError, ValueError, IndexError):
+            raise ConfigError(
+                file, key, "class_name, size_m = [l, w, h] and pose = { xyz_m = [x, y, z] }"
+            ) from None
+        out[name] = (x, y, z + height)
+    return out
+
+
+def tool_planner_config(
+    cfg: CellConfig,
+    entries: list[DeviceEntry],
+    bins_base_m: Mapping[str, tuple[float, float, float]],
+) -> ToolPlannerConfig:
+    """``ToolPlannerConfig`` from the devices (roles), the robot's home and the bins."""
+    robots = robots_table(cfg)
+    picker = next(e for e in entries if e.kind == "aubo")
+    gripper = next((e for e in entries if e.kind == "finray"), None)
+    home = robots.get(picker.name, robots.get("aubo", {})).get("home_rad")
+    kw: dict[str, Any] = {
+        "picker_role": picker.role,
+        "gripper_role": gripper.role if gripper else "finray",
+        "bins_base_m": dict(bins_base_m),
+    }
+    if home is not None:
+        kw["home_rad"] = tuple(float(v) for v in home)
+    return ToolPlannerConfig(**kw)
+
+
+def tool_services(
+    cfg: CellConfig,
+    devices: CellDevices,
+    perception: CellPerception,
+    planner: ToolPlanner,
+    max_jobs: int | None,
+) -> Services:
+    """The tool cell's ``Services`` (emulated or real: the same arm, gripper and policy)."""
+    return Services(
+        devices=devices,
+        perception=perception,
+        planner=planner,
+        jobs=NOT_WIRED,
+        policy=policy(cfg),
+        arm_roles=tuple(devices.arms),
+        gripper_role=next(iter(devices.grippers)),
+        milling=None,
+        hold_s=cfg.run.hold_s,
+        max_jobs=max_jobs,
+    )
+
+
+def quiet(fn: Callable[[], None]) -> Callable[[], None]:
+    """``fn`` with a ``DriverError`` at release swallowed (the run is ending anyway)."""
+
+    def call() -> None:
+        with contextlib.suppress(DriverError):
+            fn()
+
+    return call
+
+
+def build_real_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Wiring:
+    """The ``Wiring`` of a real tool cell: ``CellDevices`` at the configured addresses,
+    ``model`` perception on the RealSense, the tool planner with the ``[layout]`` bins.
+
+    The log cell is not wired (its planner is still landing); ``ground_truth`` needs the
+    simulator's masks. Both are ``CellError`` / ``ConfigError`` before anything connects.
+    """
+    if cfg.cell.kind != "tools":
+        raise CellError(f"{cfg.source_file}: the real log cell is not wired yet")
+    if cfg.perception.source != "model":
+        raise ConfigError(
+            cfg.source_file, "perception.source",
+            '"model" on a real cell (ground truth exists only in the simulator)',
+        )  # fmt: skip
+    entries = device_entries(cfg)
+    T_base_cam = T_base_cam_from(cfg)
+    detector = load_detector(cfg)
+    pcfg = tool_planner_config(cfg, entries, _bin_tops(cfg))
+    devices = CellDevices(
+        entries,
+        robots_table(cfg),
+        approach_interlock={pcfg.picker_role: (pcfg.gripper_role, pcfg.release_width_m)},
+    )
+    perception = CellPerception(
+        devices.camera(), T_base_cam, "model", TOOL_CLASSES,
+        ToolPerceptionConfig(min_score=cfg.perception.min_score), detector,
+    )  # fmt: skip
+    planner = ToolPlanner(pcfg)
+    services = tool_services(cfg, devices, perception, planner, max_jobs)
+    sources = {"devices": "real drivers", "perception": "model", "planning": planner.source}
+    return Wiring(services, sources, [quiet(devices.close_all)])

@@ -1,0 +1,239 @@
+"""``cellctl bench cell``: scoring from the world, the job ledger, and a short real run."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import CELLCTL, ENV
+
+from bench.score import (
+    aggregate,
+    format_cell_bench,
+    job_ledger,
+    per_log,
+    score_log_jobs,
+    score_tool_scene,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+
+BINS = {
+    "drill": {"pose": {"xyz_m": [-0.3, 0.5, 0.0], "rpy_rad": [0.0, 0.0, 0.0]},
+              "size_m": [0.26, 0.20, 0.12]},
+    "wrench": {"pose": {"xyz_m": [-0.3, -0.5, 0.0], "rpy_rad": [0.0, 0.0, 1.5708]},
+               "size_m": [0.26, 0.20, 0.12]},
+}  # fmt: skip
+
+
+def _T(x: float, y: float, z: float = 0.02) -> list[list[float]]:
+    T = np.eye(4)
+    T[:3, 3] = (x, y, z)
+    return T.tolist()
+
+
+def _job(i: int, label: str, status: str, p: tuple[float, float], fault: str | None = None,
+         cycle: float | None = 12.0) -> dict[str, Any]:  # fmt: skip
+    return {
+        "id": i, "label": label, "status": status, "last_fault": fault,
+        "cycle_time_s": cycle if status == "done" else None,
+        "hint": {"p_base_m": [p[0], p[1], 0.02]},
+    }  # fmt: skip
+
+
+def test_tool_scene_verdicts_come_from_where_each_tool_ended() -> None:
+    initial = {
+        "labels": {"1": "drill", "2": "wrench", "3": "drill", "4": "wrench", "5": "drill"},
+        "poses": {"1": _T(0.5, 0.0), "2": _T(0.5, 0.3), "3": _T(0.3, -0.2),
+                  "4": _T(0.6, -0.3), "5": _T(0.7, 0.2),
+                  "1001": _T(0.51, 0.0, 0.01)},  # a ballast stone: no label, no trial
+    }  # fmt: skip
+    final = {
+        "poses": {
+            "1": _T(-0.3, 0.5, 0.05),  # in its bin
+            "2": _T(-0.3, 0.5, 0.05),  # a wrench in the drill bin: misclassified
+            "3": _T(0.3, -0.2),  # never picked: its job slipped
+            "4": _T(0.6, -0.3),  # never detected
+            "5": _T(0.9, 0.9),  # lies off the bed: dropped in transfer
+        },
+        "hold_events": [["held", "aubo", 1], ["released", "aubo", 1], ["held", "aubo", 5],
+                        ["dropped", "aubo", 5]],
+    }  # fmt: skip
+    jobs = [
+        _job(1, "drill", "done", (0.51, 0.01)),
+        _job(2, "drill", "done", (0.49, 0.31)),
+        _job(3, "drill", "skipped", (0.31, -0.19), "coordinate_drift in Grasp_Verify: x"),
+        _job(4, "drill", "skipped", (0.70, 0.21), "perception_miss in Perceive: gone"),
+    ]
+    faults = {1: Counter(), 2: Counter(), 3: Counter({"coordinate_drift": 3}),
+              4: Counter({"slip": 1, "perception_miss": 2})}  # fmt: skip
+    rows = score_tool_scene(initial, final, BINS, jobs, faults)
+    by = {r["instance"]: r for r in rows}
+    assert by[1]["success"]
+    assert by[1]["tct_s"] == 12.0
+    assert not by[1]["recovered"]
+    assert not by[2]["success"]
+    assert by[2]["failure"] == "perception interference"
+    assert by[2]["landed_in"] == "drill"
+    assert by[3]["failure"] == "coordinate drift"
+    assert by[4]["failure"] == "perception interference"
+    assert by[4]["jobs"] == 0
+    assert by[5]["failure"] == "dynamic slippage"
+    ledger = job_ledger(rows, jobs, final["hold_events"])
+    assert ledger == {"lost": 0, "duplicated": 0, "open": 0, "unbooked": 0, "done_on_other": 0}
+
+
+def test_ledger_counts_duplicates_open_jobs_and_unbooked_tools() -> None:
+    initial = {"labels": {"1": "drill", "2": "wrench"},
+               "poses": {"1": _T(0.5, 0.0), "2": _T(0.5, 0.3)}}  # fmt: skip
+    final = {"poses": {"1": _T(-0.3, 0.5, 0.05), "2": _T(-0.3, -0.5, 0.05)}, "hold_events": []}
+    jobs = [
+        _job(1, "drill", "done", (0.5, 0.0)),
+        _job(2, "drill", "done", (0.52, 0.02)),  # the same drill booked twice
+        _job(3, "wrench", "active", (0.8, 0.8)),  # far from every tool, left open
+    ]
+    rows = score_tool_scene(initial, final, BINS, jobs, {})
+    assert [r["done_jobs"] for r in rows] == [2, 0]
+    # the drill picked twice: a duplicate; the wrench lies in its bin with no job for it:
+    # lost; the active job stays open
+    twice = [["held", "aubo", 1], ["released", "aubo", 1], ["held", "aubo", 1],
+             ["released", "aubo", 1], ["held", "aubo", 2], ["released", "aubo", 2]]  # fmt: skip
+    ledger = job_ledger(rows, jobs, twice)
+    assert ledger == {"lost": 1, "duplicated": 1, "open": 1, "unbooked": 0, "done_on_other": 0}
+    # picked once, booked twice: the second job carried something else, not the drill
+    once = [e for k, e in enumerate(twice) if k not in (2, 3)]
+    ledger = job_ledger(rows, jobs, once)
+    assert (ledger["duplicated"], ledger["done_on_other"]) == (0, 1)
+
+
+def test_a_tool_booked_under_another_class_is_not_lost() -> None:
+    """Pliers taken for a screwdriver, its job opened 0.2 m from where it lay: no tool
+    claims the done job, and the pliers in the screwdriver bin have no job. That job is
+    theirs: nothing was lost (the trial still fails, as perception interference)."""
+    bins = {**BINS, "screwdriver": {"pose": {"xyz_m": [-0.6, 0.0, 0.0],
+                                            "rpy_rad": [0.0, 0.0, 0.0]},
+                                   "size_m": [0.26, 0.20, 0.12]}}  # fmt: skip
+    initial = {"labels": {"1": "pliers"}, "poses": {"1": _T(0.5, 0.0)}}
+    final = {"poses": {"1": _T(-0.6, 0.0, 0.05)}, "hold_events": [["held", "aubo", 1]]}
+    jobs = [_job(1, "screwdriver", "done", (0.5, 0.2))]
+    rows = score_tool_scene(initial, final, bins, jobs, {})
+    assert rows[0]["failure"] == "perception interference"
+    assert job_ledger(rows, jobs, final["hold_events"])["lost"] == 0
+    assert job_ledger(rows, [], final["hold_events"])["lost"] == 1
+
+
+def test_a_done_job_opened_after_its_tool_moved_is_matched_by_its_bin() -> None:
+    """The job's first position is 0.3 m from where the drill lay (pushed first): the
+    drill in the drill bin with no done job of its own is that job's."""
+    initial = {"labels": {"1": "drill"}, "poses": {"1": _T(0.5, 0.0)}}
+    final = {"poses": {"1": _T(-0.3, 0.5, 0.05)}, "hold_events": []}
+    jobs = [_job(1, "drill", "done", (0.5, 0.3))]
+    rows = score_tool_scene(initial, final, BINS, jobs, {})
+    assert rows[0]["success"]
+    assert job_ledger(rows, jobs)["lost"] == 0
+
+
+def _line(ts: float, job: int, event: str, **kw: Any) -> dict[str, Any]:
+    from datetime import UTC, datetime
+
+    iso = datetime.fromtimestamp(ts, UTC).isoformat().replace("+00:00", "Z")
+    return {"ts": iso, "job": job, "event": event, **kw}
+
+
+def test_log_jobs_stable_task_relevant_and_prep_time() -> None:
+    lines = []
+    for state, t in [("Perceive", 0), ("Plan", 2), ("Approach", 5), ("Grasp_Open", 9),
+                     ("Grasp_Close", 10), ("Work_Mill_Present", 12), ("Work_Mill_Cut", 14),
+                     ("Work_Transfer", 40), ("Done", 50)]:  # fmt: skip
+        lines.append(_line(1000.0 + t, 1, "state_entered", state=state))
+    lines += [_line(1020.0, 1, "joint_milled", error_mm=0.8),
+              _line(1030.0, 1, "joint_milled", error_mm=1.4)]  # fmt: skip
+    second = [("Perceive", 60), ("Plan", 61), ("Approach", 63), ("Grasp_Close", 66),
+              ("Work_Mill_Present", 68), ("Work_Mill_Cut", 70), ("Recover_Halt", 80)]  # fmt: skip
+    for state, t in second:
+        lines.append(_line(1000.0 + t, 2, "state_entered", state=state))
+    lines.append(_line(1079.0, 2, "joint_milled", error_mm=3.5))
+    lines.append(_line(1080.0, 2, "fault_raised", cause="slip", from_state="Work_Mill_Cut"))
+    jobs = [{"id": 1, "label": "log-1", "status": "done"},
+            {"id": 2, "label": "log-2", "status": "skipped"}]  # fmt: skip
+    rows = score_log_jobs(lines, jobs, tolerance_mm=2.0)
+    assert rows[0]["stable_grasp"]
+    assert rows[0]["task_relevant"]
+    assert rows[0]["prep_s"] == pytest.approx(12.0)  # Perceive 2 + Plan 3 + Approach 4 + Grasp 3
+    assert rows[0]["total_s"] == pytest.approx(50.0)
+    assert not rows[1]["stable_grasp"]
+    assert not rows[1]["task_relevant"]
+    trials = per_log([*rows, {**rows[1], "job": 3, "status": "skipped"}], n_logs=3)
+    assert [t["log"] for t in trials] == ["log-1", "log-2", "unrecognised-0"]
+    res = aggregate("logs", [{"seed": 1, "trials": rows, "wall_s": 90.0}])
+    assert res["stable_grasp_rate"] == 0.5
+    assert res["task_relevant_rate"] == 0.5
+    assert res["joint_error_max_mm"] == 3.5
+    assert "stable grasp 50.0 %" in format_cell_bench(res, "A")
+
+
+def test_aggregate_tools_per_class_failures_and_recoveries() -> None:
+    trials = [
+        {"class": "drill", "success": True, "failure": "", "tct_s": 10.0, "faults": {"slip": 1}},
+        {"class": "drill", "success": False, "failure": "dynamic slippage", "tct_s": None,
+         "faults": {"slip": 2}},
+        {"class": "hammer", "success": True, "failure": "", "tct_s": 14.0, "faults": {}},
+    ]  # fmt: skip
+    res = aggregate("tools", [{"seed": 1, "trials": trials, "injected": {"slip": 2},
+                               "ledger": {"lost": 0, "duplicated": 0}, "wall_s": 5.0}])  # fmt: skip
+    assert res["success_rate"] == pytest.approx(2 / 3)
+    assert res["per_class"]["drill"]["success_rate"] == 0.5
+    assert res["tct_median_s"] == 12.0
+    assert res["failures"]["dynamic slippage"] == 1
+    assert res["trials_with_recovery"] == 2
+    assert res["recoveries_saved"] == 1
+    assert res["injected_total"] == 2
+
+
+def test_unknown_fault_kind_is_refused_with_exit_2(tmp_path: Path) -> None:
+    r = subprocess.run(
+        [CELLCTL, "bench", "cell", "--cell", "tools",
+         "--fault-kinds", "rsi_burst", "--out", str(tmp_path)],
+        check=False, cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    assert "rsi_burst" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_bench_cell_with_controller_kills_loses_and_duplicates_nothing(tmp_path: Path) -> None:
+    """Two tools, the shipped detector, and the controller SIGKILLed at 12 a minute (from
+    the end of SelfCheck; P(no kill in the first 40 s) = e^-8) twice at most, restarted
+    each time on the same run directory: every tool is accounted for, no job is lost or
+    duplicated, and each kill was followed by a restart."""
+    out = tmp_path / "bench"
+    r = subprocess.run(
+        [CELLCTL, "bench", "cell", "--cell", "tools",
+         "--scenario", "A", "--trials", "2", "--per-scene", "2", "--seed", "31",
+         "--faults", "12", "--fault-kinds", "controller_kill", "--max-kills", "2",
+         "--hold-s", "1",
+         "--out", str(out), "--json"],
+        check=False, cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=880,
+    )  # fmt: skip
+    assert r.returncode in (0, 1), r.stderr[-3000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    keys = ("trials", "success_rate", "injected_faults", "restarts", "lost_jobs",
+            "duplicated_jobs")  # fmt: skip
+    print(json.dumps({k: res[k] for k in keys}))
+    assert res["scene_errors"] == []
+    assert res["trials"] >= 2
+    kills = res["injected_faults"].get("controller_kill", 0)
+    assert kills >= 1, "no kill happened: the restart path went untested"
+    assert res["restarts"] == kills
+    assert res["lost_jobs"] == 0
+    assert res["duplicated_jobs"] == 0
+    scene = next(out.glob("scene-*"))
+    assert (scene / "sim_world.json").exists()
+    assert (out / "bench.json").exists()

@@ -1,0 +1,430 @@
+"""The cell services on synthetic inputs: tool localisation, grasp stations, tool plans,
+the approach interlock, and the model source's weights check."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from cells.devices import InterlockedArm
+from cells.perception import ToolPerceptionConfig, localise_tool, visible_centroid
+from cells.tool_planner import ToolPlanner, ToolPlannerConfig
+from common.errors import ConfigError, PerceptionError
+from controller.config import load_config
+from controller.wiring import load_detector
+from drivers.base import GripperStatus, GripResult, JointPath, MotionOutcome, MotionResult
+from planning.tool_grasp import grasp_station
+from states.services import Target
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _box_points(yaw: float, length: float, width: float, height: float) -> np.ndarray:
+    """Top-surface and silhouette samples of a box lying on the bed at (0.5, 0.1)."""
+    u = np.linspace(-length / 2, length / 2, 60)
+    v = np.linspace(-width / 2, width / 2, 12)
+    uu, vv = np.meshgrid(u, v)
+    c, s = math.cos(yaw), math.sin(yaw)
+    x = 0.5 + c * uu - s * vv
+    y = 0.1 + s * uu + c * vv
+    return np.column_stack([x.ravel(), y.ravel(), np.full(x.size, height)])
+
+
+def test_localise_tool_finds_axis_extent_and_height() -> None:
+    """A 200 x 40 x 30 mm box at 30° is found at its centre with its yaw and extent."""
+    pts = _box_points(math.radians(30.0), 0.20, 0.04, 0.03)
+    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    assert found is not None
+    T, extent, _, _ = found
+    yaw = math.degrees(math.atan2(T[1, 0], T[0, 0])) % 180.0
+    assert yaw == pytest.approx(30.0, abs=1.0)
+    assert extent[0] == pytest.approx(0.20, abs=0.01)
+    assert extent[1] == pytest.approx(0.04, abs=0.005)
+    assert extent[2] == pytest.approx(0.03, abs=1e-6)
+    np.testing.assert_allclose(T[:3, 3], (0.5, 0.1, 0.015), atol=0.005)
+
+
+def test_localise_tool_needs_points_above_the_bed() -> None:
+    """Points on the bed itself are no tool."""
+    pts = _box_points(0.0, 0.2, 0.04, 0.001)
+    assert localise_tool(pts, pts, ToolPerceptionConfig()) is None
+
+
+def test_grasp_station_moves_off_a_head_too_wide_for_the_gripper() -> None:
+    """A hammer-like T: the preferred station on the 110 mm head moves to the 25 mm handle."""
+    handle = _box_points(0.0, 0.20, 0.025, 0.02)
+    head = _box_points(0.0, 0.04, 0.11, 0.03)
+    head[:, 0] += 0.10
+    pts = np.vstack([handle, head])
+    T = np.eye(4)
+    T[:3, 3] = (0.5, 0.1, 0.0)
+    found = grasp_station(pts, T, 0.24, 0.10, (0.012, 0.095))
+    assert found is not None
+    x, _, width = found
+    assert x < 0.08
+    assert width == pytest.approx(0.025, abs=0.004)
+    assert visible_centroid(pts, 0.0)[0] > 0.5  # the heavier head pulls the centroid
+
+
+def test_tool_planner_plans_pick_lift_and_bin() -> None:
+    """A reachable screwdriver gets approach, lift and carry segments and a width band."""
+    planner = ToolPlanner(ToolPlannerConfig(bins_base_m={
+        "drill": (-0.33, 0.56, 0.12), "hammer": (-0.56, 0.33, 0.12), "pliers": (-0.65, 0.0, 0.12),
+        "screwdriver": (-0.56, -0.33, 0.12), "wrench": (-0.33, -0.56, 0.12)}))  # fmt: skip
+    pts = _box_points(0.3, 0.18, 0.025, 0.025)
+    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    assert found is not None
+    T, extent, sil, depth = found
+    target = Target("7", "screwdriver", 1.0, T, extent,
+                    {"points_base_m": sil, "com_base_m": visible_centroid(depth, 0.0)})  # fmt: skip
+    plan = planner.plan(target, {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)})
+    assert plan.ok, plan.reason
+    assert [s.path.label for s in plan.approach] == ["pregrasp:7", "grasp:7"]
+    assert [s.path.label for s in plan.carry] == ["carry:7", "release:7"]
+    assert plan.carry[0].path.max_speed_scale == pytest.approx(0.3)
+    assert plan.grasp is not None
+    g = plan.grasp
+    assert (
+        g.expected_width_m - g.width_tolerance_m < 0.025 < g.expected_width_m + g.width_tolerance_m
+    )
+    assert g.open_width_m == pytest.approx(0.12)
+
+
+def test_a_tool_held_at_start_up_is_carried_up_and_on_to_its_bin() -> None:
+    """From wherever the arm stopped with a tool in the jaws: straight up, over the
+    class's bin, down into it, slowly (the grip force is not known); no approach."""
+    from planning.kinematics import AUBO_I5
+
+    bins = {"drill": (-0.33, 0.56, 0.12), "hammer": (-0.56, 0.33, 0.12),
+            "pliers": (-0.65, 0.0, 0.12), "screwdriver": (-0.56, -0.33, 0.12),
+            "wrench": (-0.33, -0.56, 0.12)}  # fmt: skip
+    cfg = ToolPlannerConfig(bins_base_m=bins)
+    planner = ToolPlanner(cfg)
+    q0 = (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)
+    plan = planner.resume_transfer("hammer", {"picker": q0})
+    assert plan.ok, plan.reason
+    assert plan.approach == ()
+    assert plan.lift == ()
+    assert plan.grasp is not None
+    labels = [s.path.label for s in plan.carry]
+    assert labels == ["retreat", "carry:resume", "release:resume"]
+    z0 = AUBO_I5.fk(np.asarray(q0))[2, 3]
+    z_up = AUBO_I5.fk(np.asarray(plan.carry[0].path.waypoints_rad[-1]))[2, 3]
+    assert z_up == pytest.approx(z0 + cfg.retreat_m, abs=2e-3)
+    end = AUBO_I5.fk(np.asarray(plan.carry[-1].path.waypoints_rad[-1]))  # top-down: the
+    assert np.linalg.norm(end[:2, 3] - np.asarray(bins["hammer"][:2])) < 0.05  # flange over the TCP
+    assert all(s.path.max_accel_scale == pytest.approx(cfg.min_accel_scale) for s in plan.carry[1:])
+    refused = planner.resume_transfer("anvil", {"picker": q0})
+    assert not refused.ok
+    assert "anvil" in refused.reason
+
+
+def test_a_relief_outline_bounds_the_held_width_from_above_only() -> None:
+    """The same screwdriver seen through a box-only detector's depth relief (which a stone
+    beside it widens to 60 mm): the grasp check accepts the 25 mm the jaws will hold, but
+    still nothing wider than the outline allows."""
+    planner = ToolPlanner(ToolPlannerConfig())
+    pts = np.vstack([_box_points(0.3, 0.18, 0.025, 0.025), _box_points(0.3, 0.03, 0.06, 0.008)])
+    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    assert found is not None
+    T, extent, sil, depth = found
+    data = {"points_base_m": sil, "com_base_m": visible_centroid(depth, 0.0)}
+    seen = {}
+    for outline in ("mask", "relief"):
+        target = Target("7", "screwdriver", 1.0, T, extent, {**data, "outline": outline})
+        plan = planner.plan(target, {"picker": planner.config.home_rad})
+        assert plan.ok, plan.reason
+        g = plan.grasp
+        assert g is not None
+        seen[outline] = (g.expected_width_m - g.width_tolerance_m,
+                         g.expected_width_m + g.width_tolerance_m)  # fmt: skip
+    assert seen["mask"][0] > 0.025  # the outline's width: 25 mm would be coordinate drift
+    assert seen["relief"][0] == pytest.approx(planner.config.width_range_m[0])
+    assert seen["relief"][1] == pytest.approx(seen["mask"][1])
+
+
+def test_a_relief_wider_than_the_range_everywhere_is_tried_at_full_opening() -> None:
+    """A 100 mm relief (a tool with its neighbour joined to it) has no station in the
+    95 mm range: a rendered mask of that width is refused, a relief is grasped where it
+    is narrowest, with the jaws fully open."""
+    pts = _box_points(0.0, 0.2, 0.10, 0.03)
+    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    assert found is not None
+    T, extent, sil, _ = found
+    planner = ToolPlanner(ToolPlannerConfig())
+    for outline, ok in (("mask", False), ("relief", True)):
+        target = Target("1", "hammer", 1.0, T, extent, {"points_base_m": sil, "outline": outline})
+        plan = planner.plan(target, {})
+        assert plan.ok is ok, plan.reason
+    assert plan.grasp is not None
+    assert plan.grasp.open_width_m == pytest.approx(0.12)
+
+
+def test_tool_planner_refuses_a_tool_without_a_graspable_station() -> None:
+    """A 150 mm wide object has no station within the gripper's range: ik_unreachable."""
+    pts = _box_points(0.0, 0.2, 0.15, 0.03)
+    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    assert found is not None
+    T, extent, sil, _ = found
+    plan = ToolPlanner(ToolPlannerConfig()).plan(
+        Target("1", "drill", 1.0, T, extent, {"points_base_m": sil}), {}
+    )
+    assert not plan.ok
+    assert "no station" in plan.reason
+
+
+class _Jaws:
+    def __init__(self, width_m: float) -> None:
+        self.width_m = width_m
+        self.opened: list[float] = []
+
+    def status(self) -> GripperStatus:
+        return GripperStatus(True, False, self.width_m)
+
+    def open(self, width_m: float, timeout_s: float) -> GripResult:
+        self.opened.append(width_m)
+        self.width_m = width_m
+        return GripResult(False, width_m, 0.0)
+
+
+class _Arm:
+    name = "arm"
+
+    def __init__(self) -> None:
+        self.paths: list[str] = []
+
+    def move_path(self, path: JointPath, timeout_s: float) -> MotionResult:
+        self.paths.append(path.label)
+        return MotionResult(MotionOutcome.FINISHED, (0.0,) * 6, 0.0)
+
+
+def test_interlock_opens_closed_jaws_before_an_approach_only() -> None:
+    """Closed jaws open before a ``pregrasp`` path; other paths and open jaws are left alone."""
+    jaws, arm = _Jaws(0.01), _Arm()
+    guarded: Any = InterlockedArm(arm, jaws, 0.12)
+    guarded.move_path(JointPath(((0.0,) * 6,), 1.0, "lift:1"), 5.0)
+    assert jaws.opened == []
+    guarded.move_path(JointPath(((0.0,) * 6,), 1.0, "pregrasp:1"), 5.0)
+    assert jaws.opened == [0.12]
+    guarded.move_path(JointPath(((0.0,) * 6,), 1.0, "pregrasp:2"), 5.0)
+    assert jaws.opened == [0.12]
+    assert arm.paths == ["lift:1", "pregrasp:1", "pregrasp:2"]
+
+
+def test_model_source_without_weights_is_a_config_error(tmp_path: Path) -> None:
+    """``perception.source = "model"`` names the missing weights file."""
+    cfg = load_config(ROOT / "config" / "tool_sorting.toml")
+    cfg = replace(cfg, perception=replace(cfg.perception, source="model",
+                                          weights=tmp_path / "none.pt"))  # fmt: skip
+    with pytest.raises(ConfigError, match=r"perception\.weights"):
+        load_detector(cfg)
+
+
+def test_real_tool_cell_needs_the_model_source(tmp_path: Path) -> None:
+    """A real run with ground-truth perception stops at the config, before any device."""
+    from controller.wiring import build_real_services
+
+    cfg = load_config(ROOT / "config" / "tool_sorting.toml")
+    with pytest.raises(ConfigError, match=r"perception\.source"):
+        build_real_services(cfg, tmp_path, None)
+
+
+_BINS = {
+    "drill": (-0.33, 0.56, 0.12), "hammer": (-0.56, 0.33, 0.12), "pliers": (-0.65, 0.0, 0.12),
+    "screwdriver": (-0.56, -0.33, 0.12), "wrench": (-0.33, -0.56, 0.12),
+}  # fmt: skip
+
+
+def test_loaded_moves_slow_down_only_for_a_grip_too_weak_for_full_acceleration() -> None:
+    """4 μ F / m - g is the acceleration the grip holds: the drill at 15 N holds 5.5 m/s²,
+    below the arm's 8 m/s² peak over the 1.3 margin, so its loaded moves get
+    5.54 / 1.3 / 8 of the joint acceleration; a screwdriver at 5.3 N holds 18 m/s²."""
+    planner = ToolPlanner(ToolPlannerConfig(bins_base_m=_BINS))
+    a_hold = 4 * 0.46 * 15.0 / 1.80 - 9.81
+    assert planner.loaded_accel_scale("drill", 15.0) == pytest.approx(a_hold / 1.3 / 8.0)
+    assert planner.loaded_accel_scale("screwdriver", 5.3) == 1.0
+    assert planner.loaded_accel_scale("drill", 1.0) == pytest.approx(0.1)  # the floor
+    assert planner.loaded_accel_scale("no-such-tool", 1.0) == 1.0
+
+
+def test_box_height_mask_keeps_the_tool_not_the_bed_the_arm_or_a_stone() -> None:
+    """A depth image of a flat bed with a 20 mm bar, a 5 px stone and the arm (0.4 m up)
+    inside the detector's box: the mask is the bar, filled over a depth hole."""
+    from cells.perception import box_height_mask
+    from drivers.base import CameraIntrinsics, RGBDFrame
+
+    K = CameraIntrinsics(200, 160, 300.0, 300.0, 100.0, 80.0, (0.0,) * 5)
+    T_base_cam = np.eye(4)
+    T_base_cam[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down
+    T_base_cam[2, 3] = 1.0  # 1 m above the bed
+    depth = np.full((160, 200), 1.0)
+    depth[70:90, 40:160] = 0.98  # the bar: 20 mm tall
+    depth[78:81, 90:93] = 0.0  # a hole on its shiny top
+    depth[40:45, 60:65] = 0.99  # a small stone, 10 mm
+    depth[20:30, 150:190] = 0.6  # the arm, 0.4 m above the bed
+    frame = RGBDFrame(np.zeros((160, 200, 3), np.uint8), depth.astype(np.float32), K, 0.0, 0)
+    mask = box_height_mask(frame, (30.0, 10.0, 195.0, 100.0), T_base_cam, 0.0, 0.004, 0.15)
+    assert mask is not None
+    expected = np.zeros_like(mask)
+    expected[70:90, 40:160] = True
+    assert np.array_equal(mask, expected)
+    flat = RGBDFrame(frame.rgb, np.full((160, 200), 1.0, np.float32), K, 0.0, 0)
+    assert box_height_mask(flat, (30.0, 10.0, 195.0, 100.0), T_base_cam, 0.0, 0.004, 0.15) is None
+
+
+def test_each_cell_loads_its_own_shipped_model() -> None:
+    """Without ``perception.weights`` the tool cell gets the tool detector, not the first
+    file in the folder (the log segmenter sorts first)."""
+    from controller.wiring import SHIPPED_WEIGHTS
+
+    cfg = load_config(ROOT / "config" / "tool_sorting.toml")
+    det = load_detector(replace(cfg, perception=replace(cfg.perception, weights=None)))
+    assert SHIPPED_WEIGHTS["tools"] == "ra-yolo-n-tools.pt"
+    assert set(det.class_names) == {"drill", "hammer", "pliers", "screwdriver", "wrench"}
+
+
+class _BedCamera:
+    """A camera 0.8 m over the bed looking straight down at a 25 mm tall bar; counts frames."""
+
+    name = "bed"
+
+    def __init__(self) -> None:
+        from drivers.base import CameraIntrinsics
+
+        self.K = CameraIntrinsics(160, 120, 150.0, 150.0, 80.0, 60.0)
+        self.captured = 0
+
+    def connect(self, timeout_s: float) -> None:
+        """Nothing to open."""
+
+    def close(self) -> None:
+        """Nothing to close."""
+
+    def intrinsics(self) -> Any:
+        """The pinhole model."""
+        return self.K
+
+    def capture(self, timeout_s: float) -> Any:
+        from drivers.base import RGBDFrame
+
+        depth = np.full((120, 160), 0.8, dtype=np.float32)
+        depth[55:65, 40:120] = 0.775  # a bar 25 mm above the bed
+        self.captured += 1
+        rgb = np.zeros((120, 160, 3), dtype=np.uint8)
+        return RGBDFrame(rgb, depth, self.K, float(self.captured), self.captured)
+
+
+class _ShyDetector:
+    """Finds the bar from the ``n``-th frame on (a score near the threshold)."""
+
+    def __init__(self, n: int, score: float = 0.45) -> None:
+        self.n, self.calls, self.score = n, 0, score
+
+    def detect(self, rgb: np.ndarray) -> list[Any]:
+        from perception.infer import Detection2D
+
+        self.calls += 1
+        if self.calls < self.n:
+            return []
+        return [Detection2D(3, "screwdriver", self.score, (38.0, 53.0, 122.0, 67.0))]
+
+
+def test_an_empty_looking_bed_is_looked_at_again_before_it_counts_as_empty() -> None:
+    """No detection in a frame is not yet an empty bed: up to ``empty_confirm_frames``
+    frames are taken; the third finds the tool. An empty bed costs exactly that many."""
+    from cells.perception import CellPerception
+
+    T_base_cam = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_base_cam[:3, 3] = (0.5, 0.0, 0.8)
+    for n, expect_targets, expect_frames in ((3, 1, 3), (9, 0, 3), (1, 1, 1)):
+        cam, det = _BedCamera(), _ShyDetector(n)
+        cfg = ToolPerceptionConfig(min_score=0.3, min_points=20, empty_confirm_frames=3)
+        perception = CellPerception(cam, T_base_cam, "model", ("screwdriver",), cfg, det)
+        p = perception.perceive("tools", 5.0)
+        assert (len(p.targets), p.frames_used, cam.captured) == (
+            expect_targets, expect_frames, expect_frames,
+        )  # fmt: skip
+        if expect_targets:
+            assert p.targets[0].label == "screwdriver"
+            assert p.targets[0].data["outline"] == "relief"
+    # Under ``min_score`` a detection counts only where nothing scores above it, and only
+    # down to ``min_score_when_empty``.
+    cfg = ToolPerceptionConfig(min_score=0.3, min_points=20, min_score_when_empty=0.25)
+    for score, expect_targets, expect_frames in ((0.27, 1, 1), (0.22, 0, 3)):
+        cam, det = _BedCamera(), _ShyDetector(1, score)
+        p = CellPerception(cam, T_base_cam, "model", ("screwdriver",), cfg, det).perceive(
+            "tools", 5.0
+        )
+        assert (len(p.targets), p.frames_used) == (expect_targets, expect_frames)
+
+
+class _NoisyCamera(_BedCamera):
+    """``_BedCamera`` with frame-to-frame depth noise; fails from frame ``fail_from`` on."""
+
+    def __init__(self, fail_from: int = 99) -> None:
+        super().__init__()
+        self.fail_from = fail_from
+        self.depths: list[np.ndarray] = []
+
+    def capture(self, timeout_s: float) -> Any:
+        from common.errors import DriverTimeout
+
+        if self.captured + 1 >= self.fail_from:
+            raise DriverTimeout("no frame", "bed")
+        f = super().capture(timeout_s)
+        noise = np.random.default_rng(self.captured).normal(0.0, 0.01, f.depth_m.shape)
+        depth = (f.depth_m + noise).astype(np.float32)
+        self.depths.append(depth)
+        return replace(f, depth_m=depth)
+
+
+def test_logs_are_looked_at_over_several_frames_of_depth() -> None:
+    """The log localiser gets one frame whose depth is the mean of ``log_depth_frames``
+    frames (noise down by their root); a camera that fails after the first frame cuts
+    the average short instead of failing the look."""
+    from cells.perception import CellPerception
+
+    seen: list[Any] = []
+
+    def localiser(frame: Any, T_base_cam: Any) -> tuple[list[Target], str]:
+        seen.append(frame)
+        return [], ""
+
+    T = np.eye(4)
+    for fail_from, frames in ((99, 6), (3, 2)):
+        cam = _NoisyCamera(fail_from)
+        p = CellPerception(cam, T, "ground_truth", (), log_localiser=localiser).perceive(
+            "logs", 5.0
+        )
+        assert p.frames_used == frames
+        np.testing.assert_allclose(seen[-1].depth_m, np.mean(cam.depths, axis=0), atol=1e-6)
+    bed = slice(0, 50)  # rows of bare bed at 0.8 m
+    one_frame = float(np.std(cam.depths[0][bed] - 0.8))
+    assert float(np.std(seen[0].depth_m[bed] - 0.8)) < 0.5 * one_frame  # 1/sqrt(6) = 0.41
+    with pytest.raises(PerceptionError, match="log_depth_frames"):
+        CellPerception(cam, T, "ground_truth", (), log_localiser=localiser, log_depth_frames=0)
+
+
+def test_picks_take_the_forward_ik_branch_from_the_park_pose() -> None:
+    """A drill at (0.35, 0.24) planned with the arm parked at A1 = -90°: the pick faces
+    the bed (A1 within 1.2 rad of the target's bearing), not the over-the-shoulder branch
+    (A1 -160°, shoulder past vertical) that lies nearer the park pose in joint space and
+    swept the upper arm through the tools."""
+    planner = ToolPlanner(ToolPlannerConfig())
+    pts = _box_points(-2.22, 0.33, 0.08, 0.066)
+    pts[:, :2] += np.array([0.35, 0.24]) - np.array([0.5, 0.1])
+    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    assert found is not None
+    T, extent, sil, depth = found
+    target = Target("1", "drill", 0.9, T, extent,
+                    {"points_base_m": sil, "com_base_m": visible_centroid(depth, 0.0)})  # fmt: skip
+    plan = planner.plan(target, {"picker": planner.config.home_rad})
+    assert plan.ok, plan.reason
+    for q in plan.approach[0].path.waypoints_rad:
+        assert abs(q[0] - math.atan2(0.24, 0.35)) < 1.2
+        assert q[1] < 1.0  # the shoulder leans toward the bed, not back over the base
