@@ -43,6 +43,8 @@ from drivers.base import (
     GripResult,
 )
 from drivers.camera import RealSenseCamera
+from drivers.gripper.rail import RailDualGripper, SpacingResult
+from drivers.kuka_rsi.config import RsiConfig
 from states.services import DeviceCheck
 
 log = structlog.get_logger()
@@ -71,31 +73,6 @@ class DeviceOverrides:
     on_rsi_listening: Callable[[str, int], None] | None = None
 
 
-class InterlockedArm:
-    """An arm that opens its gripper before a path labelled ``pregrasp…`` (an interlock:
-    never descend onto an object with closed jaws, e.g. after a slip left them shut)."""
-
-    def __init__(self, arm: Any, gripper: Any, open_width_m: float, timeout_s: float = 10.0):
-        self._arm = arm
-        self._gripper = gripper
-        self._open_width_m = open_width_m
-        self._timeout_s = timeout_s
-        self.name = arm.name
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._arm, name)
-
-    def move_path(self, path: Any, timeout_s: float) -> Any:
-        """Open the jaws first when the path starts an approach and they are not open."""
-        if path.label.startswith("pregrasp"):
-            st = self._gripper.status()
-            pending = getattr(self._gripper, "spacing_pending", False)
-            if not st.object_detected and (st.width_m < self._open_width_m - 0.005 or pending):
-                log.info("interlock_opened_gripper", arm=self.name, width_m=st.width_m)
-                self._gripper.open(self._open_width_m, min(self._timeout_s, timeout_s))
-        return self._arm.move_path(path, timeout_s)
-
-
 def parse_entries(devices: Mapping[str, Any], file: str) -> list[DeviceEntry]:
     """The ``[devices]`` section as entries; a bad table is a ``ConfigError``."""
     out = []
@@ -116,7 +93,7 @@ def parse_entries(devices: Mapping[str, Any], file: str) -> list[DeviceEntry]:
 class RailGripper:
     """The rail dual gripper as one ``Gripper``: both jaws open and close together."""
 
-    def __init__(self, rail: Any, timeout_s: float = 10.0) -> None:
+    def __init__(self, rail: RailDualGripper, timeout_s: float = 10.0) -> None:
         self.rail = rail
         self.name = str(rail.name)
         self._spacing_m: float | None = None
@@ -176,7 +153,7 @@ class RailGripper:
             ra.force_n + rb.force_n,
         )
 
-    def set_spacing_m(self, spacing_m: float, timeout_s: float) -> Any:
+    def set_spacing_m(self, spacing_m: float, timeout_s: float) -> SpacingResult:
         """Jaw distance L along the rail."""
         return self.rail.set_spacing_m(spacing_m, timeout_s)
 
@@ -203,10 +180,10 @@ class RsiOutputs:
         return {n: bool(d.outputs().get(e, False)) for n, (d, e) in self._routes.items()}
 
 
-def rsi_config(entry: DeviceEntry, robots: Mapping[str, Any], overrides: Mapping[str, Any]) -> Any:
+def rsi_config(
+    entry: DeviceEntry, robots: Mapping[str, Any], overrides: Mapping[str, Any]
+) -> RsiConfig:
     """``RsiConfig`` from a ``kuka_rsi`` table plus ``[robots.<name>]`` motion limits."""
-    from drivers.kuka_rsi import RsiConfig
-
     limits = robots.get(entry.name, {})
     table = {**limits, **{k: v for k, v in entry.table.items() if k not in _REGISTRY_KEYS},
              **overrides}  # fmt: skip
@@ -245,10 +222,7 @@ class CellDevices:
         robots: Mapping[str, Any] | None = None,
         overrides: DeviceOverrides | None = None,
         hold_poll_s: float = 0.05,
-        approach_interlock: Mapping[str, tuple[str, float]] | None = None,
     ) -> None:
-        """``approach_interlock``: arm role -> (gripper role, open width) for
-        ``InterlockedArm``."""
         self.entries = entries
         self.overrides = overrides or DeviceOverrides()
         self._robots = dict(robots or {})
@@ -260,12 +234,6 @@ class CellDevices:
         self.outs: RsiOutputs | None = None
         self._names: dict[int, str] = {}
         self._build()
-        self._guarded: dict[str, InterlockedArm] = {}
-        for arm_role, (g_role, width) in (approach_interlock or {}).items():
-            if arm_role in self.arms and g_role in self.grippers:
-                self._guarded[arm_role] = InterlockedArm(
-                    self.arms[arm_role], self.grippers[g_role], width
-                )
 
     def _table(self, e: DeviceEntry) -> dict[str, Any]:
         t = {k: v for k, v in e.table.items() if k not in _REGISTRY_KEYS}
@@ -437,8 +405,6 @@ class CellDevices:
 
     def arm(self, role: str) -> Arm:
         """Arm by role."""
-        if role in self._guarded:
-            return self._guarded[role]
         try:
             return self.arms[role]  # type: ignore[no-any-return]
         except KeyError:

@@ -107,7 +107,7 @@ class LogLocaliser:
         """Targets of the well-fitted logs and a note of the poor fits ("" when none)."""
         from perception.geometry import DepthConfig, masked_point_cloud
         from perception.localize import localize_log
-        from perception.registration import REASON_AMBIGUOUS
+        from perception.registration import RegistrationReason
 
         if self._detector is not None:
             masks, located, unknown = self._identify(frame, T_base_cam)
@@ -133,7 +133,7 @@ class LogLocaliser:
             T_base_log = np.asarray(loc.T_base_log, dtype=np.float64)
             if loc.quality_ok:
                 self._decided[iid] = T_base_log
-            elif not (loc.reason == REASON_AMBIGUOUS and self._agrees(iid, T_base_log)):
+            elif not (loc.reason == RegistrationReason.AMBIGUOUS and self._agrees(iid, T_base_log)):
                 poor.append(f"{entry.log_id}: {loc.reason}")
                 continue
             ext = self._model(iid).extent_m

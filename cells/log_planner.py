@@ -8,7 +8,8 @@
   surface it lies on, ``floor_z_m``, and the other objects' points), then
   ``planning.milling.plan_joint_milling`` per joint (of the two presentations, the one
   KUKA #1 reaches with the least travel from the previous one). The plan: handling
-  robot approach (pregrasp, grasp), lift (back to the pregrasp), per joint present
+  robot approach (pregrasp), descent (grasp, once the jaws are open), lift (back to
+  the pregrasp), per joint present
   (handling) / cut and retract (milling), carry to over the outfeed.
   ``GraspSpec.spacing_m`` carries the chosen jaw distance L; the rail gripper applies
   it before it opens.
@@ -295,8 +296,8 @@ class LogPlanner:
         plan = CellPlan(
             ok=True,
             grasp_label=label,
-            approach=(seg(hr, [sel.q_pregrasp_rad], cfg.approach_speed_scale, "pregrasp"),
-                      seg(hr, [sel.q_grasp_rad], cfg.descend_speed_scale, "grasp")),
+            approach=(seg(hr, [sel.q_pregrasp_rad], cfg.approach_speed_scale, "pregrasp"),),
+            descend=(seg(hr, [sel.q_grasp_rad], cfg.descend_speed_scale, "grasp"),),
             grasp=grasp,
             lift=(seg(hr, [sel.q_pregrasp_rad], cfg.descend_speed_scale, "lift"),),
             mill=tuple(steps),

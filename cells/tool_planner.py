@@ -1,7 +1,7 @@
 """The tool cell's planner behind ``states.services.Planner``.
 
-``ToolPlanner``: ``planning.tool_grasp`` from a ``Target`` to a ``CellPlan`` (approach =
-pregrasp + descend, lift, carry = carry + release over the class's bin), the grasp
+``ToolPlanner``: ``planning.tool_grasp`` from a ``Target`` to a ``CellPlan`` (approach to
+the pregrasp, the descent that ``Grasp_Open`` runs once the jaws are open, lift, carry = carry + release over the class's bin), the grasp
 force from the Fin Ray force plan; ``retreat`` goes straight up, ``home`` to the
 configured home joints; ``resume_transfer`` carries a tool held at start-up on to its bin.
 """
@@ -189,7 +189,8 @@ class ToolPlanner:
         return CellPlan(
             ok=True,
             grasp_label="top_com",
-            approach=(path("pregrasp"), path("grasp")),
+            approach=(path("pregrasp"),),
+            descend=(path("grasp"),),
             grasp=grasp,
             lift=(path("lift"),),
             carry=(path("carry"), path("release")),

@@ -7,6 +7,8 @@ does not parse, a call that cannot be made. Each class carries the data a user n
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 class CellError(Exception):
     """Root of every error cellctl raises on purpose."""
@@ -32,9 +34,10 @@ class DriverError(CellError):
 
 
 class DriverTimeout(DriverError):
-    """A device did not answer within the allowed time."""
+    """A device did not answer within the allowed time; ``timeout_s`` is the limit that
+    expired (``None`` when the device timed out on its own clock and did not say)."""
 
-    def __init__(self, message: str, device: str = "", timeout_s: float = 0.0) -> None:
+    def __init__(self, message: str, device: str, timeout_s: float | None) -> None:
         self.timeout_s = timeout_s
         super().__init__(message, device)
 
@@ -45,6 +48,18 @@ class DriverProtocolError(DriverError):
     def __init__(self, message: str, device: str = "", data: bytes = b"") -> None:
         self.data = data
         super().__init__(message, device)
+
+
+class ModbusExceptionResponse(DriverProtocolError):
+    """A Modbus slave answered with an exception; ``exception_code`` and ``function`` say
+    which, ``data`` holds the frame."""
+
+    def __init__(
+        self, message: str, device: str, data: bytes, exception_code: int, function: int
+    ) -> None:
+        self.exception_code = exception_code
+        self.function = function
+        super().__init__(message, device, data)
 
 
 class DeviceUnavailable(DriverError):
@@ -59,5 +74,32 @@ class PerceptionError(CellError):
     """Perception was called with inputs that break its contract (not: nothing detected)."""
 
 
+class DatasetError(PerceptionError):
+    """A dataset file is missing or malformed; ``path`` and ``line`` (1-based, 0: n/a) say where."""
+
+    def __init__(self, message: str, path: Path, line: int = 0) -> None:
+        self.path = path
+        self.line = line
+        where = f"{path}:{line}" if line else str(path)
+        super().__init__(f"{where}: {message}")
+
+
 class JobStoreError(CellError):
     """The job store cannot be opened or a transition would break a job's lifecycle."""
+
+
+class ControlError(CellError):
+    """The operator socket cannot be served or reached; ``socket`` names it."""
+
+    def __init__(self, message: str, socket: Path | None = None) -> None:
+        self.socket = socket
+        super().__init__(message)
+
+
+class ReportError(CellError):
+    """The run directory or one of its files cannot be reported on; ``path`` names it."""
+
+    def __init__(self, path: Path, problem: str) -> None:
+        self.path = path
+        self.problem = problem
+        super().__init__(f"{path}: {problem}")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -80,7 +81,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 # -- benchmarks ----------------------------------------------------------------------
 
 
-def _perception_load(weights: Path | None) -> Any:
+def _perception_load(weights: Path | None) -> Callable[[], None]:
     """A callable running one detector inference at 640, for ``bench rsi --load``."""
     import numpy as np
 
@@ -89,7 +90,11 @@ def _perception_load(weights: Path | None) -> Any:
     path = weights or _shipped_weights("tools")
     det = Detector.load(path, device="cpu", threads=2)
     img = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
-    return lambda: det.detect(img)
+
+    def load() -> None:
+        det.detect(img)
+
+    return load
 
 
 def _shipped_weights(cell: str) -> Path:

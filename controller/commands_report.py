@@ -16,9 +16,9 @@ from typing import Any
 
 def cmd_report(args: argparse.Namespace) -> int:
     """Write the report of a run directory."""
+    from common.errors import ReportError
     from report.analysis import (
         ReportConfig,
-        ReportError,
         bench_measured,
         readme_results_table,
     )

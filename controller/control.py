@@ -18,17 +18,13 @@ from typing import Any
 
 import structlog
 
-from common.errors import CellError
+from common.errors import CellError, ControlError
 
 log = structlog.get_logger()
 
 SOCKET_NAME = "control.sock"
 COMMANDS = ("status", "pause", "resume", "stop", "estop", "reset", "skip")
 MAX_REQUEST_BYTES = 4096
-
-
-class ControlError(CellError):
-    """The operator socket cannot be served or reached."""
 
 
 def socket_path(run_dir: Path) -> Path:
@@ -50,11 +46,13 @@ class ControlServer:
         """Bind the socket (removing a stale one) and start serving."""
         if len(os.fsencode(self.path)) >= 100:
             raise ControlError(
-                f"{self.path}: path too long for a Unix socket; use a shorter run dir"
+                f"{self.path}: path too long for a Unix socket; use a shorter run dir", self.path
             )
         if self.path.exists():
             if _alive(self.path):
-                raise ControlError(f"{self.path}: another controller is running in this run dir")
+                raise ControlError(
+                    f"{self.path}: another controller is running in this run dir", self.path
+                )
             self.path.unlink()
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         old = os.umask(0o177)
@@ -143,7 +141,7 @@ def send_command(run_dir: Path, cmd: str, timeout_s: float = 5.0) -> dict[str, A
     """Send one command to the controller of ``run_dir``; ``ControlError`` if none answers."""
     path = socket_path(run_dir)
     if not path.exists():
-        raise ControlError(f"no controller running in {run_dir} ({SOCKET_NAME} not found)")
+        raise ControlError(f"no controller running in {run_dir} ({SOCKET_NAME} not found)", path)
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.settimeout(timeout_s)
     try:
@@ -151,15 +149,21 @@ def send_command(run_dir: Path, cmd: str, timeout_s: float = 5.0) -> dict[str, A
         s.sendall(json.dumps({"cmd": cmd}).encode() + b"\n")
         line = _read_line(s)
     except (ConnectionRefusedError, FileNotFoundError):
-        raise ControlError(f"no controller answering in {run_dir} (stale {SOCKET_NAME})") from None
+        raise ControlError(
+            f"no controller answering in {run_dir} (stale {SOCKET_NAME})", path
+        ) from None
     except TimeoutError:
-        raise ControlError(f"controller in {run_dir} did not answer in {timeout_s} s") from None
+        raise ControlError(
+            f"controller in {run_dir} did not answer in {timeout_s} s", path
+        ) from None
     finally:
         s.close()
     try:
         reply = json.loads(line)
     except json.JSONDecodeError:
-        raise ControlError(f"controller in {run_dir} answered garbage: {line[:80]!r}") from None
+        raise ControlError(
+            f"controller in {run_dir} answered garbage: {line[:80]!r}", path
+        ) from None
     if not isinstance(reply, dict):
-        raise ControlError(f"controller in {run_dir} answered {reply!r}")
+        raise ControlError(f"controller in {run_dir} answered {reply!r}", path)
     return reply

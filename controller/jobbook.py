@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
 
 from controller.jobs import JobRecord, JobStore
 from states.faults import FaultCause, fault_origin
-from states.services import JobInfo, Target
+from states.services import JobInfo, JobStatus, Target
 
 RETRY_BLOCKED_MAX = 4  # skips of one log: it may take that many neighbours to clear
 
@@ -42,19 +41,19 @@ class JobBook:
 
     def active(self) -> JobInfo | None:
         """The active job, if any."""
-        recs = self.store.by_status("active")
+        recs = self.store.by_status(JobStatus.ACTIVE)
         return _info(recs[0]) if recs else None
 
     def next_pending(self) -> JobInfo | None:
         """The oldest pending job."""
-        recs = self.store.by_status("pending")
+        recs = self.store.by_status(JobStatus.PENDING)
         return _info(recs[0]) if recs else None
 
     def interrupted(self) -> JobInfo | None:
         """The job a crash left active (returned to pending at start-up), while pending."""
         for job_id in self._interrupted:
             rec = self.store.get(job_id)
-            if rec.status == "pending":
+            if rec.status is JobStatus.PENDING:
                 return _info(rec)
         return None
 
@@ -70,19 +69,17 @@ class JobBook:
         return _info(self.store.activate(job_id, target.key, _hint(target)))
 
     def finish(
-        self, job_id: int, status: str, cycle_time_s: float | None, grasp_used: str, fault: str
+        self,
+        job_id: int,
+        status: JobStatus,
+        cycle_time_s: float | None,
+        grasp_used: str,
+        fault: str,
     ) -> None:
         """Close a job."""
-        final: Literal["done", "skipped", "failed"]
-        if status == "done":
-            final = "done"
-        elif status == "skipped":
-            final = "skipped"
-        else:
-            final = "failed"
         self.store.finish(
             job_id,
-            final,
+            status,
             cycle_time_s=cycle_time_s,
             grasp_used=grasp_used or None,
             fault=fault or None,
@@ -113,7 +110,10 @@ class JobBook:
 
         if keys_stable:
             return self._log_given_up(target.key)
-        for rec in (*self.store.by_status("skipped"), *self.store.by_status("failed")):
+        for rec in (
+            *self.store.by_status(JobStatus.SKIPPED),
+            *self.store.by_status(JobStatus.FAILED),
+        ):
             if rec.object_key is not None and rec.object_key == target.key:
                 return True
             hint = rec.hint.get("p_base_m")
@@ -124,12 +124,12 @@ class JobBook:
         return False
 
     def _log_given_up(self, key: str) -> bool:
-        done = self.store.by_status("done")
+        done = self.store.by_status(JobStatus.DONE)
         if any(r.object_key == key for r in done):
             return True
-        if any(r.object_key == key for r in self.store.by_status("failed")):
+        if any(r.object_key == key for r in self.store.by_status(JobStatus.FAILED)):
             return True
-        skipped = [r for r in self.store.by_status("skipped") if r.object_key == key]
+        skipped = [r for r in self.store.by_status(JobStatus.SKIPPED) if r.object_key == key]
         if not skipped:
             return False
         last = max(skipped, key=lambda r: r.finished_ts or 0.0)

@@ -18,12 +18,12 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from common.errors import JobStoreError
+from states.services import JobStatus
 
-JobStatus = Literal["pending", "active", "done", "skipped", "failed"]
-TERMINAL: tuple[JobStatus, ...] = ("done", "skipped", "failed")
+TERMINAL: tuple[JobStatus, ...] = (JobStatus.DONE, JobStatus.SKIPPED, JobStatus.FAILED)
 
 SCHEMA_VERSION = 1
 
@@ -113,7 +113,7 @@ def _row_to_job(row: tuple[Any, ...]) -> JobRecord:
         cell,
         label,
         key,
-        status,
+        JobStatus(status),
         attempts,
         crashes,
         fault,
@@ -306,8 +306,8 @@ class JobStore:
             self._move(
                 conn,
                 job_id,
-                ("pending",),
-                "active",
+                (JobStatus.PENDING,),
+                JobStatus.ACTIVE,
                 ", attempts=attempts+1, started_ts=COALESCE(started_ts, ?), "
                 "object_key=COALESCE(?, object_key), hint_json=COALESCE(?, hint_json)",
                 (time.time(), object_key, None if hint is None else json.dumps(dict(hint))),
@@ -318,7 +318,9 @@ class JobStore:
     def requeue(self, job_id: int, fault: str) -> JobRecord:
         """``active → pending`` after a fault, keeping the attempt."""
         with self._tx() as conn:
-            self._move(conn, job_id, ("active",), "pending", ", last_fault=?", (fault,))
+            self._move(
+                conn, job_id, (JobStatus.ACTIVE,), JobStatus.PENDING, ", last_fault=?", (fault,)
+            )
             self._event(conn, job_id, "requeued", fault)
         return self.get(job_id)
 
@@ -331,21 +333,28 @@ class JobStore:
     def count_attempt(self, job_id: int) -> JobRecord:
         """An extra attempt on an active job (a regrasp without re-perceiving)."""
         with self._tx() as conn:
-            self._move(conn, job_id, ("active",), "active", ", attempts=attempts+1")
+            self._move(conn, job_id, (JobStatus.ACTIVE,), JobStatus.ACTIVE, ", attempts=attempts+1")
             self._event(conn, job_id, "regrasp")
         return self.get(job_id)
 
     def finish(
         self,
         job_id: int,
-        status: Literal["done", "skipped", "failed"],
+        status: JobStatus,
         cycle_time_s: float | None = None,
         grasp_used: str | None = None,
         result: Mapping[str, Any] | None = None,
         fault: str | None = None,
     ) -> JobRecord:
         """``active | pending → done | skipped | failed``; done only from active."""
-        expected: tuple[JobStatus, ...] = ("active",) if status == "done" else ("active", "pending")
+        status = JobStatus(status)
+        if not status.terminal:
+            raise JobStoreError(f"job {job_id}: finish needs done, skipped or failed, not {status}")
+        expected: tuple[JobStatus, ...] = (
+            (JobStatus.ACTIVE,)
+            if status is JobStatus.DONE
+            else (JobStatus.ACTIVE, JobStatus.PENDING)
+        )
         with self._tx() as conn:
             self._move(
                 conn,

@@ -39,6 +39,7 @@ from states.table import (
     OPERATOR_STATES,
     SEP,
     CellKind,
+    Event,
     StateNode,
     expand_source,
     state_tree,
@@ -371,18 +372,18 @@ class CellMachine:
         self._watch_deadline = start + timeout_s + WATCHDOG_GRACE_S
         try:
             injected = self.before_step(path) if self.before_step is not None else None
-            outcome = Outcome("fault", injected) if injected is not None else step.on_enter(ctx)
+            outcome = Outcome(Event.FAULT, injected) if injected is not None else step.on_enter(ctx)
         except CellError as exc:
             outcome = Outcome.failed(FaultCause.DRIVER_FAULT, path, str(exc))
         except Exception:
             log.exception("state_step_crashed")
             self._watch_deadline = None
-            self._post_outcome(Outcome("abort"), gen)
+            self._post_outcome(Outcome(Event.ABORT), gen)
             return
         finally:
             self._watch_deadline = None
         elapsed = time.monotonic() - start
-        if path in self._working and elapsed > timeout_s and outcome.event != "fault":
+        if path in self._working and elapsed > timeout_s and outcome.event != Event.FAULT:
             outcome = Outcome.failed(
                 FaultCause.TIMEOUT, path, f"step took {elapsed:.2f} s (timeout {timeout_s} s)"
             )

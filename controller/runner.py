@@ -24,7 +24,7 @@ from controller.logs import CONTEXT, configure_logging, shutdown_logging
 from controller.machine import CellMachine
 from controller.wiring import Wiring, WiringFactory, build_fake_services, build_real_services
 from states.registry import build_states
-from states.services import Services
+from states.services import JobStatus, Services
 
 log = structlog.get_logger()
 
@@ -147,7 +147,9 @@ def run_cell(
         if left is not None:
             store.requeue(left.id, "controller stopped")
         counts = store.counts()
-        cycles = [j.cycle_time_s for j in store.by_status("done") if j.cycle_time_s is not None]
+        cycles = [
+            j.cycle_time_s for j in store.by_status(JobStatus.DONE) if j.cycle_time_s is not None
+        ]
         summary = RunSummary(
             final_state=final,
             done=counts["done"],

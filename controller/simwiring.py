@@ -168,7 +168,6 @@ SIM_ROBOT_OF_ROLE = {"handling": "kuka1", "milling": "kuka2"}
 
 def start_sim_devices(
     cfg: CellConfig,
-    interlock: Mapping[str, tuple[str, float]] | None = None,
     state_file: Path | None = None,
 ) -> tuple[CellDevices, SimHost, HostCamera]:
     """Start the sim host for ``cfg``'s cell and build ``CellDevices`` on its emulators.
@@ -228,7 +227,6 @@ def start_sim_devices(
             entries,
             robots_table(cfg),
             DeviceOverrides(tables, camera, rsi_listening),
-            approach_interlock=interlock,
         )
     except Exception:
         host.stop()
@@ -256,7 +254,6 @@ def build_emulated_services(
     pcfg = tool_planner_config(cfg, entries, sim_bin_tops(cfg))
     devices, host, camera = start_sim_devices(
         cfg,
-        {pcfg.picker_role: (pcfg.gripper_role, pcfg.release_width_m)},
         state_file=run_dir / SIM_STATE_FILE,
     )
     try:
@@ -324,7 +321,6 @@ def build_log_cell(
     catalogue = sim_instances(cfg)
     devices, host, camera = start_sim_devices(
         cfg,
-        {pcfg.handling_role: (pcfg.gripper_role, pcfg.open_width_m)},
         state_file=run_dir / SIM_STATE_FILE,
     )
     store = JobStore(run_dir).open()

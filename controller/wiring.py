@@ -20,7 +20,7 @@ import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import numpy as np
 from numpy.typing import NDArray
@@ -75,8 +75,8 @@ def policy(cfg: CellConfig) -> RecoveryPolicy:
 class _NotWired:
     """Stands for the job book until ``run_cell`` plugs the real one in."""
 
-    def __getattr__(self, name: str) -> Any:
-        raise CellError("job book used before the run wired it")
+    def __getattr__(self, name: str) -> NoReturn:
+        raise CellError(f"job book used before the run wired it ({name})")
 
 
 NOT_WIRED: Any = _NotWired()
@@ -257,11 +257,7 @@ def build_real_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) ->
     T_base_cam = T_base_cam_from(cfg)
     detector = load_detector(cfg)
     pcfg = tool_planner_config(cfg, entries, _bin_tops(cfg))
-    devices = CellDevices(
-        entries,
-        robots_table(cfg),
-        approach_interlock={pcfg.picker_role: (pcfg.gripper_role, pcfg.release_width_m)},
-    )
+    devices = CellDevices(entries, robots_table(cfg))
     perception = CellPerception(
         devices.camera(), T_base_cam, "model", TOOL_CLASSES,
         ToolPerceptionConfig(min_score=cfg.perception.min_score), detector,

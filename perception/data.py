@@ -34,7 +34,7 @@ import torch
 from numpy.typing import NDArray
 from torch.utils.data import Dataset
 
-from common.errors import PerceptionError
+from common.errors import DatasetError, PerceptionError
 from perception.augment import (
     AugmentConfig,
     Instances,
@@ -52,16 +52,6 @@ log = structlog.get_logger()
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 MASK_DOWNSAMPLE = 4
-
-
-class DatasetError(PerceptionError):
-    """A dataset file is missing or malformed; ``path`` and ``line`` (1-based, 0: n/a) say where."""
-
-    def __init__(self, message: str, path: Path, line: int = 0) -> None:
-        self.path = path
-        self.line = line
-        where = f"{path}:{line}" if line else str(path)
-        super().__init__(f"{where}: {message}")
 
 
 @dataclass(frozen=True)

@@ -16,8 +16,8 @@ import structlog
 import torch
 from torch.utils.data import DataLoader
 
+from common.errors import DatasetError
 from perception.data import (
-    DatasetError,
     YoloDataset,
     collate,
     list_images,

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Literal
 
 import cv2
@@ -27,8 +28,13 @@ from drivers.base import CameraIntrinsics
 
 FloatArray = NDArray[np.float64]
 
-REASON_EMPTY_MASK = "empty_mask"
-REASON_TOO_FEW_DEPTH_PX = "too_few_depth_px"
+
+class DepthReason(StrEnum):
+    """Why a masked region has no robust depth (OK when it has one)."""
+
+    OK = ""
+    EMPTY_MASK = "empty_mask"
+    TOO_FEW_DEPTH_PX = "too_few_depth_px"  # fewer than min_valid_px valid depth readings
 
 
 def readonly(a: ArrayLike) -> FloatArray:
@@ -174,7 +180,7 @@ class DepthEstimate:
     n_mask_px: int
     mad_m: float  # median absolute deviation of the used depths
     ok: bool
-    reason: str = ""
+    reason: DepthReason = DepthReason.OK
 
 
 def _check_mask(depth_m: NDArray[np.floating], mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
@@ -228,11 +234,11 @@ def robust_depth(
     m = _check_mask(depth_m, mask)
     n_mask = int(m.sum())
     if n_mask == 0:
-        return DepthEstimate(0.0, 0, 0, 0.0, False, REASON_EMPTY_MASK)
+        return DepthEstimate(0.0, 0, 0, 0.0, False, DepthReason.EMPTY_MASK)
     sel = valid_depth_mask(depth_m, m, cfg)
     z = np.asarray(depth_m, dtype=np.float64)[sel]
     if z.size < cfg.min_valid_px:
-        return DepthEstimate(0.0, int(z.size), n_mask, 0.0, False, REASON_TOO_FEW_DEPTH_PX)
+        return DepthEstimate(0.0, int(z.size), n_mask, 0.0, False, DepthReason.TOO_FEW_DEPTH_PX)
     z_hat = robust_statistic(z, cfg)
     mad = float(np.median(np.abs(z - np.median(z))))
     return DepthEstimate(z_hat, int(z.size), n_mask, mad, True)

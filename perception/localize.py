@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Protocol
 
 import cv2
@@ -34,6 +35,7 @@ from common.errors import PerceptionError
 from drivers.base import CameraIntrinsics
 from perception.geometry import (
     DepthConfig,
+    DepthReason,
     FloatArray,
     masked_point_cloud,
     pixels_to_base,
@@ -41,14 +43,24 @@ from perception.geometry import (
     readonly_mask,
     robust_depth,
 )
-from perception.registration import ModelCloud, RegistrationConfig, register
+from perception.registration import (
+    ModelCloud,
+    RegistrationConfig,
+    RegistrationReason,
+    register,
+)
 
 log = structlog.get_logger()
 
-REASON_NO_MASK = "no_mask"
-REASON_TOO_FEW_POINTS = "too_few_points"
-REASON_IMPLAUSIBLE_EXTENT = "implausible_extent"
-REASON_AT_IMAGE_BORDER = "at_image_border"
+
+class ToolLocalizationReason(StrEnum):
+    """Why a tool localisation is not good enough to grasp from (OK when it is)."""
+
+    OK = ""
+    NO_MASK = "no_mask"  # the detection's mask (or inner box) is empty
+    TOO_FEW_POINTS = "too_few_points"  # too few points above the support for a footprint
+    IMPLAUSIBLE_EXTENT = "implausible_extent"  # too long or too flat for a tool
+    AT_IMAGE_BORDER = "at_image_border"  # the mask touches the border: the tool may be cut
 
 
 class DetectionLike(Protocol):
@@ -109,7 +121,7 @@ class ToolLocalization:
     yaw_rad: float  # principal axis in the base xy-plane, (-π/2, π/2]
     extent_m: tuple[float, float, float]  # (length, width, height)
     quality_ok: bool
-    reason: str = ""
+    reason: ToolLocalizationReason | DepthReason = ToolLocalizationReason.OK
     depth_m: float = 0.0  # robust z-depth over the eroded mask
     support_z_m: float = 0.0  # base z of the surface the tool lies on
     n_points: int = 0
@@ -198,7 +210,7 @@ class LogLocalization:
     fitness: float
     rmse_m: float
     quality_ok: bool
-    reason: str = ""
+    reason: RegistrationReason = RegistrationReason.OK
     margin: float = 0.0  # relative score gap to the best other pose (symmetry)
     n_points: int = 0
 
@@ -258,7 +270,7 @@ def localize_tool(
         raise PerceptionError(f"T_base_cam must be 4x4, got {T.shape}")
     mask = detection_mask(det, (d.shape[0], d.shape[1]), cfg.box_shrink)
 
-    def out(reason: str, **kw: object) -> ToolLocalization:
+    def out(reason: ToolLocalizationReason | DepthReason, **kw: object) -> ToolLocalization:
         base: dict[str, object] = {
             "class_name": det.class_name,
             "score": float(det.score),
@@ -266,7 +278,7 @@ def localize_tool(
             "p_base_m": readonly(np.zeros(3)),
             "yaw_rad": 0.0,
             "extent_m": (0.0, 0.0, 0.0),
-            "quality_ok": reason == "",
+            "quality_ok": reason == ToolLocalizationReason.OK,
             "reason": reason,
         }
         base.update(kw)
@@ -275,10 +287,10 @@ def localize_tool(
         return res
 
     if not mask.any():
-        return out(REASON_NO_MASK)
+        return out(ToolLocalizationReason.NO_MASK)
     b = cfg.border_px
     if b > 0 and (mask[:b].any() or mask[-b:].any() or mask[:, :b].any() or mask[:, -b:].any()):
-        return out(REASON_AT_IMAGE_BORDER)
+        return out(ToolLocalizationReason.AT_IMAGE_BORDER)
     est = robust_depth(d, mask, cfg.depth)
     if not est.ok:
         return out(est.reason)
@@ -303,7 +315,7 @@ def localize_tool(
         v, u = np.nonzero(mask)
         p = pixels_to_base(np.array([[u.mean(), v.mean()]]), est.z_m, intr, T)[0]
         return out(
-            REASON_TOO_FEW_POINTS,
+            ToolLocalizationReason.TOO_FEW_POINTS,
             p_base_m=readonly(p),
             depth_m=est.z_m,
             support_z_m=support_z,
@@ -324,9 +336,9 @@ def localize_tool(
     height = top - support_z
     xy = axis * float(s_a.mean()) + across * float(s_c.mean())
     p = np.array([xy[0], xy[1], support_z + height / 2.0])
-    reason = ""
+    reason = ToolLocalizationReason.OK
     if length > cfg.max_length_m or height < cfg.min_height_m:
-        reason = REASON_IMPLAUSIBLE_EXTENT
+        reason = ToolLocalizationReason.IMPLAUSIBLE_EXTENT
     return out(
         reason,
         p_base_m=readonly(p),

@@ -34,6 +34,7 @@ silently. Broken inputs (wrong shapes, non-finite points) raise ``PerceptionErro
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Literal
 
 import numpy as np
@@ -49,12 +50,17 @@ log = structlog.get_logger()
 
 FloatArray = NDArray[np.float64]
 
-REASON_TOO_FEW_POINTS = "too_few_scene_points"
-REASON_LOW_FITNESS = "low_fitness"
-REASON_HIGH_RMSE = "high_rmse"
-REASON_AMBIGUOUS = "ambiguous_symmetry"
-REASON_TOO_LONG = "scene_longer_than_model"
-REASON_PARTIAL = "scene_shorter_than_model"
+
+class RegistrationReason(StrEnum):
+    """Why a log registration is not good enough to use (OK when it is)."""
+
+    OK = ""
+    TOO_FEW_POINTS = "too_few_scene_points"  # fewer than min_points after downsampling
+    LOW_FITNESS = "low_fitness"  # too few scene points near the model surface
+    HIGH_RMSE = "high_rmse"  # the inliers sit too far from the surface
+    AMBIGUOUS = "ambiguous_symmetry"  # a distinct pose scores within min_margin
+    TOO_LONG = "scene_longer_than_model"  # scene extends past the model's ends
+    PARTIAL = "scene_shorter_than_model"  # covers too little of the visible model
 
 
 @dataclass(frozen=True)
@@ -142,7 +148,7 @@ class RegistrationResult:
     converged: bool
     hypothesis: tuple[int, float]  # (end sign, roll rad) of the winning start
     quality_ok: bool
-    reason: str = ""
+    reason: RegistrationReason = RegistrationReason.OK
 
 
 def pca_frame(points: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -307,7 +313,7 @@ def register(
     s = voxel_downsample(s, cfg.voxel_m)
     n = s.shape[0]
     if n < cfg.min_points:
-        return _fail(n, REASON_TOO_FEW_POINTS)
+        return _fail(n, RegistrationReason.TOO_FEW_POINTS)
     c_s, E_s = pca_frame(s)
     ext_s = np.ptp((s - c_s) @ E_s[:, 0])
     rng = np.random.default_rng(cfg.seed)
@@ -361,20 +367,20 @@ def register(
     inl = res <= tau
     fitness = float(inl.mean())
     rmse = float(np.sqrt(np.mean(np.square(res[inl])))) if inl.any() else float("inf")
-    reason = ""
+    reason = RegistrationReason.OK
     if (
         ext_s > cfg.max_length_ratio * float(model.extent_m[0]) + 2 * cfg.voxel_m
         or coverage > cfg.max_coverage
     ):
-        reason = REASON_TOO_LONG
+        reason = RegistrationReason.TOO_LONG
     elif coverage < cfg.min_coverage:
-        reason = REASON_PARTIAL
+        reason = RegistrationReason.PARTIAL
     elif fitness < cfg.min_fitness:
-        reason = REASON_LOW_FITNESS
+        reason = RegistrationReason.LOW_FITNESS
     elif rmse > cfg.max_rmse_m:
-        reason = REASON_HIGH_RMSE
+        reason = RegistrationReason.HIGH_RMSE
     elif margin < cfg.min_margin:
-        reason = REASON_AMBIGUOUS
+        reason = RegistrationReason.AMBIGUOUS
     T_sm = invert_T(T_ms)
     log.debug(
         "log_registered",
@@ -397,7 +403,7 @@ def register(
         n_iterations=st.n_iter,
         converged=st.converged,
         hypothesis=(end, float(roll)),
-        quality_ok=reason == "",
+        quality_ok=reason == RegistrationReason.OK,
         reason=reason,
     )
 
@@ -435,7 +441,7 @@ def _same_pose(T_a: FloatArray, T_b: FloatArray, cfg: RegistrationConfig) -> boo
     return bool(rotation_angle_rad(T_a[:3, :3], T_b[:3, :3]) < np.deg2rad(cfg.distinct_rot_deg))
 
 
-def _fail(n: int, reason: str) -> RegistrationResult:
+def _fail(n: int, reason: RegistrationReason) -> RegistrationResult:
     return RegistrationResult(
         T_scene_model=readonly(np.eye(4)),
         fitness=0.0,

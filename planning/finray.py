@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -44,9 +45,14 @@ TABLE14_PREDICTED_N = (2.98, 5.55, 8.03, 10.58, 13.08, 15.64)
 # Assumption (not in paper 001): a NEMA 17 integrated stepper servo's holding torque.
 GRIPPER_MOTOR_RATED_TORQUE_NM = 0.45
 
-REASON_SLIP = "slip_condition"
-REASON_FORCE_RANGE = "force_beyond_finger_range"
-REASON_TORQUE = "torque_over_rating"
+
+class GripForceReason(StrEnum):
+    """Why no grip force holds an object (OK when one does)."""
+
+    OK = ""
+    SLIP = "slip_condition"  # 4 μ F_n < m (g + a_max) at the commanded force
+    FORCE_RANGE = "force_beyond_finger_range"  # needs actuation past the calibrated range
+    TORQUE = "torque_over_rating"  # the motor's rating is below the needed torque
 
 
 @dataclass(frozen=True)
@@ -225,7 +231,7 @@ class GripForcePlan:
     """Force, actuation and motor torque chosen for one object, or why none works."""
 
     ok: bool
-    reason: str
+    reason: GripForceReason
     force_n: float  # per-finger normal force commanded
     actuation_m: float  # δ past first contact
     motor_torque_nm: float  # Eq. (7) inverse at that force
@@ -263,11 +269,13 @@ def plan_grip_force(
     torque = motor_torque_for_force_nm(force, dphi, tr)
     t_min = min_motor_torque_nm(mass_kg, mu, dphi, tr, a_max_m_s2=a_max_m_s2, g_m_s2=g_m_s2)
     slip = anti_slip_check(mass_kg, mu, force, a_max_m_s2=a_max_m_s2, g_m_s2=g_m_s2)
-    reason = ""
+    reason = GripForceReason.OK
     if actuation > cal.max_actuation_m + 1e-12:
-        reason = REASON_FORCE_RANGE
+        reason = GripForceReason.FORCE_RANGE
     elif torque > rated_torque_nm:
-        reason = REASON_TORQUE
+        reason = GripForceReason.TORQUE
     elif not slip.stable:
-        reason = REASON_SLIP
-    return GripForcePlan(reason == "", reason, force, actuation, torque, t_min, slip)
+        reason = GripForceReason.SLIP
+    return GripForcePlan(
+        reason == GripForceReason.OK, reason, force, actuation, torque, t_min, slip
+    )

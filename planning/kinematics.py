@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -40,8 +41,14 @@ from planning.robots import (
 SE3Array = NDArray[np.float64]  # a 4x4 homogeneous transform
 FloatArray = NDArray[np.float64]
 
-REASON_OUT_OF_REACH = "out_of_reach"
-REASON_JOINT_LIMITS = "joint_limits"
+
+class IKReason(StrEnum):
+    """Why a pose has no inverse-kinematics solution (OK when it has one)."""
+
+    OK = ""
+    OUT_OF_REACH = "out_of_reach"  # no arm configuration reaches the pose
+    JOINT_LIMITS = "joint_limits"  # reachable, but every solution breaks a joint limit
+
 
 _TWO_PI = 2.0 * math.pi
 # Below this |sin(q5)| the wrist is treated as singular: q4 (OPW) or q6 (UR) is taken
@@ -70,7 +77,7 @@ class IKResult:
 
     ok: bool
     solutions_rad: FloatArray  # (k, 6), read-only; k = 0 when not ok
-    reason: str  # "" when ok, else REASON_OUT_OF_REACH or REASON_JOINT_LIMITS
+    reason: IKReason  # OK when ok, else OUT_OF_REACH or JOINT_LIMITS
 
     @property
     def best_rad(self) -> FloatArray:
@@ -355,18 +362,18 @@ class _AnalyticArm(ABC):
         for i in range(n):
             k = int(counts[i])
             if k == 0:
-                reason = REASON_JOINT_LIMITS if any_arm[i] else REASON_OUT_OF_REACH
+                reason = IKReason.JOINT_LIMITS if any_arm[i] else IKReason.OUT_OF_REACH
                 out.append(_fail(reason))
                 continue
             sols = q_flat[i, order[i, :k]]
             if k > 1:
                 sols = _dedupe(sols)
             sols.setflags(write=False)
-            out.append(IKResult(ok=True, solutions_rad=sols, reason=""))
+            out.append(IKResult(ok=True, solutions_rad=sols, reason=IKReason.OK))
         return out
 
 
-def _fail(reason: str) -> IKResult:
+def _fail(reason: IKReason) -> IKResult:
     empty = np.zeros((0, 6))
     empty.setflags(write=False)
     return IKResult(ok=False, solutions_rad=empty, reason=reason)

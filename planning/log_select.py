@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from enum import StrEnum
 
 import numpy as np
 import structlog
@@ -47,7 +48,15 @@ from planning.moead import violation
 
 log = structlog.get_logger()
 FloatArray = NDArray[np.float64]
-REASON_IK_UNREACHABLE = "ik_unreachable"
+
+
+class LogSelectReason(StrEnum):
+    """Why no stored grasp of a log can be used in the scene (OK when one can)."""
+
+    OK = ""
+    IK_UNREACHABLE = "ik_unreachable"  # every candidate was rejected (or there were none)
+
+
 REJECT_OFFLINE = "infeasible_offline"
 REJECT_APPROACH = "approach_blocked"
 REJECT_IK = "ik_unreachable"
@@ -96,7 +105,7 @@ class LogGraspSelection:
     """The chosen grasp in the scene, or why there is none."""
 
     ok: bool
-    reason: str  # "" | "ik_unreachable"
+    reason: LogSelectReason
     index: int  # position in the candidate list, -1 when none
     candidate: LogGraspCandidate | None
     T_base_grasp: FloatArray  # (4, 4)
@@ -313,7 +322,7 @@ def select_log_grasp(
         )
         return LogGraspSelection(
             ok=True,
-            reason="",
+            reason=LogSelectReason.OK,
             index=i,
             candidate=cand,
             T_base_grasp=_ro(T_base_grasp),
@@ -323,7 +332,8 @@ def select_log_grasp(
             gripper_theta_rad=float(q_theta),
             rejections=tuple(rejections),
         )
-    reason = REASON_IK_UNREACHABLE  # also for an empty list: the fault cause the machine knows
+    # Also for an empty list: the fault cause the machine knows.
+    reason = LogSelectReason.IK_UNREACHABLE
     log.info("log_grasp_unselectable", log_id=model.log_id, reason=reason, rejected=len(rejections))
     return LogGraspSelection(
         ok=False,

@@ -18,6 +18,7 @@ Feed 400–500 mm/min by species, spindle 18,000 rpm.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 import structlog
@@ -31,7 +32,15 @@ from planning.log_model import MAX_JOINT_DEPTH_M, HalfLapJoint, LogModel
 
 log = structlog.get_logger()
 FloatArray = NDArray[np.float64]
-REASON_IK_UNREACHABLE = "ik_unreachable"
+
+
+class MillingReason(StrEnum):
+    """Why a half-lap joint has no milling plan (OK when it has one)."""
+
+    OK = ""
+    IK_UNREACHABLE = "ik_unreachable"  # no presentation gives a continuous in-reach path
+
+
 FEED_RANGE_MM_MIN = (400.0, 500.0)
 # Cutter axis along −z of the pocket frame, x along the log.
 _R_POCKET_TOOL = np.column_stack([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
@@ -58,7 +67,7 @@ class MillingPlan:
 
     joint: HalfLapJoint
     ok: bool
-    reason: str  # "" or "ik_unreachable"
+    reason: MillingReason
     path_log_m: FloatArray  # (n, 3) cutter-tip positions in the log frame
     is_cut: NDArray[np.bool_]  # (n,) True on feed moves, False on approach/retract
     q_milling_rad: FloatArray  # (n, 6) KUKA #2, empty when not ok
@@ -193,7 +202,7 @@ def plan_joint_milling(
         plan = MillingPlan(
             joint=joint,
             ok=True,
-            reason="",
+            reason=MillingReason.OK,
             path_log_m=_ro(path_log),
             is_cut=is_cut,
             q_milling_rad=_ro(q_path),
@@ -218,7 +227,7 @@ def plan_joint_milling(
     return MillingPlan(
         joint=joint,
         ok=False,
-        reason=REASON_IK_UNREACHABLE,
+        reason=MillingReason.IK_UNREACHABLE,
         path_log_m=_ro(path_log),
         is_cut=is_cut,
         q_milling_rad=_ro(empty6),

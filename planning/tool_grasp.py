@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from enum import StrEnum
 from types import MappingProxyType
 
 import numpy as np
@@ -34,6 +35,7 @@ from planning.collision import CellCollisionModel, joint_line
 from planning.finray import (
     GRIPPER_MOTOR_RATED_TORQUE_NM,
     FingertipCalibration,
+    GripForceReason,
     TransmissionParams,
     plan_grip_force,
 )
@@ -44,13 +46,18 @@ log = structlog.get_logger()
 
 TOOL_CLASSES = ("drill", "hammer", "pliers", "screwdriver", "wrench")
 
-REASON_UNKNOWN_CLASS = "unknown_class"
-REASON_LOW_SCORE = "low_score"
-REASON_TOO_NARROW = "too_narrow"
-REASON_TOO_WIDE = "too_wide"
-REASON_UNREACHABLE = "unreachable"
-REASON_BIN_UNREACHABLE = "bin_unreachable"
-REASON_COLLISION = "collision_risk"
+
+class ToolGraspReason(StrEnum):
+    """Why a detected tool gets no pick-and-place plan (OK when it gets one)."""
+
+    OK = ""
+    UNKNOWN_CLASS = "unknown_class"  # no ToolClassParams for the class
+    LOW_SCORE = "low_score"  # detection score below min_score
+    TOO_NARROW = "too_narrow"  # width below the gripper's min_width_m
+    TOO_WIDE = "too_wide"  # width above the gripper's max_width_m
+    UNREACHABLE = "unreachable"  # no IK / straight-line pick for either grasp yaw
+    BIN_UNREACHABLE = "bin_unreachable"  # a pick works, carry/release into the bin does not
+    COLLISION = "collision_risk"  # every full plan comes too close to the cell's boxes
 
 
 @dataclass(frozen=True)
@@ -170,7 +177,7 @@ class ToolGraspPlan:
     """The plan for one tool, or why there is none (ok=False, reason, empty waypoints)."""
 
     ok: bool
-    reason: str
+    reason: ToolGraspReason | GripForceReason  # GripForceReason: the force model's rejection
     class_name: str
     T_base_tcp_grasp: FloatArray
     width_open_m: float
@@ -236,7 +243,10 @@ class ToolGraspPlanner:
         width_open = min(width + cfg.open_clearance_m, cfg.max_width_m)
 
         def reject(
-            reason: str, force: float = 0.0, act: float = 0.0, tq: float = 0.0
+            reason: ToolGraspReason | GripForceReason,
+            force: float = 0.0,
+            act: float = 0.0,
+            tq: float = 0.0,
         ) -> ToolGraspPlan:
             log.info("tool_grasp_rejected", tool=target.class_name, reason=reason, width_m=width)
             return ToolGraspPlan(
@@ -244,13 +254,13 @@ class ToolGraspPlanner:
             )
 
         if target.class_name not in cfg.classes:
-            return reject(REASON_UNKNOWN_CLASS)
+            return reject(ToolGraspReason.UNKNOWN_CLASS)
         if target.score < cfg.min_score:
-            return reject(REASON_LOW_SCORE)
+            return reject(ToolGraspReason.LOW_SCORE)
         if width < cfg.min_width_m:
-            return reject(REASON_TOO_NARROW)
+            return reject(ToolGraspReason.TOO_NARROW)
         if width > cfg.max_width_m:
-            return reject(REASON_TOO_WIDE)
+            return reject(ToolGraspReason.TOO_WIDE)
         params = cfg.classes[target.class_name]
         grip = plan_grip_force(
             params.mass_kg,
@@ -266,7 +276,7 @@ class ToolGraspPlanner:
             return reject(grip.reason, grip.force_n, act_mm, grip.motor_torque_nm)
 
         best: tuple[float, tuple[PlannedSegment, ...], FloatArray] | None = None
-        saw_pick, reason = False, REASON_UNREACHABLE
+        saw_pick, reason = False, ToolGraspReason.UNREACHABLE
         for flip in (0.0, math.pi):
             T_try = _top_down(p_grasp, yaw_axis + math.pi / 2 + flip)
             pick = self._pick_segments(T_try, q_ref)
@@ -275,18 +285,18 @@ class ToolGraspPlanner:
             saw_pick = True
             place = self.place_segments(target.class_name, pick[-1].q_rad[-1])
             if place is None:
-                reason = REASON_BIN_UNREACHABLE
+                reason = ToolGraspReason.BIN_UNREACHABLE
                 continue
             segments: tuple[PlannedSegment, ...] = (*pick, *place)
             if not self._clear(q_ref, segments):
-                reason = REASON_COLLISION
+                reason = ToolGraspReason.COLLISION
                 continue
             cost = float(np.linalg.norm(pick[0].q_rad[-1] - q_ref))
             if best is None or cost < best[0]:
                 best = (cost, segments, _frozen(T_try))
         if best is None:
             return reject(
-                reason if saw_pick else REASON_UNREACHABLE,
+                reason if saw_pick else ToolGraspReason.UNREACHABLE,
                 grip.force_n,
                 act_mm,
                 grip.motor_torque_nm,
@@ -301,7 +311,7 @@ class ToolGraspPlanner:
         )
         return ToolGraspPlan(
             True,
-            "",
+            ToolGraspReason.OK,
             target.class_name,
             T_chosen,
             width_open,

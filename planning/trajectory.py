@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 import ruckig
@@ -36,9 +37,15 @@ from planning.robots import AUBO_I5_LIMITS, KR270_R2700_LIMITS
 
 log = structlog.get_logger()
 
-REASON_RUCKIG = "ruckig_failed"
-REASON_IK_UNREACHABLE = "ik_unreachable"
-REASON_JOINT_JUMP = "joint_jump"
+
+class TrajectoryReason(StrEnum):
+    """Why a joint trajectory or Cartesian line could not be planned (OK when it was)."""
+
+    OK = ""
+    RUCKIG = "ruckig_failed"  # ruckig found no profile for a segment
+    IK_UNREACHABLE = "ik_unreachable"  # a sample of the line has no IK solution
+    JOINT_JUMP = "joint_jump"  # consecutive samples jump more than max_joint_step_rad
+
 
 # Quintic rest-to-rest q = q0 + Δ (10 s³ - 15 s⁴ + 6 s⁵): peak |q'|, |q''|, |q'''| per Δ/Tⁿ.
 _QUINTIC_PEAK_VEL = 15.0 / 8.0
@@ -103,7 +110,7 @@ class JointTrajectory:
     """A timed joint path through waypoints; ok=False carries a reason and no segments."""
 
     ok: bool
-    reason: str
+    reason: TrajectoryReason
     waypoints_rad: FloatArray  # (n, dof), read-only
     segment_durations_s: tuple[float, ...]
     _segments: tuple[ruckig.Trajectory, ...] = field(default=(), repr=False, compare=False)
@@ -201,11 +208,11 @@ def plan_joint_motion(
             v[i + 1] = 0.0
             seg = _ruckig_segment(w[i], v[i], w[i + 1], v[i + 1], limits)
         if seg is None:
-            log.warning("trajectory_failed", segment=i, reason=REASON_RUCKIG)
-            return JointTrajectory(False, REASON_RUCKIG, w, ())
+            log.warning("trajectory_failed", segment=i, reason=TrajectoryReason.RUCKIG)
+            return JointTrajectory(False, TrajectoryReason.RUCKIG, w, ())
         segments.append(seg)
     durations = tuple(float(s.duration) for s in segments)
-    return JointTrajectory(True, "", w, durations, tuple(segments))
+    return JointTrajectory(True, TrajectoryReason.OK, w, durations, tuple(segments))
 
 
 # ----------------------------------------------------------------------------- path following
@@ -332,6 +339,7 @@ class CartesianPath:
     """Joint samples along a straight Cartesian segment, or the reason it is infeasible."""
 
     ok: bool
+    # A TrajectoryReason, except on an IK failure: "ik_unreachable:<IKReason>".
     reason: str
     q_rad: FloatArray  # (m, 6) joint samples, first = q_start; empty when not ok
     T_base_flange: FloatArray  # (m, 4, 4) the sampled flange poses
@@ -409,24 +417,26 @@ def plan_cartesian_line(
     m = len(poses) - 1
     for i, res in enumerate(results, start=1):
         if not res.ok:
-            log.info("cartesian_line_failed", reason=REASON_IK_UNREACHABLE, fraction=i / m)
+            log.info(
+                "cartesian_line_failed", reason=TrajectoryReason.IK_UNREACHABLE, fraction=i / m
+            )
             return CartesianPath(
-                False, f"{REASON_IK_UNREACHABLE}:{res.reason}", empty, poses, i / m
+                False, f"{TrajectoryReason.IK_UNREACHABLE}:{res.reason}", empty, poses, i / m
             )
         d = np.abs(res.solutions_rad - qs[-1]).max(axis=1)
         k = int(np.argmin(d))
         if d[k] > max_joint_step_rad:
             log.info(
                 "cartesian_line_failed",
-                reason=REASON_JOINT_JUMP,
+                reason=TrajectoryReason.JOINT_JUMP,
                 fraction=i / m,
                 jump_rad=float(d[k]),
             )
-            return CartesianPath(False, REASON_JOINT_JUMP, empty, poses, i / m)
+            return CartesianPath(False, TrajectoryReason.JOINT_JUMP, empty, poses, i / m)
         qs.append(res.solutions_rad[k])
     q = np.array(qs)
     q.setflags(write=False)
-    return CartesianPath(True, "", q, poses)
+    return CartesianPath(True, TrajectoryReason.OK, q, poses)
 
 
 def joint_speeds_ok(sampled: SampledTrajectory, limits: MotionLimits, tol: float = 1e-6) -> bool:

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from common.errors import CellError
+from common.errors import ReportError
 from controller.tail import read_existing
 
 SCHEMA = "cellctl-report/1"
@@ -63,14 +63,6 @@ PAPER_MODES = {
     "slip": "dynamic slippage",
 }
 MODE_ORDER = ("perception interference", "coordinate drift", "dynamic slippage", "other")
-
-
-class ReportError(CellError):
-    """The run directory or one of its files cannot be reported on; ``path`` names it."""
-
-    def __init__(self, path: Path, problem: str) -> None:
-        self.path = path
-        super().__init__(f"{path}: {problem}")
 
 
 @dataclass(frozen=True)

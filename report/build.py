@@ -9,7 +9,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from report.analysis import ReportConfig, ReportError, analyse, load_run, readme_results_table
+from common.errors import ReportError
+from report.analysis import ReportConfig, analyse, load_run, readme_results_table
 from report.plots import draw_all, write_html
 
 

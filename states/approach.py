@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
+from states.table import Event
 
 
 class Approach(State):
@@ -17,4 +18,4 @@ class Approach(State):
         if plan is None:
             return self.fail(FaultCause.COORDINATE_DRIFT, "no plan to approach with")
         fault = self.run_segments(ctx, plan.approach)
-        return fault or Outcome("arrived")
+        return fault or Outcome(Event.ARRIVED)

@@ -20,20 +20,20 @@ from common.errors import DriverError, DriverTimeout
 from drivers.base import MotionOutcome
 from states.faults import Fault, FaultCause
 from states.services import CellPlan, JobInfo, Segment, Services, Target
-from states.table import CellKind
+from states.table import CellKind, Event
 
 
 @dataclass(frozen=True)
 class Outcome:
     """The event a step ends with, or the fault it raised."""
 
-    event: str
+    event: Event
     fault: Fault | None = None
 
     @staticmethod
     def failed(cause: FaultCause, state: str, detail: str = "") -> Outcome:
         """A fault outcome."""
-        return Outcome("fault", Fault(cause, state, detail))
+        return Outcome(Event.FAULT, Fault(cause, state, detail))
 
 
 @dataclass
@@ -107,12 +107,7 @@ class State(ABC):
             if result.outcome is MotionOutcome.STOPPED:
                 return self.fail(FaultCause.OPERATOR_STOP, result.detail or "motion stopped")
             if result.outcome is MotionOutcome.FAULT:
-                cause = (
-                    FaultCause.COLLISION_RISK
-                    if "collision" in result.detail
-                    else FaultCause.DRIVER_FAULT
-                )
-                return self.fail(cause, result.detail)
+                return self.fail(FaultCause.DRIVER_FAULT, result.detail)
             self.log.info(
                 "segment_done",
                 role=seg.role,

@@ -95,7 +95,7 @@ FAULTS_BY_STATE: dict[str, tuple[FaultCause, ...]] = {
         FaultCause.OPERATOR_STOP,
     ),
     "Approach": (FaultCause.COORDINATE_DRIFT, *_MOTION),
-    "Grasp_Open": (FaultCause.DRIVER_FAULT, FaultCause.TIMEOUT, FaultCause.OPERATOR_STOP),
+    "Grasp_Open": (FaultCause.COORDINATE_DRIFT, *_MOTION),
     "Grasp_Close": (FaultCause.DRIVER_FAULT, FaultCause.TIMEOUT, FaultCause.OPERATOR_STOP),
     "Grasp_Verify": (
         FaultCause.COORDINATE_DRIFT,

@@ -9,6 +9,7 @@ from drivers.base import GripperStatus
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
 from states.services import GraspSpec
+from states.table import Event
 
 
 def _spec(ctx: StepContext) -> GraspSpec | None:
@@ -16,18 +17,23 @@ def _spec(ctx: StepContext) -> GraspSpec | None:
 
 
 class GraspOpen(State):
-    """Open the jaws to the pre-grasp width."""
+    """Open the jaws at the pregrasp, then descend onto the object with them open: the
+    arm never comes down on an object with closed jaws (a slip may have left them shut)."""
 
     path = "Grasp_Open"
 
     def on_enter(self, ctx: StepContext) -> Outcome:
-        """Open."""
+        """Open, then run the plan's descent."""
+        plan = ctx.run.plan
         spec = _spec(ctx)
-        if spec is None:
+        if plan is None or spec is None:
             return self.fail(FaultCause.COORDINATE_DRIFT, "no grasp in the plan")
         g = ctx.services.devices.gripper(spec.gripper_role)
         _, fault = self.driver_call(ctx, lambda: g.open(spec.open_width_m, ctx.remaining_s()))
-        return fault or Outcome("opened")
+        if fault:
+            return fault
+        fault = self.run_segments(ctx, plan.descend)
+        return fault or Outcome(Event.OPENED)
 
 
 class GraspClose(State):
@@ -53,7 +59,7 @@ class GraspClose(State):
             width_m=round(res.width_m, 4),
             force_n=round(res.force_n, 2),
         )
-        return Outcome("closed")
+        return Outcome(Event.CLOSED)
 
 
 class GraspVerify(State):
@@ -80,7 +86,7 @@ class GraspVerify(State):
                 f"{spec.expected_width_m * 1e3:.1f} ± {spec.width_tolerance_m * 1e3:.1f} mm",
             )
         self.log.info("grasp_verified", width_m=round(st.width_m, 4))
-        return Outcome("verified")
+        return Outcome(Event.VERIFIED)
 
 
 class GraspLift(State):
@@ -113,4 +119,4 @@ class GraspLift(State):
             return fault
         if not st.object_detected:
             return self.fail(FaultCause.SLIP, "object lost while lifting")
-        return Outcome("lifted")
+        return Outcome(Event.LIFTED)

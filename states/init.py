@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
+from states.table import Event
 
 
 class Init(State):
@@ -25,4 +26,4 @@ class Init(State):
             return self.fail(
                 FaultCause.DRIVER_FAULT, "; ".join(f"{c.device}: {c.detail}" for c in bad)
             )
-        return Outcome("initialised")
+        return Outcome(Event.INITIALISED)

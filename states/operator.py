@@ -8,8 +8,9 @@ nothing is lost.
 from __future__ import annotations
 
 from states.base import Outcome, State, StepContext
+from states.table import Event
 
-WAIT = Outcome("")
+WAIT = Outcome(Event.WAIT)
 
 
 class Paused(State):

@@ -16,7 +16,8 @@ import numpy as np
 from common.errors import DriverError, DriverTimeout, PerceptionError
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause, fault_origin
-from states.services import JobInfo, Target
+from states.services import JobInfo, JobStatus, Target
+from states.table import Event
 
 MATCH_RADIUS_M = 0.10
 # A detection of another class this close to where the job's object was last seen is that
@@ -82,9 +83,9 @@ class Perceive(State):
         """Serve a pending job or open a new one for the best target."""
         svc = ctx.services
         if ctx.stop_requested():
-            return Outcome("stop_requested")
+            return Outcome(Event.STOP_REQUESTED)
         if svc.max_jobs is not None and svc.jobs.finished_this_run() >= svc.max_jobs:
-            return Outcome("max_jobs_reached")
+            return Outcome(Event.MAX_JOBS_REACHED)
         pending = self._next_within_budget(ctx)
         try:
             percept = svc.perception.perceive(ctx.cell, timeout_s=ctx.remaining_s())
@@ -118,7 +119,7 @@ class Perceive(State):
         if not todo:
             if percept.targets:
                 self.log.info("only_given_up_objects_left", count=len(percept.targets))
-            return Outcome("scene_empty")
+            return Outcome(Event.SCENE_EMPTY)
         target = pick_order(todo)[0]
         created = svc.jobs.create(target)
         ctx.run.job = svc.jobs.activate(created.id, target)
@@ -134,7 +135,7 @@ class Perceive(State):
             score=round(target.score, 3),
             p_base_m=[round(float(v), 4) for v in target.p_base_m],
         )
-        return Outcome("target_found")
+        return Outcome(Event.TARGET_FOUND)
 
     def _next_within_budget(self, ctx: StepContext) -> JobInfo | None:
         """The oldest pending job that still has attempts left; spent ones are closed."""
@@ -143,6 +144,8 @@ class Perceive(State):
             job = svc.jobs.next_pending()
             if job is None or job.attempts < svc.policy.max_attempts_per_job:
                 return job
-            status = "failed" if svc.policy.on_budget_spent == "fail_job" else "skipped"
+            status = (
+                JobStatus.FAILED if svc.policy.on_budget_spent == "fail_job" else JobStatus.SKIPPED
+            )
             svc.jobs.finish(job.id, status, None, "", "attempt budget spent")
             self.log.warning("job_budget_spent", job_id=job.id, status=status)

@@ -6,6 +6,7 @@ from common.errors import DriverError, PlanningError
 from drivers.base import as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
+from states.table import Event
 
 
 class Plan(State):
@@ -44,5 +45,5 @@ class Plan(State):
                       resumed=resumed, **plan.meta)  # fmt: skip
         if resumed:
             ctx.run.resuming = False
-            return Outcome("resume_planned")
-        return Outcome("planned")
+            return Outcome(Event.RESUME_PLANNED)
+        return Outcome(Event.PLANNED)

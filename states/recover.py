@@ -13,6 +13,8 @@ import functools
 from drivers.base import as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause, RecoveryAction, fault_text
+from states.services import JobStatus
+from states.table import Event
 
 A = RecoveryAction
 
@@ -61,7 +63,7 @@ class RecoverHalt(State):
             from_state=fault.state if fault else None,
             detail=fault.detail if fault else "",
         )
-        return Outcome("halted")
+        return Outcome(Event.HALTED)
 
 
 class RecoverDiagnose(State):
@@ -80,7 +82,7 @@ class RecoverDiagnose(State):
         value = action.value if isinstance(action, RecoveryAction) else action
         ctx.run.diagnosis = {"holding": holding, "action": value}
         self.log.info("recovery_diagnosed", holding=holding, action=value)
-        return Outcome("diagnosed")
+        return Outcome(Event.DIAGNOSED)
 
 
 def _arms_moved(ctx: StepContext) -> bool:
@@ -100,7 +102,7 @@ class RecoverRetreat(State):
     def on_enter(self, ctx: StepContext) -> Outcome:
         """Retreat."""
         if not _arms_moved(ctx):
-            return Outcome("retreated")
+            return Outcome(Event.RETREATED)
         for role in ctx.services.arm_roles:
             q, fault = self.driver_call(ctx, ctx.services.devices.arm(role).joint_positions_rad)
             if fault:
@@ -108,7 +110,7 @@ class RecoverRetreat(State):
             fault = self.run_segments(ctx, ctx.services.planner.retreat(role, as_q_tuple(q)))
             if fault:
                 return fault
-        return Outcome("retreated")
+        return Outcome(Event.RETREATED)
 
 
 class RecoverRelease(State):
@@ -128,7 +130,7 @@ class RecoverRelease(State):
             if fault:
                 return fault
             self.log.info("recovery_released")
-        return Outcome("released")
+        return Outcome(Event.RELEASED)
 
 
 class RecoverRehome(State):
@@ -154,23 +156,23 @@ class RecoverRehome(State):
         self.log.info("recovery_done", action=action, job_id=job.id if job else None)
         if action == A.REGRASP.value and job is not None and ctx.run.target is not None:
             ctx.run.job = jobs.count_attempt(job.id)
-            return Outcome("to_plan")
+            return Outcome(Event.TO_PLAN)
         if job is not None:
             if action in (A.SKIP_JOB.value, "skip_job"):
-                jobs.finish(job.id, "skipped", None, "", fault_text)
+                jobs.finish(job.id, JobStatus.SKIPPED, None, "", fault_text)
             elif action in ("fail_job", A.HALT.value):
-                jobs.finish(job.id, "failed", None, "", fault_text)
+                jobs.finish(job.id, JobStatus.FAILED, None, "", fault_text)
             else:
                 jobs.requeue(job.id, fault_text)
         ctx.run.clear_job()
         if action == A.HALT.value:
-            return Outcome("to_failed")
+            return Outcome(Event.TO_FAILED)
         origin = ctx.run.fault.state if ctx.run.fault else ""
         if origin == "Init":
-            return Outcome("to_init")
+            return Outcome(Event.TO_INIT)
         if origin == "SelfCheck":
-            return Outcome("to_selfcheck")
-        return Outcome("to_perceive")
+            return Outcome(Event.TO_SELFCHECK)
+        return Outcome(Event.TO_PERCEIVE)
 
 
 def _fault_text(ctx: StepContext) -> str:

@@ -21,6 +21,7 @@ from drivers.base import as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
 from states.services import Segment
+from states.table import Event
 
 AT_HOME_RAD = 1e-2  # an arm closer than this (every joint) to its home is there
 
@@ -49,7 +50,7 @@ class SelfCheck(State):
             return self.fail(
                 FaultCause.DRIVER_FAULT, "; ".join(f"{c.device}: {c.detail}" for c in bad)
             )
-        return self._resume_held(ctx) or Outcome("self_check_passed")
+        return self._resume_held(ctx) or Outcome(Event.SELF_CHECK_PASSED)
 
     def _holding(self, ctx: StepContext) -> bool:
         """True when the gripper reports an object (it is carried on, not homed first)."""
@@ -97,4 +98,4 @@ class SelfCheck(State):
         ctx.run.resuming = True
         self.log.warning("holding_at_start", job_id=job.id, label=job.label,
                          width_mm=round(st.width_m * 1e3, 1))  # fmt: skip
-        return Outcome("holding_at_start")
+        return Outcome(Event.HOLDING_AT_START)

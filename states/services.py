@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any, Protocol
 
 import numpy as np
@@ -144,7 +145,8 @@ class CellPlan:
     cause: FaultCause | None = None
     reason: str = ""
     grasp_label: str = ""
-    approach: tuple[Segment, ...] = ()
+    approach: tuple[Segment, ...] = ()  # free moves to the pregrasp, over the objects
+    descend: tuple[Segment, ...] = ()  # pregrasp → grasp pose, once the jaws are open
     grasp: GraspSpec | None = None
     lift: tuple[Segment, ...] = ()
     mill: tuple[MillStep, ...] = ()
@@ -180,6 +182,21 @@ class Milling(Protocol):
         """Deviation of the last milled joint from its design (m)."""
 
 
+class JobStatus(StrEnum):
+    """Where a job stands: ``pending → active → done | skipped | failed``."""
+
+    PENDING = "pending"
+    ACTIVE = "active"
+    DONE = "done"  # its object was handled (a tool in its bin, a log milled and laid out)
+    SKIPPED = "skipped"  # given up on by the policy; the object is left where it is
+    FAILED = "failed"  # the policy failed the job (``fail_job``)
+
+    @property
+    def terminal(self) -> bool:
+        """True for the statuses a job never leaves."""
+        return self in (JobStatus.DONE, JobStatus.SKIPPED, JobStatus.FAILED)
+
+
 @dataclass(frozen=True)
 class JobInfo:
     """The parts of a job a state needs."""
@@ -212,7 +229,12 @@ class Jobs(Protocol):
         """Make a pending job active (one more attempt), bound to ``target`` if found."""
 
     def finish(
-        self, job_id: int, status: str, cycle_time_s: float | None, grasp_used: str, fault: str
+        self,
+        job_id: int,
+        status: JobStatus,
+        cycle_time_s: float | None,
+        grasp_used: str,
+        fault: str,
     ) -> None:
         """Close a job as done, skipped or failed."""
 

@@ -8,11 +8,55 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Literal
 
 CellKind = Literal["tools", "logs"]
 
 SEP = "_"
+
+
+class Event(StrEnum):
+    """What can end a step or come from the operator: the triggers of the transition table.
+
+    ``WAIT`` is no event: an operator state (``Paused``, ``EStop``, ``Done``, ``Failed``)
+    waits for the operator's next command.
+    """
+
+    WAIT = ""
+    ABORT = "abort"
+    ARRIVED = "arrived"
+    CARRIED = "carried"
+    CLOSED = "closed"
+    CUT = "cut"
+    DIAGNOSED = "diagnosed"
+    ESTOP = "estop"
+    FAULT = "fault"
+    HALTED = "halted"
+    HOLDING_AT_START = "holding_at_start"
+    INITIALISED = "initialised"
+    JOINTS_DONE = "joints_done"
+    LIFTED = "lifted"
+    MAX_JOBS_REACHED = "max_jobs_reached"
+    NEXT_JOINT = "next_joint"
+    OPENED = "opened"
+    PAUSE = "pause"
+    PLANNED = "planned"
+    PRESENTED = "presented"
+    RELEASED = "released"
+    RESET = "reset"
+    RESUME_PLANNED = "resume_planned"
+    RETREATED = "retreated"
+    SCENE_EMPTY = "scene_empty"
+    SELF_CHECK_PASSED = "self_check_passed"
+    STOP_REQUESTED = "stop_requested"
+    TARGET_FOUND = "target_found"
+    TO_FAILED = "to_failed"
+    TO_INIT = "to_init"
+    TO_PERCEIVE = "to_perceive"
+    TO_PLAN = "to_plan"
+    TO_SELFCHECK = "to_selfcheck"
+    VERIFIED = "verified"
 
 
 @dataclass(frozen=True)
@@ -30,7 +74,7 @@ class Transition:
     ``*`` stands for every working state, ``*-Recover`` for those outside ``Recover``.
     """
 
-    trigger: str
+    trigger: Event
     source: str
     dest: str
 
@@ -106,54 +150,54 @@ def transition_table(cell: CellKind) -> tuple[Transition, ...]:
     """Every transition of ``cell``'s machine, outcome events first, then faults and operator."""
     t = Transition
     common = [
-        t("initialised", "Init", "SelfCheck"),
-        t("self_check_passed", "SelfCheck", "Perceive"),
-        t("target_found", "Perceive", "Plan"),
-        t("scene_empty", "Perceive", "Done"),
-        t("stop_requested", "Perceive", "Done"),
-        t("max_jobs_reached", "Perceive", "Done"),
-        t("planned", "Plan", "Approach"),
-        t("arrived", "Approach", "Grasp_Open"),
-        t("opened", "Grasp_Open", "Grasp_Close"),
-        t("closed", "Grasp_Close", "Grasp_Verify"),
-        t("verified", "Grasp_Verify", "Grasp_Lift"),
-        t("carried", "Work_Transfer_Carry", "Work_Transfer_Release"),
-        t("released", "Work_Transfer_Release", "Perceive"),
+        t(Event.INITIALISED, "Init", "SelfCheck"),
+        t(Event.SELF_CHECK_PASSED, "SelfCheck", "Perceive"),
+        t(Event.TARGET_FOUND, "Perceive", "Plan"),
+        t(Event.SCENE_EMPTY, "Perceive", "Done"),
+        t(Event.STOP_REQUESTED, "Perceive", "Done"),
+        t(Event.MAX_JOBS_REACHED, "Perceive", "Done"),
+        t(Event.PLANNED, "Plan", "Approach"),
+        t(Event.ARRIVED, "Approach", "Grasp_Open"),
+        t(Event.OPENED, "Grasp_Open", "Grasp_Close"),
+        t(Event.CLOSED, "Grasp_Close", "Grasp_Verify"),
+        t(Event.VERIFIED, "Grasp_Verify", "Grasp_Lift"),
+        t(Event.CARRIED, "Work_Transfer_Carry", "Work_Transfer_Release"),
+        t(Event.RELEASED, "Work_Transfer_Release", "Perceive"),
     ]
     if cell == "logs":
         common += [
-            t("lifted", "Grasp_Lift", "Work_Mill_Present"),
-            t("presented", "Work_Mill_Present", "Work_Mill_Cut"),
-            t("cut", "Work_Mill_Cut", "Work_Mill_Retract"),
-            t("next_joint", "Work_Mill_Retract", "Work_Mill_Present"),
-            t("joints_done", "Work_Mill_Retract", "Work_Transfer_Carry"),
+            t(Event.LIFTED, "Grasp_Lift", "Work_Mill_Present"),
+            t(Event.PRESENTED, "Work_Mill_Present", "Work_Mill_Cut"),
+            t(Event.CUT, "Work_Mill_Cut", "Work_Mill_Retract"),
+            t(Event.NEXT_JOINT, "Work_Mill_Retract", "Work_Mill_Present"),
+            t(Event.JOINTS_DONE, "Work_Mill_Retract", "Work_Transfer_Carry"),
         ]
     else:
-        common.append(t("lifted", "Grasp_Lift", "Work_Transfer_Carry"))
+        common.append(t(Event.LIFTED, "Grasp_Lift", "Work_Transfer_Carry"))
         # Restarted with a tool in the jaws: carry it on (states.selfcheck).
-        common.append(t("holding_at_start", "SelfCheck", "Plan"))
-        common.append(t("resume_planned", "Plan", "Work_Transfer_Carry"))
+        common.append(t(Event.HOLDING_AT_START, "SelfCheck", "Plan"))
+        common.append(t(Event.RESUME_PLANNED, "Plan", "Work_Transfer_Carry"))
     recover = [
-        t("halted", "Recover_Halt", "Recover_Diagnose"),
-        t("diagnosed", "Recover_Diagnose", "Recover_Retreat"),
-        t("retreated", "Recover_Retreat", "Recover_Release"),
-        t("released", "Recover_Release", "Recover_Rehome"),
-        t("to_perceive", "Recover_Rehome", "Perceive"),
-        t("to_init", "Recover_Rehome", "Init"),
-        t("to_selfcheck", "Recover_Rehome", "SelfCheck"),
-        t("to_plan", "Recover_Rehome", "Plan"),
-        t("to_failed", "Recover_Rehome", "Failed"),
+        t(Event.HALTED, "Recover_Halt", "Recover_Diagnose"),
+        t(Event.DIAGNOSED, "Recover_Diagnose", "Recover_Retreat"),
+        t(Event.RETREATED, "Recover_Retreat", "Recover_Release"),
+        t(Event.RELEASED, "Recover_Release", "Recover_Rehome"),
+        t(Event.TO_PERCEIVE, "Recover_Rehome", "Perceive"),
+        t(Event.TO_INIT, "Recover_Rehome", "Init"),
+        t(Event.TO_SELFCHECK, "Recover_Rehome", "SelfCheck"),
+        t(Event.TO_PLAN, "Recover_Rehome", "Plan"),
+        t(Event.TO_FAILED, "Recover_Rehome", "Failed"),
     ]
     operator = [
-        t("fault", "*-Recover", "Recover_Halt"),
-        t("pause", "*", "Paused"),
-        t("estop", "*", "EStop"),
-        t("estop", "Paused", "EStop"),
-        t("estop", "Done", "EStop"),
-        t("estop", "Failed", "EStop"),
-        t("reset", "EStop", "SelfCheck"),
-        t("reset", "Failed", "Init"),
-        t("abort", "*", "Failed"),
+        t(Event.FAULT, "*-Recover", "Recover_Halt"),
+        t(Event.PAUSE, "*", "Paused"),
+        t(Event.ESTOP, "*", "EStop"),
+        t(Event.ESTOP, "Paused", "EStop"),
+        t(Event.ESTOP, "Done", "EStop"),
+        t(Event.ESTOP, "Failed", "EStop"),
+        t(Event.RESET, "EStop", "SelfCheck"),
+        t(Event.RESET, "Failed", "Init"),
+        t(Event.ABORT, "*", "Failed"),
     ]
     return (*common, *recover, *operator)
 

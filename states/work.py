@@ -11,7 +11,8 @@ import time
 
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
-from states.services import CellPlan, MillStep
+from states.services import CellPlan, JobStatus, MillStep
+from states.table import Event
 
 
 def _holding(state: State, ctx: StepContext, plan: CellPlan) -> Outcome | None:
@@ -38,7 +39,7 @@ class TransferCarry(State):
         if plan is None:
             return self.fail(FaultCause.COORDINATE_DRIFT, "no plan to carry with")
         fault = self.run_segments(ctx, plan.carry) or _holding(self, ctx, plan)
-        return fault or Outcome("carried")
+        return fault or Outcome(Event.CARRIED)
 
 
 class TransferRelease(State):
@@ -57,7 +58,7 @@ class TransferRelease(State):
             return fault
         start = ctx.run.cycle_start_mono_s
         cycle_s = time.monotonic() - start if start is not None else None
-        ctx.services.jobs.finish(job.id, "done", cycle_s, plan.grasp_label, "")
+        ctx.services.jobs.finish(job.id, JobStatus.DONE, cycle_s, plan.grasp_label, "")
         self.log.info(
             "job_done",
             job_id=job.id,
@@ -66,7 +67,7 @@ class TransferRelease(State):
             milling_error_mm={k: round(v * 1e3, 3) for k, v in ctx.run.milling_errors_m.items()},
         )
         ctx.run.clear_job()
-        return Outcome("released")
+        return Outcome(Event.RELEASED)
 
 
 def _step(ctx: StepContext) -> MillStep | None:
@@ -87,7 +88,7 @@ class MillPresent(State):
         if step is None or ctx.run.plan is None:
             return self.fail(FaultCause.IK_UNREACHABLE, "no milling step to present")
         fault = self.run_segments(ctx, step.present) or _holding(self, ctx, ctx.run.plan)
-        return fault or Outcome("presented")
+        return fault or Outcome(Event.PRESENTED)
 
 
 class MillCut(State):
@@ -123,7 +124,7 @@ class MillCut(State):
                     f"joint {step.joint_id} off by {err_m * 1e3:.2f} mm "
                     f"(tolerance {step.tolerance_m * 1e3:.2f} mm): the log moved in the clamp",
                 )
-        return Outcome("cut")
+        return Outcome(Event.CUT)
 
 
 class MillRetract(State):
@@ -141,4 +142,6 @@ class MillRetract(State):
         if fault:
             return fault
         ctx.run.joint_index += 1
-        return Outcome("next_joint" if ctx.run.joint_index < len(plan.mill) else "joints_done")
+        return Outcome(
+            Event.NEXT_JOINT if ctx.run.joint_index < len(plan.mill) else Event.JOINTS_DONE
+        )

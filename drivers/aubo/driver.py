@@ -51,6 +51,7 @@ class AuboArm:
         self._link: AuboLink | None = None
         self._stop_link: AuboLink | None = None
         self._stop_requested = threading.Event()  # seen by the motion loops
+        self._path_timeout_s = 0.0
         self._stop_pending = threading.Event()  # consumed by the stop thread
         self._closing = threading.Event()
         self._stop_thread: threading.Thread | None = None
@@ -75,7 +76,7 @@ class AuboArm:
             raise
         self._link, self._stop_link = link, stop_link
         try:
-            self._bring_up(deadline)
+            self._bring_up(deadline, timeout_s)
         except Exception:
             self.close()
             raise
@@ -93,7 +94,7 @@ class AuboArm:
             q_rad=as_q_tuple(self.joint_positions_rad()),
         )
 
-    def _bring_up(self, deadline: float) -> None:
+    def _bring_up(self, deadline: float, timeout_s: float) -> None:
         mode = self._robot_mode()
         if mode is not p.RobotMode.RUNNING:
             if not self.config.startup_on_connect:
@@ -104,7 +105,7 @@ class AuboArm:
             check_return_code(self._call("RobotManage", "startup", {}), "startup", self.name)
             while self._robot_mode() is not p.RobotMode.RUNNING:
                 if time.monotonic() > deadline:
-                    raise DriverTimeout("arm did not reach Running", self.name)
+                    raise DriverTimeout("arm did not reach Running", self.name, timeout_s)
                 time.sleep(self.config.poll_period_s)
         safety = self._safety_mode()
         if safety not in p.MOTION_SAFETY_MODES:
@@ -172,6 +173,7 @@ class AuboArm:
         waypoints = self._checked_waypoints(path)
         start = time.monotonic()
         deadline = start + timeout_s
+        self._path_timeout_s = timeout_s  # what a timeout of this path reports
         self._stop_requested.clear()
         try:
             if self.config.use_servo:
@@ -232,7 +234,7 @@ class AuboArm:
             if self._stop_requested.is_set():
                 return self._await_rest(deadline), "stop requested"
             if time.monotonic() > deadline:
-                raise DriverTimeout("path not done in time", self.name)
+                raise DriverTimeout("path not done in time", self.name, self._path_timeout_s)
             exec_id = int(self._call(_MC, "getExecId", {}))
             seen_running = seen_running or exec_id != -1
             if pending:

@@ -226,7 +226,7 @@ def map_sdk_exception(message: str, what: str, device: str) -> DriverError:
     """The ``common.errors`` class for an ``AuboException`` message (see protocol)."""
     text = f"{what}: {message}"
     if "timeout" in message.lower():
-        return DriverTimeout(text, device)
+        return DriverTimeout(text, device, None)  # the SDK's own limit
     if "has not connected" in message or "has not logined" in message:
         return DeviceUnavailable(text, device)
     if "-32" in message or "json.exception" in message:
@@ -307,7 +307,7 @@ def check_return_code(code: Any, what: str, device: str) -> bool:
     if code == p.ReturnCode.BAD_STATE:
         raise DriverError(f"{what} refused: safety state forbids motion (code {code})", device)
     if code == p.ReturnCode.TIMEOUT:
-        raise DriverTimeout(f"{what}: controller timed out (code {code})", device)
+        raise DriverTimeout(f"{what}: controller timed out (code {code})", device, None)
     try:
         label = p.ReturnCode(code).name
     except ValueError:

@@ -51,6 +51,7 @@ class ServoStreamer:
         self._cfg = config
         self._send = send
         self._read_q = read_q
+        self._limit_s = 0.0
 
     def run(
         self,
@@ -62,6 +63,7 @@ class ServoStreamer:
     ) -> ServoRun:
         """Stream through ``waypoints``; ``deadline`` is on ``time.monotonic()``."""
         cfg = self._cfg
+        self._limit_s = max(deadline - time.monotonic(), 0.0)  # what a timeout reports
         dof = len(cfg.max_velocity_rad_s)
         otg = Ruckig(dof, cfg.servo_period_s)
         inp = InputParameter(dof)
@@ -83,7 +85,7 @@ class ServoStreamer:
                 if stop.is_set():
                     return ServoRun(MotionOutcome.STOPPED, cycles, late, "stop requested")
                 if time.monotonic() > deadline:
-                    raise DriverTimeout("servo path not done in time", cfg.name)
+                    raise DriverTimeout("servo path not done in time", cfg.name, self._limit_s)
                 result = otg.update(inp, out)
                 if result not in (Result.Working, Result.Finished):
                     raise DriverError(f"ruckig failed: {result}", cfg.name)
@@ -129,7 +131,7 @@ class ServoStreamer:
                 return ServoRun(MotionOutcome.FINISHED, cycles, late)
             time.sleep(cfg.poll_period_s)
         if time.monotonic() > deadline:
-            raise DriverTimeout("servo path did not settle in time", cfg.name)
+            raise DriverTimeout("servo path did not settle in time", cfg.name, self._limit_s)
         return ServoRun(
             MotionOutcome.FAULT, cycles, late, f"arm settled {err:.4f} rad from the goal"
         )

@@ -14,8 +14,9 @@
 - ``rail``: ``RailDualGripper`` (spacing axis + two jaws, one slave id each) and its config.
 """
 
+from common.errors import ModbusExceptionResponse
 from drivers.gripper.finray import FinRayGripper, FinRayGripperConfig, finray_config_from_mapping
-from drivers.gripper.modbus_rtu import ModbusExceptionResponse, ModbusRtuClient
+from drivers.gripper.modbus_rtu import ModbusRtuClient
 from drivers.gripper.rail import (
     RailDualGripper,
     RailDualGripperConfig,

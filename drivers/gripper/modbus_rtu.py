@@ -34,7 +34,12 @@ from typing import TypeVar
 import serial
 import structlog
 
-from common.errors import DeviceUnavailable, DriverProtocolError, DriverTimeout
+from common.errors import (
+    DeviceUnavailable,
+    DriverProtocolError,
+    DriverTimeout,
+    ModbusExceptionResponse,
+)
 from drivers.gripper.config import SerialLineConfig
 from drivers.gripper.framing import (
     READ_INPUT_REGISTERS,
@@ -55,17 +60,6 @@ _READ_SLICE_S = 0.02  # one blocking read; the transaction deadline is checked b
 # from a flush on a hung-up tty, TypeError when the fd was closed under a read.
 _OPEN_ERRORS = (serial.SerialException, OSError, termios.error)
 _PORT_ERRORS = (*_OPEN_ERRORS, TypeError)
-
-
-class ModbusExceptionResponse(DriverProtocolError):
-    """The slave answered with a Modbus exception; ``exception_code`` says which."""
-
-    def __init__(
-        self, message: str, device: str, data: bytes, exception_code: int, function: int
-    ) -> None:
-        self.exception_code = exception_code
-        self.function = function
-        super().__init__(message, device, data)
 
 
 def _exception_text(code: int) -> str:

@@ -130,7 +130,7 @@ def test_log_plans_stay_in_axiscorr_and_carry_the_jaw_spacing(tmp_path: Path) ->
             box[e.role] = (home + np.radians(r["axiscorr_min_deg"]),
                            home + np.radians(r["axiscorr_max_deg"]))  # fmt: skip
     for p in ok:
-        segs = [*p.approach, *p.lift, *p.carry]
+        segs = [*p.approach, *p.descend, *p.lift, *p.carry]
         for m in p.mill:
             segs += [*m.present, *m.cut, *m.retract]
             assert m.cut
@@ -187,7 +187,7 @@ def test_the_opened_jaws_of_every_plan_stay_clear_of_the_infeed(tmp_path: Path) 
     for p in plans:
         assert p.ok, p.reason
         assert p.grasp is not None
-        T_flange = KR270.fk(np.asarray(p.approach[-1].path.waypoints_rad[-1]))
+        T_flange = KR270.fk(np.asarray(p.descend[-1].path.waypoints_rad[-1]))
         T_grasp = T_flange @ np.linalg.inv(g.T_grasp_flange(0.0))
         centres, halves = gripper_boxes(g, p.grasp.spacing_m or 0.0, p.grasp.open_width_m)
         R, t = T_grasp[:3, :3], T_grasp[:3, 3]

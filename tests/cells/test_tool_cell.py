@@ -1,5 +1,5 @@
 """The cell services on synthetic inputs: tool localisation, grasp stations, tool plans,
-the approach interlock, and the model source's weights check."""
+and the model source's weights check."""
 
 from __future__ import annotations
 
@@ -11,13 +11,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from cells.devices import InterlockedArm
 from cells.perception import ToolPerceptionConfig, localise_tool, visible_centroid
 from cells.tool_planner import ToolPlanner, ToolPlannerConfig
 from common.errors import ConfigError, PerceptionError
 from controller.config import load_config
 from controller.wiring import load_detector
-from drivers.base import GripperStatus, GripResult, JointPath, MotionOutcome, MotionResult
 from planning.tool_grasp import grasp_station
 from states.services import Target
 
@@ -84,7 +82,8 @@ def test_tool_planner_plans_pick_lift_and_bin() -> None:
                     {"points_base_m": sil, "com_base_m": visible_centroid(depth, 0.0)})  # fmt: skip
     plan = planner.plan(target, {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)})
     assert plan.ok, plan.reason
-    assert [s.path.label for s in plan.approach] == ["pregrasp:7", "grasp:7"]
+    assert [s.path.label for s in plan.approach] == ["pregrasp:7"]
+    assert [s.path.label for s in plan.descend] == ["grasp:7"]
     assert [s.path.label for s in plan.carry] == ["carry:7", "release:7"]
     assert plan.carry[0].path.max_speed_scale == pytest.approx(0.3)
     assert plan.grasp is not None
@@ -176,44 +175,6 @@ def test_tool_planner_refuses_a_tool_without_a_graspable_station() -> None:
     )
     assert not plan.ok
     assert "no station" in plan.reason
-
-
-class _Jaws:
-    def __init__(self, width_m: float) -> None:
-        self.width_m = width_m
-        self.opened: list[float] = []
-
-    def status(self) -> GripperStatus:
-        return GripperStatus(True, False, self.width_m)
-
-    def open(self, width_m: float, timeout_s: float) -> GripResult:
-        self.opened.append(width_m)
-        self.width_m = width_m
-        return GripResult(False, width_m, 0.0)
-
-
-class _Arm:
-    name = "arm"
-
-    def __init__(self) -> None:
-        self.paths: list[str] = []
-
-    def move_path(self, path: JointPath, timeout_s: float) -> MotionResult:
-        self.paths.append(path.label)
-        return MotionResult(MotionOutcome.FINISHED, (0.0,) * 6, 0.0)
-
-
-def test_interlock_opens_closed_jaws_before_an_approach_only() -> None:
-    """Closed jaws open before a ``pregrasp`` path; other paths and open jaws are left alone."""
-    jaws, arm = _Jaws(0.01), _Arm()
-    guarded: Any = InterlockedArm(arm, jaws, 0.12)
-    guarded.move_path(JointPath(((0.0,) * 6,), 1.0, "lift:1"), 5.0)
-    assert jaws.opened == []
-    guarded.move_path(JointPath(((0.0,) * 6,), 1.0, "pregrasp:1"), 5.0)
-    assert jaws.opened == [0.12]
-    guarded.move_path(JointPath(((0.0,) * 6,), 1.0, "pregrasp:2"), 5.0)
-    assert jaws.opened == [0.12]
-    assert arm.paths == ["lift:1", "pregrasp:1", "pregrasp:2"]
 
 
 def test_model_source_without_weights_is_a_config_error(tmp_path: Path) -> None:
@@ -375,7 +336,7 @@ class _NoisyCamera(_BedCamera):
         from common.errors import DriverTimeout
 
         if self.captured + 1 >= self.fail_from:
-            raise DriverTimeout("no frame", "bed")
+            raise DriverTimeout("no frame", "bed", timeout_s)
         f = super().capture(timeout_s)
         noise = np.random.default_rng(self.captured).normal(0.0, 0.01, f.depth_m.shape)
         depth = (f.depth_m + noise).astype(np.float32)

@@ -9,13 +9,11 @@ import pytest
 
 from common.errors import PlanningError
 from planning.finray import (
-    REASON_FORCE_RANGE,
-    REASON_SLIP,
-    REASON_TORQUE,
     TABLE14_ACTUATION_MM,
     TABLE14_FORCE_N,
     TABLE14_PREDICTED_N,
     FingertipCalibration,
+    GripForceReason,
     TransmissionParams,
     anti_slip_check,
     axial_thrust_n,
@@ -145,7 +143,11 @@ def test_plan_grip_force_for_drill() -> None:
 
 @pytest.mark.parametrize(
     ("factor", "rated", "reason"),
-    [(1.6, 0.45, REASON_FORCE_RANGE), (1.3, 0.05, REASON_TORQUE), (0.9, 0.45, REASON_SLIP)],
+    [
+        (1.6, 0.45, GripForceReason.FORCE_RANGE),
+        (1.3, 0.05, GripForceReason.TORQUE),
+        (0.9, 0.45, GripForceReason.SLIP),
+    ],
 )
 def test_plan_grip_force_rejections(factor: float, rated: float, reason: str) -> None:
     """Too much force for the finger, a weak motor, or a sub-threshold force are rejected."""

@@ -12,8 +12,7 @@ from common.errors import PlanningError
 from planning.kinematics import (
     AUBO_I5,
     KR270,
-    REASON_JOINT_LIMITS,
-    REASON_OUT_OF_REACH,
+    IKReason,
     RobotKinematics,
     T_tool0_kukaflange,
     rotation_error_rad,
@@ -173,7 +172,7 @@ def test_far_pose_is_out_of_reach(robot: RobotKinematics) -> None:
     T[:3, 3] = [10.0, 0.0, 1.0]
     res = robot.ik(T)
     assert not res.ok
-    assert res.reason == REASON_OUT_OF_REACH
+    assert res.reason == IKReason.OUT_OF_REACH
     assert res.solutions_rad.shape == (0, 6)
     with pytest.raises(PlanningError):
         _ = res.best_rad
@@ -191,7 +190,7 @@ def test_pose_reachable_only_outside_limits(robot: RobotKinematics, q: list[floa
     """A pose whose every arm solution breaks a joint limit gives reason joint_limits."""
     res = robot.ik(robot.fk(np.asarray(q)))
     assert not res.ok
-    assert res.reason == REASON_JOINT_LIMITS
+    assert res.reason == IKReason.JOINT_LIMITS
 
 
 @pytest.mark.parametrize("robot", ROBOTS)

@@ -14,7 +14,6 @@ from planning.kinematics import KR270
 from planning.log_grasp import LogGraspConfig, LogGraspProblem, plan_log_grasps
 from planning.log_model import SPECIES, HalfLapJoint, Knot, cylinder_log_model
 from planning.log_select import (
-    REASON_IK_UNREACHABLE,
     REJECT_APPROACH,
     REJECT_IK,
     REJECT_JAWS_FLOOR,
@@ -23,6 +22,7 @@ from planning.log_select import (
     REJECT_OFFLINE,
     GraspScene,
     LogSelectConfig,
+    LogSelectReason,
     gripper_boxes,
     select_log_grasp,
     upright_variants,
@@ -95,11 +95,11 @@ def test_unreachable_log_gives_ik_unreachable(model, candidates):
     T = make_T(np.eye(3), np.array([10.0, 0.0, 0.05]))
     sel = select_log_grasp(candidates, T, model, LogSelectConfig(max_rail_tilt_rad=np.pi))
     assert not sel.ok
-    assert sel.reason == REASON_IK_UNREACHABLE
+    assert sel.reason == LogSelectReason.IK_UNREACHABLE
     assert sel.candidate is None
     assert {r for _, r in sel.rejections} <= {REJECT_IK, REJECT_OFFLINE}
     assert sel.q_grasp_rad.shape == (0,)
-    assert select_log_grasp([], T, model).reason == REASON_IK_UNREACHABLE
+    assert select_log_grasp([], T, model).reason == LogSelectReason.IK_UNREACHABLE
 
 
 def test_offline_infeasible_candidates_are_skipped(model, candidates):

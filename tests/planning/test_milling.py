@@ -13,8 +13,8 @@ from planning.kinematics import KR270
 from planning.log_grasp import LogGraspConfig, LogGraspProblem, MillingStation
 from planning.log_model import SPECIES, HalfLapJoint, cylinder_log_model
 from planning.milling import (
-    REASON_IK_UNREACHABLE,
     MillingConfig,
+    MillingReason,
     feed_m_s_for,
     plan_joint_milling,
     plan_log_milling,
@@ -122,5 +122,5 @@ def test_unreachable_station_is_a_value_not_an_exception(setup):
     plans = plan_log_milling(model, T_log_grasp, MillingConfig(station=far))
     assert len(plans) == 1
     assert not plans[0].ok
-    assert plans[0].reason == REASON_IK_UNREACHABLE
+    assert plans[0].reason == MillingReason.IK_UNREACHABLE
     assert plans[0].q_milling_rad.shape == (0, 6)

@@ -9,20 +9,14 @@ import numpy as np
 import pytest
 
 from planning.collision import AUBO_I5_LINKS, Box, CellCollisionModel, CollisionConfig
-from planning.finray import REASON_SLIP, REASON_TORQUE
+from planning.finray import GripForceReason
 from planning.kinematics import AUBO_I5
 from planning.tool_grasp import (
-    REASON_BIN_UNREACHABLE,
-    REASON_COLLISION,
-    REASON_LOW_SCORE,
-    REASON_TOO_NARROW,
-    REASON_TOO_WIDE,
-    REASON_UNKNOWN_CLASS,
-    REASON_UNREACHABLE,
     TOOL_CLASSES,
     ToolGraspConfig,
     ToolGraspPlan,
     ToolGraspPlanner,
+    ToolGraspReason,
     ToolTarget,
     plan_tool_grasp,
 )
@@ -140,17 +134,21 @@ def test_full_pose_overrides_yaw() -> None:
 @pytest.mark.parametrize(
     ("target", "config", "reason"),
     [
-        (_target("drill", width=0.15), CFG, REASON_TOO_WIDE),
-        (_target("screwdriver", width=0.005), CFG, REASON_TOO_NARROW),
-        (_target("hammer", p=(1.6, 0.0, 0.05)), CFG, REASON_UNREACHABLE),
-        (_target("drill"), dataclasses.replace(CFG, motor_rated_torque_nm=0.02), REASON_TORQUE),
-        (_target("drill"), dataclasses.replace(CFG, slip_safety_factor=0.9), REASON_SLIP),
-        (_target("spanner"), CFG, REASON_UNKNOWN_CLASS),
-        (_target("pliers", score=0.1), CFG, REASON_LOW_SCORE),
+        (_target("drill", width=0.15), CFG, ToolGraspReason.TOO_WIDE),
+        (_target("screwdriver", width=0.005), CFG, ToolGraspReason.TOO_NARROW),
+        (_target("hammer", p=(1.6, 0.0, 0.05)), CFG, ToolGraspReason.UNREACHABLE),
+        (
+            _target("drill"),
+            dataclasses.replace(CFG, motor_rated_torque_nm=0.02),
+            GripForceReason.TORQUE,
+        ),
+        (_target("drill"), dataclasses.replace(CFG, slip_safety_factor=0.9), GripForceReason.SLIP),
+        (_target("spanner"), CFG, ToolGraspReason.UNKNOWN_CLASS),
+        (_target("pliers", score=0.1), CFG, ToolGraspReason.LOW_SCORE),
         (
             _target("pliers"),
             dataclasses.replace(CFG, bins_base_m={**CFG.bins_base_m, "pliers": (3.0, 0.0, 0.0)}),
-            REASON_BIN_UNREACHABLE,
+            ToolGraspReason.BIN_UNREACHABLE,
         ),
     ],
     ids=["too_wide", "too_narrow", "unreachable", "torque", "slip", "unknown", "score", "bin"],
@@ -230,7 +228,7 @@ def test_obstacle_over_tool_is_collision_risk() -> None:
     planner = ToolGraspPlanner(collision=_cell((Box.axis_aligned("lamp", above, (0.1, 0.1, 0.1)),)))
     plan = planner.plan(tgt)
     assert not plan.ok
-    assert plan.reason == REASON_COLLISION
+    assert plan.reason == ToolGraspReason.COLLISION
 
 
 @pytest.mark.parametrize("yaw", [0.0, 0.7, -1.2, 2.5])

@@ -13,9 +13,8 @@ from planning.kinematics import AUBO_I5, rotation_error_rad
 from planning.trajectory import (
     AUBO_I5_MOTION_LIMITS,
     KR270_MOTION_LIMITS,
-    REASON_IK_UNREACHABLE,
-    REASON_JOINT_JUMP,
     MotionLimits,
+    TrajectoryReason,
     interpolate_line,
     joint_speeds_ok,
     plan_cartesian_line,
@@ -153,7 +152,10 @@ def test_cartesian_line_out_of_reach_fails_with_reason() -> None:
     T_goal[2, 3] += 2.0
     path = plan_cartesian_line(AUBO_I5, Q_AUBO, T_goal)
     assert not path.ok
-    assert path.reason.split(":")[0] in {REASON_IK_UNREACHABLE, REASON_JOINT_JUMP}
+    assert path.reason.split(":")[0] in {
+        TrajectoryReason.IK_UNREACHABLE,
+        TrajectoryReason.JOINT_JUMP,
+    }
     assert 0.0 < path.failed_at_fraction < 1.0
     assert path.q_rad.shape == (0, 6)
 
@@ -164,7 +166,7 @@ def test_cartesian_line_rejects_jump_threshold() -> None:
     T_goal[0, 3] += 0.1
     path = plan_cartesian_line(AUBO_I5, Q_AUBO, T_goal, max_joint_step_rad=1e-4)
     assert not path.ok
-    assert path.reason == REASON_JOINT_JUMP
+    assert path.reason == TrajectoryReason.JOINT_JUMP
 
 
 def test_bench_reports_ratio_and_cycle_time() -> None:
