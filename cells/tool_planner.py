@@ -1,9 +1,10 @@
 """The tool cell's planner behind ``states.services.Planner``.
 
-``ToolPlanner``: ``planning.tool_grasp`` from a ``Target`` to a ``CellPlan`` (approach to
-the pregrasp, the descent that ``Grasp_Open`` runs once the jaws are open, lift, carry = carry + release over the class's bin), the grasp
-force from the Fin Ray force plan; ``retreat`` goes straight up, ``home`` to the
-configured home joints; ``resume_transfer`` carries a tool held at start-up on to its bin.
+``ToolPlanner``: ``planning.tool_grasp`` from a ``Target`` to a ``CellPlan``: the approach
+to the pregrasp, the descent ``Grasp_Open`` runs once the jaws are open, the lift, and the
+carry and release over the class's bin, with the grasp force from the Fin Ray force plan;
+``retreat`` goes straight up, ``home`` to the configured home joints;
+``resume_transfer`` carries a tool held at start-up on to its bin.
 """
 
 from __future__ import annotations
