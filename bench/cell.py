@@ -50,7 +50,6 @@ import structlog
 
 from bench.score import (
     aggregate,
-    cause_of,
     format_cell_bench,
     job_ledger,
     per_log,
@@ -314,10 +313,7 @@ def _job_rows(run_dir: Path) -> tuple[list[dict[str, Any]], dict[int, Counter[st
     with JobStore(run_dir) as store:
         jobs = [j.as_dict() for j in store.all()]
         faults = {
-            int(j["id"]): Counter(
-                cause_of(detail) for _, ev, detail in store.events(int(j["id"])) if ev == "fault"
-            )
-            for j in jobs
+            int(j["id"]): Counter(c.value for c in store.fault_causes(int(j["id"]))) for j in jobs
         }
     return jobs, faults
 

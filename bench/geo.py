@@ -28,6 +28,7 @@ from scipy.spatial.transform import Rotation
 
 from perception.geometry import FloatArray
 from perception.localize import (
+    BedConfig,
     LogLocalizerConfig,
     ToolLocalizerConfig,
     localize_log,
@@ -63,6 +64,14 @@ def _ground(c: Any, centre_xy: tuple[float, float]) -> int:
     return int(c.createMultiBody(0, -1, vis, [centre_xy[0], centre_xy[1], -0.01]))
 
 
+def _mean_norm(errs: list[FloatArray]) -> float:
+    return float(np.linalg.norm(np.asarray(errs), axis=1).mean()) if errs else float("nan")
+
+
+def _max_norm(errs: list[FloatArray]) -> float:
+    return float(np.linalg.norm(np.asarray(errs), axis=1).max()) if errs else float("nan")
+
+
 def bench_localize(n_points: int = 50, seed: int = 0, per_frame: int = 4) -> dict[str, float]:
     """Calibrate from rendered views, then localise ``n_points`` box targets; errors in m."""
     import pybullet as pb
@@ -79,6 +88,9 @@ def bench_localize(n_points: int = 50, seed: int = 0, per_frame: int = 4) -> dic
     yaw_errs: list[float] = []
     radial: list[float] = []  # xy error along the direction away from the camera's nadir
     n_flagged = 0
+    bed_errs: list[FloatArray] = []
+    bed_yaw_errs: list[float] = []
+    on_bed = ToolLocalizerConfig(border_px=0, bed=BedConfig(bed_z_m=0.0))
     try:
         _ground(c, (0.45, 0.0))
         cfg = SimCameraConfig(
@@ -123,6 +135,11 @@ def bench_localize(n_points: int = 50, seed: int = 0, per_frame: int = 4) -> dic
                     (float(u.min()), float(v.min()), float(u.max()), float(v.max())),
                     mask,
                 )
+                bed = localize_tool(det, frame.depth_m, cal.intrinsics, cal.T_base_cam, on_bed)
+                if bed.quality_ok:
+                    bed_errs.append(np.asarray(bed.p_base_m) - p_true)
+                    d_yaw = (bed.yaw_rad - yaw_true + np.pi / 2) % np.pi - np.pi / 2
+                    bed_yaw_errs.append(abs(d_yaw))
                 loc = localize_tool(
                     det, frame.depth_m, cal.intrinsics, cal.T_base_cam, ToolLocalizerConfig()
                 )
@@ -157,6 +174,12 @@ def bench_localize(n_points: int = 50, seed: int = 0, per_frame: int = 4) -> dic
         "std_err_x_m": float(np.std(np.asarray(errs)[:, 0])),
         "std_err_y_m": float(np.std(np.asarray(errs)[:, 1])),
         "mean_yaw_err_deg": float(np.degrees(np.mean(yaw_errs))),
+        # The same frames through the cell's profile (the bed plane known, the footprint
+        # from the silhouette: ``cells.perception``): what the tool cell localises with.
+        "bed_n_localized": float(len(bed_errs)),
+        "bed_mean_euclidean_err_m": _mean_norm(bed_errs),
+        "bed_max_euclidean_err_m": _max_norm(bed_errs),
+        "bed_mean_yaw_err_deg": float(np.degrees(np.mean(bed_yaw_errs))) if bed_yaw_errs else 0.0,
         "calibration_s": t_cal,
         "total_s": time.perf_counter() - t0,
     }
@@ -335,6 +358,10 @@ def format_localize(r: dict[str, float]) -> str:
             f"  std x {r['std_err_x_m'] * mm:.3f}  y {r['std_err_y_m'] * mm:.3f} mm "
             f"(paper: 0.32, 0.28); mean yaw error {r['mean_yaw_err_deg']:.2f} deg; "
             f"{r['total_s']:.1f} s",
+            f"the cell's profile (bed plane known): {int(r['bed_n_localized'])} localised, "
+            f"mean {r['bed_mean_euclidean_err_m'] * mm:.3f} mm, "
+            f"max {r['bed_max_euclidean_err_m'] * mm:.3f} mm, "
+            f"yaw {r['bed_mean_yaw_err_deg']:.2f} deg",
         ]
     )
 

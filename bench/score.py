@@ -62,8 +62,16 @@ def _bin_of(T_list: Sequence[Sequence[float]], bins: Mapping[str, Any]) -> str |
 
 
 def cause_of(fault: str | None) -> str:
-    """``"slip in Work_Transfer_Carry: ..."`` → ``slip`` (``states.faults.fault_origin``)."""
+    """``"slip in Work_Transfer_Carry: ..."`` → ``slip`` (``states.faults.fault_origin``):
+    for job records written before the store kept the cause (schema 1)."""
     return fault_origin(fault)[0]
+
+
+def job_cause(job: Mapping[str, Any]) -> str:
+    """The cause of a job record's last fault: its ``last_cause``, else read from the text
+    of a record that has none (hand-built or written by schema 1)."""
+    cause = job.get("last_cause")
+    return str(cause) if cause else cause_of(job.get("last_fault"))
 
 
 def score_tool_scene(
@@ -122,10 +130,10 @@ def score_tool_scene(
             failure = "perception interference"  # never detected
         elif landed is not None and landed != label:
             failure = "perception interference"  # classified as another tool
-        elif dropped[i] or any(cause_of(j.get("last_fault")) == "slip" for j in js):
+        elif dropped[i] or any(job_cause(j) == "slip" for j in js):
             failure = "dynamic slippage"
         else:
-            causes = [cause_of(j.get("last_fault")) for j in js if j.get("last_fault")]
+            causes = [job_cause(j) for j in js if j.get("last_fault")]
             last = causes[-1] if causes else ""
             failure = _CAUSE_CLASS.get(last, "other")
         rows.append(

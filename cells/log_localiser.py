@@ -10,7 +10,7 @@ from the registration. A poor fit is left out (and reported in the percept's
 ``detail``), except that a fit flagged only as ambiguous (a log is nearly symmetric end
 to end and about its axis) is kept when it agrees with the pose an earlier, unambiguous
 view gave the same log: the earlier view decided between the look-alike poses. Each
-target carries, in ``data["obstacles_base_m"]``, the measured points of every other
+target carries, in ``seen.obstacles_base_m``, the measured points of every other
 object in the frame (what the opened jaws must not come down on).
 """
 
@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from common.errors import PlanningError
 from drivers.base import RGBDFrame
-from states.services import Target
+from states.services import Seen, Target
 
 log = structlog.get_logger()
 FloatArray = NDArray[np.float64]
@@ -147,12 +147,11 @@ class LogLocaliser:
                     score=float(loc.fitness),
                     T_base_obj=T_base_log,
                     extent_m=(float(ext[0]), float(ext[1]), float(ext[2])),
-                    data={
-                        "rmse_m": float(loc.rmse_m),
-                        "n_points": int(loc.n_points),
-                        "pose_from": "this view" if loc.quality_ok else "an earlier view",
-                        "obstacles_base_m": obstacles,
-                    },
+                    seen=Seen(
+                        obstacles_base_m=obstacles,
+                        fit_rmse_m=float(loc.rmse_m),
+                        pose_from_earlier_view=not loc.quality_ok,
+                    ),
                 )
             )
         self.last_detail = "; ".join(poor)

@@ -212,7 +212,8 @@ class LogPlanner:
         q_hand = q_by_role.get(cfg.handling_role, cfg.handling_home_rad)
         upright = upright_variants(lp.candidates, T_base_log, lp.model, self._grasp_cfg,
                                    self._select_cfg.up_base)  # fmt: skip
-        obstacles = np.asarray(target.data.get("obstacles_base_m", np.zeros((0, 3))))
+        seen_obstacles = target.seen.obstacles_base_m
+        obstacles = np.zeros((0, 3)) if seen_obstacles is None else np.asarray(seen_obstacles)
         scene = GraspScene(cfg.floor_z_m, obstacles.reshape(-1, 3))
         sel = select_log_grasp(
             (*lp.candidates, *upright), T_base_log, lp.model,

@@ -5,9 +5,10 @@
   ``"model"`` takes the masks and classes of ``perception.infer.Detector`` with the
   shipped weights. Either way the 3-D comes from the mask and the *measured* depth
   through ``T_base_cam`` (``perception.geometry``), never from the world's true poses,
-  so the localisation error is real. Tools: the masked points on the bed give the
-  principal axis (yaw), length, height and centre; the points go along in
-  ``Target.data`` so the planner can measure the width where it grasps.
+  so the localisation error is real. Tools: ``perception.localize.localize_tool`` on the
+  bed gives the pose (principal axis, toward the bulkier end), extent and centre of the
+  seen volume; the silhouette points go along in ``Target.seen`` so the planner can
+  measure the width where it grasps.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from numpy.typing import NDArray
 
 from common.errors import DriverError, PerceptionError
 from drivers.base import Camera, RGBDFrame
-from states.services import Percept, Target
+from perception.localize import BedConfig, ToolLocalizerConfig
+from states.services import Outline, Percept, Seen, Target
 from states.table import CellKind
 
 log = structlog.get_logger()
@@ -53,72 +55,11 @@ class ToolPerceptionConfig:
     max_points_kept: int = 3000
     stone_instance_base: int = 1001  # simulated distractor stones (not targets)
 
-
-def _rot_z(yaw: float) -> FloatArray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def silhouette_on_plane(
-    mask: NDArray[np.bool_], intr: Any, T_base_cam: FloatArray, z_m: float
-) -> FloatArray:
-    """Base-frame points (N, 3) where the rays of the mask's pixels meet the plane z = z_m.
-
-    The silhouette keeps a rounded tool's flanks, which the depth misses (grazing holes).
-    """
-    from perception.geometry import undistort_pixels
-
-    v, u = np.nonzero(mask)
-    if u.size == 0:
-        return np.zeros((0, 3))
-    xy = undistort_pixels(np.column_stack([u, v]).astype(np.float64), intr)
-    rays = np.column_stack([xy, np.ones(len(xy))]) @ np.asarray(T_base_cam)[:3, :3].T
-    o = np.asarray(T_base_cam)[:3, 3]
-    ok = np.abs(rays[:, 2]) > 1e-9
-    t = (z_m - o[2]) / rays[ok, 2]
-    out: FloatArray = o + rays[ok] * t[:, None]
-    return out
-
-
-def localise_tool(
-    depth_points_base_m: FloatArray, silhouette_base_m: FloatArray, cfg: ToolPerceptionConfig
-) -> tuple[FloatArray, tuple[float, float, float], FloatArray, FloatArray] | None:
-    """``T_base_obj`` (x along the principal axis, toward the bulkier end), extent
-    (length and width from the silhouette, height from depth), silhouette and depth points.
-
-    ``None`` when too few depth points stand above the bed.
-    """
-    p = np.asarray(depth_points_base_m, dtype=np.float64)
-    p = p[p[:, 2] > cfg.bed_z_m + cfg.min_height_m]
-    sil = np.asarray(silhouette_base_m, dtype=np.float64)
-    if p.shape[0] < cfg.min_points or sil.shape[0] < cfg.min_points:
-        return None
-    h = p[:, 2] - cfg.bed_z_m
-    height = float(np.percentile(h, 98.0))
-    xy = sil[:, :2]
-    mean = xy.mean(axis=0)
-    w, v = np.linalg.eigh(np.cov((xy - mean).T))
-    u = v[:, int(np.argmax(w))]
-    if float(h @ ((p[:, :2] - mean) @ u)) < 0.0:  # +x toward the heavier end
-        u = -u
-    n = np.array([-u[1], u[0]])
-    a, b = (xy - mean) @ u, (xy - mean) @ n
-    lo, hi = np.percentile(a, [0.5, 99.5])
-    blo, bhi = np.percentile(b, [0.5, 99.5])
-    centre = mean + u * (lo + hi) / 2.0 + n * (blo + bhi) / 2.0
-    T = np.eye(4)
-    T[:3, :3] = _rot_z(math.atan2(u[1], u[0]))
-    T[:3, 3] = (centre[0], centre[1], cfg.bed_z_m + height / 2.0)
-    return T, (float(hi - lo), float(bhi - blo), height), sil, p
-
-
-def visible_centroid(points_base_m: FloatArray, bed_z_m: float) -> FloatArray:
-    """Height-weighted centroid of the seen points: the centre of mass of the visible
-    volume (a column under each point), where a top-down grasp balances the tool."""
-    p = np.asarray(points_base_m, dtype=np.float64)
-    h = np.maximum(p[:, 2] - bed_z_m, 0.0)
-    c = (p[:, :2] * h[:, None]).sum(axis=0) / max(float(h.sum()), 1e-12)
-    return np.array([c[0], c[1], bed_z_m + float(np.percentile(h, 98.0)) / 2.0])
+    def localizer(self) -> ToolLocalizerConfig:
+        """``perception.localize`` on this bed (no image-border check: the whole bed is in
+        view, and a tool at its edge is still picked)."""
+        bed = BedConfig(self.bed_z_m, self.min_height_m, self.min_points, self.max_points_kept)
+        return ToolLocalizerConfig(border_px=0, bed=bed)
 
 
 def box_height_mask(
@@ -177,7 +118,7 @@ def box_height_mask(
 
 
 # (key, label, score, mask, outline) of one object in a frame.
-_Mask = tuple[str, str, float, NDArray[np.bool_], str]
+_Mask = tuple[str, str, float, NDArray[np.bool_], Outline]
 
 
 class CellPerception:
@@ -203,6 +144,7 @@ class CellPerception:
         self._T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
         self._names = class_names
         self._cfg = tool_cfg or ToolPerceptionConfig()
+        self._localizer = self._cfg.localizer()
         self._detector = detector
         self._log_localiser = log_localiser
         self._frames = 0  # detections are keyed per frame: "f<frame>d<index>"
@@ -279,7 +221,7 @@ class CellPerception:
                 cid = int(classes.get(i, -1))
                 if not 0 <= cid < len(self._names):
                     continue
-                rendered.append((str(i), self._names[cid], 1.0, inst == i, "mask"))
+                rendered.append((str(i), self._names[cid], 1.0, inst == i, Outline.MASK))
             return rendered, []
         dets = self._detector.detect(frame.rgb)
         self._frames += 1
@@ -290,11 +232,11 @@ class CellPerception:
             if d.score < floor or d.class_name not in self._names:
                 continue
             mask: NDArray[np.bool_] | None = None
-            outline = "mask"
+            outline = Outline.MASK
             if d.mask is not None:
                 mask = np.asarray(d.mask, dtype=bool)
             else:
-                outline = "relief"  # a detection-only model: what stands up inside the box
+                outline = Outline.RELIEF  # a detection-only model: what stands up in the box
                 mask = box_height_mask(
                     frame, d.box_xyxy_px, self._T_base_cam, self._cfg.bed_z_m,
                     self._cfg.min_height_m, self._cfg.max_height_m,
@@ -315,27 +257,30 @@ class CellPerception:
         label: str,
         score: float,
         mask: NDArray[np.bool_],
-        outline: str = "mask",
+        outline: Outline = Outline.MASK,
     ) -> Target | None:
-        from perception.geometry import DepthConfig, masked_point_cloud
+        """The tool under ``mask``, localised on the bed (``perception.localize``)."""
+        from perception.localize import localize_tool
 
-        cloud = masked_point_cloud(
-            frame.depth_m, mask, frame.intrinsics, self._T_base_cam, DepthConfig(erode_px=1)
+        box = (0.0, 0.0, float(mask.shape[1]), float(mask.shape[0]))
+        loc = localize_tool(
+            _MaskedDetection(label, score, box, mask),
+            frame.depth_m,
+            frame.intrinsics,
+            self._T_base_cam,
+            self._localizer,
         )
-        depth_pts = np.asarray(cloud.points_base_m)
-        above = depth_pts[depth_pts[:, 2] > self._cfg.bed_z_m + self._cfg.min_height_m]
-        if above.shape[0] < self._cfg.min_points:
+        if not loc.quality_ok or loc.T_base_obj is None:
             return None
-        z_mid = self._cfg.bed_z_m + float(np.percentile(above[:, 2] - self._cfg.bed_z_m, 98)) / 2
-        sil = silhouette_on_plane(mask, frame.intrinsics, self._T_base_cam, z_mid)
-        found = localise_tool(depth_pts, sil, self._cfg)
-        if found is None:
-            return None
-        T, extent, pts, depth_above = found
-        if pts.shape[0] > self._cfg.max_points_kept:
-            pts = pts[:: math.ceil(pts.shape[0] / self._cfg.max_points_kept)]
-        com = visible_centroid(depth_above, self._cfg.bed_z_m)
-        pts = np.array(pts)
-        pts.setflags(write=False)
-        data = {"points_base_m": pts, "com_base_m": com, "outline": outline}
-        return Target(key, label, score, T, extent, data)
+        seen = Seen(points_base_m=loc.points_base_m, com_base_m=loc.com_base_m, outline=outline)
+        return Target(key, label, score, np.array(loc.T_base_obj), loc.extent_m, seen)
+
+
+@dataclass(frozen=True)
+class _MaskedDetection:
+    """A mask and its class, as ``perception.localize.localize_tool`` takes a detection."""
+
+    class_name: str
+    score: float
+    box_xyxy_px: tuple[float, float, float, float]
+    mask: NDArray[np.bool_]

@@ -20,9 +20,10 @@ from numpy.typing import NDArray
 
 from common.frames import rot_z
 from drivers.base import JointPath
-from planning.tool_grasp import grasp_station
+from planning.finray import GripForceReason
+from planning.tool_grasp import ToolGraspReason, ToolTarget, choose_station
 from states.faults import FaultCause
-from states.services import CellPlan, GraspSpec, Segment, Target
+from states.services import CellPlan, GraspSpec, Outline, Segment, Target
 
 log = structlog.get_logger()
 
@@ -104,56 +105,48 @@ class ToolPlanner:
 
     def plan(self, target: Target, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
         """Grasp at the class's centre of mass, width measured there, lift, carry, release."""
-        from planning.tool_grasp import ToolTarget
-
         cfg = self.config
         q_ref = np.asarray(cfg.work_reference_rad, dtype=np.float64)
         params = self._grasp_cfg.classes.get(target.label)
-        offset = np.asarray(params.com_offset_m if params is not None else (0.0, 0.0, 0.0))
         T0 = np.asarray(target.T_base_obj, dtype=np.float64)
-        com = target.data.get("com_base_m")
-        # Close at the seen centre of mass (not the class's prior offset), or the station
-        # nearest to it where the measured width suits the gripper.
-        x_pref = float((np.asarray(com) - T0[:3, 3]) @ T0[:3, 0]) if com is not None else 0.0
-        if com is None:
-            x_pref = float(offset[0])
-        width, y_mid, x_grasp = target.extent_m[1], 0.0, x_pref
-        pts = target.data.get("points_base_m")
-        if pts is not None:
-            found = grasp_station(pts, T0, target.extent_m[0], x_pref, cfg.width_range_m)
-            if found is None and target.data.get("outline") == "relief":
-                # A relief that a neighbour joins (a heap) is wider than the tool all
-                # along: close at full opening where it is narrowest enough to try.
-                found = grasp_station(pts, T0, target.extent_m[0], x_pref,
-                                      (cfg.width_range_m[0], cfg.relief_width_max_m))  # fmt: skip
-            if found is None:
-                return CellPlan(
-                    False, FaultCause.IK_UNREACHABLE,
-                    "tool grasp: no station along the tool fits the gripper",
-                    meta={"extent_m": [round(v, 4) for v in target.extent_m]},
-                )  # fmt: skip
-            x_grasp, y_mid, width = found
-        p_grasp = T0[:3, 3] + T0[:3, :3] @ np.array([x_grasp, y_mid, 0.0])
-        T = T0.copy()
-        T[:3, 3] = p_grasp - T0[:3, :3] @ offset  # the planner adds the class offset back
-        T[2, 3] = max(T0[2, 3], cfg.bed_z_m + cfg.pad_below_tcp_m + cfg.bed_clearance_m)
+        seen = target.seen
+        relief = seen.outline is Outline.RELIEF
+        station = choose_station(
+            T0,
+            target.extent_m,
+            seen.points_base_m,
+            seen.com_base_m,
+            params.com_offset_m[0] if params is not None else 0.0,
+            cfg.width_range_m,
+            (cfg.width_range_m[0], cfg.relief_width_max_m) if relief else None,
+        )
+        if station is None:
+            return CellPlan(
+                False, FaultCause.IK_UNREACHABLE,
+                "tool grasp: no station along the tool fits the gripper",
+                meta={"extent_m": [round(v, 4) for v in target.extent_m]},
+            )  # fmt: skip
+        width, x_grasp = station.width_m, station.x_obj_m
+        p_grasp = np.array(station.p_base_m)
+        p_grasp[2] = max(T0[2, 3], cfg.bed_z_m + cfg.pad_below_tcp_m + cfg.bed_clearance_m)
         tt = ToolTarget(
             target.label,
             target.score,
-            T[:3, 3].copy(),
-            math.atan2(T[1, 0], T[0, 0]),
+            T0[:3, 3].copy(),
+            math.atan2(T0[1, 0], T0[0, 0]),
             (target.extent_m[0], width, target.extent_m[2]),
-            T,
+            T0,
+            p_grasp,
         )
         for planner in (*self._firm, self._planner):
             gp = planner.plan(tt, q_ref)
-            if gp.ok or gp.reason not in ("force_beyond_finger_range", "torque_over_rating"):
+            if gp.ok or gp.reason not in (GripForceReason.FORCE_RANGE, GripForceReason.TORQUE):
                 break
         meta: dict[str, Any] = {"width_m": round(width, 4), "force_n": round(gp.force_n, 2),
                                 "x_grasp_m": round(x_grasp, 4)}  # fmt: skip
         if not gp.ok:
             cause = (
-                FaultCause.COLLISION_RISK if gp.reason == "collision_risk"
+                FaultCause.COLLISION_RISK if gp.reason is ToolGraspReason.COLLISION
                 else FaultCause.IK_UNREACHABLE
             )  # fmt: skip
             return CellPlan(False, cause, f"tool grasp: {gp.reason}", meta=meta)
@@ -170,7 +163,7 @@ class ToolPlanner:
         squeeze = self._finray.closing_past_contact_m(gp.force_n)
         expected_m = max(width - squeeze / 2.0, 0.0)
         tolerance_m = cfg.width_tolerance_m + squeeze / 2.0
-        if target.data.get("outline") == "relief":
+        if relief:
             # A depth-relief outline bounds the width from above only: depth noise and a
             # stone touching the tool join its outline (measured: 36 mm wrenches seen 60-98
             # mm wide). Any held width from the gripper's smallest up to it is the tool.

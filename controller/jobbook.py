@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from controller.jobs import JobRecord, JobStore
-from states.faults import FaultCause, fault_origin
+from states.faults import Fault, FaultCause
 from states.services import JobInfo, JobStatus, Target
 
 RETRY_BLOCKED_MAX = 4  # skips of one log: it may take that many neighbours to clear
@@ -19,6 +19,8 @@ def _info(rec: JobRecord) -> JobInfo:
         attempts=rec.attempts,
         hint=rec.hint,
         last_fault=rec.last_fault or "",
+        last_cause=rec.last_cause,
+        last_fault_state=rec.last_fault_state,
     )
 
 
@@ -74,7 +76,7 @@ class JobBook:
         status: JobStatus,
         cycle_time_s: float | None,
         grasp_used: str,
-        fault: str,
+        fault: Fault | str,
     ) -> None:
         """Close a job."""
         self.store.finish(
@@ -86,11 +88,11 @@ class JobBook:
         )
         self._finished += 1
 
-    def requeue(self, job_id: int, fault: str) -> None:
+    def requeue(self, job_id: int, fault: Fault | str) -> None:
         """Return an active job to pending."""
         self.store.requeue(job_id, fault)
 
-    def record_fault(self, job_id: int, fault: str) -> None:
+    def record_fault(self, job_id: int, fault: Fault) -> None:
         """Note a fault on an active job."""
         self.store.record_fault(job_id, fault)
 
@@ -133,7 +135,7 @@ class JobBook:
         if not skipped:
             return False
         last = max(skipped, key=lambda r: r.finished_ts or 0.0)
-        blocked = fault_origin(last.last_fault) == (FaultCause.IK_UNREACHABLE.value, "Plan")
+        blocked = last.last_cause is FaultCause.IK_UNREACHABLE and last.last_fault_state == "Plan"
         since = last.finished_ts or 0.0
         changed = any((r.finished_ts or 0.0) > since for r in done)
         return not (blocked and changed and len(skipped) < RETRY_BLOCKED_MAX)

@@ -21,11 +21,20 @@ from pathlib import Path
 from typing import Any
 
 from common.errors import JobStoreError
+from states.faults import Fault, FaultCause, fault_origin, fault_text
 from states.services import JobStatus
 
 TERMINAL: tuple[JobStatus, ...] = (JobStatus.DONE, JobStatus.SKIPPED, JobStatus.FAILED)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+# v1 kept a job's last fault as text only; v2 adds its cause and state as columns (and the
+# cause of each fault event), so nothing reads a cause back from text. A v1 store is
+# migrated when it is opened: the columns are added and filled from the v1 text once.
+_V1_TO_V2 = (
+    "ALTER TABLE jobs ADD COLUMN last_cause TEXT",
+    "ALTER TABLE jobs ADD COLUMN last_fault_state TEXT NOT NULL DEFAULT ''",
+    "ALTER TABLE job_events ADD COLUMN cause TEXT",
+)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -39,6 +48,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     attempts INTEGER NOT NULL DEFAULT 0,
     crash_recoveries INTEGER NOT NULL DEFAULT 0,
     last_fault TEXT,
+    last_cause TEXT,
+    last_fault_state TEXT NOT NULL DEFAULT '',
     created_ts REAL NOT NULL,
     started_ts REAL,
     finished_ts REAL,
@@ -53,7 +64,8 @@ CREATE TABLE IF NOT EXISTS job_events (
     job_id INTEGER NOT NULL REFERENCES jobs (id),
     ts REAL NOT NULL,
     event TEXT NOT NULL,
-    detail TEXT NOT NULL DEFAULT ''
+    detail TEXT NOT NULL DEFAULT '',
+    cause TEXT
 );
 CREATE TABLE IF NOT EXISTS grasp_candidates (
     job_id INTEGER NOT NULL REFERENCES jobs (id),
@@ -82,6 +94,8 @@ class JobRecord:
     attempts: int
     crash_recoveries: int
     last_fault: str | None
+    last_cause: FaultCause | None
+    last_fault_state: str
     created_ts: float
     started_ts: float | None
     finished_ts: float | None
@@ -100,7 +114,8 @@ class JobRecord:
 
 _COLUMNS = (
     "id, cell, label, object_key, status, attempts, crash_recoveries, last_fault, created_ts, "
-    "started_ts, finished_ts, cycle_time_s, grasp_used, hint_json, result_json"
+    "started_ts, finished_ts, cycle_time_s, grasp_used, hint_json, result_json, last_cause, "
+    "last_fault_state"
 )
 
 
@@ -117,6 +132,8 @@ def _row_to_job(row: tuple[Any, ...]) -> JobRecord:
         attempts,
         crashes,
         fault,
+        None if row[15] is None else FaultCause(row[15]),
+        str(row[16] or ""),
         c_ts,
         s_ts,
         f_ts,
@@ -125,6 +142,13 @@ def _row_to_job(row: tuple[Any, ...]) -> JobRecord:
         json.loads(row[13]),
         json.loads(row[14]),
     )
+
+
+def _fault_columns(fault: Fault | str) -> tuple[str, str | None, str]:
+    """(text, cause, state) as stored: a ``Fault`` with its cause and state, a note alone."""
+    if isinstance(fault, Fault):
+        return fault_text(fault), fault.cause.value, fault.state
+    return fault, None, ""
 
 
 class JobStore:
@@ -154,6 +178,8 @@ class JobStore:
                     "INSERT INTO meta (key, value) VALUES ('schema_version', ?)",
                     (str(SCHEMA_VERSION),),
                 )
+            elif int(row[0]) == 1:
+                self._migrate_v1(conn)
             elif int(row[0]) != SCHEMA_VERSION:
                 raise JobStoreError(
                     f"{self.path}: schema version {row[0]}, this cellctl reads {SCHEMA_VERSION}"
@@ -164,6 +190,30 @@ class JobStore:
             raise JobStoreError(f"{self.path}: cannot create run directory ({exc})") from None
         self._conn = conn
         return self
+
+    def _migrate_v1(self, conn: sqlite3.Connection) -> None:
+        """Add v2's cause columns to a v1 store and fill them from its fault texts."""
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            for stmt in _V1_TO_V2:
+                conn.execute(stmt)
+            for jid, text in conn.execute("SELECT id, last_fault FROM jobs").fetchall():
+                cause, state = fault_origin(text)
+                conn.execute(
+                    "UPDATE jobs SET last_cause=?, last_fault_state=? WHERE id=?",
+                    (cause or None, state, jid),
+                )
+            rows = conn.execute("SELECT id, detail FROM job_events WHERE event='fault'").fetchall()
+            for eid, text in rows:
+                cause, _ = fault_origin(text)
+                conn.execute("UPDATE job_events SET cause=? WHERE id=?", (cause or None, eid))
+            conn.execute(
+                "UPDATE meta SET value=? WHERE key='schema_version'", (str(SCHEMA_VERSION),)
+            )
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+        conn.execute("COMMIT")
 
     def close(self) -> None:
         """Close the database; safe to call twice."""
@@ -192,10 +242,17 @@ class JobStore:
                 raise
             conn.execute("COMMIT")
 
-    def _event(self, conn: sqlite3.Connection, job_id: int, event: str, detail: str = "") -> None:
+    def _event(
+        self,
+        conn: sqlite3.Connection,
+        job_id: int,
+        event: str,
+        detail: str = "",
+        cause: FaultCause | None = None,
+    ) -> None:
         conn.execute(
-            "INSERT INTO job_events (job_id, ts, event, detail) VALUES (?, ?, ?, ?)",
-            (job_id, time.time(), event, detail),
+            "INSERT INTO job_events (job_id, ts, event, detail, cause) VALUES (?, ?, ?, ?, ?)",
+            (job_id, time.time(), event, detail, None if cause is None else cause.value),
         )
 
     # -- creating and reading -------------------------------------------------
@@ -315,20 +372,40 @@ class JobStore:
             self._event(conn, job_id, "activated", object_key or "")
         return self.get(job_id)
 
-    def requeue(self, job_id: int, fault: str) -> JobRecord:
-        """``active → pending`` after a fault, keeping the attempt."""
+    def requeue(self, job_id: int, fault: Fault | str) -> JobRecord:
+        """``active → pending`` after a fault (or with a note), keeping the attempt."""
+        text, cause, state = _fault_columns(fault)
         with self._tx() as conn:
             self._move(
-                conn, job_id, (JobStatus.ACTIVE,), JobStatus.PENDING, ", last_fault=?", (fault,)
-            )
-            self._event(conn, job_id, "requeued", fault)
+                conn, job_id, (JobStatus.ACTIVE,), JobStatus.PENDING,
+                ", last_fault=?, last_cause=?, last_fault_state=?", (text, cause, state),
+            )  # fmt: skip
+            self._event(conn, job_id, "requeued", text)
         return self.get(job_id)
 
-    def record_fault(self, job_id: int, fault: str) -> None:
+    def record_fault(self, job_id: int, fault: Fault) -> None:
         """Remember the last fault of an active job (it stays active, e.g. for a regrasp)."""
+        text, cause, state = _fault_columns(fault)
         with self._tx() as conn:
-            conn.execute("UPDATE jobs SET last_fault=? WHERE id=?", (fault, job_id))
-            self._event(conn, job_id, "fault", fault)
+            conn.execute(
+                "UPDATE jobs SET last_fault=?, last_cause=?, last_fault_state=? WHERE id=?",
+                (text, cause, state, job_id),
+            )
+            self._event(conn, job_id, "fault", text, fault.cause)
+
+    def fault_causes(self, job_id: int) -> list[FaultCause]:
+        """The cause of each fault recorded on a job, oldest first."""
+        with self._lock:
+            rows = (
+                self._require()
+                .execute(
+                    "SELECT cause FROM job_events WHERE job_id=? AND event='fault' "
+                    "AND cause IS NOT NULL ORDER BY id",
+                    (job_id,),
+                )
+                .fetchall()
+            )
+        return [FaultCause(r[0]) for r in rows]
 
     def count_attempt(self, job_id: int) -> JobRecord:
         """An extra attempt on an active job (a regrasp without re-perceiving)."""
@@ -344,9 +421,10 @@ class JobStore:
         cycle_time_s: float | None = None,
         grasp_used: str | None = None,
         result: Mapping[str, Any] | None = None,
-        fault: str | None = None,
+        fault: Fault | str | None = None,
     ) -> JobRecord:
-        """``active | pending → done | skipped | failed``; done only from active."""
+        """``active | pending → done | skipped | failed``; done only from active. ``fault``:
+        the fault that ended it, or a note ("attempt budget spent"); None keeps the last."""
         status = JobStatus(status)
         if not status.terminal:
             raise JobStoreError(f"job {job_id}: finish needs done, skipped or failed, not {status}")
@@ -355,6 +433,7 @@ class JobStore:
             if status is JobStatus.DONE
             else (JobStatus.ACTIVE, JobStatus.PENDING)
         )
+        text, cause, state = _fault_columns(fault) if fault else (None, None, None)
         with self._tx() as conn:
             self._move(
                 conn,
@@ -362,10 +441,12 @@ class JobStore:
                 expected,
                 status,
                 ", finished_ts=?, cycle_time_s=?, grasp_used=?, result_json=?, "
-                "last_fault=COALESCE(?, last_fault)",
-                (time.time(), cycle_time_s, grasp_used, json.dumps(dict(result or {})), fault),
-            )
-            self._event(conn, job_id, status, fault or "")
+                "last_fault=COALESCE(?, last_fault), last_cause=CASE WHEN ? IS NULL "
+                "THEN last_cause ELSE ? END, last_fault_state=COALESCE(?, last_fault_state)",
+                (time.time(), cycle_time_s, grasp_used, json.dumps(dict(result or {})), text,
+                 text, cause, state),
+            )  # fmt: skip
+            self._event(conn, job_id, status, text or "")
         return self.get(job_id)
 
     def recover_after_crash(self) -> list[JobRecord]:

@@ -33,7 +33,7 @@ from transitions.extensions import LockedHierarchicalMachine
 from common.errors import CellError
 from controller.logs import CONTEXT
 from states.base import Outcome, RunState, State, StepContext
-from states.faults import Fault, FaultCause, fault_text
+from states.faults import Fault, FaultCause
 from states.services import Services
 from states.table import (
     OPERATOR_STATES,
@@ -319,7 +319,7 @@ class CellMachine:
             self.run_state.jobless_faults += 1
         else:
             self.run_state.jobless_faults = 0
-            self.services.jobs.record_fault(job.id, fault_text(Fault(fault.cause, state)))
+            self.services.jobs.record_fault(job.id, Fault(fault.cause, state))
         self._fire("fault")
 
     def _resume(self) -> None:

@@ -21,7 +21,8 @@ of the log's scanned mesh (``perception.registration``) → ``T_base_log``. A po
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Protocol
@@ -42,6 +43,7 @@ from perception.geometry import (
     readonly,
     readonly_mask,
     robust_depth,
+    undistort_pixels,
 )
 from perception.registration import (
     ModelCloud,
@@ -108,6 +110,21 @@ class ToolLocalizerConfig:
     max_length_m: float = 0.6
     min_height_m: float = 0.002
     border_px: int = 2  # a mask this close to the image edge is cut off: not localised
+    bed: BedConfig | None = None  # a known bed plane (the cell's); None: support from a ring
+
+
+@dataclass(frozen=True)
+class BedConfig:
+    """A bed whose plane is known (the tool cell's ballast bed at ``bed_z_m``), where a
+    neighbour's points may stand around a tool: ``localize_tool`` then measures heights
+    from the plane, not from a ring around the mask, and the footprint from the mask's
+    silhouette on the plane halfway up the tool (the depth misses a rounded tool's flanks)."""
+
+    bed_z_m: float = 0.0
+    min_height_m: float = 0.004  # points this far above the bed belong to the tool
+    min_points: int = 40
+    max_points_kept: int = 3000  # silhouette points handed on (evenly thinned)
+    erode_px: int = 1  # the mask's edge pixels mix tool and bed depth
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,6 +142,12 @@ class ToolLocalization:
     depth_m: float = 0.0  # robust z-depth over the eroded mask
     support_z_m: float = 0.0  # base z of the surface the tool lies on
     n_points: int = 0
+    # On a known bed (``ToolLocalizerConfig.bed``): the full pose (x along the principal
+    # axis toward the bulkier end, z up), the silhouette points at mid-height (read-only)
+    # and the centre of the seen volume, which a top-down grasp balances on.
+    T_base_obj: FloatArray | None = None
+    points_base_m: FloatArray | None = None
+    com_base_m: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -288,6 +311,8 @@ def localize_tool(
 
     if not mask.any():
         return out(ToolLocalizationReason.NO_MASK)
+    if cfg.bed is not None:
+        return _localize_on_bed(mask, d, intr, T, cfg.bed, out)
     b = cfg.border_px
     if b > 0 and (mask[:b].any() or mask[-b:].any() or mask[:, :b].any() or mask[:, -b:].any()):
         return out(ToolLocalizationReason.AT_IMAGE_BORDER)
@@ -467,3 +492,107 @@ __all__ = [
     "principal_yaw",
     "refine_log_mask",
 ]
+
+
+# ------------------------------------------------------------------ tools on a known bed
+
+
+def _rot_z(yaw: float) -> FloatArray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _localize_on_bed(
+    mask: NDArray[np.bool_],
+    depth_m: NDArray[np.float32],
+    intr: CameraIntrinsics,
+    T_base_cam: FloatArray,
+    bed: BedConfig,
+    out: Callable[..., ToolLocalization],
+) -> ToolLocalization:
+    """``localize_tool`` on a known bed plane (see ``BedConfig``)."""
+    cloud = masked_point_cloud(depth_m, mask, intr, T_base_cam, DepthConfig(erode_px=bed.erode_px))
+    depth_pts = np.asarray(cloud.points_base_m)
+    above = depth_pts[depth_pts[:, 2] > bed.bed_z_m + bed.min_height_m]
+    if above.shape[0] < bed.min_points:
+        return out(ToolLocalizationReason.TOO_FEW_POINTS, n_points=int(above.shape[0]))
+    z_mid = bed.bed_z_m + float(np.percentile(above[:, 2] - bed.bed_z_m, 98)) / 2
+    sil = silhouette_on_plane(mask, intr, T_base_cam, z_mid)
+    found = tool_pose_on_bed(depth_pts, sil, bed)
+    if found is None:
+        return out(ToolLocalizationReason.TOO_FEW_POINTS, n_points=int(above.shape[0]))
+    T, extent, pts, depth_above = found
+    if pts.shape[0] > bed.max_points_kept:
+        pts = pts[:: math.ceil(pts.shape[0] / bed.max_points_kept)]
+    com = visible_centroid(depth_above, bed.bed_z_m)
+    return out(
+        ToolLocalizationReason.OK,
+        p_base_m=readonly(np.asarray(T[:3, 3])),
+        yaw_rad=math.atan2(T[1, 0], T[0, 0]),
+        extent_m=extent,
+        support_z_m=bed.bed_z_m,
+        n_points=int(depth_above.shape[0]),
+        T_base_obj=readonly(T),
+        points_base_m=readonly(np.array(pts)),
+        com_base_m=readonly(com),
+    )
+
+
+def silhouette_on_plane(
+    mask: NDArray[np.bool_], intr: CameraIntrinsics, T_base_cam: FloatArray, z_m: float
+) -> FloatArray:
+    """Base-frame points (N, 3) where the rays of the mask's pixels meet the plane z = z_m.
+
+    The silhouette keeps a rounded tool's flanks, which the depth misses (grazing holes).
+    """
+    v, u = np.nonzero(mask)
+    if u.size == 0:
+        return np.zeros((0, 3))
+    xy = undistort_pixels(np.column_stack([u, v]).astype(np.float64), intr)
+    rays = np.column_stack([xy, np.ones(len(xy))]) @ np.asarray(T_base_cam)[:3, :3].T
+    o = np.asarray(T_base_cam)[:3, 3]
+    ok = np.abs(rays[:, 2]) > 1e-9
+    t = (z_m - o[2]) / rays[ok, 2]
+    out: FloatArray = o + rays[ok] * t[:, None]
+    return out
+
+
+def tool_pose_on_bed(
+    depth_points_base_m: FloatArray, silhouette_base_m: FloatArray, cfg: BedConfig
+) -> tuple[FloatArray, tuple[float, float, float], FloatArray, FloatArray] | None:
+    """``T_base_obj`` (x along the principal axis, toward the bulkier end), extent
+    (length and width from the silhouette, height from depth), silhouette and depth points.
+
+    ``None`` when too few depth points stand above the bed.
+    """
+    p = np.asarray(depth_points_base_m, dtype=np.float64)
+    p = p[p[:, 2] > cfg.bed_z_m + cfg.min_height_m]
+    sil = np.asarray(silhouette_base_m, dtype=np.float64)
+    if p.shape[0] < cfg.min_points or sil.shape[0] < cfg.min_points:
+        return None
+    h = p[:, 2] - cfg.bed_z_m
+    height = float(np.percentile(h, 98.0))
+    xy = sil[:, :2]
+    mean = xy.mean(axis=0)
+    w, v = np.linalg.eigh(np.cov((xy - mean).T))
+    u = v[:, int(np.argmax(w))]
+    if float(h @ ((p[:, :2] - mean) @ u)) < 0.0:  # +x toward the heavier end
+        u = -u
+    n = np.array([-u[1], u[0]])
+    a, b = (xy - mean) @ u, (xy - mean) @ n
+    lo, hi = np.percentile(a, [0.5, 99.5])
+    blo, bhi = np.percentile(b, [0.5, 99.5])
+    centre = mean + u * (lo + hi) / 2.0 + n * (blo + bhi) / 2.0
+    T = np.eye(4)
+    T[:3, :3] = _rot_z(math.atan2(u[1], u[0]))
+    T[:3, 3] = (centre[0], centre[1], cfg.bed_z_m + height / 2.0)
+    return T, (float(hi - lo), float(bhi - blo), height), sil, p
+
+
+def visible_centroid(points_base_m: FloatArray, bed_z_m: float) -> FloatArray:
+    """Height-weighted centroid of the seen points: the centre of mass of the visible
+    volume (a column under each point), where a top-down grasp balances the tool."""
+    p = np.asarray(points_base_m, dtype=np.float64)
+    h = np.maximum(p[:, 2] - bed_z_m, 0.0)
+    c = (p[:, :2] * h[:, None]).sum(axis=0) / max(float(h.sum()), 1e-12)
+    return np.array([c[0], c[1], bed_z_m + float(np.percentile(h, 98.0)) / 2.0])

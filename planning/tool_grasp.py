@@ -154,6 +154,9 @@ class ToolTarget:
     yaw_rad: float  # direction of the principal (length) axis in the base xy-plane
     extent_m: tuple[float, float, float]  # (length, width, height)
     T_base_obj: FloatArray | None = None  # full pose when known; overrides p and yaw
+    # Where to close when perception measured it (``grasp_station``); None: the class's
+    # prior centre-of-mass offset from the box centre (which needs ``T_base_obj``).
+    p_grasp_base_m: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -237,7 +240,11 @@ class ToolGraspPlanner:
             if target.class_name in cfg.classes and target.T_base_obj is not None
             else (0.0, 0.0, 0.0)
         )
-        p_grasp = p_obj + R_obj @ np.asarray(com)
+        p_grasp = (
+            p_obj + R_obj @ np.asarray(com)
+            if target.p_grasp_base_m is None
+            else np.asarray(target.p_grasp_base_m, dtype=np.float64)
+        )
         yaw_axis = math.atan2(R_obj[1, 0], R_obj[0, 0])
         T_grasp = _frozen(_top_down(p_grasp, yaw_axis + math.pi / 2))
         width_open = min(width + cfg.open_clearance_m, cfg.max_width_m)
@@ -483,3 +490,46 @@ def grasp_station(
             best = (float(x), w[1], w[0])
             break
     return best
+
+
+@dataclass(frozen=True)
+class GraspStation:
+    """Where along a seen tool the jaws close: the point in the base frame, its place on
+    the tool's axis and the width measured across the tool there."""
+
+    p_base_m: FloatArray
+    x_obj_m: float
+    width_m: float
+
+
+def choose_station(
+    T_base_obj: FloatArray,
+    extent_m: tuple[float, float, float],
+    points_base_m: FloatArray | None,
+    com_base_m: FloatArray | None,
+    prior_com_x_m: float,
+    width_range_m: tuple[float, float],
+    fallback_width_range_m: tuple[float, float] | None = None,
+) -> GraspStation | None:
+    """The station to close at: the one nearest the seen centre of mass (``com_base_m``;
+    without it the class's prior ``prior_com_x_m`` along the axis) whose measured width
+    lies in ``width_range_m``, else in ``fallback_width_range_m`` (a depth relief that a
+    neighbour joins is wider than the tool all along: try where it is narrowest enough).
+    Without measured points: at the preferred place, the tool's extent as its width.
+    ``None`` when no station fits."""
+    T0 = np.asarray(T_base_obj, dtype=np.float64)
+    x_pref = (
+        float((np.asarray(com_base_m) - T0[:3, 3]) @ T0[:3, 0])
+        if com_base_m is not None
+        else float(prior_com_x_m)
+    )
+    width, y_mid, x = extent_m[1], 0.0, x_pref
+    if points_base_m is not None:
+        found = grasp_station(points_base_m, T0, extent_m[0], x_pref, width_range_m)
+        if found is None and fallback_width_range_m is not None:
+            found = grasp_station(points_base_m, T0, extent_m[0], x_pref, fallback_width_range_m)
+        if found is None:
+            return None
+        x, y_mid, width = found
+    p = T0[:3, 3] + T0[:3, :3] @ np.array([x, y_mid, 0.0])
+    return GraspStation(_frozen(p), x, width)

@@ -15,7 +15,7 @@ import numpy as np
 
 from common.errors import DriverError, DriverTimeout, PerceptionError
 from states.base import Outcome, State, StepContext
-from states.faults import FaultCause, fault_origin
+from states.faults import FaultCause
 from states.services import JobInfo, JobStatus, Target
 from states.table import Event
 
@@ -31,8 +31,10 @@ GIVEN_UP_RADIUS_M = 0.04
 def fell_while_carried(job: JobInfo) -> bool:
     """True when the job's last fault was a slip after the lift: where its object lies
     now is not where it was seen."""
-    cause, state = fault_origin(job.last_fault)
-    return cause == FaultCause.SLIP.value and (state == "Grasp_Lift" or state.startswith("Work_"))
+    state = job.last_fault_state
+    return job.last_cause is FaultCause.SLIP and (
+        state == "Grasp_Lift" or state.startswith("Work_")
+    )
 
 
 def match_target(

@@ -12,7 +12,7 @@ import functools
 
 from drivers.base import as_q_tuple
 from states.base import Outcome, State, StepContext
-from states.faults import FaultCause, RecoveryAction, fault_text
+from states.faults import Fault, FaultCause, RecoveryAction
 from states.services import JobStatus
 from states.table import Event
 
@@ -151,7 +151,7 @@ class RecoverRehome(State):
                     return fault
         jobs = ctx.services.jobs
         job = ctx.run.job
-        fault_text = _fault_text(ctx)
+        what_ended: Fault | str = ctx.run.fault or ""
         ctx.run.forced_action = None
         self.log.info("recovery_done", action=action, job_id=job.id if job else None)
         if action == A.REGRASP.value and job is not None and ctx.run.target is not None:
@@ -159,11 +159,11 @@ class RecoverRehome(State):
             return Outcome(Event.TO_PLAN)
         if job is not None:
             if action in (A.SKIP_JOB.value, "skip_job"):
-                jobs.finish(job.id, JobStatus.SKIPPED, None, "", fault_text)
+                jobs.finish(job.id, JobStatus.SKIPPED, None, "", what_ended)
             elif action in ("fail_job", A.HALT.value):
-                jobs.finish(job.id, JobStatus.FAILED, None, "", fault_text)
+                jobs.finish(job.id, JobStatus.FAILED, None, "", what_ended)
             else:
-                jobs.requeue(job.id, fault_text)
+                jobs.requeue(job.id, what_ended)
         ctx.run.clear_job()
         if action == A.HALT.value:
             return Outcome(Event.TO_FAILED)
@@ -173,11 +173,6 @@ class RecoverRehome(State):
         if origin == "SelfCheck":
             return Outcome(Event.TO_SELFCHECK)
         return Outcome(Event.TO_PERCEIVE)
-
-
-def _fault_text(ctx: StepContext) -> str:
-    f = ctx.run.fault
-    return "" if f is None else fault_text(f)
 
 
 __all__ = [

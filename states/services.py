@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from drivers.base import Arm, Camera, DigitalOut, Gripper, JointPath
-from states.faults import FaultCause, RecoveryAction
+from states.faults import Fault, FaultCause, RecoveryAction
 from states.table import CellKind
 
 
@@ -60,16 +60,41 @@ class Devices(Protocol):
         """Release every device."""
 
 
+class Outline(StrEnum):
+    """Where a target's outline came from, and so what its measured points bound."""
+
+    MASK = "mask"  # a rendered or segmented instance mask: the object's own outline
+    RELIEF = "relief"  # a box-only detection's depth relief: bounds the object from above
+
+
+@dataclass(frozen=True, eq=False)
+class Seen:
+    """What perception measured of a target beyond its pose and extent (base frame, m).
+
+    Arrays are read-only. Tools: ``points_base_m`` is the silhouette at mid-height (where
+    the planner measures the width at a grasp station) and ``com_base_m`` the centre of
+    the seen volume. Logs: ``obstacles_base_m`` holds every other object's points (what
+    the opened jaws must clear) and ``fit_rmse_m`` the registration's residual.
+    """
+
+    points_base_m: NDArray[np.float64] | None = None
+    com_base_m: NDArray[np.float64] | None = None
+    outline: Outline = Outline.MASK
+    obstacles_base_m: NDArray[np.float64] | None = None
+    fit_rmse_m: float | None = None
+    pose_from_earlier_view: bool = False
+
+
 @dataclass(frozen=True)
 class Target:
-    """Something perception found: what, where (base frame), how sure."""
+    """Something perception found: what, where (base frame), how sure, and what was seen."""
 
     key: str
     label: str
     score: float
     T_base_obj: NDArray[np.float64]
     extent_m: tuple[float, float, float]
-    data: Mapping[str, Any] = field(default_factory=dict)
+    seen: Seen = field(default_factory=Seen)
 
     @property
     def p_base_m(self) -> NDArray[np.float64]:
@@ -206,7 +231,9 @@ class JobInfo:
     object_key: str | None
     attempts: int
     hint: Mapping[str, Any]
-    last_fault: str = ""  # "<cause> in <state>: <detail>" of its last fault, if any
+    last_fault: str = ""  # "<cause> in <state>: <detail>" of its last fault, or a note
+    last_cause: FaultCause | None = None  # the last fault's cause (None: a note, or none)
+    last_fault_state: str = ""  # the state the last fault came from
 
 
 class Jobs(Protocol):
@@ -234,14 +261,14 @@ class Jobs(Protocol):
         status: JobStatus,
         cycle_time_s: float | None,
         grasp_used: str,
-        fault: str,
+        fault: Fault | str,
     ) -> None:
-        """Close a job as done, skipped or failed."""
+        """Close a job as done, skipped or failed; ``fault``: what ended it (or a note)."""
 
-    def requeue(self, job_id: int, fault: str) -> None:
-        """Return an active job to pending after a fault."""
+    def requeue(self, job_id: int, fault: Fault | str) -> None:
+        """Return an active job to pending after a fault (or with a note)."""
 
-    def record_fault(self, job_id: int, fault: str) -> None:
+    def record_fault(self, job_id: int, fault: Fault) -> None:
         """Note a fault on a job that stays active."""
 
     def count_attempt(self, job_id: int) -> JobInfo:

@@ -32,7 +32,7 @@ from controller.wiring import device_entries as _entries
 from controller.wiring import robots_table as _robots
 from drivers.base import CameraIntrinsics, RGBDFrame
 from drivers.sim.scenes import default_config, generate_scene
-from states.services import Target
+from states.services import Seen, Target
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -110,7 +110,7 @@ def _settled_plans(tmp_path: Path) -> tuple[Any, list[Any]]:
     for iid in surface:
         others = np.concatenate([v for j, v in surface.items() if j != iid])
         t = Target(str(iid), inst[iid].log_id, 1.0, poses[iid], (1.0, 0.1, 0.1),
-                   {"obstacles_base_m": others})  # fmt: skip
+                   Seen(obstacles_base_m=others))  # fmt: skip
         plans.append(planner.plan(t, {pcfg.handling_role: pcfg.handling_home_rad}))
     return cfg, plans
 
@@ -238,13 +238,14 @@ def test_localiser_keeps_an_ambiguous_fit_an_earlier_view_decided(
     frame = _frame(inst)
     first, _ = loc(frame, np.eye(4))
     assert [t.key for t in first] == ["1", "2"]
-    obst = first[0].data["obstacles_base_m"]
+    obst = first[0].seen.obstacles_base_m
+    assert obst is not None
     u = obst[:, 0] / obst[:, 2] * 100.0 + 30.0  # back to pixel columns of instance 2
     assert len(obst) > 0
     assert np.all((u >= 34) & (u <= 56))
     second, _ = loc(frame, np.eye(4))
     assert [t.key for t in second] == ["1", "2"]
-    assert second[0].data["pose_from"] == "an earlier view"
+    assert second[0].seen.pose_from_earlier_view
     third, detail = loc(frame, np.eye(4))
     assert [t.key for t in third] == ["2"]
     assert "log1: ambiguous_symmetry" in detail

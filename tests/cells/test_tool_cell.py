@@ -11,13 +11,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from cells.perception import ToolPerceptionConfig, localise_tool, visible_centroid
+from cells.perception import ToolPerceptionConfig
 from cells.tool_planner import ToolPlanner, ToolPlannerConfig
 from common.errors import ConfigError, PerceptionError
 from controller.config import load_config
 from controller.wiring import load_detector
+from perception.localize import BedConfig, tool_pose_on_bed, visible_centroid
 from planning.tool_grasp import grasp_station
-from states.services import Target
+from states.services import Outline, Seen, Target
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -33,10 +34,10 @@ def _box_points(yaw: float, length: float, width: float, height: float) -> np.nd
     return np.column_stack([x.ravel(), y.ravel(), np.full(x.size, height)])
 
 
-def test_localise_tool_finds_axis_extent_and_height() -> None:
+def test_tool_pose_on_bed_finds_axis_extent_and_height() -> None:
     """A 200 x 40 x 30 mm box at 30° is found at its centre with its yaw and extent."""
     pts = _box_points(math.radians(30.0), 0.20, 0.04, 0.03)
-    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    found = tool_pose_on_bed(pts, pts, BedConfig())
     assert found is not None
     T, extent, _, _ = found
     yaw = math.degrees(math.atan2(T[1, 0], T[0, 0])) % 180.0
@@ -47,10 +48,10 @@ def test_localise_tool_finds_axis_extent_and_height() -> None:
     np.testing.assert_allclose(T[:3, 3], (0.5, 0.1, 0.015), atol=0.005)
 
 
-def test_localise_tool_needs_points_above_the_bed() -> None:
+def test_tool_pose_on_bed_needs_points_above_the_bed() -> None:
     """Points on the bed itself are no tool."""
     pts = _box_points(0.0, 0.2, 0.04, 0.001)
-    assert localise_tool(pts, pts, ToolPerceptionConfig()) is None
+    assert tool_pose_on_bed(pts, pts, BedConfig()) is None
 
 
 def test_grasp_station_moves_off_a_head_too_wide_for_the_gripper() -> None:
@@ -75,11 +76,11 @@ def test_tool_planner_plans_pick_lift_and_bin() -> None:
         "drill": (-0.33, 0.56, 0.12), "hammer": (-0.56, 0.33, 0.12), "pliers": (-0.65, 0.0, 0.12),
         "screwdriver": (-0.56, -0.33, 0.12), "wrench": (-0.33, -0.56, 0.12)}))  # fmt: skip
     pts = _box_points(0.3, 0.18, 0.025, 0.025)
-    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    found = tool_pose_on_bed(pts, pts, BedConfig())
     assert found is not None
     T, extent, sil, depth = found
     target = Target("7", "screwdriver", 1.0, T, extent,
-                    {"points_base_m": sil, "com_base_m": visible_centroid(depth, 0.0)})  # fmt: skip
+                    Seen(points_base_m=sil, com_base_m=visible_centroid(depth, 0.0)))  # fmt: skip
     plan = planner.plan(target, {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)})
     assert plan.ok, plan.reason
     assert [s.path.label for s in plan.approach] == ["pregrasp:7"]
@@ -129,13 +130,13 @@ def test_a_relief_outline_bounds_the_held_width_from_above_only() -> None:
     still nothing wider than the outline allows."""
     planner = ToolPlanner(ToolPlannerConfig())
     pts = np.vstack([_box_points(0.3, 0.18, 0.025, 0.025), _box_points(0.3, 0.03, 0.06, 0.008)])
-    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    found = tool_pose_on_bed(pts, pts, BedConfig())
     assert found is not None
     T, extent, sil, depth = found
-    data = {"points_base_m": sil, "com_base_m": visible_centroid(depth, 0.0)}
+    com = visible_centroid(depth, 0.0)
     seen = {}
     for outline in ("mask", "relief"):
-        target = Target("7", "screwdriver", 1.0, T, extent, {**data, "outline": outline})
+        target = Target("7", "screwdriver", 1.0, T, extent, Seen(sil, com, Outline(outline)))
         plan = planner.plan(target, {"picker": planner.config.home_rad})
         assert plan.ok, plan.reason
         g = plan.grasp
@@ -152,12 +153,12 @@ def test_a_relief_wider_than_the_range_everywhere_is_tried_at_full_opening() -> 
     95 mm range: a rendered mask of that width is refused, a relief is grasped where it
     is narrowest, with the jaws fully open."""
     pts = _box_points(0.0, 0.2, 0.10, 0.03)
-    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    found = tool_pose_on_bed(pts, pts, BedConfig())
     assert found is not None
     T, extent, sil, _ = found
     planner = ToolPlanner(ToolPlannerConfig())
     for outline, ok in (("mask", False), ("relief", True)):
-        target = Target("1", "hammer", 1.0, T, extent, {"points_base_m": sil, "outline": outline})
+        target = Target("1", "hammer", 1.0, T, extent, Seen(sil, outline=Outline(outline)))
         plan = planner.plan(target, {})
         assert plan.ok is ok, plan.reason
     assert plan.grasp is not None
@@ -167,11 +168,11 @@ def test_a_relief_wider_than_the_range_everywhere_is_tried_at_full_opening() -> 
 def test_tool_planner_refuses_a_tool_without_a_graspable_station() -> None:
     """A 150 mm wide object has no station within the gripper's range: ik_unreachable."""
     pts = _box_points(0.0, 0.2, 0.15, 0.03)
-    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    found = tool_pose_on_bed(pts, pts, BedConfig())
     assert found is not None
     T, extent, sil, _ = found
     plan = ToolPlanner(ToolPlannerConfig()).plan(
-        Target("1", "drill", 1.0, T, extent, {"points_base_m": sil}), {}
+        Target("1", "drill", 1.0, T, extent, Seen(points_base_m=sil)), {}
     )
     assert not plan.ok
     assert "no station" in plan.reason
@@ -312,7 +313,7 @@ def test_an_empty_looking_bed_is_looked_at_again_before_it_counts_as_empty() -> 
         )  # fmt: skip
         if expect_targets:
             assert p.targets[0].label == "screwdriver"
-            assert p.targets[0].data["outline"] == "relief"
+            assert p.targets[0].seen.outline == "relief"
     # Under ``min_score`` a detection counts only where nothing scores above it, and only
     # down to ``min_score_when_empty``.
     cfg = ToolPerceptionConfig(min_score=0.3, min_points=20, min_score_when_empty=0.25)
@@ -379,11 +380,11 @@ def test_picks_take_the_forward_ik_branch_from_the_park_pose() -> None:
     planner = ToolPlanner(ToolPlannerConfig())
     pts = _box_points(-2.22, 0.33, 0.08, 0.066)
     pts[:, :2] += np.array([0.35, 0.24]) - np.array([0.5, 0.1])
-    found = localise_tool(pts, pts, ToolPerceptionConfig())
+    found = tool_pose_on_bed(pts, pts, BedConfig())
     assert found is not None
     T, extent, sil, depth = found
     target = Target("1", "drill", 0.9, T, extent,
-                    {"points_base_m": sil, "com_base_m": visible_centroid(depth, 0.0)})  # fmt: skip
+                    Seen(points_base_m=sil, com_base_m=visible_centroid(depth, 0.0)))  # fmt: skip
     plan = planner.plan(target, {"picker": planner.config.home_rad})
     assert plan.ok, plan.reason
     for q in plan.approach[0].path.waypoints_rad:

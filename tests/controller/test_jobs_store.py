@@ -99,7 +99,7 @@ def test_given_up_counts_a_done_object_only_where_keys_hold(tmp_path: Path) -> N
     def target(key: str, label: str, x: float) -> Target:
         T = np.eye(4)
         T[0, 3] = x
-        return Target(key, label, 1.0, T, (0.1, 0.03, 0.02), {})
+        return Target(key, label, 1.0, T, (0.1, 0.03, 0.02))
 
     with JobStore(tmp_path) as store:
         book = JobBook(store, "logs")
@@ -122,26 +122,26 @@ def test_a_log_skipped_for_its_neighbours_is_tried_again_once_one_has_gone(
     import numpy as np
 
     from controller.jobbook import RETRY_BLOCKED_MAX, JobBook
-    from states.faults import Fault, FaultCause, fault_text
+    from states.faults import Fault, FaultCause
     from states.services import Target
 
     def log(key: str) -> Target:
-        return Target(key, f"log-{key}", 1.0, np.eye(4), (1.0, 0.1, 0.1), {})
+        return Target(key, f"log-{key}", 1.0, np.eye(4), (1.0, 0.1, 0.1))
 
-    blocked = fault_text(
-        Fault(FaultCause.IK_UNREACHABLE, "Plan", "log grasp: ik_unreachable (7 jaws_on_neighbour)")
+    blocked = Fault(
+        FaultCause.IK_UNREACHABLE, "Plan", "log grasp: ik_unreachable (7 jaws_on_neighbour)"
     )
     with JobStore(tmp_path) as store:
         book = JobBook(store, "logs")
 
-        def work(key: str, status: str, fault: str = "") -> None:
+        def work(key: str, status: str, fault: Fault | str = "") -> None:
             job = book.create(log(key))
             book.activate(job.id, log(key))
             book.finish(job.id, status, 90.0 if status == "done" else None, "g0", fault)
             time.sleep(0.01)  # finished_ts orders the jobs
 
         work("1", "skipped", blocked)
-        work("2", "skipped", "collision_risk in Approach: jaws")
+        work("2", "skipped", Fault(FaultCause.COLLISION_RISK, "Approach", "jaws"))
         assert book.given_up(log("1"), keys_stable=True)  # nothing changed yet
         work("3", "done")
         assert not book.given_up(log("1"), keys_stable=True)  # a neighbour has gone
@@ -162,7 +162,7 @@ def _tool(key: str, label: str, x_m: float, y_m: float = 0.0) -> Any:
 
     T = np.eye(4)
     T[0, 3], T[1, 3] = x_m, y_m
-    return Target(key, label, 0.8, T, (0.2, 0.03, 0.02), {})
+    return Target(key, label, 0.8, T, (0.2, 0.03, 0.02))
 
 
 def test_a_pending_tool_is_found_where_it_was_last_seen(tmp_path: Path) -> None:
@@ -204,13 +204,16 @@ def test_a_tool_that_fell_while_carried_is_not_another_class_at_its_old_place(
     """After a slip in transfer the job's object may lie anywhere (in another bin): a tool
     of another class where it was seen is not it; one of its own class near it still is."""
     from controller.jobbook import JobBook
+    from states.faults import Fault, FaultCause
     from states.perceive import match_target
 
     with JobStore(tmp_path) as store:
         book = JobBook(store, "tool_sorting")
         job = book.create(_tool("f1d0", "hammer", 0.50))
         book.activate(job.id, _tool("f1d0", "hammer", 0.50))
-        book.requeue(job.id, "slip in Work_Transfer_Carry: object lost in transfer")
+        book.requeue(
+            job.id, Fault(FaultCause.SLIP, "Work_Transfer_Carry", "object lost in transfer")
+        )
         pending = book.next_pending()
         assert pending is not None
         assert pending.last_fault.startswith("slip in Work_Transfer_Carry")
@@ -251,3 +254,42 @@ def test_fault_text_round_trips_to_its_cause_and_state() -> None:
     assert fault_origin(fault_text(Fault(FaultCause.TIMEOUT, "Plan"))) == ("timeout", "Plan")
     assert fault_origin("attempt budget spent") == ("", "")
     assert fault_origin(None) == ("", "")
+
+
+def test_a_fault_is_stored_with_its_cause_and_a_schema_1_store_is_migrated(
+    tmp_path: Path,
+) -> None:
+    """The store keeps a fault's cause and state beside its text (nothing reads them back
+    from the text); a store written by schema 1 (text only) gets them when it is opened."""
+    import sqlite3
+
+    from states.faults import Fault, FaultCause
+
+    with JobStore(tmp_path) as store:
+        job = store.add("tools", "hammer", "k1")
+        store.activate(job.id)
+        store.record_fault(job.id, Fault(FaultCause.COORDINATE_DRIFT, "Grasp_Verify", "wide"))
+        store.requeue(job.id, Fault(FaultCause.SLIP, "Work_Transfer_Carry", "lost"))
+        rec = store.get(job.id)
+        assert (rec.last_cause, rec.last_fault_state) == (FaultCause.SLIP, "Work_Transfer_Carry")
+        assert store.fault_causes(job.id) == [FaultCause.COORDINATE_DRIFT]
+        store.activate(job.id)
+        store.requeue(job.id, "controller stopped")  # a note, not a fault
+        assert store.get(job.id).last_cause is None
+        store.activate(job.id)
+        store.requeue(job.id, Fault(FaultCause.SLIP, "Grasp_Lift"))
+    conn = sqlite3.connect(tmp_path / JobStore.FILE_NAME)
+    for stmt in (
+        "ALTER TABLE jobs DROP COLUMN last_cause",
+        "ALTER TABLE jobs DROP COLUMN last_fault_state",
+        "ALTER TABLE job_events DROP COLUMN cause",
+        "UPDATE meta SET value='1' WHERE key='schema_version'",
+    ):
+        conn.execute(stmt)
+    conn.commit()
+    conn.close()
+    with JobStore(tmp_path) as store:
+        rec = store.get(job.id)
+        assert (rec.last_cause, rec.last_fault_state) == (FaultCause.SLIP, "Grasp_Lift")
+        assert store.fault_causes(job.id) == [FaultCause.COORDINATE_DRIFT]
+        assert store.integrity_ok()

@@ -177,7 +177,8 @@ def test_ground_truth_perception_localises_from_masks_and_depth(tmp_path: Path) 
         assert length >= width > 0.0
         assert 0.0 < height < 0.1
         assert abs(float(t.T_base_obj[2, 2]) - 1.0) < 1e-9  # yaw only: the tool lies flat
-        assert len(t.data["points_base_m"]) > 40
+        assert t.seen.points_base_m is not None
+        assert len(t.seen.points_base_m) > 40
 
 
 def _in_bin(pose: list[list[float]], bin_spec: Any) -> bool:
