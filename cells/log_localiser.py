@@ -27,6 +27,9 @@ from numpy.typing import NDArray
 
 from common.errors import PlanningError
 from drivers.base import RGBDFrame
+from perception.geometry import DepthConfig
+from perception.localize import LogLocalizerConfig
+from perception.registration import ModelCloud
 from states.services import Seen, Target
 
 log = structlog.get_logger()
@@ -78,7 +81,7 @@ class LogLocaliser:
         self._erode_model_px = model_mask_erode_px
         self._mask_cfg = mask_config
         self._n = model_points
-        self._models: dict[int, Any] = {}
+        self._models: dict[int, ModelCloud] = {}
         self._same = (same_pose_m, same_pose_rad)
         self._decided: dict[int, FloatArray] = {}  # instance -> last unambiguous T_base_log
         self.last_detail = ""
@@ -94,9 +97,7 @@ class LogLocaliser:
         a = rotation_angle_rad(T_base_log[:3, :3], T0[:3, :3])
         return d <= self._same[0] and a <= self._same[1]
 
-    def _model(self, iid: int) -> Any:
-        from perception.registration import ModelCloud
-
+    def _model(self, iid: int) -> ModelCloud:
         if iid not in self._models:
             self._models[iid] = ModelCloud.from_mesh(
                 self._catalogue[iid].scanned_mesh, self._n, seed=iid
@@ -157,10 +158,7 @@ class LogLocaliser:
         self.last_detail = "; ".join(poor)
         return targets, self.last_detail
 
-    def _loc_cfg(self) -> Any:
-        from perception.geometry import DepthConfig
-        from perception.localize import LogLocalizerConfig
-
+    def _loc_cfg(self) -> LogLocalizerConfig:
         if self._detector is None:
             return LogLocalizerConfig()
         return LogLocalizerConfig(depth=DepthConfig(erode_px=self._erode_model_px))
