@@ -105,6 +105,16 @@ def _shipped_weights(cell: str) -> Path:
     return matches[0]
 
 
+def _show(res: dict[str, Any], args: argparse.Namespace, fmt: Callable[[Any], str]) -> int:
+    """Print a benchmark's result as text (or JSON with ``--json``); exit status 0."""
+    _print(res, args.json, fmt(res))
+    return 0
+
+
+def _key_values(res: dict[str, Any]) -> str:
+    return "  ".join(f"{k}={v}" for k, v in res.items())
+
+
 def cmd_bench_rsi(args: argparse.Namespace) -> int:
     """RSI driver against the emulator: response latency and late answers."""
     from bench.rsi import format_rsi_bench, run_rsi_bench
@@ -120,54 +130,42 @@ def cmd_bench_trajectory(args: argparse.Namespace) -> int:
     """ruckig against the quintic baseline at equal limits."""
     from bench.trajectory import bench_trajectory, format_trajectory_bench
 
-    res = bench_trajectory(args.moves, args.seed)
-    _print(res, args.json, format_trajectory_bench(res))
-    return 0
+    return _show(bench_trajectory(args.moves, args.seed), args, format_trajectory_bench)
 
 
 def cmd_bench_grasp_logs(args: argparse.Namespace) -> int:
     """MOEA/D log grasps: seconds per log and hypervolume against NSGA-II."""
     from bench.grasp_logs import bench_grasp_logs, format_grasp_bench
 
-    res = bench_grasp_logs(args.logs, args.seed)
-    _print(res, args.json, format_grasp_bench(res))
-    return 0
+    return _show(bench_grasp_logs(args.logs, args.seed), args, format_grasp_bench)
 
 
 def cmd_bench_physics(args: argparse.Namespace) -> int:
     """Physics steps per second of a simulated cell."""
     from bench.physics import bench_physics
 
-    res = bench_physics(args.cell, args.seconds)
-    _print(res, args.json, "  ".join(f"{k}={v}" for k, v in res.items()))
-    return 0
+    return _show(bench_physics(args.cell, args.seconds), args, _key_values)
 
 
 def cmd_bench_render(args: argparse.Namespace) -> int:
     """Render milliseconds per frame of the simulated D435i."""
     from bench.render import bench_render
 
-    res = bench_render(args.frames)
-    _print(res, args.json, "  ".join(f"{k}={v}" for k, v in res.items()))
-    return 0
+    return _show(bench_render(args.frames), args, _key_values)
 
 
 def cmd_bench_localize(args: argparse.Namespace) -> int:
     """Calibrate from rendered views, then localise tools against ground truth."""
     from bench.geo import bench_localize, format_localize
 
-    res = bench_localize(args.points, args.seed)
-    _print(res, args.json, format_localize(res))
-    return 0
+    return _show(bench_localize(args.points, args.seed), args, format_localize)
 
 
 def cmd_bench_registration(args: argparse.Namespace) -> int:
     """Register scanned log meshes to rendered scene clouds."""
     from bench.geo import bench_registration, format_registration
 
-    res = bench_registration(args.logs, args.seed)
-    _print(res, args.json, format_registration(res))
-    return 0
+    return _show(bench_registration(args.logs, args.seed), args, format_registration)
 
 
 def cmd_bench_perception(args: argparse.Namespace) -> int:

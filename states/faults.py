@@ -71,12 +71,10 @@ def failure_category(cause: FaultCause) -> str:
     return "other"
 
 
-_MOTION = (
-    FaultCause.COLLISION_RISK,
-    FaultCause.DRIVER_FAULT,
-    FaultCause.TIMEOUT,
-    FaultCause.OPERATOR_STOP,
-)
+# A device call (the jaws): it may fault, time out or be stopped by the operator.
+_DEVICE = (FaultCause.DRIVER_FAULT, FaultCause.TIMEOUT, FaultCause.OPERATOR_STOP)
+# A motion may also come too close to something.
+_MOTION = (FaultCause.COLLISION_RISK, *_DEVICE)
 
 # Which causes each working state can raise by itself (``estop`` can arrive anywhere).
 FAULTS_BY_STATE: dict[str, tuple[FaultCause, ...]] = {
@@ -96,7 +94,7 @@ FAULTS_BY_STATE: dict[str, tuple[FaultCause, ...]] = {
     ),
     "Approach": (FaultCause.COORDINATE_DRIFT, *_MOTION),
     "Grasp_Open": (FaultCause.COORDINATE_DRIFT, *_MOTION),
-    "Grasp_Close": (FaultCause.DRIVER_FAULT, FaultCause.TIMEOUT, FaultCause.OPERATOR_STOP),
+    "Grasp_Close": _DEVICE,
     "Grasp_Verify": (
         FaultCause.COORDINATE_DRIFT,
         FaultCause.SLIP,
@@ -105,11 +103,7 @@ FAULTS_BY_STATE: dict[str, tuple[FaultCause, ...]] = {
     ),
     "Grasp_Lift": (FaultCause.SLIP, *_MOTION),
     "Work_Transfer_Carry": (FaultCause.SLIP, *_MOTION),
-    "Work_Transfer_Release": (
-        FaultCause.DRIVER_FAULT,
-        FaultCause.TIMEOUT,
-        FaultCause.OPERATOR_STOP,
-    ),
+    "Work_Transfer_Release": _DEVICE,
     "Work_Mill_Present": (FaultCause.SLIP, FaultCause.IK_UNREACHABLE, *_MOTION),
     "Work_Mill_Cut": (FaultCause.SLIP, FaultCause.COORDINATE_DRIFT, *_MOTION),
     "Work_Mill_Retract": _MOTION,

@@ -5,10 +5,12 @@ The substates live together here because they share the grasp spec and its check
 
 from __future__ import annotations
 
-from drivers.base import GripperStatus
+from abc import abstractmethod
+
+from drivers.base import Gripper, GripperStatus
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
-from states.services import GraspSpec
+from states.services import CellPlan, GraspSpec
 from states.table import Event
 
 
@@ -16,19 +18,29 @@ def _spec(ctx: StepContext) -> GraspSpec | None:
     return ctx.run.plan.grasp if ctx.run.plan is not None else None
 
 
-class GraspOpen(State):
+class _GripperStep(State):
+    """A grasp substate that works with the plan's grasp spec and its gripper."""
+
+    def on_enter(self, ctx: StepContext) -> Outcome:
+        """The plan's grasp and its gripper, then ``step``."""
+        plan, spec = ctx.run.plan, _spec(ctx)
+        if plan is None or spec is None:
+            return self.fail(FaultCause.COORDINATE_DRIFT, "no grasp in the plan")
+        return self.step(ctx, plan, spec, ctx.services.devices.gripper(spec.gripper_role))
+
+    @abstractmethod
+    def step(self, ctx: StepContext, plan: CellPlan, spec: GraspSpec, g: Gripper) -> Outcome:
+        """Do the substate's step with the gripper ``g`` that ``spec`` names."""
+
+
+class GraspOpen(_GripperStep):
     """Open the jaws at the pregrasp, then descend onto the object with them open: the
     arm never comes down on an object with closed jaws (a slip may have left them shut)."""
 
     path = "Grasp_Open"
 
-    def on_enter(self, ctx: StepContext) -> Outcome:
+    def step(self, ctx: StepContext, plan: CellPlan, spec: GraspSpec, g: Gripper) -> Outcome:
         """Open, then run the plan's descent."""
-        plan = ctx.run.plan
-        spec = _spec(ctx)
-        if plan is None or spec is None:
-            return self.fail(FaultCause.COORDINATE_DRIFT, "no grasp in the plan")
-        g = ctx.services.devices.gripper(spec.gripper_role)
         _, fault = self.driver_call(ctx, lambda: g.open(spec.open_width_m, ctx.remaining_s()))
         if fault:
             return fault
@@ -36,17 +48,13 @@ class GraspOpen(State):
         return fault or Outcome(Event.OPENED)
 
 
-class GraspClose(State):
+class GraspClose(_GripperStep):
     """Close with the planned force."""
 
     path = "Grasp_Close"
 
-    def on_enter(self, ctx: StepContext) -> Outcome:
+    def step(self, ctx: StepContext, plan: CellPlan, spec: GraspSpec, g: Gripper) -> Outcome:
         """Close on the object."""
-        spec = _spec(ctx)
-        if spec is None:
-            return self.fail(FaultCause.COORDINATE_DRIFT, "no grasp in the plan")
-        g = ctx.services.devices.gripper(spec.gripper_role)
         res, fault = self.driver_call(
             ctx,
             lambda: g.grip(spec.grasp_width_m, spec.force_n, spec.speed_m_s, ctx.remaining_s()),
@@ -62,17 +70,13 @@ class GraspClose(State):
         return Outcome(Event.CLOSED)
 
 
-class GraspVerify(State):
+class GraspVerify(_GripperStep):
     """The jaws must rest on something of the expected width."""
 
     path = "Grasp_Verify"
 
-    def on_enter(self, ctx: StepContext) -> Outcome:
+    def step(self, ctx: StepContext, plan: CellPlan, spec: GraspSpec, g: Gripper) -> Outcome:
         """Check contact and width."""
-        spec = _spec(ctx)
-        if spec is None:
-            return self.fail(FaultCause.COORDINATE_DRIFT, "no grasp in the plan")
-        g = ctx.services.devices.gripper(spec.gripper_role)
         st, fault = self.driver_call(ctx, g.status)
         if fault:
             return fault

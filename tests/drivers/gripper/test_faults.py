@@ -8,33 +8,21 @@ from collections.abc import Iterator
 
 import pytest
 import structlog.testing
+from gripperrig import Rig, finray_rig
 
 from common.errors import DeviceUnavailable, DriverError, DriverProtocolError, DriverTimeout
-from drivers.gripper import FinRayGripper, FinRayGripperConfig, ModbusExceptionResponse
-from drivers.gripper.config import AxisConfig
+from drivers.gripper import FinRayGripper, ModbusExceptionResponse
 from drivers.gripper.framing import READ_INPUT_REGISTERS
 from drivers.gripper.units import AxisScale
-from drivers.sim.gripper_emulator import EmulatedAxis, GripperEmulator, LinkFault
-from drivers.sim.plants import KinematicJawPlant
+from drivers.sim.gripper_emulator import LinkFault
 
 FAST = AxisScale(0.010, 0.120, speed_min_m_s=0.05, speed_max_m_s=1.0, force_max_n=15.47)
-Rig = tuple[GripperEmulator, KinematicJawPlant, FinRayGripper]
 
 
 @pytest.fixture
 def rig() -> Iterator[Rig]:
-    plant = KinematicJawPlant(0.119, 0.010, 0.120)
-    emu = GripperEmulator([EmulatedAxis(9, plant, scale=FAST)])
-    emu.start()
-    axis = AxisConfig(scale=FAST, poll_period_s=0.005, open_speed_m_s=1.0)
-    line = emu.line_config(timeout_s=0.1, retries=1)
-    gripper = FinRayGripper(FinRayGripperConfig(line=line, axis=axis))
-    gripper.connect(timeout_s=5.0)
-    try:
-        yield emu, plant, gripper
-    finally:
-        gripper.close()
-        emu.stop()
+    with finray_rig(FAST, line_timeout_s=0.1, connect=True) as r:
+        yield r
 
 
 def _works(g: FinRayGripper) -> bool:

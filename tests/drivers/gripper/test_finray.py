@@ -9,33 +9,20 @@ from collections.abc import Iterator
 
 import pytest
 import structlog.testing
+from gripperrig import Rig, finray_rig
 
 from common.errors import ConfigError, DeviceUnavailable, DriverError, DriverTimeout
-from drivers.gripper import FinRayGripper, FinRayGripperConfig, finray_config_from_mapping
-from drivers.gripper.config import AxisConfig
+from drivers.gripper import FinRayGripper, finray_config_from_mapping
 from drivers.gripper.registers import ActionRequest
 from drivers.gripper.units import AxisScale
-from drivers.sim.gripper_emulator import EmulatedAxis, GripperEmulator
-from drivers.sim.plants import KinematicJawPlant
 
 FAST = AxisScale(0.010, 0.120, speed_min_m_s=0.02, speed_max_m_s=1.0, force_max_n=15.47)
-Rig = tuple[GripperEmulator, KinematicJawPlant, FinRayGripper]
 
 
 @pytest.fixture
 def rig() -> Iterator[Rig]:
-    plant = KinematicJawPlant(0.119, 0.010, 0.120)
-    emu = GripperEmulator([EmulatedAxis(9, plant, scale=FAST)])
-    emu.start()
-    axis = AxisConfig(scale=FAST, poll_period_s=0.005, open_speed_m_s=1.0)
-    gripper = FinRayGripper(
-        FinRayGripperConfig(line=emu.line_config(timeout_s=0.2, retries=1), axis=axis)
-    )
-    try:
-        yield emu, plant, gripper
-    finally:
-        gripper.close()
-        emu.stop()
+    with finray_rig(FAST, line_timeout_s=0.2, connect=False) as r:
+        yield r
 
 
 def test_connect_activates_and_reports_open(rig: Rig) -> None:

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from rsiconfig import loopback_rsi_config
 
 from common.errors import DriverError, DriverTimeout
 from drivers.base import Arm, DigitalOut, JointPath, MotionOutcome
@@ -26,23 +27,9 @@ LIMIT_DEG = 15.0
 
 
 def _config(**kw: Any) -> RsiConfig:
-    fields: dict[str, Any] = {
-        "name": "kuka_handling",
-        "listen_host": "127.0.0.1",
-        "listen_port": 0,
-        "robot_host": "127.0.0.1",
-        "cycle_s": 0.004,
-        "sentype": "ImFree",
-        "axiscorr_min_deg": (-LIMIT_DEG,) * 6,
-        "axiscorr_max_deg": (LIMIT_DEG,) * 6,
-        "max_velocity_deg_s": (90.0,) * 6,
-        "max_acceleration_deg_s2": (600.0,) * 6,
-        "max_jerk_deg_s3": (6000.0,) * 6,
-        "silent_cycles_fault": 100,
-        "digital_outputs": ("SpindleOn", "Feed"),
-    }
-    fields.update(kw)
-    return RsiConfig(**fields)
+    return loopback_rsi_config(
+        "kuka_handling", LIMIT_DEG, **{"digital_outputs": ("SpindleOn", "Feed"), **kw}
+    )
 
 
 def _assert_axiscorr_kept(emu: RsiEmulator, cfg: RsiConfig) -> None:

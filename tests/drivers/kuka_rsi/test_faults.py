@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from rsiconfig import loopback_rsi_config
 
 from drivers.base import JointPath, MotionOutcome
 from drivers.kuka_rsi import KukaRsiDriver, RsiConfig
@@ -36,22 +37,7 @@ Filter = Callable[[int, bytes], Sequence[bytes]]
 
 
 def _config(**kw: Any) -> RsiConfig:
-    fields: dict[str, Any] = {
-        "name": "kuka_milling",
-        "listen_host": "127.0.0.1",
-        "listen_port": 0,
-        "robot_host": "127.0.0.1",
-        "cycle_s": 0.004,
-        "sentype": "ImFree",
-        "axiscorr_min_deg": (-LIMIT_DEG,) * 6,
-        "axiscorr_max_deg": (LIMIT_DEG,) * 6,
-        "max_velocity_deg_s": (90.0,) * 6,
-        "max_acceleration_deg_s2": (600.0,) * 6,
-        "max_jerk_deg_s3": (6000.0,) * 6,
-        "silent_cycles_fault": 100,
-    }
-    fields.update(kw)
-    return RsiConfig(**fields)
+    return loopback_rsi_config("kuka_milling", LIMIT_DEG, **kw)
 
 
 class Rig:
