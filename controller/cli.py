@@ -49,7 +49,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     cfg = load_config(Path(args.config))
     factory = None
-    if args.sim:
+    if args.sim and cfg.sim.backend != "fakes":  # the fakes need no simulator (runner's own)
         from controller.simwiring import sim_factory
 
         factory = sim_factory

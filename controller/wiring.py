@@ -35,14 +35,13 @@ from cells.fakes import (
     FakeWorld,
     FaultInjector,
 )
-from cells.perception import CellPerception, ToolPerceptionConfig
-from cells.tool_planner import ToolPlanner, ToolPlannerConfig
 from common.errors import CellError, ConfigError, DriverError
 from controller.config import CellConfig
-from planning.tool_grasp import TOOL_CLASSES
 from states.services import RecoveryPolicy, Services
 
 if TYPE_CHECKING:
+    from cells.perception import CellPerception
+    from cells.tool_planner import ToolPlanner, ToolPlannerConfig
     from perception.infer import Detector
 
 # The model each cell loads when ``perception.weights`` is not set.
@@ -193,6 +192,8 @@ def tool_planner_config(
     bins_base_m: Mapping[str, tuple[float, float, float]],
 ) -> ToolPlannerConfig:
     """``ToolPlannerConfig`` from the devices (roles), the robot's home and the bins."""
+    from cells.tool_planner import ToolPlannerConfig
+
     robots = robots_table(cfg)
     picker = next(e for e in entries if e.kind == "aubo")
     gripper = next((e for e in entries if e.kind == "finray"), None)
@@ -246,6 +247,12 @@ def build_real_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) ->
     The log cell is not wired (its planner is still landing); ``ground_truth`` needs the
     simulator's masks. Both are ``CellError`` / ``ConfigError`` before anything connects.
     """
+    # The perception and planning stacks (OpenCV, trimesh, torch) load here, not when the
+    # process starts: `cellctl status` and a fakes run stay quick to start.
+    from cells.perception import CellPerception, ToolPerceptionConfig
+    from cells.tool_planner import ToolPlanner
+    from planning.tool_grasp import TOOL_CLASSES
+
     if cfg.cell.kind != "tools":
         raise CellError(f"{cfg.source_file}: the real log cell is not wired yet")
     if cfg.perception.source != "model":
