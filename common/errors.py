@@ -50,6 +50,12 @@ class DriverProtocolError(DriverError):
         super().__init__(message, device)
 
 
+class RefusedMarkup(DriverProtocolError):
+    """Bytes that no honest peer of the protocol sends and a parser must never see: a
+    non-ASCII document (UTF-16, a byte-order mark), markup declarations, processing
+    instructions, a wrong first element, or nesting deeper than the protocol has."""
+
+
 class ModbusExceptionResponse(DriverProtocolError):
     """A Modbus slave answered with an exception; ``exception_code`` and ``function`` say
     which, ``data`` holds the frame."""
@@ -94,6 +100,19 @@ class ControlError(CellError):
     def __init__(self, message: str, socket: Path | None = None) -> None:
         self.socket = socket
         super().__init__(message)
+
+
+class RunDirBusy(CellError):
+    """Another live process holds the run directory's lock; ``holder`` says who, as the
+    lock file records it (pid and command), and nothing in the directory was touched."""
+
+    def __init__(self, run_dir: Path, holder: str) -> None:
+        self.run_dir = run_dir
+        self.holder = holder
+        super().__init__(
+            f"{run_dir}: in use by another cellctl ({holder}); stop it first, or use "
+            "another run directory"
+        )
 
 
 class ReportError(CellError):

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
 
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
@@ -18,6 +19,20 @@ CELLCTL = str(VENV_BIN / "cellctl")
 # for the shared helpers (cellharness, ctlproc).
 sys.path.insert(0, str(REPO))
 sys.path.append(str(REPO / "tests"))
+
+
+# Property-based fuzzing: a few hundred fresh inputs per property in `make test` (new ones
+# each run: the examples are drawn afresh, and a failure found once is replayed from
+# .hypothesis/), and 100,000 with `pytest --hypothesis-profile=long`.
+_FUZZ = {"deadline": None, "suppress_health_check": [HealthCheck.too_slow]}
+settings.register_profile("default", max_examples=300, **_FUZZ)  # type: ignore[arg-type]
+settings.register_profile("long", max_examples=100_000, **_FUZZ)  # type: ignore[arg-type]
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Load the profile named by ``--hypothesis-profile`` (this conftest registers its
+    profiles after hypothesis's own plugin has read the option)."""
+    settings.load_profile(config.getoption("hypothesis_profile", None) or "default")
 
 
 def _timeouts(cell: str) -> str:

@@ -300,6 +300,8 @@ def _json_object(payload: bytes) -> dict[str, Any]:
         msg = json.loads(payload.decode("utf-8"))
     except (UnicodeDecodeError, ValueError) as exc:
         raise DriverProtocolError(f"payload is not JSON: {exc}", "aubo", payload) from exc
+    except RecursionError:  # a payload of a few kB nested deeper than the parser's stack
+        raise DriverProtocolError("payload nested too deep", "aubo", payload) from None
     if not isinstance(msg, dict):
         raise DriverProtocolError("JSON-RPC message is not an object", "aubo", payload)
     if msg.get("jsonrpc") != "2.0":

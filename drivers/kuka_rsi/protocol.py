@@ -5,13 +5,18 @@ Both directions live here so the driver and the robot emulator share one codec:
 - ``parse_rob`` / ``RobEncoder``: the robot's datagram (driver reads, emulator writes).
 - ``SenEncoder`` / ``parse_sen``: the sensor's answer (driver writes, emulator reads).
 
-Parsing uses a real XML parser (``xml.etree.ElementTree``) behind three guards: a size
-limit, a refusal of any ``<!`` (no DTD, no entity declarations, no comments, no CDATA:
-nothing RSI sends needs them, and entity expansion is the classic XML bomb), and strict
-checks of every number (finite) and of the IPOC (a short token of safe characters, so it
-can be echoed verbatim without escaping). Malformed input raises ``DriverProtocolError``
-carrying the bytes. Angles on the wire are degrees, lengths millimetres; this module
-converts nothing, the responder converts once at its boundary.
+Parsing uses a real XML parser (``xml.etree.ElementTree``) only on documents that pass
+the guards before it (``RefusedMarkup`` otherwise): a size limit; plain ASCII text (a UTF-16
+document, a byte-order mark or a NUL never reaches the parser, so no encoding declaration can
+hide markup from the byte checks); the first element is the expected root (``<Rob`` or
+``<Sen``), so there is no XML declaration; no ``<!`` and no ``<?`` anywhere (no DTD, no
+entity declarations, no comments, no CDATA, no processing instructions: nothing RSI sends
+needs them, and entity expansion is the classic XML bomb); and no nesting deeper than
+``MAX_DEPTH``. After it come strict checks of every number (finite) and of the IPOC (a
+short token of safe characters, so it can be echoed verbatim without escaping).
+Malformed input raises ``DriverProtocolError`` carrying the bytes. Angles on the wire
+are degrees, lengths millimetres; this module converts nothing, the responder converts
+once at its boundary.
 """
 
 from __future__ import annotations
@@ -22,11 +27,14 @@ import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from common.errors import DriverProtocolError
+from common.errors import DriverProtocolError, RefusedMarkup
 
 AXES = ("A1", "A2", "A3", "A4", "A5", "A6")
 CART = ("X", "Y", "Z", "A", "B", "C")
 DEFAULT_MAX_DATAGRAM_BYTES = 4096
+MAX_DEPTH = 2  # <Rob> / <AIPos>, <Sen> / <AK>: RSI has no element inside an element's child
+MAX_ELEMENTS = 64
+_PLAIN_ASCII = bytes(range(0x20, 0x7F)) + b"\t\r\n"
 _IPOC_RE = re.compile(r"[0-9A-Za-z_.:+\-]{1,32}")
 _NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,31}")
 _MICRO = 1_000_000
@@ -72,20 +80,34 @@ def _fail(message: str, data: bytes) -> DriverProtocolError:
     return DriverProtocolError(message, device="rsi", data=bytes(data[:256]))
 
 
+def _refuse(message: str, data: bytes) -> RefusedMarkup:
+    return RefusedMarkup(message, device="rsi", data=bytes(data[:256]))
+
+
 def _xml_root(data: bytes, root_tag: str, max_bytes: int) -> ET.Element | None:
     """Parse ``data`` to its root element; None for an empty datagram or empty root."""
     if len(data) > max_bytes:
         raise _fail(f"datagram of {len(data)} bytes exceeds {max_bytes}", data)
     if not data.strip(b" \t\r\n\x00"):
         return None
-    if b"<!" in data:
-        raise _fail("DTD, entity, comment or CDATA markup refused", data)
+    if data.translate(None, _PLAIN_ASCII):
+        raise _refuse("not plain ASCII text (UTF-16, a byte-order mark, NUL or 8-bit)", data)
+    start = data.lstrip(b" \t\r\n")
+    opened = start[1 : 1 + len(root_tag) + 1]
+    if not start.startswith(b"<") or opened.rstrip(b" \t\r\n/>") != root_tag.encode():
+        raise _refuse(f"does not start with <{root_tag}>", data)
+    if b"<!" in data or b"<?" in data:
+        raise _refuse("DTD, entity, comment, CDATA or processing instruction refused", data)
+    if data.count(b"<") > 2 * MAX_ELEMENTS:
+        raise _refuse(f"more than {MAX_ELEMENTS} elements", data)
     try:
         root = ET.fromstring(data)
     except (ET.ParseError, ValueError, UnicodeError, OverflowError) as exc:
         raise _fail(f"not well-formed XML: {exc}", data) from exc
-    if root.tag != root_tag:
+    if root.tag != root_tag:  # pragma: no cover - the first-element guard refuses it
         raise _fail(f"root element {root.tag!r} is not <{root_tag}>", data)
+    if any(len(child) for child in root):
+        raise _refuse(f"nested deeper than {MAX_DEPTH} levels", data)
     if len(root) == 0 and not (root.text or "").strip():
         return None
     return root

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
-from common.errors import DriverProtocolError
+from common.errors import DriverProtocolError, RefusedMarkup
 from drivers.kuka_rsi.config import RsiConfig
 from drivers.kuka_rsi.protocol import SenEncoder, parse_rob
 from drivers.kuka_rsi.shared import (
@@ -170,8 +170,8 @@ class _Responder:
         try:
             frame = parse_rob(bytes(self.view[:n]), self.cfg.max_datagram_bytes)
         except DriverProtocolError as exc:
-            c[MALFORMED] += 1
-            self._dropped("malformed", str(exc))
+            c[MALFORMED] += 1  # refused markup counts here too, and by its own kind below
+            self._dropped("refused" if isinstance(exc, RefusedMarkup) else "malformed", str(exc))
             return
         if frame is None:
             c[EMPTY] += 1

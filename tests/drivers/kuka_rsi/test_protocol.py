@@ -6,7 +6,7 @@ import random
 
 import pytest
 
-from common.errors import DriverProtocolError
+from common.errors import DriverProtocolError, RefusedMarkup
 from drivers.kuka_rsi.protocol import (
     RobEncoder,
     SenEncoder,
@@ -51,9 +51,9 @@ def test_empty_first_frame_is_dropped(data: bytes) -> None:
     ("data", "why"),
     [
         (b"<Rob><AIPos A1='1'/>", "well-formed"),
-        (b'<!DOCTYPE r [<!ENTITY a "aaaa">]><Rob>&a;</Rob>', "DTD"),
+        (b'<!DOCTYPE r [<!ENTITY a "aaaa">]><Rob>&a;</Rob>', "does not start with <Rob>"),
         (b"<Rob><!-- c --><IPOC>1</IPOC></Rob>", "DTD"),
-        (b"<Sen><IPOC>1</IPOC></Sen>", "root element"),
+        (b"<Sen><IPOC>1</IPOC></Sen>", "does not start with <Rob>"),
         (ROB.replace(b'A2="-90.0"', b'A2="nan"', 1), "not finite"),
         (ROB.replace(b'A2="-90.0"', b'A2="x"', 1), "not a number"),
         (ROB.replace(b' A6="-1.5"/><ASPos', b"/><ASPos", 1), "AIPos.A6 missing"),
@@ -62,7 +62,7 @@ def test_empty_first_frame_is_dropped(data: bytes) -> None:
         (ROB.replace(b"<IPOC>4208236</IPOC>", b""), "IPOC> missing"),
         (ROB.replace(b'D="3"', b'D="-1"'), "count"),
         (ROB + b" " * 5000, "exceeds"),
-        (b"\xff\xfe<Rob>", "well-formed"),
+        (b"\xff\xfe<Rob>", "ASCII"),
     ],
 )
 def test_malformed_rob_raises_protocol_error_with_bytes(data: bytes, why: str) -> None:
@@ -70,6 +70,44 @@ def test_malformed_rob_raises_protocol_error_with_bytes(data: bytes, why: str) -
     with pytest.raises(DriverProtocolError, match=why) as info:
         parse_rob(data)
     assert info.value.data == data[:256]
+
+
+def _utf16_entity_bomb() -> bytes:
+    """The datagram of the report: no ``<!`` byte pair, and 1 MB of A1 once expanded."""
+
+    def body(i: int) -> str:
+        return f"&e{i - 1};" * 10 if i else "9" * 10
+
+    levels = "".join(f'<!ENTITY e{i} "{body(i)}">' for i in range(6))
+    text = (
+        f'<?xml version="1.0" encoding="UTF-16"?><!DOCTYPE Rob [{levels}]>'
+        '<Rob><AIPos A1="&e5;" A2="0" A3="0" A4="0" A5="0" A6="0"/><IPOC>1</IPOC></Rob>'
+    )
+    return text.encode("utf-16")
+
+
+@pytest.mark.parametrize(
+    ("data", "why"),
+    [
+        (_utf16_entity_bomb(), "ASCII"),
+        (ROB.decode().encode("utf-16-le"), "ASCII"),
+        (b"\xef\xbb\xbf" + ROB, "ASCII"),
+        (b'<?xml version="1.0"?>' + ROB, "does not start with <Rob>"),
+        (ROB.replace(b"<IPOC>", b"<?pi x?><IPOC>"), "processing instruction"),
+        (ROB.replace(b"<IPOC>", b"<![CDATA[x]]><IPOC>"), "CDATA"),
+        (b"<Robot><IPOC>1</IPOC></Robot>", "does not start with <Rob>"),
+        (b"<Rob>" + b"<a/>" * 130 + b"</Rob>", "more than 64 elements"),
+        (b"<Rob>" + b"<a>" * 40 + b"</a>" * 40 + b"</Rob>", "nested deeper"),
+        (ROB.replace(b"<IPOC>", b"<X><Y/></X><IPOC>"), "nested deeper"),
+    ],
+)
+def test_hostile_markup_is_refused_before_the_parser(data: bytes, why: str) -> None:
+    """UTF-16, byte-order marks, declarations, processing instructions, a wrong first
+    element, too many elements and nesting are ``RefusedMarkup`` (counted apart by the
+    responder), never parsed."""
+    with pytest.raises(RefusedMarkup, match=why):
+        parse_rob(data)
+    assert len(_utf16_entity_bomb()) < 1000
 
 
 def test_sen_roundtrip_with_stop_and_outputs() -> None:
