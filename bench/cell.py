@@ -57,6 +57,7 @@ from bench.score import (
     score_log_jobs,
     score_tool_scene,
 )
+from controller.rundir import RunDirLock
 
 log = structlog.get_logger()
 
@@ -388,12 +389,21 @@ def _score_scene(
 
 def bench_cell(args: argparse.Namespace) -> dict[str, Any]:
     """Run every scene (``args.workers`` at a time), score them, aggregate."""
-    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
     out = Path(args.out or f"runs/bench/{args.cell}-{args.scenario}-{args.seed}")
-    out.mkdir(parents=True, exist_ok=True)
+    with RunDirLock(out, "cellctl bench cell"):
+        return _bench_cell_locked(args, out)
+
+
+def _bench_cell_locked(args: argparse.Namespace, out: Path) -> dict[str, Any]:
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
     def one(spec: SceneSpec) -> dict[str, Any]:
+        if args.rescore:
+            # A scene's own controller may outlive a killed benchmark: rescoring stops
+            # at a scene that is still running rather than score it under its feet (a
+            # scene not run yet is run below, by a child that takes the lock itself).
+            RunDirLock(Path(spec.run_dir), "cellctl bench cell --rescore").acquire().release()
         scored_file = Path(spec.run_dir) / "scored.json"
         scene_file = Path(spec.run_dir) / "scene.json"
         if args.rescore and not scored_file.exists() and scene_file.exists():

@@ -1,6 +1,7 @@
 """``cellctl``: the command line. Every user mistake is one clear message, never a traceback.
 
-Exit status: 0 ok, 1 the run or command failed, 2 bad usage or bad config.
+Exit status: 0 ok, 1 the run or command failed, 2 bad usage, bad config or a run
+directory in use by another live cellctl.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from common.errors import CellError, ConfigError
+from common.errors import CellError, ConfigError, RunDirBusy
 from controller.config import load_config
 from controller.control import COMMANDS, send_command
 from controller.jobs import JobStore
@@ -184,6 +185,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return func(args)
     except ConfigError as exc:
         print(f"cellctl: config error: {exc}", file=sys.stderr)
+        return 2
+    except RunDirBusy as exc:
+        print(f"cellctl: {exc}", file=sys.stderr)
         return 2
     except CellError as exc:
         print(f"cellctl: {exc}", file=sys.stderr)

@@ -22,6 +22,7 @@ from controller.jobbook import JobBook
 from controller.jobs import JobStore
 from controller.logs import CONTEXT, configure_logging, shutdown_logging
 from controller.machine import CellMachine
+from controller.rundir import RunDirLock
 from controller.wiring import Wiring, WiringFactory, build_fake_services, build_real_services
 from states.registry import build_states
 from states.services import JobStatus, Services
@@ -107,7 +108,22 @@ def run_cell(
 ) -> RunSummary:
     """Run the cell until ``Done`` or ``Failed`` (``EStop`` waits for ``reset``)."""
     run_dir = opts.run_dir
-    run_dir.mkdir(parents=True, exist_ok=True)
+    # Before anything in the directory is read or written: a second controller must not
+    # requeue or recover the live one's jobs.
+    lock = RunDirLock(run_dir, f"cellctl run ({cfg.cell.name})").acquire()
+    try:
+        return _run_locked(cfg, opts, wiring_factory, on_machine)
+    finally:
+        lock.release()
+
+
+def _run_locked(
+    cfg: CellConfig,
+    opts: RunOptions,
+    wiring_factory: WiringFactory | None,
+    on_machine: Callable[[CellMachine, Wiring], None] | None,
+) -> RunSummary:
+    run_dir = opts.run_dir
     configure_logging(
         opts.log_dir or cfg.logging.dir,
         cfg.logging.file_name,
