@@ -3,6 +3,11 @@
 Mode 0600, nothing on the network. One JSON object per line each way:
 ``{"cmd": "status"}`` → ``{"ok": true, ...}``. Commands: status, pause, resume, stop,
 estop, reset, skip.
+
+Each connection is served on its own thread, up to ``MAX_CLIENTS`` at once, and each
+request has one deadline for all of its reading (``request_deadline_s``): a client that
+connects and says nothing, or trickles bytes, holds only its own thread until then, so an
+``estop`` from another client never waits behind it.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ import json
 import os
 import socket
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -25,6 +31,8 @@ log = structlog.get_logger()
 SOCKET_NAME = "control.sock"
 COMMANDS = ("status", "pause", "resume", "stop", "estop", "reset", "skip")
 MAX_REQUEST_BYTES = 4096
+MAX_CLIENTS = 16
+REQUEST_DEADLINE_S = 2.0
 
 
 def socket_path(run_dir: Path) -> Path:
@@ -35,9 +43,17 @@ def socket_path(run_dir: Path) -> Path:
 class ControlServer:
     """Serves operator commands by calling ``handler(cmd) -> reply`` on its own thread."""
 
-    def __init__(self, run_dir: Path, handler: Callable[[str], dict[str, Any]]) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        handler: Callable[[str], dict[str, Any]],
+        request_deadline_s: float = REQUEST_DEADLINE_S,
+        max_clients: int = MAX_CLIENTS,
+    ) -> None:
         self.path = socket_path(run_dir)
         self._handler = handler
+        self._deadline_s = request_deadline_s
+        self._slots = threading.BoundedSemaphore(max_clients)
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -89,14 +105,24 @@ class ControlServer:
                 continue
             except OSError:
                 return
+            if not self._slots.acquire(blocking=False):
+                _reply(conn, {"ok": False, "detail": "too many operator connections"})
+                conn.close()
+                continue
+            threading.Thread(
+                target=self._client, args=(conn,), name="control-client", daemon=True
+            ).start()
+
+    def _client(self, conn: socket.socket) -> None:
+        try:
             with conn:
-                conn.settimeout(2.0)
                 try:
-                    reply = self._answer(_read_line(conn))
+                    reply = self._answer(_read_line(conn, time.monotonic() + self._deadline_s))
                 except (OSError, ValueError) as exc:
                     reply = {"ok": False, "detail": f"bad request: {exc}"}
-                with contextlib.suppress(OSError):
-                    conn.sendall(json.dumps(reply).encode() + b"\n")
+                _reply(conn, reply)
+        finally:
+            self._slots.release()
 
     def _answer(self, line: bytes) -> dict[str, Any]:
         try:
@@ -113,10 +139,25 @@ class ControlServer:
             return {"ok": False, "detail": str(exc)}
 
 
-def _read_line(conn: socket.socket) -> bytes:
+def _reply(conn: socket.socket, reply: dict[str, Any]) -> None:
+    with contextlib.suppress(OSError):
+        conn.settimeout(1.0)
+        conn.sendall(json.dumps(reply).encode() + b"\n")
+
+
+def _read_line(conn: socket.socket, deadline: float | None = None) -> bytes:
+    """One line, or what came before EOF; ``deadline`` (monotonic) bounds the whole read."""
     buf = b""
     while b"\n" not in buf:
-        chunk = conn.recv(1024)
+        if deadline is not None:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise ValueError("no complete request before the deadline")
+            conn.settimeout(left)
+        try:
+            chunk = conn.recv(1024)
+        except TimeoutError:
+            raise ValueError("no complete request before the deadline") from None
         if not chunk:
             break
         buf += chunk

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import stat
 import subprocess
 import time
@@ -12,6 +13,7 @@ import pytest
 from conftest import CELLCTL, ENV
 from ctlproc import ctl, start_controller, wait_for_socket, wait_state
 
+from controller.control import COMMANDS, ControlServer, send_command
 from controller.jobs import JobStore
 
 
@@ -101,3 +103,69 @@ def test_stale_socket_is_replaced(sock_dir: Path) -> None:
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     assert json.loads(out.strip().splitlines()[-1])["done"] == 1
+
+
+def _connect(run_dir: Path) -> socket.socket:
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.connect(str(run_dir / "control.sock"))
+    return s
+
+
+def test_estop_does_not_wait_behind_a_silent_client(sock_dir: Path) -> None:
+    """Two clients hold connections without finishing a request (one silent, one
+    trickling half a line); an ``estop`` from a third is answered while both still wait,
+    and each of them gets its own 'deadline' answer afterwards."""
+    seen: list[str] = []
+    server = ControlServer(sock_dir, lambda cmd: seen.append(cmd) or {"ok": True}, 5.0)
+    server.start()
+    silent, trickle = _connect(sock_dir), _connect(sock_dir)
+    try:
+        trickle.sendall(b'{"cmd": "sta')
+        assert send_command(sock_dir, "estop", timeout_s=4.0) == {"ok": True}
+        assert seen == ["estop"]
+        for waiting in (silent, trickle):  # not answered yet: their deadline has not come
+            waiting.setblocking(False)
+            with pytest.raises(BlockingIOError):
+                waiting.recv(1)
+            waiting.setblocking(True)
+            waiting.settimeout(10.0)
+            reply = json.loads(waiting.makefile().readline())
+            assert reply["ok"] is False
+            assert "deadline" in reply["detail"]
+    finally:
+        silent.close()
+        trickle.close()
+        server.stop()
+    assert seen == ["estop"]
+
+
+def test_several_clients_are_served_at_once(sock_dir: Path) -> None:
+    """Eight clients at once, each with its own answer; a ninth beyond the limit of
+    clients is told so at once instead of queueing."""
+    import threading
+
+    gate = threading.Event()
+
+    def slow(cmd: str) -> dict[str, object]:
+        gate.wait(10.0)
+        return {"ok": True, "detail": cmd}
+
+    server = ControlServer(sock_dir, slow, 5.0, max_clients=8)
+    server.start()
+    conns = [_connect(sock_dir) for _ in range(8)]
+    try:
+        for i, c in enumerate(conns):
+            c.sendall(json.dumps({"cmd": COMMANDS[i % len(COMMANDS)]}).encode() + b"\n")
+        extra = _connect(sock_dir)
+        extra.settimeout(5.0)
+        assert "too many" in json.loads(extra.makefile().readline())["detail"]
+        extra.close()
+        gate.set()
+        for i, c in enumerate(conns):
+            c.settimeout(10.0)
+            assert json.loads(c.makefile().readline())["detail"] == COMMANDS[i % len(COMMANDS)]
+    finally:
+        gate.set()
+        for c in conns:
+            c.close()
+        server.stop()
