@@ -42,15 +42,17 @@ from drivers.base import (
     GripperStatus,
     GripResult,
 )
-from drivers.camera import RealSenseCamera
+from drivers.camera import RealSenseCamera, RealSenseConfig
 from drivers.gripper.rail import RailDualGripper, SpacingResult
 from drivers.kuka_rsi.config import RsiConfig
+from drivers.kuka_rsi.protocol import is_xml_name
 from states.services import DeviceCheck
 
 log = structlog.get_logger()
 
 KINDS = ("aubo", "kuka_rsi", "finray", "rail", "rsi_output", "realsense")
 _REGISTRY_KEYS = frozenset({"kind", "role"})
+_RSI_OUTPUT_KEYS = _REGISTRY_KEYS | {"robot", "element"}
 
 
 @dataclass(frozen=True)
@@ -86,8 +88,32 @@ def parse_entries(devices: Mapping[str, Any], file: str) -> list[DeviceEntry]:
         role = table.get("role", name)
         if not isinstance(role, str) or not role:
             raise ConfigError(file, f"{key}.role", "a role name")
-        out.append(DeviceEntry(name, str(kind), role, dict(table), file))
+        entry = DeviceEntry(name, str(kind), role, dict(table), file)
+        _check_early(entry)
+        out.append(entry)
     return out
+
+
+def _check_early(e: DeviceEntry) -> None:
+    """The tables whose devices the simulator replaces are checked here, as they are
+    read, so a typo fails before any emulator starts (the others when built)."""
+    key = f"devices.{e.name}"
+    if e.kind == "realsense":
+        RealSenseConfig.from_table({"name": e.name, **e.table}, e.file, key)
+    elif e.kind == "rsi_output":
+        unknown = sorted(set(e.table) - _RSI_OUTPUT_KEYS)
+        if unknown:
+            allowed = ", ".join(sorted(_RSI_OUTPUT_KEYS))
+            raise ConfigError(
+                e.file, f"{key}.{unknown[0]}", f"unknown key (allowed here: {allowed})"
+            )
+        element = e.table.get("element", e.role)
+        if not isinstance(element, str) or not is_xml_name(element):
+            raise ConfigError(
+                e.file, f"{key}.element", f"a plain XML element name, got {element!r}"
+            )
+        if not isinstance(e.table.get("robot"), str):
+            raise ConfigError(e.file, f"{key}.robot", "the name of a kuka_rsi device")
 
 
 class RailGripper:
@@ -259,7 +285,7 @@ class CellDevices:
             if e.kind == "aubo":
                 t = self._table(e)
                 t.setdefault("name", e.name)
-                dev = AuboArm(AuboConfig.from_table(t, e.file, ignore=frozenset()))
+                dev = AuboArm(AuboConfig.from_table(t, e.file, frozenset(), key))
                 self.arms[e.role] = dev
             elif e.kind == "kuka_rsi":
                 extra = dict(self.overrides.tables.get(e.name, {}))
@@ -284,15 +310,13 @@ class CellDevices:
                 dev = RailGripper(RailDualGripper(rail_config_from_mapping(t, e.file, key)))
                 self.grippers[e.role] = dev
             elif e.kind == "realsense":
-                if self.overrides.camera is not None:
-                    dev = self.overrides.camera
-                else:
-                    t = self._table(e)
-                    dev = RealSenseCamera(
-                        e.name, int(t.get("width_px", 640)), int(t.get("height_px", 480))
-                    )
+                t = self._table(e)
+                t.setdefault("name", e.name)
+                cam_cfg = RealSenseConfig.from_table(t, e.file, key)  # checked even when
+                cam = self.overrides.camera  # the simulated camera stands in for it
+                dev = cam if cam is not None else RealSenseCamera(cam_cfg)
                 self.cam = dev
-            else:  # rsi_output
+            else:  # rsi_output (its table checked by parse_entries)
                 pending_outputs.append(e)
                 continue
             self._names[id(dev)] = e.name

@@ -56,6 +56,7 @@ from controller.wiring import (
     tool_services,
 )
 from drivers.base import CameraIntrinsics, RGBDFrame
+from drivers.camera import RealSenseConfig
 from drivers.sim.host import RsiRobotSpec, SimHost, SimHostConfig, SpindleSpec
 from drivers.sim.layout import LogCellLayout, ToolCellLayout
 from planning.tool_grasp import TOOL_CLASSES
@@ -105,8 +106,9 @@ class HostCamera:
 
 def _camera_size(entries: list[DeviceEntry]) -> tuple[int, int]:
     for e in entries:
-        if e.kind == "realsense":
-            return int(e.table.get("width_px", 640)), int(e.table.get("height_px", 480))
+        if e.kind == "realsense":  # checked when read (cells.devices.parse_entries)
+            cam = RealSenseConfig.from_table(e.table, e.file, f"devices.{e.name}")
+            return cam.width_px, cam.height_px
     return 640, 480
 
 

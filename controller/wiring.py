@@ -195,7 +195,9 @@ def tool_planner_config(
     from cells.tool_planner import ToolPlannerConfig
 
     robots = robots_table(cfg)
-    picker = next(e for e in entries if e.kind == "aubo")
+    picker = next((e for e in entries if e.kind == "aubo"), None)
+    if picker is None:
+        raise ConfigError(cfg.source_file, "devices", 'a [devices.<name>] of kind = "aubo"')
     gripper = next((e for e in entries if e.kind == "finray"), None)
     home = robots.get(picker.name, robots.get("aubo", {})).get("home_rad")
     kw: dict[str, Any] = {

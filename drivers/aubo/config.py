@@ -104,14 +104,17 @@ class AuboConfig:
         table: Mapping[str, Any],
         file: str,
         ignore: frozenset[str] = frozenset({"kind", "role"}),
+        prefix: str = "",
     ) -> AuboConfig:
-        """Build from a TOML table (e.g. ``[devices.aubo]``); scalars are accepted for
-        the per-joint limits; the device registry's own keys in ``ignore`` are skipped."""
+        """Build from a TOML table (e.g. ``[devices.aubo]``, named by ``prefix`` in the
+        errors); scalars are accepted for the per-joint limits; the device registry's own
+        keys in ``ignore`` are skipped."""
+        dotted = f"{prefix}." if prefix else ""
         known = {f.name for f in fields(cls)}
         table = {k: v for k, v in table.items() if k not in ignore}
         unknown = sorted(set(table) - known)
         if unknown:
-            raise ConfigError(file, unknown[0], f"one of {sorted(known)}")
+            raise ConfigError(file, dotted + unknown[0], f"one of {sorted(known)}")
         kwargs: dict[str, Any] = {}
         for key, raw in table.items():
             value: Any = raw
@@ -122,19 +125,25 @@ class AuboConfig:
                 "lower_rad",
                 "upper_rad",
             ):
-                if isinstance(value, int | float):
+                if _is_number(value):
                     value = [value] * _DOF
-                if not isinstance(value, list | tuple):
-                    raise ConfigError(file, key, f"a number or {_DOF} numbers")
+                if not isinstance(value, list | tuple) or not all(map(_is_number, value)):
+                    raise ConfigError(file, dotted + key, f"a number or {_DOF} numbers")
                 value = tuple(float(x) for x in value)
             elif key == "digital_outputs":
-                if not isinstance(value, Mapping):
-                    raise ConfigError(file, key, "a table of name = index")
+                if not isinstance(value, Mapping) or not all(
+                    isinstance(v, int) and not isinstance(v, bool) for v in value.values()
+                ):
+                    raise ConfigError(file, dotted + key, "a table of name = index")
                 value = tuple((str(k), int(v)) for k, v in value.items())
             kwargs[key] = value
         try:
             return cls(**kwargs)
         except ConfigError as exc:
-            raise ConfigError(file, exc.key, exc.expected) from exc
+            raise ConfigError(file, dotted + exc.key, exc.expected) from exc
         except (TypeError, ValueError) as exc:
-            raise ConfigError(file, "", f"valid AUBO settings: {exc}") from exc
+            raise ConfigError(file, prefix, f"valid AUBO settings: {exc}") from exc
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)

@@ -4,6 +4,6 @@
   colour intrinsics; the simulated D435i is ``drivers.sim.camera``.
 """
 
-from drivers.camera.realsense import RealSenseCamera
+from drivers.camera.realsense import RealSenseCamera, RealSenseConfig
 
-__all__ = ["RealSenseCamera"]
+__all__ = ["RealSenseCamera", "RealSenseConfig"]

@@ -9,21 +9,68 @@ from __future__ import annotations
 
 import contextlib
 import time
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from common.errors import DeviceUnavailable, DriverTimeout
+from common.errors import ConfigError, DeviceUnavailable, DriverTimeout
 from drivers.base import CameraIntrinsics, RGBDFrame
+
+# The D435i's colour and depth modes that both streams share (datasheet, table 4-3/4-5).
+MODES_PX = ((424, 240), (480, 270), (640, 360), (640, 480), (848, 480), (1280, 720))
+RATES_FPS = (6, 15, 30, 60, 90)
+_REGISTRY_KEYS = frozenset({"kind", "role"})
+
+
+@dataclass(frozen=True)
+class RealSenseConfig:
+    """``[devices.<name>]`` of ``kind = "realsense"``: the stream mode and, optionally,
+    the serial number of the camera to open (the first one found otherwise)."""
+
+    name: str = "camera"
+    width_px: int = 640
+    height_px: int = 480
+    fps: int = 30
+    serial: str = ""
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], file: str, key: str) -> RealSenseConfig:
+        """Validate the table: unknown keys, wrong types and modes the D435i has not are
+        ``ConfigError`` naming ``file``, the key and what is expected."""
+        expected: dict[str, type] = {"name": str, "width_px": int, "height_px": int,
+                                     "fps": int, "serial": str}  # fmt: skip
+        for k, v in table.items():
+            if k in _REGISTRY_KEYS:
+                continue
+            if k not in expected:
+                allowed = ", ".join(sorted(expected))
+                raise ConfigError(file, f"{key}.{k}", f"unknown key (allowed here: {allowed})")
+            tp = expected[k]
+            if isinstance(v, bool) or not isinstance(v, tp):
+                kind = "an integer" if tp is int else "a string"
+                raise ConfigError(file, f"{key}.{k}", f"expected {kind}, got {v!r}")
+        cfg = cls(**{k: v for k, v in table.items() if k in expected})
+        if (cfg.width_px, cfg.height_px) not in MODES_PX:
+            modes = ", ".join(f"{w}x{h}" for w, h in MODES_PX)
+            raise ConfigError(
+                file, f"{key}.width_px",
+                f"a D435i mode (one of {modes}), got {cfg.width_px}x{cfg.height_px}",
+            )  # fmt: skip
+        if cfg.fps not in RATES_FPS:
+            raise ConfigError(file, f"{key}.fps", f"one of {RATES_FPS}, got {cfg.fps}")
+        return cfg
 
 
 class RealSenseCamera:
     """A D435i over pyrealsense2: colour and depth aligned to colour."""
 
-    def __init__(self, name: str, width_px: int = 640, height_px: int = 480, fps: int = 30) -> None:
-        self.name = name
-        self._size = (width_px, height_px)
-        self._fps = fps
+    def __init__(self, config: RealSenseConfig) -> None:
+        self.config = config
+        self.name = config.name
+        self._size = (config.width_px, config.height_px)
+        self._fps = config.fps
         self._pipe: Any = None
         self._align: Any = None
         self._K: CameraIntrinsics | None = None
@@ -42,6 +89,8 @@ class RealSenseCamera:
             raise DeviceUnavailable("no RealSense device attached", self.name)
         w, h = self._size
         cfg = rs.config()
+        if self.config.serial:
+            cfg.enable_device(self.config.serial)
         cfg.enable_stream(rs.stream.color, w, h, rs.format.rgb8, self._fps)
         cfg.enable_stream(rs.stream.depth, w, h, rs.format.z16, self._fps)
         pipe = rs.pipeline()

@@ -47,6 +47,9 @@ def test_from_table_accepts_scalars_and_output_tables() -> None:
         ({"link": "telnet"}, "link"),
         ({"lower_rad": 4.0}, "lower_rad"),
         ({"servo_perod_s": 0.004}, "servo_perod_s"),
+        ({"max_velocity_rad_s": [[1.0]] * 6}, "max_velocity_rad_s"),  # found by fuzzing
+        ({"max_velocity_rad_s": True}, "max_velocity_rad_s"),
+        ({"digital_outputs": {"gripper": "one"}}, "digital_outputs"),
     ],
 )
 def test_bad_values_name_file_and_key(table: dict[str, object], key: str) -> None:
