@@ -4,7 +4,9 @@ Not a simulator: no physics and no protocol. The fake world (objects on the bed,
 the gripper holds, what went into which bin) persists in ``fake_world.json`` in the run
 directory, written atomically, because the physical world outlives a controller crash
 — the crash tests rely on that. Motions take ``motion_time_s`` and are interruptible.
-Faults can be injected at random (``fault_rate``) or on demand (``inject``).
+Faults can be injected at random (``fault_rate``) or on demand (``inject``), and the
+process can be made to kill itself at named moments of the carry and release
+(``crash_plan.json`` in the run directory, see ``CrashPlan``), for the kill tests.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import signal
 import threading
 import time
 from collections.abc import Mapping
@@ -137,10 +140,43 @@ class FakeWorld:
             return self.find(key) if key else None
 
 
+CRASH_POINTS = ("carry", "carry_end", "release_open", "release_opened", "after_release")
+
+
+class CrashPlan:
+    """SIGKILL this process at the next moments named in ``crash_plan.json`` (a list, in
+    order: ``carry`` while carrying to a bin, ``carry_end`` at the hold check over it,
+    ``release_open`` just before the jaws open, ``release_opened`` just after the tool fell
+    into the bin, ``after_release`` as the arm leaves the bin). The point is struck off the
+    file (written atomically) before the kill, so the next process goes on to the next."""
+
+    FILE = "crash_plan.json"
+
+    def __init__(self, run_dir: Path) -> None:
+        self.path = run_dir / self.FILE
+        self._points: list[str] = []
+        if self.path.exists():
+            self._points = [str(p) for p in json.loads(self.path.read_text())]
+
+    def at(self, point: str) -> None:
+        """Die here if ``point`` is next in the plan."""
+        if not self._points or self._points[0] != point:
+            return
+        self._points.pop(0)
+        tmp = self.path.with_suffix(".tmp")
+        with tmp.open("w") as f:
+            json.dump(self._points, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.path)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
 class FaultInjector:
     """Random faults at ``rate`` per opportunity plus ones queued by a test."""
 
-    def __init__(self, rate: float, seed: int) -> None:
+    def __init__(self, rate: float, seed: int, crash: CrashPlan | None = None) -> None:
+        self.crash = crash
         self.rate = rate
         self._rng = random.Random(seed)
         self._queued: dict[str, int] = {}
@@ -164,6 +200,11 @@ class FaultInjector:
                 self.injected.append(where)
                 return True
             return False
+
+    def crash_point(self, point: str) -> None:
+        """Where a kill test may stop the process (see ``CrashPlan``)."""
+        if self.crash is not None:
+            self.crash.at(point)
 
 
 class FakeArm:
@@ -202,6 +243,10 @@ class FakeArm:
         self._stop.clear()
         if self._faults.fires(f"move:{self.name}:{path.label.split(':')[0]}"):
             return MotionResult(MotionOutcome.FAULT, tuple(self._q), 0.0, "drive fault")
+        if path.label.startswith("bin:"):
+            self._faults.crash_point("carry")
+        elif self.location.startswith("bin:"):
+            self._faults.crash_point("after_release")
         if self._motion_time_s > timeout_s:
             self._stop.wait(timeout_s)
             raise DriverTimeout("motion did not finish", self.name, timeout_s)
@@ -243,6 +288,8 @@ class FakeGripper:
         if self._faults.fires(f"status:{self.name}"):
             raise DriverTimeout("no response", self.name, 0.1)
         held = self._world.held()
+        if held is not None and self._arm.location.startswith("bin:"):
+            self._faults.crash_point("carry_end")
         airborne = self._arm.location.startswith(("lift:", "bin:", "present:"))
         if held is not None and airborne and self._faults.fires("slip"):
             self._world.release(into_bin=False)
@@ -253,7 +300,11 @@ class FakeGripper:
         """Open; over a bin the held object lands in it."""
         if self._faults.fires(f"open:{self.name}"):
             raise DriverTimeout("no response", self.name, timeout_s)
-        self._world.release(into_bin=self._arm.location.startswith("bin:"))
+        over_bin = self._arm.location.startswith("bin:")
+        if over_bin and self._world.held() is not None:
+            self._faults.crash_point("release_open")
+        if self._world.release(into_bin=over_bin) is not None and over_bin:
+            self._faults.crash_point("release_opened")
         self._width_m = width_m
         return GripResult(False, width_m, 0.0)
 

@@ -21,6 +21,7 @@ def _info(rec: JobRecord) -> JobInfo:
         last_fault=rec.last_fault or "",
         last_cause=rec.last_cause,
         last_fault_state=rec.last_fault_state,
+        release_begun=rec.release_started_ts is not None,
     )
 
 
@@ -87,6 +88,19 @@ class JobBook:
             fault=fault or None,
         )
         self._finished += 1
+
+    def begin_release(self, job_id: int) -> None:
+        """The release intent, committed before the jaws open."""
+        self.store.begin_release(job_id)
+
+    def complete_release(self, job_id: int, note: str) -> None:
+        """Book a begun release done (its tool has left the jaws)."""
+        self.store.complete_release(job_id, note)
+        self._finished += 1
+
+    def abandon_release(self, job_id: int) -> None:
+        """Forget a begun release (the tool is still held)."""
+        self.store.abandon_release(job_id)
 
     def requeue(self, job_id: int, fault: Fault | str) -> None:
         """Return an active job to pending."""

@@ -26,7 +26,7 @@ from states.services import JobStatus
 
 TERMINAL: tuple[JobStatus, ...] = (JobStatus.DONE, JobStatus.SKIPPED, JobStatus.FAILED)
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 # v1 kept a job's last fault as text only; v2 adds its cause and state as columns (and the
 # cause of each fault event), so nothing reads a cause back from text. A v1 store is
 # migrated when it is opened: the columns are added and filled from the v1 text once.
@@ -35,6 +35,10 @@ _V1_TO_V2 = (
     "ALTER TABLE jobs ADD COLUMN last_fault_state TEXT NOT NULL DEFAULT ''",
     "ALTER TABLE job_events ADD COLUMN cause TEXT",
 )
+# v3 adds the release intent: when the jaws were told to open over the job's bin. It is
+# committed before they open and cleared in the transaction that books the job, so a
+# restart between the two knows the tool may have left the jaws (the gripper then says).
+_V2_TO_V3 = ("ALTER TABLE jobs ADD COLUMN release_started_ts REAL",)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -50,6 +54,7 @@ CREATE TABLE IF NOT EXISTS jobs (
     last_fault TEXT,
     last_cause TEXT,
     last_fault_state TEXT NOT NULL DEFAULT '',
+    release_started_ts REAL,
     created_ts REAL NOT NULL,
     started_ts REAL,
     finished_ts REAL,
@@ -103,6 +108,7 @@ class JobRecord:
     grasp_used: str | None
     hint: Mapping[str, Any]
     result: Mapping[str, Any]
+    release_started_ts: float | None = None  # the jaws were told to open over its bin
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict for JSON output."""
@@ -115,7 +121,7 @@ class JobRecord:
 _COLUMNS = (
     "id, cell, label, object_key, status, attempts, crash_recoveries, last_fault, created_ts, "
     "started_ts, finished_ts, cycle_time_s, grasp_used, hint_json, result_json, last_cause, "
-    "last_fault_state"
+    "last_fault_state, release_started_ts"
 )
 
 
@@ -141,6 +147,7 @@ def _row_to_job(row: tuple[Any, ...]) -> JobRecord:
         grasp,
         json.loads(row[13]),
         json.loads(row[14]),
+        row[17],
     )
 
 
@@ -178,8 +185,8 @@ class JobStore:
                     "INSERT INTO meta (key, value) VALUES ('schema_version', ?)",
                     (str(SCHEMA_VERSION),),
                 )
-            elif int(row[0]) == 1:
-                self._migrate_v1(conn)
+            elif int(row[0]) in (1, 2):
+                self._migrate(conn, int(row[0]))
             elif int(row[0]) != SCHEMA_VERSION:
                 raise JobStoreError(
                     f"{self.path}: schema version {row[0]}, this cellctl reads {SCHEMA_VERSION}"
@@ -191,22 +198,15 @@ class JobStore:
         self._conn = conn
         return self
 
-    def _migrate_v1(self, conn: sqlite3.Connection) -> None:
-        """Add v2's cause columns to a v1 store and fill them from its fault texts."""
+    def _migrate(self, conn: sqlite3.Connection, version: int) -> None:
+        """Bring a v1 or v2 store to this version in one transaction: v2's cause columns
+        filled from a v1 store's fault texts, v3's release intent column."""
         conn.execute("BEGIN IMMEDIATE")
         try:
-            for stmt in _V1_TO_V2:
+            if version == 1:
+                self._v1_to_v2(conn)
+            for stmt in _V2_TO_V3:
                 conn.execute(stmt)
-            for jid, text in conn.execute("SELECT id, last_fault FROM jobs").fetchall():
-                cause, state = fault_origin(text)
-                conn.execute(
-                    "UPDATE jobs SET last_cause=?, last_fault_state=? WHERE id=?",
-                    (cause or None, state, jid),
-                )
-            rows = conn.execute("SELECT id, detail FROM job_events WHERE event='fault'").fetchall()
-            for eid, text in rows:
-                cause, _ = fault_origin(text)
-                conn.execute("UPDATE job_events SET cause=? WHERE id=?", (cause or None, eid))
             conn.execute(
                 "UPDATE meta SET value=? WHERE key='schema_version'", (str(SCHEMA_VERSION),)
             )
@@ -214,6 +214,21 @@ class JobStore:
             conn.execute("ROLLBACK")
             raise
         conn.execute("COMMIT")
+
+    def _v1_to_v2(self, conn: sqlite3.Connection) -> None:
+        """Add v2's cause columns and fill them from the v1 fault texts."""
+        for stmt in _V1_TO_V2:
+            conn.execute(stmt)
+        for jid, text in conn.execute("SELECT id, last_fault FROM jobs").fetchall():
+            cause, state = fault_origin(text)
+            conn.execute(
+                "UPDATE jobs SET last_cause=?, last_fault_state=? WHERE id=?",
+                (cause or None, state, jid),
+            )
+        rows = conn.execute("SELECT id, detail FROM job_events WHERE event='fault'").fetchall()
+        for eid, text in rows:
+            cause, _ = fault_origin(text)
+            conn.execute("UPDATE job_events SET cause=? WHERE id=?", (cause or None, eid))
 
     def close(self) -> None:
         """Close the database; safe to call twice."""
@@ -378,7 +393,8 @@ class JobStore:
         with self._tx() as conn:
             self._move(
                 conn, job_id, (JobStatus.ACTIVE,), JobStatus.PENDING,
-                ", last_fault=?, last_cause=?, last_fault_state=?", (text, cause, state),
+                ", last_fault=?, last_cause=?, last_fault_state=?, release_started_ts=NULL",
+                (text, cause, state),
             )  # fmt: skip
             self._event(conn, job_id, "requeued", text)
         return self.get(job_id)
@@ -441,12 +457,44 @@ class JobStore:
                 expected,
                 status,
                 ", finished_ts=?, cycle_time_s=?, grasp_used=?, result_json=?, "
+                "release_started_ts=NULL, "
                 "last_fault=COALESCE(?, last_fault), last_cause=CASE WHEN ? IS NULL "
                 "THEN last_cause ELSE ? END, last_fault_state=COALESCE(?, last_fault_state)",
                 (time.time(), cycle_time_s, grasp_used, json.dumps(dict(result or {})), text,
                  text, cause, state),
             )  # fmt: skip
             self._event(conn, job_id, status, text or "")
+        return self.get(job_id)
+
+    def begin_release(self, job_id: int) -> JobRecord:
+        """The release intent of an active job, committed before the jaws open over its bin:
+        a restart before the job is booked then asks the gripper whether the tool left."""
+        with self._tx() as conn:
+            self._move(conn, job_id, (JobStatus.ACTIVE,), JobStatus.ACTIVE,
+                       ", release_started_ts=?", (time.time(),))  # fmt: skip
+            self._event(conn, job_id, "releasing")
+        return self.get(job_id)
+
+    def complete_release(self, job_id: int, note: str) -> JobRecord:
+        """``done`` for a job whose release was begun (active, or pending again after a
+        crash) and whose tool has left the jaws: the restart's half of the release."""
+        with self._tx() as conn:
+            cur = conn.execute(
+                "UPDATE jobs SET status='done', finished_ts=?, release_started_ts=NULL, "
+                "last_fault=? WHERE id=? AND status IN ('active', 'pending') "
+                "AND release_started_ts IS NOT NULL",
+                (time.time(), note, job_id),
+            )
+            if cur.rowcount != 1:
+                raise JobStoreError(f"job {job_id}: no release begun to complete")
+            self._event(conn, job_id, JobStatus.DONE, note)
+        return self.get(job_id)
+
+    def abandon_release(self, job_id: int) -> JobRecord:
+        """Forget a begun release whose tool is still in the jaws (it is carried again)."""
+        with self._tx() as conn:
+            conn.execute("UPDATE jobs SET release_started_ts=NULL WHERE id=?", (job_id,))
+            self._event(conn, job_id, "release_abandoned")
         return self.get(job_id)
 
     def recover_after_crash(self) -> list[JobRecord]:

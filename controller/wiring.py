@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from cells.devices import CellDevices, DeviceEntry, parse_entries
 from cells.fakes import (
     SPECS,
+    CrashPlan,
     FakeDevices,
     FakeMilling,
     FakePerception,
@@ -84,7 +85,9 @@ NOT_WIRED: Any = _NotWired()
 def build_fake_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) -> Wiring:
     """Services over the in-process fakes (``sim.backend = "fakes"``)."""
     cell = cfg.cell.kind
-    faults = FaultInjector(cfg.sim.fault_rate, cfg.sim.seed * 7919 + os.getpid())
+    faults = FaultInjector(
+        cfg.sim.fault_rate, cfg.sim.seed * 7919 + os.getpid(), CrashPlan(run_dir)
+    )
     world = FakeWorld(run_dir, cell, cfg.sim.n_objects, cfg.sim.seed)
     devices = FakeDevices(cell, world, cfg.sim.motion_time_s, faults)
     spec = SPECS[cell]

@@ -78,6 +78,12 @@ class RecoverDiagnose(State):
         if role:
             st, fault = self.driver_call(ctx, ctx.services.devices.gripper(role).status)
             holding = None if fault else bool(st.object_detected)
+        job = ctx.run.job
+        if job is not None and job.release_begun and holding is False:
+            # The fault came after the jaws opened over the bin: the tool is delivered.
+            ctx.services.jobs.complete_release(job.id, "released over its bin; booked in Recover")
+            self.log.info("release_completed_in_recovery", job_id=job.id, label=job.label)
+            ctx.run.clear_job()
         action = decide_action(ctx)
         value = action.value if isinstance(action, RecoveryAction) else action
         ctx.run.diagnosis = {"holding": holding, "action": value}
@@ -130,6 +136,12 @@ class RecoverRelease(State):
             if fault:
                 return fault
             self.log.info("recovery_released")
+            job = ctx.run.job
+            if job is not None and job.release_begun:
+                # Straight up from over its bin (Retreat): the tool fell into the bin.
+                ctx.services.jobs.complete_release(job.id, "released over its bin in Recover")
+                self.log.info("release_completed_in_recovery", job_id=job.id, label=job.label)
+                ctx.run.clear_job()
         return Outcome(Event.RELEASED)
 
 

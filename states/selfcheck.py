@@ -4,7 +4,9 @@ Entered at start-up, after an emergency-stop reset and after every restart: a re
 never assumes anything about the world. It asks: a tool cell whose gripper holds an
 object while the job a crash left active is pending again was killed mid-transfer, so
 that job goes on from its carry (``holding_at_start`` → ``Plan`` → ``Work_Transfer``)
-instead of the object being dropped wherever the arm stands. A log held mid-milling is
+instead of the object being dropped wherever the arm stands. A job killed after its
+release began (``Jobs.begin_release``) is booked done when the jaws are empty: its tool
+left them over its bin. A log held mid-milling is
 not resumed (which pockets are cut is not known): Recover handles it as before.
 
 An arm found away from its home (a restart finds it where it stopped, over the bed,
@@ -92,6 +94,12 @@ class SelfCheck(State):
         st, fault = self.driver_call(ctx, svc.devices.gripper(svc.gripper_role).status)
         if fault:
             return fault
+        if job.release_begun:  # killed between opening over the bin and the booking
+            if not st.object_detected:
+                svc.jobs.complete_release(job.id, "released over its bin before the restart")
+                self.log.warning("release_completed_at_start", job_id=job.id, label=job.label)
+                return None
+            svc.jobs.abandon_release(job.id)  # the jaws never opened: carry on from here
         if not st.object_detected:
             return None
         ctx.run.job = svc.jobs.activate(job.id, None)

@@ -234,6 +234,7 @@ class JobInfo:
     last_fault: str = ""  # "<cause> in <state>: <detail>" of its last fault, or a note
     last_cause: FaultCause | None = None  # the last fault's cause (None: a note, or none)
     last_fault_state: str = ""  # the state the last fault came from
+    release_begun: bool = False  # the jaws were told to open over its bin, not yet booked
 
 
 class Jobs(Protocol):
@@ -264,6 +265,17 @@ class Jobs(Protocol):
         fault: Fault | str,
     ) -> None:
         """Close a job as done, skipped or failed; ``fault``: what ended it (or a note)."""
+
+    def begin_release(self, job_id: int) -> None:
+        """Commit the intent to release an active job's tool over its bin, before the jaws
+        open; ``finish`` (done) or ``requeue`` clears it."""
+
+    def complete_release(self, job_id: int, note: str) -> None:
+        """Book as done a job whose release was begun and whose tool has left the jaws
+        (a restart or a recovery found them empty)."""
+
+    def abandon_release(self, job_id: int) -> None:
+        """Forget a begun release: the tool is still in the jaws and is carried again."""
 
     def requeue(self, job_id: int, fault: Fault | str) -> None:
         """Return an active job to pending after a fault (or with a note)."""

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
@@ -43,7 +44,14 @@ class TransferCarry(State):
 
 
 class TransferRelease(State):
-    """Open over the drop point; the job is done."""
+    """Open over the drop point; the job is done once its tool has left the jaws.
+
+    The release is one intent in the job book: it is committed before the jaws open and
+    cleared by the booking, so a restart in between asks the gripper (``SelfCheck``) and
+    a fault in between asks it in ``Recover``; a tool is never booked twice or not at all.
+    A tool no longer in the jaws when the release starts slipped on the way: that is a
+    ``slip``, never a done job.
+    """
 
     path = "Work_Transfer_Release"
 
@@ -53,9 +61,23 @@ class TransferRelease(State):
         if plan is None or plan.grasp is None or job is None:
             return self.fail(FaultCause.COORDINATE_DRIFT, "nothing to release")
         g = ctx.services.devices.gripper(plan.grasp.gripper_role)
+        fault = _holding(self, ctx, plan)
+        if fault:
+            return fault
+        ctx.services.jobs.begin_release(job.id)
+        ctx.run.job = job = replace(job, release_begun=True)
         _, fault = self.driver_call(ctx, lambda: g.open(plan.release_width_m, ctx.remaining_s()))
         if fault:
             return fault
+        st, fault = self.driver_call(ctx, g.status)
+        if fault:
+            return fault
+        if st.object_detected:
+            return self.fail(
+                FaultCause.DRIVER_FAULT,
+                f"the gripper still reports its object after opening to "
+                f"{plan.release_width_m * 1e3:.0f} mm",
+            )
         start = ctx.run.cycle_start_mono_s
         cycle_s = time.monotonic() - start if start is not None else None
         ctx.services.jobs.finish(job.id, JobStatus.DONE, cycle_s, plan.grasp_label, "")

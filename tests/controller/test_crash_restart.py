@@ -56,12 +56,12 @@ def test_sigkill_at_random_moments_loses_nothing(sock_dir: Path) -> None:
     assert all(n == 1 for n in done_keys.values()), done_keys
     for key in done_keys:
         assert objects[str(key)]["drops"] == 1
-    # A binned object without a done job is one whose drop landed just before a kill:
-    # its job is accounted for as skipped.
+    # A binned object always has its done job, even when its drop landed just before a
+    # kill (the release is one intent in the store: the restart books it done).
     closed = {j.object_key: j.status for j in jobs}
     for key, o in objects.items():
-        if o["drops"] == 1 and key not in done_keys:
-            assert closed.get(key) in ("skipped", "failed")
+        if o["drops"] == 1:
+            assert done_keys[key] == 1, key
         if o["state"] == "scene":
             assert closed.get(key) in ("skipped", "failed"), key
     # Attempts are counted: one per activation, and crashes show as recoveries.

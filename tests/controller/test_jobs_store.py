@@ -10,6 +10,7 @@ import pytest
 
 from common.errors import JobStoreError
 from controller.jobs import JobStore
+from states.services import JobStatus
 
 
 def test_lifecycle_and_attempts(tmp_path: Path) -> None:
@@ -280,6 +281,7 @@ def test_a_fault_is_stored_with_its_cause_and_a_schema_1_store_is_migrated(
         store.requeue(job.id, Fault(FaultCause.SLIP, "Grasp_Lift"))
     conn = sqlite3.connect(tmp_path / JobStore.FILE_NAME)
     for stmt in (
+        "ALTER TABLE jobs DROP COLUMN release_started_ts",  # schema 3's
         "ALTER TABLE jobs DROP COLUMN last_cause",
         "ALTER TABLE jobs DROP COLUMN last_fault_state",
         "ALTER TABLE job_events DROP COLUMN cause",
@@ -292,4 +294,47 @@ def test_a_fault_is_stored_with_its_cause_and_a_schema_1_store_is_migrated(
         rec = store.get(job.id)
         assert (rec.last_cause, rec.last_fault_state) == (FaultCause.SLIP, "Grasp_Lift")
         assert store.fault_causes(job.id) == [FaultCause.COORDINATE_DRIFT]
+        assert store.integrity_ok()
+
+
+def test_a_release_is_one_intent_until_it_is_booked(tmp_path: Path) -> None:
+    """``begin_release`` marks an active job; a crash returns it to pending with the mark;
+    the restart completes it (done once) or abandons it (carried again); ``finish`` and
+    ``requeue`` clear it; a job without a begun release cannot be completed."""
+    with JobStore(tmp_path) as store:
+        a, b = store.add("tools", "wrench", "k1"), store.add("tools", "drill", "k2")
+        for j in (a, b):
+            store.activate(j.id)
+            assert store.begin_release(j.id).release_started_ts is not None
+    with JobStore(tmp_path) as store:  # the restart
+        assert [j.id for j in store.recover_after_crash()] == [a.id, b.id]
+        assert all(j.release_started_ts is not None for j in store.all())
+        done = store.complete_release(a.id, "released over its bin before the restart")
+        assert (done.status, done.release_started_ts) == ("done", None)
+        with pytest.raises(JobStoreError):
+            store.complete_release(a.id, "twice")
+        assert store.abandon_release(b.id).release_started_ts is None
+        with pytest.raises(JobStoreError):
+            store.complete_release(b.id, "no release begun")
+        store.activate(b.id)
+        store.begin_release(b.id)
+        assert store.finish(b.id, JobStatus.DONE, 1.0).release_started_ts is None
+        events = [e for _, e, _ in store.events(a.id)]
+        assert events.count("done") == 1
+        assert "releasing" in events
+
+
+def test_a_schema_2_store_is_migrated_to_3(tmp_path: Path) -> None:
+    """A store of schema 2 (no release intent) opens, gains the column and keeps its jobs."""
+    with JobStore(tmp_path) as store:
+        job = store.add("tools", "hammer", "k1")
+        store.activate(job.id)
+    conn = sqlite3.connect(tmp_path / JobStore.FILE_NAME)
+    conn.execute("ALTER TABLE jobs DROP COLUMN release_started_ts")
+    conn.execute("UPDATE meta SET value='2' WHERE key='schema_version'")
+    conn.commit()
+    conn.close()
+    with JobStore(tmp_path) as store:
+        assert store.get(job.id).status == "active"
+        assert store.begin_release(job.id).release_started_ts is not None
         assert store.integrity_ok()
