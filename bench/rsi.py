@@ -109,7 +109,7 @@ def run_rsi_bench(
         drv.close()
         if not parent.poll(5.0):  # the robot did not see Stop=1 (e.g. a long stall)
             parent.send("stop")
-        emu_stats, _periods_ns, corrections = parent.recv()
+        emu_stats, _periods_ns, corrections, _times_ns = parent.recv()
         proc.join(10.0)
     late_mask = lat_us > cycle_ms * 1e3
     pct = np.percentile(lat_us, [50, 99, 99.9]) if lat_us.size else np.zeros(3)

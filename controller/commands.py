@@ -196,6 +196,9 @@ def _add_bench(sub: Any) -> None:
     from bench.cell import add_parser as add_cell_bench
 
     add_cell_bench(bs)
+    from bench.estop import add_parser as add_estop_bench
+
+    add_estop_bench(bs)
     p = bs.add_parser("rsi", help="RSI response latency against the emulator")
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--cycle-ms", type=int, choices=(4, 12), default=4)

@@ -8,7 +8,9 @@ Wire format and method table: ``drivers.aubo.protocol``. Behaviour modelled:
   thread executes the queue at the commanded speed and acceleration, clamped to the
   joint limits, so ``getExecId`` is the id of the running motion (-1 when idle);
 - ``servoJoint`` in servo mode (joints track the latest target at the speed limits);
-- ``stopJoint``/``stopMove`` (decelerate along the path, drop the queue);
+- ``stopJoint``/``stopMove`` (decelerate along the path, drop the queue), each request
+  and the moment the motion it interrupted came to rest stamped on ``time.monotonic_ns``
+  (``stop_record``, for the e-stop benchmark);
 - robot mode (``poweron`` -> Idle, ``startup`` -> Running, ``poweroff``) and safety mode
   (a test may force a protective stop: the arm halts, motions are refused);
 - standard/tool digital outputs and standard digital inputs.
@@ -67,6 +69,20 @@ class AuboEmulatorConfig:
     tool_do_count: int = 4
     max_payload_bytes: int = p.DEFAULT_MAX_PAYLOAD_BYTES
     start_running: bool = True  # False: start powered off, as after switching on
+
+
+@dataclass(frozen=True)
+class StopRecord:
+    """When stop requests arrived and when the motions they interrupted came to rest.
+
+    Both on ``time.monotonic_ns`` (system-wide on Linux, so comparable across processes),
+    oldest first. ``rest_ns`` gets one entry per stop that caught a queued motion or a
+    servo target (the commanded joint velocity reached zero, on a motion tick); a stop
+    of an idle arm adds a request and no rest.
+    """
+
+    requested_ns: tuple[int, ...]
+    rest_ns: tuple[int, ...]
 
 
 @dataclass
@@ -134,6 +150,8 @@ class AuboEmulator:
         self.malformed_frames = 0
         self.connections_accepted = 0
         self.calls: collections.Counter[str] = collections.Counter()
+        self._stop_requested_ns: list[int] = []
+        self._stop_rest_ns: list[int] = []
         self._handlers: dict[str, Callable[[dict[str, Any]], Any]] = self._build_handlers()
 
     # ----------------------------------------------------------------- lifecycle
@@ -193,6 +211,8 @@ class AuboEmulator:
             self._tool_do = [False] * self.config.tool_do_count
             self.calls.clear()
             self.malformed_frames = 0
+            self._stop_requested_ns.clear()
+            self._stop_rest_ns.clear()
             if q_rad is not None:
                 self._q_cmd = np.asarray(q_rad, dtype=np.float64).copy()
                 self._plant.command_joint_positions_rad(self._q_cmd.tolist())
@@ -254,6 +274,11 @@ class AuboEmulator:
         """Standard digital outputs."""
         with self._lock:
             return tuple(self._do)
+
+    def stop_record(self) -> StopRecord:
+        """The stop requests and the rests they led to so far (``time.monotonic_ns``)."""
+        with self._lock:
+            return StopRecord(tuple(self._stop_requested_ns), tuple(self._stop_rest_ns))
 
     @property
     def busy(self) -> bool:
@@ -477,7 +502,11 @@ class AuboEmulator:
     def _stop_joint(self, acc: float) -> int:
         if acc <= 0.0:
             return p.ReturnCode.NEG_INVALID_ARGUMENT
+        now_ns = time.monotonic_ns()
+        self._stop_requested_ns.append(now_ns)
         self._queue.clear()
+        if self._servo_target is not None and self._segment is None:
+            self._stop_rest_ns.append(now_ns)  # servo: the target is dropped, the arm holds
         self._servo_target = None
         if self._segment is not None:
             self._segment.stop_decel = acc
@@ -581,6 +610,8 @@ class AuboEmulator:
         self._q_cmd = seg.q0 + seg.dq * (seg.s / seg.length_rad if seg.length_rad > 0 else 1.0)
         if done:
             self._segment = None
+            if seg.stop_decel is not None:
+                self._stop_rest_ns.append(time.monotonic_ns())
         return True
 
     def _plan(self, motion: _Motion) -> _Segment:

@@ -13,7 +13,9 @@
 - applies the absolute AK correction (start pose + AK) to the plant; stops RSI when a
   correction leaves the AXISCORR limits or when ``Stop`` is 1;
 - records every ``<Sen>`` AK it receives (in time, late or duplicated) so tests can
-  assert that nothing outside AXISCORR was ever sent, and its send-period jitter.
+  assert that nothing outside AXISCORR was ever sent, with the ``time.monotonic_ns`` it
+  was read at (system-wide on Linux: the e-stop benchmark compares it with the time the
+  operator's command left another process), and its send-period jitter.
 
 It runs in its own thread (``start``/``stop``); ``run_emulator_process`` runs one in a
 separate process for the benchmark. ``datagram_filter(k, data) -> datagrams`` lets a
@@ -131,6 +133,7 @@ class RsiEmulator:
         self._lock = threading.Lock()
         cap = config.record_capacity
         self._ak_log = np.zeros((cap, 6))
+        self._ak_ns = np.zeros(cap, dtype=np.int64)
         self._send_ns = np.zeros(cap, dtype=np.int64)
         self._n_ak = 0
         self._n_sent = 0
@@ -205,11 +208,12 @@ class RsiEmulator:
     def corrections_deg(self) -> NDArray[np.float64]:
         """Every AK received (up to ``record_capacity``, oldest first), shape (n, 6)."""
         with self._lock:
-            n, cap = self._n_ak, self.config.record_capacity
-            if n <= cap:
-                return self._ak_log[:n].copy()
-            k = n % cap
-            return np.concatenate([self._ak_log[k:], self._ak_log[:k]])
+            return _ring(self._ak_log, self._n_ak)
+
+    def correction_times_ns(self) -> NDArray[np.int64]:
+        """When each AK of ``corrections_deg`` was read (``time.monotonic_ns``), shape (n,)."""
+        with self._lock:
+            return _ring(self._ak_ns, self._n_ak)
 
     def send_periods_ns(self) -> NDArray[np.int64]:
         """Intervals between consecutive ``<Rob>`` sends (ns)."""
@@ -368,6 +372,7 @@ class RsiEmulator:
         self, data: bytes, addr: tuple[str, int], dest: tuple[str, int], ipoc: str, done: bool
     ) -> str:
         """Record one received datagram; return "answered", a stop reason, or ""."""
+        t_read_ns = time.monotonic_ns()
         if (addr[0], addr[1]) != dest:
             with self._lock:
                 self._foreign += 1
@@ -381,7 +386,9 @@ class RsiEmulator:
         ak = np.asarray(sen.ak_deg)
         inside = bool(np.all((ak >= self._lo) & (ak <= self._hi)))
         with self._lock:
-            self._ak_log[self._n_ak % self.config.record_capacity] = ak
+            slot = self._n_ak % self.config.record_capacity
+            self._ak_log[slot] = ak
+            self._ak_ns[slot] = t_read_ns
             self._n_ak += 1
             if not inside:
                 self._violations += 1
@@ -405,7 +412,8 @@ def run_emulator_process(
 ) -> None:
     """Process entry point for the benchmark: run a kinematic robot, send back results.
 
-    Runs until RSI stops, ``seconds`` pass, or the parent sends anything on ``conn``.
+    Runs until RSI stops, ``seconds`` pass, or the parent sends anything on ``conn``;
+    then sends ``(stats, send periods, corrections, correction times)``.
     """
     gc.disable()
     emu = RsiEmulator(config, KinematicJointPlant(q0_rad))
@@ -415,8 +423,19 @@ def run_emulator_process(
         if conn.poll():  # the parent asks the robot to stop now
             break
     emu.stop()
-    conn.send((emu.stats(), emu.send_periods_ns(), emu.corrections_deg()))
+    conn.send(
+        (emu.stats(), emu.send_periods_ns(), emu.corrections_deg(), emu.correction_times_ns())
+    )
     conn.close()
+
+
+def _ring(records: NDArray[Any], n: int) -> NDArray[Any]:
+    """The ``n`` records written round ``records`` (a ring), oldest first, as a copy."""
+    cap = len(records)
+    if n <= cap:
+        return records[:n].copy()
+    k = n % cap
+    return np.concatenate([records[k:], records[:k]])
 
 
 def axiscorr_ok(ak_deg: NDArray[np.float64], lo: Sequence[float], hi: Sequence[float]) -> bool:

@@ -154,6 +154,24 @@ def test_stop_joint_halts_short_of_the_goal(link: CodecLink, plant: KinematicJoi
     )
 
 
+def test_stop_record_stamps_each_request_and_the_rest_it_led_to(
+    emulator: AuboEmulator, link: CodecLink
+) -> None:
+    """A stop of a running move records its arrival and, later, the rest; one of an idle
+    arm records only the request (all on time.monotonic_ns)."""
+    t0_ns = time.monotonic_ns()
+    link.call("MotionControl", "moveJoint", _move([2.0] * 6, v=1.0))
+    time.sleep(0.2)
+    assert link.call("MotionControl", "stopJoint", {"acc": 20.0}) == 0
+    _wait_idle(link)
+    assert link.call("MotionControl", "stopJoint", {"acc": 20.0}) == 0
+    record = emulator.stop_record()
+    assert len(record.requested_ns) == 2
+    assert len(record.rest_ns) == 1
+    first, second = record.requested_ns
+    assert t0_ns < first <= record.rest_ns[0] <= second <= time.monotonic_ns()
+
+
 def test_protective_stop_halts_and_refuses_motion(emulator: AuboEmulator, link: CodecLink) -> None:
     """A forced protective stop halts the arm; moveJoint answers BAD_STATE until unlocked."""
     link.call("MotionControl", "moveJoint", _move([2.0] * 6, v=1.0))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 import socket
+import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -84,6 +85,48 @@ def test_corrections_move_the_plant_from_the_start_pose(sensor: socket.socket) -
     assert axiscorr_ok(emu.corrections_deg(), LO, HI)
     assert stats.jitter_max_us >= stats.jitter_p99_us >= stats.jitter_p50_us >= 0.0
     assert stats.stop_reason == "stopped"
+
+
+def _answer_ramp(emu: RsiEmulator, sensor: socket.socket, n: int) -> None:
+    """Answer ``n`` cycles with A1 = 0.1·i deg and wait until the robot has read them all."""
+    enc = SenEncoder("ImFree", LO, HI)
+    for i in range(n):
+        frame, addr = _recv(sensor)
+        sensor.sendto(enc.encode(frame.ipoc, (0.1 * i,) + (0.0,) * 5, False), addr)
+    end = time.monotonic() + 5.0
+    while emu.stats().corrections_received < n and time.monotonic() < end:
+        _recv(sensor)
+
+
+def test_each_correction_carries_the_monotonic_time_it_was_read(sensor: socket.socket) -> None:
+    """Every received AK is stamped on time.monotonic_ns, in order, within the run."""
+    emu, _ = _emulator(sensor, late_limit=1000)
+    t0_ns = time.monotonic_ns()
+    emu.start()
+    try:
+        _answer_ramp(emu, sensor, 10)
+    finally:
+        emu.stop()
+    t1_ns = time.monotonic_ns()
+    ak, t_ns = emu.corrections_deg(), emu.correction_times_ns()
+    assert t_ns.shape == (10,)
+    np.testing.assert_allclose(ak[:, 0], 0.1 * np.arange(10), atol=1e-6)
+    assert np.all(np.diff(t_ns) >= 0)
+    assert t0_ns <= t_ns[0] <= t_ns[-1] <= t1_ns
+
+
+def test_records_past_capacity_keep_the_newest_with_their_times(sensor: socket.socket) -> None:
+    """With a ring of 4 records, the last four AKs remain, oldest first, times in order."""
+    emu, _ = _emulator(sensor, late_limit=1000, record_capacity=4)
+    emu.start()
+    try:
+        _answer_ramp(emu, sensor, 10)
+    finally:
+        emu.stop()
+    ak, t_ns = emu.corrections_deg(), emu.correction_times_ns()
+    np.testing.assert_allclose(ak[:, 0], [0.6, 0.7, 0.8, 0.9], atol=1e-6)
+    assert t_ns.shape == (4,)
+    assert np.all(np.diff(t_ns) >= 0)
 
 
 def test_missing_answers_count_into_delay_and_hit_the_late_limit(sensor: socket.socket) -> None:
