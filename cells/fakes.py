@@ -58,6 +58,16 @@ TOOL_WIDTH_M = {
 }
 
 
+def _write_json_atomic(path: Path, data: object) -> None:
+    """Temp file, fsync, rename: a kill leaves the old file or the new one, never half."""
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w") as f:
+        json.dump(data, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
 class FakeWorld:
     """Objects, the gripper's hold and the bins, persisted across controller restarts."""
 
@@ -90,12 +100,7 @@ class FakeWorld:
     def save(self) -> None:
         """Write atomically (temp file, fsync, rename)."""
         with self._lock:
-            tmp = self.path.with_suffix(".tmp")
-            with tmp.open("w") as f:
-                json.dump(self.data, f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
+            _write_json_atomic(self.path, self.data)
 
     def visible(self) -> list[dict[str, Any]]:
         """Objects lying in the scene."""
@@ -163,12 +168,7 @@ class CrashPlan:
         if not self._points or self._points[0] != point:
             return
         self._points.pop(0)
-        tmp = self.path.with_suffix(".tmp")
-        with tmp.open("w") as f:
-            json.dump(self._points, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.path)
+        _write_json_atomic(self.path, self._points)
         os.kill(os.getpid(), signal.SIGKILL)
 
 

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +38,18 @@ def start_controller(run_dir: Path, **cfg: Any) -> subprocess.Popen[str]:
         text=True,
         env=ENV,
     )
+
+
+@contextlib.contextmanager
+def live_controller(run_dir: Path, **cfg: Any) -> Iterator[subprocess.Popen[str]]:
+    """``start_controller`` whose process is killed on the way out if still running."""
+    proc = start_controller(run_dir, **cfg)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def wait_for_socket(run_dir: Path, proc: subprocess.Popen[str], timeout_s: float = 30.0) -> None:

@@ -127,6 +127,7 @@ def test_estop_does_not_wait_behind_a_silent_client(sock_dir: Path) -> None:
             waiting.setblocking(False)
             with pytest.raises(BlockingIOError):
                 waiting.recv(1)
+        for waiting in (silent, trickle):
             waiting.setblocking(True)
             waiting.settimeout(10.0)
             reply = json.loads(waiting.makefile().readline())

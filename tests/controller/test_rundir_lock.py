@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 from conftest import CELLCTL, ENV
-from ctlproc import ctl, start_controller, wait_for_socket, wait_state
+from ctlproc import ctl, live_controller, wait_for_socket, wait_state
 
 from common.errors import RunDirBusy
 from controller.jobs import JobStore
@@ -41,8 +41,7 @@ def test_second_controller_exits_2_and_leaves_the_live_one_alone(sock_dir: Path)
     """A second ``cellctl run`` and a ``bench cell --rescore`` on a live run directory
     exit 2 with one clear line; the live controller's active job stays active and it
     books its jobs to the end."""
-    proc = start_controller(sock_dir, n_objects=6, motion_time_s=0.25)
-    try:
+    with live_controller(sock_dir, n_objects=6, motion_time_s=0.25) as proc:
         wait_for_socket(sock_dir, proc)
         live = wait_state(sock_dir, lambda s: s["job"] is not None)
         second = _cellctl(
@@ -65,10 +64,6 @@ def test_second_controller_exits_2_and_leaves_the_live_one_alone(sock_dir: Path)
         assert not [j for j in jobs.values() if j.last_fault]
         assert ctl(sock_dir, "status")["state"] not in ("Failed", "EStop")
         out, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert proc.returncode == 0, err
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["done"] == 6
@@ -82,11 +77,7 @@ def test_second_controller_exits_2_and_leaves_the_live_one_alone(sock_dir: Path)
 
 def test_a_killed_controller_leaves_no_stale_lock(sock_dir: Path) -> None:
     """The kernel drops the lock with its process: the next run takes the directory."""
-    proc = start_controller(sock_dir, n_objects=40, motion_time_s=0.25)
-    try:
+    with live_controller(sock_dir, n_objects=40, motion_time_s=0.25) as proc:
         wait_for_socket(sock_dir, proc)
-    finally:
-        proc.kill()
-        proc.wait()
     with RunDirLock(sock_dir) as lock:
         assert lock.held

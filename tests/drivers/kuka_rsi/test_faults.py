@@ -112,7 +112,9 @@ def test_duplicated_ipoc_is_answered_once() -> None:
     try:
         assert rig.move().ok
         stats = rig.drv.stats()
-        assert stats.duplicate >= stats.packets - 2
+        # Each extra copy is dropped: as a duplicate, or, when the responder ran late
+        # and the copy was already waiting, the first copy as stale and the copy taken.
+        assert stats.duplicate + stats.stale_skipped >= stats.packets - 2
         assert stats.answered == stats.packets
         assert rig.emu.stats().corrections_received <= rig.emu.stats().cycles_sent + 2
     finally:
