@@ -2,7 +2,8 @@
 
 The lock is taken before anything in the directory is read or written (the job store's
 crash recovery included) and held until the process ends; the kernel drops it when the
-process dies, so a killed controller never leaves a stale lock behind. The lock file
+process dies, so a killed controller never leaves a stale lock behind (the descriptor is
+closed on exec and in forked children, which could otherwise outlive it holding it). The lock file
 records the holder's pid and command, for the message a second process prints.
 """
 
@@ -28,6 +29,7 @@ class RunDirLock:
         self.path = run_dir / LOCK_NAME
         self.purpose = purpose or " ".join(["cellctl", *sys.argv[1:3]])
         self._fd: int | None = None
+        self._fork_hook = False
 
     @property
     def held(self) -> bool:
@@ -52,7 +54,16 @@ class RunDirLock:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"pid {os.getpid()}: {self.purpose}\n".encode(), 0)
         self._fd = fd
+        if not self._fork_hook:  # a forked child (a driver's helper process) must not keep
+            os.register_at_fork(after_in_child=self._drop_in_child)  # the lock alive
+            self._fork_hook = True
         return self
+
+    def _drop_in_child(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(fd)  # the parent's lock stays: it holds its own reference
 
     def release(self) -> None:
         """Drop the lock (the file stays; an unlocked file means nobody holds it)."""

@@ -81,3 +81,29 @@ def test_a_killed_controller_leaves_no_stale_lock(sock_dir: Path) -> None:
         wait_for_socket(sock_dir, proc)
     with RunDirLock(sock_dir) as lock:
         assert lock.held
+
+
+def test_a_forked_child_does_not_keep_the_lock(tmp_path: Path) -> None:
+    """A child forked while the lock is held (a driver's helper) holds no reference to
+    it: once the parent releases, the directory is free though the child still lives."""
+    import os
+    import signal
+
+    lock = RunDirLock(tmp_path).acquire()
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child waits until killed
+        os.close(r)
+        os.write(w, b"x")
+        signal.pause()
+        os._exit(0)
+    os.close(w)
+    try:
+        assert os.read(r, 1) == b"x"
+        lock.release()
+        with RunDirLock(tmp_path) as again:
+            assert again.held
+    finally:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        os.close(r)
