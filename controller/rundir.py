@@ -14,7 +14,6 @@ import fcntl
 import os
 import sys
 from pathlib import Path
-from types import TracebackType
 
 from common.errors import RunDirBusy
 
@@ -76,12 +75,7 @@ class RunDirLock:
     def __enter__(self) -> RunDirLock:
         return self.acquire()
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.release()
 
 
