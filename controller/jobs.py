@@ -477,13 +477,14 @@ class JobStore:
 
     def complete_release(self, job_id: int, note: str) -> JobRecord:
         """``done`` for a job whose release was begun (active, or pending again after a
-        crash) and whose tool has left the jaws: the restart's half of the release."""
+        crash) and whose tool has left the jaws: the restart's half of the release. The
+        ``note`` goes to the job's history; its last fault stays, as with ``finish``."""
         with self._tx() as conn:
             cur = conn.execute(
-                "UPDATE jobs SET status='done', finished_ts=?, release_started_ts=NULL, "
-                "last_fault=? WHERE id=? AND status IN ('active', 'pending') "
+                "UPDATE jobs SET status='done', finished_ts=?, release_started_ts=NULL "
+                "WHERE id=? AND status IN ('active', 'pending') "
                 "AND release_started_ts IS NOT NULL",
-                (time.time(), note, job_id),
+                (time.time(), job_id),
             )
             if cur.rowcount != 1:
                 raise JobStoreError(f"job {job_id}: no release begun to complete")

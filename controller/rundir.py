@@ -3,8 +3,8 @@
 The lock is taken before anything in the directory is read or written (the job store's
 crash recovery included) and held until the process ends; the kernel drops it when the
 process dies, so a killed controller never leaves a stale lock behind (the descriptor is
-closed on exec and in forked children, which could otherwise outlive it holding it). The lock file
-records the holder's pid and command, for the message a second process prints.
+closed on exec and in forked children, which could otherwise outlive it holding it). The
+lock file records the holder's pid and command, for the message a second process prints.
 """
 
 from __future__ import annotations
@@ -13,11 +13,13 @@ import contextlib
 import fcntl
 import os
 import sys
+import weakref
 from pathlib import Path
 
 from common.errors import RunDirBusy
 
 LOCK_NAME = "cellctl.lock"
+_HELD: weakref.WeakSet[RunDirLock] = weakref.WeakSet()  # the locks this process holds
 
 
 class RunDirLock:
@@ -28,7 +30,6 @@ class RunDirLock:
         self.path = run_dir / LOCK_NAME
         self.purpose = purpose or " ".join(["cellctl", *sys.argv[1:3]])
         self._fd: int | None = None
-        self._fork_hook = False
 
     @property
     def held(self) -> bool:
@@ -53,9 +54,7 @@ class RunDirLock:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"pid {os.getpid()}: {self.purpose}\n".encode(), 0)
         self._fd = fd
-        if not self._fork_hook:  # a forked child (a driver's helper process) must not keep
-            os.register_at_fork(after_in_child=self._drop_in_child)  # the lock alive
-            self._fork_hook = True
+        _HELD.add(self)
         return self
 
     def _drop_in_child(self) -> None:
@@ -66,6 +65,7 @@ class RunDirLock:
 
     def release(self) -> None:
         """Drop the lock (the file stays; an unlocked file means nobody holds it)."""
+        _HELD.discard(self)
         fd, self._fd = self._fd, None
         if fd is not None:
             with contextlib.suppress(OSError):
@@ -77,6 +77,16 @@ class RunDirLock:
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def _drop_all_in_child() -> None:
+    """A forked child (a driver's helper process) keeps no copy of any held lock."""
+    for lock in list(_HELD):
+        lock._drop_in_child()
+    _HELD.clear()
+
+
+os.register_at_fork(after_in_child=_drop_all_in_child)
 
 
 def _read_holder(fd: int) -> str:

@@ -78,17 +78,23 @@ class RecoverDiagnose(State):
         if role:
             st, fault = self.driver_call(ctx, ctx.services.devices.gripper(role).status)
             holding = None if fault else bool(st.object_detected)
-        job = ctx.run.job
-        if job is not None and job.release_begun and holding is False:
-            # The fault came after the jaws opened over the bin: the tool is delivered.
-            ctx.services.jobs.complete_release(job.id, "released over its bin; booked in Recover")
-            self.log.info("release_completed_in_recovery", job_id=job.id, label=job.label)
-            ctx.run.clear_job()
+        if holding is False:  # a fault after the jaws opened over the bin: delivered
+            _book_begun_release(self, ctx, "released over its bin; booked in Recover")
         action = decide_action(ctx)
         value = action.value if isinstance(action, RecoveryAction) else action
         ctx.run.diagnosis = {"holding": holding, "action": value}
         self.log.info("recovery_diagnosed", holding=holding, action=value)
         return Outcome(Event.DIAGNOSED)
+
+
+def _book_begun_release(state: State, ctx: StepContext, note: str) -> None:
+    """Book done the current job if its release over the bin had begun; it is delivered."""
+    job = ctx.run.job
+    if job is None or not job.release_begun:
+        return
+    ctx.services.jobs.complete_release(job.id, note)
+    state.log.info("release_completed_in_recovery", job_id=job.id, label=job.label)
+    ctx.run.clear_job()
 
 
 def _arms_moved(ctx: StepContext) -> bool:
@@ -136,12 +142,8 @@ class RecoverRelease(State):
             if fault:
                 return fault
             self.log.info("recovery_released")
-            job = ctx.run.job
-            if job is not None and job.release_begun:
-                # Straight up from over its bin (Retreat): the tool fell into the bin.
-                ctx.services.jobs.complete_release(job.id, "released over its bin in Recover")
-                self.log.info("release_completed_in_recovery", job_id=job.id, label=job.label)
-                ctx.run.clear_job()
+            # Straight up from over its bin (Retreat): the tool fell into the bin.
+            _book_begun_release(self, ctx, "released over its bin in Recover")
         return Outcome(Event.RELEASED)
 
 

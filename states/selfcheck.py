@@ -6,8 +6,8 @@ object while the job a crash left active is pending again was killed mid-transfe
 that job goes on from its carry (``holding_at_start`` → ``Plan`` → ``Work_Transfer``)
 instead of the object being dropped wherever the arm stands. A job killed after its
 release began (``Jobs.begin_release``) is booked done when the jaws are empty: its tool
-left them over its bin. A log held mid-milling is
-not resumed (which pockets are cut is not known): Recover handles it as before.
+left them over its bin. A log held mid-milling is not resumed (which pockets are cut is
+not known): Recover handles it as before.
 
 An arm found away from its home (a restart finds it where it stopped, over the bed,
 perhaps between its open fingers and a tool) first goes straight up and home, jaws

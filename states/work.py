@@ -49,8 +49,8 @@ class TransferRelease(State):
     The release is one intent in the job book: it is committed before the jaws open and
     cleared by the booking, so a restart in between asks the gripper (``SelfCheck``) and
     a fault in between asks it in ``Recover``; a tool is never booked twice or not at all.
-    A tool no longer in the jaws when the release starts slipped on the way: that is a
-    ``slip``, never a done job.
+    A tool that left the jaws on the way was already a ``slip`` at the end of the carry
+    (``TransferCarry``), never a done job.
     """
 
     path = "Work_Transfer_Release"
@@ -61,9 +61,6 @@ class TransferRelease(State):
         if plan is None or plan.grasp is None or job is None:
             return self.fail(FaultCause.COORDINATE_DRIFT, "nothing to release")
         g = ctx.services.devices.gripper(plan.grasp.gripper_role)
-        fault = _holding(self, ctx, plan)
-        if fault:
-            return fault
         ctx.services.jobs.begin_release(job.id)
         ctx.run.job = job = replace(job, release_begun=True)
         _, fault = self.driver_call(ctx, lambda: g.open(plan.release_width_m, ctx.remaining_s()))

@@ -6,14 +6,15 @@ Both directions live here so the driver and the robot emulator share one codec:
 - ``SenEncoder`` / ``parse_sen``: the sensor's answer (driver writes, emulator reads).
 
 Parsing uses a real XML parser (``xml.etree.ElementTree``) only on documents that pass
-the guards before it (``RefusedMarkup`` otherwise): a size limit; plain ASCII text (a UTF-16
-document, a byte-order mark or a NUL never reaches the parser, so no encoding declaration can
-hide markup from the byte checks); the first element is the expected root (``<Rob`` or
-``<Sen``), so there is no XML declaration; no ``<!`` and no ``<?`` anywhere (no DTD, no
-entity declarations, no comments, no CDATA, no processing instructions: nothing RSI sends
-needs them, and entity expansion is the classic XML bomb); and no nesting deeper than
-``MAX_DEPTH``. After it come strict checks of every number (finite) and of the IPOC (a
-short token of safe characters, so it can be echoed verbatim without escaping).
+the byte guards before it (``RefusedMarkup`` otherwise): a size limit; plain ASCII text
+(a UTF-16 document, a byte-order mark or a NUL never reaches the parser, so no encoding
+declaration can hide markup from the byte checks); the first element is the expected
+root (``<Rob`` or ``<Sen``), so there is no XML declaration; no ``<!`` and no ``<?``
+anywhere (no DTD, no entity declarations, no comments, no CDATA, no processing
+instructions: nothing RSI sends needs them, and entity expansion is the classic XML
+bomb); at most ``MAX_ELEMENTS`` elements, which bounds the parse. On the parsed tree,
+nesting deeper than ``MAX_DEPTH`` is refused too, and every number must be finite and
+the IPOC a short token of safe characters (so it can be echoed verbatim unescaped).
 Malformed input raises ``DriverProtocolError`` carrying the bytes. Angles on the wire
 are degrees, lengths millimetres; this module converts nothing, the responder converts
 once at its boundary.

@@ -44,6 +44,8 @@ def test_second_controller_exits_2_and_leaves_the_live_one_alone(sock_dir: Path)
     with live_controller(sock_dir, n_objects=6, motion_time_s=0.25) as proc:
         wait_for_socket(sock_dir, proc)
         live = wait_state(sock_dir, lambda s: s["job"] is not None)
+        assert ctl(sock_dir, "pause")["ok"]  # alive for the whole check, however slow
+        wait_state(sock_dir, lambda s: s["state"] == "Paused")
         second = _cellctl(
             "run", "--sim", "--config", str(sock_dir / "cell.toml"),
             "--run-dir", str(sock_dir), "--log-dir", str(sock_dir / "logs2"),
@@ -63,6 +65,7 @@ def test_second_controller_exits_2_and_leaves_the_live_one_alone(sock_dir: Path)
         assert all(j.attempts <= 1 for j in jobs.values())
         assert not [j for j in jobs.values() if j.last_fault]
         assert ctl(sock_dir, "status")["state"] not in ("Failed", "EStop")
+        assert ctl(sock_dir, "resume")["ok"]
         out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     summary = json.loads(out.strip().splitlines()[-1])
