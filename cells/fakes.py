@@ -554,6 +554,10 @@ class FakePlanner:
         return CellPlan(ok=True, grasp_label="resumed", grasp=grasp,
                         carry=(_seg(picker, f"bin:{label}"),), release_width_m=0.12)  # fmt: skip
 
+    def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
+        """Never: the fakes have no kinematics (their carry is not watched)."""
+        return False
+
     def retreat(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
         """Straight up."""
         return (_seg(role, "retreat"),)

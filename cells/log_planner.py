@@ -383,6 +383,10 @@ class LogPlanner:
         return CellPlan(False, FaultCause.IK_UNREACHABLE,
                         f"{label}: a log held at start-up is not resumed")  # fmt: skip
 
+    def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
+        """Never: a log that leaves the jaws on its way to the outfeed is not delivered."""
+        return False
+
     def retreat(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
         """No straight retreat is planned for the KUKAs: recovery goes home directly."""
         return ()

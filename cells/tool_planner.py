@@ -68,6 +68,9 @@ class ToolPlannerConfig:
     hold_margin: float = 1.3
     min_accel_scale: float = 0.1
     bins_base_m: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
+    # A tool let go with the TCP this close (xy) to its bin's centre falls into it: the
+    # narrowest bin (pliers, 0.16 m inside) leaves 3 cm for the tool's grasp offset.
+    drop_radius_m: float = 0.05
 
 
 class ToolPlanner:
@@ -226,6 +229,17 @@ class ToolPlanner:
             release_width_m=cfg.release_width_m,
             meta={"loaded_accel_scale": round(a, 3)},
         )
+
+    def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
+        """True when the picker's TCP at ``q_rad`` is over ``label``'s bin: within
+        ``drop_radius_m`` of its centre, and above it."""
+        cfg = self.config
+        centre = self._grasp_cfg.bins_base_m.get(label)
+        if role != cfg.picker_role or centre is None or len(q_rad) != 6:
+            return False
+        p = (self._robot.fk(np.asarray(q_rad, dtype=np.float64)) @ self._T_ft)[:3, 3]
+        return bool(math.hypot(p[0] - centre[0], p[1] - centre[1]) <= cfg.drop_radius_m
+                    and p[2] > centre[2])  # fmt: skip
 
     def _segment(self, s: Any, key: str, loaded_accel_scale: float) -> Segment:
         """A planned segment (``planning.tool_grasp.PlannedSegment``) as the picker's move:

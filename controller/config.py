@@ -39,6 +39,8 @@ class RunSection:
 
     max_attempts_per_job: int = field(default=3, metadata={"min": 1, "max": 100})
     hold_s: float = field(default=0.0, metadata={"min": 0.0, "max": 60.0, "unit": "s"})
+    # How often the tool cell's carry reads the gripper as the arm moves (0: at the end).
+    grip_watch_period_s: float = field(default=0.02, metadata={"min": 0.0, "max": 1.0, "unit": "s"})
     run_dir: Path = Path("runs/default")
 
 

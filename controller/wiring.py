@@ -232,6 +232,7 @@ def tool_services(
         milling=None,
         hold_s=cfg.run.hold_s,
         max_jobs=max_jobs,
+        grip_watch_period_s=cfg.run.grip_watch_period_s,
     )
 
 

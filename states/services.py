@@ -193,6 +193,11 @@ class Planner(Protocol):
         controller starts (it was restarted mid-transfer): from wherever the arm stands
         to ``label``'s drop point."""
 
+    def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
+        """True when an object let go by ``role``'s gripper with the arm at ``q_rad``
+        falls into ``label``'s drop point (a tool's bin): the carry watches the grip and
+        asks this where the jaws lost their object."""
+
     def retreat(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
         """A safe move away from wherever ``role``'s arm stopped (straight up, as a rule)."""
 
@@ -316,3 +321,5 @@ class Services:
     milling: Milling | None = None
     hold_s: float = 0.0
     max_jobs: int | None = None
+    # How often the carry reads the gripper while the arm moves (0: only at the end).
+    grip_watch_period_s: float = 0.0

@@ -7,13 +7,64 @@
 
 from __future__ import annotations
 
+import threading
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
+from common.errors import DriverError
+from drivers.base import Arm, Gripper, as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
 from states.services import CellPlan, JobStatus, MillStep
 from states.table import Event
+
+WATCH_JOIN_S = 2.0  # longest wait for a grip read in flight when the move has ended
+
+
+@dataclass(frozen=True)
+class GripLoss:
+    """The first read of a watched move that found the jaws empty."""
+
+    q_rad: tuple[float, ...]  # the arm's measured joints just after that read
+    after_s: float  # since the watch began
+
+
+class GripWatch:
+    """Reads ``gripper`` every ``period_s`` while a blocking move runs (a context manager
+    around it): ``loss`` is the first read that found no object, with the arm's joints
+    read just after it. A read that fails is passed over (the check at the end of the
+    move reports the device). ``period_s`` <= 0 watches nothing."""
+
+    def __init__(self, gripper: Gripper, arm: Arm | None, period_s: float) -> None:
+        self._gripper, self._arm, self._period_s = gripper, arm, period_s
+        self._done = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.loss: GripLoss | None = None
+
+    def __enter__(self) -> GripWatch:
+        if self._period_s > 0.0 and self._arm is not None:
+            self._thread = threading.Thread(target=self._watch, name="grip-watch", daemon=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._done.set()
+        if self._thread is not None:
+            self._thread.join(WATCH_JOIN_S)
+
+    def _watch(self) -> None:
+        start = time.monotonic()
+        arm = self._arm
+        assert arm is not None
+        while not self._done.wait(self._period_s):
+            try:
+                if self._gripper.status().object_detected:
+                    continue
+                q = as_q_tuple(arm.joint_positions_rad())
+            except DriverError:
+                continue
+            self.loss = GripLoss(q, time.monotonic() - start)
+            return
 
 
 def _holding(state: State, ctx: StepContext, plan: CellPlan) -> Outcome | None:
@@ -30,7 +81,15 @@ def _holding(state: State, ctx: StepContext, plan: CellPlan) -> Outcome | None:
 
 
 class TransferCarry(State):
-    """Carry the held object to its drop point, watching for slip."""
+    """Carry the held object to its drop point, watching the grip on the way.
+
+    With ``Services.grip_watch_period_s`` set, the gripper is read while the arm moves.
+    An object that left the jaws where it falls into its own drop point (the planner's
+    ``drops_into``: a tool over its bin) is delivered: its release is begun in the job
+    book at once (a restart then books it done) and ``Release`` books it. Lost anywhere
+    else it is a ``slip``, and so is an object missing at the end of an unwatched carry:
+    a slip is never booked done.
+    """
 
     path = "Work_Transfer_Carry"
 
@@ -39,8 +98,31 @@ class TransferCarry(State):
         plan = ctx.run.plan
         if plan is None:
             return self.fail(FaultCause.COORDINATE_DRIFT, "no plan to carry with")
-        fault = self.run_segments(ctx, plan.carry) or _holding(self, ctx, plan)
-        return fault or Outcome(Event.CARRIED)
+        if plan.grasp is None or not plan.carry:
+            return self.fault_or_holding(ctx, plan, self.run_segments(ctx, plan.carry))
+        svc = ctx.services
+        role = plan.carry[0].role
+        gripper = svc.devices.gripper(plan.grasp.gripper_role)
+        arm = svc.devices.arm(role) if svc.grip_watch_period_s > 0.0 else None
+        with GripWatch(gripper, arm, svc.grip_watch_period_s) as watch:
+            fault = self.run_segments(ctx, plan.carry)
+        loss, job = watch.loss, ctx.run.job
+        if loss is None:
+            return self.fault_or_holding(ctx, plan, fault)
+        if job is not None and svc.planner.drops_into(job.label, role, loss.q_rad):
+            svc.jobs.begin_release(job.id)
+            ctx.run.job = replace(job, release_begun=True)
+            self.log.warning("dropped_over_bin", job_id=job.id, label=job.label,
+                             after_s=round(loss.after_s, 3))  # fmt: skip
+            return fault or Outcome(Event.CARRIED)
+        return fault or self.fail(
+            FaultCause.SLIP,
+            f"object lost in transfer {loss.after_s:.2f} s into the carry, not over its bin",
+        )
+
+    def fault_or_holding(self, ctx: StepContext, plan: CellPlan, fault: Outcome | None) -> Outcome:
+        """The carry's fault, else ``slip`` unless the gripper still holds, else carried."""
+        return fault or _holding(self, ctx, plan) or Outcome(Event.CARRIED)
 
 
 class TransferRelease(State):
@@ -61,8 +143,9 @@ class TransferRelease(State):
         if plan is None or plan.grasp is None or job is None:
             return self.fail(FaultCause.COORDINATE_DRIFT, "nothing to release")
         g = ctx.services.devices.gripper(plan.grasp.gripper_role)
-        ctx.services.jobs.begin_release(job.id)
-        ctx.run.job = job = replace(job, release_begun=True)
+        if not job.release_begun:  # begun already when the tool fell into its bin
+            ctx.services.jobs.begin_release(job.id)
+            ctx.run.job = job = replace(job, release_begun=True)
         _, fault = self.driver_call(ctx, lambda: g.open(plan.release_width_m, ctx.remaining_s()))
         if fault:
             return fault

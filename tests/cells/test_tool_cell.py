@@ -95,6 +95,29 @@ def test_tool_planner_plans_pick_lift_and_bin() -> None:
     assert g.open_width_m == pytest.approx(0.12)
 
 
+def test_drops_into_is_true_only_over_the_tools_own_bin() -> None:
+    """The carry's last waypoint lies over the class's bin (a tool let go there lands in
+    it); the lift's top, another class's bin and another arm's role do not."""
+    bins = {"drill": (-0.33, 0.56, 0.12), "hammer": (-0.56, 0.33, 0.12),
+            "pliers": (-0.65, 0.0, 0.12), "screwdriver": (-0.56, -0.33, 0.12),
+            "wrench": (-0.33, -0.56, 0.12)}  # fmt: skip
+    planner = ToolPlanner(ToolPlannerConfig(bins_base_m=bins))
+    pts = _box_points(0.3, 0.18, 0.025, 0.025)
+    found = tool_pose_on_bed(pts, pts, BedConfig())
+    assert found is not None
+    T, extent, sil, depth = found
+    target = Target("7", "wrench", 1.0, T, extent,
+                    Seen(points_base_m=sil, com_base_m=visible_centroid(depth, 0.0)))  # fmt: skip
+    plan = planner.plan(target, {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)})
+    assert plan.ok, plan.reason
+    over_bin = plan.carry[-1].path.waypoints_rad[-1]
+    lift_top = plan.lift[-1].path.waypoints_rad[-1]
+    assert planner.drops_into("wrench", "picker", over_bin)
+    assert not planner.drops_into("wrench", "picker", lift_top)
+    assert not planner.drops_into("drill", "picker", over_bin)
+    assert not planner.drops_into("wrench", "milling", over_bin)
+
+
 def test_a_tool_held_at_start_up_is_carried_up_and_on_to_its_bin() -> None:
     """From wherever the arm stopped with a tool in the jaws: straight up, over the
     class's bin, down into it, slowly (the grip force is not known); no approach."""

@@ -1,0 +1,149 @@
+"""``Work_Transfer_Carry`` watches the grip: a tool lost over its own bin is delivered
+(its release begun at once, booked by ``Release``), lost anywhere else it is a slip."""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from drivers.base import GripperStatus, GripResult, JointPath, MotionOutcome, MotionResult
+from states.base import RunState, StepContext
+from states.services import CellPlan, GraspSpec, JobInfo, JobStatus, Segment
+from states.table import Event
+from states.work import TransferCarry, TransferRelease
+
+Q_LIFT = (0.0,) * 6
+Q_BIN = (1.0,) * 6
+
+
+class _Arm:
+    """Takes ``move_s`` per move; its joints are where the move is heading after half."""
+
+    name = "arm"
+
+    def __init__(self, move_s: float) -> None:
+        self.move_s = move_s
+        self.q = Q_LIFT
+        self.started_mono_s: float | None = None
+
+    def move_path(self, path: JointPath, timeout_s: float) -> MotionResult:
+        self.started_mono_s = time.monotonic()
+        time.sleep(self.move_s / 2)
+        self.q = path.waypoints_rad[-1]
+        time.sleep(self.move_s / 2)
+        return MotionResult(MotionOutcome.FINISHED, self.q, self.move_s, "")
+
+    def joint_positions_rad(self) -> np.ndarray:
+        return np.asarray(self.q, dtype=np.float64)
+
+
+class _Jaws:
+    """Holds until ``lose_after_s`` into the move (never when ``None``)."""
+
+    def __init__(self, arm: _Arm, lose_after_s: float | None) -> None:
+        self.arm, self.lose_after_s = arm, lose_after_s
+        self.holding = True
+        self.reads = 0
+
+    def status(self) -> GripperStatus:
+        self.reads += 1
+        t0 = self.arm.started_mono_s
+        if (self.lose_after_s is not None and t0 is not None
+                and time.monotonic() - t0 >= self.lose_after_s):  # fmt: skip
+            self.holding = False
+        return GripperStatus(True, self.holding, 0.03 if self.holding else 0.0)
+
+    def open(self, width_m: float, timeout_s: float) -> GripResult:
+        self.holding = False
+        return GripResult(False, width_m, 0.0)
+
+
+class _Jobs:
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, int]] = []
+
+    def begin_release(self, job_id: int) -> None:
+        self.calls.append(("begin_release", job_id))
+
+    def finish(self, job_id: int, status: JobStatus, *_: Any) -> None:
+        self.calls.append((f"finish {status.value}", job_id))
+
+
+class _Planner:
+    def __init__(self) -> None:
+        self.asked: list[tuple[str, tuple[float, ...]]] = []
+
+    def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
+        self.asked.append((label, q_rad))
+        return q_rad == Q_BIN and label == "wrench"
+
+
+def _ctx(lose_after_s: float | None, period_s: float, move_s: float = 0.4) -> StepContext:
+    arm = _Arm(move_s)
+    jaws = _Jaws(arm, lose_after_s)
+    devices = SimpleNamespace(gripper=lambda role: jaws, arm=lambda role: arm)
+    plan = CellPlan(
+        ok=True,
+        grasp=GraspSpec("finray", 0.12, 0.02, 20.0, 0.05, 0.03, 0.015),
+        carry=(Segment("picker", JointPath((Q_BIN,), 0.3, "carry:1")),),
+        release_width_m=0.12,
+    )
+    services: Any = SimpleNamespace(
+        devices=devices, jobs=_Jobs(), planner=_Planner(), grip_watch_period_s=period_s
+    )
+    job = JobInfo(7, "wrench", "obj1", 0, {})
+    return StepContext("tools", services, RunState(job=job, plan=plan), time.monotonic() + 5.0)
+
+
+def test_a_tool_lost_over_its_bin_is_released_and_booked_done_once() -> None:
+    """Lost in the second half of the move (the arm over the bin): the release is begun
+    in the carry, the carry ends ``carried`` and ``Release`` books the job done without
+    beginning the release a second time."""
+    ctx = _ctx(lose_after_s=0.3, period_s=0.01)
+    out = TransferCarry().on_enter(ctx)
+    assert out.event == Event.CARRIED, out.fault
+    svc = ctx.services
+    assert svc.planner.asked == [("wrench", Q_BIN)]  # type: ignore[attr-defined]
+    assert ctx.run.job is not None
+    assert ctx.run.job.release_begun
+    out = TransferRelease().on_enter(ctx)
+    assert out.event == Event.RELEASED
+    assert svc.jobs.calls == [("begin_release", 7), ("finish done", 7)]  # type: ignore[attr-defined]
+
+
+def test_a_tool_lost_on_the_way_is_a_slip_and_never_booked() -> None:
+    """Lost in the first half (the arm still at the lift): a ``slip`` that says so; no
+    release is begun and nothing is booked."""
+    ctx = _ctx(lose_after_s=0.05, period_s=0.01)
+    out = TransferCarry().on_enter(ctx)
+    assert out.event == Event.FAULT
+    assert out.fault is not None
+    assert out.fault.cause.value == "slip"
+    assert "not over its bin" in out.fault.detail
+    assert ctx.services.planner.asked == [("wrench", Q_LIFT)]  # type: ignore[attr-defined]
+    assert ctx.services.jobs.calls == []  # type: ignore[attr-defined]
+    assert ctx.run.job is not None
+    assert not ctx.run.job.release_begun
+
+
+def test_an_unwatched_carry_calls_a_loss_at_its_end_a_slip() -> None:
+    """``grip_watch_period_s = 0``: the jaws are read only after the move; a tool lost on
+    the way is a ``slip`` wherever it fell (the old behaviour, kept for the fakes)."""
+    ctx = _ctx(lose_after_s=0.3, period_s=0.0)
+    out = TransferCarry().on_enter(ctx)
+    assert out.fault is not None
+    assert out.fault.cause.value == "slip"
+    assert ctx.services.planner.asked == []  # type: ignore[attr-defined]
+    assert ctx.services.jobs.calls == []  # type: ignore[attr-defined]
+
+
+def test_a_carry_that_keeps_its_tool_is_carried() -> None:
+    """No loss: carried, the watch read the jaws during the move, nothing asked."""
+    ctx = _ctx(lose_after_s=None, period_s=0.01)
+    out = TransferCarry().on_enter(ctx)
+    assert out.event == Event.CARRIED
+    assert ctx.services.devices.gripper("finray").reads > 2  # type: ignore[attr-defined]
+    assert ctx.services.planner.asked == []  # type: ignore[attr-defined]
