@@ -38,6 +38,7 @@ from drivers.base import (
 )
 from states.faults import FaultCause
 from states.services import (
+    NOTHING_DONE,
     CellPlan,
     DeviceCheck,
     GraspSpec,
@@ -45,6 +46,7 @@ from states.services import (
     Percept,
     Segment,
     Target,
+    WorkDone,
 )
 from states.table import CellKind
 
@@ -510,8 +512,13 @@ class FakePlanner:
         self._faults = faults
         self._spec = SPECS[cell]
 
-    def plan(self, target: Target, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
-        """A plan, or an injected IK or collision failure."""
+    def plan(
+        self,
+        target: Target,
+        q_by_role: Mapping[str, tuple[float, ...]],
+        done: WorkDone = NOTHING_DONE,
+    ) -> CellPlan:
+        """A plan (a log's joints not in ``done``), or an injected IK or collision failure."""
         if self._faults.fires("ik_unreachable"):
             return CellPlan(False, FaultCause.IK_UNREACHABLE, "injected: no IK solution")
         if self._faults.fires("collision_risk"):
@@ -521,20 +528,7 @@ class FakePlanner:
         grasp = GraspSpec(
             self._spec.gripper_role, width + 0.03, max(width - 0.01, 0.0), 20.0, 0.05, width, 0.005
         )
-        mill: tuple[MillStep, ...] = ()
-        if self.cell == "logs":
-            mill = tuple(
-                MillStep(
-                    f"J{j}",
-                    (_seg("handling", f"present:J{j}"),),
-                    (_seg("milling", f"cut:J{j}"),),
-                    (_seg("milling", f"retract:J{j}"),),
-                    "spindle_on",
-                    0.45 / 60.0,
-                    0.5e-3,
-                )
-                for j in range(2)
-            )
+        mill = self._mill(done) if self.cell == "logs" else ()
         bin_label = target.label if self.cell == "tools" else "outfeed"
         return CellPlan(
             ok=True,
@@ -545,12 +539,42 @@ class FakePlanner:
             mill=mill,
             carry=(_seg(picker, f"bin:{bin_label}"),),
             release_width_m=width + 0.03,
+            hold={"key": target.key} if self.cell == "logs" else {},
         )
 
-    def resume_transfer(self, label: str, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
-        """Carry to ``label``'s bin and release."""
+    @staticmethod
+    def _mill(done: WorkDone) -> tuple[MillStep, ...]:
+        """Two joints per log, less those ``done`` holds."""
+        return tuple(
+            MillStep(
+                f"J{j}",
+                (_seg("handling", f"present:J{j}"),),
+                (_seg("milling", f"cut:J{j}"),),
+                (_seg("milling", f"retract:J{j}"),),
+                "spindle_on",
+                0.45 / 60.0,
+                0.5e-3,
+            )
+            for j in range(2)
+            if f"J{j}" not in done.joints
+        )
+
+    def resume_transfer(
+        self,
+        label: str,
+        q_by_role: Mapping[str, tuple[float, ...]],
+        done: WorkDone = NOTHING_DONE,
+    ) -> CellPlan:
+        """A tool: carry to ``label``'s bin and release. A log: its joints not in ``done``,
+        then the outfeed (refused when its grasp was not kept)."""
         picker = self._spec.arm_roles[0]
         grasp = GraspSpec(self._spec.gripper_role, 0.12, 0.0, 0.0, 0.05, 0.0, 0.0)
+        if self.cell == "logs":
+            if not done.grasp:
+                return CellPlan(False, FaultCause.IK_UNREACHABLE, f"{label}: no grasp kept")
+            return CellPlan(ok=True, grasp_label="resumed", grasp=grasp, mill=self._mill(done),
+                            carry=(_seg(picker, "bin:outfeed"),), release_width_m=0.12,
+                            hold=done.grasp)  # fmt: skip
         return CellPlan(ok=True, grasp_label="resumed", grasp=grasp,
                         carry=(_seg(picker, f"bin:{label}"),), release_width_m=0.12)  # fmt: skip
 

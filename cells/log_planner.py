@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
@@ -34,7 +34,7 @@ from cells.log_localiser import CatalogueLog
 from common.errors import PlanningError
 from drivers.base import JointPath
 from states.faults import FaultCause
-from states.services import CellPlan, GraspSpec, MillStep, Segment, Target
+from states.services import NOTHING_DONE, CellPlan, GraspSpec, MillStep, Segment, Target, WorkDone
 
 log = structlog.get_logger()
 FloatArray = NDArray[np.float64]
@@ -78,6 +78,11 @@ class LogPlannerConfig:
     n_candidates: int = 10
     moead_n_gen: int = 8
     moead_n_partitions: int = 2
+
+
+def joint_id(joint: Any) -> str:
+    """A design joint's id in plans and bookings: ``s<station along the log, m>``."""
+    return f"s{joint.s_m:.3f}"
 
 
 def corners(path_m: FloatArray, q_rad: FloatArray) -> list[FloatArray]:
@@ -199,8 +204,14 @@ class LogPlanner:
         self.sources_used[log_id] = lp.source
         return lp
 
-    def plan(self, target: Target, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
-        """Select a grasp for the log as seen, plan its joints, build the segments."""
+    def plan(
+        self,
+        target: Target,
+        q_by_role: Mapping[str, tuple[float, ...]],
+        done: WorkDone = NOTHING_DONE,
+    ) -> CellPlan:
+        """Select a grasp for the log as seen, plan its joints (those not in ``done``: a
+        log put back with pockets cut keeps them), build the segments."""
         from planning.log_select import GraspScene, select_log_grasp, upright_variants
 
         cfg = self.config
@@ -227,7 +238,7 @@ class LogPlanner:
             return CellPlan(False, FaultCause.IK_UNREACHABLE,
                             f"log grasp: {sel.reason} ({told})", meta=meta)  # fmt: skip
         cand = sel.candidate
-        mills = self._presented_in_turn(lp.model, cand.T_log_grasp, sel.q_pregrasp_rad)
+        mills = self._presented_in_turn(lp.model, cand.T_log_grasp, sel.q_pregrasp_rad, done.joints)
         bad = [m for m in mills if not m.ok]
         if bad:
             return CellPlan(
@@ -243,37 +254,16 @@ class LogPlanner:
         self, target: Target, model: Any, sel: Any, mills: Any, carry: list[FloatArray],
         meta: dict[str, Any],
     ) -> CellPlan:  # fmt: skip
-        from planning.kinematics import KR270
-
         cfg = self.config
         key = target.key
-        hr, mr = cfg.handling_role, cfg.milling_role
+        hr = cfg.handling_role
 
         def seg(role: str, qs: list[Any], scale: float, label: str) -> Segment:
             wps = tuple(tuple(float(v) for v in q) for q in qs)
             return Segment(role, JointPath(wps, scale, f"{label}:{key}"))
 
-        vmax = np.asarray(KR270.limits.max_speed_rad_s, dtype=np.float64)
-        steps = []
-        cut_s = 0.0
-        for m in mills:
-            jid = f"s{m.joint.s_m:.3f}"
-            feed = m.feed_m_s * cfg.feed_scale
-            scale = feed_speed_scale(m.q_milling_rad, m.path_log_m, feed, vmax)
-            cut_s += m.cut_time_s
-            steps.append(
-                MillStep(
-                    joint_id=jid,
-                    present=(seg(hr, [m.q_handling_rad], cfg.present_speed_scale, "present"),),
-                    cut=(seg(mr, [m.q_milling_rad[0]], cfg.approach_speed_scale, "cut_entry"),
-                         seg(mr, corners(m.path_log_m, m.q_milling_rad)[1:], scale, "cut")),
-                    retract=(seg(mr, [cfg.milling_home_rad], cfg.approach_speed_scale,
-                                 "retract"),),
-                    spindle_output=cfg.spindle_output,
-                    feed_m_s=m.feed_m_s,
-                    tolerance_m=cfg.tolerance_m,
-                )
-            )  # fmt: skip
+        steps = self._mill_steps(mills, key)
+        cut_s = sum(m.cut_time_s for m in mills)
         cand = sel.candidate
         n_stored = int(meta["candidates"])
         label = (f"moead#{sel.index}" if sel.index < n_stored
@@ -294,9 +284,12 @@ class LogPlanner:
             L_m=round(cand.L_m, 4), d_m=round(cand.d_m, 4), theta_rad=round(cand.theta_rad, 4),
             n_joints=len(steps), planned_cut_time_s=round(cut_s, 1), feed_scale=cfg.feed_scale,
         )  # fmt: skip
+        hold = {"T_log_grasp": np.asarray(cand.T_log_grasp).tolist(), "grasp_label": label,
+                "expected_width_m": diam, "spacing_m": grasp.spacing_m}  # fmt: skip
         plan = CellPlan(
             ok=True,
             grasp_label=label,
+            hold=hold,
             approach=(seg(hr, [sel.q_pregrasp_rad], cfg.approach_speed_scale, "pregrasp"),),
             descend=(seg(hr, [sel.q_grasp_rad], cfg.descend_speed_scale, "grasp"),),
             grasp=grasp,
@@ -310,8 +303,40 @@ class LogPlanner:
             self._on_plan(plan)
         return plan
 
+    def _mill_steps(self, mills: Any, key: str) -> tuple[MillStep, ...]:
+        """One ``MillStep`` per planned joint: present (KUKA #1), cut entry and the cut at
+        the feed's speed, retract home (KUKA #2)."""
+        from planning.kinematics import KR270
+
+        cfg = self.config
+        hr, mr = cfg.handling_role, cfg.milling_role
+
+        def seg(role: str, qs: list[Any], scale: float, label: str) -> Segment:
+            wps = tuple(tuple(float(v) for v in q) for q in qs)
+            return Segment(role, JointPath(wps, scale, f"{label}:{key}"))
+
+        vmax = np.asarray(KR270.limits.max_speed_rad_s, dtype=np.float64)
+        steps = []
+        for m in mills:
+            feed = m.feed_m_s * cfg.feed_scale
+            scale = feed_speed_scale(m.q_milling_rad, m.path_log_m, feed, vmax)
+            steps.append(
+                MillStep(
+                    joint_id=joint_id(m.joint),
+                    present=(seg(hr, [m.q_handling_rad], cfg.present_speed_scale, "present"),),
+                    cut=(seg(mr, [m.q_milling_rad[0]], cfg.approach_speed_scale, "cut_entry"),
+                         seg(mr, corners(m.path_log_m, m.q_milling_rad)[1:], scale, "cut")),
+                    retract=(seg(mr, [cfg.milling_home_rad], cfg.approach_speed_scale,
+                                 "retract"),),
+                    spindle_output=cfg.spindle_output,
+                    feed_m_s=m.feed_m_s,
+                    tolerance_m=cfg.tolerance_m,
+                )
+            )  # fmt: skip
+        return tuple(steps)
+
     def _presented_in_turn(
-        self, model: Any, T_log_grasp: FloatArray, q_from: FloatArray
+        self, model: Any, T_log_grasp: FloatArray, q_from: FloatArray, done: Collection[str] = ()
     ) -> tuple[Any, ...]:
         """One milling plan per design joint, KUKA #1 presenting them in turn: each joint's
         presentations (yaws) are offered to the milling planner nearest first (KUKA #1's
@@ -344,6 +369,8 @@ class LogPlanner:
 
         out, q_prev = [], np.asarray(q_from, dtype=np.float64)
         for joint in model.design_joints:
+            if joint_id(joint) in done:
+                continue
             travel = {y: travel_s(y, joint, q_prev) for y in st.presentation_yaws_rad}
             yaws = sorted(st.presentation_yaws_rad, key=travel.__getitem__)
             ordered = replace(cfg, station=replace(st, presentation_yaws_rad=tuple(yaws)))
@@ -378,10 +405,59 @@ class LogPlanner:
             out.append(q_ref)
         return out
 
-    def resume_transfer(self, label: str, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
-        """Not for logs: which pockets a log held at start-up already has is not known."""
-        return CellPlan(False, FaultCause.IK_UNREACHABLE,
-                        f"{label}: a log held at start-up is not resumed")  # fmt: skip
+    def resume_transfer(
+        self,
+        label: str,
+        q_by_role: Mapping[str, tuple[float, ...]],
+        done: WorkDone = NOTHING_DONE,
+    ) -> CellPlan:
+        """The rest of a log held at start-up: the joints not in ``done``, planned from
+        the grasp kept in ``done.grasp`` (where the log sits in the jaws) and KUKA #1's
+        joints now, then the carry to the outfeed. No kept grasp: no plan."""
+        cfg = self.config
+        T = done.grasp.get("T_log_grasp")
+        if T is None:
+            return CellPlan(False, FaultCause.IK_UNREACHABLE,
+                            f"{label}: held at start-up, but no grasp of it was kept")  # fmt: skip
+        try:
+            lp = self._log_plans(label)
+            T_log_grasp = np.asarray(T, dtype=np.float64).reshape(4, 4)
+        except (PlanningError, ValueError) as exc:
+            return CellPlan(False, FaultCause.IK_UNREACHABLE, f"resume {label}: {exc}")
+        q_hand = np.asarray(q_by_role.get(cfg.handling_role, cfg.handling_home_rad))
+        mills = self._presented_in_turn(lp.model, T_log_grasp, q_hand, done.joints)
+        bad = [m for m in mills if not m.ok]
+        if bad:
+            why = f"resume {label}: {len(bad)} of {len(mills)} joints unreachable"
+            return CellPlan(False, FaultCause.IK_UNREACHABLE, why)
+        carry = self._carry(mills[-1].q_handling_rad if mills else q_hand)
+        if carry is None:
+            return CellPlan(
+                False, FaultCause.IK_UNREACHABLE, f"resume {label}: outfeed out of reach"
+            )
+        wps = tuple(tuple(float(v) for v in q) for q in carry)
+        carry_seg = Segment(cfg.handling_role,
+                            JointPath(wps, cfg.present_speed_scale, f"carry:{label}"))  # fmt: skip
+        grasp = GraspSpec(
+            gripper_role=cfg.gripper_role,
+            open_width_m=cfg.open_width_m,
+            grasp_width_m=cfg.grasp_width_m,
+            force_n=cfg.force_n,
+            speed_m_s=cfg.grip_speed_m_s,
+            expected_width_m=float(done.grasp.get("expected_width_m", 0.0)),
+            width_tolerance_m=cfg.width_tolerance_m,
+            spacing_m=float(done.grasp.get("spacing_m", 0.0)) or None,
+        )
+        return CellPlan(
+            ok=True,
+            grasp_label="resumed",
+            grasp=grasp,
+            mill=self._mill_steps(mills, label),
+            carry=(carry_seg,),
+            release_width_m=cfg.open_width_m,
+            hold=dict(done.grasp),
+            meta={"joints_done": list(done.joints), "n_joints": len(mills)},
+        )
 
     def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
         """Never: a log that leaves the jaws on its way to the outfeed is not delivered."""

@@ -23,7 +23,7 @@ from drivers.base import JointPath
 from planning.finray import GripForceReason
 from planning.tool_grasp import ToolGraspReason, ToolTarget, choose_station
 from states.faults import FaultCause
-from states.services import CellPlan, GraspSpec, Outline, Segment, Target
+from states.services import NOTHING_DONE, CellPlan, GraspSpec, Outline, Segment, Target, WorkDone
 
 log = structlog.get_logger()
 
@@ -106,8 +106,14 @@ class ToolPlanner:
         self._T_ft = T_ft
         self._finray = PAPER_001_FINRAY
 
-    def plan(self, target: Target, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
-        """Grasp at the class's centre of mass, width measured there, lift, carry, release."""
+    def plan(
+        self,
+        target: Target,
+        q_by_role: Mapping[str, tuple[float, ...]],
+        done: WorkDone = NOTHING_DONE,
+    ) -> CellPlan:
+        """Grasp at the class's centre of mass, width measured there, lift, carry, release
+        (a tool's job has no parts to leave out: ``done`` is not read)."""
         cfg = self.config
         q_ref = np.asarray(cfg.work_reference_rad, dtype=np.float64)
         params = self._grasp_cfg.classes.get(target.label)
@@ -195,7 +201,12 @@ class ToolPlanner:
             meta=meta,
         )
 
-    def resume_transfer(self, label: str, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
+    def resume_transfer(
+        self,
+        label: str,
+        q_by_role: Mapping[str, tuple[float, ...]],
+        done: WorkDone = NOTHING_DONE,
+    ) -> CellPlan:
         """Straight up by ``retreat_m``, then carry and release into ``label``'s bin, for a
         tool already held at start-up. The grip force it was closed with is not known:
         the loaded moves go at the slowest acceleration (``min_accel_scale``)."""

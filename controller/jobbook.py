@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from controller.jobs import JobRecord, JobStore
 from states.faults import Fault, FaultCause
-from states.services import JobInfo, JobStatus, Target
+from states.services import JobInfo, JobStatus, Target, WorkDone
 
 RETRY_BLOCKED_MAX = 4  # skips of one log: it may take that many neighbours to clear
 
 
-def _info(rec: JobRecord) -> JobInfo:
+def _info(rec: JobRecord, joints_done: Sequence[str] = ()) -> JobInfo:
     return JobInfo(
         id=rec.id,
         label=rec.label,
@@ -22,6 +23,7 @@ def _info(rec: JobRecord) -> JobInfo:
         last_cause=rec.last_cause,
         last_fault_state=rec.last_fault_state,
         release_begun=rec.release_started_ts is not None,
+        done=WorkDone(tuple(joints_done), dict(rec.held_grasp or {})),
     )
 
 
@@ -42,34 +44,38 @@ class JobBook:
         self._finished = 0
         self._interrupted = tuple(interrupted_ids)  # ``JobStore.recover_after_crash``
 
+    def _job(self, rec: JobRecord) -> JobInfo:
+        """A state's view of ``rec``: a log job's with the joints booked cut."""
+        return _info(rec, tuple(self.store.pockets(rec.id)) if rec.cell == "logs" else ())
+
     def active(self) -> JobInfo | None:
         """The active job, if any."""
         recs = self.store.by_status(JobStatus.ACTIVE)
-        return _info(recs[0]) if recs else None
+        return self._job(recs[0]) if recs else None
 
     def next_pending(self) -> JobInfo | None:
         """The oldest pending job."""
         recs = self.store.by_status(JobStatus.PENDING)
-        return _info(recs[0]) if recs else None
+        return self._job(recs[0]) if recs else None
 
     def interrupted(self) -> JobInfo | None:
         """The job a crash left active (returned to pending at start-up), while pending."""
         for job_id in self._interrupted:
             rec = self.store.get(job_id)
             if rec.status is JobStatus.PENDING:
-                return _info(rec)
+                return self._job(rec)
         return None
 
     def create(self, target: Target) -> JobInfo:
         """A new pending job for ``target``."""
-        return _info(self.store.add(self.cell, target.label, target.key, _hint(target)))
+        return self._job(self.store.add(self.cell, target.label, target.key, _hint(target)))
 
     def activate(self, job_id: int, target: Target | None) -> JobInfo:
         """Make a pending job active, bound to ``target`` if found; the job's hint follows
         the object (a failed attempt may have pushed it)."""
         if target is None:
-            return _info(self.store.activate(job_id, None))
-        return _info(self.store.activate(job_id, target.key, _hint(target)))
+            return self._job(self.store.activate(job_id, None))
+        return self._job(self.store.activate(job_id, target.key, _hint(target)))
 
     def finish(
         self,
@@ -102,6 +108,14 @@ class JobBook:
         """Forget a begun release (the tool is still held)."""
         self.store.abandon_release(job_id)
 
+    def hold_grasp(self, job_id: int, grasp: Mapping[str, Any]) -> None:
+        """Keep the grasp an active job's object is held with."""
+        self.store.hold_grasp(job_id, grasp)
+
+    def book_pocket(self, job_id: int, joint_id: str, error_m: float | None) -> None:
+        """Book one joint of an active job cut."""
+        self.store.book_pocket(job_id, joint_id, error_m)
+
     def requeue(self, job_id: int, fault: Fault | str) -> None:
         """Return an active job to pending."""
         self.store.requeue(job_id, fault)
@@ -112,7 +126,7 @@ class JobBook:
 
     def count_attempt(self, job_id: int) -> JobInfo:
         """Count a regrasp."""
-        return _info(self.store.count_attempt(job_id))
+        return self._job(self.store.count_attempt(job_id))
 
     def given_up(self, target: Target, keys_stable: bool = False) -> bool:
         """Same object as a skipped or failed job: same key, or same label close by.

@@ -26,7 +26,7 @@ from states.services import JobStatus
 
 TERMINAL: tuple[JobStatus, ...] = (JobStatus.DONE, JobStatus.SKIPPED, JobStatus.FAILED)
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 # v1 kept a job's last fault as text only; v2 adds its cause and state as columns (and the
 # cause of each fault event), so nothing reads a cause back from text. A v1 store is
 # migrated when it is opened: the columns are added and filled from the v1 text once.
@@ -39,6 +39,9 @@ _V1_TO_V2 = (
 # committed before they open and cleared in the transaction that books the job, so a
 # restart between the two knows the tool may have left the jaws (the gripper then says).
 _V2_TO_V3 = ("ALTER TABLE jobs ADD COLUMN release_started_ts REAL",)
+# v4 lets the log cell resume a log held at a restart: the grasp its jaws closed with (what
+# the planner needs to plan the rest) and, in ``pockets``, each joint booked as it is cut.
+_V3_TO_V4 = ("ALTER TABLE jobs ADD COLUMN held_grasp_json TEXT",)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -55,6 +58,7 @@ CREATE TABLE IF NOT EXISTS jobs (
     last_cause TEXT,
     last_fault_state TEXT NOT NULL DEFAULT '',
     release_started_ts REAL,
+    held_grasp_json TEXT,
     created_ts REAL NOT NULL,
     started_ts REAL,
     finished_ts REAL,
@@ -77,6 +81,13 @@ CREATE TABLE IF NOT EXISTS grasp_candidates (
     rank INTEGER NOT NULL,
     candidate_json TEXT NOT NULL,
     PRIMARY KEY (job_id, rank)
+);
+CREATE TABLE IF NOT EXISTS pockets (
+    job_id INTEGER NOT NULL REFERENCES jobs (id),
+    joint_id TEXT NOT NULL,
+    error_m REAL,
+    cut_ts REAL NOT NULL,
+    PRIMARY KEY (job_id, joint_id)
 );
 CREATE TABLE IF NOT EXISTS log_plans (
     log_id TEXT PRIMARY KEY,
@@ -109,6 +120,7 @@ class JobRecord:
     hint: Mapping[str, Any]
     result: Mapping[str, Any]
     release_started_ts: float | None = None  # the jaws were told to open over its bin
+    held_grasp: Mapping[str, Any] | None = None  # the grasp its object is held with (logs)
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict for JSON output."""
@@ -121,7 +133,7 @@ class JobRecord:
 _COLUMNS = (
     "id, cell, label, object_key, status, attempts, crash_recoveries, last_fault, created_ts, "
     "started_ts, finished_ts, cycle_time_s, grasp_used, hint_json, result_json, last_cause, "
-    "last_fault_state, release_started_ts"
+    "last_fault_state, release_started_ts, held_grasp_json"
 )
 
 
@@ -148,6 +160,7 @@ def _row_to_job(row: tuple[Any, ...]) -> JobRecord:
         json.loads(row[13]),
         json.loads(row[14]),
         row[17],
+        None if row[18] is None else json.loads(row[18]),
     )
 
 
@@ -185,7 +198,7 @@ class JobStore:
                     "INSERT INTO meta (key, value) VALUES ('schema_version', ?)",
                     (str(SCHEMA_VERSION),),
                 )
-            elif int(row[0]) in (1, 2):
+            elif int(row[0]) in (1, 2, 3):
                 self._migrate(conn, int(row[0]))
             elif int(row[0]) != SCHEMA_VERSION:
                 raise JobStoreError(
@@ -199,13 +212,14 @@ class JobStore:
         return self
 
     def _migrate(self, conn: sqlite3.Connection, version: int) -> None:
-        """Bring a v1 or v2 store to this version in one transaction: v2's cause columns
-        filled from a v1 store's fault texts, v3's release intent column."""
+        """Bring a v1, v2 or v3 store to this version in one transaction: v2's cause
+        columns filled from a v1 store's fault texts, v3's release intent column, v4's
+        held grasp (its ``pockets`` table is created with the schema)."""
         conn.execute("BEGIN IMMEDIATE")
         try:
             if version == 1:
                 self._v1_to_v2(conn)
-            for stmt in _V2_TO_V3:
+            for stmt in (*(_V2_TO_V3 if version < 3 else ()), *_V3_TO_V4):
                 conn.execute(stmt)
             conn.execute(
                 "UPDATE meta SET value=? WHERE key='schema_version'", (str(SCHEMA_VERSION),)
@@ -497,6 +511,43 @@ class JobStore:
             conn.execute("UPDATE jobs SET release_started_ts=NULL WHERE id=?", (job_id,))
             self._event(conn, job_id, "release_abandoned")
         return self.get(job_id)
+
+    # -- a log's work as it is done (log cell) -----------------------------------
+
+    def hold_grasp(self, job_id: int, grasp: Mapping[str, Any]) -> JobRecord:
+        """Keep the grasp an active job's object is (about to be) held with: a restart
+        that finds it in the jaws plans the rest of the work from it."""
+        with self._tx() as conn:
+            self._move(conn, job_id, (JobStatus.ACTIVE,), JobStatus.ACTIVE,
+                       ", held_grasp_json=?", (json.dumps(dict(grasp)),))  # fmt: skip
+        return self.get(job_id)
+
+    def book_pocket(self, job_id: int, joint_id: str, error_m: float | None) -> None:
+        """Book one joint of an active job cut (with its measured error); a joint is
+        booked once: a second booking is a ``JobStoreError`` and changes nothing."""
+        with self._tx() as conn:
+            self._move(conn, job_id, (JobStatus.ACTIVE,), JobStatus.ACTIVE)
+            try:
+                conn.execute(
+                    "INSERT INTO pockets (job_id, joint_id, error_m, cut_ts) VALUES (?, ?, ?, ?)",
+                    (job_id, joint_id, error_m, time.time()),
+                )
+            except sqlite3.IntegrityError:
+                raise JobStoreError(f"job {job_id}: joint {joint_id} is booked already") from None
+            self._event(conn, job_id, "pocket_cut", joint_id)
+
+    def pockets(self, job_id: int) -> dict[str, float | None]:
+        """The joints of a job booked cut, in the order they were cut, with their errors."""
+        with self._lock:
+            rows = (
+                self._require()
+                .execute(
+                    "SELECT joint_id, error_m FROM pockets WHERE job_id=? ORDER BY cut_ts, rowid",
+                    (job_id,),
+                )
+                .fetchall()
+            )
+        return {str(j): (None if e is None else float(e)) for j, e in rows}
 
     def recover_after_crash(self) -> list[JobRecord]:
         """Return every ``active`` job to ``pending`` (called once at start-up)."""

@@ -6,6 +6,7 @@ from common.errors import DriverError, PlanningError
 from drivers.base import as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
+from states.services import NOTHING_DONE
 from states.table import Event
 
 
@@ -15,8 +16,9 @@ class Plan(State):
     path = "Plan"
 
     def on_enter(self, ctx: StepContext) -> Outcome:
-        """Plan from the arms' current joints (only the carry, for an object already held
-        at start-up)."""
+        """Plan from the arms' current joints, less the work the job book holds as done
+        (only the rest, for an object already held at start-up: a tool's carry, a log's
+        joints not yet cut and its carry)."""
         target, job = ctx.run.target, ctx.run.job
         resume_label = job.label if ctx.run.resuming and job is not None else None
         if target is None and resume_label is None:
@@ -28,10 +30,11 @@ class Plan(State):
                 role: as_q_tuple(devices.arm(role).joint_positions_rad())
                 for role in ctx.services.arm_roles
             }
+            done = job.done if job is not None else NOTHING_DONE
             if resume_label is not None:
-                plan = planner.resume_transfer(resume_label, q_by_role)
+                plan = planner.resume_transfer(resume_label, q_by_role, done)
             elif target is not None:
-                plan = planner.plan(target, q_by_role)
+                plan = planner.plan(target, q_by_role, done)
         except DriverError as exc:
             return self.fail(FaultCause.DRIVER_FAULT, str(exc))
         except PlanningError as exc:
@@ -41,9 +44,11 @@ class Plan(State):
         ctx.run.plan = plan
         ctx.run.joint_index = 0
         resumed = resume_label is not None
+        if plan.hold and job is not None and not resumed:
+            ctx.services.jobs.hold_grasp(job.id, plan.hold)  # a restart holding it resumes
         self.log.info("plan_made", grasp=plan.grasp_label, joints=len(plan.mill),
-                      resumed=resumed, **plan.meta)  # fmt: skip
+                      resumed=resumed, joints_done=list(done.joints), **plan.meta)  # fmt: skip
         if resumed:
             ctx.run.resuming = False
-            return Outcome(Event.RESUME_PLANNED)
+            return Outcome(Event.RESUME_MILLING if plan.mill else Event.RESUME_PLANNED)
         return Outcome(Event.PLANNED)

@@ -3,11 +3,13 @@
 Entered at start-up, after an emergency-stop reset and after every restart: a restart
 never assumes anything about the world. It asks: a tool cell whose gripper holds an
 object while the job a crash left active is pending again was killed mid-transfer, so
-that job goes on from its carry (``holding_at_start`` → ``Plan`` → ``Work_Transfer``)
-instead of the object being dropped wherever the arm stands. A job killed after its
-release began (``Jobs.begin_release``) is booked done when the jaws are empty: its tool
-left them over its bin. A log held mid-milling is not resumed (which pockets are cut is
-not known): Recover handles it as before.
+that job goes on (``holding_at_start`` → ``Plan``) instead of the object being dropped
+wherever the arm stands: a tool from its carry (``Work_Transfer``), a log with its next
+joint not booked cut (``Work_Mill_Present``, planned from the grasp the job book kept),
+its milling robot homed first. A job killed after its release began
+(``Jobs.begin_release``) is booked done when the jaws are empty: its object left them
+over its drop point. A log found not held goes back to the queue with its pockets
+booked: the next plan for it leaves them out.
 
 An arm found away from its home (a restart finds it where it stopped, over the bed,
 perhaps between its open fingers and a tool) first goes straight up and home, jaws
@@ -35,15 +37,18 @@ class SelfCheck(State):
 
     def on_enter(self, ctx: StepContext) -> Outcome:
         """Clear the arms, check each device and log the table."""
-        if not self._holding(ctx):
-            segments, fault = self._clearance(ctx)
+        holding = self._holding(ctx)
+        # Holding, the gripper's arm (the first role) stays where it is; the other arms
+        # (the log cell's milling robot, stopped mid-cut perhaps) go up and home first.
+        roles = ctx.services.arm_roles[1:] if holding else ctx.services.arm_roles
+        segments, fault = self._clearance(ctx, roles)
+        if fault:
+            return fault
+        if segments:
+            self.log.warning("arm_away_from_home", moves=[s.path.label for s in segments])
+            fault = self.run_segments(ctx, segments)
             if fault:
                 return fault
-            if segments:
-                self.log.warning("arm_away_from_home", moves=[s.path.label for s in segments])
-                fault = self.run_segments(ctx, segments)
-                if fault:
-                    return fault
         checks = ctx.services.devices.self_check(timeout_s=ctx.remaining_s())
         for c in checks:
             self.log.info("self_check_item", device=c.device, ok=c.ok, detail=c.detail)
@@ -64,11 +69,13 @@ class SelfCheck(State):
         except DriverError:
             return False  # the device check below says what is wrong
 
-    def _clearance(self, ctx: StepContext) -> tuple[tuple[Segment, ...], Outcome | None]:
-        """Retreat and home moves of every arm that is away from its home."""
+    def _clearance(
+        self, ctx: StepContext, roles: tuple[str, ...]
+    ) -> tuple[tuple[Segment, ...], Outcome | None]:
+        """Retreat and home moves of each of ``roles``' arms that is away from its home."""
         svc = ctx.services
         out: list[Segment] = []
-        for role in svc.arm_roles:
+        for role in roles:
             q, fault = self.driver_call(ctx, svc.devices.arm(role).joint_positions_rad)
             if fault:
                 return (), fault
@@ -86,7 +93,7 @@ class SelfCheck(State):
 
     def _resume_held(self, ctx: StepContext) -> Outcome | None:
         svc = ctx.services
-        if ctx.cell != "tools" or not svc.gripper_role:
+        if not svc.gripper_role:
             return None
         job = svc.jobs.interrupted()
         if job is None:

@@ -178,6 +178,21 @@ class CellPlan:
     carry: tuple[Segment, ...] = ()
     release_width_m: float = 0.0
     meta: Mapping[str, Any] = field(default_factory=dict)
+    # What a restart needs to plan the rest of the work with the object held as this plan
+    # grasps it (JSON-able; the log cell's grasp on the log); kept in the job book.
+    hold: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class WorkDone:
+    """What of a job's work the job book holds as done: the log cell's joints booked cut
+    (``Jobs.book_pocket``) and the grasp its object is held with (``CellPlan.hold``)."""
+
+    joints: tuple[str, ...] = ()
+    grasp: Mapping[str, Any] = field(default_factory=dict)
+
+
+NOTHING_DONE = WorkDone()
 
 
 class Planner(Protocol):
@@ -185,13 +200,19 @@ class Planner(Protocol):
 
     source: str
 
-    def plan(self, target: Target, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
-        """A full plan for one target from the arms' current joints."""
+    def plan(
+        self, target: Target, q_by_role: Mapping[str, tuple[float, ...]], done: WorkDone = ...
+    ) -> CellPlan:
+        """A full plan for one target from the arms' current joints, leaving out the work
+        ``done`` holds (the joints a log already has)."""
 
-    def resume_transfer(self, label: str, q_by_role: Mapping[str, tuple[float, ...]]) -> CellPlan:
-        """Carry and release only, for an object the gripper already holds when the
-        controller starts (it was restarted mid-transfer): from wherever the arm stands
-        to ``label``'s drop point."""
+    def resume_transfer(
+        self, label: str, q_by_role: Mapping[str, tuple[float, ...]], done: WorkDone = ...
+    ) -> CellPlan:
+        """The rest of the work for an object the gripper already holds when the
+        controller starts (it was restarted mid-job), from wherever the arms stand: a
+        tool's carry and release into ``label``'s bin; a log's joints not in ``done``
+        (planned from ``done.grasp``), then its carry to the outfeed."""
 
     def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
         """True when an object let go by ``role``'s gripper with the arm at ``q_rad``
@@ -240,6 +261,7 @@ class JobInfo:
     last_cause: FaultCause | None = None  # the last fault's cause (None: a note, or none)
     last_fault_state: str = ""  # the state the last fault came from
     release_begun: bool = False  # the jaws were told to open over its bin, not yet booked
+    done: WorkDone = field(default_factory=WorkDone)  # the log cell's booked work
 
 
 class Jobs(Protocol):
@@ -282,6 +304,12 @@ class Jobs(Protocol):
     def abandon_release(self, job_id: int) -> None:
         """Forget a begun release: the tool is still in the jaws and is carried again."""
 
+    def hold_grasp(self, job_id: int, grasp: Mapping[str, Any]) -> None:
+        """Keep the grasp (``CellPlan.hold``) an active job's object is held with."""
+
+    def book_pocket(self, job_id: int, joint_id: str, error_m: float | None) -> None:
+        """Book one joint of an active job cut, as it is finished (once per joint)."""
+
     def requeue(self, job_id: int, fault: Fault | str) -> None:
         """Return an active job to pending after a fault (or with a note)."""
 
@@ -316,7 +344,7 @@ class Services:
     planner: Planner
     jobs: Jobs
     policy: RecoveryPolicy
-    arm_roles: tuple[str, ...] = ()
+    arm_roles: tuple[str, ...] = ()  # the first carries the gripper (the picker, KUKA #1)
     gripper_role: str = ""
     milling: Milling | None = None
     hold_s: float = 0.0

@@ -46,6 +46,7 @@ class Event(StrEnum):
     RELEASED = "released"
     RESET = "reset"
     RESUME_PLANNED = "resume_planned"
+    RESUME_MILLING = "resume_milling"
     RETREATED = "retreated"
     SCENE_EMPTY = "scene_empty"
     SELF_CHECK_PASSED = "self_check_passed"
@@ -171,6 +172,11 @@ def transition_table(cell: CellKind) -> tuple[Transition, ...]:
             t(Event.CUT, "Work_Mill_Cut", "Work_Mill_Retract"),
             t(Event.NEXT_JOINT, "Work_Mill_Retract", "Work_Mill_Present"),
             t(Event.JOINTS_DONE, "Work_Mill_Retract", "Work_Transfer_Carry"),
+            t(Event.JOINTS_DONE, "Work_Mill_Present", "Work_Transfer_Carry"),  # all booked
+            # Restarted with a log in the jaws: its next joint, or on to the outfeed.
+            t(Event.HOLDING_AT_START, "SelfCheck", "Plan"),
+            t(Event.RESUME_MILLING, "Plan", "Work_Mill_Present"),
+            t(Event.RESUME_PLANNED, "Plan", "Work_Transfer_Carry"),
         ]
     else:
         common.append(t(Event.LIFTED, "Grasp_Lift", "Work_Transfer_Carry"))

@@ -185,7 +185,11 @@ class MillPresent(State):
     path = "Work_Mill_Present"
 
     def on_enter(self, ctx: StepContext) -> Outcome:
-        """Present."""
+        """Present (on to the transfer when the job book has every joint cut already)."""
+        plan = ctx.run.plan
+        if plan is not None and not plan.mill:
+            self.log.info("joints_all_cut", job_id=ctx.run.job.id if ctx.run.job else None)
+            return Outcome(Event.JOINTS_DONE)
         step = _step(ctx)
         if step is None or ctx.run.plan is None:
             return self.fail(FaultCause.IK_UNREACHABLE, "no milling step to present")
@@ -216,6 +220,7 @@ class MillCut(State):
         if fault:
             return fault
         milling = ctx.services.milling
+        err_m: float | None = None
         if milling is not None:
             err_m = milling.joint_error_m(step.joint_id)
             ctx.run.milling_errors_m[step.joint_id] = err_m
@@ -226,6 +231,9 @@ class MillCut(State):
                     f"joint {step.joint_id} off by {err_m * 1e3:.2f} mm "
                     f"(tolerance {step.tolerance_m * 1e3:.2f} mm): the log moved in the clamp",
                 )
+        job = ctx.run.job
+        if job is not None:  # booked as it is finished: a restart goes on with the next
+            ctx.services.jobs.book_pocket(job.id, step.joint_id, err_m)
         return Outcome(Event.CUT)
 
 

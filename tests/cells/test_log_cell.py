@@ -146,6 +146,42 @@ def test_log_plans_stay_in_axiscorr_and_carry_the_jaw_spacing(tmp_path: Path) ->
         assert 0.2 <= p.grasp.spacing_m <= 1.0
 
 
+def test_a_held_log_is_planned_on_from_its_kept_grasp_less_the_joints_booked(
+    tmp_path: Path,
+) -> None:
+    """The plan keeps its grasp (``hold``); from it, with the first joint booked and KUKA
+    #1 where it presented that joint, ``resume_transfer`` plans the other joints (the same
+    cuts as the full plan) and the carry; ``plan`` leaves booked joints out too; without
+    a kept grasp there is no resume plan."""
+    from cells.log_planner import LogPlanner
+    from states.services import WorkDone
+
+    cfg, plans = _plans(tmp_path)
+    full = next(p for p in plans if p.ok and len(p.mill) >= 2)
+    assert full.hold["spacing_m"] == pytest.approx(full.grasp.spacing_m)
+    pcfg = log_planner_config(cfg, _entries(cfg))
+    inst = sim_instances(cfg)
+    planner = LogPlanner(pcfg, {c.log_id: c for c in inst.values()})
+    log_id = full.carry[0].path.label.split(":", 1)[1]
+    label = next(c.log_id for i, c in inst.items() if str(i) == log_id)
+    first = full.mill[0]
+    q_at_first = {pcfg.handling_role: first.present[-1].path.waypoints_rad[-1]}
+    done = WorkDone((first.joint_id,), dict(full.hold))
+    rest = planner.resume_transfer(label, q_at_first, done)
+    assert rest.ok, rest.reason
+    assert [m.joint_id for m in rest.mill] == [m.joint_id for m in full.mill[1:]]
+    for a, b in zip(rest.mill, full.mill[1:], strict=True):
+        np.testing.assert_allclose(a.cut[-1].path.waypoints_rad, b.cut[-1].path.waypoints_rad,
+                                   atol=1e-6)  # fmt: skip
+    assert rest.carry
+    assert not rest.approach
+    assert rest.grasp is not None
+    assert rest.grasp.spacing_m == pytest.approx(full.grasp.spacing_m)
+    everything = WorkDone(tuple(m.joint_id for m in full.mill), dict(full.hold))
+    assert planner.resume_transfer(label, q_at_first, everything).mill == ()
+    assert not planner.resume_transfer(label, q_at_first, WorkDone((first.joint_id,))).ok
+
+
 def test_sim_feed_scale_speeds_the_cut_only(tmp_path: Path) -> None:
     """A feed scale runs the cut segment faster; the plan keeps the real feed."""
     _, slow = _plans(tmp_path, feed_scale=1.0)

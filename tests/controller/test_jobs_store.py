@@ -281,6 +281,8 @@ def test_a_fault_is_stored_with_its_cause_and_a_schema_1_store_is_migrated(
         store.requeue(job.id, Fault(FaultCause.SLIP, "Grasp_Lift"))
     conn = sqlite3.connect(tmp_path / JobStore.FILE_NAME)
     for stmt in (
+        "ALTER TABLE jobs DROP COLUMN held_grasp_json",  # schema 4's
+        "DROP TABLE pockets",
         "ALTER TABLE jobs DROP COLUMN release_started_ts",  # schema 3's
         "ALTER TABLE jobs DROP COLUMN last_cause",
         "ALTER TABLE jobs DROP COLUMN last_fault_state",
@@ -330,6 +332,8 @@ def test_a_schema_2_store_is_migrated_to_3(tmp_path: Path) -> None:
         job = store.add("tools", "hammer", "k1")
         store.activate(job.id)
     conn = sqlite3.connect(tmp_path / JobStore.FILE_NAME)
+    conn.execute("ALTER TABLE jobs DROP COLUMN held_grasp_json")
+    conn.execute("DROP TABLE pockets")
     conn.execute("ALTER TABLE jobs DROP COLUMN release_started_ts")
     conn.execute("UPDATE meta SET value='2' WHERE key='schema_version'")
     conn.commit()
@@ -338,3 +342,51 @@ def test_a_schema_2_store_is_migrated_to_3(tmp_path: Path) -> None:
         assert store.get(job.id).status == "active"
         assert store.begin_release(job.id).release_started_ts is not None
         assert store.integrity_ok()
+
+
+def test_a_schema_3_store_is_migrated_to_4(tmp_path: Path) -> None:
+    """A store of schema 3 (no held grasp, no pockets) opens, gains both and keeps its
+    jobs and their release intent."""
+    with JobStore(tmp_path) as store:
+        job = store.add("logs", "log-3", "log-3")
+        store.activate(job.id)
+        store.begin_release(job.id)
+    conn = sqlite3.connect(tmp_path / JobStore.FILE_NAME)
+    conn.execute("ALTER TABLE jobs DROP COLUMN held_grasp_json")
+    conn.execute("DROP TABLE pockets")
+    conn.execute("UPDATE meta SET value='3' WHERE key='schema_version'")
+    conn.commit()
+    conn.close()
+    with JobStore(tmp_path) as store:
+        rec = store.get(job.id)
+        assert (rec.status, rec.held_grasp) == ("active", None)
+        assert rec.release_started_ts is not None
+        store.book_pocket(job.id, "s0.500", 1e-4)
+        assert store.pockets(job.id) == {"s0.500": 1e-4}
+        assert store.integrity_ok()
+
+
+def test_pockets_are_booked_once_each_and_kept_over_a_crash(tmp_path: Path) -> None:
+    """A log job's joints are booked as they are cut, in order, once each (a second booking
+    is refused and changes nothing), only while the job is active; the held grasp and the
+    pockets survive a crash (the job pending again) and a new attempt."""
+    grasp = {"T_log_grasp": [[1.0, 0.0, 0.0, 0.1]], "spacing_m": 0.6}
+    with JobStore(tmp_path) as store:
+        job = store.add("logs", "log-1", "log-1")
+        with pytest.raises(JobStoreError):
+            store.book_pocket(job.id, "s0.300", 1e-4)  # pending: not being worked
+        store.activate(job.id)
+        assert store.hold_grasp(job.id, grasp).held_grasp == grasp
+        store.book_pocket(job.id, "s0.900", 2e-4)
+        store.book_pocket(job.id, "s0.300", None)
+        with pytest.raises(JobStoreError, match="booked already"):
+            store.book_pocket(job.id, "s0.900", 5e-4)
+    with JobStore(tmp_path) as store:  # the restart
+        store.recover_after_crash()
+        rec = store.get(job.id)
+        assert (rec.status, rec.held_grasp) == ("pending", grasp)
+        assert store.pockets(job.id) == {"s0.900": 2e-4, "s0.300": None}
+        store.activate(job.id)
+        store.book_pocket(job.id, "s1.500", 1e-4)
+        assert list(store.pockets(job.id)) == ["s0.900", "s0.300", "s1.500"]
+        assert [e for _, e, _ in store.events(job.id)].count("pocket_cut") == 3

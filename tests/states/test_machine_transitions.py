@@ -425,6 +425,104 @@ def test_a_restart_holding_a_tool_finishes_its_transfer(tmp_path: Path) -> None:
     assert (rec.status, rec.grasp_used, rec.crash_recoveries) == ("done", "resumed", 1)
 
 
+def _log_job_killed_mid_milling(
+    tmp_path: Path, cut: tuple[str, ...], held: bool, grasp: bool = True
+) -> int:
+    """A log job left active by a killed controller: ``cut`` booked, the log in the rail
+    gripper when ``held``, its grasp kept when ``grasp``."""
+    from cells.fakes import FakeWorld
+    from controller.jobs import JobStore
+
+    world = FakeWorld(tmp_path, "logs", 2, seed=3)
+    obj = world.find("obj000")
+    assert obj is not None
+    if held:
+        assert world.grab("obj000") is not None
+    with JobStore(tmp_path) as store:
+        job = store.add("logs", obj["label"], "obj000", {"p_base_m": obj["p_base_m"]})
+        store.activate(job.id)
+        if grasp:
+            store.hold_grasp(job.id, {"key": "obj000"})
+        for j in cut:
+            store.book_pocket(job.id, j, 1e-4)
+    return job.id
+
+
+def _cuts(tmp_path: Path) -> list[str]:
+    import json
+
+    lines = (tmp_path / "logs" / "cellctl.jsonl").read_text().splitlines()
+    return [
+        d["label"]
+        for d in map(json.loads, lines)
+        if d["event"] == "segment_done" and str(d.get("label", "")).startswith("cut:")
+    ]
+
+
+def test_a_restart_holding_a_log_cuts_only_the_joints_not_booked(tmp_path: Path) -> None:
+    """Killed after J0 was booked, the log still in the jaws and the milling robot stopped
+    away from home: the restart homes the milling robot only (the handling robot keeps the
+    log where it is), plans the rest from the kept grasp, cuts J1 alone, carries the log
+    out and books the job done; every joint is booked once."""
+    import numpy as np
+
+    from controller.jobs import JobStore
+
+    job_id = _log_job_killed_mid_milling(tmp_path, ("J0",), held=True)
+
+    def setup(machine: CellMachine, wiring: Any) -> None:
+        wiring.services.devices.arm("milling")._q = np.full(6, 0.5)
+        wiring.services.devices.arm("handling")._q = np.full(6, 0.3)  # holding the log
+
+    run = run_fake_cell(cell="logs", n_objects=2, setup=setup, keep_dir=tmp_path)
+    _record("logs", run, "resume_held_log")
+    fired = run.machine.fired
+    assert fired[("SelfCheck", "holding_at_start", "Plan")] == 1
+    assert fired[("Plan", "resume_milling", "Work_Mill_Present")] == 1
+    assert (run.summary.done, run.summary.recovered_after_crash) == (2, 1)
+    import json
+
+    lines = (tmp_path / "logs" / "cellctl.jsonl").read_text().splitlines()
+    moved = [d["moves"] for d in map(json.loads, lines) if d["event"] == "arm_away_from_home"]
+    assert moved == [["retreat", "home"]]  # the milling robot's; the handling one holds
+    assert _cuts(tmp_path).count("cut:J0") == 1  # the other log's; the held one's J1 only
+    assert _cuts(tmp_path).count("cut:J1") == 2
+    with JobStore(tmp_path) as store:
+        rec = store.get(job_id)
+        assert (rec.status, rec.grasp_used) == ("done", "resumed")
+        assert list(store.pockets(job_id)) == ["J0", "J1"]
+        assert [e for _, e, _ in store.events(job_id)].count("pocket_cut") == 2
+
+
+def test_a_restart_holding_a_log_with_every_joint_cut_carries_it_out(tmp_path: Path) -> None:
+    """Killed after its last joint was booked: the restart carries the log to the outfeed
+    without cutting anything of it."""
+    job_id = _log_job_killed_mid_milling(tmp_path, ("J0", "J1"), held=True)
+    run = run_fake_cell(cell="logs", n_objects=2, keep_dir=tmp_path)
+    _record("logs", run, "resume_held_log_all_cut")
+    assert run.machine.fired[("Plan", "resume_planned", "Work_Transfer_Carry")] == 1
+    assert run.summary.done == 2
+    assert _cuts(tmp_path) == ["cut:J0", "cut:J1"]  # the other log's
+    from controller.jobs import JobStore
+
+    with JobStore(tmp_path) as store:
+        assert store.get(job_id).status == "done"
+
+
+def test_a_log_found_not_held_goes_back_with_its_pockets(tmp_path: Path) -> None:
+    """Killed after J0 was booked, but the jaws are empty at the restart (the log lies on
+    the infeed again): it is picked again from Perceive and only J1 is cut."""
+    job_id = _log_job_killed_mid_milling(tmp_path, ("J0",), held=False)
+    run = run_fake_cell(cell="logs", n_objects=2, keep_dir=tmp_path)
+    assert run.machine.fired[("SelfCheck", "holding_at_start", "Plan")] == 0
+    assert run.summary.done == 2
+    assert sorted(_cuts(tmp_path)) == ["cut:J0", "cut:J1", "cut:J1"]
+    from controller.jobs import JobStore
+
+    with JobStore(tmp_path) as store:
+        assert list(store.pockets(job_id)) == ["J0", "J1"]
+
+
 def test_a_restart_with_empty_jaws_looks_for_the_interrupted_job_again(tmp_path: Path) -> None:
     """The same crash, but the tool fell back onto the bed: the job is found and picked
     again from Perceive (no resume)."""
