@@ -52,6 +52,7 @@ from bench.score import (
     aggregate,
     format_cell_bench,
     job_ledger,
+    log_ledger,
     per_log,
     read_log_lines,
     score_log_jobs,
@@ -382,8 +383,7 @@ def _score_scene(
         lines = read_log_lines(run_dir / "logs")
         initial = json.loads((run_dir / "initial.json").read_text())
         res["trials"] = per_log(score_log_jobs(lines, jobs, tolerance_mm), len(initial["labels"]))
-        open_jobs = sum(1 for j in jobs if j["status"] in ("pending", "active"))
-        res["ledger"] = {"lost": open_jobs, "duplicated": 0, "open": open_jobs, "unbooked": 0}
+        res["ledger"] = log_ledger(lines, jobs)
     return res
 
 

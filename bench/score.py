@@ -259,6 +259,26 @@ def score_log_jobs(
     return rows
 
 
+def log_ledger(
+    lines: Sequence[Mapping[str, Any]], jobs: Sequence[Mapping[str, Any]]
+) -> dict[str, int]:
+    """The log cell's ledger: jobs left open, logs booked done more than once, and joints
+    cut more than once (a ``joint_milled`` line per finished cut, across every job and
+    restart of the same log; a cut a kill interrupted logs nothing and is run again)."""
+    label_of = {int(j["id"]): str(j.get("label")) for j in jobs}
+    cuts = Counter(
+        (label_of.get(int(ln["job"]), "?"), str(ln.get("joint")))
+        for ln in lines
+        if ln.get("event") == "joint_milled" and isinstance(ln.get("job"), int)
+    )
+    done = Counter(str(j.get("label")) for j in jobs if j["status"] == "done")
+    open_jobs = sum(1 for j in jobs if j["status"] in ("pending", "active"))
+    return {"lost": open_jobs, "duplicated": sum(n - 1 for n in done.values() if n > 1),
+            "open": open_jobs, "unbooked": 0,
+            "pockets_cut_twice": sum(1 for n in cuts.values() if n > 1),
+            "pockets_cut": len(cuts)}  # fmt: skip
+
+
 def per_log(rows: Sequence[Mapping[str, Any]], n_logs: int) -> list[dict[str, Any]]:
     """One trial per log of the scene: its done job's row (else its last job's), and a
     failed row for each log that never got a job (not recognised)."""
@@ -299,6 +319,7 @@ def aggregate(cell: str, scenes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "unbooked_deliveries": ledger["unbooked"],
         "open_jobs": ledger["open"],
         "done_on_other_objects": ledger["done_on_other"],
+        "pockets_cut_twice": ledger["pockets_cut_twice"],
         "wall_s": round(sum(float(s.get("wall_s", 0.0)) for s in scenes), 1),
     }
     if cell == "tools":
@@ -382,6 +403,7 @@ def format_cell_bench(res: Mapping[str, Any], scenario: str) -> str:
             f"max {f(res['joint_error_max_mm'], ' mm')}",
             f"  preparation per log: median {f(res['prep_median_s'], ' s')} of "
             f"{f(res['total_median_s'], ' s')} in all",
+            f"  joints cut more than once: {res.get('pockets_cut_twice', 0)}",
         ]
     inj = ", ".join(f"{k} {v}" for k, v in sorted(res["injected_faults"].items())) or "none"
     lines.append(

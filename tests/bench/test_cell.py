@@ -16,6 +16,7 @@ from bench.score import (
     aggregate,
     format_cell_bench,
     job_ledger,
+    log_ledger,
     per_log,
     score_log_jobs,
     score_tool_scene,
@@ -175,6 +176,28 @@ def test_log_jobs_stable_task_relevant_and_prep_time() -> None:
     assert res["task_relevant_rate"] == 0.5
     assert res["joint_error_max_mm"] == 3.5
     assert "stable grasp 50.0 %" in format_cell_bench(res, "A")
+
+
+def test_log_ledger_counts_joints_cut_twice_across_jobs_and_logs_done_twice() -> None:
+    """A joint of one log cut by two of its jobs (a restart that re-milled it) counts once
+    as cut twice; the same joint id on another log does not; a log done twice is a
+    duplicate; a pending job is open."""
+    lines = [_line(1.0, 1, "joint_milled", joint="s0.3", error_mm=0.1),
+             _line(2.0, 1, "joint_milled", joint="s0.9", error_mm=0.1),
+             _line(3.0, 2, "joint_milled", joint="s0.3", error_mm=0.1),
+             _line(4.0, 3, "joint_milled", joint="s0.3", error_mm=0.1),
+             _line(5.0, 4, "joint_milled", joint="s0.3", error_mm=0.1)]  # fmt: skip
+    jobs = [{"id": 1, "label": "log-1", "status": "skipped"},
+            {"id": 2, "label": "log-1", "status": "done"},
+            {"id": 3, "label": "log-2", "status": "done"},
+            {"id": 4, "label": "log-3", "status": "done"},
+            {"id": 5, "label": "log-3", "status": "done"},
+            {"id": 6, "label": "log-4", "status": "pending"}]  # fmt: skip
+    led = log_ledger(lines, jobs)
+    assert (led["pockets_cut_twice"], led["pockets_cut"]) == (1, 4)
+    assert (led["duplicated"], led["open"]) == (1, 1)
+    res = aggregate("logs", [{"seed": 1, "trials": [], "ledger": led, "wall_s": 1.0}])
+    assert res["pockets_cut_twice"] == 1
 
 
 def test_aggregate_tools_per_class_failures_and_recoveries() -> None:
