@@ -15,6 +15,9 @@ from typing import Any, Protocol, Self, cast, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+HALT_DETAIL = "halt_now"  # the detail of a motion that halt_now() ended or refused
+HALT_LATCHED_DETAIL = f"{HALT_DETAIL} latched: release_halt() first"
+
 
 class MotionOutcome(enum.Enum):
     """How a motion call ended. Broken contracts raise instead."""

@@ -9,6 +9,10 @@ hands over waypoints, reads shared state, and turns responder events into result
 - ``move_path`` sends the waypoints and blocks until ``finished``/``stopped``/``fault``;
 - ``stop_now`` bumps a shared counter (lock-free, thread-safe, never blocks): the
   responder brakes with ruckig to rest and the motion ends ``STOPPED``; RSI stays on;
+- ``halt_now`` latches and bumps another counter (the same way): the responder's next
+  answer repeats the last correction (zero commanded velocity) and the motion ends
+  ``STOPPED`` / ``halt_now``; RSI stays on, the robot holds still, and every
+  ``move_path`` ends ``STOPPED`` without moving until ``release_halt``;
 - ``close`` answers with ``Stop=1`` for a few cycles (when ``send_stop``), so the robot
   program leaves its RSI motion, then ends the responder.
 
@@ -32,7 +36,14 @@ import structlog
 from numpy.typing import NDArray
 
 from common.errors import DriverError, DriverTimeout
-from drivers.base import ArmStatus, ClosesOnExit, JointPath, MotionOutcome, MotionResult
+from drivers.base import (
+    HALT_LATCHED_DETAIL,
+    ArmStatus,
+    ClosesOnExit,
+    JointPath,
+    MotionOutcome,
+    MotionResult,
+)
 from drivers.kuka_rsi import responder as rsp
 from drivers.kuka_rsi import shared as shm
 from drivers.kuka_rsi.config import RsiConfig
@@ -92,6 +103,7 @@ class KukaRsiDriver(ClosesOnExit):
         self._outputs = dict.fromkeys(config.digital_outputs, False)
         self._bind_error = ""
         self._closing = False
+        self._halted = False  # halt_now's latch; only release_halt lifts it
 
     # -- lifecycle ---------------------------------------------------------------------
 
@@ -308,12 +320,20 @@ class KukaRsiDriver(ClosesOnExit):
                     return MotionResult(
                         MotionOutcome.FAULT, self._q_meas(), time.monotonic() - t0, self._fault
                     )
+            # The halt counter is read before the latch: a halt_now after this read is
+            # past halt_seq, so the responder halts the motion even if it is sent.
+            halt_seq = int(self._views[0][shm.HALT_REQ])
+            if self._halted:
+                duration_s = time.monotonic() - t0
+                q = self._q_meas()
+                return MotionResult(MotionOutcome.STOPPED, q, duration_s, HALT_LATCHED_DETAIL)
+            with self._cond:
                 motion_id = self._next_motion
                 self._next_motion += 1
             stop_seq = int(self._views[0][shm.STOP_REQ])
             self._cmd.send(
                 ("move", motion_id, wps.tolist(), path.max_speed_scale, stop_seq,
-                 path.max_accel_scale)
+                 path.max_accel_scale, halt_seq)
             )  # fmt: skip
             log.info("rsi_move_started", robot=self.name, waypoints=len(wps), label=path.label)
             result = self._wait_motion(motion_id, t0 + timeout_s)
@@ -354,6 +374,19 @@ class KukaRsiDriver(ClosesOnExit):
         views = self._views
         if views is not None:
             views[0][shm.STOP_REQ] += 1
+
+    def halt_now(self) -> None:
+        """Emergency halt: the responder's next answer holds the last correction (zero
+        commanded velocity), the motion ends ``STOPPED``; latched until ``release_halt``.
+        Thread-safe, lock-free, never blocks."""
+        self._halted = True  # before the counter: see move_path
+        views = self._views
+        if views is not None:
+            views[0][shm.HALT_REQ] += 1
+
+    def release_halt(self) -> None:
+        """Let ``move_path`` move again after ``halt_now`` (the operator's reset)."""
+        self._halted = False
 
     # -- DigitalOut ----------------------------------------------------------------------
     def set_output(self, name: str, value: bool) -> None:

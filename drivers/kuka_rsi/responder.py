@@ -9,10 +9,10 @@ latency record, commands, events) comes after the send.
 Talks to its owner (``driver.KukaRsiDriver``) through
 
 - ``SharedBlock``: two lock-free arrays (``RawArray``) — counters and joint vectors under a
-  sequence lock written only here, plus owner-written cells (stop request, outputs,
-  close-with-Stop) and a ring of response latencies (ns);
-- a command pipe (``("move", id, waypoints_rad, speed_scale, stop_seq, accel_scale)``,
-  ``("close",)``);
+  sequence lock written only here, plus owner-written cells (stop and halt requests,
+  outputs, close-with-Stop) and a ring of response latencies (ns);
+- a command pipe (``("move", id, waypoints_rad, speed_scale, stop_seq, accel_scale,
+  halt_seq)``, ``("close",)``);
 - an event pipe (``ready``, ``connected``, ``done``, ``stopped``, ``fault``, ``dropped``).
 
 Documented handling of bad input, all counted and never answered: datagrams from any
@@ -20,6 +20,17 @@ host other than ``robot_host`` (``foreign``), over ``max_datagram_bytes`` (``ove
 malformed (``malformed``), the empty frame (``empty``), a repeated IPOC (``duplicate``),
 a numerically older IPOC (``out_of_order``), one whose cycle is over while a newer one
 is already queued (``stale_skipped``: after a stall the newest is answered first).
+
+Two stops. A stop request (``STOP_REQ`` past the motion's ``stop_seq``) brakes along a
+ruckig velocity ramp to rest: the controlled stop. A halt request (``HALT_REQ`` past the
+motion's ``halt_seq``) is read just before each answer is built, so the first answer
+after it already repeats the previous correction: AK is absolute from the start pose
+(``RSI_ON(#ABSOLUTE)``), so a repeated AK is zero commanded velocity, and the robot
+stands where its last correction left it (an AK of 0 would send it back to the start
+pose). The motion ends ``stopped`` / ``halt_now`` and ruckig restarts from that pose at
+rest, so the next motion starts without a jump. A halt does not send ``Stop=1``: that
+ends the robot program's RSI motion, which nothing but a restart of the robot program
+and a reconnect brings back, and the operator's ``reset`` must be able to move again.
 No valid datagram for
 ``silent_cycles_fault`` cycles is the fault ``robot_silent``; a faulted channel answers
 nothing (a restarted robot has a new start pose) until the owner reconnects. If the
@@ -42,6 +53,7 @@ import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
 from common.errors import DriverProtocolError, RefusedMarkup
+from drivers.base import HALT_DETAIL
 from drivers.kuka_rsi.config import RsiConfig
 from drivers.kuka_rsi.protocol import SenEncoder, parse_rob
 from drivers.kuka_rsi.shared import (
@@ -51,6 +63,7 @@ from drivers.kuka_rsi.shared import (
     DUPLICATE,
     EMPTY,
     FOREIGN,
+    HALT_REQ,
     LAT_COUNT,
     LATE,
     LATENCY_CAPACITY,
@@ -142,6 +155,7 @@ class _Responder:
         self.wp_index = 0
         self.motion_id = -1
         self.motion_stop_seq = 0
+        self.motion_halt_seq = 0
         self.stopping = False
         self.closing_left = -1  # Stop=1 answers still to send before exit; -1: not closing
         self.closing_deadline_ns = 0
@@ -208,7 +222,10 @@ class _Responder:
         if self.closing_left >= 0:
             stop = True
         elif self.waypoints:
-            self._step(t_rx)
+            if int(self.ints[HALT_REQ]) > self.motion_halt_seq:
+                self._halt()  # this answer already holds the last correction
+            else:
+                self._step(t_rx)
         ak = self.ak_deg
         q_cmd = self.q_cmd
         for i in range(6):
@@ -311,6 +328,14 @@ class _Responder:
             )
             self._end_motion("fault", detail)
 
+    def _halt(self) -> None:
+        """Hold the setpoint of the last answer (zero velocity) and end the motion; ruckig
+        goes on from there at rest."""
+        self.inp.current_position = [float(v) for v in self.q_cmd]
+        self.inp.current_velocity = [0.0] * 6
+        self.inp.current_acceleration = [0.0] * 6
+        self._end_motion("stopped", HALT_DETAIL)
+
     def _end_motion(self, kind: str, detail: str) -> None:
         motion_id = self.motion_id
         self.settle_start_ns = 0
@@ -384,10 +409,16 @@ class _Responder:
             elif msg[0] == "move":
                 _, motion_id, waypoints, speed_scale, stop_seq, *rest = msg
                 accel_scale = float(rest[0]) if rest else 1.0
+                halt_seq = int(rest[1]) if len(rest) > 1 else 0
+                q = tuple(float(v) for v in self.q_cmd)
+                if int(self.ints[HALT_REQ]) > halt_seq:  # halted before it could start
+                    if self.waypoints:
+                        self._halt()
+                    self._emit(("motion", "stopped", motion_id, q, HALT_DETAIL))
+                    continue
                 if self.waypoints:
                     self._end_motion("stopped", "superseded by a new motion")
                 if self.faulted or not self.connected:
-                    q = tuple(float(v) for v in self.q_cmd)
                     self._emit(("motion", "fault", motion_id, q, "channel not connected"))
                     continue
                 self.motion_id = motion_id
@@ -395,6 +426,7 @@ class _Responder:
                 self.wp_index = 0
                 self.settle_start_ns = 0
                 self.motion_stop_seq = stop_seq
+                self.motion_halt_seq = halt_seq
                 self.stopping = False
                 self.inp.control_interface = ControlInterface.Position
                 self.inp.max_velocity = [v * speed_scale for v in self.vmax]

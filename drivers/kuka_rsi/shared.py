@@ -2,8 +2,8 @@
 
 Lock-free ``RawArray`` cells: counters, state and joint vectors written only by the
 responder under a sequence lock (``read_consistent`` copies a coherent snapshot), a few
-cells written only by the owner (stop request counter, close-with-Stop, output values),
-and a ring of response latencies (ns). No lock is ever taken in the real-time cycle.
+cells written only by the owner (stop and halt request counters, close-with-Stop, output
+values), and a ring of response latencies (ns). No lock is ever taken in the real-time cycle.
 """
 
 from __future__ import annotations
@@ -20,8 +20,9 @@ from drivers.kuka_rsi.config import MAX_OUTPUTS
 # Integer cells. SEQ..CLAMPED are written by the responder under the sequence lock.
 SEQ, STATE, PACKETS, ANSWERED, FOREIGN, MALFORMED, OVERSIZE, EMPTY = range(8)
 DUPLICATE, OUT_OF_ORDER, LATE, MAX_LATE_RUN, CLAMPED, ROBOT_DELAY, LAT_COUNT, STALE = range(8, 16)
-# Owner-written cells.
-STOP_REQ, CLOSE_STOP, OUTPUT0 = 16, 17, 18
+# Owner-written cells. STOP_REQ and HALT_REQ only ever grow: a motion carries the values
+# they had when it was sent, and a larger value in the cell is a request for it.
+STOP_REQ, CLOSE_STOP, HALT_REQ, OUTPUT0 = 16, 17, 18, 19
 N_INT = OUTPUT0 + MAX_OUTPUTS
 COUNTER_NAMES = (
     "packets",
