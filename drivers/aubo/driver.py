@@ -12,7 +12,18 @@ no longer Running) -> ``MotionResult(FAULT)``; controller timeout or no answer -
 ``DriverTimeout``; refused connection -> ``DeviceUnavailable``.
 
 ``stop_now`` only sets events: a stop thread sends ``stopJoint`` over a second,
-dedicated session, so a stop never waits behind the motion loop's requests.
+dedicated session, so a stop never waits behind the motion loop's requests. It
+decelerates at ``stop_deceleration_rad_s2`` (the controlled stop).
+
+``halt_now`` (the emergency halt) sets the same events and a latch; while the latch is
+on, the stop thread sends ``stopMove(quick=True, all_tasks=True)`` instead: the ARCS
+SDK's quick stop, the fastest stop its RPC offers short of ``poweroff`` (which drops
+power and needs a ``startup`` before the next move). The SDK has no software
+emergency-stop call; its e-stop is the safety circuit. The emulator brakes a quick stop
+at 1000 rad/s² (``stopJoint`` brakes at the requested ``acc``). Once the motion loop has
+seen the halt it asks for one more quick stop, so a ``moveJoint`` that crossed the first
+on the other session is dropped too. Every ``move_path`` ends ``STOPPED`` at once, and
+sends nothing, until ``release_halt``.
 """
 
 from __future__ import annotations
@@ -30,11 +41,20 @@ from drivers.aubo import protocol as p
 from drivers.aubo.config import AuboConfig
 from drivers.aubo.link import AuboLink, CodecLink, SdkLink, check_return_code, joints_from
 from drivers.aubo.servo import ServoStreamer
-from drivers.base import ArmStatus, JointPath, MotionOutcome, MotionResult, as_q_tuple
+from drivers.base import (
+    HALT_DETAIL,
+    HALT_LATCHED_DETAIL,
+    ArmStatus,
+    JointPath,
+    MotionOutcome,
+    MotionResult,
+    as_q_tuple,
+)
 
 log = structlog.get_logger()
 
 _MC = "MotionControl"
+_QUICK_STOP = {"quick": True, "all_tasks": True}  # stopMove: the SDK's fastest stop
 
 
 def make_link(config: AuboConfig) -> AuboLink:
@@ -53,6 +73,7 @@ class AuboArm:
         self._stop_requested = threading.Event()  # seen by the motion loops
         self._path_timeout_s = 0.0
         self._stop_pending = threading.Event()  # consumed by the stop thread
+        self._halted = threading.Event()  # halt_now's latch; only release_halt lifts it
         self._closing = threading.Event()
         self._stop_thread: threading.Thread | None = None
         self._outputs = dict(config.digital_outputs)
@@ -175,6 +196,11 @@ class AuboArm:
         deadline = start + timeout_s
         self._path_timeout_s = timeout_s  # what a timeout of this path reports
         self._stop_requested.clear()
+        if self._halted.is_set():  # after the clear: halt_now sets the latch first
+            q = as_q_tuple(self.joint_positions_rad())
+            return MotionResult(
+                MotionOutcome.STOPPED, q, time.monotonic() - start, HALT_LATCHED_DETAIL
+            )
         try:
             if self.config.use_servo:
                 outcome, detail = self._servo_path(
@@ -232,7 +258,7 @@ class AuboArm:
         idle_since: float | None = None
         while True:
             if self._stop_requested.is_set():
-                return self._await_rest(deadline), "stop requested"
+                return self._await_rest(deadline), self._stopped_detail()
             if time.monotonic() > deadline:
                 raise DriverTimeout("path not done in time", self.name, self._path_timeout_s)
             exec_id = int(self._call(_MC, "getExecId", {}))
@@ -272,6 +298,14 @@ class AuboArm:
             else:
                 idle_since = None
             time.sleep(cfg.poll_period_s)
+
+    def _stopped_detail(self) -> str:
+        """Why a motion loop stopped; after a halt, ask for one more quick stop (for a
+        ``moveJoint`` that may have reached the controller after the first)."""
+        if self._halted.is_set():
+            self._stop_pending.set()
+            return HALT_DETAIL
+        return "stop requested"
 
     def _motion_fault(self) -> str:
         mode, safety = self._robot_mode(), self._safety_mode()
@@ -334,12 +368,25 @@ class AuboArm:
         log.debug(
             "aubo_servo_streamed", device=self.name, cycles=run.cycles, late_cycles=run.late_cycles
         )
+        if run.outcome is MotionOutcome.STOPPED:
+            return run.outcome, self._stopped_detail()
         return run.outcome, run.detail
 
     def stop_now(self) -> None:
         """Request a controlled stop; thread-safe, returns at once."""
         self._stop_requested.set()
         self._stop_pending.set()
+
+    def halt_now(self) -> None:
+        """Emergency halt: a quick ``stopMove`` from the stop thread, the motion ends
+        ``STOPPED``; latched until ``release_halt``. Thread-safe, returns at once."""
+        self._halted.set()  # first: move_path and the stop thread read it
+        self._stop_requested.set()
+        self._stop_pending.set()
+
+    def release_halt(self) -> None:
+        """Let ``move_path`` move again after ``halt_now`` (the operator's reset)."""
+        self._halted.clear()
 
     def _stop_loop(self) -> None:
         while True:
@@ -351,6 +398,11 @@ class AuboArm:
             if link is None:
                 continue
             try:
+                if self._halted.is_set():
+                    code = link.call(_MC, "stopMove", _QUICK_STOP)
+                    check_return_code(code, "stopMove", self.name)
+                    log.info("aubo_halt_sent", device=self.name, **_QUICK_STOP)
+                    continue
                 acc = {"acc": self.config.stop_deceleration_rad_s2}
                 check_return_code(link.call(_MC, "stopJoint", acc), "stopJoint", self.name)
                 log.info(

@@ -16,7 +16,7 @@ from common.errors import DeviceUnavailable, DriverError, DriverProtocolError, D
 from drivers.aubo import protocol as p
 from drivers.aubo.config import AuboConfig
 from drivers.aubo.driver import AuboArm
-from drivers.base import JointPath, MotionOutcome
+from drivers.base import HALT_DETAIL, HALT_LATCHED_DETAIL, JointPath, MotionOutcome
 from drivers.sim.aubo_emulator import AuboEmulator, AuboEmulatorConfig, AuboEmulatorProcess
 from drivers.sim.plants import KinematicJointPlant
 
@@ -137,6 +137,30 @@ def test_stop_now_interrupts_a_move(arm: AuboArm, rig: Rig) -> None:
     assert 0.0 < result.q_rad[0] < 1.9
     assert rig.ctl("calls")["MotionControl.stopJoint"] == 1
     assert arm.move_path(PATH, timeout_s=15.0).ok  # a new move after a stop runs
+
+
+def test_halt_now_quick_stops_a_move_and_latches_until_release(arm: AuboArm, rig: Rig) -> None:
+    """halt_now from another thread ends the move STOPPED / halt_now short of its goal
+    with the SDK's quick stop (stopMove, no stopJoint); while halted a move sends nothing
+    and the arm stays put; after release_halt a move runs."""
+    timer = threading.Timer(0.3, arm.halt_now)
+    timer.start()
+    result = arm.move_path(FAR, timeout_s=15.0)
+    timer.join()
+    assert result.outcome is MotionOutcome.STOPPED
+    assert result.detail == HALT_DETAIL
+    assert 0.0 < result.q_rad[0] < 1.9
+    calls = rig.ctl("calls")
+    assert calls["MotionControl.stopMove"] >= 1
+    assert calls["MotionControl.stopJoint"] == 0
+    q = arm.joint_positions_rad()
+    refused = arm.move_path(PATH, timeout_s=15.0)
+    assert refused.outcome is MotionOutcome.STOPPED
+    assert refused.detail == HALT_LATCHED_DETAIL
+    assert rig.ctl("calls")["MotionControl.moveJoint"] == calls["MotionControl.moveJoint"]
+    np.testing.assert_array_equal(arm.joint_positions_rad(), q)
+    arm.release_halt()
+    assert arm.move_path(PATH, timeout_s=15.0).ok
 
 
 def test_servo_streaming_reaches_the_goal(rig: Rig) -> None:
