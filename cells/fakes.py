@@ -27,6 +27,8 @@ from numpy.typing import NDArray
 
 from common.errors import DriverError, DriverTimeout
 from drivers.base import (
+    HALT_DETAIL,
+    HALT_LATCHED_DETAIL,
     ArmStatus,
     CameraIntrinsics,
     GripperStatus,
@@ -215,6 +217,7 @@ class FakeArm:
         self._motion_time_s = motion_time_s
         self._faults = faults
         self._stop = threading.Event()
+        self._halted = threading.Event()
         self._q = np.zeros(6)
         self.location = "home"
         self.connected = False
@@ -238,9 +241,11 @@ class FakeArm:
         return self._q.copy()
 
     def move_path(self, path: JointPath, timeout_s: float) -> MotionResult:
-        """Take ``motion_time_s``; interruptible by ``stop_now``."""
+        """Take ``motion_time_s``; interruptible by ``stop_now`` and ``halt_now``."""
         start = time.monotonic()
         self._stop.clear()
+        if self._halted.is_set():  # after the clear: halt_now sets the latch first
+            return MotionResult(MotionOutcome.STOPPED, tuple(self._q), 0.0, HALT_LATCHED_DETAIL)
         if self._faults.fires(f"move:{self.name}:{path.label.split(':')[0]}"):
             return MotionResult(MotionOutcome.FAULT, tuple(self._q), 0.0, "drive fault")
         if path.label.startswith("bin:"):
@@ -251,7 +256,10 @@ class FakeArm:
             self._stop.wait(timeout_s)
             raise DriverTimeout("motion did not finish", self.name, timeout_s)
         if self._stop.wait(self._motion_time_s):
-            return MotionResult(MotionOutcome.STOPPED, tuple(self._q), time.monotonic() - start)
+            detail = HALT_DETAIL if self._halted.is_set() else ""
+            return MotionResult(
+                MotionOutcome.STOPPED, tuple(self._q), time.monotonic() - start, detail
+            )
         if path.waypoints_rad:
             self._q = np.asarray(path.waypoints_rad[-1], dtype=np.float64)
         self.location = path.label
@@ -260,6 +268,15 @@ class FakeArm:
     def stop_now(self) -> None:
         """Interrupt the current motion."""
         self._stop.set()
+
+    def halt_now(self) -> None:
+        """Interrupt the current motion and refuse the next ones until ``release_halt``."""
+        self._halted.set()
+        self._stop.set()
+
+    def release_halt(self) -> None:
+        """Let motions run again."""
+        self._halted.clear()
 
 
 class FakeGripper:

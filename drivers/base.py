@@ -1,8 +1,12 @@
 """Device Protocols: what the rest of cellctl may ask of an arm, a gripper, a camera.
 
 SI units inside (m, rad, s, N). Every blocking call takes ``timeout_s`` and raises
-``DriverTimeout`` past it. ``stop_now()`` is thread-safe and never blocks: the operator
-socket calls it from its own thread on an emergency stop.
+``DriverTimeout`` past it. An arm stops two ways, both thread-safe and never blocking:
+``stop_now()`` is the controlled stop (brake along the driver's ramp; the watchdog and
+``Recover`` use it), ``halt_now()`` the emergency halt of the operator's ``estop``
+(zero commanded velocity from the next control cycle on, latched until
+``release_halt()``, which the operator's ``reset`` calls). Neither is a safety-rated
+stop: that is the robot's own e-stop circuit.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ class MotionOutcome(enum.Enum):
     """How a motion call ended. Broken contracts raise instead."""
 
     FINISHED = "finished"
-    STOPPED = "stopped"  # stop_now() or an operator/estop interrupt
+    STOPPED = "stopped"  # stop_now(), halt_now() or an operator/estop interrupt
     FAULT = "fault"  # the device reported a fault mid-motion (see detail)
 
 
@@ -90,6 +94,15 @@ class Arm(Protocol):
 
     def stop_now(self) -> None:
         """Request an immediate controlled stop; thread-safe, non-blocking."""
+
+    def halt_now(self) -> None:
+        """Emergency halt: command zero velocity from the next cycle on; thread-safe,
+        lock-free, never blocks. A running motion ends ``STOPPED`` (detail
+        ``HALT_DETAIL``); latched: every ``move_path`` until ``release_halt()`` ends
+        ``STOPPED`` at once without moving (``HALT_LATCHED_DETAIL``)."""
+
+    def release_halt(self) -> None:
+        """Lift the latch of ``halt_now`` (the operator's reset); moves run again."""
 
 
 @dataclass(frozen=True)

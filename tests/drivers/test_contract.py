@@ -23,6 +23,8 @@ import pytest
 
 from cells.fakes import FakeArm, FakeCamera, FakeGripper, FakeWorld, FaultInjector
 from drivers.base import (
+    HALT_DETAIL,
+    HALT_LATCHED_DETAIL,
     Arm,
     Camera,
     Gripper,
@@ -110,7 +112,8 @@ def test_arm_is_an_arm_before_connect(arm_case: tuple[Any, float]) -> None:
     arm, _ = arm_case
     assert isinstance(arm, Arm)
     assert isinstance(arm.name, str)
-    _same_signatures(arm, Arm, ("connect", "status", "move_path", "stop_now", "close"))
+    methods = ("connect", "status", "move_path", "stop_now", "halt_now", "release_halt", "close")
+    _same_signatures(arm, Arm, methods)
 
 
 def test_arm_moves_and_reports_where_it_is(arm_case: tuple[Any, float]) -> None:
@@ -152,6 +155,34 @@ def test_arm_stop_now_interrupts_a_motion(arm_case: tuple[Any, float]) -> None:
     assert res.outcome is MotionOutcome.STOPPED
     assert took[0] < 0.1
     assert not np.allclose(res.q_rad, far, atol=1e-3)
+
+
+def test_arm_halt_now_ends_a_motion_and_latches_until_release(
+    arm_case: tuple[Any, float],
+) -> None:
+    """halt_now from another thread ends the motion STOPPED (detail halt_now); while
+    halted a move ends STOPPED and the arm stays; after release_halt a move finishes."""
+    arm, tol = arm_case
+    arm.connect(timeout_s=20.0)
+    q0 = tuple(float(v) for v in arm.joint_positions_rad())
+    far = tuple(v + 0.25 for v in q0)
+    timer = threading.Timer(0.15, arm.halt_now)
+    timer.start()
+    res = arm.move_path(JointPath((far,), 0.3, "contract_far"), timeout_s=30.0)
+    timer.join()
+    assert res.outcome is MotionOutcome.STOPPED
+    assert res.detail == HALT_DETAIL
+    assert not np.allclose(res.q_rad, far, atol=1e-3)
+    q_halt = np.asarray(arm.joint_positions_rad(), dtype=np.float64)
+    back = JointPath((q0,), 1.0, "contract_back")
+    refused = arm.move_path(back, timeout_s=30.0)
+    assert refused.outcome is MotionOutcome.STOPPED
+    assert refused.detail == HALT_LATCHED_DETAIL
+    np.testing.assert_allclose(arm.joint_positions_rad(), q_halt, atol=tol)
+    arm.release_halt()
+    res = arm.move_path(back, timeout_s=30.0)
+    assert res.outcome is MotionOutcome.FINISHED, res.detail
+    np.testing.assert_allclose(res.q_rad, q0, atol=tol)
 
 
 # -- grippers ------------------------------------------------------------------------
