@@ -466,11 +466,29 @@ class CellDevices:
                 return bool(g.status().object_detected)
 
     def stop_all_now(self) -> None:
-        """Stop every arm and gripper; thread-safe, non-blocking."""
+        """Controlled stop of every arm (braking ramps) and gripper; thread-safe,
+        non-blocking. The watchdog, ``Recover`` and the operator states call it."""
         self._stop.set()
         for d in [*self.arms.values(), *self.grippers.values()]:
             with contextlib.suppress(Exception):
                 d.stop_now()
+
+    def halt_all_now(self) -> None:
+        """The operator's ``estop``: halt every arm (zero velocity from its next cycle,
+        latched until ``release_halt_all``), then stop every gripper; thread-safe,
+        non-blocking."""
+        for arm in self.arms.values():
+            with contextlib.suppress(Exception):
+                arm.halt_now()
+        self._stop.set()
+        for g in self.grippers.values():
+            with contextlib.suppress(Exception):
+                g.stop_now()
+
+    def release_halt_all(self) -> None:
+        """The operator's ``reset`` after an ``estop``: every arm may move again."""
+        for arm in self.arms.values():
+            arm.release_halt()
 
     def close_all(self) -> None:
         """Release every device (arms first, so nothing moves while the rest closes)."""

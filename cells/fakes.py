@@ -484,6 +484,17 @@ class FakeDevices:
         for a in self.arms.values():
             a.stop_now()
 
+    def halt_all_now(self) -> None:
+        """Halt every arm (latched until ``release_halt_all``)."""
+        self._stop.set()
+        for a in self.arms.values():
+            a.halt_now()
+
+    def release_halt_all(self) -> None:
+        """Let every arm move again."""
+        for a in self.arms.values():
+            a.release_halt()
+
     def close_all(self) -> None:
         """Disconnect all."""
         for a in self.arms.values():

@@ -9,9 +9,11 @@ Operator semantics:
 - ``pause`` holds after the current motion segment: the step's outcome is kept and the
   machine goes to ``Paused``; ``resume`` restores the state and delivers the outcome.
 - ``stop`` finishes the current job, then ``Perceive`` ends in ``Done``.
-- ``estop`` stops the drivers at once (from the caller's thread) and goes to ``EStop``;
-  only ``reset`` leaves it, to ``SelfCheck``. ``reset`` in ``Failed`` starts over at
-  ``Init`` (devices are reconnected).
+- ``estop`` halts the arms at once (from the caller's thread: ``halt_all_now``, zero
+  commanded velocity from each arm's next cycle, latched) and goes to ``EStop``; only
+  ``reset`` leaves it, to ``SelfCheck``, and lifts the latch (``release_halt_all``). The
+  controlled stop (``stop_all_now``, braking ramps) stays for the watchdog and the states.
+  ``reset`` in ``Failed`` starts over at ``Init`` (devices are reconnected).
 - ``skip`` turns the current job's next outcome into an ``operator_stop`` fault with the
   action ``skip_job``.
 """
@@ -25,7 +27,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import structlog
 from transitions.extensions import LockedHierarchicalMachine
@@ -54,6 +56,18 @@ PRIORITY_OPERATOR = 1
 PRIORITY_OUTCOME = 2
 
 WATCHDOG_GRACE_S = 1.0
+
+
+@runtime_checkable
+class EmergencyHalt(Protocol):
+    """What the machine's ``estop`` and ``reset`` need of the devices beyond
+    ``states.services.Devices`` (``cells.devices.CellDevices``, ``cells.fakes``)."""
+
+    def halt_all_now(self) -> None:
+        """Halt every arm (latched) and stop every gripper; thread-safe, non-blocking."""
+
+    def release_halt_all(self) -> None:
+        """Lift the latch: the arms may move again."""
 
 
 @dataclass(order=True)
@@ -98,9 +112,16 @@ class CellMachine:
         timeout_for: Callable[[str], float],
         counts: Callable[[], dict[str, int]] | None = None,
     ) -> None:
+        devices = services.devices
+        if not isinstance(devices, EmergencyHalt):
+            raise TypeError(f"{type(devices).__name__} has no halt_all_now/release_halt_all")
         self.cell = cell
         self.states = states
         self.services = services
+        self._halt: EmergencyHalt = devices
+        # Held while estop halts and posts, and while reset checks and lifts the latch, so
+        # a reset can never lift the latch of an estop whose event is not yet handled.
+        self._estop_lock = threading.Lock()
         self.timeout_for = timeout_for
         self._counts = counts
         self.run_state = RunState()
@@ -156,9 +177,10 @@ class CellMachine:
         if command == "status":
             return {"ok": True, **self.status()}
         if command == "estop":
-            self.services.devices.stop_all_now()
-            self.post("estop", priority=PRIORITY_ESTOP)
-            return {"ok": True, "detail": "drivers stopped; entering EStop"}
+            with self._estop_lock:
+                self._halt.halt_all_now()
+                self.post("estop", priority=PRIORITY_ESTOP)
+            return {"ok": True, "detail": "arms halted; entering EStop"}
         if command == "pause":
             if state in OPERATOR_STATES:
                 return {"ok": False, "detail": f"cannot pause in {state}"}
@@ -273,6 +295,9 @@ class CellMachine:
             return
         if name == "reset":
             if state in ("EStop", "Failed"):
+                if not self._release_halt():
+                    log.warning("reset_superseded_by_estop")
+                    return
                 with self._lock:
                     self._stop_requested = False
                 self._fire("reset")
@@ -307,6 +332,7 @@ class CellMachine:
         self.faults_seen[fault.cause.value] += 1
         log.warning("fault_raised", cause=fault.cause.value, from_state=state, detail=fault.detail)
         if fault.cause is FaultCause.ESTOP:
+            self._halt.halt_all_now()
             self._fire("estop")
             return
         if state.startswith("Recover"):
@@ -321,6 +347,15 @@ class CellMachine:
             self.run_state.jobless_faults = 0
             self.services.jobs.record_fault(job.id, Fault(fault.cause, state))
         self._fire("fault")
+
+    def _release_halt(self) -> bool:
+        """Lift the arms' halt latch unless an estop is still queued; True if lifted."""
+        with self._estop_lock:
+            with self._queue.mutex:
+                pending = any(q.name == "estop" for q in self._queue.queue)
+            if not pending:
+                self._halt.release_halt_all()
+            return not pending
 
     def _resume(self) -> None:
         if self.state != "Paused":
