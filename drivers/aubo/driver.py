@@ -21,9 +21,10 @@ SDK's quick stop, the fastest stop its RPC offers short of ``poweroff`` (which d
 power and needs a ``startup`` before the next move). The SDK has no software
 emergency-stop call; its e-stop is the safety circuit. The emulator brakes a quick stop
 at 1000 rad/s² (``stopJoint`` brakes at the requested ``acc``). Once the motion loop has
-seen the halt it asks for one more quick stop, so a ``moveJoint`` that crossed the first
-on the other session is dropped too. Every ``move_path`` ends ``STOPPED`` at once, and
-sends nothing, until ``release_halt``.
+seen the halt it sends one more quick stop on its own session, after its last
+``moveJoint``, so a motion queued while the first was on its way is dropped too. Every
+``move_path`` ends ``STOPPED`` at once, and sends nothing, until ``release_halt``; a
+halt released before the stop thread sent its quick stop sends nothing.
 """
 
 from __future__ import annotations
@@ -74,6 +75,8 @@ class AuboArm:
         self._path_timeout_s = 0.0
         self._stop_pending = threading.Event()  # consumed by the stop thread
         self._halted = threading.Event()  # halt_now's latch; only release_halt lifts it
+        self._brake_lock = threading.Lock()  # held only to set or take _brake_pending
+        self._brake_pending = False  # a stop_now the stop thread has not yet sent
         self._closing = threading.Event()
         self._stop_thread: threading.Thread | None = None
         self._outputs = dict(config.digital_outputs)
@@ -258,7 +261,8 @@ class AuboArm:
         idle_since: float | None = None
         while True:
             if self._stop_requested.is_set():
-                return self._await_rest(deadline), self._stopped_detail()
+                detail = self._stopped_detail()
+                return self._await_rest(deadline), detail
             if time.monotonic() > deadline:
                 raise DriverTimeout("path not done in time", self.name, self._path_timeout_s)
             exec_id = int(self._call(_MC, "getExecId", {}))
@@ -300,12 +304,15 @@ class AuboArm:
             time.sleep(cfg.poll_period_s)
 
     def _stopped_detail(self) -> str:
-        """Why a motion loop stopped; after a halt, ask for one more quick stop (for a
-        ``moveJoint`` that may have reached the controller after the first)."""
-        if self._halted.is_set():
-            self._stop_pending.set()
-            return HALT_DETAIL
-        return "stop requested"
+        """Why a motion loop stopped; after a halt, one more quick stop on this session,
+        after the last ``moveJoint`` it sent (which may have crossed the stop thread's)."""
+        if not self._halted.is_set():
+            return "stop requested"
+        try:
+            check_return_code(self._call(_MC, "stopMove", _QUICK_STOP), "stopMove", self.name)
+        except DriverError as exc:  # the stop thread's quick stop went out before this one
+            log.error("aubo_halt_failed", device=self.name, reason=str(exc))
+        return HALT_DETAIL
 
     def _motion_fault(self) -> str:
         mode, safety = self._robot_mode(), self._safety_mode()
@@ -375,6 +382,8 @@ class AuboArm:
     def stop_now(self) -> None:
         """Request a controlled stop; thread-safe, returns at once."""
         self._stop_requested.set()
+        with self._brake_lock:
+            self._brake_pending = True
         self._stop_pending.set()
 
     def halt_now(self) -> None:
@@ -397,11 +406,15 @@ class AuboArm:
             link = self._stop_link
             if link is None:
                 continue
+            with self._brake_lock:
+                brake, self._brake_pending = self._brake_pending, False
             try:
-                if self._halted.is_set():
+                if self._halted.is_set():  # a halt, or a stop while halted: the quick stop
                     code = link.call(_MC, "stopMove", _QUICK_STOP)
                     check_return_code(code, "stopMove", self.name)
                     log.info("aubo_halt_sent", device=self.name, **_QUICK_STOP)
+                    continue
+                if not brake:  # a halt released before it went out: nothing to stop
                     continue
                 acc = {"acc": self.config.stop_deceleration_rad_s2}
                 check_return_code(link.call(_MC, "stopJoint", acc), "stopJoint", self.name)
