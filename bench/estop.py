@@ -3,24 +3,30 @@
 One KUKA (``KukaRsiDriver`` against the RSI emulator, UDP, its own process) and one AUBO
 i5 (``AuboArm`` over the vendor SDK against the ARCS emulator, TCP, its own process)
 move at once; a ``ControlServer`` on a temporary run directory answers ``estop`` by
-calling ``stop_now()`` on both, as ``CellMachine.request`` does through
-``devices.stop_all_now()``. Per trial:
+calling ``halt_now()`` on both, as ``CellMachine.request`` does through
+``devices.halt_all_now()``. As the baseline, in the same run, it answers ``stop`` with
+the controlled stop ``stop_now()`` on both (what ``estop`` did before the halt; here
+only: the controller's ``stop`` finishes the job). ``trials`` e-stops and as many
+controlled stops alternate, which goes first alternating too. Per trial:
 
 1. both arms start a long joint move, all six axes toward the far end of their range
    (RSI: ±18 deg from the start pose at half speed; AUBO: ±2.5 rad at full speed);
 2. after a seeded random wait in ``[wait_min_s, wait_max_s]`` (both arms still moving),
-   ``send_command(run_dir, "estop")``, with ``time.monotonic_ns`` read just before sending;
+   ``send_command(run_dir, "estop" or "stop")``, with ``time.monotonic_ns`` read just
+   before sending; after a halt both arms are released (``release_halt``, as the
+   operator's ``reset`` does) before the next trial;
 3. RSI: the first ``<Sen>`` the robot read after that moment whose AK equals the one
-   before it (zero commanded velocity: the responder's brake ramp has ended), by the
-   emulator's own time stamps; AUBO: when the ``stopJoint`` request reached the
-   controller and when the motion it interrupted came to rest (commanded velocity zero,
-   on the emulator's 4 ms motion tick).
+   before it (zero commanded velocity: at once after a halt, at the end of the brake
+   ramp after a stop), by the emulator's own time stamps, from the command's send and
+   from the handler's receipt; AUBO: when the stop request (``stopMove`` quick for a
+   halt, ``stopJoint`` for a stop) reached the controller and when the motion it
+   interrupted came to rest (commanded velocity zero, on the emulator's 4 ms tick).
 
 Both sides stamp ``time.monotonic_ns`` (CLOCK_MONOTONIC, system-wide on Linux), so the
-differences across processes are meaningful. The braking ramps are part of the figure:
-RSI brakes with the responder's ruckig limits, AUBO at ``stop_deceleration_rad_s2``.
-Reported: p50 / p99 / max per arm in ms (RSI also in cycles), the socket-to-handler
-time as the baseline the drivers add to, and the load average at the start.
+differences across processes are meaningful. The braking ramps are part of the stop's
+figure: RSI brakes with the responder's ruckig limits, AUBO at
+``stop_deceleration_rad_s2``. Reported: p50 / p99 / max per arm and per kind in ms (RSI
+also in cycles), the socket-to-handler time, and the load average before and after.
 
 Run it: ``cellctl bench estop --trials 100 --seed 0 [--json]``.
 """
@@ -62,6 +68,8 @@ _MOVE_TIMEOUT_S = 30.0
 _CONNECT_TIMEOUT_S = 30.0
 _TRIAL_S = 4.0  # generous upper bound of one trial, for the robot's run time and records
 _PCTS = (50.0, 99.0, 100.0)
+_HALT, _STOP = "halt", "stop"
+_COMMANDS = {"estop": _HALT, "stop": _STOP}  # socket command -> what the handler does
 _Joints = Sequence[float] | NDArray[np.float64]
 _NEVER_NS = 2**63 - 1
 
@@ -70,6 +78,7 @@ _NEVER_NS = 2**63 - 1
 class EstopTrial:
     """One trial's stamps (``time.monotonic_ns``) and outcomes; ``None``: not found."""
 
+    kind: str  # _HALT or _STOP
     wait_s: float
     sent_ns: int
     handled_ns: int | None
@@ -148,15 +157,19 @@ def run_estop_bench(
     wait_min_s: float = 0.1,
     wait_max_s: float = 0.5,
 ) -> dict[str, float | int]:
-    """``trials`` e-stops of both arms against their emulators; numbers, never a verdict.
+    """``trials`` e-stops (halts) and ``trials`` controlled stops of both arms against
+    their emulators, alternating; numbers, never a verdict.
 
     Keys: ``trials, seed, cycle_ms, wait_min_s, wait_max_s``; ``load_1m, load_5m,
-    load_15m`` (``os.getloadavg()`` at the start); ``rsi_stops_found, aubo_stops_found``
-    (trials whose arm was moving at the command, ended STOPPED and reached rest before
-    the next trial); and ``<what>_{p50,p99,max}_ms`` from the command's send for
-    ``rsi_stop`` (also ``_cycles``), ``aubo_stop`` (commanded velocity zero),
-    ``aubo_stop_request`` (``stopJoint`` at the controller), ``socket_to_handler``
-    (the server's handler calling ``stop_now``) and ``command_reply``.
+    load_15m`` (``os.getloadavg()`` at the start) and ``load_end_1m, load_end_5m,
+    load_end_15m`` (at the end); per kind ``k`` in ``halt`` (``estop``: ``halt_now``) and
+    ``stop`` (the baseline: ``stop_now``), ``rsi_<k>s_found, aubo_<k>s_found`` (trials
+    whose arm was moving at the command, ended STOPPED and reached rest before the next
+    trial) and ``<what>_{p50,p99,max}_ms`` from the command's send for ``rsi_<k>`` (also
+    ``_cycles``), ``aubo_<k>`` (commanded velocity zero), ``aubo_<k>_request`` (the
+    stop request at the controller), and from the handler's receipt for
+    ``rsi_<k>_from_handler`` (also ``_cycles``); over all trials ``socket_to_handler``
+    and ``command_reply``.
     """
     from bench.rsi import _config  # the RSI bench's driver settings
     from drivers.aubo.config import AuboConfig
@@ -170,7 +183,7 @@ def run_estop_bench(
     load_1m, load_5m, load_15m = os.getloadavg()
     rng = random.Random(seed)
     rsi_cfg = _config(cycle_ms)
-    robot_s = trials * _TRIAL_S + 60.0
+    robot_s = 2 * trials * _TRIAL_S + 60.0
     out: list[EstopTrial] = []
     with (
         tempfile.TemporaryDirectory(prefix="estop") as run_dir,
@@ -192,20 +205,23 @@ def run_estop_bench(
             handled: list[int] = []
 
             def handler(cmd: str) -> dict[str, Any]:
-                if cmd != "estop":
-                    return {"ok": False, "detail": "the e-stop bench serves estop only"}
+                kind = _COMMANDS.get(cmd)
+                if kind is None:
+                    return {"ok": False, "detail": "the e-stop bench serves estop and stop"}
                 handled.append(time.monotonic_ns())
-                for arm in (rsi, aubo):  # as Devices.stop_all_now: each, never blocking
-                    arm.stop_now()
-                return {"ok": True, "detail": "drivers stopped"}
+                for arm in (rsi, aubo):  # as Devices.halt_all_now: each, never blocking
+                    if kind == _HALT:
+                        arm.halt_now()
+                    else:
+                        arm.stop_now()
+                return {"ok": True, "detail": "arms halted" if kind == _HALT else "arms braking"}
 
             server = ControlServer(Path(run_dir), handler)
             server.start()
             try:
-                out = [
-                    _trial(rsi, aubo, Path(run_dir), rng.uniform(wait_min_s, wait_max_s), handled)
-                    for _ in range(trials)
-                ]
+                for kind in _kinds(trials):
+                    wait_s = rng.uniform(wait_min_s, wait_max_s)
+                    out.append(_trial(rsi, aubo, Path(run_dir), kind, wait_s, handled))
                 record: StopRecord = aubo_emu.control("stop_record")
             finally:
                 server.stop()
@@ -216,7 +232,14 @@ def run_estop_bench(
     # A trial's stops must land before the next trial's command, or they are not its own.
     ends_ns = [t.sent_ns for t in out[1:]] + [_NEVER_NS]
     rows = [_score(t, end, ak_deg, ak_ns, record) for t, end in zip(out, ends_ns, strict=True)]
-    return _summary(rows, seed, cycle_ms, (load_1m, load_5m, load_15m), wait_min_s, wait_max_s)
+    loads = ((load_1m, load_5m, load_15m), os.getloadavg())
+    return _summary(rows, seed, cycle_ms, loads, wait_min_s, wait_max_s)
+
+
+def _kinds(trials: int) -> Iterator[str]:
+    """``trials`` halts and ``trials`` stops in pairs, which goes first alternating."""
+    for i in range(trials):
+        yield from (_HALT, _STOP) if i % 2 == 0 else (_STOP, _HALT)
 
 
 @contextlib.contextmanager
@@ -247,9 +270,10 @@ def _rsi_robot(config: RsiEmulatorConfig, seconds: float) -> Iterator[Connection
 
 
 def _trial(
-    rsi: KukaRsiDriver, aubo: AuboArm, run_dir: Path, wait_s: float, handled: list[int]
+    rsi: KukaRsiDriver, aubo: AuboArm, run_dir: Path, kind: str, wait_s: float, handled: list[int]
 ) -> EstopTrial:
-    """Move both arms, e-stop them through the socket after ``wait_s``, await both."""
+    """Move both arms, halt or stop them through the socket after ``wait_s``, await both
+    (after a halt release both, as the operator's reset does)."""
     n_handled = len(handled)
     half_rad = math.radians(_RSI_TARGET_DEG)
     q_rsi = rsi.joint_positions_rad()
@@ -258,10 +282,14 @@ def _trial(
     joins = (_start_move(rsi, rsi_path), _start_move(aubo, aubo_path))
     time.sleep(wait_s)
     sent_ns = time.monotonic_ns()
-    reply = send_command(run_dir, "estop")
+    reply = send_command(run_dir, "estop" if kind == _HALT else "stop")
     replied_ns = time.monotonic_ns()
     rsi_result, aubo_result = (join() for join in joins)
+    if kind == _HALT:
+        for arm in (rsi, aubo):
+            arm.release_halt()
     return EstopTrial(
+        kind=kind,
         wait_s=wait_s,
         sent_ns=sent_ns,
         handled_ns=handled[n_handled] if reply.get("ok") and len(handled) > n_handled else None,
@@ -297,65 +325,99 @@ def _ms(a_ns: int, b_ns: int | None) -> float | None:
     return None if b_ns is None else (b_ns - a_ns) / 1e6
 
 
+def _kind_summary(rows: Sequence[EstopTrial], kind: str, cycle_ms: int) -> dict[str, float | int]:
+    """The ``<arm>_<kind>`` figures of the trials of one kind."""
+
+    def found(values: Sequence[float | None]) -> list[float]:
+        return [v for v in values if v is not None]
+
+    mine = [r for r in rows if r.kind == kind]
+    rsi_ok = [r for r in mine if r.rsi_outcome is MotionOutcome.STOPPED and r.rsi_moving_at_estop]
+    aubo_ok = [r for r in mine if r.aubo_outcome is MotionOutcome.STOPPED]
+    rsi_ms = found([_ms(r.sent_ns, r.rsi_rest_ns) for r in rsi_ok])
+    rsi_rx_ms = found(
+        [_ms(r.handled_ns, r.rsi_rest_ns) for r in rsi_ok if r.handled_ns is not None]
+    )
+    aubo_ms = found([_ms(r.sent_ns, r.aubo_rest_ns) for r in aubo_ok])
+    aubo_req_ms = found([_ms(r.sent_ns, r.aubo_request_ns) for r in aubo_ok])
+    rsi, aubo = f"rsi_{kind}", f"aubo_{kind}"
+    return {
+        f"{rsi}s_found": len(rsi_ms),
+        f"{aubo}s_found": len(aubo_ms),
+        **_percentiles(rsi_ms, rsi, "ms"),
+        **_percentiles([v / cycle_ms for v in rsi_ms], rsi, "cycles"),
+        **_percentiles(rsi_rx_ms, f"{rsi}_from_handler", "ms"),
+        **_percentiles([v / cycle_ms for v in rsi_rx_ms], f"{rsi}_from_handler", "cycles"),
+        **_percentiles(aubo_ms, aubo, "ms"),
+        **_percentiles(aubo_req_ms, f"{aubo}_request", "ms"),
+    }
+
+
 def _summary(
     rows: Sequence[EstopTrial],
     seed: int,
     cycle_ms: int,
-    load: tuple[float, float, float],
+    loads: tuple[tuple[float, float, float], tuple[float, float, float]],
     wait_min_s: float,
     wait_max_s: float,
 ) -> dict[str, float | int]:
-    def found(values: Sequence[float | None]) -> list[float]:
-        return [v for v in values if v is not None]
-
-    rsi_ok = [r for r in rows if r.rsi_outcome is MotionOutcome.STOPPED and r.rsi_moving_at_estop]
-    aubo_ok = [r for r in rows if r.aubo_outcome is MotionOutcome.STOPPED]
-    rsi_ms = found([_ms(r.sent_ns, r.rsi_rest_ns) for r in rsi_ok])
-    aubo_ms = found([_ms(r.sent_ns, r.aubo_rest_ns) for r in aubo_ok])
-    aubo_req_ms = found([_ms(r.sent_ns, r.aubo_request_ns) for r in aubo_ok])
-    handler_ms = found([_ms(r.sent_ns, r.handled_ns) for r in rows])
+    handler_ms = [v for v in (_ms(r.sent_ns, r.handled_ns) for r in rows) if v is not None]
     reply_ms = [(r.replied_ns - r.sent_ns) / 1e6 for r in rows]
+    (l1, l5, l15), (e1, e5, e15) = loads
     return {
-        "trials": len(rows),
+        "trials": sum(r.kind == _HALT for r in rows),
         "seed": seed,
         "cycle_ms": cycle_ms,
         "wait_min_s": wait_min_s,
         "wait_max_s": wait_max_s,
-        "load_1m": load[0],
-        "load_5m": load[1],
-        "load_15m": load[2],
-        "rsi_stops_found": len(rsi_ms),
-        "aubo_stops_found": len(aubo_ms),
-        **_percentiles(rsi_ms, "rsi_stop", "ms"),
-        **_percentiles([v / cycle_ms for v in rsi_ms], "rsi_stop", "cycles"),
-        **_percentiles(aubo_ms, "aubo_stop", "ms"),
-        **_percentiles(aubo_req_ms, "aubo_stop_request", "ms"),
+        "load_1m": l1,
+        "load_5m": l5,
+        "load_15m": l15,
+        "load_end_1m": e1,
+        "load_end_5m": e5,
+        "load_end_15m": e15,
+        **_kind_summary(rows, _HALT, cycle_ms),
+        **_kind_summary(rows, _STOP, cycle_ms),
         **_percentiles(handler_ms, "socket_to_handler", "ms"),
         **_percentiles(reply_ms, "command_reply", "ms"),
     }
 
 
 def format_estop_bench(d: dict[str, float | int]) -> str:
-    """The table: per arm p50 / p99 / max from the operator's estop to standstill."""
+    """The table: per arm p50 / p99 / max from the command to standstill, halt and stop."""
 
     def row(label: str, key: str, unit: str = "ms") -> str:
         cells = (f"{float(d[f'{key}_{p}_{unit}']):10.2f}" for p in ("p50", "p99", "max"))
-        return f"  {label:<34}{''.join(cells)}  {unit}"
+        return f"    {label:<40}{''.join(cells)}  {unit}"
 
+    def kind_rows(kind: str, request: str) -> list[str]:
+        return [
+            row("KUKA RSI first zero-velocity AK", f"rsi_{kind}"),
+            row("", f"rsi_{kind}", "cycles"),
+            row("KUKA RSI, from the handler's receipt", f"rsi_{kind}_from_handler"),
+            row("", f"rsi_{kind}_from_handler", "cycles"),
+            row("AUBO commanded velocity zero", f"aubo_{kind}"),
+            row(f"AUBO {request} at the controller", f"aubo_{kind}_request"),
+        ]
+
+    n = d["trials"]
     return "\n".join(
         [
-            f"E-stop bench: {d['trials']} trials, seed {d['seed']}, wait "
-            f"{d['wait_min_s']}-{d['wait_max_s']} s, RSI cycle {d['cycle_ms']} ms, load "
-            f"{d['load_1m']:.2f} {d['load_5m']:.2f} {d['load_15m']:.2f} (1/5/15 min)",
-            f"  {'from `estop` sent to':<34}{'p50':>10}{'p99':>10}{'max':>10}",
-            row("KUKA RSI first zero-velocity AK", "rsi_stop"),
-            row("", "rsi_stop", "cycles"),
-            row("AUBO commanded velocity zero", "aubo_stop"),
-            row("AUBO stopJoint at the controller", "aubo_stop_request"),
-            row("socket to handler (stop_now)", "socket_to_handler"),
-            row("command reply", "command_reply"),
-            f"  stops found: RSI {d['rsi_stops_found']}/{d['trials']}, "
-            f"AUBO {d['aubo_stops_found']}/{d['trials']}",
+            f"E-stop bench: {n} e-stops (halt_now) and {n} controlled stops (stop_now), "
+            f"alternating, seed {d['seed']}, wait {d['wait_min_s']}-{d['wait_max_s']} s, "
+            f"RSI cycle {d['cycle_ms']} ms",
+            f"  load (1/5/15 min): {d['load_1m']:.2f} {d['load_5m']:.2f} "
+            f"{d['load_15m']:.2f} at the start, {d['load_end_1m']:.2f} {d['load_end_5m']:.2f} "
+            f"{d['load_end_15m']:.2f} at the end",
+            f"  {'from the command sent to':<42}{'p50':>10}{'p99':>10}{'max':>10}",
+            "  `estop`: halt_now",
+            *kind_rows(_HALT, "stopMove(quick)"),
+            "  baseline `stop`: stop_now, the controlled stop",
+            *kind_rows(_STOP, "stopJoint"),
+            row("socket to handler (all trials)", "socket_to_handler"),
+            row("command reply (all trials)", "command_reply"),
+            f"  found: halts RSI {d['rsi_halts_found']}/{n}, AUBO {d['aubo_halts_found']}/{n}; "
+            f"stops RSI {d['rsi_stops_found']}/{n}, AUBO {d['aubo_stops_found']}/{n}",
         ]
     )
 
@@ -377,8 +439,10 @@ def cmd_bench_estop(args: argparse.Namespace) -> int:
 
 def add_parser(sub: Any) -> None:
     """``bench estop`` under ``cellctl bench``."""
-    p = sub.add_parser("estop", help="operator estop to each arm's standstill (emulators)")
-    p.add_argument("--trials", type=int, default=100)
+    p = sub.add_parser(
+        "estop", help="operator estop (halt) and controlled stop to each arm's standstill"
+    )
+    p.add_argument("--trials", type=int, default=100, help="e-stops (as many stops too)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--log-dir", default="runs/bench/estop", help="the drivers' JSON logs")
     p.add_argument("--json", action="store_true", help="last line: the result as JSON")
