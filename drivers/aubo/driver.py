@@ -105,6 +105,8 @@ class AuboArm:
             self.close()
             raise
         self._closing.clear()
+        with self._brake_lock:
+            self._brake_pending = False  # a stop_now from before the link has nothing to stop
         self._stop_thread = threading.Thread(
             target=self._stop_loop, name=f"{self.name}-stop", daemon=True
         )
