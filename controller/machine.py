@@ -27,7 +27,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import structlog
 from transitions.extensions import LockedHierarchicalMachine
@@ -56,18 +56,6 @@ PRIORITY_OPERATOR = 1
 PRIORITY_OUTCOME = 2
 
 WATCHDOG_GRACE_S = 1.0
-
-
-@runtime_checkable
-class EmergencyHalt(Protocol):
-    """What the machine's ``estop`` and ``reset`` need of the devices beyond
-    ``states.services.Devices`` (``cells.devices.CellDevices``, ``cells.fakes``)."""
-
-    def halt_all_now(self) -> None:
-        """Halt every arm (latched) and stop every gripper; thread-safe, non-blocking."""
-
-    def release_halt_all(self) -> None:
-        """Lift the latch: the arms may move again."""
 
 
 @dataclass(order=True)
@@ -112,13 +100,10 @@ class CellMachine:
         timeout_for: Callable[[str], float],
         counts: Callable[[], dict[str, int]] | None = None,
     ) -> None:
-        devices = services.devices
-        if not isinstance(devices, EmergencyHalt):
-            raise TypeError(f"{type(devices).__name__} has no halt_all_now/release_halt_all")
         self.cell = cell
         self.states = states
         self.services = services
-        self._halt: EmergencyHalt = devices
+        self._halt = services.devices
         # Held while estop halts and posts, and while reset checks and lifts the latch, so
         # a reset can never lift the latch of an estop whose event is not yet handled.
         self._estop_lock = threading.Lock()

@@ -54,7 +54,16 @@ class Devices(Protocol):
         """Keep still for ``duration_s`` watching the grip; False as soon as it slips."""
 
     def stop_all_now(self) -> None:
-        """Stop every moving device at once; thread-safe and non-blocking."""
+        """Stop every moving device at once, braking (a controlled stop); thread-safe and
+        non-blocking."""
+
+    def halt_all_now(self) -> None:
+        """The emergency stop: halt every arm (zero commanded velocity from the next
+        cycle, latched until ``release_halt_all``) and stop every gripper; thread-safe
+        and non-blocking."""
+
+    def release_halt_all(self) -> None:
+        """Lift the halt latch: the arms may move again (the machine's ``reset``)."""
 
     def close_all(self) -> None:
         """Release every device."""
