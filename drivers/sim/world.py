@@ -57,6 +57,10 @@ Layout = ToolCellLayout | LogCellLayout
 MeshInput = trimesh.Trimesh | Sequence[trimesh.Trimesh] | str | Path
 _DEVICE = "sim_world"
 DUAL_JAW_PAD_M = urdf.DUAL_PAD_SIZE_M[0]  # a dual-gripper pad's length along the log
+DUAL_AXES = ("spacing", "theta")  # the dual gripper's axes besides its jaws
+# How the world drives a dual-gripper axis that no one commands (force N, speed m/s or
+# rad/s): where it is built, and where a restart puts it back.
+_AXIS_HOLD = {"spacing": (2000.0, 0.2), "theta": (1000.0, 1.0)}
 CUTTER_LINK = "cutter"  # the spindle's milling cutter (drivers/sim/urdf.spindle)
 
 
@@ -101,13 +105,22 @@ class HoldEvent:
 @dataclass(frozen=True)
 class RobotSnapshot:
     """A robot's hardware state, to carry over a controller restart: the arm stays where
-    its brakes hold it, a powered gripper keeps its jaws and its grip."""
+    its brakes hold it, a powered gripper keeps its axes, its jaws and its grip.
+
+    ``T_tcp_obj`` is where the held object hangs in the jaws, without a cut's elastic
+    displacement of the log (the load ends with the spindle). ``spacing_m`` and
+    ``theta_rad`` are the dual gripper's jaw spacing L and angle θ; None: not saved (a
+    robot without them, or a snapshot from before they were kept), the axis is left as
+    the world built it.
+    """
 
     q_rad: tuple[float, ...]  # the controller's joint convention
     jaws: tuple[tuple[float, float, float, float], ...]  # (target m, force N, speed m/s, width m)
     held_body: int | None = None
     T_tcp_obj: tuple[float, ...] | None = None  # 16 values, row-major
     hold_widths_m: tuple[tuple[int, float], ...] = ()  # (jaw, width it closed at)
+    spacing_m: float | None = None
+    theta_rad: float | None = None
 
 
 @dataclass
@@ -124,7 +137,7 @@ class _Hold:
     body: int
     constraint: int
     widths_m: dict[int, float]  # holding jaw -> its width when it closed on the object
-    pivot_obj: NDArray[np.float64]
+    pivot_obj: NDArray[np.float64]  # a cut's displacement of the object, undone (``cut``)
 
 
 @dataclass
@@ -341,8 +354,8 @@ class SimWorld:
         for k in range(len(jaws)):
             self._drive_jaw(robot, k)
         if "dg_slide_1" in index:
-            self._drive_axis(robot, "spacing", 0.6, 2000.0, 0.2)
-            self._drive_axis(robot, "theta", 0.0, 1000.0, 1.0)
+            self._drive_axis(robot, "spacing", 0.6, *_AXIS_HOLD["spacing"])
+            self._drive_axis(robot, "theta", 0.0, *_AXIS_HOLD["theta"])
 
     # ------------------------------------------------------------------ objects
 
@@ -551,20 +564,34 @@ class SimWorld:
         common = touched[0] & touched[1]
         return min(common) if common else None
 
-    def _axis_joints(self, r: _Robot, axis: str) -> list[int]:
-        names = ["dg_slide_1", "dg_slide_2"] if axis == "spacing" else ["dg_theta"]
-        if any(n not in r.index for n in names):
-            raise DriverError(f"{r.name} has no {axis} axis", _DEVICE)
-        return [r.index[n] for n in names]
+    @staticmethod
+    def _axis_joint_names(axis: str) -> list[str]:
+        return ["dg_slide_1", "dg_slide_2"] if axis == "spacing" else ["dg_theta"]
 
-    def _drive_axis(self, r: _Robot, axis: str, value: float, force: float, speed: float) -> None:
+    def _has_axis(self, r: _Robot, axis: str) -> bool:
+        return all(n in r.index for n in self._axis_joint_names(axis))
+
+    def _axis_joints(self, r: _Robot, axis: str) -> list[int]:
+        if not self._has_axis(r, axis):
+            raise DriverError(f"{r.name} has no {axis} axis", _DEVICE)
+        return [r.index[n] for n in self._axis_joint_names(axis)]
+
+    def _axis_targets(self, r: _Robot, axis: str, value: float) -> list[tuple[int, float]]:
+        """The axis's joints and their positions for ``value``, within the joint limits."""
         joints = self._axis_joints(r, axis)
         targets = [-value / 2, value / 2] if axis == "spacing" else [value]
+        out = []
         for j, t in zip(joints, targets, strict=True):
             lo, hi = self.client.getJointInfo(r.body, j)[8:10]
+            out.append((j, min(max(t, lo), hi)))
+        return out
+
+    def _drive_axis(self, r: _Robot, axis: str, value: float, force: float, speed: float) -> None:
+        targets = self._axis_targets(r, axis, value)
+        for j, t in targets:
             self.client.setJointMotorControl2(
-                r.body, j, pb.POSITION_CONTROL, targetPosition=min(max(t, lo), hi),
-                force=max(force, 1.0), maxVelocity=max(speed / len(joints), 1e-4),
+                r.body, j, pb.POSITION_CONTROL, targetPosition=t,
+                force=max(force, 1.0), maxVelocity=max(speed / len(targets), 1e-4),
             )  # fmt: skip
 
     def command_axis(
@@ -582,6 +609,19 @@ class SimWorld:
             if axis == "spacing":
                 return float(states[1][0] - states[0][0])
             return float(states[0][0])
+
+    def axis_values(self, robot: str) -> dict[str, float]:
+        """The robot's gripper axes now, ``{"spacing": L m, "theta": θ rad}``; {} for a
+        robot without a dual gripper."""
+        with self.lock:
+            r = self._robot(robot)
+            return {a: self.axis_value(robot, a) for a in DUAL_AXES if self._has_axis(r, a)}
+
+    def _restore_axis(self, r: _Robot, axis: str, value: float) -> None:
+        """Put an axis at ``value`` now, driven to stay there."""
+        for j, t in self._axis_targets(r, axis, value):
+            self.client.resetJointState(r.body, j, t, 0.0)
+        self._drive_axis(r, axis, value, *_AXIS_HOLD[axis])
 
     # ------------------------------------------------------------------ holding
 
@@ -743,38 +783,58 @@ class SimWorld:
     # ------------------------------------------------------------------ restarts
 
     def snapshot_robot(self, robot: str) -> RobotSnapshot:
-        """``robot``'s joints, jaws and grip now (for ``restore_robot`` after a restart)."""
+        """``robot``'s joints, gripper axes, jaws and grip now (for ``restore_robot`` after
+        a restart). The held object's pose is where it hangs in the jaws without the
+        displacement of a cut that loads it at this instant: the load is not carried
+        over (the spindle stops with the controller that switched it on)."""
         with self.lock:
             r = self._robot(robot)
-            q = self.joint_positions_rad(robot)
+            q = tuple(float(v) for v in self.joint_positions_rad(robot))
             jaws = tuple(
                 (j.target_m, j.force_n, j.speed_m_s, self._width(r, k))
                 for k, j in enumerate(r.jaws)
             )
+            axes = self.axis_values(robot)
+            spacing, theta = axes.get("spacing"), axes.get("theta")
             h = r.hold
             if h is None:
-                return RobotSnapshot(tuple(float(v) for v in q), jaws)
+                return RobotSnapshot(q, jaws, spacing_m=spacing, theta_rad=theta)
+            # Where the object hangs, less the cut's displacement: the constraint holds
+            # the object's point ``pivot_obj`` at the grasp's origin.
             T = self._T_tcp_obj(r, h.body)
+            T[:3, 3] = T[:3, :3] @ h.pivot_obj + T[:3, 3]
             return RobotSnapshot(
-                tuple(float(v) for v in q), jaws, h.body,
-                tuple(float(v) for v in T.reshape(-1)), tuple(sorted(h.widths_m.items())),
+                q, jaws, h.body, tuple(float(v) for v in T.reshape(-1)),
+                tuple(sorted(h.widths_m.items())), spacing, theta,
             )  # fmt: skip
 
     def restore_robot(self, robot: str, snap: RobotSnapshot) -> None:
-        """Put ``robot`` back as ``snap`` found it, before the world runs: joints and jaws
-        where they were, driven to stay there, and the held object (if any) in the jaws
-        again. A restored grip is not a new pick (no ``held`` event)."""
+        """Put ``robot`` back as ``snap`` found it, before the world runs: joints, gripper
+        axes and jaws where they were, driven to stay there, and the held object (if any)
+        in the jaws again at the same pose relative to the TCP. A restored grip is not a
+        new pick (no ``held`` event); the arm stands still (no acceleration from the
+        jump to the restored pose)."""
         with self.lock:
             r = self._robot(robot)
             c = self.client
             if len(snap.q_rad) != len(r.arm) or len(snap.jaws) != len(r.jaws):
                 raise DriverError(f"{robot}: snapshot does not fit this robot", _DEVICE)
+            axes = {"spacing": snap.spacing_m, "theta": snap.theta_rad}
+            for axis, value in axes.items():
+                if value is not None and not self._has_axis(r, axis):
+                    raise DriverError(f"{robot}: snapshot has a {axis} axis, the robot not",
+                                      _DEVICE)  # fmt: skip
             if r.hold is not None:
                 self._end_hold(r, "released", 0.0, 0.0)
             q_urdf = r.signs * np.asarray(snap.q_rad, dtype=np.float64)
             for i, q in zip(r.arm, q_urdf, strict=True):
                 c.resetJointState(r.body, i, float(q), 0.0)
             self._drive_arm(r, q_urdf)
+            for axis, value in axes.items():  # θ turns the TCP: before the held object
+                if value is not None:
+                    self._restore_axis(r, axis, value)
+            r.history.clear()
+            r.accel_m_s2 = 0.0
             for k, (target, force, speed, width) in enumerate(snap.jaws):
                 j = r.jaws[k]
                 j.target_m, j.force_n, j.speed_m_s = target, force, speed

@@ -247,6 +247,78 @@ def _held_log(world: SimWorld, spacing_m: float) -> int:
     return body
 
 
+def test_a_restored_log_cell_keeps_both_arms_the_axes_and_the_log() -> None:
+    """Both KUKAs moved, the rail gripper's θ and spacing set and a log held in both jaws
+    while a cut loads it, snapshot and restored in a fresh world (a restart): the arms
+    and axes stand where they were, both jaws hold the log at its unloaded pose relative
+    to the TCP (the cut is not carried over), and the log stays through a move."""
+    with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:
+        for robot, dq in (("kuka1", (0.15, -0.1, 0.1, 0.0, 0.1, 0.0)),
+                          ("kuka2", (-0.1, 0.05, 0.0, 0.0, 0.0, 0.1))):  # fmt: skip
+            world.command_joints_rad(robot, world.joint_positions_rad(robot) + dq)
+        for jaw in (0, 1):  # open with force, as the rail driver opens: a tilted jaw holds
+            world.command_jaw("kuka1", jaw, 1.0, 50.0, 0.05)
+        world.command_axis("kuka1", "theta", 0.2, 1000.0, 1.0)
+        world.step(480)
+        body = _held_log(world, 0.7)
+        T_tcp_log = np.linalg.inv(world.tcp_pose("kuka1")) @ world.object_pose(body)
+        T = world.tcp_pose("kuka1")
+        p = tuple((T @ np.array([0.6, 0.0, -0.05, 1.0]))[:3])
+        defl = world.cut("kuka1", CutInput(p, (0.0, 0.0, -1.0), 0.45 / 60, 0.03, 0.1))
+        world.step(30)
+        T_loaded = np.linalg.inv(world.tcp_pose("kuka1")) @ world.object_pose(body)
+        assert np.linalg.norm(T_loaded[:3, 3] - T_tcp_log[:3, 3]) > 0.5 * defl.deflection_m
+        snaps = {r: world.snapshot_robot(r) for r in ("kuka1", "kuka2")}
+        T_obj = world.object_pose(body)
+    s1, s2 = snaps["kuka1"], snaps["kuka2"]
+    assert s1.held_body == body
+    assert [k for k, _ in s1.hold_widths_m] == [0, 1]
+    assert s1.spacing_m == pytest.approx(0.7, abs=1e-3)
+    assert s1.theta_rad == pytest.approx(0.2, abs=1e-3)
+    assert s2.spacing_m is None
+    assert s2.theta_rad is None
+    with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as fresh:
+        log_mesh = trimesh.creation.cylinder(radius=0.05, height=1.4)
+        log_mesh.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [0, 1, 0]))
+        assert fresh.add_object(log_mesh, 6.0, None, 0.7, T_obj) == body
+        for robot, snap in snaps.items():
+            fresh.restore_robot(robot, snap)
+            np.testing.assert_allclose(fresh.joint_positions_rad(robot), snap.q_rad, atol=1e-9)
+        axes = fresh.axis_values("kuka1")
+        assert axes["spacing"] == pytest.approx(s1.spacing_m, abs=1e-9)
+        assert axes["theta"] == pytest.approx(s1.theta_rad, abs=1e-9)
+        assert fresh.held_body("kuka1") == body
+        assert fresh.jaw_contact("kuka1", 0)
+        assert fresh.jaw_contact("kuka1", 1)
+        T_again = np.linalg.inv(fresh.tcp_pose("kuka1")) @ fresh.object_pose(body)
+        np.testing.assert_allclose(T_again, T_tcp_log, atol=2e-5)
+        fresh.step(120)
+        q = fresh.joint_positions_rad("kuka1") + np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+        fresh.command_joints_rad("kuka1", q)
+        fresh.step(240)
+        assert fresh.held_body("kuka1") == body
+        assert fresh.axis_values("kuka1")["spacing"] == pytest.approx(s1.spacing_m, abs=1e-3)
+        assert fresh.hold_events() == []
+        with pytest.raises(DriverError, match="spacing axis"):
+            fresh.restore_robot("kuka2", dataclasses.replace(s2, spacing_m=0.5))
+
+
+def test_a_snapshot_without_axes_leaves_them_as_built() -> None:
+    """A snapshot from before the axes were kept (spacing and θ None) restores the arm
+    and leaves the rail gripper's spacing and θ where the world built them."""
+    with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:
+        world.command_axis("kuka1", "spacing", 0.9, 2000.0, 1.0)
+        world.step(480)
+        snap = world.snapshot_robot("kuka1")
+    assert snap.spacing_m == pytest.approx(0.9, abs=1e-3)
+    with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as fresh:
+        built = fresh.axis_values("kuka1")
+        fresh.restore_robot("kuka1", dataclasses.replace(snap, spacing_m=None, theta_rad=None))
+        assert fresh.axis_values("kuka1") == built
+        fresh.step(960)  # the world's own drive (0.2 m/s): the built spacing, not the snapshot's
+        assert fresh.axis_values("kuka1")["spacing"] == pytest.approx(0.6, abs=1e-3)
+
+
 def test_cut_between_jaws_beats_overhang() -> None:
     """A cut between the jaws deflects the log far less than one beyond a short grasp."""
     with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:
