@@ -810,8 +810,9 @@ class SimWorld:
 
     def restore_robot(self, robot: str, snap: RobotSnapshot) -> None:
         """Put ``robot`` back as ``snap`` found it, before the world runs: joints, gripper
-        axes and jaws where they were, driven to stay there, and the held object (if any)
-        in the jaws again at the same pose relative to the TCP. A restored grip is not a
+        axes and jaws where they were, driven to stay there (a jaw holding nothing stops
+        where it stood, a holding jaw keeps its target and force), and the held object
+        (if any) in the jaws again at the same pose relative to the TCP. A restored grip is not a
         new pick (no ``held`` event); the arm stands still (no acceleration from the
         jump to the restored pose)."""
         with self.lock:
@@ -835,9 +836,13 @@ class SimWorld:
                     self._restore_axis(r, axis, value)
             r.history.clear()
             r.accel_m_s2 = 0.0
+            holding = {k for k, _ in snap.hold_widths_m} if snap.held_body is not None else set()
             for k, (target, force, speed, width) in enumerate(snap.jaws):
                 j = r.jaws[k]
-                j.target_m, j.force_n, j.speed_m_s = target, force, speed
+                # A holding jaw keeps its target (opening it releases); one that was on
+                # its way stops where it stands, as its drive reports after the restart.
+                j.target_m = target if k in holding else width
+                j.force_n, j.speed_m_s = force, speed
                 for f in j.fingers:
                     c.resetJointState(r.body, f, width / 2, 0.0)
                 self._drive_jaw(r, k)

@@ -319,6 +319,21 @@ def test_a_snapshot_without_axes_leaves_them_as_built() -> None:
         assert fresh.axis_values("kuka1")["spacing"] == pytest.approx(0.6, abs=1e-3)
 
 
+def test_a_restored_jaw_that_held_nothing_stops_where_it_stood() -> None:
+    """A jaw snapshot on its way closing, with nothing between its fingers, stands at the
+    width it had after the restore (its drive reports it there), not at its target."""
+    with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:
+        world.command_jaw("kuka1", 0, 0.05, 50.0, 0.01)
+        world.step(240)
+        snap = world.snapshot_robot("kuka1")
+    target, _, _, width = snap.jaws[0]
+    assert width > target + 0.05
+    with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as fresh:
+        fresh.restore_robot("kuka1", snap)
+        fresh.step(240)
+        assert fresh.jaw_width_m("kuka1", 0) == pytest.approx(width, abs=1e-3)
+
+
 def test_cut_between_jaws_beats_overhang() -> None:
     """A cut between the jaws deflects the log far less than one beyond a short grasp."""
     with SimWorld(default_log_cell(), WorldConfig(real_time=False)) as world:
