@@ -15,6 +15,9 @@ Fin Ray calibration of ``drivers.gripper`` — the same code the driver uses —
 - if the contact goes away (a slip), it closes on toward the request;
 - ``rGTO`` 0 holds the plant where it is; ``rGTO`` with ``rACT`` clear sets gFLT 0x07,
   ``rGTO`` while homing sets 0x05 (the request is not taken).
+- a slave whose drive kept power over its master's restart (``powered``,
+  ``powered_holding``: a simulation resumed from its state file) starts activated where
+  the plant stands, in contact and squeezing where it holds an object.
 
 Faults for tests: ``set_link_fault`` (stop answering, corrupt every CRC, answer every
 request with an exception code), ``set_device_fault`` (a gFLT code), ``unplug`` (close
@@ -114,6 +117,11 @@ class EmulatedAxis:
     # activated and in contact, squeezing with ``holding_force_n``, as a real one would be.
     powered_holding: bool = False
     holding_force_n: float = 0.0
+    # The drive kept power while its master restarted, holding nothing (or ``powered_
+    # holding`` finds no contact): the slave starts activated and at position where the
+    # plant stands (the rail's spacing axis keeps its L), and commands nothing, so the
+    # master's reconnect does not home it.
+    powered: bool = False
 
 
 class _Firmware:
@@ -143,6 +151,9 @@ class _Firmware:
             self.activated = self.go_to = self.closing = self.squeezed = True
             self.force_n = axis.holding_force_n
             self.object_status = ObjectStatus.CONTACT_CLOSING
+        elif axis.powered:
+            self.activated = True
+            self.object_status = ObjectStatus.AT_POSITION
 
     # register access -------------------------------------------------------------
 

@@ -285,3 +285,27 @@ def test_a_powered_drive_starts_activated_and_holding(powered: bool) -> None:
     finally:
         port.close()
         emu.stop()
+
+
+def test_a_powered_drive_holding_nothing_starts_activated_where_it_stands() -> None:
+    """A slave that kept power over its master's restart with nothing in its jaws (the
+    rail's spacing axis) starts activated at position where the plant stands, commands
+    nothing on the master's activation (no homing), and then moves on request."""
+    plant = RecordingPlant(0.070, 0.010, 0.120)
+    emu = GripperEmulator([EmulatedAxis(9, plant, scale=FAST, powered=True)])
+    emu.start()
+    port = serial.Serial(emu.port, 115200, timeout=0.2)
+    try:
+        s = decode_status(_status(port), M)
+        assert s.activation is ActivationStatus.ACTIVATED
+        assert s.object_status is ObjectStatus.AT_POSITION
+        assert s.position == FAST.position_byte(0.070)
+        _command(port, ActionRequest(activate=True, go_to=False))
+        assert decode_status(_status(port), M).activation is ActivationStatus.ACTIVATED
+        assert plant.commands == []  # it did not home open
+        _command(port, ActionRequest(True, True, FAST.position_byte(0.100), 255, 128))
+        _wait(port, (ObjectStatus.AT_POSITION,))
+        assert decode_status(_status(port), M).position == FAST.position_byte(0.100)
+    finally:
+        port.close()
+        emu.stop()
