@@ -13,6 +13,18 @@ pseudo-terminal:
   the host applies the cut at the cutter tip each ``cut_period_s`` and keeps the largest
   clamp deflection of the cut (the milling error).
 
+With a ``state_file`` the host keeps the cell's state there and puts it back when it
+starts on an existing file (a controller killed and restarted on its run directory):
+the objects' poses, and in both cells the robots as a real cell keeps them over a
+controller restart (``SimWorld.snapshot_robot``): the arms where their brakes hold them,
+the gripper's axes (the rail's jaw spacing L and θ) and jaws, a held tool or log in the
+jaws at the same pose relative to the TCP. The emulators then start on that state: the
+RSI emulators report the restored joints, a gripper that holds starts powered and in
+contact (the rail's spacing axis and both jaws activated, the jaws squeezing with the
+force they held), so the driver's reconnect does not home it open. The spindle is off:
+its output belongs to the new controller's RSI, and a cut that loaded the log at the
+kill is not carried over.
+
 The controller process talks to it over one ``Pipe`` (``request``): camera frames are
 rendered in the host from the world's current state (``render``: ~0.5 s per 640x480
 frame; the pickled frame, ~5 MB, crosses the pipe in a few ms), RSI start/stop, milling
@@ -43,6 +55,7 @@ from common.errors import DeviceUnavailable, DriverError, DriverTimeout
 log = structlog.get_logger()
 
 _DEVICE = "sim_host"
+RAIL_ROBOT = "kuka1"  # the log cell's handling robot, the rail dual gripper's
 
 
 @dataclass(frozen=True)
@@ -93,11 +106,11 @@ class SimHostConfig:
     startup_timeout_s: float = 120.0
     log_level: str = "warning"  # the host process's own lines, to stderr
     layout: Any = None  # a drivers.sim.layout cell layout; None: the default of the cell
-    # Where the host keeps the objects' poses (every ``state_period_s``), and in the tool
-    # cell the arm's joints and the gripper's grip; when the file exists at start it puts
-    # them back: a controller killed and restarted finds the cell as it left it (tools in
-    # their bins stay there, the arm where it stopped, a held tool still in the jaws), as
-    # a real cell would be.
+    # Where the host keeps the objects' poses (every ``state_period_s``), the robots'
+    # joints, the gripper's axes and its grip; when the file exists at start it puts them
+    # back: a controller killed and restarted finds the cell as it left it (tools in their
+    # bins stay there, the arms where they stopped, a held tool or a log held mid-milling
+    # still in the jaws, the rail's jaw spacing as it was), as a real cell would be.
     state_file: str | None = None
     state_period_s: float = 0.5
     extra: Mapping[str, Any] = field(default_factory=dict)
@@ -273,7 +286,10 @@ class _Host:
         self._camera_drops = 0
         self._rsi_drops: dict[str, _BurstLoss] = {}
         self.injected: dict[str, int] = {}
-        self._restored_grip: dict[str, float] = {}  # robot -> grip force carried over
+        # Carried over from the state file: robot -> {jaw: the force it holds with (N)},
+        # and the robots put back (their gripper kept power over the restart).
+        self._restored_grip: dict[str, dict[int, float]] = {}
+        self._restored: set[str] = set()
 
     def open(self) -> HostAddresses:
         from drivers.sim.camera import SimCamera, SimCameraConfig
@@ -345,7 +361,7 @@ class _Host:
         from drivers.sim.gripper_emulator import EmulatedAxis, GripperEmulator
         from drivers.sim.physics_plants import WorldJawPlant
 
-        held = self._restored_grip.get("aubo")
+        held = self._restored_grip.get("aubo", {}).get(0)
         axis = EmulatedAxis(
             self.cfg.finray_slave_id,
             WorldJawPlant(self.world, "aubo", 0),
@@ -363,13 +379,18 @@ class _Host:
         from drivers.sim.physics_plants import WorldAxisPlant, WorldJawPlant
 
         s, a, b = self.cfg.rail_slave_ids
+        robot = RAIL_ROBOT
+        # Restored from the state file: the drives kept power (activated where they stand,
+        # the spacing at its restored L), the jaws that held squeeze on with their force.
+        powered = robot in self._restored
+        grip = self._restored_grip.get(robot, {})
         axes = [
-            EmulatedAxis(s, WorldAxisPlant(self.world, "kuka1", "spacing"),
-                         scale=RAIL_SPACING_SCALE, calibration=None),
-            EmulatedAxis(a, WorldJawPlant(self.world, "kuka1", 0),
-                         scale=RAIL_JAW_SCALE, calibration=None),
-            EmulatedAxis(b, WorldJawPlant(self.world, "kuka1", 1),
-                         scale=RAIL_JAW_SCALE, calibration=None),
+            EmulatedAxis(s, WorldAxisPlant(self.world, robot, "spacing"),
+                         scale=RAIL_SPACING_SCALE, calibration=None, powered=powered),
+            *(EmulatedAxis(sid, WorldJawPlant(self.world, robot, k),
+                           scale=RAIL_JAW_SCALE, calibration=None, powered=powered,
+                           powered_holding=k in grip, holding_force_n=grip.get(k, 0.0))
+              for k, sid in enumerate((a, b))),
         ]  # fmt: skip
         emu = GripperEmulator(axes, link_dir=self.dir)
         emu.start()
@@ -468,11 +489,9 @@ class _Host:
             }
 
     def _robot_states(self) -> dict[str, Any]:
-        """The tool cell's arm and gripper (``SimWorld.snapshot_robot``), the held object
-        by instance id. The log cell's KUKAs are not carried over: a log held mid-milling
-        is not resumed, and they restart at home as before."""
-        if self.cfg.cell != "tools":
-            return {}
+        """Every robot's arm, gripper axes and jaws (``SimWorld.snapshot_robot``), the
+        held object by instance id: the tool cell's AUBO, and the log cell's KUKAs (a log
+        held mid-milling stays in the rail gripper's jaws, the spacing as it was)."""
         inst_of_body = {b: i for i, b in self.bodies.items()}
         with self.world.lock:
             out = {}
@@ -517,7 +536,7 @@ class _Host:
                     c.resetBaseVelocity(b, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
         log.warning("sim_state_restored", file=str(path), objects=len(saved))
         try:
-            self._restore_robots(robots)  # the tool cell's only (``_robot_states``)
+            self._restore_robots(robots)
         except (ValueError, KeyError, TypeError, DriverError) as exc:
             log.warning("sim_robots_not_restored", file=str(path), error=str(exc))
 
@@ -533,12 +552,17 @@ class _Host:
                 body,
                 None if d.get("T_tcp_obj") is None else tuple(float(v) for v in d["T_tcp_obj"]),
                 tuple((int(k), float(w)) for k, w in d.get("hold_widths_m", ())),
+                # Missing in state files from before the axes were kept: not restored.
+                _optional_float(d.get("spacing_m")),
+                _optional_float(d.get("theta_rad")),
             )
             self.world.restore_robot(name, snap)
+            self._restored.add(name)
             if body is not None and snap.hold_widths_m:
-                self._restored_grip[name] = max(snap.jaws[k][1] for k, _ in snap.hold_widths_m)
+                self._restored_grip[name] = {k: snap.jaws[k][1] for k, _ in snap.hold_widths_m}
             log.warning("sim_robot_restored", robot=name, held=inst,
-                        q_rad=[round(v, 3) for v in snap.q_rad])  # fmt: skip
+                        q_rad=[round(v, 3) for v in snap.q_rad],
+                        spacing_m=snap.spacing_m, theta_rad=snap.theta_rad)  # fmt: skip
 
     def do_stop_rsi(self, device: str) -> str:
         emu = self.rsi.pop(device, None)
@@ -564,6 +588,8 @@ class _Host:
         with self.world.lock:
             poses = {i: self.world.object_pose(b).tolist() for i, b in self.bodies.items() if i}
             robots = {r: self.world.joint_positions_rad(r).tolist() for r in self.world.robots}
+            tcp = {r: self.world.tcp_pose(r).tolist() for r in self.world.robots}
+            axes = {r: self.world.axis_values(r) for r in self.world.robots}
             held = {r: self.world.held_body(r) for r in self.world.robots}
             raw_events = self.world.hold_events()
         inst_of_body = {b: i for i, b in self.bodies.items()}
@@ -577,6 +603,8 @@ class _Host:
             "poses": poses,
             "labels": dict(self.labels),
             "robots": robots,
+            "tcp_poses": tcp,  # T_base_tcp per robot, 4x4
+            "axes": axes,  # per robot: the gripper's axes ("spacing" m, "theta" rad)
             "held": {r: inst_of_body.get(b) if b is not None else None for r, b in held.items()},
             "hold_events": events,
             "sim_time_s": self.world.sim_time_s,
@@ -622,6 +650,10 @@ class _Host:
         if self.world is not None:
             with contextlib.suppress(Exception):
                 self.world.close()
+
+
+def _optional_float(value: Any) -> float | None:
+    return None if value is None else float(value)
 
 
 def _quiet_logging(level: str) -> None:
