@@ -12,11 +12,13 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
+from structlog.testing import capture_logs
 
 from drivers.gripper.config import SerialLineConfig
 from drivers.gripper.rail import RAIL_SPACING_SCALE, RailDualGripper, RailDualGripperConfig
 from drivers.kuka_rsi.protocol import parse_rob
 from drivers.sim.host import RsiRobotSpec, SimHost, SimHostConfig, SpindleSpec, _Host
+from drivers.sim.layout import default_log_cell
 from drivers.sim.physics_plants import CutInput
 
 G = 9.81
@@ -199,3 +201,32 @@ def test_a_restarted_log_cell_finds_the_log_held_where_it_was(tmp_path: Path) ->
         after = host.request("world_state")
         assert after["held"]["kuka1"] == inst  # the reconnect opened nothing
         assert after["axes"]["kuka1"]["spacing"] == pytest.approx(axes["spacing"], abs=1e-3)
+
+
+def test_an_old_state_file_without_the_axes_still_restores(tmp_path: Path) -> None:
+    """A state file written before the axes were kept (no spacing_m, theta_rad) puts the
+    arms back and leaves the rail gripper's axes unrestored, without an error."""
+    lay = default_log_cell()
+    home = {"kuka1": lay.gripper_home_q_rad, "kuka2": lay.spindle_home_q_rad}
+    q_rad = {r: [h + d for h, d in zip(home[r], dq, strict=True)] for r, dq in MOVES_RAD.items()}
+    old = {
+        r: {"q_rad": q, "jaws": [[0.3, 0.0, 0.05, 0.3]] * n, "held_body": None,
+            "T_tcp_obj": None, "hold_widths_m": []}
+        for (r, q), n in zip(q_rad.items(), (2, 0), strict=True)
+    }  # fmt: skip
+    state_file = tmp_path / "sim_world.json"
+    state_file.write_text(json.dumps({"objects": {}, "robots": old}))
+    host = _Host(_config(state_file), tmp_path / "host")
+    try:
+        with capture_logs() as logs:
+            host.open()
+        host.world.stop()
+        for robot, q in q_rad.items():
+            np.testing.assert_allclose(host.world.joint_positions_rad(robot), q, atol=1e-3)
+    finally:
+        host.close()
+    restored = {e["robot"]: e for e in logs if e["event"] == "sim_robot_restored"}
+    assert set(restored) == {"kuka1", "kuka2"}
+    assert restored["kuka1"]["spacing_m"] is None
+    assert restored["kuka1"]["theta_rad"] is None
+    assert not [e for e in logs if e["event"] == "sim_robots_not_restored"]
