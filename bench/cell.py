@@ -264,12 +264,12 @@ def run_scene(spec: SceneSpec) -> int:
         inj = holder.get("injector")
         if inj is not None:
             inj.stop()
-    layout = sim_tool_layout(cfg)
     bins = (
-        {b.class_name: {"pose": asdict(b.pose), "size_m": list(b.size_m)} for b in layout.bins}
+        {b.class_name: {"pose": asdict(b.pose), "size_m": list(b.size_m)}
+         for b in sim_tool_layout(cfg).bins}
         if spec.cell == "tools"
         else {}
-    )
+    )  # fmt: skip
     _write_json(
         run_dir / "scene.json",
         {

@@ -216,7 +216,8 @@ def rsi_config(
     for k in ("model", "home_deg"):
         table.pop(k, None)
     vec = ("axiscorr_min_deg", "axiscorr_max_deg", "max_velocity_deg_s",
-           "max_acceleration_deg_s2", "max_jerk_deg_s3")  # fmt: skip
+           "max_acceleration_deg_s2", "max_jerk_deg_s3",
+           "joint_min_deg", "joint_max_deg")  # fmt: skip
     kwargs: dict[str, Any] = {"name": entry.name, "robot_host": "127.0.0.1",
                               "cycle_s": 0.004, "sentype": "ImFree"}  # fmt: skip
     for k, v in table.items():
@@ -228,7 +229,7 @@ def rsi_config(
             kwargs[k] = tuple(str(x) for x in v)
         else:
             kwargs[k] = v
-    for k in vec:
+    for k in vec[:5]:  # the joint range is optional
         if k not in kwargs:
             raise ConfigError(entry.file, f"robots.{entry.name}.{k}", "six numbers (deg)")
     try:

@@ -456,7 +456,7 @@ class LogPlanner:
             carry=(carry_seg,),
             release_width_m=cfg.open_width_m,
             hold=dict(done.grasp),
-            meta={"joints_done": list(done.joints), "n_joints": len(mills)},
+            meta={"n_joints": len(mills)},
         )
 
     def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:

@@ -46,8 +46,9 @@ class Plan(State):
         resumed = resume_label is not None
         if plan.hold and job is not None and not resumed:
             ctx.services.jobs.hold_grasp(job.id, plan.hold)  # a restart holding it resumes
+        meta = {"joints_done": list(done.joints), **plan.meta}
         self.log.info("plan_made", grasp=plan.grasp_label, joints=len(plan.mill),
-                      resumed=resumed, joints_done=list(done.joints), **plan.meta)  # fmt: skip
+                      resumed=resumed, **meta)  # fmt: skip
         if resumed:
             ctx.run.resuming = False
             return Outcome(Event.RESUME_MILLING if plan.mill else Event.RESUME_PLANNED)

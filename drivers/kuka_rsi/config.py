@@ -33,7 +33,10 @@ class RsiConfig:
     """One RSI channel: where to listen, whom to trust, how fast and how far to move.
 
     ``axiscorr_*_deg`` are the AXISCORR limits of the robot's RSI context (absolute
-    correction from the start pose, per axis); nothing outside them is ever sent.
+    correction from the start pose, per axis); nothing outside them is ever sent. The
+    start pose is wherever the robot stood when its program started RSI: home, or where
+    a restart found it. ``joint_*_deg``, when given, is the robot's joint range: no
+    waypoint outside it is sent either, whatever the start pose.
     ``silent_cycles_fault`` cycles without a valid packet make a driver fault.
     ``digital_outputs`` names extra ``<Sen>`` elements (0/1) the robot maps to outputs.
     ``waypoint_blend_deg``: an intermediate waypoint counts as passed once the setpoint is
@@ -54,6 +57,8 @@ class RsiConfig:
     max_velocity_deg_s: Deg6
     max_acceleration_deg_s2: Deg6
     max_jerk_deg_s3: Deg6
+    joint_min_deg: Deg6 | None = None
+    joint_max_deg: Deg6 | None = None
     silent_cycles_fault: int = 25
     digital_outputs: tuple[str, ...] = ()
     send_stop: bool = True
@@ -91,9 +96,22 @@ class RsiConfig:
             "max_acceleration_deg_s2": self.max_acceleration_deg_s2,
             "max_jerk_deg_s3": self.max_jerk_deg_s3,
         }
+        for key in ("joint_min_deg", "joint_max_deg"):
+            if getattr(self, key) is not None:
+                vectors[key] = getattr(self, key)
         for key, vec in vectors.items():
             if len(vec) != 6 or not all(math.isfinite(v) for v in vec):
                 raise bad(key, "six finite numbers, one per axis A1..A6")
+        if (self.joint_min_deg is None) != (self.joint_max_deg is None):
+            raise bad("joint_min_deg/joint_max_deg", "both or neither")
+        if (
+            self.joint_min_deg is not None
+            and self.joint_max_deg is not None
+            and not all(
+                lo < hi for lo, hi in zip(self.joint_min_deg, self.joint_max_deg, strict=True)
+            )
+        ):
+            raise bad("joint_min_deg/joint_max_deg", "min < max on every axis")
         for i in range(6):
             lo, hi = self.axiscorr_min_deg[i], self.axiscorr_max_deg[i]
             if not lo <= 0.0 <= hi or lo == hi:
@@ -138,6 +156,8 @@ _VECTOR_KEYS = (
     "max_velocity_deg_s",
     "max_acceleration_deg_s2",
     "max_jerk_deg_s3",
+    "joint_min_deg",
+    "joint_max_deg",
 )
 
 

@@ -304,6 +304,17 @@ class KukaRsiDriver(ClosesOnExit):
                 f"outside AXISCORR [{lo[axis]}, {hi[axis]}] deg",
                 self.name,
             )
+        jmin, jmax = self.config.joint_min_deg, self.config.joint_max_deg
+        if jmin is not None and jmax is not None:
+            q_deg = np.degrees(wps)
+            beyond = np.argwhere((q_deg < np.asarray(jmin)) | (q_deg > np.asarray(jmax)))
+            if beyond.size:
+                i, axis = (int(v) for v in beyond[0])
+                raise DriverError(
+                    f"waypoint {i} A{axis + 1} = {q_deg[i, axis]:.3f} deg, outside the joint "
+                    f"range [{jmin[axis]}, {jmax[axis]}] deg",
+                    self.name,
+                )
         return wps
 
     def move_path(self, path: JointPath, timeout_s: float) -> MotionResult:

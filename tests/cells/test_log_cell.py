@@ -116,8 +116,9 @@ def _settled_plans(tmp_path: Path) -> tuple[Any, list[Any]]:
 
 
 def test_log_plans_stay_in_axiscorr_and_carry_the_jaw_spacing(tmp_path: Path) -> None:
-    """Every waypoint of a planned log lies inside its robot's AXISCORR box around home,
-    the grasp asks for the candidate's jaw distance, and each joint has a cut."""
+    """Every waypoint of a planned log lies inside its robot's AXISCORR box around home
+    and inside its joint range, the grasp asks for the candidate's jaw distance, and each
+    joint has a cut."""
     cfg, plans = _plans(tmp_path)
     ok = [p for p in plans if p.ok]
     assert ok, [p.reason for p in plans]
@@ -127,8 +128,12 @@ def test_log_plans_stay_in_axiscorr_and_carry_the_jaw_spacing(tmp_path: Path) ->
         if e.kind == "kuka_rsi":
             r = robots[e.name]
             home = np.radians(r["home_deg"])
-            box[e.role] = (home + np.radians(r["axiscorr_min_deg"]),
-                           home + np.radians(r["axiscorr_max_deg"]))  # fmt: skip
+            box[e.role] = (
+                np.maximum(home + np.radians(r["axiscorr_min_deg"]),
+                           np.radians(r["joint_min_deg"])),
+                np.minimum(home + np.radians(r["axiscorr_max_deg"]),
+                           np.radians(r["joint_max_deg"])),
+            )  # fmt: skip
     for p in ok:
         segs = [*p.approach, *p.descend, *p.lift, *p.carry]
         for m in p.mill:

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from rsiconfig import loopback_rsi_config
 
-from common.errors import DriverError, DriverTimeout
+from common.errors import ConfigError, DriverError, DriverTimeout
 from drivers.base import Arm, DigitalOut, JointPath, MotionOutcome
 from drivers.kuka_rsi import KukaRsiDriver, RsiConfig
 from drivers.sim.plants import KinematicJointPlant
@@ -139,6 +139,32 @@ def test_target_outside_axiscorr_is_refused(rig: Any) -> None:
     with pytest.raises(DriverError, match="shape"):
         drv.move_path(JointPath(((0.0,) * 5,)), timeout_s=5.0)
     assert np.allclose(plant.joint_positions_rad(), Q0, atol=1e-9)
+
+
+def test_target_outside_the_joint_range_is_refused_inside_axiscorr() -> None:
+    """With a joint range configured, a waypoint inside the AXISCORR box but beyond the
+    range (a start pose near a joint's end) is refused and nothing moves; one inside it
+    is reached. The range must be given whole (both ends, min < max)."""
+    q0_deg = math.degrees(Q0[0])
+    cfg = _config(joint_min_deg=(-170.0,) * 6, joint_max_deg=(q0_deg + 5.0,) + (170.0,) * 5)
+    drv = KukaRsiDriver(cfg)
+    port = drv.listen(timeout_s=20.0)
+    plant = KinematicJointPlant(Q0)
+    emu = RsiEmulator(emulator_config_for(cfg, port, late_limit=250), plant)
+    emu.start()
+    try:
+        drv.connect(timeout_s=10.0)
+        with pytest.raises(DriverError, match="joint range"):
+            drv.move_path(JointPath((_offset(8.0, (0,)),)), timeout_s=5.0)
+        assert np.allclose(plant.joint_positions_rad(), Q0, atol=1e-9)
+        assert drv.move_path(JointPath((_offset(4.0, (0,)),)), timeout_s=20.0).ok
+    finally:
+        drv.close()
+        emu.stop()
+    with pytest.raises(ConfigError, match="both or neither"):
+        _config(joint_min_deg=(-170.0,) * 6)
+    with pytest.raises(ConfigError, match="min < max"):
+        _config(joint_min_deg=(10.0,) * 6, joint_max_deg=(0.0,) * 6)
 
 
 def test_stop_now_from_another_thread_stops_the_motion(rig: Any) -> None:
