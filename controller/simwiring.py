@@ -71,7 +71,7 @@ SIM_RSI_SETTLE_S = 6.0
 # one frame has kept both emulated KUKAs silent for 1.45 s (the driver then faults for good).
 SIM_RSI_SILENT_CYCLES = 500
 SIM_MODBUS_LINE = {"timeout_s": 1.0, "retries": 2}  # the emulated grippers' serial line
-SIM_STATE_FILE = "sim_world.json"  # the objects' poses, kept by the sim host
+SIM_STATE_FILE = "sim_world.json"  # the objects' poses and the robots, kept by the sim host
 FINAL_STATE_WAIT_S = 2.0  # a tool let go over its bin is still falling when the run ends
 
 
@@ -174,8 +174,9 @@ def start_sim_devices(
 ) -> tuple[CellDevices, SimHost, HostCamera]:
     """Start the sim host for ``cfg``'s cell and build ``CellDevices`` on its emulators.
 
-    ``state_file``: where the host keeps the objects' poses, so that a controller that is
-    killed and restarted on the same run directory finds the scene as it left it.
+    ``state_file``: where the host keeps the objects' poses and each robot's joints,
+    gripper axes and held object, so that a controller that is killed and restarted on
+    the same run directory finds the cell as it left it.
     """
     entries = device_entries(cfg)
     T_base_cam = T_base_cam_from(cfg)
