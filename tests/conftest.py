@@ -35,6 +35,17 @@ def pytest_configure(config: pytest.Config) -> None:
     settings.load_profile(config.getoption("hypothesis_profile", None) or "default")
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under the ``long`` profile a property runs for many minutes: pytest-timeout's
+    per-test limit would stop it half-way (and hypothesis would then report the stop as
+    a flaky failure), so it is lifted for the property tests."""
+    if (config.getoption("hypothesis_profile", None) or "default") != "long":
+        return
+    for item in items:
+        if getattr(getattr(item, "obj", None), "is_hypothesis_test", False):
+            item.add_marker(pytest.mark.timeout(0))
+
+
 def _timeouts(cell: str) -> str:
     return "[timeouts_s]\ndefault = 5.0\n"
 
