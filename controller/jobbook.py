@@ -24,6 +24,7 @@ def _info(rec: JobRecord, joints_done: Sequence[str] = ()) -> JobInfo:
         last_fault_state=rec.last_fault_state,
         release_begun=rec.release_started_ts is not None,
         done=WorkDone(tuple(joints_done), dict(rec.held_grasp or {})),
+        crash_recoveries=rec.crash_recoveries,
     )
 
 

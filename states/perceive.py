@@ -26,6 +26,10 @@ MATCH_RADIUS_ANY_LABEL_M = 0.04
 # A skipped or failed job's object, seen again, is this close to where it was last seen;
 # another tool of its class further away is new work (in a heap, tools lie 5-10 cm apart).
 GIVEN_UP_RADIUS_M = 0.04
+# A job whose work this many controller restarts cut short is given up: the restarts
+# are not its failures (they leave its attempt budget alone), but a job that keeps the
+# controller from finishing it must not hold the cell for ever.
+CRASH_RECOVERIES_MAX = 10
 
 
 def fell_while_carried(job: JobInfo) -> bool:
@@ -144,10 +148,15 @@ class Perceive(State):
         svc = ctx.services
         while True:
             job = svc.jobs.next_pending()
-            if job is None or job.attempts < svc.policy.max_attempts_per_job:
+            if job is None:
+                return None
+            crashes = job.crash_recoveries >= CRASH_RECOVERIES_MAX
+            if job.spent_attempts < svc.policy.max_attempts_per_job and not crashes:
                 return job
             status = (
                 JobStatus.FAILED if svc.policy.on_budget_spent == "fail_job" else JobStatus.SKIPPED
             )
-            svc.jobs.finish(job.id, status, None, "", "attempt budget spent")
-            self.log.warning("job_budget_spent", job_id=job.id, status=status)
+            why = (f"the controller restarted {job.crash_recoveries} times while working it"
+                   if crashes else "attempt budget spent")  # fmt: skip
+            svc.jobs.finish(job.id, status, None, "", why)
+            self.log.warning("job_budget_spent", job_id=job.id, status=status, reason=why)

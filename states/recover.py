@@ -36,7 +36,7 @@ def decide_action(ctx: StepContext) -> RecoveryAction | str:
             return A.HALT
         return action
     if action in (A.RETRY_PERCEIVE, A.REGRASP, A.REHOME) and (
-        job.attempts >= policy.max_attempts_per_job
+        job.spent_attempts >= policy.max_attempts_per_job
     ):
         return policy.on_budget_spent  # "skip_job" or "fail_job"
     return action

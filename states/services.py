@@ -271,6 +271,13 @@ class JobInfo:
     last_fault_state: str = ""  # the state the last fault came from
     release_begun: bool = False  # the jaws were told to open over its bin, not yet booked
     done: WorkDone = field(default_factory=WorkDone)  # the log cell's booked work
+    crash_recoveries: int = 0  # attempts a controller restart cut short
+
+    @property
+    def spent_attempts(self) -> int:
+        """Attempts that count against the budget: those a controller restart cut short
+        are not the job's failures (a restart goes on with it, or looks for it again)."""
+        return self.attempts - self.crash_recoveries
 
 
 class Jobs(Protocol):

@@ -523,6 +523,36 @@ def test_a_log_found_not_held_goes_back_with_its_pockets(tmp_path: Path) -> None
         assert list(store.pockets(job_id)) == ["J0", "J1"]
 
 
+@pytest.mark.parametrize(("crashes", "done"), [(3, True), (10, False)])
+def test_restarts_do_not_spend_a_jobs_attempts_until_too_many(
+    tmp_path: Path, crashes: int, done: bool
+) -> None:
+    """A job whose attempts were all cut short by controller restarts (3 of the policy's
+    3) is worked as usual: a restart is not its failure. Ten restarts in its work and it
+    is skipped, saying why."""
+    from cells.fakes import FakeWorld
+    from controller.jobs import JobStore
+
+    world = FakeWorld(tmp_path, "tools", 2, seed=3)
+    obj = world.find("obj000")
+    assert obj is not None
+    with JobStore(tmp_path) as store:
+        job = store.add("tools", obj["label"], "obj000", {"p_base_m": obj["p_base_m"]})
+        for _ in range(crashes):
+            store.activate(job.id)
+            store.recover_after_crash()
+    run = run_fake_cell(n_objects=2, keep_dir=tmp_path)
+    with JobStore(tmp_path) as store:
+        rec = store.get(job.id)
+    if done:
+        assert rec.status == "done"
+        assert run.summary.done == 2
+    else:
+        assert rec.status == "skipped"
+        assert rec.last_fault == "the controller restarted 10 times while working it"
+        assert run.summary.done == 1
+
+
 def test_a_restart_with_empty_jaws_looks_for_the_interrupted_job_again(tmp_path: Path) -> None:
     """The same crash, but the tool fell back onto the bed: the job is found and picked
     again from Perceive (no resume)."""
