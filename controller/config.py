@@ -139,8 +139,10 @@ def _merge_includes(path: Path) -> tuple[dict[str, Any], dict[str, str]]:
     origin = dict.fromkeys(data, str(path))
     includes = data.pop("include", [])
     origin.pop("include", None)
-    if not isinstance(includes, list) or not all(isinstance(i, str) for i in includes):
-        raise ConfigError(str(path), "include", "expected a list of file paths")
+    if not isinstance(includes, list) or not all(
+        isinstance(i, str) and i and "\x00" not in i for i in includes
+    ):
+        raise ConfigError(str(path), "include", "expected a list of file paths (no NUL bytes)")
     for inc in includes:
         inc_path = path.parent / inc
         inc_data = read_toml(inc_path)

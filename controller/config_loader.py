@@ -30,7 +30,7 @@ def read_toml(path: Path) -> dict[str, Any]:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(str(path), "", "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, ValueError) as exc:  # ValueError: a NUL in the path
         raise ConfigError(str(path), "", f"cannot read file ({exc.__class__.__name__})") from None
     try:
         return tomllib.loads(text)
@@ -117,8 +117,8 @@ def convert(tp: Any, value: Any, file: str, key: str, meta: Mapping[str, Any] | 
             raise ConfigError(file, key, f"expected a string, {got}")
         return value
     if tp is Path:
-        if not isinstance(value, str):
-            raise ConfigError(file, key, f"expected a path string, {got}")
+        if not isinstance(value, str) or not value or "\x00" in value:
+            raise ConfigError(file, key, f"expected a path string (not empty, no NUL), {got}")
         return Path(value)
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
         try:

@@ -49,6 +49,8 @@ CASES: list[tuple[str, str, str]] = [
         "sim.motion_time_s",
     ),
     ("bad_include", 'include = ["robots/nope.toml"]\n' + GOOD, "nope.toml"),
+    # Found by the long property run: a NUL in a path was a ValueError traceback.
+    ("nul_include", 'include = ["\\u0000"]\n' + GOOD, "include"),
     ("missing_timeouts", GOOD.replace("[timeouts_s]\ndefault = 5.0\n", ""), "timeouts_s"),
 ]
 
