@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from common.errors import DriverError
@@ -27,16 +28,27 @@ class GripLoss:
 
     q_rad: tuple[float, ...]  # the arm's measured joints just after that read
     after_s: float  # since the watch began
+    over_drop: bool  # the object falls into its drop point from there
 
 
 class GripWatch:
     """Reads ``gripper`` every ``period_s`` while a blocking move runs (a context manager
     around it): ``loss`` is the first read that found no object, with the arm's joints
-    read just after it. A read that fails is passed over (the check at the end of the
-    move reports the device). ``period_s`` <= 0 watches nothing."""
+    read just after it. Where ``over_drop(q)`` says the object falls into its drop point,
+    the move goes on; anywhere else the arm is stopped at once (``stop_now``): whatever
+    the jaws may still be dragging is not carried on to a bin. A read that fails is
+    passed over (the check at the end of the move reports the device). ``period_s`` <= 0
+    watches nothing."""
 
-    def __init__(self, gripper: Gripper, arm: Arm | None, period_s: float) -> None:
+    def __init__(
+        self,
+        gripper: Gripper,
+        arm: Arm | None,
+        period_s: float,
+        over_drop: Callable[[tuple[float, ...]], bool] = lambda q: False,
+    ) -> None:
         self._gripper, self._arm, self._period_s = gripper, arm, period_s
+        self._over_drop = over_drop
         self._done = threading.Event()
         self._thread: threading.Thread | None = None
         self.loss: GripLoss | None = None
@@ -63,7 +75,10 @@ class GripWatch:
                 q = as_q_tuple(arm.joint_positions_rad())
             except DriverError:
                 continue
-            self.loss = GripLoss(q, time.monotonic() - start)
+            over = bool(self._over_drop(q))
+            if not over:
+                arm.stop_now()
+            self.loss = GripLoss(q, time.monotonic() - start, over)
             return
 
 
@@ -87,8 +102,9 @@ class TransferCarry(State):
     An object that left the jaws where it falls into its own drop point (the planner's
     ``drops_into``: a tool over its bin) is delivered: its release is begun in the job
     book at once (a restart then books it done) and ``Release`` books it. Lost anywhere
-    else it is a ``slip``, and so is an object missing at the end of an unwatched carry:
-    a slip is never booked done.
+    else, the arm is stopped where it is (a tool still wedged in the fingers is not
+    carried on into a bin behind the job book's back) and it is a ``slip``, as is an
+    object missing at the end of an unwatched carry: a slip is never booked done.
     """
 
     path = "Work_Transfer_Carry"
@@ -104,20 +120,27 @@ class TransferCarry(State):
         role = plan.carry[0].role
         gripper = svc.devices.gripper(plan.grasp.gripper_role)
         arm = svc.devices.arm(role) if svc.grip_watch_period_s > 0.0 else None
-        with GripWatch(gripper, arm, svc.grip_watch_period_s) as watch:
+        job = ctx.run.job
+        label = job.label if job is not None else ""
+
+        def over_drop(q: tuple[float, ...]) -> bool:
+            return job is not None and svc.planner.drops_into(label, role, q)
+
+        with GripWatch(gripper, arm, svc.grip_watch_period_s, over_drop) as watch:
             fault = self.run_segments(ctx, plan.carry)
-        loss, job = watch.loss, ctx.run.job
+        loss = watch.loss
         if loss is None:
             return self.fault_or_holding(ctx, plan, fault)
-        if job is not None and svc.planner.drops_into(job.label, role, loss.q_rad):
+        if job is not None and loss.over_drop:
             svc.jobs.begin_release(job.id)
             ctx.run.job = replace(job, release_begun=True)
             self.log.warning("dropped_over_bin", job_id=job.id, label=job.label,
                              after_s=round(loss.after_s, 3))  # fmt: skip
             return fault or Outcome(Event.CARRIED)
-        return fault or self.fail(
+        return self.fail(  # the watch stopped the arm there (the stop is not the fault)
             FaultCause.SLIP,
-            f"object lost in transfer {loss.after_s:.2f} s into the carry, not over its bin",
+            f"object lost in transfer {loss.after_s:.2f} s into the carry, not over its bin: "
+            "the carry stopped there",
         )
 
     def fault_or_holding(self, ctx: StepContext, plan: CellPlan, fault: Outcome | None) -> Outcome:

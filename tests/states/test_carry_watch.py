@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from types import SimpleNamespace
 from typing import Any
@@ -20,7 +21,8 @@ Q_BIN = (1.0,) * 6
 
 
 class _Arm:
-    """Takes ``move_s`` per move; its joints are where the move is heading after half."""
+    """Takes ``move_s`` per move (stoppable); its joints are where the move is heading
+    after half of it."""
 
     name = "arm"
 
@@ -28,13 +30,19 @@ class _Arm:
         self.move_s = move_s
         self.q = Q_LIFT
         self.started_mono_s: float | None = None
+        self.stopped = threading.Event()
 
     def move_path(self, path: JointPath, timeout_s: float) -> MotionResult:
         self.started_mono_s = time.monotonic()
-        time.sleep(self.move_s / 2)
+        if self.stopped.wait(self.move_s / 2):
+            return MotionResult(MotionOutcome.STOPPED, self.q, self.move_s / 2, "stop_now")
         self.q = path.waypoints_rad[-1]
-        time.sleep(self.move_s / 2)
+        if self.stopped.wait(self.move_s / 2):
+            return MotionResult(MotionOutcome.STOPPED, self.q, self.move_s, "stop_now")
         return MotionResult(MotionOutcome.FINISHED, self.q, self.move_s, "")
+
+    def stop_now(self) -> None:
+        self.stopped.set()
 
     def joint_positions_rad(self) -> np.ndarray:
         return np.asarray(self.q, dtype=np.float64)
@@ -109,16 +117,19 @@ def test_a_tool_lost_over_its_bin_is_released_and_booked_done_once() -> None:
     assert svc.planner.asked == [("wrench", Q_BIN)]  # type: ignore[attr-defined]
     assert ctx.run.job is not None
     assert ctx.run.job.release_begun
+    assert not ctx.services.devices.arm("picker").stopped.is_set()  # type: ignore[attr-defined]
     out = TransferRelease().on_enter(ctx)
     assert out.event == Event.RELEASED
     assert svc.jobs.calls == [("begin_release", 7), ("finish done", 7)]  # type: ignore[attr-defined]
 
 
-def test_a_tool_lost_on_the_way_is_a_slip_and_never_booked() -> None:
-    """Lost in the first half (the arm still at the lift): a ``slip`` that says so; no
-    release is begun and nothing is booked."""
+def test_a_tool_lost_on_the_way_stops_the_carry_and_is_a_slip_never_booked() -> None:
+    """Lost in the first half (the arm still at the lift): the arm is stopped there (a
+    tool wedged in the fingers is not carried on into a bin), a ``slip`` that says so
+    (not the stop); no release is begun and nothing is booked."""
     ctx = _ctx(lose_after_s=0.05, period_s=0.01)
     out = TransferCarry().on_enter(ctx)
+    assert ctx.services.devices.arm("picker").stopped.is_set()  # type: ignore[attr-defined]
     assert out.event == Event.FAULT
     assert out.fault is not None
     assert out.fault.cause.value == "slip"
