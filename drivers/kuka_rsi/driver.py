@@ -290,29 +290,28 @@ class KukaRsiDriver(ClosesOnExit):
             raise DriverError("max_speed_scale must be in (0, 1]", self.name)
         if not 0.0 < path.max_accel_scale <= 1.0:
             raise DriverError("max_accel_scale must be in (0, 1]", self.name)
-        ak_deg = np.degrees(wps - np.asarray(self.start_pose_rad))
-        lo = np.asarray(self.config.axiscorr_min_deg)
-        hi = np.asarray(self.config.axiscorr_max_deg)
+        cfg = self.config
         # The start pose came over the wire in 1e-6 deg steps; allow that much.
-        outside = np.argwhere(
-            (ak_deg < lo - _WIRE_RESOLUTION_DEG) | (ak_deg > hi + _WIRE_RESOLUTION_DEG)
-        )
-        if outside.size:
-            i, axis = (int(v) for v in outside[0])
-            raise DriverError(
-                f"waypoint {i} A{axis + 1} is {ak_deg[i, axis]:.3f} deg from the start pose, "
-                f"outside AXISCORR [{lo[axis]}, {hi[axis]}] deg",
-                self.name,
+        eps = _WIRE_RESOLUTION_DEG
+        boxes = [
+            (
+                np.degrees(wps - np.asarray(self.start_pose_rad)),
+                cfg.axiscorr_min_deg,
+                cfg.axiscorr_max_deg,
+                eps,
+                "deg from the start pose, outside AXISCORR",
             )
-        jmin, jmax = self.config.joint_min_deg, self.config.joint_max_deg
-        if jmin is not None and jmax is not None:
-            q_deg = np.degrees(wps)
-            beyond = np.argwhere((q_deg < np.asarray(jmin)) | (q_deg > np.asarray(jmax)))
-            if beyond.size:
-                i, axis = (int(v) for v in beyond[0])
+        ]
+        if cfg.joint_min_deg is not None and cfg.joint_max_deg is not None:
+            boxes.append((np.degrees(wps), cfg.joint_min_deg, cfg.joint_max_deg, 0.0,
+                          "deg, outside the joint range"))  # fmt: skip
+        for deg, lo, hi, tol, what in boxes:
+            outside = np.argwhere((deg < np.asarray(lo) - tol) | (deg > np.asarray(hi) + tol))
+            if outside.size:
+                i, axis = (int(v) for v in outside[0])
                 raise DriverError(
-                    f"waypoint {i} A{axis + 1} = {q_deg[i, axis]:.3f} deg, outside the joint "
-                    f"range [{jmin[axis]}, {jmax[axis]}] deg",
+                    f"waypoint {i} A{axis + 1} is {deg[i, axis]:.3f} {what} "
+                    f"[{lo[axis]}, {hi[axis]}] deg",
                     self.name,
                 )
         return wps

@@ -70,8 +70,9 @@ def test_grasp_station_moves_off_a_head_too_wide_for_the_gripper() -> None:
     assert visible_centroid(pts, 0.0)[0] > 0.5  # the heavier head pulls the centroid
 
 
-def test_tool_planner_plans_pick_lift_and_bin() -> None:
-    """A reachable screwdriver gets approach, lift and carry segments and a width band."""
+def _bar_plan(label: str) -> tuple[ToolPlanner, Any]:
+    """The planner with the five bins, and its plan for a 25 mm bar of class ``label``
+    lying reachable on the bed."""
     planner = ToolPlanner(ToolPlannerConfig(bins_base_m={
         "drill": (-0.33, 0.56, 0.12), "hammer": (-0.56, 0.33, 0.12), "pliers": (-0.65, 0.0, 0.12),
         "screwdriver": (-0.56, -0.33, 0.12), "wrench": (-0.33, -0.56, 0.12)}))  # fmt: skip
@@ -79,10 +80,16 @@ def test_tool_planner_plans_pick_lift_and_bin() -> None:
     found = tool_pose_on_bed(pts, pts, BedConfig())
     assert found is not None
     T, extent, sil, depth = found
-    target = Target("7", "screwdriver", 1.0, T, extent,
+    target = Target("7", label, 1.0, T, extent,
                     Seen(points_base_m=sil, com_base_m=visible_centroid(depth, 0.0)))  # fmt: skip
     plan = planner.plan(target, {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)})
     assert plan.ok, plan.reason
+    return planner, plan
+
+
+def test_tool_planner_plans_pick_lift_and_bin() -> None:
+    """A reachable screwdriver gets approach, lift and carry segments and a width band."""
+    _, plan = _bar_plan("screwdriver")
     assert [s.path.label for s in plan.approach] == ["pregrasp:7"]
     assert [s.path.label for s in plan.descend] == ["grasp:7"]
     assert [s.path.label for s in plan.carry] == ["carry:7", "release:7"]
@@ -98,18 +105,7 @@ def test_tool_planner_plans_pick_lift_and_bin() -> None:
 def test_drops_into_is_true_only_over_the_tools_own_bin() -> None:
     """The carry's last waypoint lies over the class's bin (a tool let go there lands in
     it); the lift's top, another class's bin and another arm's role do not."""
-    bins = {"drill": (-0.33, 0.56, 0.12), "hammer": (-0.56, 0.33, 0.12),
-            "pliers": (-0.65, 0.0, 0.12), "screwdriver": (-0.56, -0.33, 0.12),
-            "wrench": (-0.33, -0.56, 0.12)}  # fmt: skip
-    planner = ToolPlanner(ToolPlannerConfig(bins_base_m=bins))
-    pts = _box_points(0.3, 0.18, 0.025, 0.025)
-    found = tool_pose_on_bed(pts, pts, BedConfig())
-    assert found is not None
-    T, extent, sil, depth = found
-    target = Target("7", "wrench", 1.0, T, extent,
-                    Seen(points_base_m=sil, com_base_m=visible_centroid(depth, 0.0)))  # fmt: skip
-    plan = planner.plan(target, {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)})
-    assert plan.ok, plan.reason
+    planner, plan = _bar_plan("wrench")
     over_bin = plan.carry[-1].path.waypoints_rad[-1]
     lift_top = plan.lift[-1].path.waypoints_rad[-1]
     assert planner.drops_into("wrench", "picker", over_bin)
