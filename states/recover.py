@@ -126,14 +126,18 @@ class RecoverRetreat(State):
 
 
 class RecoverRelease(State):
-    """Open the gripper if it holds something (or cannot say)."""
+    """Open the gripper if it holds something (or cannot say), and after a slip in the
+    carry even when it reports nothing: a tool that lost contact may still be wedged in
+    the fingers, and must fall here, not ride home with the arm."""
 
     path = "Recover_Release"
 
     def on_enter(self, ctx: StepContext) -> Outcome:
         """Release."""
         role = ctx.services.gripper_role
-        if role and ctx.run.diagnosis.get("holding") is not False:
+        f = ctx.run.fault
+        dragging = f is not None and f.cause is FaultCause.SLIP and f.state.startswith("Work_")
+        if role and (ctx.run.diagnosis.get("holding") is not False or dragging):
             plan = ctx.run.plan
             width = plan.grasp.open_width_m if plan and plan.grasp else None
             g = ctx.services.devices.gripper(role)

@@ -9,6 +9,7 @@ from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
+import pytest
 
 from drivers.base import GripperStatus, GripResult, JointPath, MotionOutcome, MotionResult
 from states.base import RunState, StepContext
@@ -158,3 +159,31 @@ def test_a_carry_that_keeps_its_tool_is_carried() -> None:
     assert out.event == Event.CARRIED
     assert ctx.services.devices.gripper("finray").reads > 2  # type: ignore[attr-defined]
     assert ctx.services.planner.asked == []  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize(("cause", "opens"), [("slip", True), ("timeout", False)])
+def test_recover_opens_the_jaws_after_a_carry_slip_even_when_they_report_nothing(
+    cause: str, opens: bool
+) -> None:
+    """A slip in the carry: the jaws are opened where the arm stopped although they report
+    no object (a tool may still be wedged in the fingers); after another fault with
+    empty jaws they are left alone."""
+    from states.faults import Fault, FaultCause
+    from states.recover import RecoverRelease
+
+    ctx = _ctx(lose_after_s=0.0, period_s=0.0)
+    jaws = ctx.services.devices.gripper("finray")  # type: ignore[attr-defined]
+    jaws.holding = False
+    ctx.services.gripper_role = "finray"  # type: ignore[misc]
+    ctx.run.fault = Fault(FaultCause(cause), "Work_Transfer_Carry", "injected")
+    ctx.run.diagnosis = {"holding": False}
+    opened: list[float] = []
+
+    def record(width_m: float, timeout_s: float) -> GripResult:
+        opened.append(width_m)
+        return GripResult(False, width_m, 0.0)
+
+    jaws.open = record
+    out = RecoverRelease().on_enter(ctx)
+    assert out.event == Event.RELEASED
+    assert bool(opened) is opens
