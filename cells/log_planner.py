@@ -238,17 +238,42 @@ class LogPlanner:
             return CellPlan(False, FaultCause.IK_UNREACHABLE,
                             f"log grasp: {sel.reason} ({told})", meta=meta)  # fmt: skip
         cand = sel.candidate
-        mills = self._presented_in_turn(lp.model, cand.T_log_grasp, sel.q_pregrasp_rad, done.joints)
+        rest = self._joints_then_carry(lp.model, cand.T_log_grasp, sel.q_pregrasp_rad,
+                                       done.joints, sel.q_grasp_rad)  # fmt: skip
+        if isinstance(rest, str):
+            return CellPlan(False, FaultCause.IK_UNREACHABLE, rest, meta=meta)
+        mills, carry = rest
+        return self._cell_plan(target, lp.model, sel, mills, carry, meta)
+
+    def _joints_then_carry(
+        self, model: Any, T_log_grasp: FloatArray, q_from: FloatArray,
+        done_joints: Collection[str], q_idle: FloatArray,
+    ) -> tuple[tuple[Any, ...], list[FloatArray]] | str:  # fmt: skip
+        """The milling plans of the joints not in ``done_joints`` (KUKA #1 from
+        ``q_from``) and the carry to the outfeed after them (from ``q_idle`` when none is
+        left), or why there are none."""
+        mills = self._presented_in_turn(model, T_log_grasp, q_from, done_joints)
         bad = [m for m in mills if not m.ok]
         if bad:
-            return CellPlan(
-                False, FaultCause.IK_UNREACHABLE,
-                f"milling: {len(bad)} of {len(mills)} joints unreachable", meta=meta,
-            )  # fmt: skip
-        carry = self._carry(mills[-1].q_handling_rad if mills else sel.q_grasp_rad)
+            return f"milling: {len(bad)} of {len(mills)} joints unreachable"
+        carry = self._carry(mills[-1].q_handling_rad if mills else q_idle)
         if carry is None:
-            return CellPlan(False, FaultCause.IK_UNREACHABLE, "outfeed out of reach", meta=meta)
-        return self._cell_plan(target, lp.model, sel, mills, carry, meta)
+            return "outfeed out of reach"
+        return mills, carry
+
+    def _grasp_spec(self, expected_width_m: float, spacing_m: float | None) -> GraspSpec:
+        """The rail gripper's grasp: the configured width, force and speed."""
+        cfg = self.config
+        return GraspSpec(
+            gripper_role=cfg.gripper_role,
+            open_width_m=cfg.open_width_m,
+            grasp_width_m=cfg.grasp_width_m,
+            force_n=cfg.force_n,
+            speed_m_s=cfg.grip_speed_m_s,
+            expected_width_m=expected_width_m,
+            width_tolerance_m=cfg.width_tolerance_m,
+            spacing_m=spacing_m,
+        )
 
     def _cell_plan(
         self, target: Target, model: Any, sel: Any, mills: Any, carry: list[FloatArray],
@@ -269,16 +294,7 @@ class LogPlanner:
         label = (f"moead#{sel.index}" if sel.index < n_stored
                  else f"moead#{sel.index - n_stored}:upright")  # fmt: skip
         diam = 2.0 * float(np.mean(model.radius_at(np.array([cand.d_m, cand.d_m + cand.L_m]))))
-        grasp = GraspSpec(
-            gripper_role=cfg.gripper_role,
-            open_width_m=cfg.open_width_m,
-            grasp_width_m=cfg.grasp_width_m,
-            force_n=cfg.force_n,
-            speed_m_s=cfg.grip_speed_m_s,
-            expected_width_m=diam,
-            width_tolerance_m=cfg.width_tolerance_m,
-            spacing_m=float(np.clip(cand.L_m, 0.2, 1.0)),
-        )
+        grasp = self._grasp_spec(diam, float(np.clip(cand.L_m, 0.2, 1.0)))
         meta.update(
             index=sel.index, upright=sel.index >= n_stored, score=round(cand.score, 4),
             L_m=round(cand.L_m, 4), d_m=round(cand.d_m, 4), theta_rad=round(cand.theta_rad, 4),
@@ -425,29 +441,15 @@ class LogPlanner:
         except (PlanningError, ValueError) as exc:
             return CellPlan(False, FaultCause.IK_UNREACHABLE, f"resume {label}: {exc}")
         q_hand = np.asarray(q_by_role.get(cfg.handling_role, cfg.handling_home_rad))
-        mills = self._presented_in_turn(lp.model, T_log_grasp, q_hand, done.joints)
-        bad = [m for m in mills if not m.ok]
-        if bad:
-            why = f"resume {label}: {len(bad)} of {len(mills)} joints unreachable"
-            return CellPlan(False, FaultCause.IK_UNREACHABLE, why)
-        carry = self._carry(mills[-1].q_handling_rad if mills else q_hand)
-        if carry is None:
-            return CellPlan(
-                False, FaultCause.IK_UNREACHABLE, f"resume {label}: outfeed out of reach"
-            )
+        rest = self._joints_then_carry(lp.model, T_log_grasp, q_hand, done.joints, q_hand)
+        if isinstance(rest, str):
+            return CellPlan(False, FaultCause.IK_UNREACHABLE, f"resume {label}: {rest}")
+        mills, carry = rest
         wps = tuple(tuple(float(v) for v in q) for q in carry)
         carry_seg = Segment(cfg.handling_role,
                             JointPath(wps, cfg.present_speed_scale, f"carry:{label}"))  # fmt: skip
-        grasp = GraspSpec(
-            gripper_role=cfg.gripper_role,
-            open_width_m=cfg.open_width_m,
-            grasp_width_m=cfg.grasp_width_m,
-            force_n=cfg.force_n,
-            speed_m_s=cfg.grip_speed_m_s,
-            expected_width_m=float(done.grasp.get("expected_width_m", 0.0)),
-            width_tolerance_m=cfg.width_tolerance_m,
-            spacing_m=float(done.grasp.get("spacing_m", 0.0)) or None,
-        )
+        grasp = self._grasp_spec(float(done.grasp.get("expected_width_m", 0.0)),
+                                 float(done.grasp.get("spacing_m", 0.0)) or None)  # fmt: skip
         return CellPlan(
             ok=True,
             grasp_label="resumed",
