@@ -606,6 +606,10 @@ class FakePlanner:
         return CellPlan(ok=True, grasp_label="resumed", grasp=grasp,
                         carry=(_seg(picker, f"bin:{label}"),), release_width_m=0.12)  # fmt: skip
 
+    def grasp_blocked(self, target: Target) -> str:
+        """Never: the fakes' objects have no neighbours."""
+        return ""
+
     def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
         """Never: the fakes have no kinematics (their carry is not watched)."""
         return False

@@ -461,6 +461,10 @@ class LogPlanner:
             meta={"n_joints": len(mills)},
         )
 
+    def grasp_blocked(self, target: Target) -> str:
+        """Never here: ``plan`` itself drops the grasps whose jaws meet a neighbour."""
+        return ""
+
     def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
         """Never: a log that leaves the jaws on its way to the outfeed is not delivered."""
         return False

@@ -170,21 +170,51 @@ class CellPerception:
         while True:
             masks, low_scored = self._masks(frame)
             masks = masks or low_scored
-            targets = []
-            missed = 0
-            for key, label, score, mask, outline in masks:
+            located: list[tuple[int, Target]] = []
+            for i, (key, label, score, mask, outline) in enumerate(masks):
                 t = self._tool_target(frame, key, label, score, mask, outline)
-                if t is None:
-                    missed += 1
-                else:
-                    targets.append(t)
+                if t is not None:
+                    located.append((i, t))
             if masks or frames >= max(self._cfg.empty_confirm_frames, 1):
                 break
             frame = self._camera.capture(timeout_s)  # nothing seen: look again first
             frames += 1
+        targets, unrecognised = self._in_heap(frame, masks, located)
+        missed = len(masks) - len(targets)
         quality_ok = not masks or bool(targets)
         detail = f"{missed} of {len(masks)} masks without enough depth" if missed else ""
-        return Percept(tuple(targets), quality_ok, frames, self.source, detail)
+        return Percept(tuple(targets), quality_ok, frames, self.source, detail,
+                       unrecognised=unrecognised)  # fmt: skip
+
+    def _in_heap(
+        self, frame: RGBDFrame, masks: list[_Mask], located: list[tuple[int, Target]]
+    ) -> tuple[list[Target], tuple[str, ...]]:
+        """The located tools with what the heap says of each (``perception.heap``): the
+        other objects' measured points the jaws must clear, the targets lying on it; and
+        the tool-sized relief no mask explains. A rendered stone (ground truth) is a
+        known distractor: an obstacle by name, never unrecognised."""
+        from perception.heap import HeapConfig, HeapView
+
+        cfg = self._cfg
+        heap_cfg = HeapConfig(cfg.bed_z_m, cfg.min_height_m, cfg.max_height_m)
+        names = [f"{label} {key}" for key, label, _, _, _ in masks]
+        all_masks = [m for _, _, _, m, _ in masks]
+        if self.source == "ground_truth" and frame.instance_mask is not None:
+            all_masks.append(np.asarray(frame.instance_mask >= cfg.stone_instance_base))
+            names.append("stone")
+        heap = HeapView.of(frame, self._T_base_cam, all_masks, heap_cfg)
+        under = heap.lies_on(len(masks))
+        out = []
+        for i, t in located:
+            obs, ids = heap.obstacles_for(i, t.p_base_m)
+            seen = replace(t.seen, obstacles_base_m=obs, obstacle_ids=ids,
+                           obstacle_names=tuple(names),
+                           under=tuple(names[j] for j in sorted(under[i])))  # fmt: skip
+            out.append(replace(t, seen=seen))
+        regions = heap.unrecognised_regions()
+        if regions:
+            log.info("unrecognised_relief", regions=[r.text() for r in regions])
+        return out, tuple(r.text() for r in regions)
 
     def _still_depth(self, frame: RGBDFrame, timeout_s: float) -> tuple[RGBDFrame, int]:
         """``frame`` with the mean depth of ``log_depth_frames`` frames (the sensor's

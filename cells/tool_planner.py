@@ -21,7 +21,14 @@ from numpy.typing import NDArray
 from common.frames import rot_z
 from drivers.base import JointPath
 from planning.finray import GripForceReason
-from planning.tool_grasp import ToolGraspReason, ToolTarget, choose_station
+from planning.tool_clearance import FinRayJaws, JawCheck, jaw_clearance
+from planning.tool_grasp import (
+    GraspStation,
+    ToolGraspReason,
+    ToolTarget,
+    station_candidates,
+    top_down_tcp,
+)
 from states.faults import FaultCause
 from states.services import NOTHING_DONE, CellPlan, GraspSpec, Outline, Segment, Target, WorkDone
 
@@ -71,6 +78,19 @@ class ToolPlannerConfig:
     # A tool let go with the TCP this close (xy) to its bin's centre falls into it: the
     # narrowest bin (pliers, 0.16 m inside) leaves 3 cm for the tool's grasp offset.
     drop_radius_m: float = 0.05
+    # In a heap: the open jaws' way down, their closing sweep and the gripper body keep
+    # this far from every other object's measured points (``planning.tool_clearance``);
+    # fewer than ``heap_min_points`` points inside a volume are depth noise.
+    heap_margin_m: float = 0.005
+    heap_min_points: int = 3
+    # The jaws open as wide as the neighbours allow: release_width_m where nothing is
+    # near, else narrower in open_step_m steps, down to the measured width plus this.
+    open_clearance_min_m: float = 0.02
+    open_step_m: float = 0.01
+
+
+# Why a tool gets no grasp at all (not a neighbour's fault): no station fits the jaws.
+NO_STATION = "no station along the tool fits the gripper"
 
 
 class ToolPlanner:
@@ -104,6 +124,7 @@ class ToolPlanner:
             self._firm.append(ToolGraspPlanner(ToolGraspConfig(**kw), AUBO_I5))
         self._robot = AUBO_I5
         self._T_ft = T_ft
+        self._jaws = FinRayJaws(pad_below_tcp_m=config.pad_below_tcp_m)
         self._finray = PAPER_001_FINRAY
 
     def plan(
@@ -116,28 +137,19 @@ class ToolPlanner:
         (a tool's job has no parts to leave out: ``done`` is not read)."""
         cfg = self.config
         q_ref = np.asarray(cfg.work_reference_rad, dtype=np.float64)
-        params = self._grasp_cfg.classes.get(target.label)
         T0 = np.asarray(target.T_base_obj, dtype=np.float64)
-        seen = target.seen
-        relief = seen.outline is Outline.RELIEF
-        station = choose_station(
-            T0,
-            target.extent_m,
-            seen.points_base_m,
-            seen.com_base_m,
-            params.com_offset_m[0] if params is not None else 0.0,
-            cfg.width_range_m,
-            (cfg.width_range_m[0], cfg.relief_width_max_m) if relief else None,
-        )
-        if station is None:
+        relief = target.seen.outline is Outline.RELIEF
+        chosen = self._clear_station(target)
+        if isinstance(chosen, str):
+            no_fit = chosen == NO_STATION
             return CellPlan(
-                False, FaultCause.IK_UNREACHABLE,
-                "tool grasp: no station along the tool fits the gripper",
+                False, FaultCause.IK_UNREACHABLE if no_fit else FaultCause.COLLISION_RISK,
+                f"tool grasp: {chosen}",
                 meta={"extent_m": [round(v, 4) for v in target.extent_m]},
             )  # fmt: skip
+        station, open_width_m = chosen
         width, x_grasp = station.width_m, station.x_obj_m
-        p_grasp = np.array(station.p_base_m)
-        p_grasp[2] = max(T0[2, 3], cfg.bed_z_m + cfg.pad_below_tcp_m + cfg.bed_clearance_m)
+        p_grasp = self._grasp_point(station, T0)
         tt = ToolTarget(
             target.label,
             target.score,
@@ -152,7 +164,8 @@ class ToolPlanner:
             if gp.ok or gp.reason not in (GripForceReason.FORCE_RANGE, GripForceReason.TORQUE):
                 break
         meta: dict[str, Any] = {"width_m": round(width, 4), "force_n": round(gp.force_n, 2),
-                                "x_grasp_m": round(x_grasp, 4)}  # fmt: skip
+                                "x_grasp_m": round(x_grasp, 4),
+                                "open_width_m": round(open_width_m, 3)}  # fmt: skip
         if not gp.ok:
             cause = (
                 FaultCause.COLLISION_RISK if gp.reason is ToolGraspReason.COLLISION
@@ -182,7 +195,7 @@ class ToolPlanner:
             meta["width_check"] = "relief_upper_bound"
         grasp = GraspSpec(
             gripper_role=cfg.gripper_role,
-            open_width_m=max(gp.width_open_m, cfg.release_width_m),
+            open_width_m=open_width_m,
             grasp_width_m=0.0,
             force_n=gp.force_n,
             speed_m_s=cfg.grip_speed_m_s,
@@ -200,6 +213,74 @@ class ToolPlanner:
             release_width_m=cfg.release_width_m,
             meta=meta,
         )
+
+    def grasp_blocked(self, target: Target) -> str:
+        """Why no station of ``target`` lets the open jaws clear its neighbours' measured
+        points ("" when one does, or when the tool fits no station at all: ``plan`` says
+        that)."""
+        chosen = self._clear_station(target)
+        return "" if not isinstance(chosen, str) or chosen == NO_STATION else chosen
+
+    def _grasp_point(self, station: GraspStation, T0: FloatArray) -> FloatArray:
+        """Where the TCP closes at ``station``: at the tool's centre height, no lower than
+        the fingertips' clearance over the bed allows."""
+        cfg = self.config
+        p = np.array(station.p_base_m)
+        p[2] = max(T0[2, 3], cfg.bed_z_m + cfg.pad_below_tcp_m + cfg.bed_clearance_m)
+        return p
+
+    def _open_widths(self, width_m: float) -> list[float]:
+        """Openings to try at a station ``width_m`` across, widest first."""
+        cfg = self.config
+        least = min(width_m + cfg.open_clearance_min_m, cfg.release_width_m)
+        out = [cfg.release_width_m]
+        w = cfg.release_width_m - cfg.open_step_m
+        while w > least + 1e-9:
+            out.append(w)
+            w -= cfg.open_step_m
+        if least < out[-1] - 1e-9:
+            out.append(least)
+        return out
+
+    def _clear_station(self, target: Target) -> tuple[GraspStation, float] | str:
+        """The first station (nearest the centre of mass) and the widest opening there
+        whose jaws clear every other object's measured points; else why not: NO_STATION,
+        or what blocked the preferred station at its narrowest opening."""
+        cfg = self.config
+        params = self._grasp_cfg.classes.get(target.label)
+        T0 = np.asarray(target.T_base_obj, dtype=np.float64)
+        seen = target.seen
+        relief = seen.outline is Outline.RELIEF
+        stations = station_candidates(
+            T0,
+            target.extent_m,
+            seen.points_base_m,
+            seen.com_base_m,
+            params.com_offset_m[0] if params is not None else 0.0,
+            cfg.width_range_m,
+            (cfg.width_range_m[0], cfg.relief_width_max_m) if relief else None,
+        )
+        if not stations:
+            return NO_STATION
+        obstacles = seen.obstacles_base_m
+        if obstacles is None or len(obstacles) == 0:
+            return stations[0], cfg.release_width_m
+        yaw_close = math.atan2(T0[1, 0], T0[0, 0]) + math.pi / 2
+        first: tuple[GraspStation, JawCheck] | None = None
+        for station in stations:
+            T_tcp = top_down_tcp(self._grasp_point(station, T0), yaw_close)
+            for w_open in self._open_widths(station.width_m):
+                check = jaw_clearance(T_tcp, w_open, obstacles, seen.obstacle_ids,
+                                      seen.obstacle_names, self._jaws, cfg.heap_margin_m,
+                                      cfg.heap_min_points)  # fmt: skip
+                if check.clear:
+                    return station, w_open
+                if station is stations[0]:  # the preferred station at its narrowest
+                    first = (station, check)
+        assert first is not None
+        st, check = first
+        return (f"no station of {len(stations)} clears the neighbours; at x = "
+                f"{st.x_obj_m:+.3f} m the jaws meet {check.text()}")  # fmt: skip
 
     def resume_transfer(
         self,

@@ -59,6 +59,10 @@ class JobBook:
         recs = self.store.by_status(JobStatus.PENDING)
         return self._job(recs[0]) if recs else None
 
+    def pending(self) -> tuple[JobInfo, ...]:
+        """Every pending job, oldest first."""
+        return tuple(self._job(r) for r in self.store.by_status(JobStatus.PENDING))
+
     def interrupted(self) -> JobInfo | None:
         """The job a crash left active (returned to pending at start-up), while pending."""
         for job_id in self._interrupted:

@@ -210,7 +210,42 @@ def tool_planner_config(
     }
     if home is not None:
         kw["home_rad"] = tuple(float(v) for v in home)
+    kw.update(heap_settings(cfg))
     return ToolPlannerConfig(**kw)
+
+
+# ``[planning.heap]``: key -> (type, least, most) of the tool planner's heap settings.
+HEAP_KEYS: Mapping[str, tuple[type, float, float]] = {
+    "margin_m": (float, 0.0, 0.05),
+    "min_points": (int, 1, 1000),
+    "open_clearance_min_m": (float, 0.0, 0.05),
+}
+
+
+def heap_settings(cfg: CellConfig) -> dict[str, Any]:
+    """``[planning.heap]`` as ``ToolPlannerConfig`` fields (``margin_m`` is
+    ``heap_margin_m``, ``min_points`` ``heap_min_points``); ``ConfigError`` naming the key
+    for an unknown one, a wrong type or a value out of range."""
+    data, file = raw_section(cfg, "planning")
+    heap = data.get("heap", {})
+    if not isinstance(heap, Mapping):
+        raise ConfigError(file, "planning.heap", "a table")
+    out: dict[str, Any] = {}
+    for key, value in heap.items():
+        where = f"planning.heap.{key}"
+        if key not in HEAP_KEYS:
+            raise ConfigError(file, where, f"one of {', '.join(HEAP_KEYS)}")
+        kind, lo, hi = HEAP_KEYS[key]
+        ok_type = isinstance(value, int | float) and not isinstance(value, bool)
+        if kind is int and not isinstance(value, int):
+            ok_type = False
+        if not ok_type or not lo <= value <= hi:
+            raise ConfigError(file, where, f"a {kind.__name__} in [{lo}, {hi}]")
+        field_name = {"margin_m": "heap_margin_m", "min_points": "heap_min_points"}.get(
+            str(key), str(key)
+        )
+        out[field_name] = kind(value)
+    return out
 
 
 def tool_services(

@@ -202,7 +202,7 @@ def _rot_z(yaw: float) -> FloatArray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def _top_down(p: FloatArray, yaw_close: float) -> FloatArray:
+def top_down_tcp(p: FloatArray, yaw_close: float) -> FloatArray:
     """TCP pose with z down and x (the closing direction) at yaw_close in the base plane."""
     x = np.array([math.cos(yaw_close), math.sin(yaw_close), 0.0])
     z = np.array([0.0, 0.0, -1.0])
@@ -246,7 +246,7 @@ class ToolGraspPlanner:
             else np.asarray(target.p_grasp_base_m, dtype=np.float64)
         )
         yaw_axis = math.atan2(R_obj[1, 0], R_obj[0, 0])
-        T_grasp = _frozen(_top_down(p_grasp, yaw_axis + math.pi / 2))
+        T_grasp = _frozen(top_down_tcp(p_grasp, yaw_axis + math.pi / 2))
         width_open = min(width + cfg.open_clearance_m, cfg.max_width_m)
 
         def reject(
@@ -285,7 +285,7 @@ class ToolGraspPlanner:
         best: tuple[float, tuple[PlannedSegment, ...], FloatArray] | None = None
         saw_pick, reason = False, ToolGraspReason.UNREACHABLE
         for flip in (0.0, math.pi):
-            T_try = _top_down(p_grasp, yaw_axis + math.pi / 2 + flip)
+            T_try = top_down_tcp(p_grasp, yaw_axis + math.pi / 2 + flip)
             pick = self._pick_segments(T_try, q_ref)
             if pick is None:
                 continue
@@ -424,7 +424,7 @@ class ToolGraspPlanner:
         along = math.atan2(b[1], b[0]) + math.pi / 2
         d0 = _wrap_half_turn(along - yaw)
         for dyaw in (d0, d0 + math.pi, 0.0, math.pi / 2, -math.pi / 2, math.pi):
-            T_carry = _top_down(b + np.array([0.0, 0.0, cfg.carry_height_m]), yaw + dyaw)
+            T_carry = top_down_tcp(b + np.array([0.0, 0.0, cfg.carry_height_m]), yaw + dyaw)
             carry = self.robot.ik(T_carry @ invert_se3(cfg.T_flange_tcp), q_lift)
             if not carry.ok:
                 continue
@@ -472,6 +472,26 @@ def width_at(points_base_m: FloatArray, T_base_obj: FloatArray, x_obj_m: float,
     return float(hi - lo), float((lo + hi) / 2.0)
 
 
+def grasp_stations(
+    points_base_m: FloatArray,
+    T_base_obj: FloatArray,
+    length_m: float,
+    x_pref_m: float,
+    width_range_m: tuple[float, float],
+    step_m: float = 0.01,
+) -> list[tuple[float, float, float]]:
+    """The places along the axis to close at, nearest ``x_pref_m`` first: every station
+    whose measured width lies in ``width_range_m``, as (x, y-middle, width) in the object
+    frame."""
+    xs = np.arange(-length_m / 2.0, length_m / 2.0 + 1e-9, step_m)
+    out: list[tuple[float, float, float]] = []
+    for x in sorted(xs, key=lambda v: abs(v - x_pref_m)):
+        w = width_at(points_base_m, T_base_obj, float(x))
+        if w is not None and width_range_m[0] <= w[0] <= width_range_m[1]:
+            out.append((float(x), w[1], w[0]))
+    return out
+
+
 def grasp_station(
     points_base_m: FloatArray,
     T_base_obj: FloatArray,
@@ -482,14 +502,8 @@ def grasp_station(
 ) -> tuple[float, float, float] | None:
     """Where along the axis to close: the station nearest ``x_pref_m`` whose measured width
     lies in ``width_range_m``; (x, y-middle, width) in the object frame, or None."""
-    xs = np.arange(-length_m / 2.0, length_m / 2.0 + 1e-9, step_m)
-    best: tuple[float, float, float] | None = None
-    for x in sorted(xs, key=lambda v: abs(v - x_pref_m)):
-        w = width_at(points_base_m, T_base_obj, float(x))
-        if w is not None and width_range_m[0] <= w[0] <= width_range_m[1]:
-            best = (float(x), w[1], w[0])
-            break
-    return best
+    found = grasp_stations(points_base_m, T_base_obj, length_m, x_pref_m, width_range_m, step_m)
+    return found[0] if found else None
 
 
 @dataclass(frozen=True)
@@ -517,19 +531,37 @@ def choose_station(
     neighbour joins is wider than the tool all along: try where it is narrowest enough).
     Without measured points: at the preferred place, the tool's extent as its width.
     ``None`` when no station fits."""
+    found = station_candidates(T_base_obj, extent_m, points_base_m, com_base_m, prior_com_x_m,
+                               width_range_m, fallback_width_range_m)  # fmt: skip
+    return found[0] if found else None
+
+
+def station_candidates(
+    T_base_obj: FloatArray,
+    extent_m: tuple[float, float, float],
+    points_base_m: FloatArray | None,
+    com_base_m: FloatArray | None,
+    prior_com_x_m: float,
+    width_range_m: tuple[float, float],
+    fallback_width_range_m: tuple[float, float] | None = None,
+) -> list[GraspStation]:
+    """Every station ``choose_station`` could take, in its order of preference (nearest
+    the centre of mass first): a heap planner takes the first whose jaws clear the
+    neighbours."""
     T0 = np.asarray(T_base_obj, dtype=np.float64)
     x_pref = (
         float((np.asarray(com_base_m) - T0[:3, 3]) @ T0[:3, 0])
         if com_base_m is not None
         else float(prior_com_x_m)
     )
-    width, y_mid, x = extent_m[1], 0.0, x_pref
-    if points_base_m is not None:
-        found = grasp_station(points_base_m, T0, extent_m[0], x_pref, width_range_m)
-        if found is None and fallback_width_range_m is not None:
-            found = grasp_station(points_base_m, T0, extent_m[0], x_pref, fallback_width_range_m)
-        if found is None:
-            return None
-        x, y_mid, width = found
-    p = T0[:3, 3] + T0[:3, :3] @ np.array([x, y_mid, 0.0])
-    return GraspStation(_frozen(p), x, width)
+    if points_base_m is None:
+        p = T0[:3, 3] + T0[:3, :3] @ np.array([x_pref, 0.0, 0.0])
+        return [GraspStation(_frozen(p), x_pref, extent_m[1])]
+    found = grasp_stations(points_base_m, T0, extent_m[0], x_pref, width_range_m)
+    if not found and fallback_width_range_m is not None:
+        found = grasp_stations(points_base_m, T0, extent_m[0], x_pref, fallback_width_range_m)
+    out = []
+    for x, y_mid, width in found:
+        p = T0[:3, 3] + T0[:3, :3] @ np.array([x, y_mid, 0.0])
+        out.append(GraspStation(_frozen(p), x, width))
+    return out

@@ -2,9 +2,12 @@
 
 A pending job (requeued after a fault or a crash) is served first: perception must find
 its object again (same key, or same label near its last position), else the attempt is
-a ``perception_miss``. With no pending job the best target becomes a new job — the
-highest object first, so a stacked scene is cleared from the top. No target and no
-pending job: the scene is empty and the run is done.
+a ``perception_miss``. Otherwise the best target becomes a new job: one nothing lies on
+(a heap is cleared from the top), the highest first, whose open jaws clear every other
+object's measured points; a tool with no clear grasp waits, with the reason logged.
+No target, no pending job and no unrecognised tool-sized relief: the bed is empty and
+the run is done. Objects left that were given up end the run in ``Failed``, not
+``Done``: the operator must clear them.
 """
 
 from __future__ import annotations
@@ -76,8 +79,16 @@ def match_target(
 
 
 def pick_order(targets: tuple[Target, ...]) -> list[Target]:
-    """Targets in picking order: highest first, then most confident."""
-    return sorted(targets, key=lambda t: (-round(float(t.p_base_m[2]), 3), -t.score, t.key))
+    """Targets in picking order: those nothing lies on first (top first), then the
+    highest, then the most confident."""
+    return sorted(
+        targets,
+        key=lambda t: (bool(t.seen.under), -round(float(t.p_base_m[2]), 3), -t.score, t.key),
+    )
+
+
+def _name(t: Target) -> str:
+    return f"{t.label} {t.key}"
 
 
 class Perceive(State):
@@ -86,13 +97,17 @@ class Perceive(State):
     path = "Perceive"
 
     def on_enter(self, ctx: StepContext) -> Outcome:
-        """Serve a pending job or open a new one for the best target."""
+        """Serve a pending job or open a new one for the best target whose grasp is clear.
+
+        A target another lies on, or whose open jaws would meet a neighbour, waits (its
+        job, if it has one, stays pending and keeps its attempts) while another can be
+        picked; when none can, the fault lists what blocks each."""
         svc = ctx.services
         if ctx.stop_requested():
             return Outcome(Event.STOP_REQUESTED)
         if svc.max_jobs is not None and svc.jobs.finished_this_run() >= svc.max_jobs:
             return Outcome(Event.MAX_JOBS_REACHED)
-        pending = self._next_within_budget(ctx)
+        pending = self._pending_within_budget(ctx)
         try:
             percept = svc.perception.perceive(ctx.cell, timeout_s=ctx.remaining_s())
         except DriverTimeout as exc:
@@ -106,30 +121,69 @@ class Perceive(State):
             source=percept.source,
             quality_ok=percept.quality_ok,
         )
-        if pending is not None:
-            target = (
-                match_target(pending, percept.targets, percept.keys_stable)
-                if percept.quality_ok
-                else None
-            )
-            job = svc.jobs.activate(pending.id, target)
-            ctx.run.job = job
-            if target is None:
+        waits: list[str] = []
+        bound: set[int] = set()  # targets that are a pending job's object
+        if pending:
+            found = [
+                (job, match_target(job, percept.targets, percept.keys_stable)
+                 if percept.quality_ok else None)
+                for job in pending
+            ]  # fmt: skip
+            oldest, its_target = found[0]
+            if its_target is None:
+                job = svc.jobs.activate(oldest.id, None)
+                ctx.run.job = job
                 return self.fail(
                     FaultCause.PERCEPTION_MISS, f"job {job.id} ({job.label}) not found in scene"
                 )
-            return self._bound(ctx, target)
-        if not percept.quality_ok:
+            for job, target in found:
+                if target is None:
+                    continue
+                bound.add(id(target))
+                why = self._waits(ctx, target)
+                if not why:
+                    ctx.run.job = svc.jobs.activate(job.id, target)
+                    return self._bound(ctx, target)
+                self.log.info("target_waits", job_id=job.id, target=_name(target), why=why)
+                waits.append(f"job {job.id} {_name(target)}: {why}")
+        elif not percept.quality_ok:
             return self.fail(FaultCause.PERCEPTION_MISS, percept.detail or "poor perception")
-        todo = tuple(t for t in percept.targets if not svc.jobs.given_up(t, percept.keys_stable))
-        if not todo:
+        todo = tuple(
+            t for t in percept.targets
+            if id(t) not in bound and not svc.jobs.given_up(t, percept.keys_stable)
+        )  # fmt: skip
+        if not todo and not waits:
+            if percept.unrecognised:
+                return self.fail(
+                    FaultCause.PERCEPTION_MISS,
+                    "no tool recognised, but the bed is not empty: "
+                    + "; ".join(percept.unrecognised),
+                )
             if percept.targets:
-                self.log.info("only_given_up_objects_left", count=len(percept.targets))
+                left = ", ".join(_name(t) for t in percept.targets)
+                self.log.warning("objects_left", count=len(percept.targets), objects=left)
+                return Outcome(Event.OBJECTS_LEFT)
             return Outcome(Event.SCENE_EMPTY)
-        target = pick_order(todo)[0]
-        created = svc.jobs.create(target)
-        ctx.run.job = svc.jobs.activate(created.id, target)
-        return self._bound(ctx, target)
+        for target in pick_order(todo):
+            why = self._waits(ctx, target)
+            if why:
+                self.log.info("target_waits", target=_name(target), why=why)
+                waits.append(f"{_name(target)}: {why}")
+                continue
+            created = svc.jobs.create(target)
+            ctx.run.job = svc.jobs.activate(created.id, target)
+            return self._bound(ctx, target)
+        return self.fail(
+            FaultCause.COLLISION_RISK, "no tool has a clear grasp: " + "; ".join(waits)
+        )
+
+    @staticmethod
+    def _waits(ctx: StepContext, target: Target) -> str:
+        """Why ``target`` is not to be picked now ("" when it may be): something lies on
+        it, or no grasp of it clears its neighbours."""
+        if target.seen.under:
+            return "lies under " + ", ".join(target.seen.under)
+        return ctx.services.planner.grasp_blocked(target)
 
     def _bound(self, ctx: StepContext, target: Target) -> Outcome:
         ctx.run.target = target
@@ -143,16 +197,16 @@ class Perceive(State):
         )
         return Outcome(Event.TARGET_FOUND)
 
-    def _next_within_budget(self, ctx: StepContext) -> JobInfo | None:
-        """The oldest pending job that still has attempts left; spent ones are closed."""
+    def _pending_within_budget(self, ctx: StepContext) -> tuple[JobInfo, ...]:
+        """The pending jobs that still have attempts left, oldest first; spent ones are
+        closed."""
         svc = ctx.services
-        while True:
-            job = svc.jobs.next_pending()
-            if job is None:
-                return None
+        out = []
+        for job in svc.jobs.pending():
             crashes = job.crash_recoveries >= CRASH_RECOVERIES_MAX
             if job.spent_attempts < svc.policy.max_attempts_per_job and not crashes:
-                return job
+                out.append(job)
+                continue
             status = (
                 JobStatus.FAILED if svc.policy.on_budget_spent == "fail_job" else JobStatus.SKIPPED
             )
@@ -160,3 +214,4 @@ class Perceive(State):
                    if crashes else "attempt budget spent")  # fmt: skip
             svc.jobs.finish(job.id, status, None, "", why)
             self.log.warning("job_budget_spent", job_id=job.id, status=status, reason=why)
+        return tuple(out)

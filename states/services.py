@@ -82,8 +82,8 @@ class Seen:
 
     Arrays are read-only. Tools: ``points_base_m`` is the silhouette at mid-height (where
     the planner measures the width at a grasp station) and ``com_base_m`` the centre of
-    the seen volume. Logs: ``obstacles_base_m`` holds every other object's points (what
-    the opened jaws must clear) and ``fit_rmse_m`` the registration's residual.
+    the seen volume. Both cells: ``obstacles_base_m`` holds every other object's points
+    (what the opened jaws must clear). Logs: ``fit_rmse_m`` is the registration's residual.
     """
 
     points_base_m: NDArray[np.float64] | None = None
@@ -92,6 +92,12 @@ class Seen:
     obstacles_base_m: NDArray[np.float64] | None = None
     fit_rmse_m: float | None = None
     pose_from_earlier_view: bool = False
+    # Tools in a heap: which object each obstacle point belongs to (an index into
+    # ``obstacle_names``, -1 for relief no mask explains: a stone, a twig, a tool nobody
+    # recognised), and the names ("<label> <key>") of the targets lying on this one.
+    obstacle_ids: NDArray[np.int32] | None = None
+    obstacle_names: tuple[str, ...] = ()
+    under: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -123,6 +129,9 @@ class Percept:
     # True when a target's key names the same physical object across calls (simulation
     # ground truth); a requeued job is then matched by key only, never by proximity.
     keys_stable: bool = False
+    # Tool-sized relief on the bed that no mask explains, one description each: with no
+    # target left, the bed is not empty while one is there.
+    unrecognised: tuple[str, ...] = ()
 
 
 class Perception(Protocol):
@@ -223,6 +232,10 @@ class Planner(Protocol):
         tool's carry and release into ``label``'s bin; a log's joints not in ``done``
         (planned from ``done.grasp``), then its carry to the outfeed."""
 
+    def grasp_blocked(self, target: Target) -> str:
+        """Why no grasp of ``target`` clears its neighbours ("" when one does): what
+        blocked it, for the log and the fault text."""
+
     def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
         """True when an object let go by ``role``'s gripper with the arm at ``q_rad``
         falls into ``label``'s drop point (a tool's bin): the carry watches the grip and
@@ -288,6 +301,9 @@ class Jobs(Protocol):
 
     def next_pending(self) -> JobInfo | None:
         """The oldest pending job."""
+
+    def pending(self) -> tuple[JobInfo, ...]:
+        """Every pending job, oldest first."""
 
     def interrupted(self) -> JobInfo | None:
         """The job that was active when the previous controller process died (pending

@@ -39,6 +39,7 @@ class Event(StrEnum):
     LIFTED = "lifted"
     MAX_JOBS_REACHED = "max_jobs_reached"
     NEXT_JOINT = "next_joint"
+    OBJECTS_LEFT = "objects_left"
     OPENED = "opened"
     PAUSE = "pause"
     PLANNED = "planned"
@@ -155,6 +156,7 @@ def transition_table(cell: CellKind) -> tuple[Transition, ...]:
         t(Event.SELF_CHECK_PASSED, "SelfCheck", "Perceive"),
         t(Event.TARGET_FOUND, "Perceive", "Plan"),
         t(Event.SCENE_EMPTY, "Perceive", "Done"),
+        t(Event.OBJECTS_LEFT, "Perceive", "Failed"),
         t(Event.STOP_REQUESTED, "Perceive", "Done"),
         t(Event.MAX_JOBS_REACHED, "Perceive", "Done"),
         t(Event.PLANNED, "Plan", "Approach"),

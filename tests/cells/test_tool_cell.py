@@ -102,6 +102,46 @@ def test_tool_planner_plans_pick_lift_and_bin() -> None:
     assert g.open_width_m == pytest.approx(0.12)
 
 
+def _bar_beside(offset_m: float) -> tuple[ToolPlanner, Target]:
+    """The bar of ``_bar_plan`` with a second one lying parallel, ``offset_m`` to its side
+    (centre to centre), as measured points of another object."""
+    planner, _ = _bar_plan("screwdriver")
+    pts = _box_points(0.3, 0.18, 0.025, 0.025)
+    T, extent, sil, depth = tool_pose_on_bed(pts, pts, BedConfig())  # type: ignore[misc]
+    side = np.array([-math.sin(0.3), math.cos(0.3), 0.0]) * offset_m
+    other = _box_points(0.3, 0.18, 0.025, 0.025) + side
+    seen = Seen(points_base_m=sil, com_base_m=visible_centroid(depth, 0.0),
+                obstacles_base_m=other, obstacle_ids=np.zeros(len(other), dtype=np.int32),
+                obstacle_names=("wrench 8",))  # fmt: skip
+    return planner, Target("7", "screwdriver", 1.0, T, extent, seen)
+
+
+def test_the_jaws_open_only_as_wide_as_the_neighbours_allow() -> None:
+    """A neighbour 70 mm to the side (its edge 57 mm away): fully open, a finger would come
+    down on it; the plan opens to 80 mm, whose fingers pass with the margin."""
+    planner, target = _bar_beside(0.070)
+    assert planner.grasp_blocked(target) == ""
+    plan = planner.plan(target, {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)})
+    assert plan.ok, plan.reason
+    assert plan.grasp is not None
+    assert plan.grasp.open_width_m == pytest.approx(0.08)
+    assert plan.meta["open_width_m"] == pytest.approx(0.08)
+
+
+def test_a_tool_with_no_room_for_a_finger_beside_it_is_blocked_by_name() -> None:
+    """A neighbour 35 mm to the side leaves a 10 mm gap, less than a finger: no station
+    clears it; the reason names the neighbour and the plan is a collision_risk."""
+    planner, target = _bar_beside(0.035)
+    why = planner.grasp_blocked(target)
+    assert "wrench 8" in why
+    assert "finger_path" in why
+    plan = planner.plan(target, {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)})
+    assert not plan.ok
+    assert plan.cause is not None
+    assert plan.cause.value == "collision_risk"
+    assert "wrench 8" in plan.reason
+
+
 def test_drops_into_is_true_only_over_the_tools_own_bin() -> None:
     """The carry's last waypoint lies over the class's bin (a tool let go there lands in
     it); the lift's top, another class's bin and another arm's role do not."""
@@ -409,3 +449,52 @@ def test_picks_take_the_forward_ik_branch_from_the_park_pose() -> None:
     for q in plan.approach[0].path.waypoints_rad:
         assert abs(q[0] - math.atan2(0.24, 0.35)) < 1.2
         assert q[1] < 1.0  # the shoulder leans toward the bed, not back over the base
+
+
+def test_rendered_stack_the_upper_tool_is_picked_first_and_the_lower_waits() -> None:
+    """A hammer dropped across a screwdriver on the simulated bed: ground-truth masks and
+    measured depth say the hammer lies on the screwdriver, the hammer comes first, and the
+    screwdriver's obstacles hold the hammer's points by name."""
+    import pybullet as pb
+
+    from cells.perception import CellPerception
+    from drivers.sim.camera import SimCamera, SimCameraConfig
+    from drivers.sim.scenes import SceneConfig, build_scene, generate_scene
+    from drivers.sim.tools import T_from_xyz_rpy
+    from planning.tool_grasp import TOOL_CLASSES
+    from states.perceive import pick_order
+
+    spec = generate_scene("tools", "A", 6, SceneConfig(tools_a=(2, 2), stones=(0, 0),
+                                                       clutter=(0, 0)))  # fmt: skip
+    low, high = spec.objects
+    assert (low.class_name, high.class_name) == ("screwdriver", "hammer")
+    spec = replace(spec, objects=(
+        replace(low, T_base_obj=T_from_xyz_rpy((0.45, 0.0, 0.03), (0.0, 0.0, 0.0))),
+        replace(high, T_base_obj=T_from_xyz_rpy((0.45, 0.0, 0.10), (0.0, 0.0, math.pi / 2))),
+    ))  # fmt: skip
+    cid = int(pb.connect(pb.DIRECT))
+    try:
+        bodies = build_scene(cid, spec)
+        cam = SimCamera(SimCameraConfig(), cid, spec, bodies)
+        cam.connect(timeout_s=1.0)
+        frame = cam.capture(timeout_s=60.0)
+    finally:
+        pb.disconnect(physicsClientId=cid)
+
+    class _Still:
+        def capture(self, timeout_s: float) -> Any:
+            return frame
+
+    perception = CellPerception(_Still(), spec.T_base_cam, "ground_truth", TOOL_CLASSES,  # type: ignore[arg-type]
+                                ToolPerceptionConfig())  # fmt: skip
+    percept = perception.perceive("tools", 5.0)
+    by_key = {t.key: t for t in percept.targets}
+    lo, hi = by_key[str(low.instance_id)], by_key[str(high.instance_id)]
+    assert lo.seen.under == (f"hammer {high.instance_id}",)
+    assert hi.seen.under == ()
+    assert [t.key for t in pick_order(percept.targets)] == [hi.key, lo.key]
+    assert lo.seen.obstacles_base_m is not None
+    assert lo.seen.obstacle_ids is not None
+    hammer = lo.seen.obstacle_names.index(f"hammer {high.instance_id}")
+    assert int((lo.seen.obstacle_ids == hammer).sum()) > 50
+    assert percept.unrecognised == ()

@@ -105,3 +105,27 @@ def test_shipped_configs_load() -> None:
     assert tools.section("calibration") is not None
     assert logs.timeout_for("Work_Mill_Cut") == 300.0
     assert logs.timeout_for("Work_Mill_Present") == 60.0
+
+
+@pytest.mark.parametrize(
+    ("table", "needle"),
+    [
+        ("margin_m = 0.5", "planning.heap.margin_m"),
+        ('min_points = "3"', "planning.heap.min_points"),
+        ("min_points = 2.5", "planning.heap.min_points"),
+        ("clearance = 0.01", "planning.heap.clearance"),
+    ],
+)
+def test_a_bad_heap_setting_is_a_config_error_naming_the_key(
+    tmp_path: Path, table: str, needle: str
+) -> None:
+    """``[planning.heap]``: an unknown key, a wrong type or a value out of range is a
+    ConfigError naming ``planning.heap.<key>``; good values reach the planner's fields."""
+    from controller.wiring import heap_settings
+
+    cfg = tmp_path / "heap.toml"
+    cfg.write_text(GOOD + f"\n[planning.heap]\n{table}\n")
+    with pytest.raises(ConfigError, match=needle):
+        heap_settings(load_config(cfg))
+    cfg.write_text(GOOD + "\n[planning.heap]\nmargin_m = 0.008\nmin_points = 5\n")
+    assert heap_settings(load_config(cfg)) == {"heap_margin_m": 0.008, "heap_min_points": 5}

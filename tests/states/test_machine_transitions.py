@@ -127,7 +127,11 @@ def test_fault_is_routed_to_recover_and_policy_applied(
         # grasp is tried again once the other one is done (controller.jobbook.given_up).
         assert (s.done, s.skipped) == (2, 1)
     elif action == "skip_job" and job_bound:
+        # The skipped object is still on the bed: the run does not end in Done.
         assert (s.done, s.skipped) == (1, 1)
+        assert ("Perceive", "objects_left", "Failed") in fired
+        assert s.final_state == "Failed"
+        return
     else:
         assert (s.done, s.skipped) == (2, 0)
     assert s.final_state == "Done"

@@ -1,0 +1,253 @@
+"""A heap on the bed from one frame: what lies on what, what else stands up, what nobody
+recognised.
+
+Everything here comes from the instance masks and the *measured* depth, seen through
+``T_base_cam``:
+
+- ``HeapView.of``: the height of every pixel over the bed, the bed's relief (pixels that
+  stand between ``min_height_m`` and ``max_height_m`` over it) and which mask owns each;
+- ``lies_on``: object ``j`` lies on object ``i`` where their masks meet and ``j``'s
+  surface along the seam stands higher than ``i``'s by ``on_top_min_m`` (the visible
+  part of a tool ends where another covers it, and the cover is the higher one);
+- ``obstacles_for``: the relief's points outside one object's own mask, thinned to one
+  per voxel, each with the index of the mask it belongs to (-1: no mask; a stone, a
+  twig, a tool nobody detected): what the jaws opened around that object must clear;
+- ``unrecognised_regions``: parts of the relief no mask explains and that are the size
+  of a tool (longer and wider than the stones, bolts and twigs of a ballast bed).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.base import RGBDFrame
+from perception.geometry import pixels_to_base
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class HeapConfig:
+    """How a heap is read from a frame (lengths in metres, pixels where said)."""
+
+    bed_z_m: float = 0.0
+    min_height_m: float = 0.004  # relief: this far over the bed ...
+    max_height_m: float = 0.15  # ... and no higher (the arm, something held over the bed)
+    seam_px: int = 3  # how far from a neighbour's mask the seam's pixels lie
+    min_seam_px: int = 12  # fewer seam pixels on either side: the masks do not meet
+    on_top_min_m: float = 0.006  # a seam step this high: the higher object lies on the other
+    own_margin_px: int = 2  # an object's own mask grown by this before its obstacles
+    # Obstacle points stand this high over the bed by their own depth: lower is the
+    # ballast's roughness, the depth noise and a silhouette's fringe (the fingertips stop
+    # 4 mm over the bed, and a Fin Ray pushes aside what lies flatter than this).
+    obstacle_min_height_m: float = 0.007
+    fringe_px: int = 3  # unowned relief this close to a mask belongs to that object
+    median_px: int = 5  # the height is median-filtered over this window (3 or 5)
+    voxel_m: float = 0.004  # obstacle points kept one per voxel
+    neighbourhood_m: float = 0.25  # obstacles kept within this (xy) of the object
+    # An unrecognised region is reported when it is tool-sized: longer than the ballast's
+    # stones (<= 7 cm) and bolts (<= 9 cm), wider than its twigs (<= 16 mm across).
+    region_min_length_m: float = 0.11
+    region_min_width_m: float = 0.022
+    region_min_px: int = 150
+    region_mask_margin_px: int = 4  # masks grown by this before what is left over counts
+
+
+@dataclass(frozen=True)
+class Region:
+    """A part of the bed's relief that no mask explains (base frame, m; pixel box)."""
+
+    centre_base_m: tuple[float, float, float]
+    length_m: float
+    width_m: float
+    height_m: float
+    box_px: tuple[int, int, int, int]  # u0, v0, u1, v1
+
+    def text(self) -> str:
+        """``"0.19 x 0.03 m, 24 mm high, at (0.512, -0.104) m, pixels (301, 188)-(355, 240)"``."""
+        x, y, _ = self.centre_base_m
+        u0, v0, u1, v1 = self.box_px
+        return (f"{self.length_m:.2f} x {self.width_m:.2f} m, {self.height_m * 1e3:.0f} mm high,"
+                f" at ({x:.3f}, {y:.3f}) m, pixels ({u0}, {v0})-({u1}, {v1})")  # fmt: skip
+
+
+def _grow(mask: BoolArray, px: int) -> BoolArray:
+    import cv2
+
+    if px <= 0:
+        return mask
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1, 2 * px + 1))
+    return np.asarray(cv2.dilate(mask.astype(np.uint8), k), dtype=bool)
+
+
+@dataclass(frozen=True, eq=False)
+class HeapView:
+    """One frame's heap: base-frame points and heights per pixel, the relief, the owners."""
+
+    config: HeapConfig
+    points_base_m: FloatArray  # (h, w, 3), NaN where the depth is missing
+    height_m: FloatArray  # (h, w) over the bed, NaN where the depth is missing
+    relief: BoolArray  # (h, w)
+    owner: NDArray[np.int32]  # (h, w) index of the mask holding the pixel, -1 none
+    masks: tuple[BoolArray, ...]
+
+    @classmethod
+    def of(
+        cls,
+        frame: RGBDFrame,
+        T_base_cam: FloatArray,
+        masks: Sequence[BoolArray],
+        config: HeapConfig | None = None,
+    ) -> HeapView:
+        """The heap in ``frame`` with the objects' ``masks`` (same size as the frame)."""
+        cfg = config or HeapConfig()
+        d = np.asarray(frame.depth_m, dtype=np.float64)
+        h, w = d.shape[:2]
+        pts = np.full((h, w, 3), np.nan)
+        ok = np.isfinite(d) & (d > 0.0)
+        vv, uu = np.nonzero(ok)
+        if vv.size:
+            uv = np.column_stack([uu, vv]).astype(np.float64)
+            pts[vv, uu] = pixels_to_base(uv, d[vv, uu], frame.intrinsics, T_base_cam)
+        height = pts[..., 2] - cfg.bed_z_m
+        relief = _relief(height, cfg)
+        owner = np.full((h, w), -1, dtype=np.int32)
+        kept = []
+        for i, given in enumerate(masks):
+            m = np.asarray(given, dtype=bool)
+            if m.shape != (h, w):
+                raise ValueError(f"mask {i} is {m.shape}, the frame {(h, w)}")
+            owner[m & (owner < 0)] = i
+            kept.append(m)
+        # The relief runs a pixel or two past a mask's edge (the depth's mixed pixels at a
+        # silhouette): that fringe is the object's, not an unknown neighbour's.
+        for r in range(1, cfg.fringe_px + 1):
+            for i, m in enumerate(kept):
+                owner[_grow(m, r) & relief & (owner < 0)] = i
+        return cls(cfg, pts, height, relief, owner, tuple(kept))
+
+    def lies_on(self, count: int | None = None) -> tuple[frozenset[int], ...]:
+        """For each of the first ``count`` masks (all by default), those of them that lie
+        on it (their seam with it stands higher)."""
+        cfg = self.config
+        n = len(self.masks) if count is None else min(count, len(self.masks))
+        grown = [_grow(m, cfg.seam_px) for m in self.masks]
+        boxes = [_box(m) for m in grown]
+        under: list[set[int]] = [set() for _ in range(n)]
+        for i in range(n):
+            for j in range(i + 1, n):
+                if not _boxes_meet(boxes[i], boxes[j]):
+                    continue
+                seam_i = self.masks[i] & grown[j]
+                seam_j = self.masks[j] & grown[i]
+                hi = self.height_m[seam_i]
+                hj = self.height_m[seam_j]
+                hi, hj = hi[np.isfinite(hi)], hj[np.isfinite(hj)]
+                if hi.size < cfg.min_seam_px or hj.size < cfg.min_seam_px:
+                    continue
+                step = float(np.median(hj) - np.median(hi))
+                if step > cfg.on_top_min_m:
+                    under[i].add(j)
+                elif step < -cfg.on_top_min_m:
+                    under[j].add(i)
+        return tuple(frozenset(s) for s in under)
+
+    def obstacles_for(
+        self, index: int, centre_base_m: FloatArray
+    ) -> tuple[FloatArray, NDArray[np.int32]]:
+        """The relief's points (n, 3) outside mask ``index`` (grown by ``own_margin_px``),
+        within ``neighbourhood_m`` of ``centre_base_m``, one per voxel, and the index of
+        the mask each belongs to (-1: no mask)."""
+        cfg = self.config
+        with np.errstate(invalid="ignore"):  # and stands up by its own depth, not its window's
+            keep = self.relief & (self.owner != index) & (self.height_m > cfg.obstacle_min_height_m)
+        if 0 <= index < len(self.masks):
+            keep &= ~_grow(self.masks[index], cfg.own_margin_px)
+        vv, uu = np.nonzero(keep)
+        p = self.points_base_m[vv, uu]
+        c = np.asarray(centre_base_m, dtype=np.float64)
+        near = np.hypot(p[:, 0] - c[0], p[:, 1] - c[1]) <= cfg.neighbourhood_m
+        p, vv, uu = p[near], vv[near], uu[near]
+        if p.shape[0] == 0:
+            return np.zeros((0, 3)), np.zeros(0, dtype=np.int32)
+        keys = np.floor(p / cfg.voxel_m).astype(np.int64)
+        _, first = np.unique(keys, axis=0, return_index=True)
+        first = np.sort(first)
+        pts = np.ascontiguousarray(p[first])
+        ids = np.ascontiguousarray(self.owner[vv[first], uu[first]])
+        pts.setflags(write=False)
+        ids.setflags(write=False)
+        return pts, ids
+
+    def unrecognised_regions(self, extra_masks: Sequence[BoolArray] = ()) -> tuple[Region, ...]:
+        """Tool-sized parts of the relief outside every mask (and ``extra_masks``: objects
+        known not to be work, a rendered stone), largest first."""
+        import cv2
+
+        cfg = self.config
+        known = np.zeros(self.relief.shape, dtype=bool)
+        for m in (*self.masks, *extra_masks):
+            known |= np.asarray(m, dtype=bool)
+        left = self.relief & ~_grow(known, cfg.region_mask_margin_px)
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+        left_u8 = cv2.morphologyEx(left.astype(np.uint8), cv2.MORPH_OPEN, k)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(left_u8, connectivity=8)
+        out: list[tuple[int, Region]] = []
+        for c in range(1, n):
+            area = int(stats[c, cv2.CC_STAT_AREA])
+            if area < cfg.region_min_px:
+                continue
+            vv, uu = np.nonzero(lab == c)
+            p = self.points_base_m[vv, uu]
+            p = p[np.all(np.isfinite(p), axis=1)]
+            if p.shape[0] < cfg.region_min_px // 2:
+                continue
+            (cx, cy), (a, b), _ = cv2.minAreaRect(p[:, :2].astype(np.float32))
+            length, width = max(a, b), min(a, b)
+            if length < cfg.region_min_length_m or width < cfg.region_min_width_m:
+                continue
+            top = float(np.percentile(p[:, 2], 95.0)) - cfg.bed_z_m
+            x0, y0 = int(stats[c, cv2.CC_STAT_LEFT]), int(stats[c, cv2.CC_STAT_TOP])
+            box = (x0, y0, x0 + int(stats[c, cv2.CC_STAT_WIDTH]),
+                   y0 + int(stats[c, cv2.CC_STAT_HEIGHT]))  # fmt: skip
+            centre = (float(cx), float(cy), float(np.median(p[:, 2])))
+            out.append((area, Region(centre, float(length), float(width), top, box)))
+        return tuple(r for _, r in sorted(out, key=lambda t: -t[0]))
+
+
+def _relief(height_m: FloatArray, cfg: HeapConfig) -> BoolArray:
+    """Pixels standing between ``min_height_m`` and ``max_height_m`` over the bed, read
+    from the height median-filtered over ``median_px`` (the depth's per-pixel noise, ~3
+    mm at the bed, put one bed pixel in ten over 4 mm) and opened (lone pixels dropped)."""
+    import cv2
+
+    raw = np.nan_to_num(height_m, nan=0.0).astype(np.float32)
+    h = np.asarray(cv2.medianBlur(raw, cfg.median_px) if cfg.median_px > 1 else raw)
+    up = ((h > cfg.min_height_m) & (h < cfg.max_height_m)).astype(np.uint8)
+    k = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
+    return np.asarray(cv2.morphologyEx(up, cv2.MORPH_OPEN, k), dtype=bool)
+
+
+def _box(mask: BoolArray) -> tuple[int, int, int, int] | None:
+    vv, uu = np.nonzero(mask)
+    if vv.size == 0:
+        return None
+    return int(uu.min()), int(vv.min()), int(uu.max()), int(vv.max())
+
+
+def _boxes_meet(a: tuple[int, int, int, int] | None, b: tuple[int, int, int, int] | None) -> bool:
+    if a is None or b is None:
+        return False
+    return not (a[2] < b[0] or b[2] < a[0] or a[3] < b[1] or b[3] < a[1])
+
+
+def top_first(under: Sequence[frozenset[int]]) -> tuple[int, ...]:
+    """Indices with nothing lying on them, then the rest (each group in index order); a
+    cycle of "lies on" (noise) leaves its members in the second group."""
+    free = tuple(i for i, s in enumerate(under) if not s)
+    return free + tuple(i for i, s in enumerate(under) if s)

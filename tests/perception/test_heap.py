@@ -1,0 +1,118 @@
+"""Tests for perception.heap: what lies on what, the obstacles of one object, and the
+tool-sized relief no mask explains, on depth frames made from a known height map."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from drivers.base import CameraIntrinsics, RGBDFrame
+from perception.heap import HeapConfig, HeapView, top_first
+
+H_M = 0.8  # camera height over the bed, looking straight down
+K = CameraIntrinsics(200, 200, 500.0, 500.0, 100.0, 100.0)
+PX_M = H_M / K.fx_px  # 1.6 mm a pixel at the bed
+
+
+def T_base_cam() -> NDArray[np.float64]:
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[2, 3] = H_M
+    return T
+
+
+def frame(height_m: NDArray[np.float64], noise_m: float = 0.0, seed: int = 0) -> RGBDFrame:
+    rng = np.random.default_rng(seed)
+    depth = (H_M - height_m + rng.normal(0.0, noise_m, height_m.shape)).astype(np.float32)
+    return RGBDFrame(np.zeros((*height_m.shape, 3), np.uint8), depth, K, 0.0, 0)
+
+
+def rect(v0: int, v1: int, u0: int, u1: int) -> NDArray[np.bool_]:
+    m = np.zeros((200, 200), dtype=bool)
+    m[v0:v1, u0:u1] = True
+    return m
+
+
+def crossing() -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_]]:
+    """A flat bar (20 mm high) along u, a second (45 mm) lying across its middle."""
+    low, high = rect(85, 115, 30, 170), rect(40, 160, 90, 110)
+    h = np.zeros((200, 200))
+    h[low] = 0.020
+    h[high] = 0.045
+    return h, low & ~high, high
+
+
+def test_the_tool_lying_across_another_is_on_top() -> None:
+    """The crossing's upper bar lies on the lower one; the lower one lies on nothing; top
+    first puts the upper one first."""
+    h, low, high = crossing()
+    view = HeapView.of(frame(h, noise_m=0.002), T_base_cam(), [low, high])
+    under = view.lies_on()
+    assert under == (frozenset({1}), frozenset())
+    assert top_first(under) == (1, 0)
+
+
+def test_side_by_side_at_the_same_height_neither_lies_on_the_other() -> None:
+    """Two bars touching side by side, equal height: no relation either way."""
+    a, b = rect(60, 90, 30, 170), rect(90, 120, 30, 170)
+    h = np.zeros((200, 200))
+    h[a | b] = 0.02
+    view = HeapView.of(frame(h, noise_m=0.002), T_base_cam(), [a, b])
+    assert view.lies_on() == (frozenset(), frozenset())
+
+
+def test_an_objects_obstacles_are_everything_else_with_its_owner() -> None:
+    """The lower bar's obstacles are the upper bar's points (owner 1) and an unmasked
+    stone's (owner -1), never its own, and the depth noise of the bare bed adds none."""
+    h, low, high = crossing()
+    stone = rect(20, 40, 20, 40)
+    h[stone] = 0.03
+    view = HeapView.of(frame(h, noise_m=0.003), T_base_cam(), [low, high])
+    pts, ids = view.obstacles_for(0, np.array([0.0, 0.0, 0.0]))
+    assert set(np.unique(ids)) == {-1, 1}
+    # Owner 1's points stand at its height, the stone's at its own (a silhouette's fringe
+    # aside); none at the bed.
+    assert np.median(pts[ids == 1, 2]) == pytest.approx(0.045, abs=0.003)
+    assert np.median(pts[ids == -1, 2]) == pytest.approx(0.03, abs=0.003)
+    assert pts[:, 2].min() > 0.007
+    # Thinned to a voxel each: far fewer points than pixels.
+    assert 0 < len(pts) < int(high.sum() + stone.sum())
+    assert not pts.flags.writeable
+
+
+def test_tool_sized_relief_without_a_mask_is_reported_and_a_stone_is_not() -> None:
+    """An unmasked bar 0.15 x 0.04 m is a region (its size and pixel box said); a 5 cm
+    stone and a 10 mm twig are ballast; a masked object is never one."""
+    h = np.zeros((200, 200))
+    bar, stone, twig, masked = (rect(20, 45, 20, 120), rect(150, 180, 150, 180),
+                                rect(60, 66, 140, 199), rect(120, 140, 20, 130))  # fmt: skip
+    h[bar] = 0.03
+    h[stone] = 0.04
+    h[twig] = 0.01
+    h[masked] = 0.02
+    view = HeapView.of(frame(h, noise_m=0.002), T_base_cam(), [masked])
+    regions = view.unrecognised_regions()
+    assert len(regions) == 1
+    r = regions[0]
+    # 100 x 25 pixels, each 1.54 mm at the bar's top (0.77 m from the camera)
+    assert r.length_m == pytest.approx(0.154, abs=0.005)
+    assert r.width_m == pytest.approx(0.0385, abs=0.005)
+    assert r.height_m == pytest.approx(0.03, abs=0.005)
+    assert r.box_px[0] == pytest.approx(20, abs=2)
+    assert r.box_px[2] == pytest.approx(120, abs=2)
+    assert "0.15 x 0.04 m" in r.text()
+
+
+def test_a_bare_noisy_bed_has_no_relief() -> None:
+    """3 mm of depth noise on an empty bed leaves no relief, no region."""
+    view = HeapView.of(frame(np.zeros((200, 200)), noise_m=0.003), T_base_cam(), [])
+    assert int(view.relief.sum()) == 0
+    assert view.unrecognised_regions() == ()
+
+
+def test_a_mask_of_the_wrong_size_is_refused() -> None:
+    """A mask not the frame's size is a ValueError naming both sizes."""
+    with pytest.raises(ValueError, match=r"\(10, 10\)"):
+        HeapView.of(frame(np.zeros((200, 200))), T_base_cam(), [np.zeros((10, 10), bool)],
+                    HeapConfig())  # fmt: skip

@@ -1,0 +1,147 @@
+"""``Perceive`` in a heap: top first, a tool with no clear grasp waits, an empty bed is
+empty; over a real job store (SQLite in a temporary run directory)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from controller.jobbook import JobBook
+from controller.jobs import JobStore
+from states.base import RunState, StepContext
+from states.faults import Fault, FaultCause, RecoveryAction
+from states.perceive import Perceive, pick_order
+from states.services import JobStatus, Percept, RecoveryPolicy, Seen, Target
+from states.table import Event
+
+
+def tool(key: str, label: str, z_m: float, under: tuple[str, ...] = (), x_m: float = 0.5) -> Target:
+    T = np.eye(4)
+    T[:3, 3] = (x_m, 0.0, z_m)
+    return Target(key, label, 0.9, T, (0.2, 0.03, 0.02), Seen(under=under))
+
+
+class _Perception:
+    source = "test"
+
+    def __init__(self, targets: tuple[Target, ...], unrecognised: tuple[str, ...] = ()) -> None:
+        self.percept = Percept(targets, True, 1, "test", keys_stable=True,
+                               unrecognised=unrecognised)  # fmt: skip
+
+    def perceive(self, cell: str, timeout_s: float) -> Percept:
+        return self.percept
+
+
+class _Planner:
+    def __init__(self, blocked: dict[str, str]) -> None:
+        self.blocked = blocked
+
+    def grasp_blocked(self, target: Target) -> str:
+        return self.blocked.get(target.key, "")
+
+
+@pytest.fixture
+def book(tmp_path: Path) -> Iterator[JobBook]:
+    store = JobStore(tmp_path).open()
+    try:
+        yield JobBook(store, "tools")
+    finally:
+        store.close()
+
+
+def ctx(
+    book: JobBook, perception: _Perception, blocked: dict[str, str] | None = None
+) -> StepContext:
+    policy = RecoveryPolicy(dict.fromkeys(FaultCause, RecoveryAction.RETRY_PERCEIVE), 3, "skip_job")
+    services: Any = SimpleNamespace(
+        perception=perception, planner=_Planner(blocked or {}), jobs=book, policy=policy,
+        max_jobs=None,
+    )  # fmt: skip
+    return StepContext("tools", services, RunState(), time.monotonic() + 5.0)
+
+
+def test_pick_order_takes_what_nothing_lies_on_first_then_the_highest() -> None:
+    """A high tool something lies on comes after a lower free one."""
+    a = tool("a", "wrench", 0.05, under=("hammer c",))
+    b = tool("b", "pliers", 0.01)
+    c = tool("c", "hammer", 0.03)
+    assert [t.key for t in pick_order((a, b, c))] == ["c", "b", "a"]
+
+
+def test_a_tool_whose_jaws_would_meet_a_neighbour_waits_for_one_that_is_clear(
+    book: JobBook,
+) -> None:
+    """The top tool is blocked: the next clear one is bound to a new job; the blocked one
+    gets no job."""
+    c = ctx(book, _Perception((tool("a", "drill", 0.05), tool("b", "wrench", 0.01))),
+            {"a": "finger_path: wrench b (40 points)"})  # fmt: skip
+    out = Perceive().on_enter(c)
+    assert out.event == Event.TARGET_FOUND
+    assert c.run.target is not None
+    assert c.run.target.key == "b"
+    assert [j.object_key for j in book.store.by_status(JobStatus.ACTIVE)] == ["b"]
+    assert book.pending() == ()
+
+
+def test_when_no_tool_is_clear_the_fault_lists_what_blocks_each(book: JobBook) -> None:
+    """Every tool blocked or under another: a collision_risk fault with no job, naming the
+    blockers of each."""
+    c = ctx(book, _Perception((tool("a", "drill", 0.05), tool("b", "wrench", 0.01, ("drill a",)))),
+            {"a": "between_jaws: stone (12 points)"})  # fmt: skip
+    out = Perceive().on_enter(c)
+    assert out.event == Event.FAULT
+    assert out.fault is not None
+    assert out.fault.cause is FaultCause.COLLISION_RISK
+    assert "drill a: between_jaws: stone (12 points)" in out.fault.detail
+    assert "wrench b: lies under drill a" in out.fault.detail
+    assert c.run.job is None
+    assert book.store.counts()["active"] == 0
+
+
+def test_a_pending_job_whose_tool_now_waits_stays_pending_and_keeps_its_attempts(
+    book: JobBook,
+) -> None:
+    """A requeued job's tool is now covered: another tool is served and the job is left
+    pending with its attempt count unchanged; once its tool is clear it is served first."""
+    a, b = tool("a", "drill", 0.01, under=("hammer b",)), tool("b", "hammer", 0.04)
+    job = book.create(a)
+    book.activate(job.id, a)
+    book.requeue(job.id, Fault(FaultCause.SLIP, "Grasp_Lift"))
+    before = book.store.get(job.id).attempts
+    c = ctx(book, _Perception((a, b)))
+    assert Perceive().on_enter(c).event == Event.TARGET_FOUND
+    assert c.run.target is not None
+    assert c.run.target.key == "b"
+    assert book.store.get(job.id).status is JobStatus.PENDING
+    assert book.store.get(job.id).attempts == before
+    c2 = ctx(book, _Perception((tool("a", "drill", 0.01),)))
+    book.finish(c.run.job.id, JobStatus.DONE, 1.0, "top_com", "")  # type: ignore[union-attr]
+    assert Perceive().on_enter(c2).event == Event.TARGET_FOUND
+    assert c2.run.job is not None
+    assert c2.run.job.id == job.id
+
+
+def test_an_unrecognised_tool_sized_object_is_a_perception_miss(book: JobBook) -> None:
+    """No target, but relief no mask explains: a perception_miss naming the region."""
+    region = "0.19 x 0.03 m, 24 mm high, at (0.512, -0.104) m, pixels (301, 188)-(355, 240)"
+    out = Perceive().on_enter(ctx(book, _Perception((), (region,))))
+    assert out.event == Event.FAULT
+    assert out.fault is not None
+    assert out.fault.cause is FaultCause.PERCEPTION_MISS
+    assert region in out.fault.detail
+
+
+def test_objects_given_up_on_end_the_run_in_failed_not_done(book: JobBook) -> None:
+    """Only a skipped job's tool left: objects_left (to Failed), not scene_empty."""
+    a = tool("a", "drill", 0.01)
+    job = book.create(a)
+    book.activate(job.id, a)
+    book.finish(job.id, JobStatus.SKIPPED, None, "", "ik_unreachable in Plan")
+    assert Perceive().on_enter(ctx(book, _Perception((a,)))).event == Event.OBJECTS_LEFT
+    assert Perceive().on_enter(ctx(book, _Perception(()))).event == Event.SCENE_EMPTY
