@@ -103,7 +103,7 @@ def scene_config(spec: SceneSpec) -> Any:
     return replace(
         cfg,
         run=replace(cfg.run, hold_s=spec.hold_s, run_dir=run_dir),
-        logging=replace(cfg.logging, dir=run_dir / "logs"),
+        logging=replace(cfg.logging, dir=Path("logs")),  # RUN_DIR/logs, as every run
         perception=replace(cfg.perception, source=spec.source),  # type: ignore[arg-type]
         sim=replace(
             cfg.sim,
@@ -479,8 +479,10 @@ def _bench_cell_locked(args: argparse.Namespace, out: Path) -> dict[str, Any]:
 def add_parser(sub: Any) -> None:
     """``bench cell`` under ``cellctl bench``."""
     p = sub.add_parser("cell", help="the whole cell in simulation, scored by the world")
-    p.add_argument("--cell", choices=("tools", "logs"), required=True)
-    p.add_argument("--scenario", choices=("A", "B"), default="A")
+    p.add_argument("--cell", choices=("tools", "logs"), required=True, help="which cell")
+    p.add_argument(
+        "--scenario", choices=("A", "B"), default="A", help="tools: A isolated, B cluttered"
+    )
     p.add_argument("--trials", type=int, default=200, help="tools: tools to pick")
     p.add_argument("--logs", type=int, default=20, help="logs: logs to mill")
     p.add_argument("--seed", type=int, default=1, help="the first scene's seed")
@@ -494,17 +496,24 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--workers", type=int, default=1, help="scenes run side by side")
     p.add_argument("--per-scene", type=int, default=0, help="objects per scene (0: default)")
     p.add_argument("--hold-s", type=float, default=5.0, help="the hold test (paper 001: 5 s)")
-    p.add_argument("--source", choices=("model", "ground_truth"), default="model")
+    p.add_argument(
+        "--source", choices=("model", "ground_truth"), default="model",
+        help="targets from the shipped model or the simulator's ground truth",
+    )  # fmt: skip
     p.add_argument("--config", default=None, help="cell config (default: the cell's)")
     p.add_argument("--out", default=None, help="benchmark folder (default runs/bench/...)")
-    p.add_argument("--scene-timeout-s", type=float, default=SCENE_TIMEOUT_S)
+    p.add_argument(
+        "--scene-timeout-s", type=float, default=SCENE_TIMEOUT_S,
+        help="a scene running longer is stopped and scored as it stands (s)",
+    )  # fmt: skip
     p.add_argument(
         "--tolerance-mm", type=float, default=0.5,
         help="logs: joint-fit tolerance of a task-relevant grasp (paper 000: ±0.5 mm)",
     )  # fmt: skip
     p.add_argument("--rerun", action="store_true", help="run scenes already scored again")
     p.add_argument("--rescore", action="store_true", help="score the scenes run before again")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="last line: the result as JSON")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bench_cell)
 
 

@@ -443,7 +443,7 @@ def add_parser(sub: Any) -> None:
         "estop", help="operator estop (halt) and controlled stop to each arm's standstill"
     )
     p.add_argument("--trials", type=int, default=100, help="e-stops (as many stops too)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--log-dir", default="runs/bench/estop", help="the drivers' JSON logs")
     p.add_argument("--json", action="store_true", help="last line: the result as JSON")
     p.set_defaults(func=cmd_bench_estop)

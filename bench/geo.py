@@ -51,14 +51,18 @@ class _BoxDetection:
 
 
 def _bullet() -> Any:
-    import pybullet as pb
+    from common.quiet import import_pybullet
+
+    pb = import_pybullet()
     from pybullet_utils import bullet_client
 
     return bullet_client.BulletClient(connection_mode=pb.DIRECT)
 
 
 def _ground(c: Any, centre_xy: tuple[float, float]) -> int:
-    import pybullet as pb
+    from common.quiet import import_pybullet
+
+    pb = import_pybullet()
 
     vis = c.createVisualShape(pb.GEOM_BOX, halfExtents=[2.0, 2.0, 0.01], rgbaColor=[0.45] * 3 + [1])
     return int(c.createMultiBody(0, -1, vis, [centre_xy[0], centre_xy[1], -0.01]))
@@ -74,7 +78,9 @@ def _max_norm(errs: list[FloatArray]) -> float:
 
 def bench_localize(n_points: int = 50, seed: int = 0, per_frame: int = 4) -> dict[str, float]:
     """Calibrate from rendered views, then localise ``n_points`` box targets; errors in m."""
-    import pybullet as pb
+    from common.quiet import import_pybullet
+
+    pb = import_pybullet()
 
     from drivers.sim.camera import SimCamera, SimCameraConfig
 
@@ -191,7 +197,9 @@ def bench_localize(n_points: int = 50, seed: int = 0, per_frame: int = 4) -> dic
 
 
 def _log_body(c: Any, mesh: Any, T: FloatArray) -> int:
-    import pybullet as pb
+    from common.quiet import import_pybullet
+
+    pb = import_pybullet()
 
     vis = c.createVisualShape(
         pb.GEOM_MESH,

@@ -368,7 +368,7 @@ class CellDevices:
                 dev.connect(max(deadline - time.monotonic(), 0.5))
                 checks.append(DeviceCheck(name, True, "connected"))
             except (DriverError, OSError) as exc:
-                checks.append(DeviceCheck(name, False, _one_line(exc)))
+                checks.append(DeviceCheck(name, False, _one_line(exc), reachable=False))
         return checks
 
     def self_check(self, timeout_s: float) -> list[DeviceCheck]:

@@ -25,6 +25,16 @@ class ConfigError(CellError):
         super().__init__(f"{where}: {expected}")
 
 
+class UsageError(CellError):
+    """A command was called in a way that cannot work (a missing file, a wrong option);
+    ``what`` names the option or path at fault."""
+
+    def __init__(self, what: str, problem: str) -> None:
+        self.what = what
+        self.problem = problem
+        super().__init__(f"{what}: {problem}")
+
+
 class DriverError(CellError):
     """A device could not do what was asked."""
 

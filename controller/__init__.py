@@ -2,7 +2,9 @@
 socket, logs and tail.
 
 - ``cli``: ``cellctl`` and its core subcommands; ``commands``, ``commands_ops``,
-  ``commands_report``, ``commands_sim``, ``commands_device``: the further subcommands.
+  ``commands_report``, ``commands_sim``, ``commands_device``: the further subcommands;
+  ``cliutil``: the run-directory and log-location rule, ``--json``; ``exitcodes``: the
+  one exit-status table; ``console``: ``cellctl run``'s line per state change and job.
 - ``config``, ``config_loader``: TOML → frozen dataclasses, every error located.
 - ``runner``: one run — logging, job store, wiring, machine, operator socket, summary.
 - ``wiring``: the real cell's ``Services`` (and the in-process fakes');

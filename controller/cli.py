@@ -1,25 +1,36 @@
 """``cellctl``: the command line. Every user mistake is one clear message, never a traceback.
 
-Exit status: 0 ok, 1 the run or command failed, 2 bad usage, bad config or a run
-directory in use by another live cellctl.
+The exit status of every command follows one table (``controller.exitcodes``): 0 ok,
+1 the job or command failed, 2 usage or config, 3 a device or the controller
+unreachable, 130 interrupted. The run directory and the logs follow one rule
+(``controller.cliutil``).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from common.errors import CellError, ConfigError, RunDirBusy
+from common.errors import CellError, ConfigError, UsageError
+from controller.cliutil import (
+    add_config_option,
+    add_json_option,
+    add_run_dir_option,
+    config_path,
+    load_args_config,
+    log_dir_of,
+    print_result,
+    run_dir_of,
+)
 from controller.config import load_config
+from controller.console import ConsoleMode
 from controller.control import COMMANDS, send_command
+from controller.exitcodes import EXIT_CODES_TEXT, ExitCode, for_error
 from controller.jobs import JobStore
 from controller.machine import mermaid
 from controller.tail import LogFilter, parse_since, tail_main
-
-DEFAULT_CONFIG = Path("config/tool_sorting.toml")
 
 Handler = Callable[[argparse.Namespace], int]
 Adder = Callable[["argparse._SubParsersAction[argparse.ArgumentParser]"], None]
@@ -38,46 +49,45 @@ def _subcommand_adders() -> tuple[Adder, ...]:
     )
 
 
-def _run_dir(args: argparse.Namespace, cfg_run_dir: Path | None = None) -> Path:
-    if args.run_dir is not None:
-        return Path(args.run_dir)
-    return cfg_run_dir or Path("runs/default")
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     """Run the cell."""
     from controller.runner import RunOptions, run_cell
 
-    cfg = load_config(Path(args.config))
+    cfg = load_args_config(args)
     factory = None
     if args.sim and cfg.sim.backend != "fakes":  # the fakes need no simulator (runner's own)
         from controller.simwiring import sim_factory
 
         factory = sim_factory
     opts = RunOptions(
-        run_dir=_run_dir(args, cfg.run.run_dir),
+        run_dir=run_dir_of(args, cfg),
         sim=args.sim,
         max_jobs=args.max_jobs,
         log_dir=Path(args.log_dir) if args.log_dir else None,
+        console=_console_mode(args),
     )
     summary = run_cell(cfg, opts, factory)
-    print(summary.text())
-    if args.json:
-        print(json.dumps(summary.as_dict(), sort_keys=True))
-    return 0 if summary.final_state == "Done" else 1
+    print_result(summary.as_dict(), args.json, None if args.quiet else summary.text())
+    return ExitCode.OK if summary.final_state == "Done" else ExitCode.FAILED
+
+
+def _console_mode(args: argparse.Namespace) -> ConsoleMode:
+    """Quiet with ``--quiet`` or ``--json``; coloured on a terminal; else plain lines."""
+    if args.quiet or args.json:
+        return ConsoleMode.QUIET
+    return ConsoleMode.COLOR if sys.stdout.isatty() and not args.no_color else ConsoleMode.PLAIN
 
 
 def cmd_control(args: argparse.Namespace) -> int:
     """Send an operator command to a running controller."""
-    reply = send_command(_run_dir(args), args.command)
-    if args.json or args.command == "status":
-        if args.json:
-            print(json.dumps(reply, sort_keys=True))
-        else:
-            _print_status(reply)
+    reply = send_command(run_dir_of(args), args.command)
+    if args.json:
+        print_result(reply, True)
+    elif args.command == "status":
+        _print_status(reply)
     else:
         print(reply.get("detail", ""))
-    return 0 if reply.get("ok", True) else 1
+    return ExitCode.OK if reply.get("ok", True) else ExitCode.FAILED
 
 
 def _print_status(st: dict[str, object]) -> None:
@@ -92,29 +102,30 @@ def _print_status(st: dict[str, object]) -> None:
 
 def cmd_jobs(args: argparse.Namespace) -> int:
     """List the jobs of a run directory."""
-    run_dir = _run_dir(args)
+    run_dir = run_dir_of(args)
     if not (run_dir / JobStore.FILE_NAME).exists():
-        print(f"cellctl jobs: no job store in {run_dir}", file=sys.stderr)
-        return 2
+        raise UsageError(
+            str(run_dir), f"no job store ({JobStore.FILE_NAME}); is it a run directory?"
+        )
     with JobStore(run_dir) as store:
         jobs = store.all()
         counts = store.counts()
     if args.json:
-        print(json.dumps({"jobs": [j.as_dict() for j in jobs], "counts": counts}, sort_keys=True))
-        return 0
+        print_result({"jobs": [j.as_dict() for j in jobs], "counts": counts}, True)
+        return ExitCode.OK
     print(f"{'id':>4} {'label':14} {'status':8} {'att':>3} {'cycle_s':>8}  last_fault")
     for j in jobs:
         cyc = f"{j.cycle_time_s:.3f}" if j.cycle_time_s is not None else "-"
         print(f"{j.id:>4} {j.label:14} {j.status:8} {j.attempts:>3} {cyc:>8}  {j.last_fault or ''}")
     print(" ".join(f"{k}={v}" for k, v in counts.items()))
-    return 0
+    return ExitCode.OK
 
 
 def cmd_diagram(args: argparse.Namespace) -> int:
     """Print the machine as Mermaid."""
     cell = load_config(Path(args.config)).cell.kind if args.config else args.cell
     print(mermaid(cell), end="")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_tail(args: argparse.Namespace) -> int:
@@ -122,53 +133,90 @@ def cmd_tail(args: argparse.Namespace) -> int:
     try:
         since = parse_since(args.since) if args.since else None
     except ValueError as exc:
-        print(f"cellctl tail: {exc}", file=sys.stderr)
-        return 2
-    path = Path(args.file) if args.file else Path(args.log_dir) / "cellctl.jsonl"
+        raise UsageError("--since", str(exc)) from None
+    if args.file:
+        path = Path(args.file)
+    elif args.log_dir:
+        path = Path(args.log_dir) / "cellctl.jsonl"
+    else:
+        cfg = load_args_config(args) if args.config or config_path(args).exists() else None
+        logs = log_dir_of(run_dir_of(args, cfg), cfg)
+        path = logs / (cfg.logging.file_name if cfg is not None else "cellctl.jsonl")
     flt = LogFilter(level=args.level, state=args.state, job=args.job, event=args.event, since=since)
     return tail_main(path, flt, args.follow, args.json, args.lines)
 
 
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("cellctl")
+    except metadata.PackageNotFoundError:  # run from a checkout that is not installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
-    p = argparse.ArgumentParser(prog="cellctl", description="Controller for robot cells.")
-    sub = p.add_subparsers(dest="cmd", required=True)
+    p = argparse.ArgumentParser(
+        prog="cellctl",
+        description="Controller for vision-guided robot cells (tool sorting, log milling).",
+        epilog=EXIT_CODES_TEXT,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--version", action="version", version=f"cellctl {_version()}")
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
-    r = sub.add_parser("run", help="run a cell")
-    r.add_argument("--config", default=str(DEFAULT_CONFIG))
+    r = sub.add_parser("run", help="run a cell", epilog=EXIT_CODES_TEXT)
+    add_config_option(r)
     r.add_argument("--sim", action="store_true", help="simulated hardware")
-    r.add_argument("--max-jobs", type=int, default=None)
-    r.add_argument("--run-dir", default=None)
-    r.add_argument("--log-dir", default=None)
-    r.add_argument("--json", action="store_true", help="last line: the summary as JSON")
+    r.add_argument(
+        "--max-jobs", type=int, default=None, help="stop after this many jobs (default: all)"
+    )
+    add_run_dir_option(r)
+    r.add_argument("--log-dir", default=None, help="JSON-lines log folder (default RUN_DIR/logs)")
+    out = r.add_mutually_exclusive_group()
+    out.add_argument(
+        "--quiet", action="store_true", help="no line per state change or job, no summary"
+    )
+    add_json_option(out)
+    r.add_argument("--no-color", action="store_true", help="no colours even on a terminal")
     r.set_defaults(func=cmd_run)
 
     for c in COMMANDS:
-        cp = sub.add_parser(c, help=f"operator: {c}")
-        cp.add_argument("--run-dir", default=None)
-        cp.add_argument("--json", action="store_true")
+        cp = sub.add_parser(c, help=f"operator: {c} the running controller")
+        add_run_dir_option(cp)
+        add_config_option(cp)
+        add_json_option(cp)
         cp.set_defaults(func=cmd_control, command=c)
 
-    j = sub.add_parser("jobs", help="list jobs")
-    j.add_argument("--run-dir", default=None)
-    j.add_argument("--json", action="store_true")
+    j = sub.add_parser("jobs", help="list the jobs of a run directory")
+    add_run_dir_option(j)
+    add_config_option(j)
+    add_json_option(j)
     j.set_defaults(func=cmd_jobs)
 
     d = sub.add_parser("diagram", help="print the state machine as Mermaid")
-    d.add_argument("--config", default=None)
-    d.add_argument("--cell", choices=("tools", "logs"), default="tools")
+    d.add_argument("--config", default=None, help="draw this config's cell")
+    d.add_argument(
+        "--cell", choices=("tools", "logs"), default="tools", help="cell without --config"
+    )
     d.set_defaults(func=cmd_diagram)
 
     t = sub.add_parser("tail", help="show and follow the log")
-    t.add_argument("-f", "--follow", action="store_true")
-    t.add_argument("--level", choices=("debug", "info", "warning", "error"), default=None)
+    t.add_argument("-f", "--follow", action="store_true", help="follow, across rotation")
+    t.add_argument(
+        "--level", choices=("debug", "info", "warning", "error"), default=None,
+        help="this level and above",
+    )  # fmt: skip
     t.add_argument("--state", default=None, help="state path or prefix (Grasp, Grasp_Close)")
-    t.add_argument("--job", type=int, default=None)
-    t.add_argument("--event", default=None)
+    t.add_argument("--job", type=int, default=None, help="lines of this job id")
+    t.add_argument("--event", default=None, help="lines of this event (fault_raised)")
     t.add_argument("--since", default=None, help="10m, 2h, or an ISO 8601 time")
-    t.add_argument("-n", "--lines", type=int, default=None)
-    t.add_argument("--log-dir", default="logs")
-    t.add_argument("--file", default=None)
+    t.add_argument("-n", "--lines", type=int, default=None, help="the last N lines first")
+    add_run_dir_option(t)
+    add_config_option(t)
+    t.add_argument("--log-dir", default=None, help="log folder (default RUN_DIR/logs)")
+    t.add_argument("--file", default=None, help="this log file instead")
     t.add_argument("--json", action="store_true", help="raw JSON lines")
     t.set_defaults(func=cmd_tail)
 
@@ -179,29 +227,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cellctl`` console script."""
-    args = build_parser().parse_args(argv)
-    func: Handler = args.func
     try:
-        return func(args)
-    except ConfigError as exc:
-        print(f"cellctl: config error: {exc}", file=sys.stderr)
-        return 2
-    except RunDirBusy as exc:
-        print(f"cellctl: {exc}", file=sys.stderr)
-        return 2
+        args = build_parser().parse_args(argv)
+        func: Handler = args.func
+        return int(func(args))
     except CellError as exc:
-        print(f"cellctl: {exc}", file=sys.stderr)
-        return 1
+        code = for_error(exc)
+        kind = "config error: " if isinstance(exc, ConfigError) else ""
+        print(f"cellctl: {kind}{exc}", file=sys.stderr)
+        return int(code)
     except KeyboardInterrupt:
         print("cellctl: interrupted", file=sys.stderr)
-        return 130
+        return int(ExitCode.INTERRUPTED)
     except BrokenPipeError:
         # The reader went away (`cellctl tail | head`): stop quietly, as Unix tools do.
         import os
 
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
-        return 0
+        return int(ExitCode.OK)
 
 
 if __name__ == "__main__":

@@ -8,18 +8,16 @@ which ``controller.cli.main`` prints as one line.
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from common.errors import CellError
+from common.errors import CellError, UsageError
+from controller.cliutil import add_json_option, print_result
 
 
 def _print(result: dict[str, Any], as_json: bool, text: str) -> None:
-    print(text)
-    if as_json:
-        print(json.dumps(result, sort_keys=True, default=str))
+    print_result(result, as_json, text)
 
 
 # -- sim / dataset / train / eval -------------------------------------------------
@@ -36,9 +34,15 @@ def cmd_dataset_synth(args: argparse.Namespace) -> int:
     """Render a YOLO-layout dataset from the simulated cell."""
     from perception.synth import synth_main
 
-    w, h = (int(v) for v in args.imgsz.split("x"))
+    try:
+        w, h = (int(v) for v in args.imgsz.lower().split("x"))
+    except ValueError:
+        raise UsageError(
+            "--imgsz", f"expected WIDTHxHEIGHT, e.g. 640x480, got {args.imgsz!r}"
+        ) from None
     data = synth_main(args.cell, args.n, args.seed, Path(args.out), (w, h))
-    print(f"dataset written: {data}")
+    res = {"data": str(data), "cell": args.cell, "n": args.n, "seed": args.seed}
+    print_result(res, args.json, f"dataset written: {data}")
     return 0
 
 
@@ -61,7 +65,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         workers=args.workers,
         nominal_batch=args.nominal_batch,
     )
-    print(f"best weights: {best}")
+    res = {"best_weights": str(best), "data": args.data, "model": args.model, "epochs": args.epochs}
+    print_result(res, args.json, f"best weights: {best}")
     return 0
 
 
@@ -69,13 +74,20 @@ def cmd_eval(args: argparse.Namespace) -> int:
     """Evaluate weights on a dataset split."""
     from perception.evaluate import eval_main
 
+    weights = Path(args.weights)
+    out = Path(args.out) if args.out else default_eval_dir(weights, args.split)
     res = eval_main(
-        Path(args.weights), Path(args.data), args.split, args.json, imgsz=args.imgsz,
+        weights, Path(args.data), args.split, args.json, out_dir=out, imgsz=args.imgsz,
         flip_tta=args.flip_tta,
     )  # fmt: skip
-    if args.json:
-        print(json.dumps(res, sort_keys=True, default=str))
+    print_result(res, args.json, f"eval written: {out}")
     return 0
+
+
+def default_eval_dir(weights: Path, split: str) -> Path:
+    """Where ``cellctl eval`` writes without ``--out``: ``runs/eval/<weights>-<split>``,
+    never beside the weights (the shipped ones live in the installed package)."""
+    return Path("runs") / "eval" / f"{weights.stem}-{split}"
 
 
 # -- benchmarks ----------------------------------------------------------------------
@@ -188,10 +200,7 @@ def cmd_bench_perception(args: argparse.Namespace) -> int:
 
 def _add_bench(sub: Any) -> None:
     b = sub.add_parser("bench", help="benchmarks (numbers, never pass/fail)")
-    bs = b.add_subparsers(dest="bench", required=True)
-
-    def common(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--json", action="store_true", help="last line: the result as JSON")
+    bs = b.add_subparsers(dest="bench", required=True, metavar="BENCH")
 
     from bench.cell import add_parser as add_cell_bench
 
@@ -199,91 +208,102 @@ def _add_bench(sub: Any) -> None:
     from bench.estop import add_parser as add_estop_bench
 
     add_estop_bench(bs)
+    seed_help = "random seed"
     p = bs.add_parser("rsi", help="RSI response latency against the emulator")
-    p.add_argument("--seconds", type=float, default=60.0)
-    p.add_argument("--cycle-ms", type=int, choices=(4, 12), default=4)
-    p.add_argument("--load", choices=("perception",), default=None)
-    p.add_argument("--weights", default=None)
-    common(p)
+    p.add_argument("--seconds", type=float, default=60.0, help="how long to run (s)")
+    p.add_argument(
+        "--cycle-ms", type=int, choices=(4, 12), default=4, help="RSI cycle (IPO or IPO_FAST)"
+    )
+    p.add_argument(
+        "--load", choices=("perception",), default=None, help="run detector inference alongside"
+    )
+    p.add_argument("--weights", default=None, help="--load's weights (default: shipped tools)")
+    add_json_option(p)
     p.set_defaults(func=cmd_bench_rsi)
 
     p = bs.add_parser("trajectory", help="ruckig vs quintic")
-    p.add_argument("--moves", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
-    common(p)
+    p.add_argument("--moves", type=int, default=1000, help="random moves to time")
+    p.add_argument("--seed", type=int, default=0, help=seed_help)
+    add_json_option(p)
     p.set_defaults(func=cmd_bench_trajectory)
 
     p = bs.add_parser("grasp-logs", help="MOEA/D vs NSGA-II on generated logs")
-    p.add_argument("--logs", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0)
-    common(p)
+    p.add_argument("--logs", type=int, default=10, help="generated logs to plan")
+    p.add_argument("--seed", type=int, default=0, help=seed_help)
+    add_json_option(p)
     p.set_defaults(func=cmd_bench_grasp_logs)
 
     p = bs.add_parser("perception", help="detector/segmenter ms per frame and FPS")
     p.add_argument("--weights", nargs="*", default=None, help="default: the shipped models")
-    p.add_argument("--frames", type=int, default=20)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--frames", type=int, default=20, help="frames to time per model")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     p.add_argument("--frames-dir", default=None, help="images to run on (default: noise)")
-    common(p)
+    add_json_option(p)
     p.set_defaults(func=cmd_bench_perception)
 
     p = bs.add_parser("localize", help="tool localisation error after calibration")
-    p.add_argument("--points", type=int, default=50)
-    p.add_argument("--seed", type=int, default=0)
-    common(p)
+    p.add_argument("--points", type=int, default=50, help="targets to localise")
+    p.add_argument("--seed", type=int, default=0, help=seed_help)
+    add_json_option(p)
     p.set_defaults(func=cmd_bench_localize)
 
     p = bs.add_parser("registration", help="log registration error on generated logs")
-    p.add_argument("--logs", type=int, default=20)
-    p.add_argument("--seed", type=int, default=0)
-    common(p)
+    p.add_argument("--logs", type=int, default=20, help="generated logs to register")
+    p.add_argument("--seed", type=int, default=0, help=seed_help)
+    add_json_option(p)
     p.set_defaults(func=cmd_bench_registration)
 
     p = bs.add_parser("physics", help="physics steps per second")
-    p.add_argument("--cell", choices=("tools", "logs"), default="tools")
-    p.add_argument("--seconds", type=float, default=5.0)
-    common(p)
+    p.add_argument("--cell", choices=("tools", "logs"), default="tools", help="which cell")
+    p.add_argument("--seconds", type=float, default=5.0, help="how long to step (s)")
+    add_json_option(p)
     p.set_defaults(func=cmd_bench_physics)
 
     p = bs.add_parser("render", help="camera render ms per frame at 640x480")
-    p.add_argument("--frames", type=int, default=20)
-    common(p)
+    p.add_argument("--frames", type=int, default=20, help="frames to render")
+    add_json_option(p)
     p.set_defaults(func=cmd_bench_render)
 
 
 def add_commands(sub: Any) -> None:
     """Register sim, dataset, train, eval and bench."""
     sim = sub.add_parser("sim", help="simulated cells")
-    ss = sim.add_subparsers(dest="sim_cmd", required=True)
+    ss = sim.add_subparsers(dest="sim_cmd", required=True, metavar="SIM")
     sc = ss.add_parser("scene", help="render one scene with ground truth")
-    sc.add_argument("--cell", choices=("tools", "logs"), required=True)
-    sc.add_argument("--scenario", choices=("A", "B"), default="A")
-    sc.add_argument("--seed", type=int, default=0)
-    sc.add_argument("--out", required=True)
+    sc.add_argument("--cell", choices=("tools", "logs"), required=True, help="which cell")
+    sc.add_argument(
+        "--scenario", choices=("A", "B"), default="A", help="A isolated, B cluttered (tools)"
+    )
+    sc.add_argument("--seed", type=int, default=0, help="scene seed")
+    sc.add_argument("--out", required=True, help="output folder")
     sc.set_defaults(func=cmd_sim_scene)
 
     ds = sub.add_parser("dataset", help="datasets")
-    dss = ds.add_subparsers(dest="dataset_cmd", required=True)
+    dss = ds.add_subparsers(dest="dataset_cmd", required=True, metavar="DATASET")
     sy = dss.add_parser("synth", help="render a YOLO-layout dataset from the sim")
-    sy.add_argument("--cell", choices=("tools", "logs"), required=True)
-    sy.add_argument("--n", type=int, required=True)
-    sy.add_argument("--seed", type=int, default=0)
-    sy.add_argument("--out", required=True)
+    sy.add_argument("--cell", choices=("tools", "logs"), required=True, help="which cell")
+    sy.add_argument("--n", type=int, required=True, help="images to render")
+    sy.add_argument("--seed", type=int, default=0, help="the first scene's seed")
+    sy.add_argument("--out", required=True, help="dataset folder (data.yaml, images, labels)")
     sy.add_argument("--imgsz", default="640x480", help="WIDTHxHEIGHT")
+    add_json_option(sy)
     sy.set_defaults(func=cmd_dataset_synth)
 
     tr = sub.add_parser("train", help="train a detector / segmenter")
-    tr.add_argument("--data", required=True)
-    tr.add_argument("--model", default="ra-yolo-n")
-    tr.add_argument("--epochs", type=int, default=100)
-    tr.add_argument("--imgsz", type=int, default=640)
-    tr.add_argument("--batch", type=int, default=16)
-    tr.add_argument("--device", default="cpu")
-    tr.add_argument("--resume", action="store_true")
-    tr.add_argument("--out", default="runs/train")
-    tr.add_argument("--attention", default=None, choices=("none", "se", "eca", "ca", "cbam"))
-    tr.add_argument("--no-mosaic", action="store_true")
-    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--data", required=True, help="data.yaml (Ultralytics / CVAT layout)")
+    tr.add_argument("--model", default="ra-yolo-n", help="ra-yolo-n|s (add -seg for masks)")
+    tr.add_argument("--epochs", type=int, default=100, help="passes over the training split")
+    tr.add_argument("--imgsz", type=int, default=640, help="network input side (px)")
+    tr.add_argument("--batch", type=int, default=16, help="images per batch")
+    tr.add_argument("--device", default="cpu", help="torch device (cpu, cuda:0)")
+    tr.add_argument("--resume", action="store_true", help="go on from OUT's last checkpoint")
+    tr.add_argument("--out", default="runs/train", help="where checkpoints and plots go")
+    tr.add_argument(
+        "--attention", default=None, choices=("none", "se", "eca", "ca", "cbam"),
+        help="attention block (default: the model's)",
+    )  # fmt: skip
+    tr.add_argument("--no-mosaic", action="store_true", help="no mosaic augmentation")
+    tr.add_argument("--seed", type=int, default=0, help="random seed")
     tr.add_argument("--workers", type=int, default=0, help="data loader processes")
     tr.add_argument(
         "--nominal-batch",
@@ -291,15 +311,20 @@ def add_commands(sub: Any) -> None:
         default=None,
         help="accumulate gradients to this batch before a step (default 64)",
     )
+    add_json_option(tr)
     tr.set_defaults(func=cmd_train)
 
     ev = sub.add_parser("eval", help="evaluate weights on a dataset split")
-    ev.add_argument("--weights", required=True)
-    ev.add_argument("--data", required=True)
-    ev.add_argument("--split", default="test")
+    ev.add_argument("--weights", required=True, help="a .pt from `cellctl train`")
+    ev.add_argument("--data", required=True, help="data.yaml")
+    ev.add_argument("--split", default="test", help="train, val or test")
     ev.add_argument("--imgsz", type=int, default=None, help="input side (default: trained)")
     ev.add_argument("--flip-tta", action="store_true", help="add the mirrored image's boxes")
-    ev.add_argument("--json", action="store_true")
+    ev.add_argument(
+        "--out", default=None,
+        help="folder for the plots and eval_SPLIT.json (default runs/eval/WEIGHTS-SPLIT)",
+    )  # fmt: skip
+    ev.add_argument("--json", action="store_true", help="write eval_SPLIT.json; last line JSON")
     ev.set_defaults(func=cmd_eval)
 
     _add_bench(sub)

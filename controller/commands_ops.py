@@ -74,8 +74,11 @@ def cmd_plan_logs(args: argparse.Namespace) -> int:
 def add_ops_commands(sub: Any) -> None:
     """Register ``calibrate`` and ``plan``."""
     c = sub.add_parser("calibrate", help="camera calibration (Zhang, eye-to-hand)")
-    c.add_argument("action", choices=("intrinsics", "handeye"))
-    c.add_argument("--config", required=True)
+    c.add_argument(
+        "action", choices=("intrinsics", "handeye"),
+        help="intrinsics (Zhang, checkerboard views) or handeye (eye-to-hand)",
+    )  # fmt: skip
+    c.add_argument("--config", required=True, help="cell config (TOML)")
     c.add_argument("--sim", action="store_true", help="render the views in the simulated cell")
     c.add_argument(
         "--views-dir",
@@ -89,9 +92,9 @@ def add_ops_commands(sub: Any) -> None:
     c.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("plan", help="planning ahead of production")
-    ps = p.add_subparsers(dest="plan_cmd", required=True)
+    ps = p.add_subparsers(dest="plan_cmd", required=True, metavar="PLAN")
     pl = ps.add_parser("logs", help="optimise the grasps of every log, store them by log_id")
-    pl.add_argument("--config", required=True)
+    pl.add_argument("--config", required=True, help="cell config (TOML)")
     pl.add_argument("--run-dir", default=None, help="job store directory (default run.run_dir)")
     src = pl.add_mutually_exclusive_group()
     src.add_argument("--sim", action="store_true", help="the simulated scene's logs (default)")

@@ -13,6 +13,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from controller.cliutil import add_json_option, print_result
+from controller.exitcodes import ExitCode
+
 
 def cmd_report(args: argparse.Namespace) -> int:
     """Write the report of a run directory."""
@@ -34,8 +37,8 @@ def cmd_report(args: argparse.Namespace) -> int:
         index = build_report(Path(args.run_dir), Path(args.out) if args.out else None, cfg)
     except ReportError as exc:
         print(f"cellctl report: {exc}", file=sys.stderr)
-        return 2
-    print(f"report written: {index}")
+        return ExitCode.USAGE
+    result: dict[str, Any] = {"report": str(index), "summary": str(index.parent / "summary.json")}
     if args.readme or args.update_readme:
         summary = json.loads((index.parent / "summary.json").read_text(encoding="utf-8"))
         benches = []
@@ -46,7 +49,7 @@ def cmd_report(args: argparse.Namespace) -> int:
             except (OSError, ValueError) as exc:
                 print(f"cellctl report: --bench {b}: no readable bench.json ({exc})",
                       file=sys.stderr)  # fmt: skip
-                return 2
+                return ExitCode.USAGE
         table = readme_results_table([bench_measured(benches), summary])
         if args.readme:
             print(table, end="")
@@ -56,9 +59,11 @@ def cmd_report(args: argparse.Namespace) -> int:
             except (OSError, ValueError) as exc:
                 print(f"cellctl report: --update-readme {args.update_readme}: {exc}",
                       file=sys.stderr)  # fmt: skip
-                return 2
+                return ExitCode.USAGE
             print(f"results table written into {args.update_readme}")
-    return 0
+            result["readme"] = args.update_readme
+    print_result(result, args.json, f"report written: {index}")
+    return ExitCode.OK
 
 
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
@@ -77,6 +82,7 @@ def replace_results_block(readme: Path, table: str) -> None:
 
 
 def add_report_command(sub: Any) -> None:
+    """Register ``cellctl report``."""
     p = sub.add_parser("report", help="HTML report with plots of a run directory")
     p.add_argument("run_dir", help="the run directory (jobs.sqlite, logs/)")
     p.add_argument("--out", default=None, help="output folder (default RUN_DIR/report)")
@@ -96,4 +102,5 @@ def add_report_command(sub: Any) -> None:
         "--update-readme", default=None, metavar="README",
         help="write the table between the results markers of this file",
     )  # fmt: skip
+    add_json_option(p)
     p.set_defaults(func=cmd_report)

@@ -41,6 +41,8 @@ class RunSection:
     hold_s: float = field(default=0.0, metadata={"min": 0.0, "max": 60.0, "unit": "s"})
     # How often the tool cell's carry reads the gripper as the arm moves (0: at the end).
     grip_watch_period_s: float = field(default=0.02, metadata={"min": 0.0, "max": 1.0, "unit": "s"})
+    # Every command's default run directory (``controller.cliutil``): run, status, estop,
+    # jobs, tail, selfcheck, plan logs, calibrate.
     run_dir: Path = Path("runs/default")
 
 
@@ -48,6 +50,8 @@ class RunSection:
 class LoggingSection:
     """JSON-lines log files with size-based rotation."""
 
+    # Relative to the run directory (an absolute path stays as it is): the logs of a run
+    # are RUN_DIR/logs, where ``tail`` and ``report RUN_DIR`` read them.
     dir: Path = Path("logs")
     file_name: str = "cellctl.jsonl"
     max_bytes: int = field(default=5_000_000, metadata={"min": 1_000, "unit": "bytes"})

@@ -5,9 +5,13 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import structlog
+
 from controller.jobs import JobRecord, JobStore
 from states.faults import Fault, FaultCause
 from states.services import JobInfo, JobStatus, Target, WorkDone
+
+log = structlog.get_logger()
 
 RETRY_BLOCKED_MAX = 4  # skips of one log: it may take that many neighbours to clear
 
@@ -75,8 +79,11 @@ class JobBook:
         """Make a pending job active, bound to ``target`` if found; the job's hint follows
         the object (a failed attempt may have pushed it)."""
         if target is None:
-            return self._job(self.store.activate(job_id, None))
-        return self._job(self.store.activate(job_id, target.key, _hint(target)))
+            job = self._job(self.store.activate(job_id, None))
+        else:
+            job = self._job(self.store.activate(job_id, target.key, _hint(target)))
+        log.info("job_started", job_id=job.id, label=job.label, attempts=job.attempts)
+        return job
 
     def finish(
         self,
@@ -95,6 +102,7 @@ class JobBook:
             fault=fault or None,
         )
         self._finished += 1
+        self._log_finished(job_id)
 
     def begin_release(self, job_id: int) -> None:
         """The release intent, committed before the jaws open."""
@@ -104,6 +112,17 @@ class JobBook:
         """Book a begun release done (its tool has left the jaws)."""
         self.store.complete_release(job_id, note)
         self._finished += 1
+        self._log_finished(job_id)
+
+    def _log_finished(self, job_id: int) -> None:
+        rec = self.store.get(job_id)
+        log.info(
+            "job_finished",
+            job_id=job_id,
+            label=rec.label,
+            status=str(rec.status.value),
+            cycle_time_s=rec.cycle_time_s,
+        )
 
     def abandon_release(self, job_id: int) -> None:
         """Forget a begun release (the tool is still held)."""

@@ -12,6 +12,7 @@ import logging
 import logging.handlers
 import sys
 import threading
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -56,8 +57,13 @@ def configure_logging(
     backups: int = 5,
     level: str = "info",
     console: bool | None = None,
+    extra: Sequence[logging.Handler] = (),
 ) -> Path:
-    """Send structlog JSON lines to ``log_dir/file_name`` (rotated); returns the file path."""
+    """Send structlog JSON lines to ``log_dir/file_name`` (rotated); returns the file path.
+
+    ``console``: every line rendered on stderr too (default: when stderr is a terminal);
+    ``extra``: further handlers (``cellctl run``'s ``controller.console.ConsoleHandler``).
+    """
     log_dir.mkdir(parents=True, exist_ok=True)
     path = log_dir / file_name
     root = logging.getLogger("cellctl")
@@ -97,6 +103,7 @@ def configure_logging(
             )
         )
         _handlers.append(console_handler)
+    _handlers.extend(extra)
     for h in _handlers:
         root.addHandler(h)
     root.setLevel(level.upper())

@@ -17,6 +17,7 @@ import structlog
 
 from common.errors import CellError
 from controller.config import CellConfig
+from controller.console import ConsoleHandler, ConsoleMode
 from controller.control import ControlServer
 from controller.jobbook import JobBook
 from controller.jobs import JobStore
@@ -37,7 +38,8 @@ class RunOptions:
     run_dir: Path
     sim: bool
     max_jobs: int | None
-    log_dir: Path | None = None
+    log_dir: Path | None = None  # default: RUN_DIR/<logging.dir>
+    console: ConsoleMode = ConsoleMode.QUIET  # cellctl run: a line per state change and job
 
 
 @dataclass(frozen=True)
@@ -125,11 +127,13 @@ def _run_locked(
 ) -> RunSummary:
     run_dir = opts.run_dir
     configure_logging(
-        opts.log_dir or cfg.logging.dir,
+        opts.log_dir or run_dir / cfg.logging.dir,
         cfg.logging.file_name,
         cfg.logging.max_bytes,
         cfg.logging.backups,
         cfg.logging.level,
+        console=False,
+        extra=() if opts.console is ConsoleMode.QUIET else (ConsoleHandler(opts.console),),
     )
     CONTEXT.update(cell=cfg.cell.name, state="Init", job=None)
     store = JobStore(run_dir).open()

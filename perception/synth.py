@@ -194,7 +194,9 @@ def plan_jobs(
 
 def render_job(job: SceneJob) -> dict[str, str]:
     """Render one scene, write its image and label file, return its conditions row."""
-    import pybullet as pb
+    from common.quiet import import_pybullet
+
+    pb = import_pybullet()
     from pybullet_utils import bullet_client
 
     from drivers.sim.camera import SimCamera, SimCameraConfig

@@ -236,7 +236,9 @@ def _pybullet_min_distances(
     a: FloatArray, b: FloatArray, radii: FloatArray, boxes: tuple[Box, ...]
 ) -> tuple[FloatArray, float]:
     """Per-sample closest distance with pybullet getClosestPoints, and the wall time (s)."""
-    import pybullet as pb
+    from common.quiet import import_pybullet
+
+    pb = import_pybullet()
 
     cid = pb.connect(pb.DIRECT)
     try:

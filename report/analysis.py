@@ -667,7 +667,7 @@ def _summary(
 
 _RUN_T = "`cellctl run --sim --config config/tool_sorting.toml --run-dir R && cellctl report R`"
 _RUN_L = "`cellctl run --sim --config config/log_milling.toml --run-dir R && cellctl report R`"
-_EVAL = "`cellctl eval --weights W --data D --json` (eval_*.json beside W)"
+_EVAL = "`cellctl eval --weights W --data D --out E --json` (E/eval_*.json)"
 _ROWS: tuple[tuple[str, str, str, str, str], ...] = (
     # key, metric, paper, unit, command
     (

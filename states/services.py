@@ -27,6 +27,7 @@ class DeviceCheck:
     device: str
     ok: bool
     detail: str = ""
+    reachable: bool = True  # False: the device could not be connected at all
 
 
 class Devices(Protocol):

@@ -25,3 +25,9 @@ Entered through one door, ``controller.simwiring``; besides it only ``bench``, t
 synthetic-data generators (``perception.synth``, ``perception.synth_calibration``) and
 tests import this package (import-linter).
 """
+
+from common.quiet import import_pybullet
+
+# Every module of this package uses pybullet; importing it here, banner silenced, means the
+# controller's console (and a spawned sim host child's inherited stdout) never shows it.
+import_pybullet()

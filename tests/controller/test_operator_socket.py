@@ -82,7 +82,8 @@ def test_operator_commands_on_a_running_controller(sock_dir: Path) -> None:
 
 
 def test_commands_without_controller_are_one_line(tmp_path: Path) -> None:
-    """With no controller running, ``cellctl status`` says so in one line and exits 1."""
+    """With no controller running, ``cellctl status`` says so in one line and exits 3
+    (the controller unreachable)."""
     proc = subprocess.run(
         [CELLCTL, "status", "--run-dir", str(tmp_path)],
         capture_output=True,
@@ -91,7 +92,7 @@ def test_commands_without_controller_are_one_line(tmp_path: Path) -> None:
         env=ENV,
         check=False,
     )
-    assert proc.returncode == 1
+    assert proc.returncode == 3
     assert "no controller running" in proc.stderr
     assert "Traceback" not in proc.stderr
 

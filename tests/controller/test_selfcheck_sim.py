@@ -47,10 +47,11 @@ def test_table_has_one_aligned_row_per_device() -> None:
 
 
 def test_real_cell_without_hardware_says_so_in_one_line_each(tmp_path: Path) -> None:
-    """Without an arm, a serial port or a RealSense each device fails in one line, no traceback."""
+    """Without an arm, a serial port or a RealSense each device fails in one line, no
+    traceback, and the exit status is 3 (a device unreachable)."""
     res = _cellctl("selfcheck", "--config", str(ROOT / "config" / "tool_sorting.toml"),
                    "--timeout-s", "2", "--log-dir", str(tmp_path))  # fmt: skip
-    assert res.returncode == 1
+    assert res.returncode == 3
     assert "Traceback" not in res.stdout + res.stderr
     rows = {ln.split("|")[0].strip(): ln for ln in res.stdout.splitlines() if "|" in ln}
     assert set(rows) == {"device", "aubo", "finray", "camera"}

@@ -1,0 +1,230 @@
+"""``cellctl`` as an operator meets it: exit codes, ``--version``, help on every option,
+``--json`` wherever a command reports, one run directory and log location, ``eval --out``
+and the console lines of ``cellctl run``."""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import logging
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import CELLCTL, ENV, REPO, cell_toml
+
+from common.errors import (
+    ConfigError,
+    ControlError,
+    DatasetError,
+    DeviceUnavailable,
+    DriverProtocolError,
+    DriverTimeout,
+    UsageError,
+)
+from controller import cli, commands
+from controller.cliutil import DEFAULT_CONFIG, log_dir_of, run_dir_of
+from controller.config import load_config
+from controller.console import ConsoleHandler, ConsoleMode, format_event
+from controller.exitcodes import EXIT_CODES_TEXT, ExitCode, for_error
+
+
+def _cellctl(
+    *args: str, cwd: Path = REPO, timeout: float = 120
+) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [CELLCTL, *args], capture_output=True, text=True, timeout=timeout, env=ENV, cwd=cwd,
+        check=False,
+    )  # fmt: skip
+
+
+def _subparsers(p: argparse.ArgumentParser, path: str = "cellctl") -> list[tuple[str, Any]]:
+    out = [(path, p)]
+    for action in p._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sp in action.choices.items():
+                out += _subparsers(sp, f"{path} {name}")
+    return out
+
+
+def _leaves() -> dict[str, argparse.ArgumentParser]:
+    """Every command that runs something (no further subcommands), by its full name."""
+    leaves = {}
+    for name, p in _subparsers(cli.build_parser()):
+        if not any(isinstance(a, argparse._SubParsersAction) for a in p._actions):
+            leaves[name] = p
+    return leaves
+
+
+def test_every_option_of_every_command_has_help_text() -> None:
+    """No option or positional of any subcommand is left without a help string."""
+    missing = [
+        f"{name}: {'/'.join(a.option_strings) or a.dest}"
+        for name, p in _subparsers(cli.build_parser())
+        for a in p._actions
+        if not isinstance(a, argparse._SubParsersAction) and not (a.help or "").strip()
+    ]
+    assert missing == []
+
+
+REPORTING = (
+    "run", "status", "jobs", "selfcheck", "device", "dataset synth", "train", "eval",
+    "report", "calibrate", "plan logs", "bench cell", "bench estop", "bench rsi",
+    "bench trajectory", "bench perception", "bench localize",
+)  # fmt: skip
+
+
+@pytest.mark.parametrize("command", REPORTING)
+def test_every_reporting_command_has_json(command: str) -> None:
+    """Each command that reports a result takes ``--json``."""
+    p = _leaves()[f"cellctl {command}"]
+    assert any("--json" in a.option_strings for a in p._actions)
+
+
+def test_version_and_the_exit_code_table_in_help() -> None:
+    """``--version`` names the package version; ``--help`` ends with the exit-code table,
+    which the README shows too."""
+    v = _cellctl("--version")
+    assert v.returncode == 0
+    assert v.stdout.startswith("cellctl ")
+    h = _cellctl("--help")
+    assert h.returncode == 0
+    for code in ExitCode:
+        assert f"  {int(code)} " in h.stdout
+    readme = (REPO / "README.md").read_text()
+    for line in EXIT_CODES_TEXT.splitlines()[1:]:
+        code, meaning = line.split(maxsplit=1)
+        assert f"| {code} | {meaning} |" in readme
+
+
+@pytest.mark.parametrize(
+    ("exc", "code"),
+    [
+        (ConfigError("f.toml", "run.hold_s", "seconds"), ExitCode.USAGE),
+        (UsageError("--deg", "six angles"), ExitCode.USAGE),
+        (DatasetError("bad", Path("data.yaml")), ExitCode.USAGE),
+        (DeviceUnavailable("refused", "aubo"), ExitCode.UNREACHABLE),
+        (DriverTimeout("silent", "kuka", 2.0), ExitCode.UNREACHABLE),
+        (ControlError("no controller running"), ExitCode.UNREACHABLE),
+        (DriverProtocolError("garbage", "aubo", b"x"), ExitCode.FAILED),
+    ],
+)
+def test_errors_map_onto_the_table(exc: Exception, code: ExitCode) -> None:
+    """Each kind of error has its one exit status."""
+    assert for_error(exc) is code  # type: ignore[arg-type]
+
+
+def test_usage_and_missing_things_exit_2_or_3_in_one_line(tmp_path: Path) -> None:
+    """A run dir with no job store is usage (2); no controller is unreachable (3); a bad
+    option is usage (2); none prints a traceback."""
+    jobs = _cellctl("jobs", "--run-dir", str(tmp_path))
+    assert jobs.returncode == 2
+    assert "no job store" in jobs.stderr
+    status = _cellctl("status", "--run-dir", str(tmp_path))
+    assert status.returncode == 3
+    bad = _cellctl("run", "--max-jobs", "many")
+    assert bad.returncode == 2
+    missing = _cellctl("run", "--config", str(tmp_path / "nope.toml"))
+    assert missing.returncode == 2
+    assert "config error" in missing.stderr
+    for p in (jobs, status, bad, missing):
+        assert "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("command", ["run", "status", "estop", "jobs", "tail", "selfcheck"])
+def test_one_default_run_directory(command: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without ``--run-dir`` every command resolves the same run directory: the default
+    config's ``run.run_dir``."""
+    monkeypatch.chdir(REPO)
+    args = cli.build_parser().parse_args([command])
+    assert run_dir_of(args) == load_config(DEFAULT_CONFIG).run.run_dir
+
+
+def test_run_dir_follows_config_and_falls_back(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``--config`` names the run directory for the operator commands too; with no config
+    file around it is ``runs/default``."""
+    monkeypatch.chdir(REPO)
+    args = cli.build_parser().parse_args(["status", "--config", "config/log_milling.toml"])
+    assert run_dir_of(args) == Path("runs/log_milling")
+    monkeypatch.chdir(tmp_path)
+    assert run_dir_of(cli.build_parser().parse_args(["jobs"])) == Path("runs/default")
+    assert log_dir_of(Path("runs/x")) == Path("runs/x/logs")
+
+
+def test_run_console_lines_log_in_run_dir_then_tail_and_jobs(tmp_path: Path) -> None:
+    """``cellctl run`` prints a line per state change and per job, the JSON log lands in
+    RUN_DIR/logs, where ``tail --run-dir`` reads it; ``--quiet`` prints nothing."""
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(cell_toml(n_objects=2))
+    run_dir = tmp_path / "run"
+    p = _cellctl("run", "--sim", "--config", str(cfg), "--run-dir", str(run_dir), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    lines = p.stdout.splitlines()
+    assert any(ln.endswith("Perceive") or "  Perceive" in ln for ln in lines)
+    assert sum(" started" in ln and "job " in ln for ln in lines) == 2
+    assert sum(" done" in ln and "job " in ln for ln in lines) == 2
+    assert "\x1b[" not in p.stdout  # not a terminal: no colour
+    assert "pybullet build time" not in p.stdout + p.stderr
+    assert "{" not in "".join(lines[:-6])  # no JSON log lines on the console
+    log = run_dir / "logs" / "cellctl.jsonl"
+    assert log.exists()
+    assert not (tmp_path / "logs").exists()
+    t = _cellctl("tail", "--run-dir", str(run_dir), "--event", "run_summary", cwd=tmp_path)
+    assert t.returncode == 0, t.stderr
+    assert "run_summary" in t.stdout
+    j = _cellctl("jobs", "--run-dir", str(run_dir), "--json", cwd=tmp_path)
+    assert json.loads(j.stdout.splitlines()[-1])["counts"]["done"] == 2
+    run2 = tmp_path / "run2"
+    q = _cellctl("run", "--sim", "--config", str(cfg), "--run-dir", str(run2), "--quiet")
+    assert q.returncode == 0, q.stderr
+    assert q.stdout == ""
+
+
+def test_console_handler_colours_on_a_terminal_and_is_silent_when_quiet() -> None:
+    """Shown events become one line (coloured in COLOR mode); others and QUIET print nothing."""
+    assert format_event({"event": "rsi_late_packet"}) is None
+    ev = {"event": "job_finished", "job_id": 3, "label": "drill", "status": "done"}
+    for mode, expect in ((ConsoleMode.COLOR, True), (ConsoleMode.PLAIN, False)):
+        buf = io.StringIO()
+        h = ConsoleHandler(mode, buf)
+        h.emit(logging.makeLogRecord({"msg": ev}))
+        assert "job 3 drill done" in buf.getvalue()
+        assert ("\x1b[" in buf.getvalue()) is expect
+    buf = io.StringIO()
+    ConsoleHandler(ConsoleMode.QUIET, buf).emit(logging.makeLogRecord({"msg": ev}))
+    assert buf.getvalue() == ""
+
+
+def test_eval_writes_under_runs_never_beside_the_weights(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without ``--out`` eval's outputs go to runs/eval/WEIGHTS-SPLIT; ``--out`` decides."""
+    seen: dict[str, Any] = {}
+
+    def fake_eval(
+        weights: Path, data: Path, split: str, json_out: bool, **kw: Any
+    ) -> dict[str, Any]:
+        seen.update(kw)
+        return {"ok": True}
+
+    monkeypatch.setattr("perception.evaluate.eval_main", fake_eval)
+    w = "perception/weights/ra-yolo-n_tools.pt"
+    assert cli.main(["eval", "--weights", w, "--data", "d/data.yaml"]) == 0
+    assert seen["out_dir"] == Path("runs/eval/ra-yolo-n_tools-test")
+    assert commands.default_eval_dir(Path(w), "val").parts[0] == "runs"
+    assert cli.main(["eval", "--weights", w, "--data", "d.yaml", "--out", "/tmp/e1"]) == 0
+    assert seen["out_dir"] == Path("/tmp/e1")
+
+
+def test_pybullet_is_imported_without_its_banner() -> None:
+    """Importing the simulator package prints nothing on stdout (the banner is silenced)."""
+    code = "import drivers.sim, sys; assert 'pybullet' in sys.modules"
+    p = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, env=ENV,
+        timeout=60, check=False,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert p.stdout == ""
