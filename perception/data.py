@@ -11,18 +11,19 @@ A label line is ``class cx cy w h`` (box, normalised to the image) or
 file means an image without objects; a malformed line raises ``DatasetError`` naming the
 file and line. For segmentation a box line stands for its rectangle polygon.
 
-``data.yaml`` (PyYAML is not a dependency) is read in this subset: ``key: value`` lines
-(``path``, ``train``, ``val``, ``test``, ``nc``), ``#`` comments, quoted or bare scalars,
-and ``names`` as an inline list ``[a, b]``, a block list (``- a``) or a block mapping
-(``0: a``). ``data.json`` holds the same keys as JSON. Split entries are image folders or
-``.txt`` lists of image paths, relative to ``path`` (itself relative to the file's folder),
-or to the file's folder when ``path`` is absent.
+``data.yaml`` is read with PyYAML (``yaml.safe_load``), so every form Ultralytics and
+CVAT export is accepted: ``names`` as a list (inline or block) or as an index mapping
+(``{0: drill}``, keys as integers or strings), ``nc`` optional, ``download:`` (a URL or a
+``|`` script block) and any other key ignored. ``data.json`` holds the same keys as JSON.
+``path`` is the dataset root, absolute or relative to the data file's folder (absent: that
+folder). ``train``, ``val`` and ``test`` are each an image folder, a ``.txt`` list of image
+paths, or a list of either, relative to the root or absolute; ``test`` may be empty.
 """
 
 from __future__ import annotations
 
 import json
-import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ import cv2
 import numpy as np
 import structlog
 import torch
+import yaml
 from numpy.typing import NDArray
 from torch.utils.data import Dataset
 
@@ -60,7 +62,7 @@ class DatasetConfig:
 
     source: Path
     root: Path
-    splits: dict[str, Path]
+    splits: dict[str, tuple[Path, ...]]  # each split's folders or .txt lists, resolved
     names: tuple[str, ...]
 
     @property
@@ -69,60 +71,39 @@ class DatasetConfig:
         return len(self.names)
 
 
-def _scalar(text: str) -> str:
-    """Strip a trailing comment and quotes from a YAML scalar."""
-    text = text.strip()
-    if text[:1] in "\"'":
-        q = text[0]
-        end = text.find(q, 1)
-        return text[1:end] if end > 0 else text[1:]
-    return text.split(" #", 1)[0].split("\t#", 1)[0].strip()
+def _read_yaml(text: str, source: Path) -> dict[str, Any]:
+    """The top-level mapping of a data.yaml; a YAML error names the file and line."""
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark
+        line = mark.line + 1 if mark is not None else 0
+        raise DatasetError(f"invalid YAML: {exc.problem or exc}", source, line) from None
+    except yaml.YAMLError as exc:
+        raise DatasetError(f"invalid YAML: {exc}", source) from None
+    if raw is None:
+        raise DatasetError("empty data file", source)
+    if not isinstance(raw, dict):
+        raise DatasetError(f"expected a mapping at the top, got {type(raw).__name__}", source)
+    return raw
 
 
-def parse_simple_yaml(text: str, source: Path) -> dict[str, Any]:
-    """Parse the data.yaml subset described in the module docstring."""
-    out: dict[str, Any] = {}
-    current: str | None = None
-    for lineno, raw in enumerate(text.splitlines(), 1):
-        if not raw.strip() or raw.lstrip().startswith("#"):
-            continue
-        indented = raw[:1] in (" ", "\t")
-        line = raw.strip()
-        if indented or line.startswith("- "):
-            if current is None:
-                raise DatasetError("indented line outside a block", source, lineno)
-            if line.startswith("-"):
-                out.setdefault(current, []).append(_scalar(line[1:]))
-                continue
-            m = re.match(r"^([^:]+):\s*(.*)$", line)
-            if m is None:
-                raise DatasetError(f"expected 'key: value', got {line!r}", source, lineno)
-            block = out.setdefault(current, {})
-            if not isinstance(block, dict):
-                raise DatasetError("mixed list and mapping", source, lineno)
-            block[_scalar(m.group(1))] = _scalar(m.group(2))
-            continue
-        m = re.match(r"^([A-Za-z_][\w-]*)\s*:\s*(.*)$", line)
-        if m is None:
-            raise DatasetError(f"expected 'key: value', got {line!r}", source, lineno)
-        key, value = m.group(1), m.group(2).strip()
-        if not value or value.startswith("#"):
-            current = key
-            continue
-        current = None
-        if value.startswith("["):
-            inner = value[1 : value.rfind("]")] if "]" in value else None
-            if inner is None:
-                raise DatasetError(f"unclosed list for {key!r}", source, lineno)
-            out[key] = [_scalar(v) for v in inner.split(",") if v.strip()]
-        else:
-            out[key] = _scalar(value)
-    return out
+def _split_entries(raw: Any, key: str, root: Path, source: Path) -> tuple[Path, ...]:
+    """A split's folders / .txt lists, resolved against ``root``."""
+    items = raw if isinstance(raw, list) else [raw]
+    out = []
+    for item in items:
+        if not isinstance(item, str) or not item.strip():
+            raise DatasetError(f"{key!r} entries must be paths, got {item!r}", source)
+        out.append((root / item.strip()).resolve())
+    return tuple(out)
 
 
 def _names_from(raw: Any, source: Path) -> tuple[str, ...]:
     """Class names from a list or an index -> name mapping (indices 0..n-1)."""
     if isinstance(raw, list):
+        if not raw:
+            raise DatasetError("'names' is empty", source)
         return tuple(str(n) for n in raw)
     if isinstance(raw, dict):
         try:
@@ -147,29 +128,46 @@ def load_data_config(path: Path) -> DatasetConfig:
             raise DatasetError("no data.yaml or data.json in this folder", path)
     if not path.is_file():
         raise DatasetError("data file not found", path)
-    text = path.read_text(encoding="utf-8")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise DatasetError(f"not UTF-8 text (byte {exc.start})", path) from None
     if path.suffix == ".json":
         try:
             raw = json.loads(text)
         except json.JSONDecodeError as exc:
             raise DatasetError(f"invalid JSON: {exc.msg}", path, exc.lineno) from exc
+        if not isinstance(raw, dict):
+            raise DatasetError("expected a JSON object at the top", path)
     else:
-        raw = parse_simple_yaml(text, path)
+        raw = _read_yaml(text, path)
     if "names" not in raw:
         raise DatasetError("missing 'names'", path)
     names = _names_from(raw["names"], path)
-    if "nc" in raw and int(raw["nc"]) != len(names):
-        raise DatasetError(f"nc is {raw['nc']} but {len(names)} names are given", path)
+    nc = raw.get("nc")
+    if nc is not None:
+        if isinstance(nc, bool) or not isinstance(nc, int | str) or not str(nc).isdigit():
+            raise DatasetError(f"nc must be a whole number, got {nc!r}", path)
+        if int(nc) != len(names):
+            raise DatasetError(f"nc is {nc} but {len(names)} names are given", path)
     base = path.parent
-    root = (base / str(raw["path"])).resolve() if raw.get("path") else base.resolve()
-    splits = {k: root / str(raw[k]) for k in ("train", "val", "test") if raw.get(k)}
+    where = raw.get("path")
+    if where is not None and not isinstance(where, str):
+        raise DatasetError(f"'path' must be a folder, got {where!r}", path)
+    root = (base / where).resolve() if where else base.resolve()
+    splits = {
+        k: _split_entries(raw[k], k, root, path) for k in ("train", "val", "test") if raw.get(k)
+    }
     if "train" not in splits or "val" not in splits:
         raise DatasetError("'train' and 'val' are required", path)
     return DatasetConfig(source=path, root=root, splits=splits, names=names)
 
 
-def list_images(split: Path) -> list[Path]:
-    """Image files of a split folder (sorted) or of a ``.txt`` list."""
+def list_images(split: Path | Sequence[Path]) -> list[Path]:
+    """Image files of a split: a folder (sorted), a ``.txt`` list, or several of either
+    (in order)."""
+    if not isinstance(split, Path):
+        return [img for part in split for img in list_images(part)]
     if split.is_dir():
         return sorted(p for p in split.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
     if split.suffix == ".txt" and split.is_file():

@@ -53,8 +53,102 @@ def test_data_yaml_subset_forms(tmp_path: Path, names_block: str) -> None:
     )
     cfg = load_data_config(src)
     assert cfg.names == ("drill", "hammer", "pliers")
-    assert cfg.splits["train"] == (tmp_path / "ds" / "images" / "train").resolve()
+    assert cfg.splits["train"] == ((tmp_path / "ds" / "images" / "train").resolve(),)
     assert "test" not in cfg.splits
+
+
+ULTRALYTICS = """\
+# Ultralytics YOLO, COCO8-style
+path: {root}  # dataset root dir
+train: images/train  # train images (relative to 'path')
+val: images/val
+test:  # test images (optional)
+
+# Classes
+names:
+  0: drill
+  1: hammer
+  2: pliers
+
+# Download script/URL (optional)
+download: |
+  from pathlib import Path
+  dir = Path(yaml['path'])  # dataset root dir
+  url = 'https://example.invalid/'
+  for f in ['a.zip', 'b.zip']:
+      print(url + f)
+"""
+
+CVAT = """\
+names:
+  0: drill
+  1: hammer
+  2: pliers
+path: .
+train: train.txt
+val: [images/val, images/val2]
+test: images/test
+"""
+
+
+def _images(root: Path, split: str, n: int) -> list[Path]:
+    out = []
+    for i in range(n):
+        img = root / "images" / split / f"{split}_{i}.png"
+        img.parent.mkdir(parents=True, exist_ok=True)
+        img.write_bytes(b"")
+        out.append(img)
+    return out
+
+
+def test_ultralytics_export_absolute_path_mapping_names_and_download_block(
+    tmp_path: Path,
+) -> None:
+    """An Ultralytics data.yaml (absolute ``path``, ``{0: drill}`` names, an empty ``test``,
+    a ``download: |`` script block) loads, the block ignored."""
+    root = tmp_path / "datasets" / "tools8"
+    _images(root, "train", 2)
+    _images(root, "val", 1)
+    src = _write(tmp_path / "cfg" / "tools8.yaml", ULTRALYTICS.format(root=root))
+    cfg = load_data_config(src)
+    assert cfg.names == ("drill", "hammer", "pliers")
+    assert cfg.root == root.resolve()
+    assert "test" not in cfg.splits
+    assert len(list_images(cfg.splits["train"])) == 2
+
+
+def test_cvat_export_txt_list_split_list_and_relative_path(tmp_path: Path) -> None:
+    """A CVAT Ultralytics export (``path: .``, a train.txt of image paths, a val given as a
+    list of folders) resolves every split against the file's folder."""
+    root = tmp_path / "export"
+    train = _images(root, "train", 3)
+    _images(root, "val", 1)
+    _images(root, "val2", 2)
+    _images(root, "test", 1)
+    _write(root / "train.txt", "".join(f"images/train/{p.name}\n" for p in train))
+    cfg = load_data_config(_write(root / "data.yaml", CVAT))
+    assert cfg.splits["train"] == ((root / "train.txt").resolve(),)
+    assert [p.name for p in list_images(cfg.splits["train"])] == [p.name for p in train]
+    assert len(list_images(cfg.splits["val"])) == 3
+    assert len(list_images(cfg.splits["test"])) == 1
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("train: t\nval: v\nnames: [a, b\n", r"bad\.yaml:\d+: invalid YAML"),
+        ("- just\n- a list\n", "expected a mapping"),
+        ("train: t\nval: v\nnames:\n  0: a\n  2: c\n", "0..n-1"),
+        ("train: t\nval: v\nnc: many\nnames: [a]\n", "nc must be a whole number"),
+        ("train: [t, 3]\nval: v\nnames: [a]\n", "entries must be paths"),
+        ("", "empty data file"),
+    ],
+)
+def test_malformed_data_yaml_is_a_dataset_error(tmp_path: Path, text: str, match: str) -> None:
+    """Broken YAML, a non-mapping, gapped names, a bad nc or a non-path split each raise
+    DatasetError naming the file (and the line where YAML knows it)."""
+    with pytest.raises(DatasetError, match=match):
+        load_data_config(_write(tmp_path / "bad.yaml", text))
 
 
 def test_data_json_and_folder_lookup(tmp_path: Path) -> None:
@@ -65,7 +159,7 @@ def test_data_json_and_folder_lookup(tmp_path: Path) -> None:
     )
     cfg = load_data_config(tmp_path)
     assert cfg.names == ("log",)
-    assert cfg.splits["val"] == tmp_path.resolve() / "images" / "val"
+    assert cfg.splits["val"] == (tmp_path.resolve() / "images" / "val",)
 
 
 def test_data_yaml_errors_name_the_file(tmp_path: Path) -> None:
