@@ -58,6 +58,7 @@ from bench.score import (
     score_log_jobs,
     score_tool_scene,
 )
+from common.progress import progress_bar, write_above
 from controller.rundir import RunDirLock
 
 log = structlog.get_logger()
@@ -432,11 +433,11 @@ def _bench_cell_locked(args: argparse.Namespace, out: Path) -> dict[str, Any]:
             n_ok = sum(
                 bool(t.get("success", t.get("task_relevant"))) for t in res.get("trials", [])
             )
-            print(
+            write_above(
                 f"  scene seed {spec.seed}: {n_ok}/{len(res.get('trials', []))} ok, "
                 f"{res['wall_s']:.0f} s, injected {sum(res.get('injected', {}).values())}"
                 + (f", {res['error']}" if res.get("error") else ""),
-                flush=True,
+                file=sys.stdout,
             )
         return res
 
@@ -446,7 +447,10 @@ def _bench_cell_locked(args: argparse.Namespace, out: Path) -> dict[str, Any]:
     workers = max(int(args.workers), 1)
     scenes: list[dict[str, Any]] = []
     k = 0
-    with ThreadPoolExecutor(max_workers=workers) as pool:
+    show = not (args.json or getattr(args, "no_progress", False))
+    unit = "tools" if args.cell == "tools" else "logs"
+    bar = progress_bar(wanted, f"bench cell {args.cell}", unit, enabled=show)
+    with bar, ThreadPoolExecutor(max_workers=workers) as pool:
         running: dict[Any, int] = {}
         while True:
             have = sum(len(s.get("trials", [])) for s in scenes)
@@ -462,6 +466,7 @@ def _bench_cell_locked(args: argparse.Namespace, out: Path) -> dict[str, Any]:
             for fut in done_f:
                 running.pop(fut)
                 scenes.append(fut.result())
+                bar.update(min(len(scenes[-1].get("trials", [])), wanted - bar.n))
     scenes.sort(key=lambda s: int(s["seed"]))
     res = aggregate(args.cell, scenes)
     res["scenario"] = args.scenario if args.cell == "tools" else None

@@ -29,6 +29,7 @@ from controller.console import ConsoleMode
 from controller.control import COMMANDS, send_command
 from controller.exitcodes import EXIT_CODES_TEXT, ExitCode, for_error
 from controller.jobs import JobStore
+from controller.logs import configure_command_logging
 from controller.machine import mermaid
 from controller.tail import LogFilter, parse_since, tail_main
 
@@ -230,6 +231,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         func: Handler = args.func
+        configure_command_logging()  # `run` and `selfcheck` set up their log files over it
         return int(func(args))
     except CellError as exc:
         code = for_error(exc)

@@ -40,7 +40,9 @@ def cmd_dataset_synth(args: argparse.Namespace) -> int:
         raise UsageError(
             "--imgsz", f"expected WIDTHxHEIGHT, e.g. 640x480, got {args.imgsz!r}"
         ) from None
-    data = synth_main(args.cell, args.n, args.seed, Path(args.out), (w, h))
+    data = synth_main(
+        args.cell, args.n, args.seed, Path(args.out), (w, h), progress=not args.no_progress
+    )
     res = {"data": str(data), "cell": args.cell, "n": args.n, "seed": args.seed}
     print_result(res, args.json, f"dataset written: {data}")
     return 0
@@ -64,6 +66,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         seed=args.seed,
         workers=args.workers,
         nominal_batch=args.nominal_batch,
+        progress=not args.no_progress,
     )
     res = {"best_weights": str(best), "data": args.data, "model": args.model, "epochs": args.epochs}
     print_result(res, args.json, f"best weights: {best}")
@@ -286,6 +289,7 @@ def add_commands(sub: Any) -> None:
     sy.add_argument("--seed", type=int, default=0, help="the first scene's seed")
     sy.add_argument("--out", required=True, help="dataset folder (data.yaml, images, labels)")
     sy.add_argument("--imgsz", default="640x480", help="WIDTHxHEIGHT")
+    sy.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_json_option(sy)
     sy.set_defaults(func=cmd_dataset_synth)
 
@@ -311,6 +315,7 @@ def add_commands(sub: Any) -> None:
         default=None,
         help="accumulate gradients to this batch before a step (default 64)",
     )
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_json_option(tr)
     tr.set_defaults(func=cmd_train)
 

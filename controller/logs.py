@@ -8,6 +8,7 @@ size; on a terminal a readable console rendering goes to stderr as well.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import logging.handlers
 import sys
@@ -137,3 +138,57 @@ def shutdown_logging() -> None:
         root.removeHandler(h)
         h.close()
     _handlers.clear()
+
+
+class _BarSafeHandler(logging.Handler):
+    """Writes each line to stderr through ``tqdm.write``: above a progress bar, never
+    through it."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        """Print one formatted line."""
+        from common.progress import write_above
+
+        with contextlib.suppress(OSError, ValueError):
+            write_above(self.format(record))
+
+
+def configure_command_logging(level: str = "warning") -> None:
+    """The log of a command that keeps no log file (``dataset synth``, ``train``, ``bench``,
+    ``plan logs``, ...): warnings and errors as readable lines on stderr, above any progress
+    bar; nothing below ``level`` (structlog's unconfigured default would print every debug
+    line on stdout). ``cellctl run`` and ``selfcheck`` replace it with ``configure_logging``.
+    """
+    root = logging.getLogger("cellctl")
+    for h in _handlers:
+        root.removeHandler(h)
+        h.close()
+    _handlers.clear()
+    shared: list[Any] = [
+        structlog.stdlib.add_log_level,
+        structlog.processors.TimeStamper(fmt="%H:%M:%S", utc=False, key="ts"),
+        structlog.processors.format_exc_info,
+    ]
+    handler = _BarSafeHandler()
+    handler.setFormatter(
+        structlog.stdlib.ProcessorFormatter(
+            processors=[
+                structlog.stdlib.ProcessorFormatter.remove_processors_meta,
+                structlog.dev.ConsoleRenderer(colors=False),
+            ],
+            foreign_pre_chain=shared,
+        )
+    )
+    _handlers.append(handler)
+    root.addHandler(handler)
+    root.setLevel(level.upper())
+    root.propagate = False
+    structlog.configure(
+        processors=[
+            structlog.stdlib.filter_by_level,
+            *shared,
+            structlog.stdlib.ProcessorFormatter.wrap_for_formatter,
+        ],
+        logger_factory=_CellLoggerFactory(),
+        wrapper_class=structlog.stdlib.BoundLogger,
+        cache_logger_on_first_use=False,
+    )

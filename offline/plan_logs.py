@@ -32,7 +32,6 @@ Config: ``[planning.log_grasp]`` (``weights``, ``n_candidates``, ``check_reach``
 from __future__ import annotations
 
 import json
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -43,6 +42,7 @@ import structlog
 
 from cells.log_localiser import LogSource
 from common.errors import ConfigError, PlanningError
+from common.progress import progress_bar
 from controller.config import CellConfig, load_section
 from controller.jobs import JobStore
 from planning.log_grasp import (
@@ -271,17 +271,32 @@ class PlanLogsResult:
 ProgressFactory = Callable[[str, int], tuple[Progress, Callable[[], None]]]
 
 
-def tqdm_progress(log_id: str, n_gen: int) -> tuple[Progress, Callable[[], None]]:
-    """A tqdm bar over the generations of one log (on stderr, hidden when not a TTY)."""
-    from tqdm import tqdm
+class OneBar:
+    """One progress bar over every log's generations (``ProgressFactory``): total and ETA
+    cover the whole catalogue, not one log at a time."""
 
-    bar = tqdm(total=n_gen, desc=log_id, unit="gen", file=sys.stderr, leave=False, disable=None)
+    def __init__(self, n_logs: int, n_gen: int, enabled: bool = True) -> None:
+        self.n_gen = n_gen
+        self.bar = progress_bar(n_logs * n_gen, "plan logs", "gen", enabled=enabled)
+        self._base = 0
 
-    def update(gen: int, total: int) -> None:
-        bar.total = total
-        bar.update(gen - bar.n)
+    def __call__(self, log_id: str, n_gen: int) -> tuple[Progress, Callable[[], None]]:
+        """The update callback of one log and what to call when it ends."""
+        base = self._base
+        self.bar.set_description(f"plan logs ({log_id})")
 
-    return update, bar.close
+        def update(gen: int, total: int) -> None:
+            self.bar.update(base + min(gen, self.n_gen) - self.bar.n)
+
+        def close() -> None:
+            self._base = base + self.n_gen
+            self.bar.update(self._base - self.bar.n)
+
+        return update, close
+
+    def close(self) -> None:
+        """Close the bar."""
+        self.bar.close()
 
 
 def plan_logs(
@@ -360,5 +375,11 @@ def plan_logs_main(
     sources = sources[:max_logs] if max_logs is not None else sources
     where = run_dir or cfg.run.run_dir
     with JobStore(where) as store:
-        rows = plan_logs(sources, store, grasp_cfg, replan_all, tqdm_progress if progress else None)
+        done = set() if replan_all else set(store.log_plans())
+        todo = sum(1 for s in sources if s.log_id not in done)
+        bar = OneBar(todo, grasp_cfg.moead.n_gen, enabled=progress)
+        try:
+            rows = plan_logs(sources, store, grasp_cfg, replan_all, bar)
+        finally:
+            bar.close()
     return PlanLogsResult(what, where, rows)

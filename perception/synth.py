@@ -194,6 +194,13 @@ def plan_jobs(
 
 def render_job(job: SceneJob) -> dict[str, str]:
     """Render one scene, write its image and label file, return its conditions row."""
+    from common.quiet import c_stdout_silenced
+
+    with c_stdout_silenced():  # pybullet prints from C (the banner, argv[0]=)
+        return _render_job(job)
+
+
+def _render_job(job: SceneJob) -> dict[str, str]:
     from common.quiet import import_pybullet
 
     pb = import_pybullet()
@@ -269,6 +276,7 @@ def synth_main(
     config: SynthConfig | None = None,
     workers: int = 0,
     labels: str | None = None,
+    progress: bool = True,
 ) -> Path:
     """Render ``n`` labelled scenes of ``cell`` ('tools' or 'logs') into ``out``; returns data.yaml.
 
@@ -292,9 +300,9 @@ def synth_main(
     _make_dirs(out)
     names = CLASS_NAMES if cell == "tools" else ("log",)
     jobs = plan_jobs(cell, n, seed, out, imgsz, sc, ballast, lighting, kind)
-    from tqdm import tqdm
+    from common.progress import progress_bar
 
-    bar = tqdm(total=n, desc=f"render {cell}", unit="img")
+    bar = progress_bar(n, f"dataset synth {cell}", "img", enabled=progress)
     rows: list[dict[str, str]] = []
     if workers > 0:
         from concurrent.futures import ProcessPoolExecutor

@@ -35,9 +35,9 @@ import torch.distributed as dist
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, DistributedSampler
-from tqdm import tqdm
 
 from common.errors import PerceptionError
+from common.progress import progress_bar
 from perception.augment import AugmentConfig
 from perception.data import Batch, Sample, YoloDataset, collate, list_images, load_data_config
 from perception.infer import WeightsMeta, save_weights
@@ -71,6 +71,7 @@ class TrainConfig:
     mosaic: bool = True
     seed: int = 0
     workers: int = 0
+    progress: bool = True  # one bar over the run on a terminal (cellctl train --no-progress)
     lr0: float = 0.01
     lrf: float = 0.01
     momentum: float = 0.937
@@ -297,6 +298,10 @@ def train(cfg: TrainConfig) -> Path:
             start_epoch=start_epoch,
         )
     last_opt_step = -1
+    # One bar over every batch of every epoch still to run: total and ETA for the whole run.
+    bar = progress_bar(
+        nb * (cfg.epochs - start_epoch), "train", "batch", enabled=di.main and cfg.progress
+    )
     optimizer.zero_grad()
     for epoch in range(start_epoch, cfg.epochs):
         t0 = time.monotonic()
@@ -309,15 +314,8 @@ def train(cfg: TrainConfig) -> Path:
             sampler.set_epoch(epoch)
         ddp.train()
         mean_items = torch.zeros(len(loss_names), device=di.device)
-        bar = tqdm(
-            enumerate(loader),
-            total=nb,
-            disable=not di.main,
-            desc=f"epoch {epoch + 1}/{cfg.epochs}",
-            leave=True,
-            file=sys.stderr,
-        )
-        for i, batch in bar:
+        bar.set_description(f"train (epoch {epoch + 1}/{cfg.epochs})")
+        for i, batch in enumerate(loader):
             assert isinstance(batch, Batch)
             ni = i + nb * epoch
             accumulate = accumulate_target
@@ -347,11 +345,11 @@ def train(cfg: TrainConfig) -> Path:
                 ema.update(_unwrap(ddp))
                 last_opt_step = ni
             mean_items = (mean_items * i + items) / (i + 1)
+            bar.update()
             if di.main:
                 bar.set_postfix(
                     {n: f"{v:.3f}" for n, v in zip(loss_names, mean_items.tolist(), strict=True)}
                 )
-        bar.close()
         lrs = [g["lr"] for g in optimizer.param_groups]
         with warnings.catch_warnings():
             # With accumulation to the nominal batch, a short epoch may hold no optimizer step.
@@ -394,6 +392,7 @@ def train(cfg: TrainConfig) -> Path:
             )
         if di.world > 1:
             dist.barrier()
+    bar.close()
     if di.main:
         _final_report(
             best_pt,
@@ -490,6 +489,7 @@ def train_main(
     seed: int = 0,
     workers: int = 0,
     nominal_batch: int | None = None,
+    progress: bool = True,
 ) -> Path:
     """Train ``model`` on ``data`` and return the best weights path (see module docstring).
 
@@ -511,6 +511,7 @@ def train_main(
         mosaic=mosaic,
         seed=seed,
         workers=workers,
+        progress=progress,
     )
     if nominal_batch is not None:
         cfg = dataclasses.replace(cfg, nominal_batch=nominal_batch)

@@ -51,6 +51,7 @@ from typing import Any
 import structlog
 
 from common.errors import DeviceUnavailable, DriverError, DriverTimeout
+from common.quiet import silence_c_stdout
 
 log = structlog.get_logger()
 
@@ -678,6 +679,7 @@ def _quiet_logging(level: str) -> None:
 def _child_main(conn: Any, config: SimHostConfig, work_dir: str) -> None:
     """Host process entry point: build, report the addresses, serve until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the controller decides when we stop
+    silence_c_stdout()  # pybullet's prints never reach the operator's console
     _quiet_logging(config.log_level)
     host = _Host(config, Path(work_dir))
     try:

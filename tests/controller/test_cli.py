@@ -228,3 +228,56 @@ def test_pybullet_is_imported_without_its_banner() -> None:
     )  # fmt: skip
     assert p.returncode == 0, p.stderr
     assert p.stdout == ""
+    assert p.stderr == ""
+
+
+def test_progress_bar_shows_total_and_eta_and_lines_stay_above_it() -> None:
+    """The shared bar prints n/total and an ETA; a line written meanwhile is a line of its own."""
+    from common.progress import progress_bar, write_above
+
+    buf = io.StringIO()
+    with progress_bar(4, "bench cell tools", "tools", file=buf, force=True) as bar:
+        bar.update(1)
+        write_above("  scene seed 1: 1/1 ok", file=buf)
+        bar.update(3)
+    text = buf.getvalue()
+    assert "4/4 tools" in text
+    assert "ETA" in text
+    assert "\n  scene seed 1: 1/1 ok\n" in text.replace("\r", "\n")
+    hidden = io.StringIO()
+    with progress_bar(4, "x", "img", file=hidden, enabled=False) as bar:
+        bar.update(4)
+    assert hidden.getvalue() == ""
+
+
+def test_dataset_synth_keeps_log_lines_and_banner_off_the_console(tmp_path: Path) -> None:
+    """``dataset synth`` prints its result (and ``--json`` line) only: no debug log lines,
+    no pybullet banner, no bar when stderr is not a terminal."""
+    p = _cellctl("dataset", "synth", "--cell", "tools", "--n", "2", "--out", str(tmp_path / "d"),
+                 "--json", cwd=tmp_path)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    out = p.stdout.splitlines()
+    assert len(out) == 2
+    assert json.loads(out[-1])["n"] == 2
+    assert p.stderr == ""
+
+
+def test_command_logging_shows_warnings_not_debug(capsys: pytest.CaptureFixture[str]) -> None:
+    """Commands without a log file print warnings on stderr and drop debug and info lines."""
+    import structlog
+
+    from controller.logs import configure_command_logging, shutdown_logging
+
+    configure_command_logging()
+    try:
+        log = structlog.get_logger()
+        log.debug("render_step_done")
+        log.info("synth_dataset_written")
+        log.warning("camera_frame_dropped", frame=3)
+    finally:
+        shutdown_logging()
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert "camera_frame_dropped" in err
+    assert "render_step_done" not in err
+    assert "synth_dataset_written" not in err
