@@ -4,6 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.cellctl-installed
+TORCH_CPU ?= torch==2.13.0+cpu
 # Each `make run` starts a fresh simulated scene, so it gets a fresh run directory too.
 RUN_DIR ?= runs/tool_sorting-$(shell date +%Y%m%d-%H%M%S)
 
@@ -12,8 +13,10 @@ RUN_DIR ?= runs/tool_sorting-$(shell date +%Y%m%d-%H%M%S)
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q "torch==2.13.0"
-	$(BIN)/python -m pip install -q -e ".[dev]"
+	# The CPU build of torch, by its local version: pip finds it among the machine's wheels
+	# (pip's find-links); a plain torch==2.13.0 could resolve to the CUDA build.
+	$(BIN)/python -m pip install -q "$(TORCH_CPU)"
+	$(BIN)/python -m pip install -q -e ".[dev,aubo]"
 	touch $(STAMP)
 
 install: $(STAMP)

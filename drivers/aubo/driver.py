@@ -58,9 +58,26 @@ _MC = "MotionControl"
 _QUICK_STOP = {"quick": True, "all_tasks": True}  # stopMove: the SDK's fastest stop
 
 
+def sdk_available() -> bool:
+    """Whether the vendor SDK (``pip install "cellctl[aubo]"``, CPython 3.11 only) imports."""
+    import importlib.util
+
+    return importlib.util.find_spec("pyaubo_sdk") is not None
+
+
 def make_link(config: AuboConfig) -> AuboLink:
-    """The link the config asks for."""
-    return SdkLink(config.name) if config.link == "sdk" else CodecLink(config.name)
+    """The link the config asks for; ``link = "sdk"`` without the SDK installed falls back
+    to our own codec (the same wire format), and says so in the log."""
+    if config.link == "codec":
+        return CodecLink(config.name)
+    if not sdk_available():
+        log.warning(
+            "aubo_sdk_missing_using_codec",
+            device=config.name,
+            hint='pip install "cellctl[aubo]" (CPython 3.11) for the vendor SDK',
+        )
+        return CodecLink(config.name)
+    return SdkLink(config.name)
 
 
 class AuboArm:
