@@ -30,6 +30,17 @@ def cmd_sim_scene(args: argparse.Namespace) -> int:
     return write_sim_scene(args.cell, args.scenario, args.seed, Path(args.out))
 
 
+def cmd_sim_urdf(args: argparse.Namespace) -> int:
+    """Write the robot and cell URDFs with meshes."""
+    from controller.simwiring import write_sim_urdf
+
+    robots, cell, n_meshes = write_sim_urdf(args.robot, Path(args.out))
+    res = {"robots": [str(r) for r in robots], "cell": str(cell), "meshes": n_meshes}
+    text = "\n".join([*(f"robot URDF: {r}" for r in robots), f"cell URDF:  {cell}"])
+    print_result(res, args.json, f"{text}\nmeshes: {n_meshes} STL files under {args.out}/meshes")
+    return 0
+
+
 def cmd_dataset_synth(args: argparse.Namespace) -> int:
     """Render a YOLO-layout dataset from the simulated cell."""
     from perception.synth import synth_main
@@ -280,6 +291,14 @@ def add_commands(sub: Any) -> None:
     sc.add_argument("--seed", type=int, default=0, help="scene seed")
     sc.add_argument("--out", required=True, help="output folder")
     sc.set_defaults(func=cmd_sim_scene)
+    su = ss.add_parser("urdf", help="write the robot and cell URDFs with their meshes")
+    su.add_argument(
+        "--robot", choices=("aubo_i5", "kr270"), required=True,
+        help="aubo_i5 (tool cell) or kr270 (both log-cell KUKAs: gripper and spindle)",
+    )  # fmt: skip
+    su.add_argument("--out", required=True, help="output folder (URDFs, meshes/)")
+    add_json_option(su)
+    su.set_defaults(func=cmd_sim_urdf)
 
     ds = sub.add_parser("dataset", help="datasets")
     dss = ds.add_subparsers(dest="dataset_cmd", required=True, metavar="DATASET")

@@ -480,3 +480,12 @@ def write_sim_scene(cell: str, scenario: str, seed: int, out: Path) -> int:
     from drivers.sim.scene_io import sim_scene_main
 
     return sim_scene_main(cell, scenario, seed, out)
+
+
+def write_sim_urdf(robot: str, out: Path) -> tuple[list[Path], Path, int]:
+    """``cellctl sim urdf``: the robot's URDF(s) with meshes and its cell's URDF in ``out``;
+    the robot files, the cell file and the number of meshes."""
+    from drivers.sim.urdf_export import export_robot
+
+    res = export_robot(robot, out)
+    return list(res.robots), res.cell, len(res.meshes)

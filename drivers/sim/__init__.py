@@ -2,7 +2,9 @@
 camera, and device emulators that speak the real wire protocols.
 
 - ``urdf``: URDF text generated from ``planning.robots`` (AUBO i5 + Fin Ray gripper,
-  KR 270 R2700 + rail dual gripper or spindle), cached under a content hash.
+  KR 270 R2700 + rail dual gripper or spindle), cached under a content hash;
+  ``urdf_export``: those robots and the cells as URDF files with STL meshes
+  (``cellctl sim urdf``).
 - ``layout``: frozen cell layouts (tool cell, log cell): robot bases, furniture, bins,
   stations, camera mounts; defaults for a sensible cell.
 - ``world``: ``SimWorld``, one pybullet DIRECT client per run with the robots and
