@@ -218,8 +218,14 @@ def rsi_config(
     vec = ("axiscorr_min_deg", "axiscorr_max_deg", "max_velocity_deg_s",
            "max_acceleration_deg_s2", "max_jerk_deg_s3",
            "joint_min_deg", "joint_max_deg")  # fmt: skip
-    kwargs: dict[str, Any] = {"name": entry.name, "robot_host": "127.0.0.1",
-                              "cycle_s": 0.004, "sentype": "ImFree"}  # fmt: skip
+    if "robot_host" not in table:
+        # No silent loopback default: the driver only answers datagrams from this address.
+        raise ConfigError(
+            entry.file,
+            f"devices.{entry.name}.robot_host",
+            "the robot controller's RSI address (an IP address; the driver answers no other)",
+        )
+    kwargs: dict[str, Any] = {"name": entry.name, "cycle_s": 0.004, "sentype": "ImFree"}
     for k, v in table.items():
         if k in vec:
             if not isinstance(v, list | tuple) or len(v) != 6:
