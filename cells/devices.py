@@ -357,25 +357,33 @@ class CellDevices:
     # -- Devices ---------------------------------------------------------------------------
     def connect_all(self, timeout_s: float) -> list[DeviceCheck]:
         """Connect every device within ``timeout_s``; one check per device."""
-        from drivers.kuka_rsi import KukaRsiDriver
-
         deadline = time.monotonic() + timeout_s
         checks = []
         for dev in self._all():
             name = self.name_of(dev)
-            left = max(deadline - time.monotonic(), 0.5)
             try:
-                if isinstance(dev, KukaRsiDriver):
-                    port = dev.listen(left)
-                    if self.overrides.on_rsi_listening is not None:
-                        self.overrides.on_rsi_listening(name, port)
-                    else:
-                        log.info("rsi_waiting_for_robot", device=name, port=port)
-                dev.connect(max(deadline - time.monotonic(), 0.5))
+                self._connect(dev, deadline)
                 checks.append(DeviceCheck(name, True, "connected"))
             except (DriverError, OSError) as exc:
                 checks.append(DeviceCheck(name, False, _one_line(exc), reachable=False))
         return checks
+
+    def connect_one(self, dev: Any, timeout_s: float) -> None:
+        """Connect one device as ``connect_all`` would (an RSI channel listens first and
+        tells the sim host's robot where); raises the driver's error."""
+        self._connect(dev, time.monotonic() + timeout_s)
+
+    def _connect(self, dev: Any, deadline: float) -> None:
+        from drivers.kuka_rsi import KukaRsiDriver
+
+        name = self.name_of(dev)
+        if isinstance(dev, KukaRsiDriver):
+            port = dev.listen(max(deadline - time.monotonic(), 0.5))
+            if self.overrides.on_rsi_listening is not None:
+                self.overrides.on_rsi_listening(name, port)
+            else:
+                log.info("rsi_waiting_for_robot", device=name, port=port)
+        dev.connect(max(deadline - time.monotonic(), 0.5))
 
     def self_check(self, timeout_s: float) -> list[DeviceCheck]:
         """Arm state, gripper open-close (when empty), one camera frame; ``timeout_s`` is

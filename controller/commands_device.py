@@ -84,7 +84,7 @@ def _device_action(args: argparse.Namespace) -> tuple[str, dict[str, Any], bool]
         timeout_s = float(args.timeout_s)
         if kind in ("aubo", "kuka_rsi"):
             arm = devices.arms[role]
-            arm.connect(timeout_s=timeout_s)
+            devices.connect_one(arm, timeout_s)
             if args.action == "status":
                 st = arm.status()
                 q_deg = _degs(st.q_rad)
@@ -108,7 +108,7 @@ def _device_action(args: argparse.Namespace) -> tuple[str, dict[str, Any], bool]
             return text, {**res, "joints_deg": _degs(q_now)}, mv.ok
         if kind in ("finray", "rail"):
             g = devices.grippers[role]
-            g.connect(timeout_s=timeout_s)
+            devices.connect_one(g, timeout_s)
             if args.action == "status":
                 gs = g.status()
                 text = (
