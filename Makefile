@@ -22,6 +22,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 run: $(STAMP)
+	@echo "run directory $(RUN_DIR): cellctl status|estop|jobs|tail --run-dir $(RUN_DIR)"
 	$(BIN)/cellctl run --sim --config config/tool_sorting.toml --max-jobs 10 --run-dir $(RUN_DIR)
 
 lint: $(STAMP)

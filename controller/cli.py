@@ -69,6 +69,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     summary = run_cell(cfg, opts, factory)
     print_result(summary.as_dict(), args.json, None if args.quiet else summary.text())
+    if summary.interrupted:
+        return ExitCode.INTERRUPTED
     return ExitCode.OK if summary.final_state == "Done" else ExitCode.FAILED
 
 

@@ -59,6 +59,7 @@ class RunSummary:
     sources: dict[str, str]
     visits: dict[str, int]
     run_dir: str
+    interrupted: bool = False  # SIGINT / SIGTERM ended it (cellctl run exits 130)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready."""
@@ -157,7 +158,10 @@ def _run_locked(
         if on_machine is not None:
             on_machine(machine, wiring)
 
+        signalled: list[bool] = []
+
         def interrupt() -> None:
+            signalled.append(True)
             services.devices.stop_all_now()
             machine.quit()
 
@@ -184,6 +188,7 @@ def _run_locked(
             sources=wiring.sources,
             visits=dict(machine.visits),
             run_dir=str(run_dir),
+            interrupted=bool(signalled),
         )
         log.info("run_summary", **summary.as_dict())
         return summary

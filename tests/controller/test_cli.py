@@ -281,3 +281,18 @@ def test_command_logging_shows_warnings_not_debug(capsys: pytest.CaptureFixture[
     assert "camera_frame_dropped" in err
     assert "render_step_done" not in err
     assert "synth_dataset_written" not in err
+
+
+def test_run_interrupted_by_sigint_exits_130(tmp_path: Path) -> None:
+    """Ctrl-C (SIGINT) stops a running ``cellctl run`` cleanly, with exit status 130."""
+    import signal
+
+    from ctlproc import live_controller, wait_for_socket
+
+    with live_controller(tmp_path, n_objects=50, motion_time_s=0.2) as proc:
+        wait_for_socket(tmp_path, proc)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert json.loads(out.strip().splitlines()[-1])["interrupted"] is True
+    assert "Traceback" not in err

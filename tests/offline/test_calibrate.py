@@ -54,10 +54,12 @@ def _calib_file(cell: Path) -> Path:
 
 
 def _err_line(capsys: pytest.CaptureFixture[str]) -> str:
+    """The one error line on stderr (warning log lines, ``[warning  ] ...``, may precede it)."""
     err = capsys.readouterr().err.strip()
     assert "Traceback" not in err
-    assert len(err.splitlines()) == 1, err
-    return err
+    lines = [ln for ln in err.splitlines() if not ln.startswith("[")]
+    assert len(lines) == 1, err
+    return lines[0]
 
 
 def test_sim_views_dir_has_images_poses_and_truth(sim_views: Path) -> None:
