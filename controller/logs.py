@@ -8,10 +8,12 @@ size; on a terminal a readable console rendering goes to stderr as well.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import logging.handlers
 import sys
 import threading
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -56,8 +58,13 @@ def configure_logging(
     backups: int = 5,
     level: str = "info",
     console: bool | None = None,
+    extra: Sequence[logging.Handler] = (),
 ) -> Path:
-    """Send structlog JSON lines to ``log_dir/file_name`` (rotated); returns the file path."""
+    """Send structlog JSON lines to ``log_dir/file_name`` (rotated); returns the file path.
+
+    ``console``: every line rendered on stderr too (default: when stderr is a terminal);
+    ``extra``: further handlers (``cellctl run``'s ``controller.console.ConsoleHandler``).
+    """
     log_dir.mkdir(parents=True, exist_ok=True)
     path = log_dir / file_name
     root = logging.getLogger("cellctl")
@@ -97,6 +104,7 @@ def configure_logging(
             )
         )
         _handlers.append(console_handler)
+    _handlers.extend(extra)
     for h in _handlers:
         root.addHandler(h)
     root.setLevel(level.upper())
@@ -130,3 +138,57 @@ def shutdown_logging() -> None:
         root.removeHandler(h)
         h.close()
     _handlers.clear()
+
+
+class _BarSafeHandler(logging.Handler):
+    """Writes each line to stderr through ``tqdm.write``: above a progress bar, never
+    through it."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        """Print one formatted line."""
+        from common.progress import write_above
+
+        with contextlib.suppress(OSError, ValueError):
+            write_above(self.format(record))
+
+
+def configure_command_logging(level: str = "warning") -> None:
+    """The log of a command that keeps no log file (``dataset synth``, ``train``, ``bench``,
+    ``plan logs``, ...): warnings and errors as readable lines on stderr, above any progress
+    bar; nothing below ``level`` (structlog's unconfigured default would print every debug
+    line on stdout). ``cellctl run`` and ``selfcheck`` replace it with ``configure_logging``.
+    """
+    root = logging.getLogger("cellctl")
+    for h in _handlers:
+        root.removeHandler(h)
+        h.close()
+    _handlers.clear()
+    shared: list[Any] = [
+        structlog.stdlib.add_log_level,
+        structlog.processors.TimeStamper(fmt="%H:%M:%S", utc=False, key="ts"),
+        structlog.processors.format_exc_info,
+    ]
+    handler = _BarSafeHandler()
+    handler.setFormatter(
+        structlog.stdlib.ProcessorFormatter(
+            processors=[
+                structlog.stdlib.ProcessorFormatter.remove_processors_meta,
+                structlog.dev.ConsoleRenderer(colors=False),
+            ],
+            foreign_pre_chain=shared,
+        )
+    )
+    _handlers.append(handler)
+    root.addHandler(handler)
+    root.setLevel(level.upper())
+    root.propagate = False
+    structlog.configure(
+        processors=[
+            structlog.stdlib.filter_by_level,
+            *shared,
+            structlog.stdlib.ProcessorFormatter.wrap_for_formatter,
+        ],
+        logger_factory=_CellLoggerFactory(),
+        wrapper_class=structlog.stdlib.BoundLogger,
+        cache_logger_on_first_use=False,
+    )
