@@ -74,6 +74,30 @@ def job_cause(job: Mapping[str, Any]) -> str:
     return str(cause) if cause else cause_of(job.get("last_fault"))
 
 
+def _rebind_done_to_delivered(
+    by_inst: dict[int, list[Mapping[str, Any]]],
+    labels: Mapping[int, str],
+    end: Mapping[int, Any],
+    bins: Mapping[str, Any],
+) -> None:
+    """Jobs are bound to tools by where the job last saw its object and where each tool
+    started; a tool pushed by a failed attempt (or dropped back by a slip) lies elsewhere,
+    and the job that then delivers it is bound to whatever tool started near there. The
+    world settles it: a done job whose bound tool is not in the job's bin, while a tool
+    of the job's class lies in that bin with no done job, delivered that tool."""
+    landed = {i: _bin_of(end[i], bins) if i in end else None for i in labels}
+    for i in sorted(by_inst):
+        for j in list(by_inst[i]):
+            if j["status"] != "done" or landed[i] == j["label"]:
+                continue
+            for k in sorted(labels):
+                if (k != i and labels[k] == j["label"] and landed[k] == j["label"]
+                        and not any(x["status"] == "done" for x in by_inst[k])):  # fmt: skip
+                    by_inst[i].remove(j)
+                    by_inst[k].append(j)
+                    break
+
+
 def score_tool_scene(
     initial: Mapping[str, Any],
     final: Mapping[str, Any],
@@ -115,6 +139,7 @@ def score_tool_scene(
                     and not any(x["status"] == "done" for x in by_inst[i])):  # fmt: skip
                 by_inst[i].append(j)
                 break
+    _rebind_done_to_delivered(by_inst, labels, end, bins)
     rows = []
     for i, label in sorted(labels.items()):
         js = by_inst[i]

@@ -75,8 +75,13 @@ class ToolPlannerConfig:
     hold_margin: float = 1.3
     min_accel_scale: float = 0.1
     bins_base_m: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
-    # A tool let go with the TCP this close (xy) to its bin's centre falls into it: the
-    # narrowest bin (pliers, 0.16 m inside) leaves 3 cm for the tool's grasp offset.
+    # A tool let go with the TCP over its bin's opening falls into it: each bin's opening
+    # as (half its radial length, half its width, its yaw), and the TCP this far inside
+    # the walls at least (a tool hangs off centre from the grasp). Without an opening, a
+    # TCP this close (xy) to the bin's centre: the narrowest bin (pliers, 0.16 m inside)
+    # leaves 3 cm for the grasp offset.
+    bin_openings_m: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
+    drop_margin_m: float = 0.03
     drop_radius_m: float = 0.05
     # In a heap: the open jaws' way down, their closing sweep and the gripper body keep
     # this far from every other object's measured points (``planning.tool_clearance``);
@@ -323,15 +328,25 @@ class ToolPlanner:
         )
 
     def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
-        """True when the picker's TCP at ``q_rad`` is over ``label``'s bin: within
-        ``drop_radius_m`` of its centre, and above it."""
+        """True when the picker's TCP at ``q_rad`` is over ``label``'s bin and above it:
+        inside its opening by ``drop_margin_m`` (``bin_openings_m``), else within
+        ``drop_radius_m`` of its centre."""
         cfg = self.config
         centre = self._grasp_cfg.bins_base_m.get(label)
         if role != cfg.picker_role or centre is None or len(q_rad) != 6:
             return False
         p = (self._robot.fk(np.asarray(q_rad, dtype=np.float64)) @ self._T_ft)[:3, 3]
-        return bool(math.hypot(p[0] - centre[0], p[1] - centre[1]) <= cfg.drop_radius_m
-                    and p[2] > centre[2])  # fmt: skip
+        if p[2] <= centre[2]:
+            return False
+        dx, dy = p[0] - centre[0], p[1] - centre[1]
+        opening = cfg.bin_openings_m.get(label)
+        if opening is None:
+            return math.hypot(dx, dy) <= cfg.drop_radius_m
+        half_l, half_w, yaw = opening
+        c, s = math.cos(yaw), math.sin(yaw)
+        along, across = c * dx + s * dy, -s * dx + c * dy
+        m = cfg.drop_margin_m
+        return bool(abs(along) <= half_l - m and abs(across) <= half_w - m)
 
     def _segment(self, s: Any, key: str, loaded_accel_scale: float) -> Segment:
         """A planned segment (``planning.tool_grasp.PlannedSegment``) as the picker's move:

@@ -254,7 +254,10 @@ def build_emulated_services(
     T_base_cam = T_base_cam_from(cfg)
     if cfg.cell.kind != "tools":
         return build_log_cell(cfg, run_dir, max_jobs, entries, T_base_cam, final_state, on_host)
-    pcfg = tool_planner_config(cfg, entries, sim_bin_tops(cfg))
+    layout = sim_tool_layout(cfg)
+    openings = {b.class_name: (b.size_m[0] / 2, b.size_m[1] / 2, b.pose.rpy_rad[2])
+                for b in layout.bins}  # fmt: skip
+    pcfg = tool_planner_config(cfg, entries, sim_bin_tops(cfg), openings)
     devices, host, camera = start_sim_devices(
         cfg,
         state_file=run_dir / SIM_STATE_FILE,

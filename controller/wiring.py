@@ -189,12 +189,29 @@ def _bin_tops(cfg: CellConfig) -> dict[str, tuple[float, float, float]]:
     return out
 
 
+def bin_openings(cfg: CellConfig) -> dict[str, tuple[float, float, float]]:
+    """Class → its bin's opening from ``[[layout.bins]]``: (half the outer length, half the
+    width, the yaw), for ``ToolPlannerConfig.bin_openings_m``; empty when a bin gives no
+    size (the planner then drops within a radius of the centre)."""
+    data, _ = raw_section(cfg, "layout")
+    out: dict[str, tuple[float, float, float]] = {}
+    for b in data.get("bins", []) if isinstance(data.get("bins"), list) else []:
+        try:
+            yaw = float(b.get("pose", {}).get("rpy_rad", [0.0, 0.0, 0.0])[2])
+            out[str(b["class_name"])] = (float(b["size_m"][0]) / 2, float(b["size_m"][1]) / 2, yaw)
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError):
+            continue  # _bin_tops names a malformed bin
+    return out
+
+
 def tool_planner_config(
     cfg: CellConfig,
     entries: list[DeviceEntry],
     bins_base_m: Mapping[str, tuple[float, float, float]],
+    openings_m: Mapping[str, tuple[float, float, float]] | None = None,
 ) -> ToolPlannerConfig:
-    """``ToolPlannerConfig`` from the devices (roles), the robot's home and the bins."""
+    """``ToolPlannerConfig`` from the devices (roles), the robot's home, the bins and their
+    openings (default: ``bin_openings`` of ``[[layout.bins]]``)."""
     from cells.tool_planner import ToolPlannerConfig
 
     robots = robots_table(cfg)
@@ -207,6 +224,7 @@ def tool_planner_config(
         "picker_role": picker.role,
         "gripper_role": gripper.role if gripper else "finray",
         "bins_base_m": dict(bins_base_m),
+        "bin_openings_m": dict(bin_openings(cfg) if openings_m is None else openings_m),
     }
     if home is not None:
         kw["home_rad"] = tuple(float(v) for v in home)

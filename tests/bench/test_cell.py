@@ -139,6 +139,26 @@ def test_a_done_job_opened_after_its_tool_moved_is_matched_by_its_bin() -> None:
     assert job_ledger(rows, jobs)["lost"] == 0
 
 
+def test_a_done_job_is_the_tools_it_delivered_not_the_one_that_started_near_it() -> None:
+    """A drill dropped back by a slip came to rest where a wrench had started; the drill
+    job that then delivered it is bound by position to the wrench. The drill lies in the
+    drill bin with no done job and the wrench lies on the bed: the job was the drill's
+    (found in scene 9711 of a fault run: the ledger had called it unbooked)."""
+    initial = {"labels": {"1": "wrench", "2": "drill"},
+               "poses": {"1": _T(0.5, -0.2), "2": _T(0.5, 0.3)}}  # fmt: skip
+    final = {"poses": {"1": _T(0.5, -0.2), "2": _T(-0.3, 0.5, 0.05)}, "hold_events": []}
+    jobs = [
+        _job(1, "drill", "skipped", (0.5, 0.3), "slip in Work_Transfer_Carry: lost"),
+        _job(2, "drill", "done", (0.5, -0.21)),
+    ]
+    rows = score_tool_scene(initial, final, BINS, jobs, {})
+    by = {r["instance"]: r for r in rows}
+    assert by[2]["success"]
+    assert by[2]["job_ids"] == [1, 2]
+    assert by[1]["job_ids"] == []
+    assert job_ledger(rows, jobs)["unbooked"] == 0
+
+
 def _line(ts: float, job: int, event: str, **kw: Any) -> dict[str, Any]:
     from datetime import UTC, datetime
 

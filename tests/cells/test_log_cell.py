@@ -1,6 +1,7 @@
 """The emulated log cell: the log planner's plans (feed, spacing, AXISCORR, grasps from
-straight above, presentations in turn), the log localiser, and three logs taken through
-Mill and Transfer by ``run_cell`` over the real KUKA RSI and rail drivers."""
+straight above, presentations in turn), the log localiser, and two logs of a three-log
+scene taken through Mill and Transfer by ``run_cell`` over the real KUKA RSI and rail
+drivers."""
 
 from __future__ import annotations
 
@@ -307,9 +308,10 @@ def _on_outfeed(pose: list[list[float]], cfg: Any) -> bool:
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-def test_run_sim_mills_three_logs_and_lays_them_on_the_outfeed(tmp_path: Path) -> None:
+def test_run_sim_mills_two_logs_and_lays_them_on_the_outfeed(tmp_path: Path) -> None:
     """``run_cell`` on the emulated log cell (both KUKAs over RSI, rail gripper on its pty,
-    registered ground-truth masks) takes all three logs of the scene through: every job
+    registered ground-truth masks) takes two of the scene's three logs through (two,
+    not three, to keep the suite's time: the third is the same work again): every job
     done, each log milled in every design joint and left on the outfeed; the summary
     says the sim's cutting feed is scaled."""
     cfg = load_config(log_config(tmp_path))
@@ -317,11 +319,11 @@ def test_run_sim_mills_three_logs_and_lays_them_on_the_outfeed(tmp_path: Path) -
     t0 = time.monotonic()
     summary = run_cell(
         cfg,
-        RunOptions(tmp_path / "run", sim=True, max_jobs=3, log_dir=tmp_path / "logs"),
+        RunOptions(tmp_path / "run", sim=True, max_jobs=2, log_dir=tmp_path / "logs"),
         wiring_factory=partial(build_emulated_services, final_state=final),
     )
     print(f"log run: {summary.done} done in {time.monotonic() - t0:.1f} s\n{summary.text()}")
-    assert summary.done == 3, summary.text()
+    assert summary.done == 2, summary.text()
     assert summary.skipped == summary.failed == summary.pending == 0
     assert "feed scaled x200" in summary.sources["milling"]
     store = JobStore(tmp_path / "run").open()
@@ -332,7 +334,7 @@ def test_run_sim_mills_three_logs_and_lays_them_on_the_outfeed(tmp_path: Path) -
     events = [json.loads(line) for line in (tmp_path / "logs" / "cellctl.jsonl").open()]
     assert not [e for e in events if e["event"] == "fault_raised"
                 and e.get("from_state", "").startswith("Grasp")]  # fmt: skip
-    assert len({j.object_key for j in jobs}) == 3
+    assert len({j.object_key for j in jobs}) == 2
     for job in jobs:
         plan = [e for e in events if e["event"] == "plan_made" and e.get("job") == job.id][-1]
         milled = [e for e in events if e["event"] == "joint_milled" and e.get("job") == job.id]

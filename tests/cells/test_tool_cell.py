@@ -154,6 +154,38 @@ def test_drops_into_is_true_only_over_the_tools_own_bin() -> None:
     assert not planner.drops_into("wrench", "milling", over_bin)
 
 
+def test_drops_into_reads_the_bins_opening_not_a_radius() -> None:
+    """With the bin's opening known (0.38 x 0.14 m, turned to face the robot), a TCP 8 cm
+    along the bin from its centre is over it (a 5 cm radius said no), 6 cm across it is
+    not (within 3 cm of the wall)."""
+    from planning.kinematics import AUBO_I5, invert_se3
+
+    planner, plan = _bar_plan("wrench")
+    centre = np.array([-0.33, -0.56])
+    yaw = math.atan2(centre[1], centre[0])
+    open_planner = ToolPlanner(
+        replace(planner.config, bin_openings_m={"wrench": (0.19, 0.07, yaw)})
+    )
+    q_over = np.asarray(plan.carry[-1].path.waypoints_rad[-1])
+    T_ft = open_planner._T_ft
+
+    def q_at(along: float, across: float) -> tuple[float, ...]:
+        T = AUBO_I5.fk(q_over) @ T_ft
+        T[:2, 3] = (
+            centre
+            + along * np.array([math.cos(yaw), math.sin(yaw)])
+            + across * np.array([-math.sin(yaw), math.cos(yaw)])
+        )
+        ik = AUBO_I5.ik(T @ invert_se3(T_ft), q_over)
+        assert ik.ok
+        return tuple(float(v) for v in ik.best_rad)
+
+    assert open_planner.drops_into("wrench", "picker", q_at(0.08, 0.0))
+    assert not planner.drops_into("wrench", "picker", q_at(0.08, 0.0))
+    assert not open_planner.drops_into("wrench", "picker", q_at(0.0, 0.06))
+    assert open_planner.drops_into("wrench", "picker", q_at(0.0, 0.03))
+
+
 def test_a_tool_held_at_start_up_is_carried_up_and_on_to_its_bin() -> None:
     """From wherever the arm stopped with a tool in the jaws: straight up, over the
     class's bin, down into it, slowly (the grip force is not known); no approach."""
