@@ -51,6 +51,10 @@ class RunState:
     jobless_faults: int = 0
     milling_errors_m: dict[str, float] = field(default_factory=dict)
     resuming: bool = False  # the job's object was already in the gripper at start-up
+    # The tool cell's last look (stable keys only) and the object last picked: a tool seen
+    # then, gone now and not the one picked, left the bed with that pick.
+    last_seen: dict[str, Target] = field(default_factory=dict)
+    last_picked_key: str | None = None
 
     def clear_job(self) -> None:
         """Forget the current job's working data."""

@@ -19,7 +19,7 @@ import numpy as np
 from common.errors import DriverError, DriverTimeout, PerceptionError
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
-from states.services import JobInfo, JobStatus, Target
+from states.services import JobInfo, JobStatus, Percept, Target
 from states.table import Event
 
 MATCH_RADIUS_M = 0.10
@@ -121,6 +121,8 @@ class Perceive(State):
             source=percept.source,
             quality_ok=percept.quality_ok,
         )
+        closed = self._book_vanished(ctx, percept, pending)
+        pending = tuple(j for j in pending if j.id not in closed)
         waits: list[str] = []
         bound: set[int] = set()  # targets that are a pending job's object
         if pending:
@@ -177,6 +179,36 @@ class Perceive(State):
             FaultCause.COLLISION_RISK, "no tool has a clear grasp: " + "; ".join(waits)
         )
 
+    def _book_vanished(
+        self, ctx: StepContext, percept: Percept, pending: tuple[JobInfo, ...]
+    ) -> set[int]:
+        """Tools seen in the last look (stable keys: a rendered instance) that are gone now
+        and are not the one last picked left the bed with that pick: carried along in the
+        jaws or dragged off. Each is booked as what it is, a failed job saying so (its
+        pending job if it had one), never left for a bin to hold with no job. Returns the
+        ids of the pending jobs so closed."""
+        run = ctx.run
+        closed: set[int] = set()
+        if ctx.cell != "tools" or not percept.keys_stable or not percept.quality_ok:
+            run.last_seen = {}
+            return closed
+        now = {t.key for t in percept.targets}
+        picked = run.last_picked_key
+        for key, t in run.last_seen.items():
+            if key in now or key == picked:
+                continue
+            jobs = ctx.services.jobs
+            job = next((j for j in pending if j.object_key == key), None)
+            if job is None:
+                job = jobs.create(t)
+            closed.add(job.id)
+            why = f"left the bed with the pick of {picked}: carried along or dragged off"
+            jobs.finish(job.id, JobStatus.FAILED, None, "", why)
+            self.log.warning("object_left_the_bed_unpicked", target=_name(t), job_id=job.id,
+                             with_pick_of=picked)  # fmt: skip
+        run.last_seen = {t.key: t for t in percept.targets}
+        return closed
+
     @staticmethod
     def _waits(ctx: StepContext, target: Target) -> str:
         """Why ``target`` is not to be picked now ("" when it may be): something lies on
@@ -187,6 +219,7 @@ class Perceive(State):
 
     def _bound(self, ctx: StepContext, target: Target) -> Outcome:
         ctx.run.target = target
+        ctx.run.last_picked_key = target.key
         ctx.run.cycle_start_mono_s = time.monotonic()
         self.log.info(
             "target_chosen",

@@ -145,3 +145,24 @@ def test_objects_given_up_on_end_the_run_in_failed_not_done(book: JobBook) -> No
     book.finish(job.id, JobStatus.SKIPPED, None, "", "ik_unreachable in Plan")
     assert Perceive().on_enter(ctx(book, _Perception((a,)))).event == Event.OBJECTS_LEFT
     assert Perceive().on_enter(ctx(book, _Perception(()))).event == Event.SCENE_EMPTY
+
+
+def test_a_tool_gone_with_another_ones_pick_is_booked_as_carried_along(book: JobBook) -> None:
+    """Stable keys: the first look sees a, b and c, the cell picks a; the next look sees
+    only c. b left the bed with a's pick: a failed job says so (a's own job is its pick's
+    business); c is the next target."""
+    a, b, c = tool("a", "drill", 0.05), tool("b", "wrench", 0.02), tool("c", "pliers", 0.01)
+    first = ctx(book, _Perception((a, b, c)))
+    assert Perceive().on_enter(first).event == Event.TARGET_FOUND
+    assert first.run.target is not None
+    assert first.run.target.key == "a"
+    assert first.run.job is not None
+    book.finish(first.run.job.id, JobStatus.DONE, 1.0, "top_com", "")
+    second = ctx(book, _Perception((c,)))
+    second.run.last_seen, second.run.last_picked_key = first.run.last_seen, "a"
+    assert Perceive().on_enter(second).event == Event.TARGET_FOUND
+    assert second.run.target is not None
+    assert second.run.target.key == "c"
+    failed = book.store.by_status(JobStatus.FAILED)
+    assert [(j.object_key, j.label) for j in failed] == [("b", "wrench")]
+    assert "carried along or dragged off" in (failed[0].last_fault or "")
