@@ -101,7 +101,9 @@ class Perceive(State):
 
         A target another lies on, or whose open jaws would meet a neighbour, waits (its
         job, if it has one, stays pending and keeps its attempts) while another can be
-        picked; when none can, the fault lists what blocks each."""
+        picked. When none can, one another lies on whose jaws are clear is taken (the
+        warning says so); when there is none of those either, the fault lists what
+        blocks each."""
         svc = ctx.services
         if ctx.stop_requested():
             return Outcome(Event.STOP_REQUESTED)
@@ -125,6 +127,7 @@ class Perceive(State):
         pending = tuple(j for j in pending if j.id not in closed)
         waits: list[str] = []
         bound: set[int] = set()  # targets that are a pending job's object
+        covered: list[tuple[JobInfo | None, Target]] = []  # jaws clear, but under another
         if pending:
             found = [
                 (job, match_target(job, percept.targets, percept.keys_stable)
@@ -148,6 +151,8 @@ class Perceive(State):
                     return self._bound(ctx, target)
                 self.log.info("target_waits", job_id=job.id, target=_name(target), why=why)
                 waits.append(f"job {job.id} {_name(target)}: {why}")
+                if target.seen.under and not self._jaws_blocked(ctx, target):
+                    covered.append((job, target))
         elif not percept.quality_ok:
             return self.fail(FaultCause.PERCEPTION_MISS, percept.detail or "poor perception")
         todo = tuple(
@@ -171,13 +176,28 @@ class Perceive(State):
             if why:
                 self.log.info("target_waits", target=_name(target), why=why)
                 waits.append(f"{_name(target)}: {why}")
+                if target.seen.under and not self._jaws_blocked(ctx, target):
+                    covered.append((None, target))
                 continue
             created = svc.jobs.create(target)
             ctx.run.job = svc.jobs.activate(created.id, target)
             return self._bound(ctx, target)
+        if covered:
+            # Nothing free is clear, but the jaws clear a tool another lies on: better
+            # that (its neighbour may ride along: the next look books it) than a stop.
+            owner, target = covered[0]
+            self.log.warning("covered_tool_taken", target=_name(target),
+                             under=list(target.seen.under), waits="; ".join(waits))  # fmt: skip
+            job_id = owner.id if owner is not None else svc.jobs.create(target).id
+            ctx.run.job = svc.jobs.activate(job_id, target)
+            return self._bound(ctx, target)
         return self.fail(
             FaultCause.COLLISION_RISK, "no tool has a clear grasp: " + "; ".join(waits)
         )
+
+    @staticmethod
+    def _jaws_blocked(ctx: StepContext, target: Target) -> bool:
+        return bool(ctx.services.planner.grasp_blocked(target))
 
     def _book_vanished(
         self, ctx: StepContext, percept: Percept, pending: tuple[JobInfo, ...]

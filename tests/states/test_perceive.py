@@ -93,7 +93,8 @@ def test_when_no_tool_is_clear_the_fault_lists_what_blocks_each(book: JobBook) -
     """Every tool blocked or under another: a collision_risk fault with no job, naming the
     blockers of each."""
     c = ctx(book, _Perception((tool("a", "drill", 0.05), tool("b", "wrench", 0.01, ("drill a",)))),
-            {"a": "between_jaws: stone (12 points)"})  # fmt: skip
+            {"a": "between_jaws: stone (12 points)",
+             "b": "finger_path: drill a (9 points)"})  # fmt: skip
     out = Perceive().on_enter(c)
     assert out.event == Event.FAULT
     assert out.fault is not None
@@ -102,6 +103,19 @@ def test_when_no_tool_is_clear_the_fault_lists_what_blocks_each(book: JobBook) -
     assert "wrench b: lies under drill a" in out.fault.detail
     assert c.run.job is None
     assert book.store.counts()["active"] == 0
+
+
+def test_with_nothing_free_and_clear_a_covered_tool_with_clear_jaws_is_taken(
+    book: JobBook,
+) -> None:
+    """The top tool's jaws are blocked by a third object; the tool under it has clear
+    jaws: rather than stop, that one is taken."""
+    c = ctx(book, _Perception((tool("a", "drill", 0.05), tool("b", "wrench", 0.01, ("drill a",)))),
+            {"a": "between_jaws: stone (12 points)"})  # fmt: skip
+    assert Perceive().on_enter(c).event == Event.TARGET_FOUND
+    assert c.run.target is not None
+    assert c.run.target.key == "b"
+    assert [j.object_key for j in book.store.by_status(JobStatus.ACTIVE)] == ["b"]
 
 
 def test_a_pending_job_whose_tool_now_waits_stays_pending_and_keeps_its_attempts(
