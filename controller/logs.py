@@ -67,12 +67,7 @@ def configure_logging(
     """
     log_dir.mkdir(parents=True, exist_ok=True)
     path = log_dir / file_name
-    root = logging.getLogger("cellctl")
-    for h in _handlers:
-        root.removeHandler(h)
-        h.close()
-    _handlers.clear()
-
+    _drop_handlers()
     shared: list[Any] = [
         structlog.stdlib.add_log_level,
         _add_cell_context,
@@ -94,22 +89,40 @@ def configure_logging(
     _handlers.append(file_handler)
     if console if console is not None else sys.stderr.isatty():
         console_handler = logging.StreamHandler(sys.stderr)
-        console_handler.setFormatter(
-            structlog.stdlib.ProcessorFormatter(
-                processors=[
-                    structlog.stdlib.ProcessorFormatter.remove_processors_meta,
-                    structlog.dev.ConsoleRenderer(colors=False),
-                ],
-                foreign_pre_chain=shared,
-            )
-        )
+        console_handler.setFormatter(_readable(shared))
         _handlers.append(console_handler)
     _handlers.extend(extra)
+    _install(_handlers, shared, level)
+    return path
+
+
+def _drop_handlers() -> None:
+    """Take this module's handlers off the ``cellctl`` logger and close them."""
+    root = logging.getLogger("cellctl")
     for h in _handlers:
+        root.removeHandler(h)
+        h.close()
+    _handlers.clear()
+
+
+def _readable(shared: list[Any]) -> logging.Formatter:
+    """Lines as a person reads them (structlog's console renderer, no colour)."""
+    return structlog.stdlib.ProcessorFormatter(
+        processors=[
+            structlog.stdlib.ProcessorFormatter.remove_processors_meta,
+            structlog.dev.ConsoleRenderer(colors=False),
+        ],
+        foreign_pre_chain=shared,
+    )
+
+
+def _install(handlers: Sequence[logging.Handler], shared: list[Any], level: str) -> None:
+    """``handlers`` on the ``cellctl`` logger at ``level``, and structlog through it."""
+    root = logging.getLogger("cellctl")
+    for h in handlers:
         root.addHandler(h)
     root.setLevel(level.upper())
     root.propagate = False
-
     structlog.configure(
         processors=[
             structlog.stdlib.filter_by_level,
@@ -120,7 +133,6 @@ def configure_logging(
         wrapper_class=structlog.stdlib.BoundLogger,
         cache_logger_on_first_use=False,
     )
-    return path
 
 
 class _CellLoggerFactory:
@@ -158,37 +170,13 @@ def configure_command_logging(level: str = "warning") -> None:
     bar; nothing below ``level`` (structlog's unconfigured default would print every debug
     line on stdout). ``cellctl run`` and ``selfcheck`` replace it with ``configure_logging``.
     """
-    root = logging.getLogger("cellctl")
-    for h in _handlers:
-        root.removeHandler(h)
-        h.close()
-    _handlers.clear()
+    _drop_handlers()
     shared: list[Any] = [
         structlog.stdlib.add_log_level,
         structlog.processors.TimeStamper(fmt="%H:%M:%S", utc=False, key="ts"),
         structlog.processors.format_exc_info,
     ]
     handler = _BarSafeHandler()
-    handler.setFormatter(
-        structlog.stdlib.ProcessorFormatter(
-            processors=[
-                structlog.stdlib.ProcessorFormatter.remove_processors_meta,
-                structlog.dev.ConsoleRenderer(colors=False),
-            ],
-            foreign_pre_chain=shared,
-        )
-    )
+    handler.setFormatter(_readable(shared))
     _handlers.append(handler)
-    root.addHandler(handler)
-    root.setLevel(level.upper())
-    root.propagate = False
-    structlog.configure(
-        processors=[
-            structlog.stdlib.filter_by_level,
-            *shared,
-            structlog.stdlib.ProcessorFormatter.wrap_for_formatter,
-        ],
-        logger_factory=_CellLoggerFactory(),
-        wrapper_class=structlog.stdlib.BoundLogger,
-        cache_logger_on_first_use=False,
-    )
+    _install(_handlers, shared, level)

@@ -516,26 +516,6 @@ class GraspStation:
     width_m: float
 
 
-def choose_station(
-    T_base_obj: FloatArray,
-    extent_m: tuple[float, float, float],
-    points_base_m: FloatArray | None,
-    com_base_m: FloatArray | None,
-    prior_com_x_m: float,
-    width_range_m: tuple[float, float],
-    fallback_width_range_m: tuple[float, float] | None = None,
-) -> GraspStation | None:
-    """The station to close at: the one nearest the seen centre of mass (``com_base_m``;
-    without it the class's prior ``prior_com_x_m`` along the axis) whose measured width
-    lies in ``width_range_m``, else in ``fallback_width_range_m`` (a depth relief that a
-    neighbour joins is wider than the tool all along: try where it is narrowest enough).
-    Without measured points: at the preferred place, the tool's extent as its width.
-    ``None`` when no station fits."""
-    found = station_candidates(T_base_obj, extent_m, points_base_m, com_base_m, prior_com_x_m,
-                               width_range_m, fallback_width_range_m)  # fmt: skip
-    return found[0] if found else None
-
-
 def station_candidates(
     T_base_obj: FloatArray,
     extent_m: tuple[float, float, float],
@@ -545,9 +525,13 @@ def station_candidates(
     width_range_m: tuple[float, float],
     fallback_width_range_m: tuple[float, float] | None = None,
 ) -> list[GraspStation]:
-    """Every station ``choose_station`` could take, in its order of preference (nearest
-    the centre of mass first): a heap planner takes the first whose jaws clear the
-    neighbours."""
+    """Where the jaws may close, best first: the stations nearest the seen centre of mass
+    (``com_base_m``; without it the class's prior ``prior_com_x_m`` along the axis) whose
+    measured width lies in ``width_range_m``, else in ``fallback_width_range_m`` (a depth
+    relief that a neighbour joins is wider than the tool all along: try where it is
+    narrowest enough). Without measured points: the preferred place, the tool's extent as
+    its width. Empty when no station fits; a heap planner takes the first whose jaws clear
+    the neighbours."""
     T0 = np.asarray(T_base_obj, dtype=np.float64)
     x_pref = (
         float((np.asarray(com_base_m) - T0[:3, 3]) @ T0[:3, 0])
