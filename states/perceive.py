@@ -47,15 +47,17 @@ def fell_while_carried(job: JobInfo) -> bool:
 def match_target(
     job: JobInfo, targets: tuple[Target, ...], keys_stable: bool = False
 ) -> Target | None:
-    """The target that is ``job``'s object: same key, else (when keys are per-frame
-    detection indices) the same label nearest its last known position, else any label
-    within ``MATCH_RADIUS_ANY_LABEL_M`` of it — unless the object fell while carried
-    (its last place says nothing then: another tool lying there is not it)."""
-    for t in targets:
-        if job.object_key is not None and t.key == job.object_key:
-            return t
+    """The target that is ``job``'s object: with stable keys (a rendered instance, a
+    log's scan) the same key and nothing else; with per-frame detection keys the same
+    label nearest its last known position, else any label within
+    ``MATCH_RADIUS_ANY_LABEL_M`` of it — unless the object fell while carried (its last
+    place says nothing then: another tool lying there is not it). A per-frame key is
+    never matched: a restarted controller counts its frames from one again, and its
+    "f1d2" is another detection than the "f1d2" a job was opened on (fault run F17e,
+    scene 9801: a screwdriver's job bound to a wrench that way after a restart)."""
     if keys_stable:
-        return None
+        return next((t for t in targets if job.object_key is not None and t.key == job.object_key),
+                    None)  # fmt: skip
     hint = job.hint.get("p_base_m")
     if hint is None:
         return None

@@ -199,6 +199,25 @@ def test_a_pending_tool_is_found_where_it_was_last_seen(tmp_path: Path) -> None:
         assert match_target(pending, (flipped, again)) is again
 
 
+def test_a_per_frame_key_is_never_matched_across_a_restart(tmp_path: Path) -> None:
+    """A restarted controller counts its frames from one again: its "f1d0", a wrench
+    0.3 m away, is not the hammer a job was opened on as "f1d0"; with stable keys (a
+    rendered instance) the key alone decides."""
+    from controller.jobbook import JobBook
+    from states.perceive import match_target
+
+    with JobStore(tmp_path) as store:
+        book = JobBook(store, "tool_sorting")
+        job = book.create(_tool("f1d0", "hammer", 0.50))
+        book.activate(job.id, _tool("f1d0", "hammer", 0.50))
+        book.requeue(job.id, "controller restarted")
+        pending = book.next_pending()
+        assert pending is not None
+        assert match_target(pending, (_tool("f1d0", "wrench", 0.80),)) is None
+        assert match_target(pending, (_tool("f1d0", "wrench", 0.80),), keys_stable=True)
+        assert match_target(pending, (_tool("7", "hammer", 0.50),), keys_stable=True) is None
+
+
 def test_a_tool_that_fell_while_carried_is_not_another_class_at_its_old_place(
     tmp_path: Path,
 ) -> None:
