@@ -610,7 +610,13 @@ class FakePlanner:
         """Never: the fakes' objects have no neighbours."""
         return ""
 
-    def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
+    def drops_into(
+        self,
+        label: str,
+        role: str,
+        q_rad: tuple[float, ...],
+        qd_rad_s: tuple[float, ...] | None = None,
+    ) -> bool:
         """Never: the fakes have no kinematics (their carry is not watched)."""
         return False
 

@@ -465,7 +465,13 @@ class LogPlanner:
         """Never here: ``plan`` itself drops the grasps whose jaws meet a neighbour."""
         return ""
 
-    def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
+    def drops_into(
+        self,
+        label: str,
+        role: str,
+        q_rad: tuple[float, ...],
+        qd_rad_s: tuple[float, ...] | None = None,
+    ) -> bool:
         """Never: a log that leaves the jaws on its way to the outfeed is not delivered."""
         return False
 

@@ -327,17 +327,33 @@ class ToolPlanner:
             meta={"loaded_accel_scale": round(a, 3)},
         )
 
-    def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
-        """True when the picker's TCP at ``q_rad`` is over ``label``'s bin and above it:
-        inside its opening by ``drop_margin_m`` (``bin_openings_m``), else within
-        ``drop_radius_m`` of its centre."""
+    def drops_into(
+        self,
+        label: str,
+        role: str,
+        q_rad: tuple[float, ...],
+        qd_rad_s: tuple[float, ...] | None = None,
+    ) -> bool:
+        """True when a tool let go by the picker at ``q_rad`` lands in ``label``'s bin: the
+        TCP above the bin, and where the tool comes down inside its opening by
+        ``drop_margin_m`` (``bin_openings_m``; else within ``drop_radius_m`` of its
+        centre). With the joints' speeds ``qd_rad_s`` (a tool lost while the arm moves
+        flies on with the TCP) that is where it falls to the bin's rim from there:
+        ``p + v t`` with ``t = sqrt(2 h / g)``; without them, straight below the TCP."""
         cfg = self.config
         centre = self._grasp_cfg.bins_base_m.get(label)
         if role != cfg.picker_role or centre is None or len(q_rad) != 6:
             return False
-        p = (self._robot.fk(np.asarray(q_rad, dtype=np.float64)) @ self._T_ft)[:3, 3]
+        q = np.asarray(q_rad, dtype=np.float64)
+        p = (self._robot.fk(q) @ self._T_ft)[:3, 3]
         if p[2] <= centre[2]:
             return False
+        if qd_rad_s is not None and len(qd_rad_s) == 6:
+            dt = 1e-3
+            p_next = self._robot.fk(q + dt * np.asarray(qd_rad_s, dtype=np.float64)) @ self._T_ft
+            v = (p_next[:3, 3] - p) / dt
+            t_fall = math.sqrt(2.0 * (p[2] - centre[2]) / 9.81)
+            p = p + v * t_fall
         dx, dy = p[0] - centre[0], p[1] - centre[1]
         opening = cfg.bin_openings_m.get(label)
         if opening is None:

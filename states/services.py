@@ -237,7 +237,13 @@ class Planner(Protocol):
         """Why no grasp of ``target`` clears its neighbours ("" when one does): what
         blocked it, for the log and the fault text."""
 
-    def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
+    def drops_into(
+        self,
+        label: str,
+        role: str,
+        q_rad: tuple[float, ...],
+        qd_rad_s: tuple[float, ...] | None = None,
+    ) -> bool:
         """True when an object let go by ``role``'s gripper with the arm at ``q_rad``
         falls into ``label``'s drop point (a tool's bin): the carry watches the grip and
         asks this where the jaws lost their object."""

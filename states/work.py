@@ -20,6 +20,9 @@ from states.services import CellPlan, JobStatus, MillStep
 from states.table import Event
 
 WATCH_JOIN_S = 2.0  # longest wait for a grip read in flight when the move has ended
+# A loss found, the joints are read again this much later for their speeds: the tool flies
+# on with the TCP (20 ms more travel before a stop, at 1 m/s 2 cm).
+SPEED_SAMPLE_S = 0.02
 
 
 @dataclass(frozen=True)
@@ -34,7 +37,8 @@ class GripLoss:
 class GripWatch:
     """Reads ``gripper`` every ``period_s`` while a blocking move runs (a context manager
     around it): ``loss`` is the first read that found no object, with the arm's joints
-    read just after it. Where ``over_drop(q)`` says the object falls into its drop point,
+    read just after it. Where ``over_drop(q, qd)`` (the joints and their speeds, from a
+    second read ``SPEED_SAMPLE_S`` later) says the object falls into its drop point,
     the move goes on; anywhere else the arm is stopped at once (``stop_now``): whatever
     the jaws may still be dragging is not carried on to a bin. A read that fails is
     passed over (the check at the end of the move reports the device). ``period_s`` <= 0
@@ -45,7 +49,9 @@ class GripWatch:
         gripper: Gripper,
         arm: Arm | None,
         period_s: float,
-        over_drop: Callable[[tuple[float, ...]], bool] = lambda q: False,
+        over_drop: Callable[[tuple[float, ...], tuple[float, ...] | None], bool] = (
+            lambda q, qd: False
+        ),
     ) -> None:
         self._gripper, self._arm, self._period_s = gripper, arm, period_s
         self._over_drop = over_drop
@@ -72,14 +78,28 @@ class GripWatch:
             try:
                 if self._gripper.status().object_detected:
                     continue
-                q = as_q_tuple(arm.joint_positions_rad())
+                t0, q = time.monotonic(), as_q_tuple(arm.joint_positions_rad())
             except DriverError:
                 continue
-            over = bool(self._over_drop(q))
+            qd = self._joint_speeds(arm, q, t0)
+            over = bool(self._over_drop(q, qd))
             if not over:
                 arm.stop_now()
             self.loss = GripLoss(q, time.monotonic() - start, over)
             return
+
+    @staticmethod
+    def _joint_speeds(arm: Arm, q: tuple[float, ...], t0: float) -> tuple[float, ...] | None:
+        """The joints' speeds from a second read ``SPEED_SAMPLE_S`` after ``q`` (a tool
+        lost while the arm moves flies on with it); None when that read fails."""
+        time.sleep(SPEED_SAMPLE_S)
+        try:
+            t1, q1 = time.monotonic(), as_q_tuple(arm.joint_positions_rad())
+        except DriverError:
+            return None
+        if t1 - t0 <= 0.0 or len(q1) != len(q):
+            return None
+        return tuple((b - a) / (t1 - t0) for a, b in zip(q, q1, strict=True))
 
 
 def _holding(state: State, ctx: StepContext, plan: CellPlan) -> Outcome | None:
@@ -123,8 +143,8 @@ class TransferCarry(State):
         job = ctx.run.job
         label = job.label if job is not None else ""
 
-        def over_drop(q: tuple[float, ...]) -> bool:
-            return job is not None and svc.planner.drops_into(label, role, q)
+        def over_drop(q: tuple[float, ...], qd: tuple[float, ...] | None) -> bool:
+            return job is not None and svc.planner.drops_into(label, role, q, qd)
 
         with GripWatch(gripper, arm, svc.grip_watch_period_s, over_drop) as watch:
             fault = self.run_segments(ctx, plan.carry)

@@ -186,6 +186,36 @@ def test_drops_into_reads_the_bins_opening_not_a_radius() -> None:
     assert open_planner.drops_into("wrench", "picker", q_at(0.0, 0.03))
 
 
+def test_a_tool_lost_while_the_arm_moves_lands_where_it_flies_to() -> None:
+    """A tool lost 12 cm short of its bin's opening (beyond the wall margin) while the
+    TCP moves toward the bin at 0.8 m/s flies into it (0.22 m above the rim: 0.21 s of
+    fall, 17 cm on); lost there with the arm still, or moving away, it does not."""
+    from planning.kinematics import AUBO_I5, invert_se3
+
+    planner, plan = _bar_plan("wrench")
+    centre = np.array([-0.33, -0.56])
+    yaw = math.atan2(centre[1], centre[0])
+    radial = np.array([math.cos(yaw), math.sin(yaw)])
+    p_ = ToolPlanner(replace(planner.config, bin_openings_m={"wrench": (0.19, 0.07, yaw)}))
+    q_over = np.asarray(plan.carry[-1].path.waypoints_rad[-1])
+    T = AUBO_I5.fk(q_over) @ p_._T_ft
+    T[:2, 3] = centre - 0.31 * radial  # 12 cm outside the opening's near end
+    ik = AUBO_I5.ik(T @ invert_se3(p_._T_ft), q_over)
+    assert ik.ok
+    q = np.asarray(ik.best_rad)
+
+    def tcp(qq: np.ndarray) -> np.ndarray:
+        return (AUBO_I5.fk(qq) @ p_._T_ft)[:3, 3]
+
+    J = np.column_stack([(tcp(q + 1e-6 * e) - tcp(q)) / 1e-6 for e in np.eye(6)])
+    toward = np.linalg.lstsq(J, np.array([*(0.8 * radial), 0.0]), rcond=None)[0]
+    qt = tuple(float(v) for v in q)
+    assert p_.drops_into("wrench", "picker", qt, tuple(float(v) for v in toward))
+    assert not p_.drops_into("wrench", "picker", qt, (0.0,) * 6)
+    assert not p_.drops_into("wrench", "picker", qt)
+    assert not p_.drops_into("wrench", "picker", qt, tuple(float(-v) for v in toward))
+
+
 def test_a_tool_held_at_start_up_is_carried_up_and_on_to_its_bin() -> None:
     """From wherever the arm stopped with a tool in the jaws: straight up, over the
     class's bin, down into it, slowly (the grip force is not known); no approach."""

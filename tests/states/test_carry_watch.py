@@ -84,9 +84,17 @@ class _Jobs:
 class _Planner:
     def __init__(self) -> None:
         self.asked: list[tuple[str, tuple[float, ...]]] = []
+        self.speeds: list[tuple[float, ...] | None] = []
 
-    def drops_into(self, label: str, role: str, q_rad: tuple[float, ...]) -> bool:
+    def drops_into(
+        self,
+        label: str,
+        role: str,
+        q_rad: tuple[float, ...],
+        qd_rad_s: tuple[float, ...] | None = None,
+    ) -> bool:
         self.asked.append((label, q_rad))
+        self.speeds.append(qd_rad_s)
         return q_rad == Q_BIN and label == "wrench"
 
 
@@ -116,6 +124,8 @@ def test_a_tool_lost_over_its_bin_is_released_and_booked_done_once() -> None:
     assert out.event == Event.CARRIED, out.fault
     svc = ctx.services
     assert svc.planner.asked == [("wrench", Q_BIN)]  # type: ignore[attr-defined]
+    # The joints read twice at the loss: their speeds go along (the fake arm stands).
+    assert svc.planner.speeds == [(0.0,) * 6]  # type: ignore[attr-defined]
     assert ctx.run.job is not None
     assert ctx.run.job.release_begun
     assert not ctx.services.devices.arm("picker").stopped.is_set()  # type: ignore[attr-defined]
