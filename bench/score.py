@@ -83,12 +83,16 @@ def _rebind_done_to_delivered(
     """Jobs are bound to tools by where the job last saw its object and where each tool
     started; a tool pushed by a failed attempt (or dropped back by a slip) lies elsewhere,
     and the job that then delivers it is bound to whatever tool started near there. The
-    world settles it: a done job whose bound tool is not in the job's bin, while a tool
-    of the job's class lies in that bin with no done job, delivered that tool."""
+    world settles it: a done job whose bound tool is not in the job's bin (or is a
+    second done job on a tool), while a tool of the job's class lies in that bin with no
+    done job, delivered that tool."""
     landed = {i: _bin_of(end[i], bins) if i in end else None for i in labels}
     for i in sorted(by_inst):
         for j in list(by_inst[i]):
-            if j["status"] != "done" or landed[i] == j["label"]:
+            # A job that did not deliver its bound tool, or a second done job on a tool:
+            # the other tool of its class in its bin, with no done job, is the one it did.
+            done_here = sum(1 for x in by_inst[i] if x["status"] == "done")
+            if j["status"] != "done" or (landed[i] == j["label"] and done_here < 2):
                 continue
             for k in sorted(labels):
                 if (k != i and labels[k] == j["label"] and landed[k] == j["label"]

@@ -159,6 +159,20 @@ def test_a_done_job_is_the_tools_it_delivered_not_the_one_that_started_near_it()
     assert job_ledger(rows, jobs)["unbooked"] == 0
 
 
+def test_a_second_done_job_on_one_tool_is_the_other_tool_of_its_class_in_the_bin() -> None:
+    """Two drills in the drill bin; both drill jobs were last seen where drill 1 started
+    (drill 2 had been pushed there): one of them delivered drill 2 (scene 9904 of a heap
+    run: a pliers 'lost' and another booked twice)."""
+    initial = {"labels": {"1": "drill", "2": "drill"},
+               "poses": {"1": _T(0.5, -0.2), "2": _T(0.5, 0.3)}}  # fmt: skip
+    final = {"poses": {"1": _T(-0.3, 0.5, 0.05), "2": _T(-0.32, 0.52, 0.05)}, "hold_events": []}
+    jobs = [_job(1, "drill", "done", (0.5, -0.2)), _job(2, "drill", "done", (0.51, -0.21))]
+    rows = score_tool_scene(initial, final, BINS, jobs, {})
+    assert [r["done_jobs"] for r in rows] == [1, 1]
+    assert job_ledger(rows, jobs) == {"lost": 0, "duplicated": 0, "open": 0, "unbooked": 0,
+                                      "done_on_other": 0}  # fmt: skip
+
+
 def _line(ts: float, job: int, event: str, **kw: Any) -> dict[str, Any]:
     from datetime import UTC, datetime
 
