@@ -112,7 +112,9 @@ def score_tool_scene(
     """One row per tool on the bed: class, success, failure class, TCT, recoveries.
 
     ``jobs``: the job store's rows (``JobRecord.as_dict``); ``fault_counts``: faults per
-    job id (from the job events); ``initial``/``final``: the sim host's world states.
+    job id (from the job events); ``initial``/``final``: the sim host's world states. A
+    job whose object key is a rendered instance id (ground-truth masks) is that tool's;
+    others (a detector's per-frame keys) are bound by where the job last saw its object.
     """
     labels = {int(k): str(v) for k, v in initial["labels"].items()}
     start = {int(k): np.asarray(v)[:2, 3] for k, v in initial["poses"].items() if int(k) in labels}
@@ -125,6 +127,10 @@ def score_tool_scene(
     by_inst: dict[int, list[Mapping[str, Any]]] = {i: [] for i in labels}
     unmatched_done: list[Mapping[str, Any]] = []
     for j in jobs:
+        key = str(j.get("object_key") or "")
+        if key.isdigit() and int(key) in by_inst:  # keyed by the rendered instance itself
+            by_inst[int(key)].append(j)
+            continue
         p = j.get("hint", {}).get("p_base_m")
         if p is None:
             continue
