@@ -134,3 +134,16 @@ def run_with_deadline(fn: Callable[[], object], timeout_s: float = 60.0) -> obje
 
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+# ``plan logs`` on a small MOEA/D budget (appended to a log cell config): seconds, not
+# minutes, for the tests that run it.
+SMALL_BUDGET = """
+[planning.log_grasp]
+n_candidates = 5
+
+[planning.log_grasp.moead]
+n_partitions = 2
+n_gen = 3
+n_neighbors = 5
+seed = 2
+"""

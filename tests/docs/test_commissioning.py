@@ -10,7 +10,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from conftest import CELLCTL, ENV, REPO
+from conftest import CELLCTL, ENV, REPO, SMALL_BUDGET
 
 GUIDE = REPO / "docs" / "commissioning.md"
 
@@ -28,18 +28,6 @@ STEPS = (
     "cellctl plan logs --config config/log_milling.toml --logs 1",
     "cellctl run --config config/tool_sorting.toml --max-jobs 1",
 )  # fmt: skip
-
-# plan logs: a small MOEA/D budget, so the step takes seconds rather than minutes.
-SMALL_BUDGET = """
-[planning.log_grasp]
-n_candidates = 5
-
-[planning.log_grasp.moead]
-n_partitions = 2
-n_gen = 3
-n_neighbors = 5
-seed = 2
-"""
 
 
 def _guide_commands() -> list[str]:

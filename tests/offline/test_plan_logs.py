@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SMALL_BUDGET
 
 from cells.log_planner import load_log_plan
 from controller.cli import main
@@ -24,16 +25,6 @@ from planning.log_model import LogModel
 from planning.moead import MOEADConfig
 
 REPO = Path(__file__).resolve().parents[2]
-SMALL_BUDGET = """
-[planning.log_grasp]
-n_candidates = 5
-
-[planning.log_grasp.moead]
-n_partitions = 2
-n_gen = 3
-n_neighbors = 5
-seed = 2
-"""
 
 
 @pytest.fixture
