@@ -140,9 +140,11 @@ def score_tool_scene(
             by_inst[i].append(j)
         elif j["status"] == "done":
             unmatched_done.append(j)
-    # A job opened after its tool was pushed from where it lay has a first position far
-    # from the tool's start: a done one is the tool of its class that lies in that
+    # A done job bound to a tool that is not in its bin is first given the one of its class
+    # that is; then a job opened after its tool was pushed from where it lay (its first
+    # position far from the tool's start) is the tool of its class that lies in that
     # class's bin with no done job of its own.
+    _rebind_done_to_delivered(by_inst, labels, end, bins)
     for j in unmatched_done:
         for i, label in sorted(labels.items()):
             if (label == j["label"] and i in end and _bin_of(end[i], bins) == label

@@ -173,6 +173,29 @@ def test_a_second_done_job_on_one_tool_is_the_other_tool_of_its_class_in_the_bin
                                       "done_on_other": 0}  # fmt: skip
 
 
+def test_a_job_bound_to_the_wrong_tool_frees_that_tool_for_its_own_job() -> None:
+    """A drill dropped back by a slip lay near where a wrench had started, and its
+    delivering job was bound to the wrench; the wrench, dropped back too, was delivered
+    by a job last seen too far from its start to be bound. Once the drill job goes to
+    the drill in the drill bin, the wrench's own job is the wrench's (fault run F17g,
+    scene 9874: the ledger had called the wrench unbooked)."""
+    initial = {"labels": {"1": "wrench", "2": "drill"},
+               "poses": {"1": _T(0.525, 0.253), "2": _T(0.507, -0.119)}}  # fmt: skip
+    final = {"poses": {"1": _T(-0.3, -0.5, 0.05), "2": _T(-0.3, 0.5, 0.05)}, "hold_events": []}
+    jobs = [
+        _job(1, "drill", "skipped", (0.457, -0.180), "slip in Work_Transfer_Carry: lost"),
+        _job(2, "drill", "done", (0.563, 0.166)),
+        _job(5, "wrench", "skipped", (0.519, 0.255), "slip in Work_Transfer_Carry: lost"),
+        _job(6, "wrench", "done", (0.574, 0.150)),
+    ]
+    rows = score_tool_scene(initial, final, BINS, jobs, {})
+    by = {r["instance"]: r for r in rows}
+    assert by[1]["success"]
+    assert by[2]["success"]
+    assert sorted(by[1]["job_ids"]) == [5, 6]
+    assert job_ledger(rows, jobs)["unbooked"] == 0
+
+
 def _line(ts: float, job: int, event: str, **kw: Any) -> dict[str, Any]:
     from datetime import UTC, datetime
 
