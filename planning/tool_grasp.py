@@ -154,7 +154,7 @@ class ToolTarget:
     yaw_rad: float  # direction of the principal (length) axis in the base xy-plane
     extent_m: tuple[float, float, float]  # (length, width, height)
     T_base_obj: FloatArray | None = None  # full pose when known; overrides p and yaw
-    # Where to close when perception measured it (``grasp_station``); None: the class's
+    # Where to close when perception measured it (``grasp_stations``); None: the class's
     # prior centre-of-mass offset from the box centre (which needs ``T_base_obj``).
     p_grasp_base_m: FloatArray | None = None
 
@@ -490,20 +490,6 @@ def grasp_stations(
         if w is not None and width_range_m[0] <= w[0] <= width_range_m[1]:
             out.append((float(x), w[1], w[0]))
     return out
-
-
-def grasp_station(
-    points_base_m: FloatArray,
-    T_base_obj: FloatArray,
-    length_m: float,
-    x_pref_m: float,
-    width_range_m: tuple[float, float],
-    step_m: float = 0.01,
-) -> tuple[float, float, float] | None:
-    """Where along the axis to close: the station nearest ``x_pref_m`` whose measured width
-    lies in ``width_range_m``; (x, y-middle, width) in the object frame, or None."""
-    found = grasp_stations(points_base_m, T_base_obj, length_m, x_pref_m, width_range_m, step_m)
-    return found[0] if found else None
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from common.errors import ConfigError, PerceptionError
 from controller.config import load_config
 from controller.wiring import load_detector
 from perception.localize import BedConfig, tool_pose_on_bed, visible_centroid
-from planning.tool_grasp import grasp_station
+from planning.tool_grasp import grasp_stations
 from states.services import Outline, Seen, Target
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -62,7 +62,7 @@ def test_grasp_station_moves_off_a_head_too_wide_for_the_gripper() -> None:
     pts = np.vstack([handle, head])
     T = np.eye(4)
     T[:3, 3] = (0.5, 0.1, 0.0)
-    found = grasp_station(pts, T, 0.24, 0.10, (0.012, 0.095))
+    found = next(iter(grasp_stations(pts, T, 0.24, 0.10, (0.012, 0.095))), None)
     assert found is not None
     x, _, width = found
     assert x < 0.08
