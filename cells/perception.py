@@ -191,19 +191,15 @@ class CellPerception:
     ) -> tuple[list[Target], tuple[str, ...]]:
         """The located tools with what the heap says of each (``perception.heap``): the
         other objects' measured points the jaws must clear, the targets lying on it; and
-        the tool-sized relief no mask explains. A rendered stone (ground truth) is a
-        known distractor: an obstacle by name, never unrecognised."""
+        the tool-sized relief no mask explains (the simulator renders its stones into
+        the background, so a stone is unrecognised relief here as on a real bed)."""
         from perception.heap import HeapConfig, HeapView
 
         cfg = self._cfg
         heap_cfg = HeapConfig(cfg.bed_z_m, cfg.min_height_m, cfg.max_height_m)
         names = [f"{label} {key}" for key, label, _, _, _ in masks]
-        all_masks = [m for _, _, _, m, _ in masks]
-        if self.source == "ground_truth" and frame.instance_mask is not None:
-            all_masks.append(np.asarray(frame.instance_mask >= cfg.stone_instance_base))
-            names.append("stone")
-        heap = HeapView.of(frame, self._T_base_cam, all_masks, heap_cfg)
-        under = heap.lies_on(len(masks))
+        heap = HeapView.of(frame, self._T_base_cam, [m for _, _, _, m, _ in masks], heap_cfg)
+        under = heap.lies_on()
         out = []
         for i, t in located:
             obs, ids = heap.obstacles_for(i, t.p_base_m)

@@ -131,11 +131,10 @@ class HeapView:
                 owner[_grow(m, r) & relief & (owner < 0)] = i
         return cls(cfg, pts, height, relief, owner, tuple(kept))
 
-    def lies_on(self, count: int | None = None) -> tuple[frozenset[int], ...]:
-        """For each of the first ``count`` masks (all by default), those of them that lie
-        on it (their seam with it stands higher)."""
+    def lies_on(self) -> tuple[frozenset[int], ...]:
+        """For each mask, the masks that lie on it (their seam with it stands higher)."""
         cfg = self.config
-        n = len(self.masks) if count is None else min(count, len(self.masks))
+        n = len(self.masks)
         grown = [_grow(m, cfg.seam_px) for m in self.masks]
         boxes = [_box(m) for m in grown]
         under: list[set[int]] = [set() for _ in range(n)]
