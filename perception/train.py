@@ -290,6 +290,11 @@ def train(cfg: TrainConfig) -> Path:
                 shutil.copyfile(kept_csv, out_dir / "results.csv")  # the run's history so far
         start_epoch, best_fitness = _resume(src, model, ema, optimizer, di.device)
         scheduler.last_epoch = start_epoch - 1
+        # The schedule's rate for the epoch resumed (the scheduler sets it only at the end
+        # of an epoch): a resume past the warm-up trained its first epoch at lr0 (seg run,
+        # epoch 9 and 23: 0.01 where the schedule gave 0.0074 and 0.0027, its loss up).
+        for g in optimizer.param_groups:
+            g["lr"] = g["initial_lr"] * lf(start_epoch)
     meta = WeightsMeta(
         cfg.model, spec.attention, data.names, cfg.imgsz, train_command_text(cfg), roi
     )

@@ -19,7 +19,7 @@ from perception.infer import Detector
 from perception.loss import DetectionLoss
 from perception.model import build_model
 from perception.synth import draw_shapes_dataset
-from perception.train import train_main
+from perception.train import TrainConfig, train_main
 
 torch.set_num_threads(2)
 REPO = Path(__file__).resolve().parents[2]
@@ -185,6 +185,14 @@ def test_roi_init_and_compact_checkpoint_carry_a_run_across_sittings(tmp_path: P
     # The kept history came along: the new sitting's CSV holds epoch 0 and its own.
     assert [r["epoch"] for r in _rows(tmp_path / "s2" / "results.csv")] == ["0", "1"]
     assert [r["epoch"] for r in _rows(ckpt.with_suffix(".csv"))] == ["0", "1"]
+    # Resumed past the warm-up (epoch 2 of 3), the first epoch trains at the schedule's
+    # rate for it, not at lr0: linear from 1 to lrf, lr0 x (1/3 x 0.99 + 0.01).
+    train_main(data, "yolov8n-seg", 3, 64, 4, "cpu", True, tmp_path / "s2",
+               mosaic=False, roi=roi, checkpoint=ckpt)  # fmt: skip
+    rows = _rows(tmp_path / "s2" / "results.csv")
+    assert [r["epoch"] for r in rows] == ["0", "1", "2"]
+    lr0 = TrainConfig.__dataclass_fields__["lr0"].default
+    assert float(rows[2]["lr/pg1"]) == pytest.approx(lr0 * (0.99 / 3 + 0.01), rel=1e-3)
     d = Detector.load(best, threads=1)
     assert d.meta.roi is not None
     assert d.meta.roi.text() == roi
