@@ -29,7 +29,7 @@ from planning.tool_grasp import (
     station_candidates,
     top_down_tcp,
 )
-from planning.trajectory import AUBO_I5_MOTION_LIMITS
+from planning.trajectory import AUBO_I5_MOTION_LIMITS, MotionLimits
 from states.faults import FaultCause
 from states.services import NOTHING_DONE, CellPlan, GraspSpec, Outline, Segment, Target, WorkDone
 
@@ -72,7 +72,10 @@ class ToolPlannerConfig:
     relief_width_max_m: float = 0.11  # a relief outline's station, when none is in range
     retreat_m: float = 0.10
     carry_height_m: float = 0.25  # over the bin's top edge
-    release_height_m: float = 0.23  # a short descent: lower, the upper arm meets the bin walls
+    # The jaws open where the carry ends: a 2 cm straight descent after it (0.23 m) cost
+    # 0.8-1.7 s, a second stop, for a 2 cm shorter fall; lower, the upper arm meets the
+    # bin walls.
+    release_height_m: float = 0.25
     a_max_m_s2: float = 2.0  # the least TCP acceleration a grip is planned to hold
     # Grip for the first of these accelerations the fingers can press hard enough for,
     # else for a_max_m_s2; the loaded moves are then timed to what the grip holds.
@@ -158,6 +161,9 @@ class ToolPlanner:
             "carry_height_m": config.carry_height_m,
             "release_height_m": config.release_height_m,
             "a_max_m_s2": config.a_max_m_s2,
+            "motion_limits": MotionLimits(
+                config.max_velocity_rad_s, config.max_acceleration_rad_s2, config.max_jerk_rad_s3
+            ),
         }
         if config.bins_base_m:
             kw["bins_base_m"] = dict(config.bins_base_m)
@@ -222,12 +228,15 @@ class ToolPlanner:
         meta["grip_accel_bound_m_s2"] = round(a_grip, 2) if math.isfinite(a_grip) else None
         q_before = {"lift": seg["grasp"].q_rad[-1], "carry": seg["lift"].q_rad[-1],
                     "release": seg["carry"].q_rad[-1]}  # fmt: skip
+        placed = tuple(n for n in ("carry", "release") if n in seg)
 
         def path(name: str) -> Segment:
             s = seg[name]
             if name not in q_before:
                 return self._segment(s, target.key)
-            timed = self.loaded_timing(q_before[name], s.q_rad, s.max_speed_scale, a_grip)
+            timed = self.loaded_timing(
+                q_before[name], s.q_rad, s.max_speed_scale, a_grip, s.kind == "joint"
+            )
             meta[f"{name}_speed_scale"] = round(timed.speed_scale, 3)
             meta[f"{name}_tcp_accel_m_s2"] = round(timed.peak_tcp_accel_m_s2, 2)
             return self._segment(s, target.key, timed)
@@ -262,7 +271,7 @@ class ToolPlanner:
             descend=(path("grasp"),),
             grasp=grasp,
             lift=(path("lift"),),
-            carry=(path("carry"), path("release")),
+            carry=tuple(path(n) for n in placed),
             # Over the bin the jaws open as wide as they came down: the tool falls, and
             # the next grasp's opening is a short move away.
             release_width_m=open_width_m,
@@ -426,15 +435,19 @@ class ToolPlanner:
 
     def _segment(self, s: Any, key: str, loaded: LoadedTiming | None = None) -> Segment:
         """A planned segment (``planning.tool_grasp.PlannedSegment``) as the picker's move;
-        a loaded one at its ``loaded_timing``."""
+        a loaded one at its ``loaded_timing``; a joint move's points are via points."""
         cfg = self.config
+        free = s.kind == "joint"
         if loaded is None:
             return Segment(
-                cfg.picker_role, JointPath(s.waypoints(), s.max_speed_scale, f"{s.name}:{key}")
+                cfg.picker_role,
+                JointPath(s.waypoints(), s.max_speed_scale, f"{s.name}:{key}", free=free),
             )
         return Segment(
             cfg.picker_role,
-            JointPath(s.waypoints(), loaded.speed_scale, f"{s.name}:{key}", loaded.accel_scale),
+            JointPath(
+                s.waypoints(), loaded.speed_scale, f"{s.name}:{key}", loaded.accel_scale, free
+            ),
         )
 
     def grip_accel_bound_m_s2(self, label: str, force_n: float) -> float:
@@ -448,14 +461,20 @@ class ToolPlanner:
         return a_hold / self.config.hold_margin
 
     def loaded_timing(
-        self, q_from: Any, q_path: Any, speed_scale: float, a_grip_m_s2: float
+        self,
+        q_from: Any,
+        q_path: Any,
+        speed_scale: float,
+        a_grip_m_s2: float,
+        free: bool = False,
     ) -> LoadedTiming:
         """The speed and acceleration scales for a loaded move from ``q_from`` through
-        ``q_path`` (rad) under which the TCP's peak acceleration, timed as the driver times
-        it (``planning.trajectory.time_path`` in the rated limits), stays below
+        ``q_path`` (rad; ``free``: via points) under which the TCP's peak acceleration,
+        timed as the driver times it (``planning.trajectory.time_move`` in the rated
+        limits), stays below
         ``a_grip_m_s2``: the move at ``speed_scale`` slowed uniformly in time by k (speed
         x k, acceleration x k², jerk x k³: every acceleration of it x k²)."""
-        from planning.trajectory import MotionLimits, tcp_acceleration_m_s2, time_path
+        from planning.trajectory import tcp_acceleration_m_s2, time_move
 
         cfg = self.config
         rated = MotionLimits(  # the move at speed_scale; .scaled(k) slows it in time by k
@@ -467,7 +486,7 @@ class ToolPlanner:
         k_min = math.sqrt(cfg.min_accel_scale)
         k, peak = 1.0, 0.0
         for _ in range(4):  # k² scales the acceleration exactly; re-time to confirm
-            _, sampled = time_path(path, rated.scaled(k), 0.01)
+            _, sampled = time_move(path, rated.scaled(k), 0.01, free=free)
             acc = tcp_acceleration_m_s2(self._robot, sampled, self._T_ft)
             peak = float(acc.max()) if acc.size else 0.0
             if peak <= a_grip_m_s2 * 1.001 or k <= k_min:

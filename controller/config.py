@@ -45,6 +45,9 @@ class RunSection:
     # The tool cell looks for the next tool while the arm carries this one (from over the
     # bin, out of the camera's view of the bed): Perceive then costs nothing on the way.
     perceive_while_carrying: bool = False
+    # The jaws open to the grasp's width while the arm approaches the tool, not after it
+    # has arrived (the descent into the heap still begins only with them open).
+    open_while_approaching: bool = False
     # Every command's default run directory (``controller.cliutil``): run, status, estop,
     # jobs, tail, selfcheck, plan logs, calibrate.
     run_dir: Path = Path("runs/default")

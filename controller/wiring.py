@@ -318,6 +318,7 @@ def tool_services(
         grip_watch_period_s=cfg.run.grip_watch_period_s,
         perceive_while_carrying=cfg.run.perceive_while_carrying,
         perceive_timeout_s=cfg.timeout_for("Perceive"),
+        open_while_approaching=cfg.run.open_while_approaching,
     )
 
 

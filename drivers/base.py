@@ -63,12 +63,16 @@ class JointPath:
     ``waypoints_rad`` has shape (n, dof). ``max_speed_scale`` in (0, 1] scales the
     configured velocity limits (for approach and cutting segments); ``max_accel_scale``
     in (0, 1] the acceleration limits (a heavy load that the grip holds only so fast).
+    ``free``: the waypoints are the via points of a free move, each joint timed at its own
+    limits through them (``planning.trajectory.time_move``); else (a sampled Cartesian
+    line) the move follows the curve through them.
     """
 
     waypoints_rad: tuple[tuple[float, ...], ...]
     max_speed_scale: float = 1.0
     label: str = ""
     max_accel_scale: float = 1.0
+    free: bool = False
 
 
 @runtime_checkable

@@ -40,7 +40,12 @@ from planning.finray import (
     plan_grip_force,
 )
 from planning.kinematics import AUBO_I5, FloatArray, RobotKinematics, invert_se3
-from planning.trajectory import path_geometry, plan_cartesian_line
+from planning.trajectory import (
+    AUBO_I5_MOTION_LIMITS,
+    MotionLimits,
+    path_geometry,
+    plan_cartesian_line,
+)
 
 log = structlog.get_logger()
 
@@ -119,7 +124,9 @@ class ToolGraspConfig:
     # open fingers swept a 75 mm drill 8 cm along the bed on the way to its neighbour.
     transit_height_m: float = 0.25
     carry_height_m: float = 0.25  # above the bin opening before release
-    release_height_m: float = 0.10  # above the bin opening, where the fingers open
+    # Above the bin opening, where the fingers open; at carry_height_m or above, the carry
+    # ends there and no straight descent follows (a move less, stopped at both ends).
+    release_height_m: float = 0.10
     min_width_m: float = 0.010  # Table 1 size range
     max_width_m: float = 0.120
     open_clearance_m: float = 0.020  # total extra opening beyond the object's width
@@ -136,6 +143,9 @@ class ToolGraspConfig:
     loaded_speed_scale: float = 1.0
     cartesian_step_m: float = 0.01
     max_joint_step_rad: float = 0.2
+    # The arm's limits the driver times a move in: a free move's curve through its via
+    # points depends on them (``planning.trajectory.time_move``), and _clear checks it.
+    motion_limits: MotionLimits = AUBO_I5_MOTION_LIMITS
 
     def __post_init__(self) -> None:
         missing = [c for c in self.classes if c not in self.bins_base_m]
@@ -339,8 +349,16 @@ class ToolGraspPlanner:
         # Each segment as the driver moves it: one motion through all its samples, their
         # interior ones passed on the spline through them (a via point is not stopped at).
         pieces, q_prev = [], q_start
+        lim = self.config.motion_limits
         for seg in segments:
-            pieces.append(path_geometry(np.vstack([q_prev, seg.q_rad]), step_rad=0.05))
+            limits = MotionLimits(
+                tuple(v * seg.max_speed_scale for v in lim.max_velocity_rad_s),
+                lim.max_acceleration_rad_s2,
+                lim.max_jerk_rad_s3,
+            )
+            free = seg.kind == "joint"
+            q = np.vstack([q_prev, seg.q_rad])
+            pieces.append(path_geometry(q, step_rad=0.05, free=free, limits=limits))
             q_prev = seg.q_rad[-1]
         report = self.collision.check(self.robot, np.concatenate(pieces))
         if not report.ok:
@@ -413,9 +431,10 @@ class ToolGraspPlanner:
 
     def place_segments(
         self, class_name: str, q_lift: FloatArray
-    ) -> tuple[PlannedSegment, PlannedSegment] | None:
+    ) -> tuple[PlannedSegment, ...] | None:
         """``carry`` (a joint move over ``class_name``'s bin) and ``release`` (straight
-        down into it) from the arm at ``q_lift``; None when no turn of the TCP reaches."""
+        down into it, unless ``release_height_m`` is not below ``carry_height_m``) from
+        the arm at ``q_lift``; None when no turn of the TCP reaches."""
         cfg = self.config
         b = np.asarray(cfg.bins_base_m[class_name], dtype=np.float64)
         T_lift_tcp = self.robot.fk(q_lift) @ cfg.T_flange_tcp
@@ -430,13 +449,19 @@ class ToolGraspPlanner:
             carry = self.robot.ik(T_carry @ invert_se3(cfg.T_flange_tcp), q_lift)
             if not carry.ok:
                 continue
+            ends = cfg.release_height_m >= cfg.carry_height_m
+            over = self._segment(
+                "carry", carry.best_rad, T_carry, "joint", 1.0, "open" if ends else "none"
+            )
+            if ends:
+                return (over,)
             T_rel = T_carry.copy()
             T_rel[2, 3] = b[2] + cfg.release_height_m
             down = self._line(carry.best_rad, T_rel)
             if down is None:
                 continue
             return (
-                self._segment("carry", carry.best_rad, T_carry, "joint", 1.0, "none"),
+                over,
                 self._segment("release", down, T_rel, "cartesian", cfg.loaded_speed_scale, "open"),
             )
         return None

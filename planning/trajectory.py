@@ -10,6 +10,10 @@
   previous one, and fails with a reason on an unreachable sample or a joint jump.
 * ``time_path`` times a dense joint path (a sampled Cartesian line) by following its
   spline with a 1-DoF ruckig profile, so the joints stay on the sampled geometry.
+* ``time_move`` is how a streamed move is timed: a free move through a few via points by
+  ``plan_joint_motion`` (each joint at its own limits: 2.2 s where the spline's one
+  bound for the whole path took 2.7 s on the tool cell's approach), anything else by
+  ``time_path``; ``path_geometry`` gives the same curve for the collision check.
 * ``quintic_duration_s`` / ``plan_quintic`` are paper 001's quintic interpolation, scaled
   so no velocity, acceleration or jerk limit is exceeded; the baseline for the bench.
 """
@@ -264,15 +268,66 @@ def _path_spline(w: FloatArray) -> tuple[Any, FloatArray, float]:
     return CubicSpline(s_knots, w, bc_type=bc), w, length
 
 
-def path_geometry(q_path_rad: ArrayLike, step_rad: float = 0.01) -> FloatArray:
-    """The joints (m, dof) along the curve ``time_path`` follows through ``q_path_rad``,
-    every ``step_rad`` of joint-space arc length or closer: what a collision check of a
-    blended move must look at, since the interior samples are passed, not stopped at."""
+def _free_timing(w: FloatArray, limits: MotionLimits) -> JointTrajectory | None:
+    """A free move's per-joint timing through its distinct points, for 3 up to
+    ``_DENSE_SAMPLES`` of them (two are a straight line, which ``time_path`` times as
+    fast; more are a sampled curve to follow); None otherwise or when ruckig fails."""
+    step = np.linalg.norm(np.diff(w, axis=0), axis=1)
+    w = w[np.concatenate([[True], step > 1e-12])]
+    if not 3 <= len(w) <= _DENSE_SAMPLES:
+        return None
+    traj = plan_joint_motion(w, limits)
+    return traj if traj.ok else None
+
+
+def time_move(
+    q_path_rad: ArrayLike, limits: MotionLimits, cycle_s: float, *, free: bool = False
+) -> tuple[float, SampledTrajectory]:
+    """Time a move through ``q_path_rad`` (its first row: where the arm is) as the driver
+    streams it, sampled every ``cycle_s``. ``free`` (a move whose interior points are via
+    points, not a line to follow) with 3 to ``_DENSE_SAMPLES`` distinct points: each joint
+    time-optimal at its own limits through them, passing each via point at the via
+    velocity ``plan_joint_motion`` gives it. Otherwise (and if ruckig fails): ``time_path``.
+    """
+    w = _checked_waypoints(q_path_rad, limits.dof)
+    if cycle_s <= 0.0:
+        raise PlanningError("cycle_s must be positive")
+    traj = _free_timing(w, limits) if free else None
+    if traj is None:
+        return time_path(w, limits, cycle_s)
+    return traj.duration_s, traj.sample(cycle_s)
+
+
+def path_geometry(
+    q_path_rad: ArrayLike,
+    step_rad: float = 0.01,
+    *,
+    free: bool = False,
+    limits: MotionLimits | None = None,
+) -> FloatArray:
+    """The joints (m, dof) along the curve the driver moves through ``q_path_rad``
+    (``time_move``), every ``step_rad`` of joint-space arc length or closer: what a
+    collision check of a blended move must look at, since the interior samples are
+    passed, not stopped at. A ``free`` move's curve depends on the ``limits`` it is timed
+    in (the same at any uniform time scaling of them); without them it is not free."""
     w = np.array(q_path_rad, dtype=np.float64)
     if w.ndim != 2 or len(w) < 1 or not np.all(np.isfinite(w)):
         raise PlanningError("q_path_rad must be finite with shape (n >= 1, dof)")
     if len(w) == 1:
         return w
+    traj = (
+        _free_timing(w, limits)
+        if free and limits is not None and w.shape[1] == limits.dof
+        else None
+    )
+    if traj is not None:
+        q_t = traj.sample(0.005).q_rad
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q_t, axis=0), axis=1))])
+        n = max(2, math.ceil(arc[-1] / step_rad) + 1)
+        idx = np.unique(np.searchsorted(arc, np.linspace(0.0, arc[-1], n)).clip(0, len(q_t) - 1))
+        q_free: FloatArray = q_t[idx]
+        q_free[0], q_free[-1] = w[0], w[-1]
+        return q_free
     spline, w, length = _path_spline(w)
     if spline is None:
         return w[:1]

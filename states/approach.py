@@ -1,21 +1,87 @@
-"""``Approach``: from a safe point above to the pre-grasp pose."""
+"""``Approach``: from a safe point above to the pre-grasp pose.
+
+With ``Services.open_while_approaching`` the jaws open to the grasp's width on the way
+(the gripper in a thread of its own while the arm moves): the arm arrives with them open
+and ``Grasp_Open`` only descends. Either device's fault ends the approach with the arm's
+fault first; the jaws are never left opening behind the state's back (it waits for them).
+"""
 
 from __future__ import annotations
 
+import contextvars
+import threading
+import time
+
+from drivers.base import Gripper
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
 from states.table import Event
 
 
+class _Opening:
+    """``gripper.open(width_m, timeout_s)`` in a thread; ``join`` gives what it raised."""
+
+    def __init__(self, gripper: Gripper, width_m: float, timeout_s: float) -> None:
+        self.error: BaseException | None = None
+        self._done = threading.Event()
+        ctx = contextvars.copy_context()  # the dispatcher's log context
+        self._thread = threading.Thread(
+            target=ctx.run, args=(self._open, gripper, width_m, timeout_s),
+            name="open-ahead", daemon=True,
+        )  # fmt: skip
+        self._thread.start()
+
+    def _open(self, gripper: Gripper, width_m: float, timeout_s: float) -> None:
+        try:
+            gripper.open(width_m, timeout_s)
+        except Exception as exc:  # handed to the Approach that waits for it
+            self.error = exc
+        finally:
+            self._done.set()
+
+    def join(self, timeout_s: float) -> bool:
+        """Whether the open has ended within ``timeout_s``."""
+        return self._done.wait(max(timeout_s, 0.0))
+
+
 class Approach(State):
-    """Run the plan's approach segments."""
+    """Run the plan's approach segments (opening the jaws meanwhile, where configured)."""
 
     path = "Approach"
 
     def on_enter(self, ctx: StepContext) -> Outcome:
         """Move to the object."""
         plan = ctx.run.plan
+        ctx.run.opened_in_approach_m = None
         if plan is None:
             return self.fail(FaultCause.COORDINATE_DRIFT, "no plan to approach with")
+        spec = plan.grasp
+        if not ctx.services.open_while_approaching or spec is None or not plan.approach:
+            fault = self.run_segments(ctx, plan.approach)
+            return fault or Outcome(Event.ARRIVED)
+        gripper = ctx.services.devices.gripper(spec.gripper_role)
+        t0 = time.monotonic()
+        opening = _Opening(gripper, spec.open_width_m, ctx.remaining_s())
         fault = self.run_segments(ctx, plan.approach)
-        return fault or Outcome(Event.ARRIVED)
+        arrived_s = time.monotonic() - t0
+        if not opening.join(ctx.remaining_s()):
+            return fault or self.fail(
+                FaultCause.TIMEOUT, "the jaws did not finish opening during the approach"
+            )
+        if fault:
+            return fault
+        if opening.error is not None:
+            err = opening.error
+            _, fault = self.driver_call(ctx, lambda: _reraise(err))
+            return fault or self.fail(FaultCause.DRIVER_FAULT, f"gripper open: {err}")
+        self.log.info(
+            "opened_while_approaching",
+            width_m=round(spec.open_width_m, 4),
+            waited_s=round(max(time.monotonic() - t0 - arrived_s, 0.0), 3),
+        )
+        ctx.run.opened_in_approach_m = spec.open_width_m
+        return Outcome(Event.ARRIVED)
+
+
+def _reraise(err: BaseException) -> None:
+    raise err

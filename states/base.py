@@ -58,6 +58,9 @@ class RunState:
     last_picked_key: str | None = None
     # The next look, begun during the carry (``states.lookahead``); it outlives the job.
     lookahead: Lookahead | None = None
+    # The opening the jaws reached during this plan's approach (``Approach``): the grasp's
+    # ``Open`` then only descends. Cleared by every Approach and taken by ``Open``.
+    opened_in_approach_m: float | None = None
 
     def clear_job(self) -> None:
         """Forget the current job's working data."""
@@ -65,6 +68,7 @@ class RunState:
         self.job = None
         self.target = None
         self.plan = None
+        self.opened_in_approach_m = None
         self.joint_index = 0
         self.cycle_start_mono_s = None
         self.milling_errors_m = {}

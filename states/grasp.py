@@ -36,15 +36,18 @@ class _GripperStep(State):
 
 class GraspOpen(_GripperStep):
     """Open the jaws at the pregrasp, then descend onto the object with them open: the
-    arm never comes down on an object with closed jaws (a slip may have left them shut)."""
+    arm never comes down on an object with closed jaws (a slip may have left them shut).
+    Jaws the ``Approach`` opened to this plan's width already are not opened again."""
 
     path = "Grasp_Open"
 
     def step(self, ctx: StepContext, plan: CellPlan, spec: GraspSpec, g: Gripper) -> Outcome:
-        """Open, then run the plan's descent."""
-        _, fault = self.driver_call(ctx, lambda: g.open(spec.open_width_m, ctx.remaining_s()))
-        if fault:
-            return fault
+        """Open (unless the approach did), then run the plan's descent."""
+        opened_m, ctx.run.opened_in_approach_m = ctx.run.opened_in_approach_m, None
+        if opened_m is None or opened_m < spec.open_width_m:
+            _, fault = self.driver_call(ctx, lambda: g.open(spec.open_width_m, ctx.remaining_s()))
+            if fault:
+                return fault
         fault = self.run_segments(ctx, plan.descend)
         return fault or Outcome(Event.OPENED)
 

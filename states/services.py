@@ -397,3 +397,5 @@ class Services:
     # (``states.lookahead``); the next ``Perceive`` takes that look if the job was booked.
     perceive_while_carrying: bool = False
     perceive_timeout_s: float = 10.0  # such a look's own limit (the Perceive state's)
+    # Open the jaws to the grasp's width during the approach (``states.approach``).
+    open_while_approaching: bool = False

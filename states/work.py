@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import contextvars
 import threading
 import time
 from collections.abc import Callable
@@ -43,7 +44,9 @@ class GripWatch:
     the move goes on; anywhere else the arm is stopped at once (``stop_now``): whatever
     the jaws may still be dragging is not carried on to a bin. A read that fails is
     passed over (the check at the end of the move reports the device). ``period_s`` <= 0
-    watches nothing."""
+    watches nothing. With ``on_over_drop``, the joints are read at every period as well,
+    and it is called once, from the watch's thread, the first time the arm holding its
+    object is over the drop point (``over_drop(q, None)``)."""
 
     def __init__(
         self,
@@ -53,16 +56,21 @@ class GripWatch:
         over_drop: Callable[[tuple[float, ...], tuple[float, ...] | None], bool] = (
             lambda q, qd: False
         ),
+        on_over_drop: Callable[[], None] | None = None,
     ) -> None:
         self._gripper, self._arm, self._period_s = gripper, arm, period_s
         self._over_drop = over_drop
+        self._on_over_drop = on_over_drop
         self._done = threading.Event()
         self._thread: threading.Thread | None = None
         self.loss: GripLoss | None = None
 
     def __enter__(self) -> GripWatch:
         if self._period_s > 0.0 and self._arm is not None:
-            self._thread = threading.Thread(target=self._watch, name="grip-watch", daemon=True)
+            ctx = contextvars.copy_context()  # the dispatcher's log context
+            self._thread = threading.Thread(
+                target=ctx.run, args=(self._watch,), name="grip-watch", daemon=True
+            )
             self._thread.start()
         return self
 
@@ -78,6 +86,7 @@ class GripWatch:
         while not self._done.wait(self._period_s):
             try:
                 if self._gripper.status().object_detected:
+                    self._arrived(arm)
                     continue
                 t0, q = time.monotonic(), as_q_tuple(arm.joint_positions_rad())
             except DriverError:
@@ -88,6 +97,14 @@ class GripWatch:
                 arm.stop_now()
             self.loss = GripLoss(q, time.monotonic() - start, over)
             return
+
+    def _arrived(self, arm: Arm) -> None:
+        """Call ``on_over_drop`` (once) when the arm is over the drop point."""
+        if self._on_over_drop is None:
+            return
+        if self._over_drop(as_q_tuple(arm.joint_positions_rad()), None):
+            call, self._on_over_drop = self._on_over_drop, None
+            call()
 
     @staticmethod
     def _joint_speeds(arm: Arm, q: tuple[float, ...], t0: float) -> tuple[float, ...] | None:
@@ -147,14 +164,26 @@ class TransferCarry(State):
         def over_drop(q: tuple[float, ...], qd: tuple[float, ...] | None) -> bool:
             return job is not None and svc.planner.drops_into(label, role, q, qd)
 
-        with GripWatch(gripper, arm, svc.grip_watch_period_s, over_drop) as watch:
-            ahead = svc.perceive_while_carrying and len(plan.carry) > 1
-            fault = self.run_segments(ctx, plan.carry[:1] if ahead else plan.carry)
-            if ahead and fault is None and watch.loss is None:
-                # Over the bin, out of the camera's view of the bed: the next look begins
-                # while the release's descent and the jaws opening go on.
-                self.start_lookahead(ctx)
+        ahead = svc.perceive_while_carrying
+        if ahead and ctx.run.lookahead is not None and not ctx.run.lookahead.wait(0.0):
+            ahead = False  # an earlier look still runs (only after a fault): none begun
+        begun: list[Lookahead] = []
+
+        def look_ahead() -> None:  # the watch's thread, once the arm is over the bin
+            begun.append(self.new_lookahead(ctx))
+
+        on_over = look_ahead if ahead and job is not None else None
+        with GripWatch(gripper, arm, svc.grip_watch_period_s, over_drop, on_over) as watch:
+            # Over the bin, out of the camera's view of the bed, the next look begins (from
+            # the watch, while the arm still comes down to its stop there; else after the
+            # carry's first segment, while the rest of it and the jaws opening go on).
+            fault = self.run_segments(ctx, plan.carry[:1])
+            if ahead and not begun and fault is None and watch.loss is None:
+                begun.append(self.new_lookahead(ctx))
+            if fault is None and watch.loss is None:
                 fault = self.run_segments(ctx, plan.carry[1:])
+        if begun:
+            ctx.run.lookahead = begun[0]
         loss = watch.loss
         if loss is None:
             return self.fault_or_holding(ctx, plan, fault)
@@ -170,14 +199,11 @@ class TransferCarry(State):
             "the carry stopped there",
         )
 
-    def start_lookahead(self, ctx: StepContext) -> None:
-        """Begin the next ``Perceive``'s look in the background (one at a time)."""
-        if ctx.run.lookahead is not None:
-            ctx.run.lookahead.wait(ctx.remaining_s())
-        ctx.run.lookahead = Lookahead(
-            ctx.services.perception, ctx.cell, ctx.services.perceive_timeout_s
-        )
+    def new_lookahead(self, ctx: StepContext) -> Lookahead:
+        """The next ``Perceive``'s look, begun in the background."""
+        ahead = Lookahead(ctx.services.perception, ctx.cell, ctx.services.perceive_timeout_s)
         self.log.info("lookahead_started")
+        return ahead
 
     def fault_or_holding(self, ctx: StepContext, plan: CellPlan, fault: Outcome | None) -> Outcome:
         """The carry's fault, else ``slip`` unless the gripper still holds, else carried."""

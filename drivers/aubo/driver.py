@@ -226,7 +226,7 @@ class AuboArm:
         try:
             if self.config.use_servo:
                 outcome, detail = self._servo_path(
-                    waypoints, path.max_speed_scale, deadline, path.max_accel_scale
+                    waypoints, path.max_speed_scale, deadline, path.max_accel_scale, path.free
                 )
             else:
                 outcome, detail = self._queued_path(
@@ -356,6 +356,7 @@ class AuboArm:
         scale: float,
         deadline: float,
         accel_scale: float = 1.0,
+        free: bool = False,
     ) -> tuple[MotionOutcome, str]:
         cfg = self.config
         code = self._call(_MC, "setServoMode", {"enable": True})
@@ -379,7 +380,7 @@ class AuboArm:
         streamer = ServoStreamer(cfg, send, read_q)
         try:
             run = streamer.run(
-                waypoints.tolist(), scale, deadline, self._stop_requested, accel_scale
+                waypoints.tolist(), scale, deadline, self._stop_requested, accel_scale, free
             )
         except DriverError as exc:
             fault = self._motion_fault()

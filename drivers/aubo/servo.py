@@ -1,9 +1,10 @@
 """Streaming a timed joint path as ``servoJoint`` targets.
 
 The path from the measured joints through every waypoint is timed once as one motion
-(``planning.trajectory.time_path``: the cubic spline through the waypoints over
-joint-space arc length, a jerk-limited ruckig profile along it inside every joint's
-velocity, acceleration and jerk limit), so the interior waypoints are passed, not
+(``planning.trajectory.time_move``: a sampled line by ``time_path``, the cubic spline
+through the waypoints over joint-space arc length with a jerk-limited ruckig profile
+along it inside every joint's velocity, acceleration and jerk limit; a free move's via
+points by per-joint ruckig through them), so the interior waypoints are passed, not
 stopped at; a collision check of the move looks at the same curve
 (``planning.trajectory.path_geometry``). Each sample is sent with ``servoJoint(q, 0, 0,
 servo_period_s, lookahead, gain)`` every ``servo_period_s``; the loop runs in the
@@ -24,7 +25,7 @@ import structlog
 from common.errors import DriverError, DriverTimeout, PlanningError
 from drivers.aubo.config import AuboConfig
 from drivers.base import MotionOutcome
-from planning.trajectory import MotionLimits, time_path
+from planning.trajectory import MotionLimits, time_move
 
 log = structlog.get_logger()
 
@@ -64,16 +65,18 @@ class ServoStreamer:
         deadline: float,
         stop: threading.Event,
         accel_scale: float = 1.0,
+        free: bool = False,
     ) -> ServoRun:
         """Stream through ``waypoints``; ``deadline`` is on ``time.monotonic()``.
 
         ``speed_scale`` scales the velocity limits, ``accel_scale`` the acceleration
         limits and, by its 1.5th power, the jerk limits: a path run at s and s² is the
         full-speed motion slowed by s in time (every acceleration of it times s²).
+        ``free``: the waypoints are via points (``JointPath.free``, ``time_move``).
         """
         cfg = self._cfg
         self._limit_s = max(deadline - time.monotonic(), 0.0)  # what a timeout reports
-        samples = self._timed(waypoints, speed_scale, accel_scale)
+        samples = self._timed(waypoints, speed_scale, accel_scale, free)
         lower, upper = np.asarray(cfg.lower_rad), np.asarray(cfg.upper_rad)
         # The controller plays each target over servo_period_s from its buffer: the stream
         # keeps that buffer full (samples go out until it answers full, then one period's
@@ -108,7 +111,11 @@ class ServoStreamer:
         return self._settle(waypoints[-1], deadline, stop, cycles, late)
 
     def _timed(
-        self, waypoints: Sequence[Sequence[float]], speed_scale: float, accel_scale: float
+        self,
+        waypoints: Sequence[Sequence[float]],
+        speed_scale: float,
+        accel_scale: float,
+        free: bool = False,
     ) -> np.ndarray:
         """The joints every servo period from the measured ones through ``waypoints``."""
         cfg = self._cfg
@@ -119,7 +126,7 @@ class ServoStreamer:
         )
         path = np.vstack([np.asarray(self._read_q(), dtype=np.float64), waypoints])
         try:
-            _, sampled = time_path(path, limits, cfg.servo_period_s)
+            _, sampled = time_move(path, limits, cfg.servo_period_s, free=free)
         except PlanningError as exc:
             raise DriverError(f"servo path not timed: {exc}", cfg.name) from exc
         return np.asarray(sampled.q_rad)

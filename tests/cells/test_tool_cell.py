@@ -88,11 +88,14 @@ def _bar_plan(label: str) -> tuple[ToolPlanner, Any]:
 
 
 def test_tool_planner_plans_pick_lift_and_bin() -> None:
-    """A reachable screwdriver gets approach, lift and carry segments and a width band."""
-    _, plan = _bar_plan("screwdriver")
+    """A reachable screwdriver gets approach, lift and carry segments and a width band;
+    the carry is one move, ending where the jaws open (no descent after it: the cell's
+    release height is its carry height)."""
+    planner, plan = _bar_plan("screwdriver")
     assert [s.path.label for s in plan.approach] == ["pregrasp:7"]
     assert [s.path.label for s in plan.descend] == ["grasp:7"]
-    assert [s.path.label for s in plan.carry] == ["carry:7", "release:7"]
+    assert [s.path.label for s in plan.carry] == ["carry:7"]
+    assert planner.config.release_height_m == planner.config.carry_height_m
     assert plan.grasp is not None
     g = plan.grasp
     assert (
@@ -253,8 +256,8 @@ def test_a_tool_lost_while_the_arm_moves_lands_where_it_flies_to() -> None:
 
 
 def test_a_tool_held_at_start_up_is_carried_up_and_on_to_its_bin() -> None:
-    """From wherever the arm stopped with a tool in the jaws: straight up, over the
-    class's bin, down into it, slowly (the grip force is not known); no approach."""
+    """From wherever the arm stopped with a tool in the jaws: straight up, then over the
+    class's bin, slowly (the grip force is not known); no approach."""
     from planning.kinematics import AUBO_I5
 
     bins = {"drill": (-0.33, 0.56, 0.12), "hammer": (-0.56, 0.33, 0.12),
@@ -269,7 +272,7 @@ def test_a_tool_held_at_start_up_is_carried_up_and_on_to_its_bin() -> None:
     assert plan.lift == ()
     assert plan.grasp is not None
     labels = [s.path.label for s in plan.carry]
-    assert labels == ["retreat", "carry:resume", "release:resume"]
+    assert labels == ["retreat", "carry:resume"]
     z0 = AUBO_I5.fk(np.asarray(q0))[2, 3]
     z_up = AUBO_I5.fk(np.asarray(plan.carry[0].path.waypoints_rad[-1]))[2, 3]
     assert z_up == pytest.approx(z0 + cfg.retreat_m, abs=2e-3)
@@ -362,7 +365,7 @@ _BINS = {
 
 def _driver_timing(q_from: Any, seg: Any, rated: Any) -> Any:
     """A segment timed as the AUBO driver streams it (``drivers.aubo.servo``)."""
-    from planning.trajectory import MotionLimits, time_path
+    from planning.trajectory import MotionLimits, time_move
 
     ss, acc = seg.path.max_speed_scale, seg.path.max_accel_scale
     lim = MotionLimits(
@@ -370,7 +373,33 @@ def _driver_timing(q_from: Any, seg: Any, rated: Any) -> Any:
         tuple(a * acc for a in rated.max_acceleration_rad_s2),
         tuple(j * acc**1.5 for j in rated.max_jerk_rad_s3),
     )
-    return time_path(np.vstack([q_from, seg.path.waypoints_rad]), lim, 0.005)[1]
+    path = np.vstack([q_from, seg.path.waypoints_rad])
+    return time_move(path, lim, 0.005, free=seg.path.free)[1]
+
+
+def test_the_approach_from_the_bin_is_a_free_move_that_never_dips_under_the_pregrasp() -> None:
+    """From over the bin the approach passes its via point above the pregrasp as a free
+    move (each joint at its own limits): faster than following the spline through the
+    same points, and the TCP never lower than the pregrasp it ends at, nor ever off the
+    curve the collision check looked at."""
+    from planning.kinematics import AUBO_I5
+    from planning.trajectory import AUBO_I5_MOTION_LIMITS, path_geometry, time_move, time_path
+
+    for label in ("screwdriver", "pliers"):
+        planner, plan = _bar_plan(label)
+        (approach,) = plan.approach
+        assert approach.path.free
+        assert not plan.descend[0].path.free
+        assert not plan.lift[0].path.free
+        path = np.vstack([plan.carry[-1].path.waypoints_rad[-1], approach.path.waypoints_rad])
+        assert len(path) == 3  # over the bin, the via point, the pregrasp
+        dur, s = time_move(path, AUBO_I5_MOTION_LIMITS, 0.005, free=True)
+        assert dur < 0.9 * time_path(path, AUBO_I5_MOTION_LIMITS, 0.005)[0]
+        z = (AUBO_I5.fk_batch(s.q_rad) @ planner._T_ft)[:, 2, 3]
+        assert z.min() >= z[-1] - 1e-4
+        geo = path_geometry(path, 0.05, free=True, limits=AUBO_I5_MOTION_LIMITS)
+        gaps = np.linalg.norm(s.q_rad[:, None, :] - geo[None, :, :], axis=2).min(axis=1)
+        assert gaps.max() < 0.05
 
 
 @pytest.mark.parametrize("label", ["drill", "screwdriver", "hammer"])

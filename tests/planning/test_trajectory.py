@@ -17,10 +17,12 @@ from planning.trajectory import (
     TrajectoryReason,
     interpolate_line,
     joint_speeds_ok,
+    path_geometry,
     plan_cartesian_line,
     plan_joint_motion,
     plan_quintic,
     quintic_duration_s,
+    time_move,
     time_path,
 )
 
@@ -209,3 +211,30 @@ def test_time_path_of_a_standing_path_is_instant() -> None:
     dur, s = time_path(np.stack([Q_AUBO, Q_AUBO, Q_AUBO]), AUBO_I5_MOTION_LIMITS, 0.004)
     assert dur == 0.0
     np.testing.assert_allclose(s.q_rad, [Q_AUBO])
+
+
+def test_a_free_move_through_a_via_point_is_timed_per_joint_and_keeps_its_limits() -> None:
+    """``time_move``: a free move through a via point is each joint's own ruckig timing
+    (faster than one bound for the whole spline), passes the via point, keeps speed,
+    acceleration and jerk limits and ends at rest on the goal; not free, or with two
+    points, it is ``time_path``; ``path_geometry`` of the free move is its curve."""
+    lim = AUBO_I5_MOTION_LIMITS
+    w = WAYPOINTS[:3]
+    dur, s = time_move(w, lim, 0.001, free=True)
+    assert dur == pytest.approx(plan_joint_motion(w, lim).duration_s)
+    assert dur < time_path(w, lim, 0.001)[0]
+    assert joint_speeds_ok(s, lim)
+    jerk = np.diff(s.qdd_rad_s2, axis=0) / np.diff(s.t_s)[:, None]
+    assert np.all(np.abs(jerk) <= np.asarray(lim.max_jerk_rad_s3) * 1.01)
+    assert np.linalg.norm(s.q_rad - w[1], axis=1).min() < 0.01  # through the via point
+    np.testing.assert_allclose(s.q_rad[-1], w[-1], atol=1e-9)
+    np.testing.assert_allclose(s.qd_rad_s[-1], 0.0, atol=1e-9)
+    assert time_move(w, lim, 0.001)[0] == time_path(w, lim, 0.001)[0]
+    assert time_move(w[[0, 2]], lim, 0.001, free=True)[0] == time_path(w[[0, 2]], lim, 0.001)[0]
+    geo = path_geometry(w, 0.02, free=True, limits=lim)
+    np.testing.assert_allclose(geo[[0, -1]], w[[0, -1]])
+    assert np.linalg.norm(np.diff(geo, axis=0), axis=1).max() <= 0.02 + 0.02
+    gaps = np.linalg.norm(s.q_rad[:, None, :] - geo[None, :, :], axis=2).min(axis=1)
+    assert gaps.max() < 0.02
+    spline = path_geometry(w, 0.02)
+    assert np.abs(spline[len(spline) // 3] - geo[len(geo) // 3]).max() > 1e-3  # another curve

@@ -1,12 +1,16 @@
-"""``Grasp_Open``: the jaws open at the pregrasp before the arm descends with them."""
+"""``Grasp_Open``: the jaws open at the pregrasp before the arm descends with them; with
+``open_while_approaching`` they open during the ``Approach`` instead (and only there)."""
 
 from __future__ import annotations
 
+import threading
 import time
 from types import SimpleNamespace
 from typing import Any
 
+from common.errors import DriverError
 from drivers.base import GripperStatus, GripResult, JointPath, MotionOutcome, MotionResult
+from states.approach import Approach
 from states.base import RunState, StepContext
 from states.grasp import GraspOpen
 from states.services import CellPlan, GraspSpec, Segment
@@ -14,31 +18,45 @@ from states.table import Event
 
 
 class _Jaws:
-    def __init__(self, events: list[str]) -> None:
+    def __init__(self, events: list[str], fails: bool = False) -> None:
         self.events = events
+        self.fails = fails
+        self.threads: list[str] = []
 
     def status(self) -> GripperStatus:
         return GripperStatus(True, False, 0.01)
 
     def open(self, width_m: float, timeout_s: float) -> GripResult:
+        self.threads.append(threading.current_thread().name)
+        time.sleep(0.05)  # the stepper takes a while: the arm's move goes on meanwhile
         self.events.append(f"open {width_m:.2f}")
+        if self.fails:
+            raise DriverError("no answer on /dev/pts/9", "finray")
         return GripResult(False, width_m, 0.0)
 
 
 class _Arm:
     name = "arm"
 
-    def __init__(self, events: list[str], outcome: MotionOutcome) -> None:
+    def __init__(self, events: list[str], outcome: MotionOutcome, move_s: float = 0.0) -> None:
         self.events = events
         self.outcome = outcome
+        self.move_s = move_s
 
     def move_path(self, path: JointPath, timeout_s: float) -> MotionResult:
         self.events.append(f"move {path.label}")
+        time.sleep(self.move_s)
+        self.events.append(f"moved {path.label}")
         return MotionResult(self.outcome, (0.0,) * 6, 0.0, "")
 
 
-def _ctx(events: list[str], outcome: MotionOutcome = MotionOutcome.FINISHED) -> StepContext:
-    jaws, arm = _Jaws(events), _Arm(events, outcome)
+def _ctx(
+    events: list[str],
+    outcome: MotionOutcome = MotionOutcome.FINISHED,
+    ahead: bool = False,
+    jaws_fail: bool = False,
+) -> StepContext:
+    jaws, arm = _Jaws(events, jaws_fail), _Arm(events, outcome, 0.2 if ahead else 0.0)
     devices = SimpleNamespace(gripper=lambda role: jaws, arm=lambda role: arm)
     spec = GraspSpec("finray", 0.12, 0.0, 20.0, 0.05, 0.03, 0.015)
     plan = CellPlan(
@@ -47,7 +65,7 @@ def _ctx(events: list[str], outcome: MotionOutcome = MotionOutcome.FINISHED) -> 
         descend=(Segment("picker", JointPath(((0.1,) * 6,), 0.5, "grasp:1")),),
         grasp=spec,
     )
-    services: Any = SimpleNamespace(devices=devices)
+    services: Any = SimpleNamespace(devices=devices, open_while_approaching=ahead)
     return StepContext("tools", services, RunState(plan=plan), time.monotonic() + 5.0)
 
 
@@ -56,7 +74,7 @@ def test_the_jaws_open_before_the_descent_and_only_then_the_arm_goes_down() -> N
     events: list[str] = []
     out = GraspOpen().on_enter(_ctx(events))
     assert out.event == Event.OPENED
-    assert events == ["open 0.12", "move grasp:1"]
+    assert events == ["open 0.12", "move grasp:1", "moved grasp:1"]
 
 
 def test_a_descent_that_faults_is_a_fault_of_grasp_open() -> None:
@@ -67,4 +85,48 @@ def test_a_descent_that_faults_is_a_fault_of_grasp_open() -> None:
     assert out.fault is not None
     assert out.fault.cause.value == "driver_fault"
     assert out.fault.state == "Grasp_Open"
-    assert events == ["open 0.12", "move grasp:1"]
+    assert events == ["open 0.12", "move grasp:1", "moved grasp:1"]
+
+
+def test_the_jaws_open_while_the_arm_approaches_and_grasp_open_only_descends() -> None:
+    """With the switch, the jaws open in their own thread during the approach's move
+    (the open ends before the move does) and ``Grasp_Open`` does not open them again;
+    a second Approach/Open pair opens once more (the opening is taken, not kept)."""
+    events: list[str] = []
+    ctx = _ctx(events, ahead=True)
+    run: Any = ctx.run
+    assert Approach().on_enter(ctx).event == Event.ARRIVED
+    assert events == ["move pregrasp:1", "open 0.12", "moved pregrasp:1"]
+    assert run.opened_in_approach_m == 0.12
+    jaws: Any = ctx.services.devices.gripper("finray")
+    assert jaws.threads == ["open-ahead"]
+    assert GraspOpen().on_enter(ctx).event == Event.OPENED
+    assert events[3:] == ["move grasp:1", "moved grasp:1"]
+    assert run.opened_in_approach_m is None
+    assert GraspOpen().on_enter(ctx).event == Event.OPENED  # not opened in an approach
+    assert events[5:] == ["open 0.12", "move grasp:1", "moved grasp:1"]
+
+
+def test_jaws_that_fail_to_open_during_the_approach_are_its_driver_fault() -> None:
+    """The gripper's error ends the Approach (after the arm's move) as a ``driver_fault``
+    naming the device; the jaws are not taken as open, so ``Grasp_Open`` would open."""
+    events: list[str] = []
+    ctx = _ctx(events, ahead=True, jaws_fail=True)
+    out = Approach().on_enter(ctx)
+    assert out.event == Event.FAULT
+    assert out.fault is not None
+    assert out.fault.cause.value == "driver_fault"
+    assert out.fault.state == "Approach"
+    assert "finray" in out.fault.detail
+    assert "/dev/pts/9" in out.fault.detail
+    assert ctx.run.opened_in_approach_m is None
+    assert events[-1] == "moved pregrasp:1"
+
+
+def test_without_the_switch_the_approach_leaves_the_jaws_alone() -> None:
+    """Switch off: the Approach only moves; ``Grasp_Open`` opens."""
+    events: list[str] = []
+    ctx = _ctx(events)
+    assert Approach().on_enter(ctx).event == Event.ARRIVED
+    assert events == ["move pregrasp:1", "moved pregrasp:1"]
+    assert ctx.run.opened_in_approach_m is None

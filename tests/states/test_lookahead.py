@@ -9,7 +9,7 @@ import time
 from types import SimpleNamespace
 from typing import Any
 
-from carryfakes import _Arm, _Jaws, _Jobs, _Planner
+from carryfakes import Q_BIN, _Arm, _Jaws, _Jobs, _Planner
 
 from drivers.base import JointPath
 from states.base import RunState, StepContext
@@ -31,27 +31,34 @@ class _Perception:
         self.arm, self.fail = arm, fail
         self.looks: list[tuple[float, ...]] = []
         self.threads: list[str] = []
+        self.at_mono_s: list[float] = []
 
     def perceive(self, cell: Any, timeout_s: float) -> Percept:
         self.looks.append(tuple(self.arm.q))
+        self.at_mono_s.append(time.monotonic())
         self.threads.append(threading.current_thread().name)
         if self.fail:
             raise RuntimeError("camera unplugged")
         return Percept(targets=(), quality_ok=True, frames_used=1, source="fake")
 
 
-def _ctx(ahead: bool, holds_after_open: bool = False) -> StepContext:
-    arm = _Arm(0.1)
+def _ctx(ahead: bool, holds_after_open: bool = False, one_move: bool = False) -> StepContext:
+    arm = _Arm(0.4 if one_move else 0.1)
     jaws = _Jaws(arm, None)
     if holds_after_open:  # a tool wedged in the fingers: the release fails
         jaws.open = lambda width_m, timeout_s: jaws.status()  # type: ignore[method-assign]
+    carry = (
+        (Segment("picker", JointPath((Q_BIN,), 1.0, "carry:1")),)
+        if one_move
+        else (
+            Segment("picker", JointPath((Q_OVER,), 1.0, "carry:1")),
+            Segment("picker", JointPath((Q_DOWN,), 1.0, "release:1")),
+        )
+    )
     plan = CellPlan(
         ok=True,
         grasp=GraspSpec("finray", 0.12, 0.02, 20.0, 0.05, 0.03, 0.015),
-        carry=(
-            Segment("picker", JointPath((Q_OVER,), 1.0, "carry:1")),
-            Segment("picker", JointPath((Q_DOWN,), 1.0, "release:1")),
-        ),
+        carry=carry,
         release_width_m=0.12,
     )
     services: Any = SimpleNamespace(
@@ -81,6 +88,23 @@ def test_the_next_look_begins_over_the_bin_and_a_booked_release_makes_it_usable(
     assert ahead.usable()
     assert ahead.percept is not None
     assert ahead.percept.source == "fake"
+
+
+def test_a_carry_in_one_move_begins_the_look_once_the_arm_is_over_the_bin() -> None:
+    """No descent after the carry: the watch begins the look from its own thread as soon
+    as the arm, still holding, is over the bin (the fake arm is there half-way through
+    its 0.4 s move), before the move has ended; once only."""
+    ctx = _ctx(ahead=True, one_move=True)
+    assert TransferCarry().on_enter(ctx).event == Event.CARRIED
+    ahead = ctx.run.lookahead
+    assert isinstance(ahead, Lookahead)
+    assert ahead.wait(2.0)
+    perception: Any = ctx.services.perception
+    arm: Any = perception.arm
+    assert perception.looks == [Q_BIN]
+    assert perception.at_mono_s[0] < arm.started_mono_s + arm.move_s
+    assert TransferRelease().on_enter(ctx).event == Event.RELEASED
+    assert ahead.usable()
 
 
 def test_a_release_that_fails_leaves_the_look_unused_and_no_look_without_the_switch() -> None:
