@@ -165,8 +165,11 @@ class TransferCarry(State):
             return job is not None and svc.planner.drops_into(label, role, q, qd)
 
         ahead = svc.perceive_while_carrying
-        if ahead and ctx.run.lookahead is not None and not ctx.run.lookahead.wait(0.0):
-            ahead = False  # an earlier look still runs (only after a fault): none begun
+        if ahead and ctx.run.lookahead is not None:
+            # An earlier look (a Perceive has waited for it since: it has ended) is never
+            # this release's: one look at a time, and only the one begun below is marked.
+            ctx.run.lookahead.wait(ctx.remaining_s())
+            ctx.run.lookahead = None
         begun: list[Lookahead] = []
 
         def look_ahead() -> None:  # the watch's thread, once the arm is over the bin

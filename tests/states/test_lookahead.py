@@ -9,7 +9,7 @@ import time
 from types import SimpleNamespace
 from typing import Any
 
-from carryfakes import Q_BIN, _Arm, _Jaws, _Jobs, _Planner
+from carryfakes import Q_BIN, Q_LIFT, _Arm, _Jaws, _Jobs, _Planner
 
 from drivers.base import JointPath
 from states.base import RunState, StepContext
@@ -95,16 +95,20 @@ def test_a_carry_in_one_move_begins_the_look_once_the_arm_is_over_the_bin() -> N
     as the arm, still holding, is over the bin (the fake arm is there half-way through
     its 0.4 s move), before the move has ended; once only."""
     ctx = _ctx(ahead=True, one_move=True)
+    old = Lookahead(ctx.services.perception, "tools", 1.0)  # a look a fault left unused
+    ctx.run.lookahead = old
     assert TransferCarry().on_enter(ctx).event == Event.CARRIED
     ahead = ctx.run.lookahead
+    assert ahead is not old
     assert isinstance(ahead, Lookahead)
     assert ahead.wait(2.0)
     perception: Any = ctx.services.perception
     arm: Any = perception.arm
-    assert perception.looks == [Q_BIN]
-    assert perception.at_mono_s[0] < arm.started_mono_s + arm.move_s
+    assert perception.looks == [Q_LIFT, Q_BIN]  # the old look, then the new one
+    assert perception.at_mono_s[1] < arm.started_mono_s + arm.move_s
     assert TransferRelease().on_enter(ctx).event == Event.RELEASED
     assert ahead.usable()
+    assert not old.usable()  # never marked by a later release
 
 
 def test_a_release_that_fails_leaves_the_look_unused_and_no_look_without_the_switch() -> None:
