@@ -541,6 +541,16 @@ def cmd_bench_cell(args: argparse.Namespace) -> int:
         print("bench cell: the log cell's RSI ports allow one scene at a time (--workers 1)",
               file=sys.stderr)  # fmt: skip
         return 2
+    from controller.config import load_config
+
+    # Read once here: a missing or wrong config is one clear error, not a traceback in
+    # every scene's child.log (a ConfigError names the file and key; the CLI prints it).
+    config = Path(scene_spec(args, Path("."), 0).config)
+    cfg = load_config(config)
+    if str(cfg.cell.kind) != args.cell:
+        print(f"bench cell: {config} configures the {cfg.cell.kind} cell, not --cell "
+              f"{args.cell}", file=sys.stderr)  # fmt: skip
+        return 2
     res = bench_cell(args)
     if args.json:
         print(json.dumps({k: v for k, v in res.items() if k != "tct_s"}))

@@ -180,6 +180,11 @@ def _merge_includes(path: Path) -> tuple[dict[str, Any], dict[str, str]]:
         raise ConfigError(str(path), "include", "expected a list of file paths (no NUL bytes)")
     for inc in includes:
         inc_path = path.parent / inc
+        if not inc_path.is_file():  # a config copied elsewhere without what it includes
+            raise ConfigError(
+                str(path), "include", f"{inc!r} not found (included files are relative to "
+                f"this file: looked for {inc_path})",
+            )  # fmt: skip
         inc_data = read_toml(inc_path)
         for k, v in inc_data.items():
             if k == "include":

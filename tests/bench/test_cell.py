@@ -286,6 +286,27 @@ def test_unknown_fault_kind_is_refused_with_exit_2(tmp_path: Path) -> None:
     assert "Traceback" not in r.stderr
 
 
+def test_a_config_that_cannot_load_is_one_clear_error_before_any_scene(tmp_path: Path) -> None:
+    """A cell config copied away from the files it includes, or one of the other cell:
+    exit 2 with the reason (the include looked for), no traceback, no scene run."""
+    moved = tmp_path / "tools.toml"
+    moved.write_text((ROOT / "config" / "tool_sorting.toml").read_text())
+    for config, cell, needle in (
+        (moved, "tools", "robots/aubo_i5.toml' not found"),
+        (ROOT / "config" / "tool_sorting.toml", "logs", "configures the tools cell"),
+    ):
+        out = tmp_path / f"bench-{cell}"
+        r = subprocess.run(
+            [CELLCTL, "bench", "cell", "--cell", cell, "--config", str(config),
+             "--out", str(out)],
+            check=False, cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert r.returncode == 2, r.stderr
+        assert needle in r.stderr
+        assert "Traceback" not in r.stderr + r.stdout
+        assert not out.exists()
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_bench_cell_with_controller_kills_loses_and_duplicates_nothing(tmp_path: Path) -> None:
