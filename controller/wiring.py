@@ -46,7 +46,7 @@ if TYPE_CHECKING:
     from perception.infer import Detector
 
 # The model each cell loads when ``perception.weights`` is not set.
-SHIPPED_WEIGHTS = {"tools": "ra-yolo-n-tools.pt", "logs": "ra-yolo-n-seg-logs.pt"}
+SHIPPED_WEIGHTS = {"tools": "ra-yolo-n-seg-tools.pt", "logs": "ra-yolo-n-seg-logs.pt"}
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "perception" / "weights"
 
 

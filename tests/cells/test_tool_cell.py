@@ -481,7 +481,7 @@ def test_each_cell_loads_its_own_shipped_model() -> None:
 
     cfg = load_config(ROOT / "config" / "tool_sorting.toml")
     det = load_detector(replace(cfg, perception=replace(cfg.perception, weights=None)))
-    assert SHIPPED_WEIGHTS["tools"] == "ra-yolo-n-tools.pt"
+    assert SHIPPED_WEIGHTS["tools"] == "ra-yolo-n-seg-tools.pt"
     assert set(det.class_names) == {"drill", "hammer", "pliers", "screwdriver", "wrench"}
 
 

@@ -34,7 +34,20 @@ from perception.onnxrt import (
 )
 
 WEIGHTS = Path(__file__).resolve().parents[2] / "perception" / "weights"
-SHIPPED = {"tools": WEIGHTS / "ra-yolo-n-tools.pt", "logs": WEIGHTS / "ra-yolo-n-seg-logs.pt"}
+# The shipped tool and log segmenters, and the box-only tool detector (the seg model's
+# --init, and the ONNX path of a detection-only model).
+SHIPPED = {
+    "tools": WEIGHTS / "ra-yolo-n-seg-tools.pt",
+    "logs": WEIGHTS / "ra-yolo-n-seg-logs.pt",
+    "tools_box": WEIGHTS / "ra-yolo-n-tools.pt",
+}
+MODELS = list(SHIPPED)
+SEGMENTS = {"tools": True, "logs": True, "tools_box": False}
+
+
+def _frame(frames: dict[str, NDArray[np.uint8]], model: str) -> NDArray[np.uint8]:
+    return frames["logs" if model == "logs" else "tools"]
+
 
 torch.set_num_threads(1)
 
@@ -55,7 +68,7 @@ def frames(tmp_path_factory: pytest.TempPathFactory) -> dict[str, NDArray[np.uin
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """The shipped tool detector and log segmenter exported to ONNX."""
+    """The shipped models and the box-only tool detector exported to ONNX."""
     d = tmp_path_factory.mktemp("onnx")
     return {cell: export_onnx(pt, d / f"{pt.stem}.onnx").path for cell, pt in SHIPPED.items()}
 
@@ -75,7 +88,7 @@ def tiny_onnx(tmp_path_factory: pytest.TempPathFactory, tiny: Path) -> Path:
     return export_onnx(tiny, tmp_path_factory.mktemp("tiny_onnx") / "t.onnx").path
 
 
-@pytest.mark.parametrize("cell", ["tools", "logs"])
+@pytest.mark.parametrize("cell", MODELS)
 def test_export_passes_the_checker_and_carries_the_weights_metadata(
     exported: dict[str, Path], cell: str
 ) -> None:
@@ -94,10 +107,10 @@ def test_export_passes_the_checker_and_carries_the_weights_metadata(
     h, w = input_shape_for(480, 640, meta.imgsz)
     dims = [d.dim_value for d in proto.graph.input[0].type.tensor_type.shape.dim]
     assert dims == [1, 3, h, w]
-    assert len(proto.graph.output) == (2 if cell == "logs" else 1)
+    assert len(proto.graph.output) == (2 if SEGMENTS[cell] else 1)
 
 
-@pytest.mark.parametrize("cell", ["tools", "logs"])
+@pytest.mark.parametrize("cell", MODELS)
 def test_raw_outputs_agree_with_torch(
     exported: dict[str, Path], frames: dict[str, NDArray[np.uint8]], cell: str
 ) -> None:
@@ -105,14 +118,14 @@ def test_raw_outputs_agree_with_torch(
     torch model's within the stated tolerances."""
     model, meta, _ = load_weights(SHIPPED[cell])
     model.fuse()
-    img, _, _ = letterbox(frames[cell], input_shape_for(480, 640, meta.imgsz))
+    img, _, _ = letterbox(_frame(frames, cell), input_shape_for(480, 640, meta.imgsz))
     x = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))[None].float() / 255
     want, want_protos = model.predict(x)
     got, got_protos = load_onnx_backend(exported[cell], threads=1).predict(x)
     nc = len(meta.class_names)
     torch.testing.assert_close(got[:, :4], want[:, :4], atol=1e-2, rtol=0)
     torch.testing.assert_close(got[:, 4 : 4 + nc], want[:, 4 : 4 + nc], atol=1e-4, rtol=0)
-    if cell == "logs":
+    if SEGMENTS[cell]:
         assert got_protos is not None
         assert want_protos is not None
         torch.testing.assert_close(got[:, 4 + nc :], want[:, 4 + nc :], atol=1e-3, rtol=1e-3)
@@ -121,22 +134,23 @@ def test_raw_outputs_agree_with_torch(
         assert got_protos is None
 
 
-@pytest.mark.parametrize("cell", ["tools", "logs"])
+@pytest.mark.parametrize("cell", MODELS)
 def test_detections_agree_with_torch(
     exported: dict[str, Path], frames: dict[str, NDArray[np.uint8]], cell: str
 ) -> None:
     """The same Detector path over either runtime finds the same objects on a rendered
     frame: classes, boxes within 1 px, scores within 1e-3, masks within 0.5 % of pixels."""
-    want = Detector.load(SHIPPED[cell], threads=1).detect(frames[cell])
+    frame = _frame(frames, cell)
+    want = Detector.load(SHIPPED[cell], threads=1).detect(frame)
     det = load_onnx_detector(exported[cell], threads=1)
     assert isinstance(det.backend, OnnxBackend)
-    got = det.detect(frames[cell])
+    got = det.detect(frame)
     assert want  # the frame has objects the shipped model finds
     assert [d.class_name for d in got] == [d.class_name for d in want]
     for g, w in zip(got, want, strict=True):
         assert np.allclose(g.box_xyxy_px, w.box_xyxy_px, atol=1.0)
         assert g.score == pytest.approx(w.score, abs=1e-3)
-        assert (g.mask is None) == (w.mask is None) == (cell == "tools")
+        assert (g.mask is None) == (w.mask is None) == (not SEGMENTS[cell])
         if g.mask is not None and w.mask is not None:
             assert np.count_nonzero(g.mask != w.mask) <= 0.005 * max(w.mask.sum(), 1)
 
