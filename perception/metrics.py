@@ -193,6 +193,7 @@ class ImageStats:
     conf: NDArray[np.float64]
     pred_cls: NDArray[np.int64]
     gt_cls: NDArray[np.int64]
+    tp_mask: NDArray[np.bool_] | None = None  # a segmenter's matches by mask IoU
 
 
 @dataclass
@@ -207,10 +208,13 @@ class EvalResult:
     per_class: list[ClassMetrics] = field(default_factory=list)
     per_image: list[ImageStats] = field(default_factory=list)
 
-    def subset(self, paths: set[str]) -> dict[str, float]:
-        """Overall box metrics over only the images whose path is in ``paths``."""
+    def subset(self, paths: set[str], masks: bool = False) -> dict[str, float]:
+        """Overall box metrics (``masks``: mask metrics) over only the images whose path
+        is in ``paths``."""
         sel = [s for s in self.per_image if s.path in paths]
         nc = len(self.names)
+        if masks and any(s.tp_mask is None for s in sel):
+            raise ValueError("mask metrics of a subset need every image's mask matches")
         if not sel:
             return self.summary(
                 ap_per_class(
@@ -221,8 +225,9 @@ class EvalResult:
                     nc,
                 )
             )
+        tp = [s.tp_mask if masks and s.tp_mask is not None else s.tp for s in sel]
         r = ap_per_class(
-            np.concatenate([s.tp for s in sel]),
+            np.concatenate(tp),
             np.concatenate([s.conf for s in sel]),
             np.concatenate([s.pred_cls for s in sel]),
             np.concatenate([s.gt_cls for s in sel]),
@@ -338,16 +343,8 @@ def evaluate(
             sc = det[:, 4].double().cpu().numpy()
             iou = box_iou(det[:, :4], gt_boxes).double().cpu().numpy()
             tps.append(match_predictions(iou, pc, gc, sc))
-            per_image.append(
-                ImageStats(
-                    str(Path(batch.paths[i]).resolve()),
-                    tps[-1],
-                    sc,
-                    pc.astype(np.int64),
-                    gc.astype(np.int64),
-                )
-            )
             cm.update(iou, pc, sc, gc)
+            tp_mask = None
             if segment and protos is not None and batch.masks is not None:
                 gt_m = batch.masks.to(device)[sel]
                 mh, mw = protos.shape[2:]
@@ -358,7 +355,18 @@ def evaluate(
                     det[:, :4] * torch.tensor([mw / s_w, mh / s_h] * 2, device=device), mh, mw
                 )
                 pm = (logits.sigmoid() * crop) > 0.5
-                tpm.append(match_predictions(_mask_iou(pm, gt_m > 0), pc, gc, sc))
+                tp_mask = match_predictions(_mask_iou(pm, gt_m > 0), pc, gc, sc)
+                tpm.append(tp_mask)
+            per_image.append(
+                ImageStats(
+                    str(Path(batch.paths[i]).resolve()),
+                    tps[-1],
+                    sc,
+                    pc.astype(np.int64),
+                    gc.astype(np.int64),
+                    tp_mask,
+                )
+            )
             confs.append(sc)
             pcls.append(pc)
             gcls.append(gc)
@@ -388,7 +396,8 @@ CONDITION_KEYS: tuple[str, ...] = ("ballast", "lighting", "scenario")
 
 
 def by_condition(res: EvalResult, conditions_csv: Path) -> dict[str, dict[str, dict[str, float]]]:
-    """Box metrics per ballast, lighting and scenario value (paper 001 Table 12 style).
+    """Box metrics per ballast, lighting and scenario value (paper 001 Table 12 style);
+    a segmenter's mask metrics beside them, as ``mask_map50`` and the like.
 
     ``conditions_csv`` is the synth generator's table (``image`` relative to the dataset
     root, one column per condition); an absent file gives an empty result.
@@ -406,6 +415,10 @@ def by_condition(res: EvalResult, conditions_csv: Path) -> dict[str, dict[str, d
                 groups.setdefault(r[key], set()).add(str((root / r["image"]).resolve()))
         scored = {v: res.subset(paths) for v, paths in sorted(groups.items())}
         scored = {v: s for v, s in scored.items() if s.get("images", 0) > 0}
+        if res.mask is not None and res.per_image:
+            for v in scored:
+                m = res.subset(groups[v], masks=True)
+                scored[v].update({f"mask_{k}": x for k, x in m.items() if k != "images"})
         if scored:
             out[key] = scored
     return out

@@ -153,6 +153,38 @@ def test_by_condition_scores_each_ballast_group(tmp_path: Path) -> None:
     assert by_condition(res, tmp_path / "missing.csv") == {}
 
 
+def test_by_condition_gives_a_segmenters_mask_metrics_beside_its_boxes(tmp_path: Path) -> None:
+    """With mask matches per image, each group has mask_* metrics too: here both boxes
+    hit, and only image a's mask does, so scenario A scores box 1.0 and mask 0.0 (b's
+    mask missed), B box 1.0 and mask 1.0."""
+    names = ("tool",)
+
+    def stats(name: str, mask_hit: bool) -> ImageStats:
+        return ImageStats(
+            str((tmp_path / f"images/test/{name}.jpg").resolve()),
+            np.ones((1, 10), bool), np.array([0.9]), np.zeros(1, np.int64),
+            np.zeros(1, np.int64), np.full((1, 10), mask_hit),
+        )  # fmt: skip
+
+    a, b = stats("a", True), stats("b", False)
+    conf, cls = np.array([0.9, 0.9]), np.zeros(2, np.int64)
+    box = ap_per_class(np.concatenate([a.tp, b.tp]), conf, cls, cls, 1)
+    mask = ap_per_class(np.concatenate([a.tp_mask, b.tp_mask]), conf, cls, cls, 1)  # type: ignore[list-item]
+    res = EvalResult(names, box, np.zeros((2, 2), np.int64), 2, mask, per_image=[a, b])
+    (tmp_path / "conditions.csv").write_text(
+        "image,split,ballast,lighting,scenario\n"
+        "images/test/a.jpg,test,dry,sun,B\n"
+        "images/test/b.jpg,test,dry,sun,A\n",
+        encoding="utf-8",
+    )
+    out = by_condition(res, tmp_path / "conditions.csv")
+    assert out["scenario"]["A"]["map50"] == pytest.approx(1.0)
+    assert out["scenario"]["A"]["mask_map50"] == pytest.approx(0.0)
+    assert out["scenario"]["B"]["mask_map50"] == pytest.approx(1.0)
+    assert out["ballast"]["dry"]["mask_map50"] == pytest.approx(0.5, abs=0.01)
+    assert "mask_images" not in out["scenario"]["A"]
+
+
 class _OracleModel:
     """Predicts each image's ground truth exactly (score 0.9), in the decoded head layout."""
 
