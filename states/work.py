@@ -12,7 +12,6 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
 
 from common.errors import DriverError
 from drivers.base import Arm, Gripper, as_q_tuple
@@ -251,19 +250,10 @@ class TransferRelease(State):
         st, fault = self.driver_call(ctx, g.status)
         if fault:
             return fault
-        if st.object_detected and plan.carry:
-            # Opened, and the fingers still touch it: a tool that came down on the bin's
-            # pile can lie there against both (A17: 9 of 61 picks; each went through
-            # Recover and a rehome). The arm rises straight up off it and asks again.
-            self.log.info("release_rising", width_m=round(width_m, 4))
-            st, fault = self._rise(ctx, plan.carry[-1].role, g)
-            if fault:
-                return fault
         if st.object_detected:
             return self.fail(
                 FaultCause.DRIVER_FAULT,
-                f"the gripper still reports its object after opening to {width_m * 1e3:.0f} mm"
-                + (" and rising off it" if plan.carry else ""),
+                f"the gripper still reports its object after opening to {width_m * 1e3:.0f} mm",
             )
         start = ctx.run.cycle_start_mono_s
         cycle_s = time.monotonic() - start if start is not None else None
@@ -279,17 +269,6 @@ class TransferRelease(State):
         )
         ctx.run.clear_job()
         return Outcome(Event.RELEASED)
-
-    def _rise(self, ctx: StepContext, role: str, g: Gripper) -> tuple[Any, Outcome | None]:
-        """Straight up (the planner's retreat) from where the arm is, then the gripper's
-        status; or the fault on the way."""
-        q, fault = self.driver_call(ctx, ctx.services.devices.arm(role).joint_positions_rad)
-        if fault:
-            return None, fault
-        fault = self.run_segments(ctx, ctx.services.planner.retreat(role, as_q_tuple(q)))
-        if fault:
-            return None, fault
-        return self.driver_call(ctx, g.status)
 
 
 def _step(ctx: StepContext) -> MillStep | None:

@@ -10,11 +10,10 @@ from typing import Any
 import numpy as np
 
 from drivers.base import GripperStatus, GripResult, JointPath, MotionOutcome, MotionResult
-from states.services import JobStatus, Segment
+from states.services import JobStatus
 
 Q_LIFT = (0.0,) * 6
 Q_BIN = (1.0,) * 6
-Q_UP = (1.2,) * 6
 
 
 class _Arm:
@@ -81,12 +80,6 @@ class _Planner:
     def __init__(self) -> None:
         self.asked: list[tuple[str, tuple[float, ...]]] = []
         self.speeds: list[tuple[float, ...] | None] = []
-        self.retreats: list[tuple[float, ...]] = []
-
-    def retreat(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
-        """Straight up from ``q_rad`` (here: a joint move to Q_UP)."""
-        self.retreats.append(tuple(q_rad))
-        return (Segment(role, JointPath((Q_UP,), 0.3, "retreat")),)
 
     def drops_into(
         self,

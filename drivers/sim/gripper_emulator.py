@@ -8,8 +8,10 @@ Fin Ray calibration of ``drivers.gripper`` — the same code the driver uses —
 
 - ``rACT`` 0→1 homes the axis: it opens fully, then reports ``gSTA = 3``;
 - ``rGTO`` with a new request drives the plant to the requested width (quantised to
-  motor microsteps) at the requested speed; ``gOBJ`` = 0 while moving, 2/1 when the
-  plant reports contact closing/opening, 3 at the position;
+  motor microsteps) at the requested speed; ``gOBJ`` = 0 while moving, 3 at the
+  position, 2 when the plant reports contact closing, 2/1 when the jaws stall closing/
+  opening (no progress for ``stall_s``). Jaws opening off what they held still touch it
+  for the first steps: that is moving, not a stop on contact while opening;
 - on contact while closing, a Fin Ray axis closes ``2δ(F)`` further (both sides), with
   ``δ`` from the fingertip calibration of paper 001 and ``F`` the force byte's newtons;
 - if the contact goes away (a slip), it closes on toward the request;
@@ -107,9 +109,10 @@ class EmulatedAxis:
     calibration: FinRayCalibration | None = PAPER_001_FINRAY
     drive: StepperDrive = field(default_factory=StepperDrive)
     position_tolerance_m: float = 1e-4
-    # A closing axis that gains less than ``stall_progress_m`` in ``stall_s`` has stalled
-    # (the drive's current limit): it reports contact, whatever the fingers rest on, as the
-    # real controller does; it does not wait for both pads to touch one object.
+    # An axis that gains less than ``stall_progress_m`` in ``stall_s`` has stalled (the
+    # drive's current limit): it reports contact, whatever the fingers rest on, as the
+    # real controller does; it does not wait for both pads to touch one object. Opening,
+    # only a stall is a stop on contact.
     stall_s: float = 0.4
     stall_progress_m: float = 2e-4
     # The drive kept power and its grip while its master restarted (a simulation resumed
@@ -245,16 +248,17 @@ class _Firmware:
         plant.command(self.target_m, self.force_n, self.speed_m_s)
 
     def _watch_stall(self, width: float) -> None:
-        """Closing without progress for ``stall_s`` of the plant's clock (the simulation's,
-        so a physics thread held up by a render does not read as a stall): stalled, until
-        the next command."""
+        """Closing or opening without progress for ``stall_s`` of the plant's clock (the
+        simulation's, so a physics thread held up by a render does not read as a stall):
+        stalled, until the next command."""
         a = self.axis
-        if not (self.closing and self.go_to) or self.squeezed or self.stalled:
+        if not self.go_to or self.squeezed or self.stalled:
             return
         if abs(width - self.target_m) <= a.position_tolerance_m:
             return
         now = a.plant.clock_s()
-        if self._stall_since_s is None or self._stall_width_m - width > a.stall_progress_m:
+        progress = self._stall_width_m - width if self.closing else width - self._stall_width_m
+        if self._stall_since_s is None or progress > a.stall_progress_m:
             self._stall_width_m, self._stall_since_s = width, now
             return
         self.stalled = now - self._stall_since_s >= a.stall_s
@@ -272,14 +276,12 @@ class _Firmware:
         if not (self.activated and self.go_to):
             return
         self._watch_stall(width)
-        if plant.contact():
-            if self.closing and not self.squeezed and a.calibration is not None:
+        if plant.contact() and self.closing:
+            if not self.squeezed and a.calibration is not None:
                 squeeze_m = a.calibration.closing_past_contact_m(self.force_n)
                 plant.command(width - squeeze_m, self.force_n, self.speed_m_s)
             self.squeezed = True
-            self.object_status = (
-                ObjectStatus.CONTACT_CLOSING if self.closing else ObjectStatus.CONTACT_OPENING
-            )
+            self.object_status = ObjectStatus.CONTACT_CLOSING
         elif self.squeezed:  # the object went away: close on toward the request
             self.squeezed = False
             plant.command(self.target_m, self.force_n, self.speed_m_s)
@@ -287,7 +289,9 @@ class _Firmware:
         elif abs(width - self.target_m) <= a.position_tolerance_m:
             self.object_status = ObjectStatus.AT_POSITION
         elif self.stalled:
-            self.object_status = ObjectStatus.CONTACT_CLOSING
+            self.object_status = (
+                ObjectStatus.CONTACT_CLOSING if self.closing else ObjectStatus.CONTACT_OPENING
+            )
         else:
             self.object_status = ObjectStatus.MOVING
 

@@ -111,38 +111,6 @@ def test_a_carry_in_one_move_begins_the_look_once_the_arm_is_over_the_bin() -> N
     assert not old.usable()  # never marked by a later release
 
 
-def test_a_tool_left_against_the_open_fingers_is_risen_off_and_booked() -> None:
-    """Opened over the bin, the fingers still touch the tool (it lies on the bin's pile):
-    the arm rises straight up (the planner's retreat), the tool stays behind, and the job
-    is booked done with the look valid, with no Recover; still touched after the rise,
-    it is the driver fault it was, saying it rose."""
-    ctx = _ctx(ahead=True, holds_after_open=True)
-    arm: Any = ctx.services.devices.arm("picker")
-    jaws: Any = ctx.services.devices.gripper("finray")
-    move = arm.move_path
-
-    def rising_frees_it(path: JointPath, timeout_s: float) -> Any:
-        res = move(path, timeout_s)
-        if path.label == "retreat":
-            jaws.holding = False
-        return res
-
-    arm.move_path = rising_frees_it
-    assert TransferCarry().on_enter(ctx).event == Event.CARRIED
-    assert TransferRelease().on_enter(ctx).event == Event.RELEASED
-    assert ctx.services.planner.retreats == [Q_DOWN]  # type: ignore[attr-defined]
-    assert ("finish done", 7) in ctx.services.jobs.calls  # type: ignore[attr-defined]
-    assert ctx.run.lookahead is not None
-    assert ctx.run.lookahead.valid
-    wedged = _ctx(ahead=True, holds_after_open=True)
-    assert TransferCarry().on_enter(wedged).event == Event.CARRIED
-    out = TransferRelease().on_enter(wedged)
-    assert out.event == Event.FAULT
-    assert out.fault is not None
-    assert "and rising off it" in out.fault.detail
-    assert wedged.services.planner.retreats == [Q_DOWN]  # type: ignore[attr-defined]
-
-
 def test_a_release_that_fails_leaves_the_look_unused_and_no_look_without_the_switch() -> None:
     """A tool still in the jaws after opening: the release faults and the look stays
     invalid (the next Perceive looks afresh); without the switch no look is begun; a

@@ -253,6 +253,80 @@ def test_a_stalled_closing_axis_reports_contact_at_its_width() -> None:
         emu.stop()
 
 
+class LetGoPlant(RecordingPlant):
+    """The simulated world's jaws: a held object counts as contact until the jaws have
+    opened ``let_go_m`` past where they held it (the world ends its hold a step later)."""
+
+    held_at_m: float | None = None
+    let_go_m = 0.004
+
+    def contact(self) -> bool:
+        if self.held_at_m is None:
+            return False
+        return self.width_m() < self.held_at_m + self.let_go_m
+
+
+class PushedPlant(BlockedPlant):
+    """Jaws opening against something outside them: they stop at ``blocked_at_m`` wide."""
+
+    def advance(self, dt_s: float) -> None:
+        KinematicJawPlant.advance(self, dt_s)
+        if self.blocked_at_m is not None:
+            with self._lock:
+                self._width_m = min(self._width_m, self.blocked_at_m)
+
+
+def test_opening_off_a_held_object_is_moving_then_at_position() -> None:
+    """Jaws that open off what they held still touch it for the first steps: gOBJ says
+    moving (0), then at position (3), never a stop on contact while opening (1), which
+    a master would read as "still holding it" the moment it asked to let go."""
+    plant = LetGoPlant(0.119, 0.010, 0.120)
+    emu = GripperEmulator([EmulatedAxis(9, plant, scale=FAST)])
+    emu.start()
+    port = serial.Serial(emu.port, 115200, timeout=0.2)
+    try:
+        _command(port, ActionRequest(activate=True, go_to=False))
+        _wait(port, ActivationStatus.ACTIVATED)
+        plant.object_width_m = 0.040
+        _command(port, ActionRequest(True, True, FAST.position_byte(0.010), 255, 128))
+        _wait(port, (ObjectStatus.CONTACT_CLOSING,))
+        plant.held_at_m, plant.object_width_m = plant.width_m(), None
+        _command(port, ActionRequest(True, True, FAST.position_byte(0.100), 10, 128))
+        seen = []
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            seen.append(decode_status(_status(port), M).object_status)
+            if seen[-1] is ObjectStatus.AT_POSITION:
+                break
+        assert seen[-1] is ObjectStatus.AT_POSITION
+        assert ObjectStatus.CONTACT_OPENING not in seen
+        assert ObjectStatus.MOVING in seen
+    finally:
+        port.close()
+        emu.stop()
+
+
+def test_an_opening_that_stalls_reports_contact_while_opening() -> None:
+    """Jaws that stop opening short of the request (pushing on something outside them)
+    report contact while opening (1) at the width they stopped at."""
+    plant = PushedPlant(0.040, 0.010, 0.120)
+    emu = GripperEmulator([EmulatedAxis(9, plant, scale=FAST, stall_s=0.2)])
+    emu.start()
+    port = serial.Serial(emu.port, 115200, timeout=0.2)
+    try:
+        _command(port, ActionRequest(activate=True, go_to=False))
+        _wait(port, ActivationStatus.ACTIVATED)
+        _command(port, ActionRequest(True, True, FAST.position_byte(0.040), 255, 128))
+        _wait(port, (ObjectStatus.AT_POSITION,))
+        plant.blocked_at_m = 0.070
+        _command(port, ActionRequest(True, True, FAST.position_byte(0.110), 255, 128))
+        _wait(port, (ObjectStatus.CONTACT_OPENING,))
+        assert decode_status(_status(port), M).position == FAST.position_byte(0.070)
+    finally:
+        port.close()
+        emu.stop()
+
+
 class HoldingPlant(RecordingPlant):
     """Jaws closed on an object at 0.040 m (a grip that outlived the master's restart)."""
 
