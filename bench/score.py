@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from states.faults import fault_origin
+from states.faults import LEFT_WITH_PICK, fault_origin
 
 MATCH_RADIUS_M = 0.10  # a job's first perceived centre to a tool's start pose
 FAILURE_CLASSES = (
@@ -102,6 +102,37 @@ def _rebind_done_to_delivered(
                     break
 
 
+def _rebind_left_with_pick(
+    by_inst: dict[int, list[Mapping[str, Any]]],
+    start: Mapping[int, Any],
+    end: Mapping[int, Any],
+) -> None:
+    """A job the controller closed because its object left the bed with another pick
+    (``LEFT_WITH_PICK``) is bound by where it last saw that object, which in a heap may
+    be nearer a neighbour than the tool that left. Bound to a tool another job delivered,
+    it is the nearest tool within ``MATCH_RADIUS_M`` of it that has no job and left where
+    it lay (the one that did go with the pick)."""
+    for i in sorted(by_inst):
+        for j in list(by_inst[i]):
+            note = str(j.get("last_fault") or "")
+            p = j.get("hint", {}).get("p_base_m")
+            if (j["status"] == "done" or not note.startswith(LEFT_WITH_PICK) or p is None
+                    or not any(x["status"] == "done" for x in by_inst[i])):  # fmt: skip
+                continue
+            xy = np.asarray(p[:2], dtype=np.float64)
+            gone = {
+                k: float(np.linalg.norm(xy - s))
+                for k, s in start.items()
+                if not by_inst[k]
+                and k in end
+                and float(np.linalg.norm(np.asarray(end[k])[:2, 3] - s)) > MATCH_RADIUS_M
+            }
+            near = {k: d for k, d in gone.items() if d <= MATCH_RADIUS_M}
+            if near:
+                by_inst[i].remove(j)
+                by_inst[min(near, key=near.__getitem__)].append(j)
+
+
 def score_tool_scene(
     initial: Mapping[str, Any],
     final: Mapping[str, Any],
@@ -152,6 +183,7 @@ def score_tool_scene(
                 by_inst[i].append(j)
                 break
     _rebind_done_to_delivered(by_inst, labels, end, bins)
+    _rebind_left_with_pick(by_inst, start, end)
     rows = []
     for i, label in sorted(labels.items()):
         js = by_inst[i]

@@ -34,6 +34,11 @@ class RecoveryAction(enum.Enum):
     HALT = "halt"
 
 
+# How a job whose object vanished from the bed with another's pick is closed (its note
+# begins so): the book's word that the object left with that pick, not where it went.
+LEFT_WITH_PICK = "left the bed with the pick of"
+
+
 @dataclass(frozen=True)
 class Fault:
     """A fault raised by a state: the cause, the state path it came from, and a detail."""

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from common.errors import DriverError, DriverTimeout, PerceptionError
 from states.base import Outcome, State, StepContext
-from states.faults import FaultCause
+from states.faults import LEFT_WITH_PICK, FaultCause
 from states.services import JobInfo, JobStatus, Percept, Target
 from states.table import Event
 
@@ -287,7 +287,7 @@ class Perceive(State):
             if job is None:
                 job = jobs.create(t)
             closed.add(job.id)
-            why = f"left the bed with the pick of {picked}: carried along or dragged off"
+            why = f"{LEFT_WITH_PICK} {picked}: carried along or dragged off"
             jobs.finish(job.id, JobStatus.FAILED, None, "", why)
             self.log.warning("object_left_the_bed_unpicked", target=_name(t), job_id=job.id,
                              with_pick_of=picked)  # fmt: skip

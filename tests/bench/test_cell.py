@@ -21,6 +21,7 @@ from bench.score import (
     score_log_jobs,
     score_tool_scene,
 )
+from states.faults import LEFT_WITH_PICK
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -194,6 +195,34 @@ def test_a_job_bound_to_the_wrong_tool_frees_that_tool_for_its_own_job() -> None
     assert by[2]["success"]
     assert sorted(by[1]["job_ids"]) == [5, 6]
     assert job_ledger(rows, jobs)["unbooked"] == 0
+
+
+def test_a_job_closed_as_left_with_a_pick_is_the_tool_that_left() -> None:
+    """Three wrenches in a heap: job 1 delivered wrench 3; wrench 1, lying under it,
+    went along with job 2's pick of wrench 2 into the bin, and the next look closed job 3
+    for it as gone with that pick. Job 3 last saw its wrench nearer where wrench 3 lay
+    than wrench 1: it is wrench 1's, a failure the book records, not a tool lost in a
+    bin with no job (scene 10600 of B18)."""
+    initial = {"labels": {"1": "wrench", "2": "wrench", "3": "wrench"},
+               "poses": {"1": _T(0.435, 0.074), "2": _T(0.428, 0.109),
+                         "3": _T(0.453, 0.104)}}  # fmt: skip
+    final = {"poses": {"1": _T(-0.30, -0.50, 0.05), "2": _T(-0.32, -0.48, 0.05),
+                       "3": _T(-0.28, -0.52, 0.05)}, "hold_events": []}  # fmt: skip
+    note = f"{LEFT_WITH_PICK} f5d0: carried along or dragged off"
+    jobs = [
+        _job(1, "wrench", "done", (0.458, 0.112)),
+        _job(2, "wrench", "done", (0.429, 0.113)),
+        _job(3, "wrench", "failed", (0.450, 0.111), note),
+    ]
+    rows = score_tool_scene(initial, final, BINS, jobs, {})
+    by = {r["instance"]: r for r in rows}
+    assert by[1]["job_ids"] == [3]
+    assert not by[1]["success"]
+    assert job_ledger(rows, jobs)["lost"] == 0
+    # A job that failed for another reason keeps the binding by position.
+    jobs[2] = _job(3, "wrench", "failed", (0.450, 0.111), "slip in Grasp_Lift: slipped")
+    rows = score_tool_scene(initial, final, BINS, jobs, {})
+    assert job_ledger(rows, jobs)["lost"] == 1
 
 
 def _line(ts: float, job: int, event: str, **kw: Any) -> dict[str, Any]:
