@@ -4,7 +4,8 @@ Two task times, as the README defines them:
 
 - ``tct_paper_s`` (paper 001's task completion time): from the target's choice in the
   ``Perceive`` of the job's last attempt (the frame it was detected in) to the jaws
-  opening over its bin, less the hold of the success test (``tool_held``), which the
+  letting the tool go over its bin (``tool_let_go``; ``gripper_opened`` in the release
+  in logs without it), less the hold of the success test (``tool_held``), which the
   paper's time does not have;
 - ``cycle_s`` (the whole cycle): from entering that ``Perceive`` to entering the next one,
   after the release, less the same hold (a production cycle has no success test).
@@ -24,6 +25,9 @@ from datetime import datetime
 from typing import Any
 
 RELEASE_STATE = "Work_Transfer_Release"
+# The tool cell's release logs this when the jaws have let the tool go (the opening then
+# runs on); a log without it (the log cell, older runs) has the jaws' ``gripper_opened``.
+RELEASE_EVENT = "tool_let_go"
 
 
 @dataclass(frozen=True)
@@ -94,7 +98,9 @@ def job_timings(lines: Iterable[Mapping[str, Any]]) -> dict[int, JobTiming]:
             job_id = _job(line.get("job"))
             if job_id is not None:
                 hold[job_id] = hold.get(job_id, 0.0) + float(line.get("held_s", 0.0))
-        elif event == "gripper_opened" and line.get("state") == RELEASE_STATE:
+        elif event == RELEASE_EVENT or (
+            event == "gripper_opened" and line.get("state") == RELEASE_STATE
+        ):
             job_id = _job(line.get("job"))
             if job_id is not None and job_id not in release_t:
                 release_t[job_id] = t

@@ -8,40 +8,12 @@ fault first; the jaws are never left opening behind the state's back (it waits f
 
 from __future__ import annotations
 
-import contextvars
-import threading
 import time
 
-from drivers.base import Gripper
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
+from states.jaws import JawOpening, reraise
 from states.table import Event
-
-
-class _Opening:
-    """``gripper.open(width_m, timeout_s)`` in a thread; ``join`` gives what it raised."""
-
-    def __init__(self, gripper: Gripper, width_m: float, timeout_s: float) -> None:
-        self.error: BaseException | None = None
-        self._done = threading.Event()
-        ctx = contextvars.copy_context()  # the dispatcher's log context
-        self._thread = threading.Thread(
-            target=ctx.run, args=(self._open, gripper, width_m, timeout_s),
-            name="open-ahead", daemon=True,
-        )  # fmt: skip
-        self._thread.start()
-
-    def _open(self, gripper: Gripper, width_m: float, timeout_s: float) -> None:
-        try:
-            gripper.open(width_m, timeout_s)
-        except Exception as exc:  # handed to the Approach that waits for it
-            self.error = exc
-        finally:
-            self._done.set()
-
-    def join(self, timeout_s: float) -> bool:
-        """Whether the open has ended within ``timeout_s``."""
-        return self._done.wait(max(timeout_s, 0.0))
 
 
 class Approach(State):
@@ -54,16 +26,22 @@ class Approach(State):
         plan = ctx.run.plan
         ctx.run.opened_in_approach_m = None
         if plan is None:
-            return self.fail(FaultCause.COORDINATE_DRIFT, "no plan to approach with")
+            return self.wait_jaws(ctx) or self.fail(
+                FaultCause.COORDINATE_DRIFT, "no plan to approach with"
+            )
         spec = plan.grasp
+        # The jaws may still be opening after the last release: the arm sets off anyway
+        # (the gripper's next command queues behind that opening in its driver), and
+        # the state waits for it, and hears its error, once the arm is there.
         if not ctx.services.open_while_approaching or spec is None or not plan.approach:
             fault = self.run_segments(ctx, plan.approach)
-            return fault or Outcome(Event.ARRIVED)
+            return self.wait_jaws(ctx) or fault or Outcome(Event.ARRIVED)
         gripper = ctx.services.devices.gripper(spec.gripper_role)
         t0 = time.monotonic()
-        opening = _Opening(gripper, spec.open_width_m, ctx.remaining_s())
+        opening = JawOpening(gripper, spec.open_width_m, ctx.remaining_s(), "open-ahead")
         fault = self.run_segments(ctx, plan.approach)
         arrived_s = time.monotonic() - t0
+        fault = self.wait_jaws(ctx) or fault
         if not opening.join(ctx.remaining_s()):
             return fault or self.fail(
                 FaultCause.TIMEOUT, "the jaws did not finish opening during the approach"
@@ -72,7 +50,7 @@ class Approach(State):
             return fault
         if opening.error is not None:
             err = opening.error
-            _, fault = self.driver_call(ctx, lambda: _reraise(err))
+            _, fault = self.driver_call(ctx, lambda: reraise(err))
             return fault or self.fail(FaultCause.DRIVER_FAULT, f"gripper open: {err}")
         self.log.info(
             "opened_while_approaching",
@@ -81,7 +59,3 @@ class Approach(State):
         )
         ctx.run.opened_in_approach_m = spec.open_width_m
         return Outcome(Event.ARRIVED)
-
-
-def _reraise(err: BaseException) -> None:
-    raise err

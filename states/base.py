@@ -19,6 +19,7 @@ import structlog
 from common.errors import DriverError, DriverTimeout
 from drivers.base import MotionOutcome
 from states.faults import Fault, FaultCause
+from states.jaws import JawOpening, reraise
 from states.lookahead import Lookahead
 from states.services import CellPlan, JobInfo, Segment, Services, Target
 from states.table import CellKind, Event
@@ -61,6 +62,9 @@ class RunState:
     # The opening the jaws reached during this plan's approach (``Approach``): the grasp's
     # ``Open`` then only descends. Cleared by every Approach and taken by ``Open``.
     opened_in_approach_m: float | None = None
+    # The jaws still opening after a release let its tool go (``Work_Transfer_Release``,
+    # tool cell); the next ``Approach`` waits for it. It outlives the job.
+    jaws_opening: JawOpening | None = None
 
     def clear_job(self) -> None:
         """Forget the current job's working data."""
@@ -125,6 +129,20 @@ class State(ABC):
                 label=seg.path.label,
                 duration_s=round(result.duration_s, 4),
             )
+        return None
+
+    def wait_jaws(self, ctx: StepContext) -> Outcome | None:
+        """Wait for the jaws' opening a release left running (``RunState.jaws_opening``);
+        what it raised is this state's fault."""
+        opening, ctx.run.jaws_opening = ctx.run.jaws_opening, None
+        if opening is None:
+            return None
+        if not opening.join(ctx.remaining_s()):
+            return self.fail(FaultCause.TIMEOUT, "the jaws' last opening did not end")
+        if opening.error is not None:
+            err = opening.error
+            _, fault = self.driver_call(ctx, lambda: reraise(err))
+            return fault or self.fail(FaultCause.DRIVER_FAULT, f"gripper open: {err}")
         return None
 
     def driver_call(self, ctx: StepContext, fn: Callable[[], Any]) -> tuple[Any, Outcome | None]:

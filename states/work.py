@@ -14,9 +14,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from common.errors import DriverError
-from drivers.base import Arm, Gripper, as_q_tuple
+from drivers.base import Arm, Gripper, GripperStatus, as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
+from states.jaws import JawOpening, reraise
 from states.lookahead import Lookahead
 from states.services import CellPlan, JobStatus, MillStep
 from states.table import Event
@@ -215,6 +216,11 @@ class TransferCarry(State):
 
 # Over the drop point the jaws open at least this far past the width they hold.
 RELEASE_CLEARANCE_M = 0.03
+# A tool cell's jaws have let their tool go once they stand this far past the width they
+# held it at and feel nothing: the rest of the opening (at the Fin Ray's 50 mm/s, ~1 s
+# more) goes on while the cell looks for the next tool, and the next Approach waits for it.
+RELEASE_LET_GO_M = 0.008
+RELEASE_POLL_S = 0.01
 
 
 class TransferRelease(State):
@@ -244,12 +250,13 @@ class TransferRelease(State):
         # The planned opening, and always past what the jaws hold now: a tool gripped where
         # it is wider than it was measured stays in jaws opened only to the plan's width.
         width_m = max(plan.release_width_m, held.width_m + RELEASE_CLEARANCE_M)
-        _, fault = self.driver_call(ctx, lambda: g.open(width_m, ctx.remaining_s()))
-        if fault:
-            return fault
-        st, fault = self.driver_call(ctx, g.status)
-        if fault:
-            return fault
+        if ctx.cell == "tools":
+            st, fault = self._let_go(ctx, g, held.width_m, width_m)
+        else:
+            _, fault = self.driver_call(ctx, lambda: g.open(width_m, ctx.remaining_s()))
+            st, fault = (None, fault) if fault else self.driver_call(ctx, g.status)
+        if fault or st is None:
+            return fault or self.fail(FaultCause.DRIVER_FAULT, "no gripper status after opening")
         if st.object_detected:
             return self.fail(
                 FaultCause.DRIVER_FAULT,
@@ -269,6 +276,38 @@ class TransferRelease(State):
         )
         ctx.run.clear_job()
         return Outcome(Event.RELEASED)
+
+    def _let_go(
+        self, ctx: StepContext, g: Gripper, held_m: float, width_m: float
+    ) -> tuple[GripperStatus | None, Outcome | None]:
+        """Open toward ``width_m`` in the background and return the gripper's status as
+        soon as the jaws have let go (``RELEASE_LET_GO_M`` past ``held_m``, nothing
+        felt), or once the opening ended; the opening is left in ``RunState``."""
+        fault = self.wait_jaws(ctx)
+        if fault:
+            return None, fault
+        opening = JawOpening(g, width_m, ctx.remaining_s(), "release-open")
+        while True:
+            ended = opening.done
+            st, fault = self.driver_call(ctx, g.status)
+            if fault:
+                opening.join(ctx.remaining_s())
+                return None, fault
+            if ended or (not st.object_detected and st.width_m >= held_m + RELEASE_LET_GO_M):
+                break
+            if ctx.remaining_s() <= 0.0:
+                break
+            time.sleep(RELEASE_POLL_S)
+        if ended and opening.error is not None:
+            err = opening.error
+            _, fault = self.driver_call(ctx, lambda: reraise(err))
+            return None, fault or self.fail(FaultCause.DRIVER_FAULT, f"gripper open: {err}")
+        if not ended:
+            ctx.run.jaws_opening = opening
+        # The release's moment (``bench.timing``: the end of paper 001's task time).
+        self.log.info("tool_let_go", width_m=round(float(st.width_m), 4),
+                      jaws_still_opening=not ended)  # fmt: skip
+        return st, None
 
 
 def _step(ctx: StepContext) -> MillStep | None:

@@ -78,3 +78,15 @@ def test_a_trial_sums_its_jobs_and_the_summary_takes_the_successful_ones() -> No
     assert s["cycle_median_s"] == pytest.approx(9.0)
     assert "Plan" not in s["state_mean_s"]
     assert next(iter(s["state_mean_s"])) == "Grasp_Lift"  # the longest first
+
+
+def test_the_release_is_when_the_jaws_let_go_not_when_their_opening_ends() -> None:
+    """A tool cell's release logs ``tool_let_go`` and leaves the jaws opening; their
+    ``gripper_opened`` comes later, in the next job's Approach, and is not the release."""
+    log = [ln for ln in _log() if ln["event"] != "gripper_opened"]
+    at = next(i for i, ln in enumerate(log) if ln["state"] == "Work_Transfer_Release")
+    log.insert(at + 1, _line(19.2, "tool_let_go", "Work_Transfer_Release", 1))
+    log.insert(-1, _line(22.0, "gripper_opened", "Approach", 2))
+    t = job_timings(log)
+    assert t[1].tct_paper_s == pytest.approx(19.2 - 7.5 - 5.0)
+    assert t[2].tct_paper_s is None

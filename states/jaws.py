@@ -1,0 +1,51 @@
+"""The jaws opening in a thread of their own, while the state machine goes on.
+
+``Approach`` opens them on the way to a tool; a tool cell's ``Work_Transfer_Release``
+leaves them opening once they have let the tool go. Whoever opens next waits for the
+last opening first (``RunState.jaws_opening``); an opening's error is kept for it.
+"""
+
+from __future__ import annotations
+
+import contextvars
+import threading
+
+from drivers.base import Gripper
+
+
+class JawOpening:
+    """``gripper.open(width_m, timeout_s)`` in a thread; ``join`` says whether it ended,
+    ``error`` what it raised."""
+
+    def __init__(self, gripper: Gripper, width_m: float, timeout_s: float, name: str) -> None:
+        self.width_m = width_m
+        self.error: BaseException | None = None
+        self._done = threading.Event()
+        ctx = contextvars.copy_context()  # the dispatcher's log context
+        self._thread = threading.Thread(
+            target=ctx.run, args=(self._open, gripper, width_m, timeout_s),
+            name=name, daemon=True,
+        )  # fmt: skip
+        self._thread.start()
+
+    def _open(self, gripper: Gripper, width_m: float, timeout_s: float) -> None:
+        try:
+            gripper.open(width_m, timeout_s)
+        except Exception as exc:  # handed to the state that waits for it
+            self.error = exc
+        finally:
+            self._done.set()
+
+    @property
+    def done(self) -> bool:
+        """Whether the open has ended (reached, failed or timed out)."""
+        return self._done.is_set()
+
+    def join(self, timeout_s: float) -> bool:
+        """Whether the open has ended within ``timeout_s``."""
+        return self._done.wait(max(timeout_s, 0.0))
+
+
+def reraise(err: BaseException) -> None:
+    """Raise ``err`` (for ``State.driver_call``, which turns a driver's error into a fault)."""
+    raise err

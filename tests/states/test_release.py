@@ -1,0 +1,111 @@
+"""``Work_Transfer_Release`` of the tool cell books its job once the jaws have let the
+tool go and leaves the rest of the opening running; the next opener waits for it."""
+
+from __future__ import annotations
+
+import threading
+import time
+from types import SimpleNamespace
+from typing import Any
+
+from carryfakes import _Arm, _Jobs, _Planner
+
+from common.errors import DriverError
+from drivers.base import GripperStatus, GripResult, JointPath
+from states.base import RunState, StepContext
+from states.services import CellPlan, GraspSpec, JobInfo, Segment
+from states.table import Event
+from states.work import RELEASE_LET_GO_M, TransferRelease
+
+HELD_M = 0.030
+
+
+class _SlowJaws:
+    """Jaws holding a tool at ``HELD_M`` that open at ``speed_m_s``; they feel the tool
+    until they stand 2 mm past it. ``fail_at_m``: the open raises once that wide."""
+
+    def __init__(self, speed_m_s: float = 0.05, fail_at_m: float | None = None) -> None:
+        self.speed_m_s, self.fail_at_m = speed_m_s, fail_at_m
+        self._t0: float | None = None
+        self._goal_m = HELD_M
+        self.open_ended = threading.Event()
+
+    def width_m(self) -> float:
+        if self._t0 is None:
+            return HELD_M
+        return min(HELD_M + self.speed_m_s * (time.monotonic() - self._t0), self._goal_m)
+
+    def status(self) -> GripperStatus:
+        w = self.width_m()
+        return GripperStatus(True, w < HELD_M + 0.002, w)
+
+    def open(self, width_m: float, timeout_s: float) -> GripResult:
+        self._goal_m, self._t0 = width_m, time.monotonic()
+        try:
+            while self.width_m() < width_m - 1e-9:
+                if self.fail_at_m is not None and self.width_m() >= self.fail_at_m:
+                    raise DriverError("gripper fault 0x0A: overcurrent", "finray")
+                time.sleep(0.005)
+            return GripResult(False, width_m, 0.0)
+        finally:
+            self.open_ended.set()
+
+
+def _ctx(jaws: _SlowJaws, cell: Any = "tools") -> StepContext:
+    arm = _Arm(0.1)
+    plan = CellPlan(
+        ok=True,
+        grasp=GraspSpec("finray", HELD_M, 0.02, 20.0, 0.05, 0.03, 0.015),
+        carry=(Segment("picker", JointPath(((1.0,) * 6,), 1.0, "carry:1")),),
+        release_width_m=0.10,
+    )
+    services: Any = SimpleNamespace(
+        devices=SimpleNamespace(gripper=lambda role: jaws, arm=lambda role: arm),
+        jobs=_Jobs(), planner=_Planner(),
+    )  # fmt: skip
+    job = JobInfo(7, "wrench", "obj1", 0, {})
+    return StepContext(cell, services, RunState(job=job, plan=plan), time.monotonic() + 10.0)
+
+
+def test_the_job_is_booked_once_the_jaws_let_go_and_the_opening_runs_on() -> None:
+    """70 mm of opening at 50 mm/s takes 1.4 s; the tool is let go 8 mm into it: the
+    release books the job long before the jaws are open, and the next opener waits for
+    them (and finds them at the release's width)."""
+    jaws = _SlowJaws()
+    ctx = _ctx(jaws)
+    t0 = time.monotonic()
+    assert TransferRelease().on_enter(ctx).event == Event.RELEASED
+    released_s = time.monotonic() - t0
+    assert ("finish done", 7) in ctx.services.jobs.calls  # type: ignore[attr-defined]
+    assert released_s < 1.0
+    assert jaws.width_m() >= HELD_M + RELEASE_LET_GO_M
+    opening = ctx.run.jaws_opening
+    assert opening is not None
+    assert not opening.done
+    assert TransferRelease().wait_jaws(ctx) is None
+    assert jaws.open_ended.is_set()
+    assert abs(jaws.width_m() - 0.10) < 1e-6
+    assert ctx.run.jaws_opening is None
+
+
+def test_an_opening_that_fails_after_the_release_is_the_next_openers_fault() -> None:
+    """The jaws let go, then the drive faults on the way open: the job stays booked (its
+    tool fell) and the fault is the next state's, with the driver's words."""
+    jaws = _SlowJaws(fail_at_m=0.06)
+    ctx = _ctx(jaws)
+    assert TransferRelease().on_enter(ctx).event == Event.RELEASED
+    out = TransferRelease().wait_jaws(ctx)
+    assert out is not None
+    assert out.event == Event.FAULT
+    assert out.fault is not None
+    assert "overcurrent" in out.fault.detail
+    assert ("finish done", 7) in ctx.services.jobs.calls  # type: ignore[attr-defined]
+
+
+def test_the_log_cells_release_waits_for_the_whole_opening() -> None:
+    """The log cell's jaws open fully before its job is booked (its arm moves on next)."""
+    jaws = _SlowJaws(speed_m_s=0.2)
+    ctx = _ctx(jaws, cell="logs")
+    assert TransferRelease().on_enter(ctx).event == Event.RELEASED
+    assert jaws.open_ended.is_set()
+    assert ctx.run.jaws_opening is None
