@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections.abc import Iterator, Sequence
+from typing import Any
 
 import minimalmodbus
 import pytest
@@ -57,6 +59,21 @@ def rig() -> Iterator[Rig]:
     port = serial.Serial(emu.port, 115200, timeout=0.2)
     try:
         yield emu, plant, port
+    finally:
+        port.close()
+        emu.stop()
+
+
+@contextlib.contextmanager
+def _activated(plant: RecordingPlant, **axis: Any) -> Iterator[serial.Serial]:
+    """An emulator over ``plant`` (slave 9), a port to it, the axis activated."""
+    emu = GripperEmulator([EmulatedAxis(9, plant, scale=FAST, **axis)])
+    emu.start()
+    port = serial.Serial(emu.port, 115200, timeout=0.2)
+    try:
+        _command(port, ActionRequest(activate=True, go_to=False))
+        _wait(port, ActivationStatus.ACTIVATED)
+        yield port
     finally:
         port.close()
         emu.stop()
@@ -230,12 +247,7 @@ def test_a_stalled_closing_axis_reports_contact_at_its_width() -> None:
     """A close that stops short without a contact signal is a stall: gOBJ says contact
     while closing at the stalled width (not MOVING until the master times out)."""
     plant = BlockedPlant(0.119, 0.010, 0.120)
-    emu = GripperEmulator([EmulatedAxis(9, plant, scale=FAST, stall_s=0.2)])
-    emu.start()
-    port = serial.Serial(emu.port, 115200, timeout=0.2)
-    try:
-        _command(port, ActionRequest(activate=True, go_to=False))
-        _wait(port, ActivationStatus.ACTIVATED)
+    with _activated(plant, stall_s=0.2) as port:
         plant.blocked_at_m = 0.060
         _command(port, ActionRequest(True, True, FAST.position_byte(0.010), 255, 128))
         s = decode_status(_status(port), M)
@@ -248,9 +260,6 @@ def test_a_stalled_closing_axis_reports_contact_at_its_width() -> None:
         _command(port, ActionRequest(True, True, FAST.position_byte(0.110), 255, 128))
         _wait(port, (ObjectStatus.AT_POSITION,))
         assert decode_status(_status(port), M).position == FAST.position_byte(0.110)
-    finally:
-        port.close()
-        emu.stop()
 
 
 class LetGoPlant(RecordingPlant):
@@ -281,12 +290,7 @@ def test_opening_off_a_held_object_is_moving_then_at_position() -> None:
     moving (0), then at position (3), never a stop on contact while opening (1), which
     a master would read as "still holding it" the moment it asked to let go."""
     plant = LetGoPlant(0.119, 0.010, 0.120)
-    emu = GripperEmulator([EmulatedAxis(9, plant, scale=FAST)])
-    emu.start()
-    port = serial.Serial(emu.port, 115200, timeout=0.2)
-    try:
-        _command(port, ActionRequest(activate=True, go_to=False))
-        _wait(port, ActivationStatus.ACTIVATED)
+    with _activated(plant) as port:
         plant.object_width_m = 0.040
         _command(port, ActionRequest(True, True, FAST.position_byte(0.010), 255, 128))
         _wait(port, (ObjectStatus.CONTACT_CLOSING,))
@@ -301,30 +305,19 @@ def test_opening_off_a_held_object_is_moving_then_at_position() -> None:
         assert seen[-1] is ObjectStatus.AT_POSITION
         assert ObjectStatus.CONTACT_OPENING not in seen
         assert ObjectStatus.MOVING in seen
-    finally:
-        port.close()
-        emu.stop()
 
 
 def test_an_opening_that_stalls_reports_contact_while_opening() -> None:
     """Jaws that stop opening short of the request (pushing on something outside them)
     report contact while opening (1) at the width they stopped at."""
     plant = PushedPlant(0.040, 0.010, 0.120)
-    emu = GripperEmulator([EmulatedAxis(9, plant, scale=FAST, stall_s=0.2)])
-    emu.start()
-    port = serial.Serial(emu.port, 115200, timeout=0.2)
-    try:
-        _command(port, ActionRequest(activate=True, go_to=False))
-        _wait(port, ActivationStatus.ACTIVATED)
+    with _activated(plant, stall_s=0.2) as port:
         _command(port, ActionRequest(True, True, FAST.position_byte(0.040), 255, 128))
         _wait(port, (ObjectStatus.AT_POSITION,))
         plant.blocked_at_m = 0.070
         _command(port, ActionRequest(True, True, FAST.position_byte(0.110), 255, 128))
         _wait(port, (ObjectStatus.CONTACT_OPENING,))
         assert decode_status(_status(port), M).position == FAST.position_byte(0.070)
-    finally:
-        port.close()
-        emu.stop()
 
 
 class HoldingPlant(RecordingPlant):
