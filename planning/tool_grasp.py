@@ -303,7 +303,11 @@ class ToolGraspPlanner:
             if pick is None:
                 continue
             saw_pick = True
-            place = self.place_segments(target.class_name, pick[-1].q_rad[-1])
+            # Where the tool's centre sits in the jaws: the carry puts it, not the grasp
+            # point, over the bin's centre (a hammer gripped 14 cm from its middle, where
+            # its neighbours left room, had its head over the bin's wall).
+            centre_tcp = T_try[:3, :3].T @ (p_obj - p_grasp)
+            place = self.place_segments(target.class_name, pick[-1].q_rad[-1], centre_tcp)
             if place is None:
                 reason = ToolGraspReason.BIN_UNREACHABLE
                 continue
@@ -430,11 +434,13 @@ class ToolGraspPlanner:
         return None
 
     def place_segments(
-        self, class_name: str, q_lift: FloatArray
+        self, class_name: str, q_lift: FloatArray, centre_tcp_m: ArrayLike | None = None
     ) -> tuple[PlannedSegment, ...] | None:
         """``carry`` (a joint move over ``class_name``'s bin) and ``release`` (straight
         down into it, unless ``release_height_m`` is not below ``carry_height_m``) from
-        the arm at ``q_lift``; None when no turn of the TCP reaches."""
+        the arm at ``q_lift``; None when no turn of the TCP reaches. ``centre_tcp_m``:
+        the held tool's centre in the TCP frame; that point, not the TCP, ends over the
+        bin's centre (None: the TCP does)."""
         cfg = self.config
         b = np.asarray(cfg.bins_base_m[class_name], dtype=np.float64)
         T_lift_tcp = self.robot.fk(q_lift) @ cfg.T_flange_tcp
@@ -446,6 +452,9 @@ class ToolGraspPlanner:
         d0 = _wrap_half_turn(along - yaw)
         for dyaw in (d0, d0 + math.pi, 0.0, math.pi / 2, -math.pi / 2, math.pi):
             T_carry = top_down_tcp(b + np.array([0.0, 0.0, cfg.carry_height_m]), yaw + dyaw)
+            if centre_tcp_m is not None:
+                v = T_carry[:3, :3] @ np.asarray(centre_tcp_m, dtype=np.float64)
+                T_carry[:2, 3] -= v[:2]
             carry = self.robot.ik(T_carry @ invert_se3(cfg.T_flange_tcp), q_lift)
             if not carry.ok:
                 continue

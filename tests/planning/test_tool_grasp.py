@@ -87,14 +87,17 @@ def test_plan_geometry_hammer() -> None:
     assert np.abs(down[:, :2, 3] - com[:2]).max() < 1e-9
     up = _tcp(seg["lift"].q_rad)
     assert up[-1, 2, 3] - down[-1, 2, 3] == pytest.approx(0.20, abs=1e-9)
+    # Over the bin the hammer's middle, 8 cm from the grip, is over the bin's centre.
     bin_p = np.asarray(CFG.bins_base_m["hammer"])
+    centre_tcp = plan.T_base_tcp_grasp[:3, :3].T @ (tgt.p_base_m - com)
     carry = _tcp(seg["carry"].q_rad)[-1]
+    shift = carry[:3, :3] @ centre_tcp
     np.testing.assert_allclose(
-        carry[:3, 3], bin_p + np.array([0, 0, CFG.carry_height_m]), atol=1e-9
+        carry[:3, 3] + shift, bin_p + np.array([0, 0, CFG.carry_height_m]), atol=1e-9
     )
     rel = _tcp(seg["release"].q_rad)[-1]
     np.testing.assert_allclose(
-        rel[:3, 3], bin_p + np.array([0, 0, CFG.release_height_m]), atol=1e-9
+        rel[:3, 3] + shift, bin_p + np.array([0, 0, CFG.release_height_m]), atol=1e-9
     )
     assert [s.gripper for s in plan.waypoints] == ["open", "close", "none", "none", "open"]
     all_q = np.concatenate([s.q_rad for s in plan.waypoints])
@@ -245,6 +248,28 @@ def test_release_lays_the_tool_along_its_bins_long_side(yaw: float) -> None:
     bx, by, _ = CFG.bins_base_m["drill"]
     off = (tool_axis - math.atan2(by, bx) + math.pi / 2) % math.pi - math.pi / 2
     assert abs(off) < math.radians(1.0)
+
+
+@pytest.mark.parametrize(("offset_m", "yaw"), [(0.12, 0.4), (-0.14, -1.0), (0.0, 2.0)])
+def test_the_carry_puts_the_tools_centre_over_the_bin_not_the_grasp_point(
+    offset_m: float, yaw: float
+) -> None:
+    """A hammer gripped off its middle (the station its neighbours left free): over the
+    bin its centre, where the TCP holds it relative to itself, lies over the bin's centre
+    within a millimetre; the TCP is off by the grasp's offset (B20: four hammers gripped
+    9-14 cm off their middle ended on the floor beside their bin)."""
+    tgt = _with_pose(_target("hammer", yaw=yaw))
+    axis = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    tgt = dataclasses.replace(tgt, p_grasp_base_m=tgt.p_base_m + offset_m * axis)
+    plan = ToolGraspPlanner().plan(tgt)
+    assert plan.ok, plan.reason
+    T_grasp = np.asarray(plan.T_base_tcp_grasp)
+    centre_tcp = T_grasp[:3, :3].T @ (np.asarray(tgt.p_base_m) - T_grasp[:3, 3])
+    T = _tcp(plan.waypoints[-1].q_rad[-1:])[0]  # where the jaws open
+    centre = T[:3, :3] @ centre_tcp + T[:3, 3]
+    bx, by, _ = CFG.bins_base_m["hammer"]
+    assert np.hypot(centre[0] - bx, centre[1] - by) < 1e-3
+    assert np.hypot(T[0, 3] - bx, T[1, 3] - by) == pytest.approx(abs(offset_m), abs=2e-3)
 
 
 def test_the_free_move_to_the_pregrasp_passes_over_the_transit_height() -> None:
