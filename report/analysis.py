@@ -588,7 +588,11 @@ def _summary(
         for k in keys:
             measured[f"{kind}_{k}"] = perception.get(kind, {}).get(k)
     fps = _bench_pick(data.bench, lambda k: k == "fps" or k.endswith(".fps"))
-    loc = _bench_pick(data.bench, lambda k: k.endswith("mean_euclidean_err_m"))
+    # The localiser's own error (paper 001's 1.03 mm), not a profile's prefixed one (the
+    # bed profile's ``bed_mean_euclidean_err_m``, which sorts first).
+    loc = _bench_pick(
+        data.bench, lambda k: k == "mean_euclidean_err_m" or k.endswith(".mean_euclidean_err_m")
+    )
     measured["tools_fps"] = fps[1] if fps else None
     measured["tools_localisation_err_m"] = loc[1] if loc else None
     return {

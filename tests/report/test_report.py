@@ -176,7 +176,14 @@ def test_crashed_run_with_bad_lines_scenarios_and_bench(tools_run: CellRun, tmp_
         fh.write('not json at all\n[1, 2]\n{"event": "state_entered", "ts": "2026-12-')
     (run / "bench").mkdir()
     (run / "bench" / "localize.json").write_text(
-        json.dumps({"mean_euclidean_err_m": 0.0012, "nested": {"fps": 87.5}, "rows": [1, 2]})
+        json.dumps(
+            {
+                "bed_mean_euclidean_err_m": 0.0031,
+                "mean_euclidean_err_m": 0.0012,
+                "nested": {"fps": 87.5},
+                "rows": [1, 2],
+            }
+        )
     )
     (run / "bench" / "broken.json").write_text("{")
     weights = tmp_path / "weights"
