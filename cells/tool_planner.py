@@ -120,6 +120,13 @@ class ToolPlannerConfig:
     # over the top of what it lies on (``top_of_what_it_lies_on``), and still bites at
     # least this far into the tool's own side.
     min_bite_m: float = 0.006
+    # At every station the pads reach at least this far below the tool's own top there
+    # (its measured points within station_window_m along its axis): a tool's centre height
+    # is no grip at a station 5-14 cm from its middle, where a drill's handle or a tool
+    # lying on the heap stands lower (B21, the model's masks and the simulator's: 40 and
+    # 28 closes on nothing in dense heaps).
+    grip_depth_m: float = 0.015
+    station_window_m: float = 0.012
 
 
 def top_of_what_it_lies_on(target: Target, min_points: int = 3) -> float | None:
@@ -135,6 +142,23 @@ def top_of_what_it_lies_on(target: Target, min_points: int = 3) -> float | None:
         return None
     z = np.sort(np.asarray(seen.obstacles_base_m)[sel, 2])
     return float(z[-min(max(min_points, 1), z.size)])
+
+
+def top_at_station(
+    target: Target, T_base_obj: FloatArray, x_obj_m: float, half_window_m: float
+) -> float | None:
+    """The top of ``target``'s own measured points within ``half_window_m`` of ``x_obj_m``
+    along its axis (the 90th percentile of their heights); None with fewer than 8."""
+    pts = target.seen.points_base_m
+    if pts is None or len(pts) == 0:
+        return None
+    p = np.asarray(pts, dtype=np.float64)
+    T = np.asarray(T_base_obj, dtype=np.float64)
+    x = (p - T[:3, 3]) @ T[:3, 0]
+    sel = np.abs(x - x_obj_m) <= half_window_m
+    if int(sel.sum()) < 8:
+        return None
+    return float(np.percentile(p[sel, 2], 90.0))
 
 
 # Why a tool gets no grasp at all (not a neighbour's fault): no station fits the jaws.
@@ -286,17 +310,23 @@ class ToolPlanner:
         return "" if not isinstance(chosen, str) or chosen == NO_STATION else chosen
 
     def _grasp_point(self, station: GraspStation, T0: FloatArray, target: Target) -> FloatArray:
-        """Where the TCP closes at ``station``: at the tool's centre height, no lower than
-        the fingertips' clearance over the bed allows; over a tool it lies on, high enough
-        that the pads pass above that one (a screwdriver under a pair of pliers was
-        gripped with them), as long as they still bite into this tool's side."""
+        """Where the TCP closes at ``station``: at the tool's centre height, but low enough
+        that the pads reach ``grip_depth_m`` below the tool's own top at that station,
+        and no lower than the fingertips' clearance over the bed allows; over a tool it
+        lies on, high enough that the pads pass above that one (a screwdriver under a
+        pair of pliers was gripped with them), as long as they still bite into this
+        tool's side there."""
         cfg = self.config
         p = np.array(station.p_base_m)
-        p[2] = max(T0[2, 3], cfg.bed_z_m + cfg.pad_below_tcp_m + cfg.bed_clearance_m)
+        local_top = top_at_station(target, T0, station.x_obj_m, cfg.station_window_m)
+        p[2] = T0[2, 3]
+        if local_top is not None:
+            p[2] = min(p[2], local_top + cfg.pad_below_tcp_m - cfg.grip_depth_m)
+        p[2] = max(p[2], cfg.bed_z_m + cfg.pad_below_tcp_m + cfg.bed_clearance_m)
         below = top_of_what_it_lies_on(target, cfg.heap_min_points)
         if below is not None:
             over = below + cfg.heap_margin_m + cfg.pad_below_tcp_m + 0.001
-            top = T0[2, 3] + target.extent_m[2] / 2.0
+            top = T0[2, 3] + target.extent_m[2] / 2.0 if local_top is None else local_top
             bite = top - cfg.min_bite_m + cfg.pad_below_tcp_m
             p[2] = max(p[2], min(over, bite))
         return p

@@ -172,6 +172,31 @@ def test_a_tool_lying_on_another_is_gripped_above_it() -> None:
     assert z_alone < top_under
 
 
+def test_at_a_station_off_the_middle_the_pads_reach_below_the_tools_own_top_there() -> None:
+    """A drill-like tool: a body 130 mm across and 120 mm high (no station: wider than
+    the jaws) and a 30 mm handle 30 mm high. Its centre height is the body's (60 mm): a
+    TCP there leaves the pads (30 mm below it) at the handle's top, closing on nothing.
+    The plan grips the handle with the pads ``grip_depth_m`` below its top."""
+    planner, _ = _bar_plan("drill")
+    body = _box_points(0.0, 0.10, 0.13, 0.12)
+    body[:, 0] -= 0.07
+    handle = _box_points(0.0, 0.14, 0.03, 0.03)
+    handle[:, 0] += 0.05
+    pts = np.vstack([body, handle])
+    found = tool_pose_on_bed(pts, pts, BedConfig())
+    assert found is not None
+    T, extent, sil, depth = found
+    assert T[2, 3] > 0.05  # the whole tool's centre height
+    target = Target("7", "drill", 1.0, T, extent,
+                    Seen(points_base_m=sil, com_base_m=visible_centroid(depth, 0.0)))  # fmt: skip
+    plan = planner.plan(target, {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)})
+    assert plan.ok, plan.reason
+    cfg = planner.config
+    pads_low = top_z(plan) - cfg.pad_below_tcp_m
+    assert pads_low <= 0.03 - cfg.grip_depth_m + 1e-6
+    assert pads_low >= cfg.bed_z_m + cfg.bed_clearance_m - 1e-6
+
+
 def top_z(plan: CellPlan) -> float:
     """The TCP's height at the end of the plan's descent (where the jaws close)."""
     from planning.kinematics import AUBO_I5
