@@ -104,6 +104,22 @@ def _arms_moved(ctx: StepContext) -> bool:
 
 
 BEFORE_MOTION = ("Init", "SelfCheck")
+# Faults raised with the jaws closed at the bed and the arm not yet lifted: what they
+# hold is not the planned grip (a neighbour, a stone, the tool at the wrong width). It
+# is let go there, before the arm rises: rising with it drags it along, or, pinned under
+# the heap, stops the arm (B23 scene 11306: the retreat settled 25 mrad short, the cell
+# failed with four tools on the bed).
+AT_THE_GRASP = ("Grasp_Close", "Grasp_Verify")
+
+
+def _open_jaws(state: State, ctx: StepContext) -> Outcome | None:
+    """Open the gripper to the plan's opening (its width now + 2 cm without a plan)."""
+    plan = ctx.run.plan
+    width = plan.grasp.open_width_m if plan and plan.grasp else None
+    g = ctx.services.devices.gripper(ctx.services.gripper_role)
+    open_width = width if width is not None else g.status().width_m + 0.02
+    _, fault = state.driver_call(ctx, lambda: g.open(open_width, ctx.remaining_s()))
+    return fault
 
 
 class RecoverRetreat(State):
@@ -112,9 +128,16 @@ class RecoverRetreat(State):
     path = "Recover_Retreat"
 
     def on_enter(self, ctx: StepContext) -> Outcome:
-        """Retreat."""
+        """Retreat (first letting go of what the jaws closed on at the grasp)."""
         if not _arms_moved(ctx):
             return Outcome(Event.RETREATED)
+        f = ctx.run.fault
+        holding = ctx.run.diagnosis.get("holding") is not False
+        if f is not None and f.state in AT_THE_GRASP and holding and ctx.services.gripper_role:
+            fault = _open_jaws(self, ctx)
+            if fault:
+                return fault
+            self.log.info("recovery_let_go_before_retreat", from_state=f.state)
         for role in ctx.services.arm_roles:
             q, fault = self.driver_call(ctx, ctx.services.devices.arm(role).joint_positions_rad)
             if fault:
@@ -138,11 +161,7 @@ class RecoverRelease(State):
         f = ctx.run.fault
         dragging = f is not None and f.cause is FaultCause.SLIP and f.state.startswith("Work_")
         if role and (ctx.run.diagnosis.get("holding") is not False or dragging):
-            plan = ctx.run.plan
-            width = plan.grasp.open_width_m if plan and plan.grasp else None
-            g = ctx.services.devices.gripper(role)
-            open_width = width if width is not None else g.status().width_m + 0.02
-            _, fault = self.driver_call(ctx, lambda: g.open(open_width, ctx.remaining_s()))
+            fault = _open_jaws(self, ctx)
             if fault:
                 return fault
             self.log.info("recovery_released")
