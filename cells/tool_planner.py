@@ -27,6 +27,7 @@ from planning.tool_grasp import (
     ToolGraspReason,
     ToolTarget,
     station_candidates,
+    station_points,
     top_down_tcp,
 )
 from planning.trajectory import AUBO_I5_MOTION_LIMITS, MotionLimits
@@ -152,13 +153,8 @@ def top_at_station(
     pts = target.seen.points_base_m
     if pts is None or len(pts) == 0:
         return None
-    p = np.asarray(pts, dtype=np.float64)
-    T = np.asarray(T_base_obj, dtype=np.float64)
-    x = (p - T[:3, 3]) @ T[:3, 0]
-    sel = np.abs(x - x_obj_m) <= half_window_m
-    if int(sel.sum()) < 8:
-        return None
-    return float(np.percentile(p[sel, 2], 90.0))
+    near = station_points(pts, T_base_obj, x_obj_m, half_window_m)
+    return None if near is None else float(np.percentile(near[:, 2], 90.0))
 
 
 # Why a tool gets no grasp at all (not a neighbour's fault): no station fits the jaws.

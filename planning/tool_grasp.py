@@ -496,14 +496,30 @@ def width_at(points_base_m: FloatArray, T_base_obj: FloatArray, x_obj_m: float,
              half_window_m: float = 0.012) -> tuple[float, float] | None:  # fmt: skip
     """The object's extent across its axis near ``x_obj_m`` along it, and the middle of
     that extent (object-frame y), from robust percentiles; None with too few points."""
+    q = station_points(points_base_m, T_base_obj, x_obj_m, half_window_m, in_object=True)
+    if q is None:
+        return None
+    lo, hi = np.percentile(q[:, 1], [2.0, 98.0])
+    return float(hi - lo), float((lo + hi) / 2.0)
+
+
+def station_points(
+    points_base_m: FloatArray,
+    T_base_obj: FloatArray,
+    x_obj_m: float,
+    half_window_m: float,
+    *,
+    in_object: bool = False,
+) -> FloatArray | None:
+    """The object's points within ``half_window_m`` of ``x_obj_m`` along its axis (in the
+    base frame, or the object's with ``in_object``); None with fewer than 8."""
     p = np.asarray(points_base_m, dtype=np.float64)
     T = np.asarray(T_base_obj, dtype=np.float64)
     q = (p - T[:3, 3]) @ T[:3, :3]
     sel = np.abs(q[:, 0] - x_obj_m) <= half_window_m
     if int(sel.sum()) < 8:
         return None
-    lo, hi = np.percentile(q[sel, 1], [2.0, 98.0])
-    return float(hi - lo), float((lo + hi) / 2.0)
+    return q[sel] if in_object else p[sel]
 
 
 def grasp_stations(

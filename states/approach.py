@@ -12,7 +12,7 @@ import time
 
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
-from states.jaws import JawOpening, reraise
+from states.jaws import JawOpening
 from states.table import Event
 
 
@@ -46,12 +46,9 @@ class Approach(State):
             return fault or self.fail(
                 FaultCause.TIMEOUT, "the jaws did not finish opening during the approach"
             )
+        fault = fault or self.opening_fault(ctx, opening)
         if fault:
             return fault
-        if opening.error is not None:
-            err = opening.error
-            _, fault = self.driver_call(ctx, lambda: reraise(err))
-            return fault or self.fail(FaultCause.DRIVER_FAULT, f"gripper open: {err}")
         self.log.info(
             "opened_while_approaching",
             width_m=round(spec.open_width_m, 4),

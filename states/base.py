@@ -139,11 +139,16 @@ class State(ABC):
             return None
         if not opening.join(ctx.remaining_s()):
             return self.fail(FaultCause.TIMEOUT, "the jaws' last opening did not end")
-        if opening.error is not None:
-            err = opening.error
-            _, fault = self.driver_call(ctx, lambda: reraise(err))
-            return fault or self.fail(FaultCause.DRIVER_FAULT, f"gripper open: {err}")
-        return None
+        return self.opening_fault(ctx, opening)
+
+    def opening_fault(self, ctx: StepContext, opening: JawOpening) -> Outcome | None:
+        """What an ended ``opening`` raised, as this state's fault (``driver_call``'s
+        mapping: ``timeout`` or ``driver_fault``); None when it raised nothing."""
+        err = opening.error
+        if err is None:
+            return None
+        _, fault = self.driver_call(ctx, lambda: reraise(err))
+        return fault or self.fail(FaultCause.DRIVER_FAULT, f"gripper open: {err}")
 
     def driver_call(self, ctx: StepContext, fn: Callable[[], Any]) -> tuple[Any, Outcome | None]:
         """Call a driver; map its errors to ``timeout`` / ``driver_fault`` outcomes."""

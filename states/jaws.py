@@ -18,7 +18,6 @@ class JawOpening:
     ``error`` what it raised."""
 
     def __init__(self, gripper: Gripper, width_m: float, timeout_s: float, name: str) -> None:
-        self.width_m = width_m
         self.error: BaseException | None = None
         self._done = threading.Event()
         ctx = contextvars.copy_context()  # the dispatcher's log context

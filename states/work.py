@@ -17,7 +17,7 @@ from common.errors import DriverError
 from drivers.base import Arm, Gripper, GripperStatus, as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
-from states.jaws import JawOpening, reraise
+from states.jaws import JawOpening
 from states.lookahead import Lookahead
 from states.services import CellPlan, JobStatus, MillStep
 from states.table import Event
@@ -298,10 +298,9 @@ class TransferRelease(State):
             if ctx.remaining_s() <= 0.0:
                 break
             time.sleep(RELEASE_POLL_S)
-        if ended and opening.error is not None:
-            err = opening.error
-            _, fault = self.driver_call(ctx, lambda: reraise(err))
-            return None, fault or self.fail(FaultCause.DRIVER_FAULT, f"gripper open: {err}")
+        fault = self.opening_fault(ctx, opening) if ended else None
+        if fault:
+            return None, fault
         if not ended:
             ctx.run.jaws_opening = opening
         # The release's moment (``bench.timing``: the end of paper 001's task time).
