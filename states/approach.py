@@ -25,6 +25,7 @@ class Approach(State):
         """Move to the object."""
         plan = ctx.run.plan
         ctx.run.opened_in_approach_m = None
+        ctx.run.held_width_m = None  # this attempt's grip is verified anew
         if plan is None:
             return self.wait_jaws(ctx) or self.fail(
                 FaultCause.COORDINATE_DRIFT, "no plan to approach with"

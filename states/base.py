@@ -65,6 +65,9 @@ class RunState:
     # The jaws still opening after a release let its tool go (``Work_Transfer_Release``,
     # tool cell); the next ``Approach`` waits for it. It outlives the job.
     jaws_opening: JawOpening | None = None
+    # The width the jaws were verified holding this job's object at (``Grasp_Verify``):
+    # closing well past it later means the object has gone (``states.jaws.hold_lost``).
+    held_width_m: float | None = None
 
     def clear_job(self) -> None:
         """Forget the current job's working data."""
@@ -73,6 +76,7 @@ class RunState:
         self.target = None
         self.plan = None
         self.opened_in_approach_m = None
+        self.held_width_m = None
         self.joint_index = 0
         self.cycle_start_mono_s = None
         self.milling_errors_m = {}

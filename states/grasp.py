@@ -11,6 +11,7 @@ from abc import abstractmethod
 from drivers.base import Gripper, GripperStatus
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
+from states.jaws import hold_lost
 from states.services import CellPlan, GraspSpec
 from states.table import Event
 
@@ -93,6 +94,7 @@ class GraspVerify(_GripperStep):
                 f"held width {st.width_m * 1e3:.1f} mm, expected "
                 f"{spec.expected_width_m * 1e3:.1f} ± {spec.width_tolerance_m * 1e3:.1f} mm",
             )
+        ctx.run.held_width_m = st.width_m
         self.log.info("grasp_verified", width_m=round(st.width_m, 4))
         return Outcome(Event.VERIFIED)
 
@@ -128,6 +130,7 @@ class GraspLift(State):
         st, fault = self.driver_call(ctx, devices.gripper(spec.gripper_role).status)
         if fault:
             return fault
-        if not st.object_detected:
-            return self.fail(FaultCause.SLIP, "object lost while lifting")
+        lost = hold_lost(st, ctx.run.held_width_m)
+        if lost:
+            return self.fail(FaultCause.SLIP, f"object lost while lifting: {lost}")
         return Outcome(Event.LIFTED)

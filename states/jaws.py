@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextvars
 import threading
 
-from drivers.base import Gripper
+from drivers.base import Gripper, GripperStatus
 
 
 class JawOpening:
@@ -48,3 +48,23 @@ class JawOpening:
 def reraise(err: BaseException) -> None:
     """Raise ``err`` (for ``State.driver_call``, which turns a driver's error into a fault)."""
     raise err
+
+
+# Jaws that close this much past the width they were verified holding at have lost their
+# object, whatever contact they still report: a tool dropped by the world but wedged
+# between the pads for a moment, or pinched at a corner as it slid out (B25 scene 11608:
+# a drill lost in the carry, the jaws at 13 mm of the 72 mm they held, still "in
+# contact"; the release then booked it done while it lay on the floor).
+HOLD_CLOSED_PAST_M = 0.010
+
+
+def hold_lost(st: GripperStatus, held_width_m: float | None) -> str:
+    """Why ``st`` no longer holds the object gripped at ``held_width_m`` ("" while it
+    does): no contact, or the jaws ``HOLD_CLOSED_PAST_M`` past that width. ``None``:
+    the width it was gripped at is not known (a tool held at start-up), contact alone."""
+    if not st.object_detected:
+        return "no contact"
+    if held_width_m is not None and st.width_m < held_width_m - HOLD_CLOSED_PAST_M:
+        return (f"the jaws closed to {st.width_m * 1e3:.0f} mm, past the "
+                f"{held_width_m * 1e3:.0f} mm they held it at")  # fmt: skip
+    return ""

@@ -17,7 +17,7 @@ from common.errors import DriverError
 from drivers.base import Arm, Gripper, GripperStatus, as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
-from states.jaws import JawOpening
+from states.jaws import JawOpening, hold_lost
 from states.lookahead import Lookahead
 from states.services import CellPlan, JobStatus, MillStep
 from states.table import Event
@@ -39,8 +39,9 @@ class GripLoss:
 
 class GripWatch:
     """Reads ``gripper`` every ``period_s`` while a blocking move runs (a context manager
-    around it): ``loss`` is the first read that found no object, with the arm's joints
-    read just after it. Where ``over_drop(q, qd)`` (the joints and their speeds, from a
+    around it): ``loss`` is the first read that found the object gone (``hold_lost``: no
+    contact, or the jaws closed well past ``held_width_m``), with the arm's joints read
+    just after it. Where ``over_drop(q, qd)`` (the joints and their speeds, from a
     second read ``SPEED_SAMPLE_S`` later) says the object falls into its drop point,
     the move goes on; anywhere else the arm is stopped at once (``stop_now``): whatever
     the jaws may still be dragging is not carried on to a bin. A read that fails is
@@ -58,8 +59,10 @@ class GripWatch:
             lambda q, qd: False
         ),
         on_over_drop: Callable[[], None] | None = None,
+        held_width_m: float | None = None,
     ) -> None:
         self._gripper, self._arm, self._period_s = gripper, arm, period_s
+        self._held_width_m = held_width_m
         self._over_drop = over_drop
         self._on_over_drop = on_over_drop
         self._done = threading.Event()
@@ -86,7 +89,7 @@ class GripWatch:
         assert arm is not None
         while not self._done.wait(self._period_s):
             try:
-                if self._gripper.status().object_detected:
+                if not hold_lost(self._gripper.status(), self._held_width_m):
                     self._arrived(arm)
                     continue
                 t0, q = time.monotonic(), as_q_tuple(arm.joint_positions_rad())
@@ -122,15 +125,16 @@ class GripWatch:
 
 
 def _holding(state: State, ctx: StepContext, plan: CellPlan) -> Outcome | None:
-    """``slip`` unless the gripper still reports the object."""
+    """``slip`` unless the gripper still holds the object (``hold_lost``)."""
     if plan.grasp is None:
         return state.fail(FaultCause.COORDINATE_DRIFT, "no grasp in the plan")
     g = ctx.services.devices.gripper(plan.grasp.gripper_role)
     st, fault = state.driver_call(ctx, g.status)
     if fault:
         return fault
-    if not st.object_detected:
-        return state.fail(FaultCause.SLIP, "object lost in transfer")
+    lost = hold_lost(st, ctx.run.held_width_m)
+    if lost:
+        return state.fail(FaultCause.SLIP, f"object lost in transfer: {lost}")
     return None
 
 
@@ -177,7 +181,9 @@ class TransferCarry(State):
             begun.append(self.new_lookahead(ctx))
 
         on_over = look_ahead if ahead and job is not None else None
-        with GripWatch(gripper, arm, svc.grip_watch_period_s, over_drop, on_over) as watch:
+        watch = GripWatch(gripper, arm, svc.grip_watch_period_s, over_drop, on_over,
+                          ctx.run.held_width_m)  # fmt: skip
+        with watch:
             # Over the bin, out of the camera's view of the bed, the next look begins (from
             # the watch, while the arm still comes down to its stop there; else after the
             # carry's first segment, while the rest of it and the jaws opening go on).

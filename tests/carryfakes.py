@@ -51,6 +51,9 @@ class _Jaws:
         self.arm, self.lose_after_s = arm, lose_after_s
         self.holding = True
         self.reads = 0
+        # Once the tool is gone: whether the jaws still report contact (a tool wedged
+        # between the pads, or pinched at a corner as it slid out), closed to 12 mm.
+        self.contact_when_lost = False
 
     def status(self) -> GripperStatus:
         self.reads += 1
@@ -58,6 +61,8 @@ class _Jaws:
         if (self.lose_after_s is not None and t0 is not None
                 and time.monotonic() - t0 >= self.lose_after_s):  # fmt: skip
             self.holding = False
+        if not self.holding and self.contact_when_lost:
+            return GripperStatus(True, True, 0.012)
         return GripperStatus(True, self.holding, 0.03 if self.holding else 0.0)
 
     def open(self, width_m: float, timeout_s: float) -> GripResult:

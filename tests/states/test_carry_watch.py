@@ -147,3 +147,38 @@ def test_the_release_opens_past_what_the_jaws_hold_even_past_the_plan() -> None:
         jaws.open = record
         assert TransferRelease().on_enter(ctx).event == Event.RELEASED
         assert opened == [pytest.approx(expect)]
+
+
+@pytest.mark.parametrize("period_s", [0.01, 0.0])
+def test_jaws_closed_far_past_the_verified_width_are_a_slip_though_they_report_contact(
+    period_s: float,
+) -> None:
+    """Verified holding 30 mm, the jaws later at 12 mm and still "in contact" (the tool
+    slid out pinched at a corner, B25 scene 11608): the watch (or the check at the end
+    of an unwatched carry) calls it a slip with the widths, off the bin; nothing booked."""
+    ctx = _ctx(lose_after_s=0.05, period_s=period_s)
+    ctx.run.held_width_m = 0.03
+    ctx.services.devices.gripper("finray").contact_when_lost = True  # type: ignore[attr-defined]
+    out = TransferCarry().on_enter(ctx)
+    assert out.fault is not None
+    assert out.fault.cause.value == "slip"
+    if period_s:
+        assert ctx.services.devices.arm("picker").stopped.is_set()  # type: ignore[attr-defined]
+        assert "not over its bin" in out.fault.detail
+    else:
+        assert "closed to 12 mm, past the 30 mm" in out.fault.detail
+    assert ctx.services.jobs.calls == []  # type: ignore[attr-defined]
+
+
+def test_hold_lost_reads_contact_and_the_width_it_was_verified_at() -> None:
+    """No contact is lost; contact 10 mm or more short of the verified width is lost;
+    a width not known (a tool held at start-up) leaves contact alone to decide."""
+    from drivers.base import GripperStatus
+    from states.jaws import HOLD_CLOSED_PAST_M, hold_lost
+
+    held = 0.05
+    assert hold_lost(GripperStatus(True, False, held), held) == "no contact"
+    assert hold_lost(GripperStatus(True, True, held - 0.004), held) == ""
+    assert "closed to 38 mm" in hold_lost(GripperStatus(True, True, 0.038), held)
+    assert hold_lost(GripperStatus(True, True, held - HOLD_CLOSED_PAST_M + 1e-4), held) == ""
+    assert hold_lost(GripperStatus(True, True, 0.012), None) == ""
