@@ -54,6 +54,12 @@ class ToolPerceptionConfig:
     min_score_when_empty: float = 0.25
     max_points_kept: int = 3000
     stone_instance_base: int = 1001  # simulated distractor stones (not targets)
+    # Two of the model's masks are one object when this share of the smaller lies inside
+    # the larger: the detector's NMS keeps boxes of different classes apart, and a tool it
+    # is unsure of comes out twice (B25 scene 11604: one pair of pliers as "wrench" 0.5x
+    # and "pliers"; the wrench job carried it, the pliers job then found its tool gone).
+    # The higher score is kept, as one target; the other is logged (``class_conflict``).
+    same_object_overlap: float = 0.7
 
     def localizer(self) -> ToolLocalizerConfig:
         """``perception.localize`` on this bed (no image-border check: the whole bed is in
@@ -119,6 +125,33 @@ def box_height_mask(
 
 # (key, label, score, mask, outline) of one object in a frame.
 _Mask = tuple[str, str, float, NDArray[np.bool_], Outline]
+
+
+def one_per_object(masks: list[_Mask], overlap: float) -> list[_Mask]:
+    """``masks`` with each object once: highest score first, a mask whose share
+    ``overlap`` or more (of the smaller of the two) lies inside a kept one is the same
+    object seen again and is dropped (logged as ``class_conflict`` when its class
+    differs). The kept masks keep their order."""
+    kept: list[int] = []
+    areas = [int(m[3].sum()) for m in masks]
+    for i in sorted(range(len(masks)), key=lambda j: -masks[j][2]):
+        key, label, score, mask, _ = masks[i]
+        same = None
+        for j in kept:
+            small = min(areas[i], areas[j])
+            if small and int(np.logical_and(mask, masks[j][3]).sum()) >= overlap * small:
+                same = j
+                break
+        if same is None:
+            kept.append(i)
+            continue
+        k_key, k_label, k_score = masks[same][:3]
+        log.info(
+            "class_conflict" if k_label != label else "duplicate_mask",
+            kept=f"{k_label} {k_key} {k_score:.2f}",
+            dropped=f"{label} {key} {score:.2f}",
+        )
+    return [masks[i] for i in sorted(kept)]
 
 
 class CellPerception:
@@ -253,7 +286,6 @@ class CellPerception:
         dets = self._detector.detect(frame.rgb)
         self._frames += 1
         out: list[_Mask] = []
-        low: list[_Mask] = []
         floor = min(self._cfg.min_score, self._cfg.min_score_when_empty)
         for k, d in enumerate(dets):
             if d.score < floor or d.class_name not in self._names:
@@ -273,9 +305,10 @@ class CellPerception:
                 continue
             # A detection's index means nothing in the next frame: a key unique to this
             # frame makes the job book match jobs to detections by label and position.
-            row = (f"f{self._frames}d{k}", d.class_name, float(d.score), mask, outline)
-            (out if d.score >= self._cfg.min_score else low).append(row)
-        return out, low
+            out.append((f"f{self._frames}d{k}", d.class_name, float(d.score), mask, outline))
+        rows = one_per_object(out, self._cfg.same_object_overlap)
+        return ([r for r in rows if r[2] >= self._cfg.min_score],
+                [r for r in rows if r[2] < self._cfg.min_score])  # fmt: skip
 
     def _tool_target(
         self,

@@ -585,6 +585,49 @@ def test_an_empty_looking_bed_is_looked_at_again_before_it_counts_as_empty() -> 
         assert (len(p.targets), p.frames_used) == (expect_targets, expect_frames)
 
 
+class _TwoMindedDetector:
+    """The bar twice (as a pliers and, scored higher, a wrench), and a second object
+    beside it whose box overlaps the bar's a little."""
+
+    def __init__(self, masks: bool) -> None:
+        self.masks = masks
+
+    def detect(self, rgb: np.ndarray) -> list[Any]:
+        from perception.infer import Detection2D
+
+        bar = np.zeros(rgb.shape[:2], dtype=bool)
+        bar[55:65, 40:120] = True
+        part = bar.copy()
+        part[:, 100:] = False  # three quarters of the bar, its box the bar's left end
+        return [
+            Detection2D(2, "pliers", 0.55, (38.0, 53.0, 102.0, 67.0), part if self.masks else None),
+            Detection2D(4, "wrench", 0.62, (38.0, 53.0, 122.0, 67.0), bar if self.masks else None),
+        ]
+
+
+def test_one_object_seen_as_two_classes_is_one_target_of_the_higher_score() -> None:
+    """The segmenter's NMS keeps boxes of different classes apart, so one tool it is
+    unsure of came out twice (B25 scene 11604): masks that are mostly one object give one
+    target, the higher-scored class; with a box-only model the same holds for the two
+    reliefs. Masks that overlap less stay two targets."""
+    from cells.perception import CellPerception, one_per_object
+
+    T_base_cam = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_base_cam[:3, 3] = (0.5, 0.0, 0.8)
+    cfg = ToolPerceptionConfig(min_score=0.3, min_points=20)
+    for masks in (True, False):
+        p = CellPerception(_BedCamera(), T_base_cam, "model", ("pliers", "wrench"), cfg,
+                           _TwoMindedDetector(masks)).perceive("tools", 5.0)  # fmt: skip
+        assert [(t.label, t.key) for t in p.targets] == [("wrench", "f1d1")]
+    a = np.zeros((10, 10), dtype=bool)
+    b = a.copy()
+    a[:, :6] = True
+    b[:, 4:] = True  # 2 of b's 6 columns lie in a
+    rows = [("k1", "pliers", 0.5, a, Outline.MASK), ("k2", "wrench", 0.6, b, Outline.MASK)]
+    assert [r[0] for r in one_per_object(rows, 0.7)] == ["k1", "k2"]
+    assert [r[0] for r in one_per_object(rows, 0.3)] == ["k2"]
+
+
 class _NoisyCamera(_BedCamera):
     """``_BedCamera`` with frame-to-frame depth noise; fails from frame ``fail_from`` on."""
 
