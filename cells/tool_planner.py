@@ -112,9 +112,11 @@ class ToolPlannerConfig:
     # The jaws open as wide as the neighbours allow, from the measured width plus
     # open_margin_m (release_width_m at most) where nothing is near, narrower in
     # open_step_m steps, down to the measured width plus open_clearance_min_m. The margin
-    # takes the localisation error; wider only costs closing time (the Fin Ray closes at
-    # 50 mm/s: a 0.12 m opening on a 25 mm tool took 1.9 s).
-    open_margin_m: float = 0.05
+    # takes the localisation error (0.8 mm mean, `bench localize`) and the width the
+    # masks miss, 15 mm a side; wider only costs closing time (the Fin Ray closes at
+    # 50 mm/s: a 0.12 m opening on a 25 mm tool took 1.9 s; at a 50 mm margin, A21's
+    # closes took 1.25 s of paper 001's task time).
+    open_margin_m: float = 0.03
     open_clearance_min_m: float = 0.02
     open_step_m: float = 0.01
     # A tool lying on another is gripped above it: the pads' lower edge stays heap_margin_m
@@ -230,8 +232,9 @@ class ToolPlanner:
             T0,
             p_grasp,
         )
+        q_now = q_by_role.get(cfg.picker_role)
         for planner in (*self._firm, self._planner):
-            gp = planner.plan(tt, q_ref)
+            gp = planner.plan(tt, q_ref, q_now)
             if gp.ok or gp.reason not in (GripForceReason.FORCE_RANGE, GripForceReason.TORQUE):
                 break
         meta: dict[str, Any] = {"width_m": round(width, 4), "force_n": round(gp.force_n, 2),

@@ -45,6 +45,7 @@ from planning.trajectory import (
     MotionLimits,
     path_geometry,
     plan_cartesian_line,
+    time_move,
 )
 
 log = structlog.get_logger()
@@ -118,7 +119,9 @@ class ToolGraspConfig:
     # Centre of each class's bin opening in the base frame.
     bins_base_m: Mapping[str, tuple[float, float, float]] = field(default_factory=_default_bins)
     lift_height_m: float = 0.20  # paper 001: lifted 20 cm and held
-    approach_height_m: float = 0.10  # pregrasp above the grasp
+    # The pregrasp above the grasp: the open jaws come straight down from here. 8 cm
+    # clears the tallest tool lying on a heap (a drill on another, ~7.5 cm of relief).
+    approach_height_m: float = 0.08
     # The free move to the pregrasp goes through a pose this high over it (TCP z in the
     # base frame): a straight joint-space line from the park pose or a bin dips, and the
     # open fingers swept a 75 mm drill 8 cm along the bed on the way to its neighbour.
@@ -137,7 +140,10 @@ class ToolGraspConfig:
     calibration: FingertipCalibration = field(default_factory=FingertipCalibration)
     transmission: TransmissionParams = field(default_factory=TransmissionParams)
     T_flange_tcp: FloatArray = field(default_factory=_default_T_flange_tcp)
-    approach_speed_scale: float = 0.3  # the descent into the heap
+    # The descent into the heap, at half the rated joint speed: at 0.3 its 10 cm took
+    # 0.57-0.71 s of paper 001's task time (A21), and it is checked against the heap's
+    # measured points all the way down (``planning.tool_clearance``).
+    approach_speed_scale: float = 0.5
     # Lift and release: the arm's full speed, slowed only by the grip's anti-slip bound
     # (the cell's planner times them against 4 μ F_n / m - g).
     loaded_speed_scale: float = 1.0
@@ -240,10 +246,22 @@ class ToolGraspPlanner:
         self.robot = robot
         self.collision = collision
 
-    def plan(self, target: ToolTarget, q_ref_rad: ArrayLike | None = None) -> ToolGraspPlan:
-        """Plan pregrasp, grasp, lift, carry and release for a target, or say why not."""
+    def plan(
+        self,
+        target: ToolTarget,
+        q_ref_rad: ArrayLike | None = None,
+        q_start_rad: ArrayLike | None = None,
+    ) -> ToolGraspPlan:
+        """Plan pregrasp, grasp, lift, carry and release for a target, or say why not.
+
+        ``q_ref_rad`` picks the arm's IK branch at the tool. Of the two ways to close
+        across it (the jaws turned by half a turn), the plan takes the one whose free
+        moves, the approach from ``q_start_rad`` (where the arm is) and the carry, take
+        the least time at the arm's limits; without ``q_start_rad``, the pregrasp
+        nearest ``q_ref_rad``."""
         cfg = self.config
         q_ref = np.asarray(self.robot.home_rad if q_ref_rad is None else q_ref_rad, float)
+        q_start = None if q_start_rad is None else np.asarray(q_start_rad, dtype=np.float64)
         R_obj, p_obj = self._object_frame(target)
         width = target.extent_m[1]
         # A yaw alone is an axis without a sign (perception wraps it to (-π/2, π/2]), so the
@@ -315,7 +333,12 @@ class ToolGraspPlanner:
             if not self._clear(q_ref, segments):
                 reason = ToolGraspReason.COLLISION
                 continue
-            cost = float(np.linalg.norm(pick[0].q_rad[-1] - q_ref))
+            if q_start is None:
+                cost = float(np.linalg.norm(pick[0].q_rad[-1] - q_ref))
+            else:  # the approach and the carry: the moves that turn the wrist and swing
+                cost = self._move_s(q_start, pick[0].q_rad, free=True) + self._move_s(
+                    pick[-1].q_rad[-1], place[0].q_rad
+                )
             if best is None or cost < best[0]:
                 best = (cost, segments, _frozen(T_try))
         if best is None:
@@ -448,32 +471,62 @@ class ToolGraspPlanner:
         # The bins face the robot, their long side radial: a long tool (a drill up to 0.41 m)
         # goes in along it, so the TCP (which closes across the tool) turns square to the
         # radius first; the other turns only where that is unreachable.
+        # Square to the radius either way round (the jaws are alike), in each of the arm's
+        # few nearest postures: the quickest move from the lift. Only where none reaches,
+        # the other turns, nearest first.
         along = math.atan2(b[1], b[0]) + math.pi / 2
         d0 = _wrap_half_turn(along - yaw)
-        for dyaw in (d0, d0 + math.pi, 0.0, math.pi / 2, -math.pi / 2, math.pi):
-            T_carry = top_down_tcp(b + np.array([0.0, 0.0, cfg.carry_height_m]), yaw + dyaw)
-            if centre_tcp_m is not None:
-                v = T_carry[:3, :3] @ np.asarray(centre_tcp_m, dtype=np.float64)
-                T_carry[:2, 3] -= v[:2]
-            carry = self.robot.ik(T_carry @ invert_se3(cfg.T_flange_tcp), q_lift)
-            if not carry.ok:
-                continue
-            ends = cfg.release_height_m >= cfg.carry_height_m
-            over = self._segment(
-                "carry", carry.best_rad, T_carry, "joint", 1.0, "open" if ends else "none"
-            )
-            if ends:
-                return (over,)
-            T_rel = T_carry.copy()
-            T_rel[2, 3] = b[2] + cfg.release_height_m
-            down = self._line(carry.best_rad, T_rel)
-            if down is None:
-                continue
-            return (
-                over,
-                self._segment("release", down, T_rel, "cartesian", cfg.loaded_speed_scale, "open"),
-            )
+        for turns, branches in (((d0, d0 + math.pi), CARRY_BRANCHES),
+                                ((0.0, math.pi / 2, -math.pi / 2, math.pi), 1)):  # fmt: skip
+            options: list[tuple[float, FloatArray, FloatArray]] = []
+            for dyaw in turns:
+                T_carry = top_down_tcp(b + np.array([0.0, 0.0, cfg.carry_height_m]), yaw + dyaw)
+                if centre_tcp_m is not None:
+                    v = T_carry[:3, :3] @ np.asarray(centre_tcp_m, dtype=np.float64)
+                    T_carry[:2, 3] -= v[:2]
+                carry = self.robot.ik(T_carry @ invert_se3(cfg.T_flange_tcp), q_lift)
+                if carry.ok:
+                    options.extend((self._move_s(q_lift, q[None]), q, T_carry)
+                                   for q in carry.solutions_rad[:branches])  # fmt: skip
+                if options and branches == 1:
+                    break  # the fallback turns: the first that reaches
+            for _, q_carry, T_carry in sorted(options, key=lambda o: o[0]):
+                placed = self._place(q_carry, T_carry, b)
+                if placed is not None:
+                    return placed
         return None
+
+    def _place(
+        self, q_carry: FloatArray, T_carry: FloatArray, bin_m: FloatArray
+    ) -> tuple[PlannedSegment, ...] | None:
+        """The carry to ``q_carry`` over the bin, and the release's line down into it
+        where ``release_height_m`` asks for one (None when that line fails)."""
+        cfg = self.config
+        ends = cfg.release_height_m >= cfg.carry_height_m
+        over = self._segment("carry", q_carry, T_carry, "joint", 1.0, "open" if ends else "none")
+        if ends:
+            return (over,)
+        T_rel = T_carry.copy()
+        T_rel[2, 3] = bin_m[2] + cfg.release_height_m
+        down = self._line(q_carry, T_rel)
+        if down is None:
+            return None
+        return (
+            over,
+            self._segment("release", down, T_rel, "cartesian", cfg.loaded_speed_scale, "open"),
+        )
+
+    def _move_s(self, q_from: FloatArray, q_path: FloatArray, free: bool = False) -> float:
+        """How long the driver takes from ``q_from`` through ``q_path`` (via points when
+        ``free``) at the arm's full limits (``time_move``)."""
+        q = np.vstack([np.asarray(q_from, dtype=np.float64), np.asarray(q_path).reshape(-1, 6)])
+        return time_move(q, self.config.motion_limits, MOVE_TIMING_STEP_S, free=free)[0]
+
+
+# The carry over a bin is chosen among this many of the arm's postures there (nearest
+# the lift first), by the time of the move; the moves are timed at this step.
+CARRY_BRANCHES = 4
+MOVE_TIMING_STEP_S = 0.05
 
 
 def _wrap_half_turn(a_rad: float) -> float:

@@ -101,7 +101,7 @@ def test_tool_planner_plans_pick_lift_and_bin() -> None:
     assert (
         g.expected_width_m - g.width_tolerance_m < 0.025 < g.expected_width_m + g.width_tolerance_m
     )
-    assert g.open_width_m == pytest.approx(0.025 + 0.05, abs=0.002)  # width + open_margin_m
+    assert g.open_width_m == pytest.approx(0.025 + 0.03, abs=0.002)  # width + open_margin_m
 
 
 def _bar_beside(offset_m: float) -> tuple[ToolPlanner, Target]:

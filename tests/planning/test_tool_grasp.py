@@ -187,9 +187,10 @@ GOLDEN = [
 
 
 def test_golden_seeded_scene() -> None:
-    """A fixed-seed scene plans to the recorded classes, forces, torques and pregrasp joints."""
+    """A fixed-seed scene plans to the recorded classes, forces, torques and pregrasp joints
+    (recorded with the pregrasp 10 cm over the grasp)."""
     rng = np.random.default_rng(7)
-    planner = ToolGraspPlanner()
+    planner = ToolGraspPlanner(ToolGraspConfig(approach_height_m=0.10))
     for cls_exp, force, act, torque, q_pre in GOLDEN:
         cls = TOOL_CLASSES[int(rng.integers(5))]
         p = np.array([rng.uniform(0.3, 0.65), rng.uniform(-0.35, 0.35), EXTENT_M[cls][2] / 2])
@@ -286,3 +287,68 @@ def test_the_free_move_to_the_pregrasp_passes_over_the_transit_height() -> None:
     assert at[2, 3] == pytest.approx(plan.T_base_tcp_grasp[2, 3] + CFG.approach_height_m, abs=1e-6)
     high = dataclasses.replace(CFG, transit_height_m=0.0)  # no higher than the pregrasp: none
     assert len(ToolGraspPlanner(high).plan(_target("drill")).waypoints[0].q_rad) == 1
+
+
+def _free_moves_s(plan: ToolGraspPlan, q_start: np.ndarray) -> float:
+    """The approach from ``q_start`` and the carry from the lift, timed as the driver
+    times them at the arm's full limits."""
+    from planning.trajectory import time_move
+
+    seg = {s.name: np.asarray(s.q_rad).reshape(-1, 6) for s in plan.waypoints}
+    lim = CFG.motion_limits
+    approach = time_move(np.vstack([q_start, seg["pregrasp"]]), lim, 0.01, free=True)[0]
+    carry = time_move(np.vstack([seg["lift"][-1:], seg["carry"]]), lim, 0.01, free=True)[0]
+    return approach + carry
+
+
+def test_a_plan_from_where_the_arm_is_takes_the_quicker_way_round() -> None:
+    """The jaws close alike either way round, and a bin takes a tool either way along
+    it: planned from where the arm stands (the last bin), each pick's approach and carry
+    take no longer than the plan that only stays near the reference posture, and 20
+    seeded picks in a row take less time in those moves (67.1 s against 68.8 s)."""
+    rng = np.random.default_rng(11)
+    planner = ToolGraspPlanner()
+    q_ref = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
+    q_now = np.array([-1.57, 0.3, 1.9, 0.0, 1.57, 0.0])
+    quick_total = near_total = 0.0
+    for _ in range(20):
+        cls = TOOL_CLASSES[int(rng.integers(5))]
+        p = np.array([rng.uniform(0.3, 0.65), rng.uniform(-0.35, 0.35), EXTENT_M[cls][2] / 2])
+        tgt = ToolTarget(cls, 0.9, p, float(rng.uniform(-np.pi, np.pi)), EXTENT_M[cls])
+        quick, near = planner.plan(tgt, q_ref, q_now), planner.plan(tgt, q_ref)
+        assert quick.ok, quick.reason
+        assert near.ok, near.reason
+        t_quick, t_near = _free_moves_s(quick, q_now), _free_moves_s(near, q_now)
+        assert t_quick <= t_near + 1e-6
+        quick_total, near_total = quick_total + t_quick, near_total + t_near
+        q_now = np.asarray(quick.waypoints[-1].q_rad)[-1]
+    assert quick_total < 0.99 * near_total, (quick_total, near_total)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 1.1, -2.4])
+def test_the_carry_is_the_quickest_of_both_turns_and_the_nearest_postures(yaw: float) -> None:
+    """Over the bin the tool lies along it either way round, in any of the arm's nearest
+    postures there: the carry is the one of those the driver moves quickest from the
+    lift (the TCP's least turn alone had the wrist turn up to 4.5 rad)."""
+    from planning.kinematics import invert_se3
+    from planning.tool_grasp import CARRY_BRANCHES, top_down_tcp
+    from planning.trajectory import time_move
+
+    planner = ToolGraspPlanner()
+    plan = planner.plan(_target("hammer", yaw=yaw))
+    assert plan.ok, plan.reason
+    seg = {s.name: np.asarray(s.q_rad).reshape(-1, 6) for s in plan.waypoints}
+    q_lift = seg["lift"][-1]
+    lim = CFG.motion_limits
+
+    def move_s(q: np.ndarray) -> float:
+        return time_move(np.vstack([q_lift, q]), lim, 0.01)[0]
+
+    b = np.asarray(CFG.bins_base_m["hammer"])
+    along = math.atan2(b[1], b[0]) + math.pi / 2
+    times = []
+    for turn in (0.0, math.pi):
+        T = top_down_tcp(b + np.array([0.0, 0.0, CFG.carry_height_m]), along + turn)
+        ik = planner.robot.ik(T @ invert_se3(CFG.T_flange_tcp), q_lift)
+        times += [move_s(q) for q in ik.solutions_rad[:CARRY_BRANCHES]]
+    assert move_s(seg["carry"][-1]) == pytest.approx(min(times), abs=1e-6)
