@@ -301,8 +301,15 @@ class TransferRelease(State):
                 return None, fault
             if ended or (not st.object_detected and st.width_m >= held_m + RELEASE_LET_GO_M):
                 break
-            if ctx.remaining_s() <= 0.0:
-                break
+            if time.monotonic() >= ctx.deadline_mono_s:  # it opens on: the next opener waits
+                ctx.run.jaws_opening = opening
+                felt = "feel the tool" if st.object_detected else "feel nothing"
+                return None, self.fail(
+                    FaultCause.TIMEOUT,
+                    f"the jaws had not let the tool go when the step's time ran out: at "
+                    f"{st.width_m * 1e3:.0f} mm of the {held_m * 1e3:.0f} mm they held, "
+                    f"they {felt}",
+                )
             time.sleep(RELEASE_POLL_S)
         fault = self.opening_fault(ctx, opening) if ended else None
         if fault:

@@ -109,3 +109,20 @@ def test_the_log_cells_release_waits_for_the_whole_opening() -> None:
     assert TransferRelease().on_enter(ctx).event == Event.RELEASED
     assert jaws.open_ended.is_set()
     assert ctx.run.jaws_opening is None
+
+
+def test_jaws_that_have_not_let_go_when_the_time_runs_out_are_a_timeout() -> None:
+    """Jaws that open far too slowly for the step's deadline: a ``timeout`` with the
+    widths (not "still reports its object"), nothing booked, the opening left for the
+    next opener to wait for."""
+    jaws = _SlowJaws(speed_m_s=0.001)
+    ctx = _ctx(jaws)
+    ctx.deadline_mono_s = time.monotonic() + 0.2
+    out = TransferRelease().on_enter(ctx)
+    assert out.event == Event.FAULT
+    assert out.fault is not None
+    assert out.fault.cause.value == "timeout"
+    assert "had not let the tool go" in out.fault.detail
+    assert "of the 30 mm they held, they feel the tool" in out.fault.detail
+    assert ("finish done", 7) not in ctx.services.jobs.calls  # type: ignore[attr-defined]
+    assert ctx.run.jaws_opening is not None
