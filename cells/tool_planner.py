@@ -237,9 +237,15 @@ class ToolPlanner:
             gp = planner.plan(tt, q_ref, q_now)
             if gp.ok or gp.reason not in (GripForceReason.FORCE_RANGE, GripForceReason.TORQUE):
                 break
+        # Where the pads go, against the tool's own top there (the pads reach
+        # pad_below_tcp_m under the TCP): what to read when a close finds nothing.
+        local_top = top_at_station(target, T0, x_grasp, cfg.station_window_m)
         meta: dict[str, Any] = {"width_m": round(width, 4), "force_n": round(gp.force_n, 2),
                                 "x_grasp_m": round(x_grasp, 4),
-                                "open_width_m": round(open_width_m, 3)}  # fmt: skip
+                                "open_width_m": round(open_width_m, 3),
+                                "tcp_z_m": round(float(p_grasp[2]), 4),
+                                "local_top_m": None if local_top is None
+                                else round(float(local_top), 4)}  # fmt: skip
         if not gp.ok:
             cause = (
                 FaultCause.COLLISION_RISK if gp.reason is ToolGraspReason.COLLISION

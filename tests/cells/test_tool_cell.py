@@ -195,6 +195,9 @@ def test_at_a_station_off_the_middle_the_pads_reach_below_the_tools_own_top_ther
     pads_low = top_z(plan) - cfg.pad_below_tcp_m
     assert pads_low <= 0.03 - cfg.grip_depth_m + 1e-6
     assert pads_low >= cfg.bed_z_m + cfg.bed_clearance_m - 1e-6
+    # The plan says where the TCP closes and how high the tool stands there.
+    assert plan.meta["tcp_z_m"] == pytest.approx(top_z(plan), abs=1e-3)
+    assert plan.meta["local_top_m"] == pytest.approx(0.03, abs=0.004)
 
 
 def top_z(plan: CellPlan) -> float:
