@@ -130,6 +130,9 @@ class ToolPlannerConfig:
     # 28 closes on nothing in dense heaps).
     grip_depth_m: float = 0.015
     station_window_m: float = 0.012
+    # A retried job grips at least this far (xy) from where its earlier attempts failed
+    # first, where another station of the tool clears its neighbours.
+    retry_gap_m: float = 0.03
 
 
 def top_of_what_it_lies_on(target: Target, min_points: int = 3) -> float | None:
@@ -244,6 +247,8 @@ class ToolPlanner:
                                 "x_grasp_m": round(x_grasp, 4),
                                 "open_width_m": round(open_width_m, 3),
                                 "tcp_z_m": round(float(p_grasp[2]), 4),
+                                "grasp_xy_m": [round(float(v), 4) for v in p_grasp[:2]],
+                                "tried_elsewhere": len(target.tried_grasps_base_m),
                                 "local_top_m": None if local_top is None
                                 else round(float(local_top), 4)}  # fmt: skip
         if not gp.ok:
@@ -350,6 +355,24 @@ class ToolPlanner:
             out.append(least)
         return out
 
+    def _untried_first(
+        self, stations: list[GraspStation], tried: tuple[tuple[float, float], ...]
+    ) -> list[GraspStation]:
+        """``stations`` in their order, those within ``retry_gap_m`` of a grasp point
+        where this job failed before moved to the end: the same descent blocked by the
+        same hidden neighbour, the same grip slipping in the hold, three times over, is
+        no retry (B27 scene 12308)."""
+        if not tried:
+            return stations
+        gap = self.config.retry_gap_m
+        pts = np.asarray(tried, dtype=np.float64).reshape(-1, 2)
+
+        def near(st: GraspStation) -> bool:
+            d = np.linalg.norm(pts - np.asarray(st.p_base_m, dtype=np.float64)[:2], axis=1)
+            return bool(np.min(d) < gap)
+
+        return [s for s in stations if not near(s)] + [s for s in stations if near(s)]
+
     def _clear_station(self, target: Target) -> tuple[GraspStation, float] | str:
         """The first station (nearest the centre of mass) and the widest opening there
         whose jaws clear every other object's measured points; else why not: NO_STATION,
@@ -370,6 +393,7 @@ class ToolPlanner:
         )
         if not stations:
             return NO_STATION
+        stations = self._untried_first(stations, target.tried_grasps_base_m)
         obstacles = seen.obstacles_base_m
         if obstacles is None or len(obstacles) == 0:
             return stations[0], self._open_widths(stations[0].width_m)[0]

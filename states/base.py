@@ -68,6 +68,10 @@ class RunState:
     # The width the jaws were verified holding this job's object at (``Grasp_Verify``):
     # closing well past it later means the object has gone (``states.jaws.hold_lost``).
     held_width_m: float | None = None
+    # Per job id, the grasp points (base x, y: a plan's ``grasp_xy_m``) whose attempt
+    # failed at the grasp or in the hold (``Recover_Halt`` notes them); the next plan of
+    # that job is asked to grip elsewhere first. It outlives the job.
+    failed_grasps: dict[int, list[tuple[float, float]]] = field(default_factory=dict)
 
     def clear_job(self) -> None:
         """Forget the current job's working data."""

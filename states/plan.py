@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from common.errors import DriverError, PlanningError
 from drivers.base import as_q_tuple
 from states.base import Outcome, State, StepContext
@@ -34,6 +36,9 @@ class Plan(State):
             if resume_label is not None:
                 plan = planner.resume_transfer(resume_label, q_by_role, done)
             elif target is not None:
+                tried = ctx.run.failed_grasps.get(job.id, []) if job is not None else []
+                if tried:
+                    target = replace(target, tried_grasps_base_m=tuple(tried))
                 plan = planner.plan(target, q_by_role, done)
         except DriverError as exc:
             return self.fail(FaultCause.DRIVER_FAULT, str(exc))

@@ -57,6 +57,7 @@ class RecoverHalt(State):
                 if on:
                     self.driver_call(ctx, functools.partial(out.set_output, name, False))
         fault = ctx.run.fault
+        self._note_failed_grasp(ctx)
         self.log.warning(
             "recovery_started",
             cause=fault.cause.value if fault else None,
@@ -64,6 +65,17 @@ class RecoverHalt(State):
             detail=fault.detail if fault else "",
         )
         return Outcome(Event.HALTED)
+
+    @staticmethod
+    def _note_failed_grasp(ctx: StepContext) -> None:
+        """A fault from the descent to the carry ends an attempt gripped (or about to
+        grip) at the plan's grasp point: the job's next plan tries other places first."""
+        fault, job, plan = ctx.run.fault, ctx.run.job, ctx.run.plan
+        if fault is None or job is None or plan is None or fault.state not in AT_A_GRASP:
+            return
+        xy = plan.meta.get("grasp_xy_m")
+        if isinstance(xy, (list, tuple)) and len(xy) == 2:
+            ctx.run.failed_grasps.setdefault(job.id, []).append((float(xy[0]), float(xy[1])))
 
 
 class RecoverDiagnose(State):
@@ -110,6 +122,9 @@ BEFORE_MOTION = ("Init", "SelfCheck")
 # the heap, stops the arm (B23 scene 11306: the retreat settled 25 mrad short, the cell
 # failed with four tools on the bed).
 AT_THE_GRASP = ("Grasp_Close", "Grasp_Verify")
+# Faults in these states end an attempt at its plan's grasp point (the descent blocked,
+# the jaws closed on the wrong width, the tool slipped in the lift, the hold or the carry).
+AT_A_GRASP = ("Grasp_Open", *AT_THE_GRASP, "Grasp_Lift", "Work_Transfer_Carry")
 
 
 def _open_jaws(state: State, ctx: StepContext) -> Outcome | None:

@@ -111,6 +111,9 @@ class Target:
     T_base_obj: NDArray[np.float64]
     extent_m: tuple[float, float, float]
     seen: Seen = field(default_factory=Seen)
+    # Where earlier attempts of this target's job gripped and failed (base frame x, y of
+    # the grasp point; ``RunState.failed_grasps``): a planner tries other places first.
+    tried_grasps_base_m: tuple[tuple[float, float], ...] = ()
 
     @property
     def p_base_m(self) -> NDArray[np.float64]:

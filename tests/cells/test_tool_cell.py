@@ -104,6 +104,30 @@ def test_tool_planner_plans_pick_lift_and_bin() -> None:
     assert g.open_width_m == pytest.approx(0.025 + 0.03, abs=0.002)  # width + open_margin_m
 
 
+def test_a_retried_job_grips_away_from_where_it_failed_before() -> None:
+    """A job whose last attempt failed gripping the bar at its middle (the descent
+    blocked, or the grip slipping in the hold) plans its next grasp 3 cm or more from
+    there, and says so; a grasp point tried everywhere is the first station again."""
+    planner, plan = _bar_plan("screwdriver")
+    first = np.asarray(plan.meta["grasp_xy_m"])
+    assert plan.meta["tried_elsewhere"] == 0
+    pts = _box_points(0.3, 0.18, 0.025, 0.025)
+    found = tool_pose_on_bed(pts, pts, BedConfig())
+    assert found is not None
+    T, extent, sil, depth = found
+    target = Target("7", "screwdriver", 1.0, T, extent,
+                    Seen(points_base_m=sil, com_base_m=visible_centroid(depth, 0.0)),
+                    tried_grasps_base_m=((float(first[0]), float(first[1])),))  # fmt: skip
+    q = {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)}
+    again = planner.plan(target, q)
+    assert again.ok, again.reason
+    assert again.meta["tried_elsewhere"] == 1
+    moved = float(np.linalg.norm(np.asarray(again.meta["grasp_xy_m"]) - first))
+    assert moved >= planner.config.retry_gap_m
+    everywhere = replace(planner.config, retry_gap_m=1.0)
+    assert ToolPlanner(everywhere).plan(target, q).meta["grasp_xy_m"] == plan.meta["grasp_xy_m"]
+
+
 def _bar_beside(offset_m: float) -> tuple[ToolPlanner, Target]:
     """The bar of ``_bar_plan`` with a second one lying parallel, ``offset_m`` to its side
     (centre to centre), as measured points of another object."""
