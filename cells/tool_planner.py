@@ -89,11 +89,13 @@ class ToolPlannerConfig:
     max_velocity_rad_s: tuple[float, ...] = AUBO_I5_MOTION_LIMITS.max_velocity_rad_s
     max_acceleration_rad_s2: tuple[float, ...] = AUBO_I5_MOTION_LIMITS.max_acceleration_rad_s2
     max_jerk_rad_s3: tuple[float, ...] = AUBO_I5_MOTION_LIMITS.max_jerk_rad_s3
-    # The simulated arm, measured in the world (``bench cell``'s hold peaks, dev scene 1):
-    # its TCP peaks at the planned acceleration for light tools and up to 1.33 x it with
-    # the heaviest (a 1.8 kg drill: the joints lag under the load, then catch up); at 1.3
-    # that drill dropped at 1.0009 of its grip.
-    hold_margin: float = 1.6
+    # The simulated arm, measured in the world (``bench cell``'s hold peaks): its TCP
+    # peaks at the planned acceleration for light tools and above it with the heaviest (a
+    # 1.8 kg drill: the joints lag under the load, then catch up): 1.33 x on dev scene 1,
+    # where at 1.3 the drill dropped at 1.0009 of its grip; in heaps 1.63 x (B25 scene
+    # 11608) and 1.73 x (B28gt scene 12502), both drills dropped at the end of the carry
+    # (1.0005 and 1.024 of the grip) with the margin at 1.6.
+    hold_margin: float = 2.0
     min_accel_scale: float = 0.1
     bins_base_m: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
     # A tool let go with the TCP over its bin's opening falls into it: each bin's opening

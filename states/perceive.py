@@ -312,6 +312,7 @@ class Perceive(State):
             key=target.key,
             score=round(target.score, 3),
             p_base_m=[round(float(v), 4) for v in target.p_base_m],
+            extent_m=[round(float(v), 4) for v in target.extent_m],  # what a class flip reads
         )
         return Outcome(Event.TARGET_FOUND)
 
