@@ -299,6 +299,7 @@ class ToolPlanner:
             speed_m_s=cfg.grip_speed_m_s,
             expected_width_m=expected_m,
             width_tolerance_m=tolerance_m,
+            squeeze_m=squeeze,
         )
         return CellPlan(
             ok=True,

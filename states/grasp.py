@@ -94,7 +94,8 @@ class GraspVerify(_GripperStep):
                 f"held width {st.width_m * 1e3:.1f} mm, expected "
                 f"{spec.expected_width_m * 1e3:.1f} ± {spec.width_tolerance_m * 1e3:.1f} mm",
             )
-        ctx.run.held_width_m = st.width_m
+        # The narrowest the jaws may read while they hold it: the squeeze may go on.
+        ctx.run.held_width_m = st.width_m - spec.squeeze_m
         self.log.info("grasp_verified", width_m=round(st.width_m, 4))
         return Outcome(Event.VERIFIED)
 

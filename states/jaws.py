@@ -50,8 +50,9 @@ def reraise(err: BaseException) -> None:
     raise err
 
 
-# Jaws that close this much past the width they were verified holding at have lost their
-# object, whatever contact they still report: a tool dropped by the world but wedged
+# Jaws that close this much past the width they were verified holding at (less the
+# squeeze a Fin Ray may still show, ``GraspSpec.squeeze_m``) have lost their object,
+# whatever contact they still report: a tool dropped by the world but wedged
 # between the pads for a moment, or pinched at a corner as it slid out (B25 scene 11608:
 # a drill lost in the carry, the jaws at 13 mm of the 72 mm they held, still "in
 # contact"; the release then booked it done while it lay on the floor).

@@ -172,6 +172,9 @@ class GraspSpec:
     # A gripper with a second axis (the log cell's rail: jaw distance L) sets it before
     # it opens; None leaves it where it is.
     spacing_m: float | None = None
+    # How much further the jaws may still close after contact while they hold (a Fin
+    # Ray's 2δ(F) squeeze, which its position shows where the fingers deform).
+    squeeze_m: float = 0.0
 
 
 @dataclass(frozen=True)

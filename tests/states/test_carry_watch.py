@@ -182,3 +182,27 @@ def test_hold_lost_reads_contact_and_the_width_it_was_verified_at() -> None:
     assert "closed to 38 mm" in hold_lost(GripperStatus(True, True, 0.038), held)
     assert hold_lost(GripperStatus(True, True, held - HOLD_CLOSED_PAST_M + 1e-4), held) == ""
     assert hold_lost(GripperStatus(True, True, 0.012), None) == ""
+
+
+def test_a_fin_ray_squeezing_on_after_the_verify_has_not_lost_its_tool() -> None:
+    """Verified at first contact, 72 mm; a Fin Ray whose fingers deform shows its 2δ(F)
+    squeeze (11.6 mm at 15 N) in its position afterwards: 60.4 mm still holds; 13 mm
+    (B25 scene 11608) has lost the tool."""
+    from dataclasses import replace
+
+    from drivers.base import GripperStatus
+    from states.grasp import GraspVerify
+    from states.jaws import hold_lost
+
+    ctx = _ctx(lose_after_s=None, period_s=0.0)
+    assert ctx.run.plan is not None
+    assert ctx.run.plan.grasp is not None
+    spec = replace(ctx.run.plan.grasp, expected_width_m=0.072, squeeze_m=0.0116)
+    ctx.run.plan = replace(ctx.run.plan, grasp=spec)
+    jaws = ctx.services.devices.gripper("finray")  # type: ignore[attr-defined]
+    jaws.status = lambda: GripperStatus(True, True, 0.072)
+    assert GraspVerify().on_enter(ctx).event == Event.VERIFIED
+    assert ctx.run.held_width_m == pytest.approx(0.072 - 0.0116)
+    assert hold_lost(GripperStatus(True, True, 0.0604), ctx.run.held_width_m) == ""
+    assert hold_lost(GripperStatus(True, True, 0.0604), 0.072) != ""  # without the squeeze
+    assert hold_lost(GripperStatus(True, True, 0.013), ctx.run.held_width_m) != ""
