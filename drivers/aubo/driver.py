@@ -97,6 +97,9 @@ class AuboArm:
         self._closing = threading.Event()
         self._stop_thread: threading.Thread | None = None
         self._outputs = dict(config.digital_outputs)
+        # The last streamed path's planned time (its targets x the servo period): the move's
+        # log line sets its measured time beside it (what settling and start-up cost).
+        self._planned_s: float | None = None
 
     # ---------------------------------------------------------------- lifecycle
     def connect(self, timeout_s: float) -> None:
@@ -218,6 +221,7 @@ class AuboArm:
         deadline = start + timeout_s
         self._path_timeout_s = timeout_s  # what a timeout of this path reports
         self._stop_requested.clear()
+        self._planned_s = None
         if self._halted.is_set():  # after the clear: halt_now sets the latch first
             q = as_q_tuple(self.joint_positions_rad())
             return MotionResult(
@@ -244,6 +248,7 @@ class AuboArm:
             outcome=outcome.value,
             label=path.label,
             duration_s=round(duration_s, 4),
+            planned_s=None if self._planned_s is None else round(self._planned_s, 4),
             err_rad=err_rad,
             detail=detail,
         )
@@ -392,6 +397,7 @@ class AuboArm:
                 self._call(_MC, "setServoMode", {"enable": False})
             except DriverError as exc:
                 log.warning("aubo_servo_mode_not_left", device=self.name, reason=str(exc))
+        self._planned_s = run.cycles * cfg.servo_period_s
         log.debug(
             "aubo_servo_streamed", device=self.name, cycles=run.cycles, late_cycles=run.late_cycles
         )

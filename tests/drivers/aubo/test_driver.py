@@ -164,14 +164,23 @@ def test_halt_now_quick_stops_a_move_and_latches_until_release(arm: AuboArm, rig
 
 
 def test_servo_streaming_reaches_the_goal(rig: Rig) -> None:
-    """With use_servo the path is streamed as servoJoint targets and ends at the goal."""
-    with AuboArm(replace(rig.config, use_servo=True)) as arm:
+    """With use_servo the path is streamed as servoJoint targets and ends at the goal;
+    the move's log line sets the planned time (targets x period) beside the measured
+    (the stream ends once the arm is within tolerance, the last targets still buffered)."""
+    from structlog.testing import capture_logs
+
+    with AuboArm(replace(rig.config, use_servo=True)) as arm, capture_logs() as logs:
         arm.connect(timeout_s=5.0)
         result = arm.move_path(PATH, timeout_s=15.0)
     assert result.outcome is MotionOutcome.FINISHED
     np.testing.assert_allclose(result.q_rad, PATH.waypoints_rad[-1], atol=2e-3)
-    assert rig.ctl("calls")["MotionControl.servoJoint"] > 100
+    sent = rig.ctl("calls")["MotionControl.servoJoint"]
+    assert sent > 100
     assert rig.ctl("calls")["MotionControl.moveJoint"] == 0
+    done = next(e for e in logs if e["event"] == "aubo_move_done")
+    # Every target is sent once at least (a full buffer's are sent again).
+    assert 0.0 < done["planned_s"] <= sent * rig.config.servo_period_s
+    assert done["planned_s"] == pytest.approx(done["duration_s"], rel=0.5)
 
 
 def test_servo_stream_stops_on_stop_now(rig: Rig) -> None:
