@@ -470,10 +470,9 @@ class ToolGraspPlanner:
         yaw = math.atan2(T_lift_tcp[1, 0], T_lift_tcp[0, 0])
         # The bins face the robot, their long side radial: a long tool (a drill up to 0.41 m)
         # goes in along it, so the TCP (which closes across the tool) turns square to the
-        # radius first; the other turns only where that is unreachable.
-        # Square to the radius either way round (the jaws are alike), in each of the arm's
-        # few nearest postures: the quickest move from the lift. Only where none reaches,
-        # the other turns, nearest first.
+        # radius, either way round (the jaws are alike), in each of the arm's few nearest
+        # postures there: the quickest move from the lift. Only where none of those
+        # reaches, the other turns, the first that does.
         along = math.atan2(b[1], b[0]) + math.pi / 2
         d0 = _wrap_half_turn(along - yaw)
         for turns, branches in (((d0, d0 + math.pi), CARRY_BRANCHES),
