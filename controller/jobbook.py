@@ -8,7 +8,7 @@ from typing import Any
 import structlog
 
 from controller.jobs import JobRecord, JobStore
-from states.faults import Fault, FaultCause
+from states.faults import LEFT_WITH_PICK, Fault, FaultCause
 from states.services import JobInfo, JobStatus, Target, WorkDone
 
 log = structlog.get_logger()
@@ -153,7 +153,8 @@ class JobBook:
         return self._job(self.store.count_attempt(job_id))
 
     def given_up(self, target: Target, keys_stable: bool = False) -> bool:
-        """Same object as a skipped or failed job: same key, or same label close by.
+        """Same object as a skipped or failed job: same key, or same label close by
+        (not a job whose object left the bed with another's pick: it is not there).
 
         With stable keys (a log named by its scan) a done job's object counts too: a
         milled log seen again on the outfeed is not new work. And a log skipped because
@@ -170,6 +171,8 @@ class JobBook:
         ):
             if rec.object_key is not None and rec.object_key == target.key:
                 return True
+            if (rec.last_fault or "").startswith(LEFT_WITH_PICK):
+                continue  # gone from the bed: what lies near where it lay is another tool
             hint = rec.hint.get("p_base_m")
             if rec.label == target.label and hint is not None:
                 d = sum((a - float(b)) ** 2 for a, b in zip(hint, target.p_base_m, strict=True))

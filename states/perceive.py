@@ -13,6 +13,7 @@ the run is done. Objects left that were given up end the run in ``Failed``, not
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,6 +56,26 @@ def _still_detected(seen_before: Target, targets: tuple[Target, ...]) -> bool:
     """Whether a target now is the one seen before, by ``match_target``'s position rule."""
     probe = JobInfo(0, seen_before.label, None, 0, {"p_base_m": list(seen_before.p_base_m)})
     return match_target(probe, targets, False) is not None
+
+
+def _seen_again(before: Mapping[str, Target], targets: tuple[Target, ...]) -> set[str]:
+    """The keys of ``before`` that a target now is, one each: pairs that
+    ``_still_detected`` allows, nearest first, each target taken once. Two tools of a
+    class lying 3 cm apart, one gone with the pick of a third: the one left is not both
+    (B29 scene 12701: a pair of pliers lying on the picked drill went into the drill bin,
+    its vanished pose matched to the other pliers, and no job said so)."""
+    pairs = []
+    for key, b in before.items():
+        for i, t in enumerate(targets):
+            if _still_detected(b, (t,)):
+                pairs.append((float(np.linalg.norm(t.p_base_m - b.p_base_m)), key, i))
+    seen: set[str] = set()
+    taken: set[int] = set()
+    for _, key, i in sorted(pairs):
+        if key not in seen and i not in taken:
+            seen.add(key)
+            taken.add(i)
+    return seen
 
 
 def _still_stands(seen_before: Target, relief_base_m: NDArray[np.float64] | None) -> bool:
@@ -273,14 +294,12 @@ class Perceive(State):
             return closed
         now = {t.key for t in percept.targets}
         picked = run.last_picked_key
-        for key, t in run.last_seen.items():
-            if key == picked:
-                continue
+        others = {k: t for k, t in run.last_seen.items() if k != picked}
+        again = set() if stable else _seen_again(others, percept.targets)
+        for key, t in others.items():
             if stable and key in now:
                 continue
-            if not stable and (
-                _still_detected(t, percept.targets) or _still_stands(t, percept.relief_base_m)
-            ):
+            if not stable and (key in again or _still_stands(t, percept.relief_base_m)):
                 continue
             jobs = ctx.services.jobs
             job = next((j for j in pending if _is_job_of(j, t, stable)), None)

@@ -225,3 +225,29 @@ def test_with_per_frame_keys_the_relief_decides_whether_a_tool_left_the_bed(
         assert "carried along or dragged off" in (failed[0].last_fault or "")
     else:
         assert failed == []
+
+
+def test_one_tool_now_is_not_two_seen_before(book: JobBook) -> None:
+    """Per-frame keys: the first look sees a drill and two pairs of pliers 3 cm apart;
+    the cell picks the drill, which takes the nearer pair along. The next look detects
+    one pair, where the other lay, and the depth stands only there: it is the pair that
+    stayed, not both, and the other is booked as gone with the drill's pick (B29 scene
+    12701: the vanished pair matched the one left, and no job said it had gone)."""
+    drill = tool("f1d0", "drill", 0.08, x_m=0.40)
+    taken = tool("f1d1", "pliers", 0.03, x_m=0.42)
+    stays = tool("f1d2", "pliers", 0.02, x_m=0.45)
+    first = ctx(book, _Perception((drill, taken, stays), relief_base_m=_relief_at(drill, stays)))
+    assert Perceive().on_enter(first).event == Event.TARGET_FOUND
+    assert first.run.target is not None
+    assert first.run.target.key == "f1d0"
+    assert first.run.job is not None
+    book.finish(first.run.job.id, JobStatus.DONE, 1.0, "top_com", "")
+    left = tool("f2d0", "pliers", 0.02, x_m=0.45)
+    second = ctx(book, _Perception((left,), relief_base_m=_relief_at(left)))
+    second.run.last_seen, second.run.last_picked_key = first.run.last_seen, "f1d0"
+    assert Perceive().on_enter(second).event == Event.TARGET_FOUND
+    assert second.run.target is not None
+    assert second.run.target.key == "f2d0"  # the pair left is new work, not the gone one's
+    failed = book.store.by_status(JobStatus.FAILED)
+    assert [(j.object_key, j.label) for j in failed] == [("f1d1", "pliers")]
+    assert "carried along or dragged off" in (failed[0].last_fault or "")
