@@ -9,6 +9,7 @@ in ``Failed`` (the dispatcher's ``abort``): the cell then needs an operator.
 from __future__ import annotations
 
 import functools
+from dataclasses import replace
 
 from drivers.base import as_q_tuple
 from states.base import Outcome, State, StepContext
@@ -176,6 +177,8 @@ class RecoverRelease(State):
         f = ctx.run.fault
         dragging = f is not None and f.cause is FaultCause.SLIP and f.state.startswith("Work_")
         if role and (ctx.run.diagnosis.get("holding") is not False or dragging):
+            if ctx.run.diagnosis.get("holding") is True:
+                self._over_its_bin(ctx)
             fault = _open_jaws(self, ctx)
             if fault:
                 return fault
@@ -183,6 +186,24 @@ class RecoverRelease(State):
             # Straight up from over its bin (Retreat): the tool fell into the bin.
             _book_begun_release(self, ctx, "released over its bin in Recover")
         return Outcome(Event.RELEASED)
+
+    def _over_its_bin(self, ctx: StepContext) -> None:
+        """A tool carry stopped short (the arm met something, or a fault on the way) and
+        the retreat left the held tool over its own bin: opening there delivers it, so
+        its release is begun in the book first and booked with the opening (B30 scene
+        13108: a hammer let go here fell into its bin, and the job then delivered a
+        second hammer; the book had one)."""
+        f, job, plan = ctx.run.fault, ctx.run.job, ctx.run.plan
+        if (ctx.cell != "tools" or f is None or not f.state.startswith("Work_Transfer")
+                or job is None or job.release_begun or plan is None or not plan.carry):  # fmt: skip
+            return
+        arm_role = plan.carry[0].role
+        q, fault = self.driver_call(ctx, ctx.services.devices.arm(arm_role).joint_positions_rad)
+        if fault or not ctx.services.planner.drops_into(job.label, arm_role, as_q_tuple(q)):
+            return
+        ctx.services.jobs.begin_release(job.id)
+        ctx.run.job = replace(job, release_begun=True)
+        self.log.info("release_over_its_bin_in_recovery", job_id=job.id, label=job.label)
 
 
 class RecoverRehome(State):

@@ -80,6 +80,9 @@ class _Jobs:
     def finish(self, job_id: int, status: JobStatus, *_: Any) -> None:
         self.calls.append((f"finish {status.value}", job_id))
 
+    def complete_release(self, job_id: int, note: str) -> None:
+        self.calls.append(("complete_release", job_id))
+
 
 class _Planner:
     def __init__(self) -> None:

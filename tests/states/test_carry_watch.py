@@ -206,3 +206,27 @@ def test_a_fin_ray_squeezing_on_after_the_verify_has_not_lost_its_tool() -> None
     assert hold_lost(GripperStatus(True, True, 0.0604), ctx.run.held_width_m) == ""
     assert hold_lost(GripperStatus(True, True, 0.0604), 0.072) != ""  # without the squeeze
     assert hold_lost(GripperStatus(True, True, 0.013), ctx.run.held_width_m) != ""
+
+
+@pytest.mark.parametrize(("q", "booked"), [("bin", True), ("lift", False)])
+def test_a_carry_stopped_over_its_own_bin_delivers_the_tool_recover_lets_go(
+    q: str, booked: bool
+) -> None:
+    """A carry that faulted (the arm stopped short) with the tool still held: where the
+    arm then stands over the job's own bin, Recover's opening delivers it and the job is
+    booked done (begun, then completed); anywhere else nothing is booked."""
+    from carryfakes import Q_BIN, Q_LIFT
+
+    from states.faults import Fault, FaultCause
+    from states.recover import RecoverRelease
+
+    ctx = _ctx(lose_after_s=None, period_s=0.0)
+    arm = ctx.services.devices.arm("picker")  # type: ignore[attr-defined]
+    arm.q = Q_BIN if q == "bin" else Q_LIFT
+    ctx.services.gripper_role = "finray"  # type: ignore[misc]
+    ctx.run.fault = Fault(FaultCause.DRIVER_FAULT, "Work_Transfer_Carry", "arm settled short")
+    ctx.run.diagnosis = {"holding": True}
+    out = RecoverRelease().on_enter(ctx)
+    assert out.event == Event.RELEASED
+    calls = ctx.services.jobs.calls  # type: ignore[attr-defined]
+    assert calls == ([("begin_release", 7), ("complete_release", 7)] if booked else [])
