@@ -98,10 +98,14 @@ def _still_stands(seen_before: Target, relief_base_m: NDArray[np.float64] | None
 
 
 def _is_job_of(job: JobInfo, t: Target, stable: bool) -> bool:
-    """Whether pending ``job`` is the job of target ``t`` (by key, or by its position)."""
+    """Whether pending ``job`` is the job of target ``t`` (by key, or by its class and
+    position). Not a job of another class close by, which ``match_target`` allows to
+    find a job's own tool again across a class flip: a tool gone from the bed never
+    closes another tool's job (B31 scene 13309: a screwdriver dragged off by a failed
+    grip on the wrench beside it closed the wrench's job as gone)."""
     if stable:
         return job.object_key == t.key
-    return match_target(job, (t,), False) is t
+    return job.label == t.label and match_target(job, (t,), False) is t
 
 
 def match_target(

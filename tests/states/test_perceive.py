@@ -251,3 +251,31 @@ def test_one_tool_now_is_not_two_seen_before(book: JobBook) -> None:
     failed = book.store.by_status(JobStatus.FAILED)
     assert [(j.object_key, j.label) for j in failed] == [("f1d1", "pliers")]
     assert "carried along or dragged off" in (failed[0].last_fault or "")
+
+
+def test_a_tool_gone_never_closes_the_job_of_another_class_beside_it(book: JobBook) -> None:
+    """Per-frame keys: a wrench is picked and its grip fails (the job is pending again);
+    the failed grip drags the wrench 8 cm and the screwdriver that lay 2 cm from it off
+    the bed. The next look sees the wrench where it was pushed and no screwdriver: a
+    failed job of its own says the screwdriver left with the pick; the wrench's job stays
+    pending and is the target again (B31 scene 13309: the screwdriver's leaving closed
+    the wrench's job)."""
+    wrench = tool("f1d0", "wrench", 0.05, x_m=0.50)
+    screwdriver = tool("f1d1", "screwdriver", 0.02, x_m=0.52)
+    first = ctx(book, _Perception((wrench, screwdriver), relief_base_m=_relief_at(wrench)))
+    assert Perceive().on_enter(first).event == Event.TARGET_FOUND
+    assert first.run.target is not None
+    assert first.run.target.key == "f1d0"
+    job = first.run.job
+    assert job is not None
+    book.requeue(job.id, Fault(FaultCause.COORDINATE_DRIFT, "Grasp_Verify", "held 65 mm"))
+    again = tool("f2d0", "wrench", 0.05, x_m=0.58)
+    second = ctx(book, _Perception((again,), relief_base_m=_relief_at(again)))
+    second.run.last_seen, second.run.last_picked_key = first.run.last_seen, "f1d0"
+    assert Perceive().on_enter(second).event == Event.TARGET_FOUND
+    failed = book.store.by_status(JobStatus.FAILED)
+    assert [(j.label, j.object_key) for j in failed] == [("screwdriver", "f1d1")]
+    assert second.run.job is not None
+    assert second.run.job.id == job.id
+    assert second.run.target is not None
+    assert second.run.target.key == "f2d0"
