@@ -195,6 +195,29 @@ def _relief_at(*targets: Target) -> np.ndarray:
     return np.concatenate([patch + t.p_base_m * np.array([1.0, 1.0, 0.0]) for t in targets])
 
 
+def _look_pick_look(
+    book: JobBook,
+    before: tuple[Target, ...],
+    relief_before: np.ndarray,
+    after: tuple[Target, ...],
+    relief_after: np.ndarray,
+    picked: str = "f1d0",
+) -> StepContext:
+    """The first look (per-frame keys) picks ``picked`` and books it done; the second
+    look, which knows the first, is returned after its ``Perceive`` found a target."""
+    first = ctx(book, _Perception(before, relief_base_m=relief_before))
+    assert Perceive().on_enter(first).event == Event.TARGET_FOUND
+    assert first.run.target is not None
+    assert first.run.target.key == picked
+    assert first.run.job is not None
+    book.finish(first.run.job.id, JobStatus.DONE, 1.0, "top_com", "")
+    second = ctx(book, _Perception(after, relief_base_m=relief_after))
+    second.run.last_seen, second.run.last_picked_key = first.run.last_seen, picked
+    assert Perceive().on_enter(second).event == Event.TARGET_FOUND
+    assert second.run.target is not None
+    return second
+
+
 @pytest.mark.parametrize(("relief_still_at_b", "booked"), [(False, True), (True, False)])
 def test_with_per_frame_keys_the_relief_decides_whether_a_tool_left_the_bed(
     book: JobBook, relief_still_at_b: bool, booked: bool
@@ -206,17 +229,9 @@ def test_with_per_frame_keys_the_relief_decides_whether_a_tool_left_the_bed(
     a = tool("f1d0", "drill", 0.05, x_m=0.3)
     b = tool("f1d1", "wrench", 0.02, x_m=0.5)
     c = tool("f1d2", "pliers", 0.01, x_m=0.7)
-    first = ctx(book, _Perception((a, b, c), relief_base_m=_relief_at(a, b, c)))
-    assert Perceive().on_enter(first).event == Event.TARGET_FOUND
-    assert first.run.target is not None
-    assert first.run.target.key == "f1d0"
-    assert first.run.job is not None
-    book.finish(first.run.job.id, JobStatus.DONE, 1.0, "top_com", "")
     c2 = tool("f2d0", "pliers", 0.01, x_m=0.7)
     relief = _relief_at(c2, b) if relief_still_at_b else _relief_at(c2)
-    second = ctx(book, _Perception((c2,), relief_base_m=relief))
-    second.run.last_seen, second.run.last_picked_key = first.run.last_seen, "f1d0"
-    assert Perceive().on_enter(second).event == Event.TARGET_FOUND
+    second = _look_pick_look(book, (a, b, c), _relief_at(a, b, c), (c2,), relief)
     assert second.run.target is not None
     assert second.run.target.key == "f2d0"
     failed = book.store.by_status(JobStatus.FAILED)
@@ -236,16 +251,9 @@ def test_one_tool_now_is_not_two_seen_before(book: JobBook) -> None:
     drill = tool("f1d0", "drill", 0.08, x_m=0.40)
     taken = tool("f1d1", "pliers", 0.03, x_m=0.42)
     stays = tool("f1d2", "pliers", 0.02, x_m=0.45)
-    first = ctx(book, _Perception((drill, taken, stays), relief_base_m=_relief_at(drill, stays)))
-    assert Perceive().on_enter(first).event == Event.TARGET_FOUND
-    assert first.run.target is not None
-    assert first.run.target.key == "f1d0"
-    assert first.run.job is not None
-    book.finish(first.run.job.id, JobStatus.DONE, 1.0, "top_com", "")
     left = tool("f2d0", "pliers", 0.02, x_m=0.45)
-    second = ctx(book, _Perception((left,), relief_base_m=_relief_at(left)))
-    second.run.last_seen, second.run.last_picked_key = first.run.last_seen, "f1d0"
-    assert Perceive().on_enter(second).event == Event.TARGET_FOUND
+    before = (drill, taken, stays)
+    second = _look_pick_look(book, before, _relief_at(drill, stays), (left,), _relief_at(left))
     assert second.run.target is not None
     assert second.run.target.key == "f2d0"  # the pair left is new work, not the gone one's
     failed = book.store.by_status(JobStatus.FAILED)
