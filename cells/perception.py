@@ -268,7 +268,8 @@ class CellPerception:
     def _masks(self, frame: RGBDFrame) -> tuple[list[_Mask], list[_Mask]]:
         """(key, label, score, mask, outline) per object, and those of the detections scored
         under ``min_score`` but not under ``min_score_when_empty``; outline ``mask`` for a
-        rendered or segmented mask, ``relief`` for a box-only detection's depth relief."""
+        rendered or segmented mask, ``relief`` for a box-only detection's depth relief.
+        The model's detections of one object are one (``one_per_object``)."""
         if self.source == "ground_truth":
             inst = frame.instance_mask
             if inst is None:

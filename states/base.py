@@ -65,8 +65,10 @@ class RunState:
     # The jaws still opening after a release let its tool go (``Work_Transfer_Release``,
     # tool cell); the next ``Approach`` waits for it. It outlives the job.
     jaws_opening: JawOpening | None = None
-    # The width the jaws were verified holding this job's object at (``Grasp_Verify``):
-    # closing well past it later means the object has gone (``states.jaws.hold_lost``).
+    # The narrowest the jaws may read while they hold this job's object: the width
+    # ``Grasp_Verify`` found, less the squeeze that may still follow (``GraspSpec.
+    # squeeze_m``); closing well past it means the object has gone (``states.jaws.
+    # hold_lost``).
     held_width_m: float | None = None
     # Per job id, the grasp points (base x, y: a plan's ``grasp_xy_m``) whose attempt
     # failed at the grasp or in the hold (``Recover_Halt`` notes them); the next plan of
