@@ -274,6 +274,34 @@ def test_slow_cycle_and_raw_sensor_view(cycle_s: float) -> None:
         drv.close()
 
 
+def _rx_queue_bytes(port: int) -> int | None:
+    """Bytes waiting in the UDP socket bound to ``port`` (``/proc/net/udp``), None if unseen."""
+    try:
+        with open("/proc/net/udp", encoding="ascii") as f:
+            lines = f.readlines()[1:]
+    except OSError:
+        return None
+    for line in lines:
+        fields = line.split()
+        local_port = int(fields[1].rsplit(":", 1)[1], 16)
+        if local_port == port:
+            return int(fields[4].split(":")[1], 16)
+    return None
+
+
+def _wait_rx_queue_above(port: int, floor: int, timeout_s: float = 2.0) -> int:
+    """Wait until the socket on ``port`` holds more than ``floor`` bytes; what it holds."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        queued = _rx_queue_bytes(port)
+        if queued is None:  # no /proc/net/udp to read: give the kernel a moment instead
+            time.sleep(0.03)
+            return floor + 1
+        if queued > floor or time.monotonic() > deadline:
+            return queued
+        time.sleep(0.001)
+
+
 def test_stalled_responder_answers_the_newest_datagram() -> None:
     """After a stall, a datagram whose cycle is over is skipped for the newer one queued."""
     cfg = _config()
@@ -293,8 +321,12 @@ def test_stalled_responder_answers_the_newest_datagram() -> None:
         os.kill(pid, signal.SIGSTOP)
         try:
             robot.sendto(enc.encode("104", q0_deg), ("127.0.0.1", port))
+            one_queued = _wait_rx_queue_above(port, 0)
             time.sleep(0.03)
             robot.sendto(enc.encode("108", q0_deg), ("127.0.0.1", port))
+            # On a loaded machine the kernel may hand a loopback datagram to ksoftirqd,
+            # so it reaches the socket after sendto returned: resume only once both wait.
+            _wait_rx_queue_above(port, one_queued)
         finally:
             os.kill(pid, signal.SIGCONT)
         answer = parse_sen(robot.recv(65536))
