@@ -262,8 +262,11 @@ class FakeArm:
             return MotionResult(
                 MotionOutcome.STOPPED, tuple(self._q), time.monotonic() - start, detail
             )
+        gate = path.then_gate if path.then is not None else None
+        if gate is not None and not gate.wait(max(timeout_s - (time.monotonic() - start), 0)):
+            raise DriverTimeout("the path's gate was never set", self.name, timeout_s)
         if path.waypoints_rad:
-            self._q = np.asarray(path.waypoints_rad[-1], dtype=np.float64)
+            self._q = np.asarray(path.final_rad, dtype=np.float64)
         self.location = path.label
         return MotionResult(MotionOutcome.FINISHED, tuple(self._q), time.monotonic() - start)
 

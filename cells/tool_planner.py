@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -77,6 +77,9 @@ class ToolPlannerConfig:
     # 0.8-1.7 s, a second stop, for a 2 cm shorter fall; lower, the upper arm meets the
     # bin walls.
     release_height_m: float = 0.25
+    # The move to the pregrasp runs on into the descent once the jaws are open
+    # (``planning.tool_grasp.ToolGraspConfig.pass_pregrasp``; the Approach gates it).
+    pass_pregrasp: bool = True
     a_max_m_s2: float = 2.0  # the least TCP acceleration a grip is planned to hold
     # Grip for the first of these accelerations the fingers can press hard enough for,
     # else for a_max_m_s2; the loaded moves are then timed to what the grip holds.
@@ -188,6 +191,7 @@ class ToolPlanner:
             "carry_height_m": config.carry_height_m,
             "release_height_m": config.release_height_m,
             "a_max_m_s2": config.a_max_m_s2,
+            "pass_pregrasp": config.pass_pregrasp,
             "motion_limits": MotionLimits(
                 config.max_velocity_rad_s, config.max_acceleration_rad_s2, config.max_jerk_rad_s3
             ),
@@ -301,11 +305,14 @@ class ToolPlanner:
             width_tolerance_m=tolerance_m,
             squeeze_m=squeeze,
         )
+        approach, descend = path("pregrasp"), path("grasp")
+        if self._grasp_cfg.pass_pregrasp:  # the planner checked both as one motion
+            approach = replace(approach, path=replace(approach.path, then=descend.path))
         return CellPlan(
             ok=True,
             grasp_label="top_com",
-            approach=(path("pregrasp"),),
-            descend=(path("grasp"),),
+            approach=(approach,),
+            descend=(descend,),
             grasp=grasp,
             lift=(path("lift"),),
             carry=tuple(path(n) for n in placed),

@@ -12,6 +12,7 @@ stop: that is the robot's own e-stop circuit.
 from __future__ import annotations
 
 import enum
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, Self, cast, runtime_checkable
@@ -66,6 +67,13 @@ class JointPath:
     ``free``: the waypoints are the via points of a free move, each joint timed at its own
     limits through them (``planning.trajectory.time_move``); else (a sampled Cartesian
     line) the move follows the curve through them.
+
+    ``then``: a line (not ``free``, no ``then`` of its own) that the move runs on into
+    from its last waypoint without stopping there, at ``then``'s own scales (the free
+    move to the pregrasp into the descent: ``planning.trajectory.time_through``); a driver
+    that cannot blend them stops at the join. ``then_gate``: the line is entered only
+    once this event is set (the jaws open); until then the arm stops on the line as soon
+    as it can (``brake_on_line``) and waits there, to the move's timeout.
     """
 
     waypoints_rad: tuple[tuple[float, ...], ...]
@@ -73,6 +81,17 @@ class JointPath:
     label: str = ""
     max_accel_scale: float = 1.0
     free: bool = False
+    then: JointPath | None = None
+    then_gate: threading.Event | None = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.then is not None and (self.then.free or self.then.then is not None):
+            raise ValueError("a path's 'then' must be a line with no 'then' of its own")
+
+    @property
+    def final_rad(self) -> tuple[float, ...]:
+        """Where the move ends: the last waypoint of ``then``, else its own."""
+        return (self.then or self).waypoints_rad[-1]
 
 
 @runtime_checkable

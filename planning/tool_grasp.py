@@ -45,7 +45,9 @@ from planning.trajectory import (
     MotionLimits,
     path_geometry,
     plan_cartesian_line,
+    through_geometry,
     time_move,
+    time_through,
 )
 
 log = structlog.get_logger()
@@ -144,6 +146,9 @@ class ToolGraspConfig:
     # 0.57-0.71 s of paper 001's task time (A21), and it is checked against the heap's
     # measured points all the way down (``planning.tool_clearance``).
     approach_speed_scale: float = 0.5
+    # The move to the pregrasp runs on into the descent without stopping there (entered
+    # at a speed it can stop from in a quarter of the descent: ``time_through``).
+    pass_pregrasp: bool = True
     # Lift and release: the arm's full speed, slowed only by the grip's anti-slip bound
     # (the cell's planner times them against 4 μ F_n / m - g).
     loaded_speed_scale: float = 1.0
@@ -375,17 +380,26 @@ class ToolGraspPlanner:
             return True
         # Each segment as the driver moves it: one motion through all its samples, their
         # interior ones passed on the spline through them (a via point is not stopped at).
+        # With ``pass_pregrasp`` the move to the pregrasp runs on into the descent: the
+        # curve of both as one motion (``time_through``) is what the arm sweeps.
         pieces, q_prev = [], q_start
-        lim = self.config.motion_limits
-        for seg in segments:
-            limits = MotionLimits(
-                tuple(v * seg.max_speed_scale for v in lim.max_velocity_rad_s),
-                lim.max_acceleration_rad_s2,
-                lim.max_jerk_rad_s3,
-            )
+        through: FloatArray | None = None
+        for i, seg in enumerate(segments):
+            if through is not None:  # this line was swept as part of the move before it
+                through = None
+                q_prev = seg.q_rad[-1]
+                continue
             free = seg.kind == "joint"
             q = np.vstack([q_prev, seg.q_rad])
-            pieces.append(path_geometry(q, step_rad=0.05, free=free, limits=limits))
+            nxt = segments[i + 1] if i + 1 < len(segments) else None
+            if self.config.pass_pregrasp and seg.name == "pregrasp" and nxt is not None:
+                line = np.vstack([seg.q_rad[-1:], nxt.q_rad])
+                through = self._through_curve(q, line, seg, nxt)
+            if through is not None:
+                pieces.append(through)
+            else:
+                limits = self._seg_limits(seg)
+                pieces.append(path_geometry(q, step_rad=0.05, free=free, limits=limits))
             q_prev = seg.q_rad[-1]
         report = self.collision.check(self.robot, np.concatenate(pieces))
         if not report.ok:
@@ -396,6 +410,25 @@ class ToolGraspPlanner:
                 distance_m=report.min_distance_m,
             )
         return report.ok
+
+    def _seg_limits(self, seg: PlannedSegment) -> MotionLimits:
+        """The limits the driver times ``seg`` in (its speed scale on the velocities)."""
+        lim = self.config.motion_limits
+        return MotionLimits(
+            tuple(v * seg.max_speed_scale for v in lim.max_velocity_rad_s),
+            lim.max_acceleration_rad_s2,
+            lim.max_jerk_rad_s3,
+        )
+
+    def _through_curve(
+        self, q_free: FloatArray, q_line: FloatArray, free: PlannedSegment, line: PlannedSegment
+    ) -> FloatArray | None:
+        """The joints along the free move into the line as one motion, None where it
+        cannot be timed so (the driver then stops at the join, as ``path_geometry``)."""
+        move = time_through(
+            q_free, q_line, self._seg_limits(free), self._seg_limits(line), MOVE_TIMING_STEP_S / 10
+        )
+        return None if move is None else through_geometry(move, step_rad=0.05)
 
     @staticmethod
     def _object_frame(target: ToolTarget) -> tuple[FloatArray, FloatArray]:

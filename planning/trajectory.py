@@ -200,15 +200,23 @@ def _via_velocities(w: FloatArray, limits: MotionLimits) -> FloatArray:
 
 
 def plan_joint_motion(
-    waypoints_rad: ArrayLike, limits: MotionLimits, *, stop_at_waypoints: bool = False
+    waypoints_rad: ArrayLike,
+    limits: MotionLimits,
+    *,
+    stop_at_waypoints: bool = False,
+    v_end_rad_s: ArrayLike | None = None,
 ) -> JointTrajectory:
-    """Time-optimal jerk-limited motion per segment through waypoints (n, dof), rest to rest."""
+    """Time-optimal jerk-limited motion per segment through waypoints (n, dof), from rest
+    to rest, or to ``v_end_rad_s`` at the last waypoint (a move that goes on from there:
+    ``time_through``; not ok when ruckig cannot end there at that velocity)."""
     w = _checked_waypoints(waypoints_rad, limits.dof)
     v = np.zeros_like(w) if stop_at_waypoints else _via_velocities(w, limits)
+    if v_end_rad_s is not None:
+        v[-1] = np.asarray(v_end_rad_s, dtype=np.float64)
     segments: list[ruckig.Trajectory] = []
     for i in range(len(w) - 1):
         seg = _ruckig_segment(w[i], v[i], w[i + 1], v[i + 1], limits)
-        if seg is None and not stop_at_waypoints:
+        if seg is None and not stop_at_waypoints and i + 1 < len(w) - 1:
             # A via velocity ruckig cannot meet: stop at this waypoint instead.
             v[i + 1] = 0.0
             seg = _ruckig_segment(w[i], v[i], w[i + 1], v[i + 1], limits)
@@ -321,19 +329,24 @@ def path_geometry(
         else None
     )
     if traj is not None:
-        q_t = traj.sample(0.005).q_rad
-        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q_t, axis=0), axis=1))])
-        n = max(2, math.ceil(arc[-1] / step_rad) + 1)
-        idx = np.unique(np.searchsorted(arc, np.linspace(0.0, arc[-1], n)).clip(0, len(q_t) - 1))
-        q_free: FloatArray = q_t[idx]
-        q_free[0], q_free[-1] = w[0], w[-1]
-        return q_free
+        return _by_arc(traj.sample(0.005).q_rad, step_rad, w[0], w[-1])
     spline, w, length = _path_spline(w)
     if spline is None:
         return w[:1]
     n = max(2, math.ceil(length / step_rad) + 1, 2 * len(w))
     q: FloatArray = spline(np.linspace(0.0, length, n))
     q[0], q[-1] = w[0], w[-1]
+    return q
+
+
+def _by_arc(q_t: FloatArray, step_rad: float, first: FloatArray, last: FloatArray) -> FloatArray:
+    """Of a densely sampled curve ``q_t``, samples about ``step_rad`` of joint-space arc
+    length apart, from ``first`` to ``last`` exactly."""
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q_t, axis=0), axis=1))])
+    n = max(2, math.ceil(arc[-1] / step_rad) + 1)
+    idx = np.unique(np.searchsorted(arc, np.linspace(0.0, arc[-1], n)).clip(0, len(q_t) - 1))
+    q: FloatArray = q_t[idx]
+    q[0], q[-1] = first, last
     return q
 
 
@@ -391,6 +404,161 @@ def time_path(
     q[-1] = w[-1]
     qdd = d2 * (sd**2)[:, None] + d1 * sdd[:, None]
     return dur, SampledTrajectory(t, q, d1 * sd[:, None], qdd)
+
+
+# ----------------------------------------------------------------------------- through a join
+
+# How fast a free move enters the line it runs into: stopping from that speed on the
+# line (``brake_on_line``) takes at most this share of the line's length.
+JOIN_BRAKE_SHARE = 0.25
+
+
+@dataclass(frozen=True)
+class ThroughMove:
+    """A free move through via points that runs into a line to follow, with no stop at
+    the join (the pregrasp, where the descent begins).
+
+    ``sampled``: every cycle from where the arm is to the line's end; from ``join_index``
+    on the samples lie on the line, which is entered at ``join_speed`` (path speed in rad
+    of joint-space arc length per s) and followed as ``time_path`` follows it, inside the
+    path limits ``line_path_limits`` (speed, acceleration, jerk) of the line's joint limits.
+    """
+
+    sampled: SampledTrajectory
+    join_index: int
+    join_t_s: float  # when the join is passed (between samples join_index - 1 and join_index)
+    join_speed: float
+    line_rad: FloatArray  # the line's distinct samples from the join, read-only
+    line_path_limits: tuple[float, float, float]
+
+    @property
+    def duration_s(self) -> float:
+        """From where the arm is to the end of the line."""
+        return float(self.sampled.t_s[-1])
+
+
+def _distinct(w: FloatArray) -> FloatArray:
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(w, axis=0), axis=1) > 1e-12])
+    out: FloatArray = w[keep]
+    return out
+
+
+def time_through(
+    q_free_rad: ArrayLike,
+    q_line_rad: ArrayLike,
+    limits_free: MotionLimits,
+    limits_line: MotionLimits,
+    cycle_s: float,
+) -> ThroughMove | None:
+    """Time a free move (its first row: where the arm is; then its via points, the last
+    one the join) into the line ``q_line_rad`` (first row: the join) without a stop at
+    the join: the free move ends there moving along the line's tangent at the line's
+    entry speed (``JOIN_BRAKE_SHARE``), the line goes on from that speed to rest at its
+    end. None where it cannot be timed so (ruckig finds no profile, nothing to move) or
+    where that is no quicker than stopping at the join (``time_move``'s timing: a joint
+    that must turn round to enter the line moving): the caller stops there instead."""
+    wf = _distinct(_checked_waypoints(q_free_rad, limits_free.dof))
+    wl = _checked_waypoints(q_line_rad, limits_line.dof)
+    if cycle_s <= 0.0:
+        raise PlanningError("cycle_s must be positive")
+    if np.max(np.abs(wf[-1] - wl[0])) > 1e-9:
+        raise PlanningError("the line must begin where the free move ends")
+    spline, wl, length = _path_spline(wl)
+    if spline is None or len(wf) < 2:
+        return None
+    s_dense = np.linspace(0.0, length, max(200, 10 * len(wl)))
+    v_s, a_s, j_s = _path_limits(
+        spline(s_dense, 1), spline(s_dense, 2), spline(s_dense, 3), limits_line
+    )
+    tangent = np.asarray(spline(0.0, 1), dtype=np.float64)
+    vmax_free = np.asarray(limits_free.max_velocity_rad_s)
+    speed = min(
+        v_s,
+        math.sqrt(2.0 * a_s * JOIN_BRAKE_SHARE * length),
+        float(np.min(vmax_free / (np.abs(tangent) + 1e-12))),
+    )
+    free = plan_joint_motion(wf, limits_free, v_end_rad_s=tangent * speed)
+    path_limits = MotionLimits((v_s,), (a_s,), (j_s,))
+    line = _ruckig_segment(
+        np.zeros(1), np.array([speed]), np.array([length]), np.zeros(1), path_limits
+    )
+    if not free.ok or line is None:
+        return None
+    t_free, total = free.duration_s, free.duration_s + float(line.duration)
+    # A joint that moves against the line's tangent before the join has to turn round
+    # to enter it moving: where that costs more than the stop, stop.
+    stopping_s = time_move(wf, limits_free, 1.0, free=True)[0]
+    if total >= stopping_s + _line_duration_s(length, (v_s, a_s, j_s)):
+        return None
+    n = math.floor(total / cycle_s + 1e-9) + 1
+    t: FloatArray = np.arange(n, dtype=np.float64) * cycle_s
+    if total - t[-1] > 1e-9:
+        t = np.append(t, total)
+    join = int(np.count_nonzero(t <= t_free))
+    states = [free.at_time(float(ti)) for ti in t[:join]]
+    q = np.empty((len(t), limits_free.dof))
+    qd, qdd = np.empty_like(q), np.empty_like(q)
+    if states:
+        q[:join] = [x[0] for x in states]
+        qd[:join] = [x[1] for x in states]
+        qdd[:join] = [x[2] for x in states]
+    on_line = np.array([[x[0] for x in line.at_time(float(ti - t_free))] for ti in t[join:]])
+    s, sd, sdd = np.clip(on_line[:, 0], 0.0, length), on_line[:, 1], on_line[:, 2]
+    d1, d2 = spline(s, 1), spline(s, 2)
+    q[join:], qd[join:] = spline(s), d1 * sd[:, None]
+    qdd[join:] = d2 * (sd**2)[:, None] + d1 * sdd[:, None]
+    q[-1] = wl[-1]
+    wl.setflags(write=False)
+    return ThroughMove(SampledTrajectory(t, q, qd, qdd), join, t_free, speed, wl, (v_s, a_s, j_s))
+
+
+def _line_duration_s(length: float, path_limits: tuple[float, float, float]) -> float:
+    """How long ``time_path`` takes along a line of ``length`` from rest to rest."""
+    v, a, j = path_limits
+    rest = _ruckig_segment(
+        np.zeros(1), np.zeros(1), np.array([length]), np.zeros(1), MotionLimits((v,), (a,), (j,))
+    )
+    return math.inf if rest is None else float(rest.duration)
+
+
+def through_geometry(move: ThroughMove, step_rad: float = 0.01) -> FloatArray:
+    """The joints along a ``ThroughMove`` every ``step_rad`` of joint-space arc length or
+    closer (``path_geometry`` for a move that runs through its join)."""
+    q_t = move.sampled.q_rad
+    return _by_arc(q_t, step_rad, q_t[0], q_t[-1])
+
+
+def brake_on_line(move: ThroughMove, cycle_s: float) -> tuple[FloatArray, FloatArray]:
+    """Stop on the line of ``move`` from its entry speed as quickly as its path limits
+    let it: the joints every ``cycle_s`` on from sample ``join_index - 1`` (the first
+    where sample ``join_index`` would be, the last at rest), and the rest of the line
+    from there (first row) to its end, to follow from rest later."""
+    if cycle_s <= 0.0:
+        raise PlanningError("cycle_s must be positive")
+    spline, wl, length = _path_spline(move.line_rad)
+    v_s, a_s, j_s = move.line_path_limits
+    inp = ruckig.InputParameter(1)
+    inp.control_interface = ruckig.ControlInterface.Velocity
+    inp.current_position = [0.0]
+    inp.current_velocity = [move.join_speed]
+    inp.current_acceleration = [0.0]
+    inp.target_velocity = [0.0]
+    inp.target_acceleration = [0.0]
+    inp.max_velocity = [max(v_s, move.join_speed)]
+    inp.max_acceleration = [a_s]
+    inp.max_jerk = [j_s]
+    traj = ruckig.Trajectory(1)
+    if ruckig.Ruckig(1).calculate(inp, traj) != ruckig.Result.Working:
+        raise PlanningError("ruckig could not time a stop on the line")
+    dur = float(traj.duration)
+    t_first = float(move.sampled.t_s[move.join_index - 1]) + cycle_s - move.join_t_s
+    t: FloatArray = np.arange(t_first, dur + 1e-9, cycle_s)
+    if len(t) == 0 or dur - t[-1] > 1e-9:
+        t = np.append(t, dur)
+    s = np.clip([traj.at_time(float(ti))[0][0] for ti in t], 0.0, length)
+    knots = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(wl, axis=0), axis=1))])
+    rest = np.vstack([spline(s[-1]), wl[knots > s[-1] + 1e-9]])
+    return np.asarray(spline(s)), rest
 
 
 # ----------------------------------------------------------------------------- quintic

@@ -62,6 +62,9 @@ class RunState:
     # The opening the jaws reached during this plan's approach (``Approach``): the grasp's
     # ``Open`` then only descends. Cleared by every Approach and taken by ``Open``.
     opened_in_approach_m: float | None = None
+    # The approach ran on into the descent (``JointPath.then``, the jaws open): the
+    # grasp's ``Open`` has nothing left to do. Cleared by every Approach, taken by ``Open``.
+    descended_in_approach: bool = False
     # The jaws still opening after a release let its tool go (``Work_Transfer_Release``,
     # tool cell); the next ``Approach`` waits for it. It outlives the job.
     jaws_opening: JawOpening | None = None
@@ -82,6 +85,7 @@ class RunState:
         self.target = None
         self.plan = None
         self.opened_in_approach_m = None
+        self.descended_in_approach = False
         self.held_width_m = None
         self.joint_index = 0
         self.cycle_start_mono_s = None

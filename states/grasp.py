@@ -38,13 +38,17 @@ class _GripperStep(State):
 class GraspOpen(_GripperStep):
     """Open the jaws at the pregrasp, then descend onto the object with them open: the
     arm never comes down on an object with closed jaws (a slip may have left them shut).
-    Jaws the ``Approach`` opened to this plan's width already are not opened again."""
+    Jaws the ``Approach`` opened to this plan's width already are not opened again; an
+    approach that ran on down to the grasp with them open leaves nothing to do."""
 
     path = "Grasp_Open"
 
     def step(self, ctx: StepContext, plan: CellPlan, spec: GraspSpec, g: Gripper) -> Outcome:
         """Open (unless the approach did), then run the plan's descent."""
         opened_m, ctx.run.opened_in_approach_m = ctx.run.opened_in_approach_m, None
+        descended, ctx.run.descended_in_approach = ctx.run.descended_in_approach, False
+        if descended:  # the approach opened the jaws and ran on down to the grasp
+            return Outcome(Event.OPENED)
         if opened_m is None or opened_m < spec.open_width_m:
             _, fault = self.driver_call(ctx, lambda: g.open(spec.open_width_m, ctx.remaining_s()))
             if fault:

@@ -9,16 +9,28 @@ from __future__ import annotations
 
 import contextvars
 import threading
+from collections.abc import Callable
 
 from drivers.base import Gripper, GripperStatus
 
 
 class JawOpening:
     """``gripper.open(width_m, timeout_s)`` in a thread; ``join`` says whether it ended,
-    ``error`` what it raised."""
+    ``error`` what it raised, ``opened`` is set once it reached the width (a path's
+    ``then_gate``: the arm goes on down only with the jaws open). ``on_error`` is called
+    from the thread when the opening fails (the approach stops the arm with it)."""
 
-    def __init__(self, gripper: Gripper, width_m: float, timeout_s: float, name: str) -> None:
+    def __init__(
+        self,
+        gripper: Gripper,
+        width_m: float,
+        timeout_s: float,
+        name: str,
+        on_error: Callable[[], None] | None = None,
+    ) -> None:
         self.error: BaseException | None = None
+        self.opened = threading.Event()
+        self._on_error = on_error
         self._done = threading.Event()
         ctx = contextvars.copy_context()  # the dispatcher's log context
         self._thread = threading.Thread(
@@ -30,8 +42,11 @@ class JawOpening:
     def _open(self, gripper: Gripper, width_m: float, timeout_s: float) -> None:
         try:
             gripper.open(width_m, timeout_s)
+            self.opened.set()
         except Exception as exc:  # handed to the state that waits for it
             self.error = exc
+            if self._on_error is not None:
+                self._on_error()
         finally:
             self._done.set()
 

@@ -229,19 +229,20 @@ class AuboArm:
             )
         try:
             if self.config.use_servo:
-                outcome, detail = self._servo_path(
-                    waypoints, path.max_speed_scale, deadline, path.max_accel_scale, path.free
-                )
+                outcome, detail = self._servo_path(waypoints, path, deadline)
             else:
                 outcome, detail = self._queued_path(
                     waypoints, path.max_speed_scale, deadline, path.max_accel_scale
                 )
+                if path.then is not None and outcome is MotionOutcome.FINISHED:
+                    # Queued moves stop at their ends: the line follows once the gate is set.
+                    outcome, detail = self._queued_then(path, deadline)
         except DriverError:
             self.stop_now()  # never leave queued motion running behind an error
             raise
         q = as_q_tuple(self.joint_positions_rad())
         duration_s = time.monotonic() - start
-        err_rad = float(np.max(np.abs(np.asarray(q) - waypoints[-1])))
+        err_rad = float(np.max(np.abs(np.asarray(q) - np.asarray(path.final_rad))))
         log.info(
             "aubo_move_done",
             device=self.name,
@@ -255,6 +256,8 @@ class AuboArm:
         return MotionResult(outcome=outcome, q_rad=q, duration_s=duration_s, detail=detail)
 
     def _checked_waypoints(self, path: JointPath) -> NDArray[np.float64]:
+        if path.then is not None:
+            self._checked_waypoints(path.then)
         cfg = self.config
         wps = np.asarray(path.waypoints_rad, dtype=np.float64)
         if wps.ndim != 2 or wps.shape[0] == 0 or wps.shape[1] != len(cfg.lower_rad):
@@ -355,13 +358,24 @@ class AuboArm:
             time.sleep(self.config.poll_period_s)
         return MotionOutcome.STOPPED
 
+    def _queued_then(self, path: JointPath, deadline: float) -> tuple[MotionOutcome, str]:
+        """After a queued move: wait for ``path.then_gate``, then queue ``path.then``."""
+        then, gate = path.then, path.then_gate
+        assert then is not None
+        while gate is not None and not gate.wait(self.config.poll_period_s):
+            if self._stop_requested.is_set():
+                return MotionOutcome.STOPPED, self._stopped_detail()
+            if time.monotonic() > deadline:
+                raise DriverTimeout(
+                    "the path waited at its join for what it goes on after",
+                    self.name,
+                    self._path_timeout_s,
+                )
+        wps = np.asarray(then.waypoints_rad, dtype=np.float64)
+        return self._queued_path(wps, then.max_speed_scale, deadline, then.max_accel_scale)
+
     def _servo_path(
-        self,
-        waypoints: NDArray[np.float64],
-        scale: float,
-        deadline: float,
-        accel_scale: float = 1.0,
-        free: bool = False,
+        self, waypoints: NDArray[np.float64], path: JointPath, deadline: float
     ) -> tuple[MotionOutcome, str]:
         cfg = self.config
         code = self._call(_MC, "setServoMode", {"enable": True})
@@ -385,7 +399,14 @@ class AuboArm:
         streamer = ServoStreamer(cfg, send, read_q)
         try:
             run = streamer.run(
-                waypoints.tolist(), scale, deadline, self._stop_requested, accel_scale, free
+                waypoints.tolist(),
+                path.max_speed_scale,
+                deadline,
+                self._stop_requested,
+                path.max_accel_scale,
+                path.free,
+                path.then,
+                path.then_gate,
             )
         except DriverError as exc:
             fault = self._motion_fault()

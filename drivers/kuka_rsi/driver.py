@@ -281,6 +281,8 @@ class KukaRsiDriver(ClosesOnExit):
 
     def check_path(self, path: JointPath) -> NDArray[np.float64]:
         """Waypoints as an (n, 6) array; ``DriverError`` if any leaves the AXISCORR box."""
+        if path.then is not None:  # the responder's ruckig runs one waypoint list at a time
+            raise DriverError("RSI moves do not run on into a second path ('then')", self.name)
         wps = np.asarray(path.waypoints_rad, dtype=np.float64)
         if wps.ndim != 2 or wps.shape[1] != 6 or wps.shape[0] == 0:
             raise DriverError(f"waypoints must have shape (n, 6), not {wps.shape}", self.name)

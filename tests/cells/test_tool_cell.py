@@ -70,12 +70,13 @@ def test_grasp_station_moves_off_a_head_too_wide_for_the_gripper() -> None:
     assert visible_centroid(pts, 0.0)[0] > 0.5  # the heavier head pulls the centroid
 
 
-def _bar_plan(label: str) -> tuple[ToolPlanner, Any]:
-    """The planner with the five bins, and its plan for a 25 mm bar of class ``label``
-    lying reachable on the bed."""
-    planner = ToolPlanner(ToolPlannerConfig(bins_base_m={
+def _bar_plan(label: str, **config: Any) -> tuple[ToolPlanner, Any]:
+    """The planner with the five bins (and ``config``), and its plan for a 25 mm bar of
+    class ``label`` lying reachable on the bed."""
+    bins = {
         "drill": (-0.33, 0.56, 0.12), "hammer": (-0.56, 0.33, 0.12), "pliers": (-0.65, 0.0, 0.12),
-        "screwdriver": (-0.56, -0.33, 0.12), "wrench": (-0.33, -0.56, 0.12)}))  # fmt: skip
+        "screwdriver": (-0.56, -0.33, 0.12), "wrench": (-0.33, -0.56, 0.12)}  # fmt: skip
+    planner = ToolPlanner(ToolPlannerConfig(bins_base_m=bins, **config))
     pts = _box_points(0.3, 0.18, 0.025, 0.025)
     found = tool_pose_on_bed(pts, pts, BedConfig())
     assert found is not None
@@ -452,6 +453,46 @@ def test_the_approach_from_the_bin_is_a_free_move_that_never_dips_under_the_preg
         geo = path_geometry(path, 0.05, free=True, limits=AUBO_I5_MOTION_LIMITS)
         gaps = np.linalg.norm(s.q_rad[:, None, :] - geo[None, :, :], axis=2).min(axis=1)
         assert gaps.max() < 0.05
+
+
+def test_the_approach_runs_on_into_the_descent_never_under_the_pregrasp_before_it() -> None:
+    """The plan's approach goes on into its descent (``JointPath.then``, no stop at the
+    pregrasp): timed from over the bin as the driver streams it, quicker than stopping
+    there, the TCP no lower than the pregrasp until it passes it and straight down
+    after; the collision check looked at that curve. Switched off, the approach stops."""
+    from planning.kinematics import AUBO_I5
+    from planning.trajectory import (
+        AUBO_I5_MOTION_LIMITS,
+        MotionLimits,
+        time_move,
+        time_path,
+        time_through,
+    )
+
+    lim = AUBO_I5_MOTION_LIMITS
+    for label in ("screwdriver", "pliers"):
+        planner, plan = _bar_plan(label)
+        (approach,) = plan.approach
+        down = approach.path.then
+        assert down == plan.descend[0].path
+        assert approach.path.then_gate is None  # the Approach gives it the jaws' opening
+        free = np.vstack([plan.carry[-1].path.waypoints_rad[-1], approach.path.waypoints_rad])
+        line = np.vstack([approach.path.waypoints_rad[-1:], down.waypoints_rad])
+        slow = MotionLimits(
+            tuple(v * down.max_speed_scale for v in lim.max_velocity_rad_s),
+            lim.max_acceleration_rad_s2,
+            lim.max_jerk_rad_s3,
+        )
+        move = time_through(free, line, lim, slow, 0.005)
+        assert move is not None
+        stop_s = time_move(free, lim, 0.005, free=True)[0] + time_path(line, slow, 0.005)[0]
+        assert move.duration_s < stop_s - 0.1
+        p = (AUBO_I5.fk_batch(move.sampled.q_rad) @ planner._T_ft)[:, :3, 3]
+        z_pre = (AUBO_I5.fk(free[-1]) @ planner._T_ft)[2, 3]
+        assert p[: move.join_index, 2].min() >= z_pre - 1e-3
+        assert np.abs(p[move.join_index :, :2] - p[-1, :2]).max() < 1e-3
+    _, stopping = _bar_plan("pliers", pass_pregrasp=False)
+    assert stopping.approach[0].path.then is None
 
 
 @pytest.mark.parametrize("label", ["drill", "screwdriver", "hammer"])

@@ -12,9 +12,11 @@ from common.errors import PlanningError
 from planning.kinematics import AUBO_I5, rotation_error_rad
 from planning.trajectory import (
     AUBO_I5_MOTION_LIMITS,
+    JOIN_BRAKE_SHARE,
     KR270_MOTION_LIMITS,
     MotionLimits,
     TrajectoryReason,
+    brake_on_line,
     interpolate_line,
     joint_speeds_ok,
     path_geometry,
@@ -22,8 +24,10 @@ from planning.trajectory import (
     plan_joint_motion,
     plan_quintic,
     quintic_duration_s,
+    through_geometry,
     time_move,
     time_path,
+    time_through,
 )
 
 WAYPOINTS = np.array(
@@ -238,3 +242,87 @@ def test_a_free_move_through_a_via_point_is_timed_per_joint_and_keeps_its_limits
     assert gaps.max() < 0.02
     spline = path_geometry(w, 0.02)
     assert np.abs(spline[len(spline) // 3] - geo[len(geo) // 3]).max() > 1e-3  # another curve
+
+
+def _pregrasp_and_descent() -> tuple[np.ndarray, np.ndarray, MotionLimits, MotionLimits]:
+    """A free move from the first waypoint through a via point to Q_AUBO, and the 8 cm
+    straight descent from there at half speed (the tool cell's pregrasp and grasp)."""
+    T_goal = AUBO_I5.fk(Q_AUBO).copy()
+    T_goal[2, 3] -= 0.08
+    line = plan_cartesian_line(AUBO_I5, Q_AUBO, T_goal, step_m=0.01)
+    assert line.ok
+    lim = AUBO_I5_MOTION_LIMITS
+    slow = MotionLimits(
+        tuple(0.5 * v for v in lim.max_velocity_rad_s),
+        lim.max_acceleration_rad_s2,
+        lim.max_jerk_rad_s3,
+    )
+    up = AUBO_I5.fk(Q_AUBO).copy()
+    up[2, 3] += 0.15
+    above = plan_cartesian_line(AUBO_I5, Q_AUBO, up, step_m=0.01)
+    assert above.ok
+    free = np.array([WAYPOINTS[2], above.q_rad[-1], Q_AUBO])  # down onto the pregrasp
+    return free, line.q_rad, lim, slow
+
+
+def test_a_free_move_runs_on_into_its_line_without_a_stop_and_keeps_its_limits() -> None:
+    """``time_through``: the free move arrives at the join moving along the line, the
+    line after it is the same straight descent ``time_path`` follows; quicker than
+    stopping at the join, inside each part's speed and acceleration limits, continuous,
+    at rest only at both ends; its ``through_geometry`` is the curve it samples."""
+    free, line, lim, slow = _pregrasp_and_descent()
+    cycle = 0.004
+    move = time_through(free, line, lim, slow, cycle)
+    assert move is not None
+    s, j = move.sampled, move.join_index
+    stop_s = time_move(free, lim, cycle, free=True)[0] + time_path(line, slow, cycle)[0]
+    assert move.duration_s < stop_s - 0.1
+    assert move.join_speed > 0.0
+    assert s.t_s[j - 1] <= move.join_t_s < s.t_s[j]
+    speed = np.linalg.norm(s.qd_rad_s, axis=1)
+    assert speed[[0, -1]].max() < 1e-9
+    assert speed[1:-1].min() > 0.0  # no stop on the way, the join included
+    np.testing.assert_allclose(s.q_rad[0], free[0], atol=1e-12)
+    np.testing.assert_allclose(s.q_rad[-1], line[-1], atol=1e-12)
+    assert np.all(np.abs(s.qd_rad_s[:j]) <= np.asarray(lim.max_velocity_rad_s) + 1e-6)
+    assert np.all(np.abs(s.qd_rad_s[j:]) <= np.asarray(slow.max_velocity_rad_s) + 1e-6)
+    assert np.all(np.abs(s.qdd_rad_s2) <= np.asarray(lim.max_acceleration_rad_s2) + 1e-6)
+    steps = np.abs(np.diff(s.q_rad, axis=0))
+    assert np.all(steps <= np.asarray(lim.max_velocity_rad_s) * cycle * 1.01)
+    p = AUBO_I5.fk_batch(s.q_rad[j:])[:, :3, 3]
+    assert np.abs(p[:, :2] - p[-1, :2]).max() < 2e-4  # straight down after the join
+    geo = through_geometry(move, 0.02)
+    np.testing.assert_allclose(geo[[0, -1]], s.q_rad[[0, -1]])
+    gaps = np.linalg.norm(s.q_rad[:, None, :] - geo[None, :, :], axis=2).min(axis=1)
+    assert gaps.max() < 0.02
+    with pytest.raises(PlanningError, match="begin where"):
+        time_through(free, line[1:], lim, slow, cycle)
+    # Down onto the join to go straight back up from it: turning round costs more than
+    # the stop, so there is no blend.
+    up = AUBO_I5.fk(Q_AUBO).copy()
+    up[2, 3] += 0.15
+    back_up = plan_cartesian_line(AUBO_I5, Q_AUBO, up, step_m=0.01).q_rad
+    assert time_through(free, back_up, lim, slow, cycle) is None
+
+
+def test_a_move_stopped_at_its_join_brakes_on_the_line_and_goes_on_from_rest() -> None:
+    """``brake_on_line`` goes on from the join's sample grid, slowing on the line to
+    rest within twice ``JOIN_BRAKE_SHARE`` of it (the jerk ramps add to v²/2a), never
+    faster than it entered; what is left of the line starts there and ends at its end."""
+    free, line, lim, slow = _pregrasp_and_descent()
+    cycle = 0.004
+    move = time_through(free, line, lim, slow, cycle)
+    assert move is not None
+    braked, rest = brake_on_line(move, cycle)
+    j = move.join_index
+    steps = np.linalg.norm(np.diff(np.vstack([move.sampled.q_rad[j - 1], braked]), axis=0), axis=1)
+    assert steps[0] == pytest.approx(np.linalg.norm(move.sampled.qd_rad_s[j - 1]) * cycle, rel=0.2)
+    assert np.all(np.diff(steps) <= 1e-9)  # slowing all the way
+    assert steps[-1] < 1e-6
+    length = np.linalg.norm(np.diff(line, axis=0), axis=1).sum()
+    gone = np.linalg.norm(np.diff(np.vstack([line[0], braked]), axis=0), axis=1).sum()
+    assert 0.0 < gone < 2 * JOIN_BRAKE_SHARE * length
+    p = AUBO_I5.fk_batch(np.vstack([braked, rest]))[:, :3, 3]
+    assert np.abs(p[:, :2] - p[-1, :2]).max() < 2e-4  # on the descent's line
+    np.testing.assert_allclose(rest[0], braked[-1], atol=1e-12)
+    np.testing.assert_allclose(rest[-1], line[-1], atol=1e-12)

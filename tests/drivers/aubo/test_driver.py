@@ -195,6 +195,86 @@ def test_servo_stream_stops_on_stop_now(rig: Rig) -> None:
     assert rig.ctl("_servo_enabled") is False
 
 
+_JOIN = (0.3, -0.2, 0.3, 0.1, 0.0, 0.0)
+_LINE_END = (0.3, -0.3, 0.5, 0.2, 0.0, 0.0)
+
+
+def _through(gate: threading.Event | None = None) -> JointPath:
+    """A free move to ``_JOIN`` that runs on into a straight joint line to ``_LINE_END``."""
+    line = tuple(tuple(map(float, q)) for q in np.linspace(_JOIN, _LINE_END, 9)[1:])
+    then = JointPath(line, 0.5, "grasp")
+    return JointPath((_JOIN,), 1.0, "pregrasp", free=True, then=then, then_gate=gate)
+
+
+def _on_the_line(q: Any) -> float:
+    """How far along the join-to-end line ``q`` lies (0 at the join), checking it is on it."""
+    a, b = np.asarray(_JOIN), np.asarray(_LINE_END)
+    t = float(np.dot(np.asarray(q) - a, b - a) / np.dot(b - a, b - a))
+    assert np.linalg.norm(np.asarray(q) - (a + t * (b - a))) < 5e-3
+    return t
+
+
+def _planned_s(logs: list[dict[str, Any]]) -> list[float]:
+    return [e["planned_s"] for e in logs if e["event"] == "aubo_move_done"]
+
+
+def test_a_servo_path_runs_on_into_its_line_without_stopping(rig: Rig) -> None:
+    """``JointPath.then``: the free move and the line are streamed as one motion that
+    ends at the line's end, in less time than the two moves stopping at the join."""
+    from structlog.testing import capture_logs
+
+    path = _through()
+    assert path.then is not None
+    with AuboArm(replace(rig.config, use_servo=True)) as arm, capture_logs() as logs:
+        arm.connect(timeout_s=5.0)
+        result = arm.move_path(path, timeout_s=15.0)
+        rig.ctl("reset", (0.0,) * 6)
+        assert arm.move_path(replace(path, then=None), timeout_s=15.0).ok
+        assert arm.move_path(path.then, timeout_s=15.0).ok
+    assert result.outcome is MotionOutcome.FINISHED
+    np.testing.assert_allclose(result.q_rad, _LINE_END, atol=2e-3)
+    through_s, free_s, line_s = _planned_s(logs)
+    assert through_s < free_s + line_s - 0.05
+    assert not [e for e in logs if e["event"] == "aubo_braked_at_join"]
+
+
+def test_a_servo_path_waits_on_its_line_for_its_gate_then_goes_on(rig: Rig) -> None:
+    """With the gate not yet set at the join, the arm brakes on the line (within its
+    first half) and waits there; once the gate is set it follows the rest of the line."""
+    from structlog.testing import capture_logs
+
+    gate = threading.Event()
+    waited_at: list[Any] = []
+    with AuboArm(replace(rig.config, use_servo=True)) as arm, capture_logs() as logs:
+        arm.connect(timeout_s=5.0)
+
+        def open_gate() -> None:
+            waited_at.append(arm.joint_positions_rad())
+            gate.set()
+
+        timer = threading.Timer(1.5, open_gate)
+        timer.start()
+        result = arm.move_path(_through(gate), timeout_s=15.0)
+        timer.join()
+    assert result.outcome is MotionOutcome.FINISHED
+    assert result.duration_s > 1.5
+    np.testing.assert_allclose(result.q_rad, _LINE_END, atol=2e-3)
+    assert 0.0 < _on_the_line(waited_at[0]) < 0.5
+    assert [e for e in logs if e["event"] == "aubo_braked_at_join"]
+
+
+def test_a_stop_while_a_servo_path_waits_for_its_gate_ends_it_stopped(rig: Rig) -> None:
+    """``stop_now`` during the wait at the join ends the move STOPPED, on the line."""
+    with AuboArm(replace(rig.config, use_servo=True)) as arm:
+        arm.connect(timeout_s=5.0)
+        timer = threading.Timer(1.5, arm.stop_now)
+        timer.start()
+        result = arm.move_path(_through(threading.Event()), timeout_s=15.0)
+        timer.join()
+    assert result.outcome is MotionOutcome.STOPPED
+    assert 0.0 < _on_the_line(result.q_rad) < 0.5
+
+
 def test_digital_outputs(arm: AuboArm, rig: Rig) -> None:
     """Named outputs map to their standard DO indices and read back."""
     arm.set_output("valve", True)
