@@ -387,11 +387,12 @@ def time_path(
         return 0.0, SampledTrajectory(np.zeros(1), w[:1].copy(), zero, zero)
     s_dense = np.linspace(0.0, length, max(200, 10 * len(w)))
     v, a, j = _path_limits(spline(s_dense, 1), spline(s_dense, 2), spline(s_dense, 3), limits)
-    profile = _ruckig_segment(
-        np.zeros(1), np.zeros(1), np.array([length]), np.zeros(1), MotionLimits((v,), (a,), (j,))
-    )
-    if profile is None:
-        raise PlanningError("ruckig could not time a 1-DoF rest-to-rest profile")
+    profile = _rest_to_rest(length, (v, a, j))
+    # The bounds hold over the whole path at once; the profile reaches them at one place
+    # at most. Run it faster, uniformly in time, until a joint meets one of its limits.
+    c = _headroom(spline, profile, (v, a, j), limits)
+    if c > 1.0 + 1e-3:
+        profile = _rest_to_rest(length, (v * c, a * c * c, j * c**3))
     dur = float(profile.duration)
     n = math.floor(dur / cycle_s + 1e-9) + 1
     t: FloatArray = np.arange(n, dtype=np.float64) * cycle_s
@@ -404,6 +405,50 @@ def time_path(
     q[-1] = w[-1]
     qdd = d2 * (sd**2)[:, None] + d1 * sdd[:, None]
     return dur, SampledTrajectory(t, q, d1 * sd[:, None], qdd)
+
+
+def _rest_to_rest(length: float, path_limits: tuple[float, float, float]) -> ruckig.Trajectory:
+    v, a, j = path_limits
+    profile = _ruckig_segment(
+        np.zeros(1), np.zeros(1), np.array([length]), np.zeros(1), MotionLimits((v,), (a,), (j,))
+    )
+    if profile is None:
+        raise PlanningError("ruckig could not time a 1-DoF rest-to-rest profile")
+    return profile
+
+
+# Of the limits a profile reaches on its samples, the share a uniform speed-up may take
+# (the peaks between the samples, and the jerk bound's estimate).
+_HEADROOM_SAFETY = 0.98
+
+
+def _headroom(
+    spline: Any,
+    profile: ruckig.Trajectory,
+    path_limits: tuple[float, float, float],
+    limits: MotionLimits,
+) -> float:
+    """How much faster (uniformly in time: velocities x c, accelerations x c², jerks x c³)
+    the path ``spline`` timed by ``profile`` may run before a joint meets its velocity,
+    acceleration or jerk limit (q' ṡ, q' s̈ + q'' ṡ² and q' s⃛ + 3 q'' ṡ s̈ + q‴ ṡ³ on
+    400 samples of it)."""
+    t = np.linspace(0.0, float(profile.duration), 400)
+    st = np.array([[x[0] for x in profile.at_time(float(ti))] for ti in t])
+    s, sd, sdd = st[:, 0], st[:, 1][:, None], st[:, 2][:, None]
+    # ruckig's jerk is piecewise constant: the differences of s̈ give it (between
+    # pieces, a value between both); never more than the profile's bound.
+    sddd = np.clip(np.gradient(st[:, 2], t), -path_limits[2], path_limits[2])[:, None]
+    d1, d2, d3 = (spline(s, k) for k in (1, 2, 3))
+    vel = np.abs(d1 * sd)
+    acc = np.abs(d1 * sdd + d2 * sd**2)
+    jerk = np.abs(d1 * sddd + 3.0 * d2 * sd * sdd + d3 * sd**3)
+    ratios = (
+        (vel / np.asarray(limits.max_velocity_rad_s)).max(),
+        np.sqrt((acc / np.asarray(limits.max_acceleration_rad_s2)).max()),
+        np.cbrt((jerk / np.asarray(limits.max_jerk_rad_s3)).max()),
+    )
+    peak = max(ratios)
+    return _HEADROOM_SAFETY / peak if peak > 0.0 else 1.0
 
 
 # ----------------------------------------------------------------------------- through a join

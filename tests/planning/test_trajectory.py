@@ -206,6 +206,13 @@ def test_time_path_follows_cartesian_line_within_limits() -> None:
     assert joint_speeds_ok(s, lim)
     jerk = np.diff(s.qdd_rad_s2, axis=0) / np.diff(s.t_s)[:, None]
     assert np.all(np.abs(jerk) <= np.asarray(lim.max_jerk_rad_s3) * 1.01)
+    # The path-wide bounds sped up until some joint meets one of its limits.
+    reached = max(
+        (np.abs(s.qd_rad_s) / lim.max_velocity_rad_s).max(),
+        (np.abs(s.qdd_rad_s2) / lim.max_acceleration_rad_s2).max(),
+        (np.abs(jerk) / lim.max_jerk_rad_s3).max(),
+    )
+    assert reached > 0.94  # (0.91 with the path-wide bounds alone)
     # Far faster than stopping at every 1 cm sample.
     assert dur < plan_joint_motion(line.q_rad, lim, stop_at_waypoints=True).duration_s
 
