@@ -21,6 +21,10 @@ from states.jaws import JawOpening
 from states.services import Segment
 from states.table import Event
 
+# The jaws the Approach opens must end this near the planned opening (the Fin Ray's
+# position resolution is 0.43 mm), or they have met something and are not open.
+OPEN_REACH_TOLERANCE_M = 0.004
+
 
 def _stopping(segments: tuple[Segment, ...]) -> tuple[Segment, ...]:
     """``segments`` with no move running on past its end (``JointPath.then`` dropped)."""
@@ -65,7 +69,12 @@ class Approach(State):
         t0 = time.monotonic()
         # A failed opening stops the arm: it never goes on down with the jaws not open.
         opening = JawOpening(
-            gripper, spec.open_width_m, ctx.remaining_s(), "open-ahead", on_error=arm.stop_now
+            gripper,
+            spec.open_width_m,
+            ctx.remaining_s(),
+            "open-ahead",
+            on_error=arm.stop_now,
+            reach_tolerance_m=OPEN_REACH_TOLERANCE_M,
         )
         segments = _gated(plan.approach, opening.opened)
         fault = self.run_segments(ctx, segments)

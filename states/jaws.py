@@ -11,6 +11,7 @@ import contextvars
 import threading
 from collections.abc import Callable
 
+from common.errors import DriverError
 from drivers.base import Gripper, GripperStatus
 
 
@@ -18,7 +19,9 @@ class JawOpening:
     """``gripper.open(width_m, timeout_s)`` in a thread; ``join`` says whether it ended,
     ``error`` what it raised, ``opened`` is set once it reached the width (a path's
     ``then_gate``: the arm goes on down only with the jaws open). ``on_error`` is called
-    from the thread when the opening fails (the approach stops the arm with it)."""
+    from the thread when the opening fails (the approach stops the arm with it); with
+    ``reach_tolerance_m``, jaws that end farther than that from ``width_m`` (something
+    between or beside them) have failed to open, a ``DriverError``."""
 
     def __init__(
         self,
@@ -27,6 +30,7 @@ class JawOpening:
         timeout_s: float,
         name: str,
         on_error: Callable[[], None] | None = None,
+        reach_tolerance_m: float | None = None,
     ) -> None:
         self.error: BaseException | None = None
         self.opened = threading.Event()
@@ -34,14 +38,26 @@ class JawOpening:
         self._done = threading.Event()
         ctx = contextvars.copy_context()  # the dispatcher's log context
         self._thread = threading.Thread(
-            target=ctx.run, args=(self._open, gripper, width_m, timeout_s),
+            target=ctx.run, args=(self._open, gripper, width_m, timeout_s, reach_tolerance_m),
             name=name, daemon=True,
         )  # fmt: skip
         self._thread.start()
 
-    def _open(self, gripper: Gripper, width_m: float, timeout_s: float) -> None:
+    def _open(
+        self, gripper: Gripper, width_m: float, timeout_s: float, tolerance_m: float | None
+    ) -> None:
         try:
-            gripper.open(width_m, timeout_s)
+            res = gripper.open(width_m, timeout_s)
+            if tolerance_m is not None and abs(res.width_m - width_m) > tolerance_m:
+                # B32 scene 13706: a tool wedged between the fingers after a blocked
+                # descent; "opened" to 66 mm they stood at 96 mm, touching it, and the arm
+                # went down onto the heap with them nine times over.
+                felt = ", touching something" if res.object_detected else ""
+                raise DriverError(
+                    f"the jaws stopped at {res.width_m * 1e3:.0f} mm opening to "
+                    f"{width_m * 1e3:.0f} mm{felt}",
+                    getattr(gripper, "name", "gripper"),
+                )
             self.opened.set()
         except Exception as exc:  # handed to the state that waits for it
             self.error = exc

@@ -18,9 +18,12 @@ from states.table import Event
 
 
 class _Jaws:
+    name = "finray"
+
     def __init__(self, events: list[str], fails: bool = False) -> None:
         self.events = events
         self.fails = fails
+        self.stuck_at_m: float | None = None  # the jaws stop here, touching something
         self.threads: list[str] = []
 
     def status(self) -> GripperStatus:
@@ -32,6 +35,8 @@ class _Jaws:
         self.events.append(f"open {width_m:.2f}")
         if self.fails:
             raise DriverError("no answer on /dev/pts/9", "finray")
+        if self.stuck_at_m is not None:
+            return GripResult(True, self.stuck_at_m, 0.0)
         return GripResult(False, width_m, 0.0)
 
 
@@ -204,3 +209,19 @@ def test_an_approach_that_opens_no_jaws_stops_at_the_pregrasp() -> None:
         "move grasp:1",
         "moved grasp:1",
     ]
+
+
+def test_jaws_that_stop_short_of_their_opening_have_not_opened() -> None:
+    """Jaws that end their opening at 96 mm of the planned 120 mm, touching something (a
+    tool wedged between the fingers), did not open: the arm stops at the join and the
+    approach's fault says where the jaws stood."""
+    events: list[str] = []
+    ctx = _ctx(events, ahead=True, through=True, move_s=0.0)
+    jaws: Any = ctx.services.devices.gripper("finray")
+    jaws.stuck_at_m = 0.096
+    out = Approach().on_enter(ctx)
+    assert out.fault is not None
+    assert out.fault.cause.value == "driver_fault"
+    assert "stopped at 96 mm opening to 120 mm, touching something" in out.fault.detail
+    assert "on into grasp:1" not in events
+    assert ctx.run.opened_in_approach_m is None
