@@ -316,9 +316,10 @@ class ToolPlanner:
             grasp=grasp,
             lift=(path("lift"),),
             carry=tuple(path(n) for n in placed),
-            # Over the bin the jaws open as wide as they came down: the tool falls, and
-            # the next grasp's opening is a short move away.
-            release_width_m=open_width_m,
+            # Over the bin the jaws open just past what they hold (the Release's own
+            # clearance): the tool falls, and the next grasp's opening, wider or
+            # narrower, starts from there.
+            release_width_m=0.0,
             meta=meta,
         )
 

@@ -123,14 +123,16 @@ def test_recover_opens_the_jaws_after_a_carry_slip_even_when_they_report_nothing
 
 
 def test_the_release_opens_past_what_the_jaws_hold_even_past_the_plan() -> None:
-    """A plan that opens to 40 mm over the bin, jaws holding 30 mm (a tool gripped where
-    it is wider than measured): the jaws open to 30 + 30 mm, not 40; a plan wider than
-    that keeps its own width."""
+    """A tool cell's plan that opens to 40 mm over the bin, jaws holding 30 mm (a tool
+    gripped where it is wider than measured): the jaws open to 30 + 16 mm, not 40; a
+    plan wider than that keeps its own width; one that asks for none (the tool planner's)
+    opens just past what they hold."""
     from dataclasses import replace
 
-    from states.work import RELEASE_CLEARANCE_M
+    from states.work import TOOL_RELEASE_CLEARANCE_M
 
-    for planned, expect in ((0.04, 0.03 + RELEASE_CLEARANCE_M), (0.12, 0.12)):
+    wider = 0.03 + TOOL_RELEASE_CLEARANCE_M
+    for planned, expect in ((0.04, wider), (0.12, 0.12), (0.0, wider)):
         ctx = _ctx(lose_after_s=None, period_s=0.0)
         assert ctx.run.plan is not None
         ctx.run.plan = replace(ctx.run.plan, release_width_m=planned)
