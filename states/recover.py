@@ -14,7 +14,7 @@ from dataclasses import replace
 from drivers.base import as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import Fault, FaultCause, RecoveryAction
-from states.services import JobStatus
+from states.services import CellPlan, JobStatus
 from states.table import Event
 
 A = RecoveryAction
@@ -72,11 +72,26 @@ class RecoverHalt(State):
         """A fault from the descent to the carry ends an attempt gripped (or about to
         grip) at the plan's grasp point: the job's next plan tries other places first."""
         fault, job, plan = ctx.run.fault, ctx.run.job, ctx.run.plan
-        if fault is None or job is None or plan is None or fault.state not in AT_A_GRASP:
+        if fault is None or job is None or plan is None or not _at_a_grasp(fault, plan):
             return
         xy = plan.meta.get("grasp_xy_m")
         if isinstance(xy, (list, tuple)) and len(xy) == 2:
             ctx.run.failed_grasps.setdefault(job.id, []).append((float(xy[0]), float(xy[1])))
+
+
+def _at_a_grasp(fault: Fault, plan: CellPlan) -> bool:
+    """Whether ``fault`` ended an attempt at ``plan``'s grasp point (``AT_A_GRASP``), or
+    stopped an approach that runs on into the descent (``JointPath.then``): an arm that
+    settled short of the goal there was, as a rule, held up on its way down (B34gt scene
+    14304: a drill's descent, blocked three times, was tried three times at one station
+    while the blocked descents were the approach's)."""
+    if fault.state in AT_A_GRASP:
+        return True
+    return (
+        fault.state == "Approach"
+        and fault.cause is FaultCause.DRIVER_FAULT
+        and any(seg.path.then is not None for seg in plan.approach)
+    )
 
 
 class RecoverDiagnose(State):

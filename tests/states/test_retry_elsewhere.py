@@ -47,6 +47,31 @@ def test_recover_notes_where_an_attempt_failed_at_its_grasp(state: str, noted: b
     assert ctx.run.failed_grasps == ({3: [(0.534, 0.125)]} if noted else {})
 
 
+@pytest.mark.parametrize(
+    ("through", "cause", "noted"),
+    [(True, FaultCause.DRIVER_FAULT, True), (False, FaultCause.DRIVER_FAULT, False),
+     (True, FaultCause.TIMEOUT, False)],
+)  # fmt: skip
+def test_an_approach_that_runs_on_into_the_descent_notes_its_blocked_grasp(
+    through: bool, cause: FaultCause, noted: bool
+) -> None:
+    """An approach that runs on into the descent and ends with the arm short of its goal
+    (a drive fault: held up on the way down) notes the grasp point, as a blocked descent
+    in ``Grasp_Open`` does; one that stops at the pregrasp, or times out, does not."""
+    from drivers.base import JointPath
+    from states.services import Segment
+
+    down = JointPath(((0.1,) * 6,), 0.5, "grasp:1")
+    pre = JointPath(((0.0,) * 6,), 1.0, "pregrasp:1", then=down if through else None)
+    ctx = _ctx("Approach", {})
+    ctx.run.plan = CellPlan(
+        ok=True, approach=(Segment("picker", pre),), meta={"grasp_xy_m": [0.534, 0.125]}
+    )
+    ctx.run.fault = Fault(cause, "Approach", "arm settled 0.1671 rad from the goal")
+    assert RecoverHalt().on_enter(ctx).event == Event.HALTED
+    assert ctx.run.failed_grasps == ({3: [(0.534, 0.125)]} if noted else {})
+
+
 def test_the_next_plan_of_the_job_gets_its_failed_grasp_points() -> None:
     """``Plan`` passes the job's failed points on the target; another job's are not."""
     seen: list[Target] = []
