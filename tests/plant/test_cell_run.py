@@ -79,8 +79,12 @@ def test_plant_client_against_a_simulated_run(sock_dir: Path) -> None:
             for n, name in zip(nodes, ("Status.StateCurrent", "Cell.StatePath"), strict=True):
                 watch.names[n.nodeid] = name
             sub = await c.create_subscription(20, watch)
-            await sub.subscribe_data_change(nodes)
+            await sub.subscribe_data_change(nodes, queuesize=20)  # every change, not the last
             await watch.until("Status.StateCurrent", PackMLState.EXECUTE.code)
+            # Hold during a move (0.3 s): Holding lasts until it ends. Sent between two
+            # quick steps, the cell was Paused within the server's 10 ms poll and Holding
+            # was never published (a CI failure: codes [6] before Held).
+            await watch.until("Cell.StatePath", "Approach")
             await send_command(c, PackMLCommand.HOLD)
             await watch.until("Status.StateCurrent", PackMLState.HELD.code)
             held_socket = ctl(sock_dir, "status")["state"]
