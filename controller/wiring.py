@@ -258,6 +258,7 @@ def tool_planner_config(
     arm = AuboConfig.from_table(table, picker.file, prefix=f"devices.{picker.name}")
     kw.update({k: getattr(arm, k) for k in AUBO_LIMIT_KEYS})
     kw.update(heap_settings(cfg))
+    kw.update(motion_settings(cfg))
     return ToolPlannerConfig(**kw)
 
 
@@ -293,6 +294,25 @@ def heap_settings(cfg: CellConfig) -> dict[str, Any]:
             str(key), str(key)
         )
         out[field_name] = kind(value)
+    return out
+
+
+def motion_settings(cfg: CellConfig) -> dict[str, Any]:
+    """``[planning.motion]`` as ``ToolPlannerConfig`` fields: ``pass_pregrasp`` (the move
+    to the pregrasp runs on into the descent, true by default); ``ConfigError`` naming the
+    key for an unknown one or a value that is not a boolean."""
+    data, file = raw_section(cfg, "planning")
+    motion = data.get("motion", {})
+    if not isinstance(motion, Mapping):
+        raise ConfigError(file, "planning.motion", "a table")
+    out: dict[str, Any] = {}
+    for key, value in motion.items():
+        where = f"planning.motion.{key}"
+        if key != "pass_pregrasp":
+            raise ConfigError(file, where, "pass_pregrasp")
+        if not isinstance(value, bool):
+            raise ConfigError(file, where, "true or false")
+        out[str(key)] = value
     return out
 
 

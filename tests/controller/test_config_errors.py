@@ -134,6 +134,31 @@ def test_a_bad_heap_setting_is_a_config_error_naming_the_key(
 @pytest.mark.parametrize(
     ("table", "needle"),
     [
+        ('pass_pregrasp = "yes"', "planning.motion.pass_pregrasp: .*true or false"),
+        ("pass_pregrasp = 1", "planning.motion.pass_pregrasp: .*true or false"),
+        ("blend = true", "planning.motion.blend: .*pass_pregrasp"),
+    ],
+)
+def test_a_bad_motion_setting_is_a_config_error_naming_the_key(
+    tmp_path: Path, table: str, needle: str
+) -> None:
+    """``[planning.motion]``: an unknown key or a value that is not a boolean is a
+    ConfigError naming ``planning.motion.<key>``; a good one reaches the planner."""
+    from controller.wiring import motion_settings
+
+    cfg = tmp_path / "motion.toml"
+    cfg.write_text(GOOD + f"\n[planning.motion]\n{table}\n")
+    with pytest.raises(ConfigError, match=needle):
+        motion_settings(load_config(cfg))
+    cfg.write_text(GOOD + "\n[planning.motion]\npass_pregrasp = false\n")
+    assert motion_settings(load_config(cfg)) == {"pass_pregrasp": False}
+    cfg.write_text(GOOD)
+    assert motion_settings(load_config(cfg)) == {}
+
+
+@pytest.mark.parametrize(
+    ("table", "needle"),
+    [
         ('runtime = "tensorrt"', r"perception\.runtime: expected one of 'torch', 'onnx'"),
         ('onnx = "m.onnx"', r"perception: onnx = 'm\.onnx' is only read with runtime = \"onnx\""),
     ],
