@@ -271,14 +271,20 @@ HEAP_KEYS: Mapping[str, tuple[type, float, float]] = {
 }
 
 
+def _planning_table(cfg: CellConfig, name: str) -> tuple[Mapping[str, Any], Any]:
+    """``[planning.<name>]`` (empty when absent) and the file it came from."""
+    data, file = raw_section(cfg, "planning")
+    table = data.get(name, {})
+    if not isinstance(table, Mapping):
+        raise ConfigError(file, f"planning.{name}", "a table")
+    return table, file
+
+
 def heap_settings(cfg: CellConfig) -> dict[str, Any]:
     """``[planning.heap]`` as ``ToolPlannerConfig`` fields (``margin_m`` is
     ``heap_margin_m``, ``min_points`` ``heap_min_points``); ``ConfigError`` naming the key
     for an unknown one, a wrong type or a value out of range."""
-    data, file = raw_section(cfg, "planning")
-    heap = data.get("heap", {})
-    if not isinstance(heap, Mapping):
-        raise ConfigError(file, "planning.heap", "a table")
+    heap, file = _planning_table(cfg, "heap")
     out: dict[str, Any] = {}
     for key, value in heap.items():
         where = f"planning.heap.{key}"
@@ -301,10 +307,7 @@ def motion_settings(cfg: CellConfig) -> dict[str, Any]:
     """``[planning.motion]`` as ``ToolPlannerConfig`` fields: ``pass_pregrasp`` (the move
     to the pregrasp runs on into the descent, true by default); ``ConfigError`` naming the
     key for an unknown one or a value that is not a boolean."""
-    data, file = raw_section(cfg, "planning")
-    motion = data.get("motion", {})
-    if not isinstance(motion, Mapping):
-        raise ConfigError(file, "planning.motion", "a table")
+    motion, file = _planning_table(cfg, "motion")
     out: dict[str, Any] = {}
     for key, value in motion.items():
         where = f"planning.motion.{key}"
