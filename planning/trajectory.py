@@ -280,8 +280,7 @@ def _free_timing(w: FloatArray, limits: MotionLimits) -> JointTrajectory | None:
     """A free move's per-joint timing through its distinct points, for 3 up to
     ``_DENSE_SAMPLES`` of them (two are a straight line, which ``time_path`` times as
     fast; more are a sampled curve to follow); None otherwise or when ruckig fails."""
-    step = np.linalg.norm(np.diff(w, axis=0), axis=1)
-    w = w[np.concatenate([[True], step > 1e-12])]
+    w = _distinct(w)
     if not 3 <= len(w) <= _DENSE_SAMPLES:
         return None
     traj = plan_joint_motion(w, limits)
@@ -385,8 +384,7 @@ def time_path(
     if spline is None:
         zero = np.zeros_like(w[:1])
         return 0.0, SampledTrajectory(np.zeros(1), w[:1].copy(), zero, zero)
-    s_dense = np.linspace(0.0, length, max(200, 10 * len(w)))
-    v, a, j = _path_limits(spline(s_dense, 1), spline(s_dense, 2), spline(s_dense, 3), limits)
+    v, a, j = _line_path_limits(spline, len(w), length, limits)
     profile = _rest_to_rest(length, (v, a, j))
     # The bounds hold over the whole path at once; the profile reaches them at one place
     # at most. Run it faster, uniformly in time, until a joint meets one of its limits.
@@ -405,6 +403,14 @@ def time_path(
     q[-1] = w[-1]
     qdd = d2 * (sd**2)[:, None] + d1 * sdd[:, None]
     return dur, SampledTrajectory(t, q, d1 * sd[:, None], qdd)
+
+
+def _line_path_limits(
+    spline: Any, n_samples: int, length: float, limits: MotionLimits
+) -> tuple[float, float, float]:
+    """``_path_limits`` of the spline ``time_path`` follows, over its whole length."""
+    s = np.linspace(0.0, length, max(200, 10 * n_samples))
+    return _path_limits(spline(s, 1), spline(s, 2), spline(s, 3), limits)
 
 
 def _rest_to_rest(length: float, path_limits: tuple[float, float, float]) -> ruckig.Trajectory:
@@ -511,10 +517,7 @@ def time_through(
     spline, wl, length = _path_spline(wl)
     if spline is None or len(wf) < 2:
         return None
-    s_dense = np.linspace(0.0, length, max(200, 10 * len(wl)))
-    v_s, a_s, j_s = _path_limits(
-        spline(s_dense, 1), spline(s_dense, 2), spline(s_dense, 3), limits_line
-    )
+    v_s, a_s, j_s = _line_path_limits(spline, len(wl), length, limits_line)
     tangent = np.asarray(spline(0.0, 1), dtype=np.float64)
     vmax_free = np.asarray(limits_free.max_velocity_rad_s)
     speed = min(
@@ -533,7 +536,7 @@ def time_through(
     # A joint that moves against the line's tangent before the join has to turn round
     # to enter it moving: where that costs more than the stop, stop.
     stopping_s = time_move(wf, limits_free, 1.0, free=True)[0]
-    if total >= stopping_s + _line_duration_s(length, (v_s, a_s, j_s)):
+    if total >= stopping_s + float(_rest_to_rest(length, (v_s, a_s, j_s)).duration):
         return None
     n = math.floor(total / cycle_s + 1e-9) + 1
     t: FloatArray = np.arange(n, dtype=np.float64) * cycle_s
@@ -555,15 +558,6 @@ def time_through(
     q[-1] = wl[-1]
     wl.setflags(write=False)
     return ThroughMove(SampledTrajectory(t, q, qd, qdd), join, t_free, speed, wl, (v_s, a_s, j_s))
-
-
-def _line_duration_s(length: float, path_limits: tuple[float, float, float]) -> float:
-    """How long ``time_path`` takes along a line of ``length`` from rest to rest."""
-    v, a, j = path_limits
-    rest = _ruckig_segment(
-        np.zeros(1), np.zeros(1), np.array([length]), np.zeros(1), MotionLimits((v,), (a,), (j,))
-    )
-    return math.inf if rest is None else float(rest.duration)
 
 
 def through_geometry(move: ThroughMove, step_rad: float = 0.01) -> FloatArray:

@@ -56,7 +56,7 @@ class JawOpening:
                 raise DriverError(
                     f"the jaws stopped at {res.width_m * 1e3:.0f} mm opening to "
                     f"{width_m * 1e3:.0f} mm{felt}",
-                    getattr(gripper, "name", "gripper"),
+                    gripper.name,
                 )
             self.opened.set()
         except Exception as exc:  # handed to the state that waits for it

@@ -461,6 +461,7 @@ def test_the_approach_runs_on_into_the_descent_never_under_the_pregrasp_before_i
     there, the TCP no lower than the pregrasp until it passes it and straight down
     after; the collision check looked at that curve. Switched off, the approach stops."""
     from planning.kinematics import AUBO_I5
+    from planning.robots import AUBO_I5_LIMITS
     from planning.trajectory import (
         AUBO_I5_MOTION_LIMITS,
         MotionLimits,
@@ -487,6 +488,15 @@ def test_the_approach_runs_on_into_the_descent_never_under_the_pregrasp_before_i
         assert move is not None
         stop_s = time_move(free, lim, 0.005, free=True)[0] + time_path(line, slow, 0.005)[0]
         assert move.duration_s < stop_s - 0.1
+        # Inside the rated limits as blended: the free part at full speed, the descent at
+        # its own scale, every joint's acceleration and its range all the way.
+        j, qd = move.join_index, np.abs(move.sampled.qd_rad_s)
+        assert np.all(qd[:j] <= np.asarray(lim.max_velocity_rad_s) + 1e-6)
+        assert np.all(qd[j:] <= np.asarray(slow.max_velocity_rad_s) + 1e-6)
+        qdd = np.abs(move.sampled.qdd_rad_s2)
+        assert np.all(qdd <= np.asarray(lim.max_acceleration_rad_s2) + 1e-6)
+        assert np.all(move.sampled.q_rad >= np.asarray(AUBO_I5_LIMITS.lower_rad))
+        assert np.all(move.sampled.q_rad <= np.asarray(AUBO_I5_LIMITS.upper_rad))
         p = (AUBO_I5.fk_batch(move.sampled.q_rad) @ planner._T_ft)[:, :3, 3]
         z_pre = (AUBO_I5.fk(free[-1]) @ planner._T_ft)[2, 3]
         assert p[: move.join_index, 2].min() >= z_pre - 1e-3
