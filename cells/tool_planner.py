@@ -10,7 +10,7 @@ carry and release over the class's bin, with the grasp force from the Fin Ray fo
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -20,8 +20,9 @@ from numpy.typing import NDArray
 
 from common.frames import rot_z
 from drivers.base import JointPath
+from perception.heap import HeapConfig
 from planning.finray import GripForceReason
-from planning.tool_clearance import FinRayJaws, JawCheck, jaw_clearance
+from planning.tool_clearance import FinRayJaws, JawCheck, jaw_clearance, sweep_clearance
 from planning.tool_grasp import (
     GraspStation,
     ToolGraspReason,
@@ -85,6 +86,19 @@ class ToolPlannerConfig:
     # The move to the pregrasp runs on into the descent once the jaws are open
     # (``planning.tool_grasp.ToolGraspConfig.pass_pregrasp``; the Approach gates it).
     pass_pregrasp: bool = True
+    # The move to the pregrasp comes down over the bed as it swings in (no via point, or
+    # one this high: ``low_transit_heights_m``) where the gripper's envelope, opened as
+    # wide as the next grasp or the last release, keeps approach_margin_m from every
+    # measured point of the heap (the target's top included) and, beyond
+    # known_radius_m of the target (the heap's points are kept that near it), stays
+    # above approach_floor_m (over the bins' 0.12 m walls and the tallest tool on
+    # another); else it goes through the transit pose 0.25 m over the pregrasp, 0.44 s
+    # slower from the side bins (at the arm's limits, on 40 random targets).
+    low_approach: bool = True
+    low_transit_heights_m: tuple[float, ...] = (0.0, 0.16)
+    approach_margin_m: float = 0.01
+    approach_floor_m: float = 0.14
+    known_radius_m: float = field(default_factory=lambda: HeapConfig().neighbourhood_m)
     a_max_m_s2: float = 2.0  # the least TCP acceleration a grip is planned to hold
     # Grip for the first of these accelerations the fingers can press hard enough for,
     # else for a_max_m_s2; the loaded moves are then timed to what the grip holds.
@@ -197,6 +211,7 @@ class ToolPlanner:
             "release_height_m": config.release_height_m,
             "a_max_m_s2": config.a_max_m_s2,
             "pass_pregrasp": config.pass_pregrasp,
+            "low_transit_heights_m": config.low_transit_heights_m if config.low_approach else (),
             "motion_limits": MotionLimits(
                 config.max_velocity_rad_s, config.max_acceleration_rad_s2, config.max_jerk_rad_s3
             ),
@@ -247,8 +262,11 @@ class ToolPlanner:
             p_grasp,
         )
         q_now = q_by_role.get(cfg.picker_role)
+        ways: list[str] = []
+        clear = self._approach_check(target, open_width_m, ways) if cfg.low_approach else None
         for planner in (*self._firm, self._planner):
-            gp = planner.plan(tt, q_ref, q_now)
+            ways.clear()
+            gp = planner.plan(tt, q_ref, q_now, clear)
             if gp.ok or gp.reason not in (GripForceReason.FORCE_RANGE, GripForceReason.TORQUE):
                 break
         # Where the pads go, against the tool's own top there (the pads reach
@@ -260,6 +278,7 @@ class ToolPlanner:
                                 "tcp_z_m": round(float(p_grasp[2]), 4),
                                 "grasp_xy_m": [round(float(v), 4) for v in p_grasp[:2]],
                                 "tried_elsewhere": len(target.tried_grasps_base_m),
+                                "approach_checks": list(ways),
                                 "local_top_m": None if local_top is None
                                 else round(float(local_top), 4)}  # fmt: skip
         if not gp.ok:
@@ -269,6 +288,10 @@ class ToolPlanner:
             )  # fmt: skip
             return CellPlan(False, cause, f"tool grasp: {gp.reason}", meta=meta)
         seg = {s.name: s for s in gp.waypoints}
+        pre = seg["pregrasp"].q_rad
+        meta["approach_over_m"] = (  # the via point's height, None: straight in
+            round(float((self._robot.fk(pre[0]) @ self._T_ft)[2, 3]), 3) if len(pre) > 1 else None
+        )
         a_grip = self.grip_accel_bound_m_s2(target.label, gp.force_n)
         meta["grip_accel_bound_m_s2"] = round(a_grip, 2) if math.isfinite(a_grip) else None
         q_before = {"lift": seg["grasp"].q_rad[-1], "carry": seg["lift"].q_rad[-1],
@@ -328,6 +351,62 @@ class ToolPlanner:
             release_width_m=0.0,
             meta=meta,
         )
+
+    def _approach_check(
+        self, target: Target, open_width_m: float, outcomes: list[str]
+    ) -> Callable[[FloatArray], bool]:
+        """Whether the gripper on a way to ``target``'s pregrasp (the arm's joints along
+        it) clears the heap: ``sweep_clearance`` against the other objects' measured
+        points and the target's own top, its jaws opened to the wider of
+        ``open_width_m`` and ``release_width_m`` (they open on the way from wherever
+        the last release left them); each outcome's text is appended to ``outcomes``."""
+        cfg = self.config
+        seen = target.seen
+        T0 = np.asarray(target.T_base_obj, dtype=np.float64)
+        names = (*seen.obstacle_names, f"{target.label} {target.key}")
+        parts, ids = [], []
+        if seen.obstacles_base_m is not None and len(seen.obstacles_base_m):
+            obs = np.asarray(seen.obstacles_base_m, dtype=np.float64).reshape(-1, 3)
+            parts.append(obs)
+            ids.append(
+                np.full(len(obs), -1, dtype=np.int32)
+                if seen.obstacle_ids is None
+                else np.asarray(seen.obstacle_ids, dtype=np.int32).reshape(-1)
+            )
+        own = self._own_top(target, T0)
+        parts.append(own)
+        ids.append(np.full(len(own), len(names) - 1, dtype=np.int32))
+        pts = np.concatenate(parts)
+        pid = np.concatenate(ids)
+        width = max(open_width_m, cfg.release_width_m)
+
+        def clear(q_way: FloatArray) -> bool:
+            T = self._robot.fk_batch(np.asarray(q_way, dtype=np.float64)) @ self._T_ft
+            check = sweep_clearance(T, width, pts, pid, names, self._jaws, cfg.approach_margin_m,
+                                    cfg.heap_min_points, T0[:2, 3], cfg.known_radius_m,
+                                    cfg.bed_z_m + cfg.approach_floor_m)  # fmt: skip
+            outcomes.append(check.text())
+            return check.clear
+
+        return clear
+
+    @staticmethod
+    def _own_top(target: Target, T0: FloatArray) -> FloatArray:
+        """Points over ``target``'s measured footprint at its top (its silhouette's xy
+        at the box's top height), or a 1 cm grid over its box's top where none."""
+        top = T0[2, 3] + target.extent_m[2] / 2.0
+        pts = target.seen.points_base_m
+        if pts is not None and len(pts):
+            out = np.array(pts, dtype=np.float64).reshape(-1, 3)
+            out[:, 2] = top
+            return out
+        n_l = max(2, math.ceil(target.extent_m[0] / 0.01) + 1)
+        n_w = max(2, math.ceil(target.extent_m[1] / 0.01) + 1)
+        u, v = np.meshgrid(np.linspace(-0.5, 0.5, n_l) * target.extent_m[0],
+                           np.linspace(-0.5, 0.5, n_w) * target.extent_m[1])  # fmt: skip
+        local = np.stack([u.ravel(), v.ravel(), np.full(u.size, target.extent_m[2] / 2.0)], 1)
+        out_grid: FloatArray = local @ T0[:3, :3].T + T0[:3, 3]
+        return out_grid
 
     def grasp_blocked(self, target: Target) -> str:
         """Why no station of ``target`` lets the open jaws clear its neighbours' measured

@@ -303,16 +303,22 @@ def heap_settings(cfg: CellConfig) -> dict[str, Any]:
     return out
 
 
+# ``[planning.motion]``: the tool planner's boolean motion settings.
+MOTION_KEYS = ("pass_pregrasp", "low_approach")
+
+
 def motion_settings(cfg: CellConfig) -> dict[str, Any]:
     """``[planning.motion]`` as ``ToolPlannerConfig`` fields: ``pass_pregrasp`` (the move
-    to the pregrasp runs on into the descent, true by default); ``ConfigError`` naming the
-    key for an unknown one or a value that is not a boolean."""
+    to the pregrasp runs on into the descent) and ``low_approach`` (it comes down over the
+    bed as it swings in, where the heap's points clear the gripper), both true by
+    default; ``ConfigError`` naming the key for an unknown one or a value that is not a
+    boolean."""
     motion, file = _planning_table(cfg, "motion")
     out: dict[str, Any] = {}
     for key, value in motion.items():
         where = f"planning.motion.{key}"
-        if key != "pass_pregrasp":
-            raise ConfigError(file, where, "pass_pregrasp")
+        if key not in MOTION_KEYS:
+            raise ConfigError(file, where, f"one of {', '.join(MOTION_KEYS)}")
         if not isinstance(value, bool):
             raise ConfigError(file, where, "true or false")
         out[str(key)] = value

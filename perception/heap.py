@@ -50,7 +50,9 @@ class HeapConfig:
     fringe_px: int = 3  # unowned relief this close to a mask belongs to that object
     median_px: int = 5  # the height is median-filtered over this window (3 or 5)
     voxel_m: float = 0.004  # obstacle points kept one per voxel
-    neighbourhood_m: float = 0.25  # obstacles kept within this (xy) of the object
+    # Obstacles kept within this (xy) of the object: its jaws' neighbours, and the bed the
+    # gripper swings in low over on its way to the pregrasp (``cells.tool_planner``).
+    neighbourhood_m: float = 0.6
     # An unrecognised region is reported when it is tool-sized: longer than the ballast's
     # stones (<= 7 cm) and bolts (<= 9 cm), wider than its twigs (<= 16 mm across).
     region_min_length_m: float = 0.11

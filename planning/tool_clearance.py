@@ -15,10 +15,16 @@ fingers closing along the TCP x) and closes. In the TCP frame (z down, toward th
 Every volume is grown by the margin. A neighbour counts when at least ``min_points`` of
 its points fall inside (one or two stray depth samples are noise). ``jaw_clearance`` says
 which volume was met first and by whom, so the cell can log what blocked a grasp.
+
+On its way to the pregrasp the gripper swings in over the bed: ``sweep_clearance`` checks
+its envelope (a box about the TCP as wide as the body or the widest opening, from the
+fingertips up) at every pose of that move against the measured points, and below a floor
+where the points are not known.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
@@ -36,6 +42,8 @@ class JawBlock(StrEnum):
     FINGER_PATH = "finger_path"
     BODY_PATH = "body_path"
     BETWEEN_JAWS = "between_jaws"
+    APPROACH = "approach"  # the gripper's envelope on its way to the pregrasp
+    BELOW_FLOOR = "below_floor"  # that envelope low where no points are known
 
 
 @dataclass(frozen=True)
@@ -117,4 +125,74 @@ def jaw_clearance(
         who = sorted({int(i) for i in ids[inside]})
         label = [names[i] if 0 <= i < len(names) else "unrecognised" for i in who]
         return JawCheck(block, tuple(dict.fromkeys(label)), n)
+    return JawCheck(JawBlock.CLEAR)
+
+
+def sweep_clearance(
+    T_base_tcp: FloatArray,
+    open_width_m: float,
+    obstacles_base_m: FloatArray,
+    obstacle_ids: NDArray[np.int32] | None,
+    names: Sequence[str],
+    jaws: FinRayJaws,
+    margin_m: float,
+    min_points: int = 3,
+    known_centre_xy_m: FloatArray | None = None,
+    known_radius_m: float = math.inf,
+    floor_z_m: float = -math.inf,
+) -> JawCheck:
+    """Whether the gripper, its jaws at any opening up to ``open_width_m``, clears
+    ``obstacles_base_m`` at every pose of ``T_base_tcp`` (n, 4, 4): no ``min_points`` of
+    them inside its envelope grown by ``margin_m``, the fingers' span (both fingers and
+    the gap between, ``finger_depth_m`` across, from the pads up) and the body above
+    them. Where the envelope reaches past ``known_radius_m`` (xy) from
+    ``known_centre_xy_m``, the points there are not known: its lowest corner must stay
+    above ``floor_z_m`` instead."""
+    T = np.asarray(T_base_tcp, dtype=np.float64).reshape(-1, 4, 4)
+    pts = np.asarray(obstacles_base_m, dtype=np.float64).reshape(-1, 3)
+    m = margin_m
+    tip = jaws.pad_below_tcp_m + m
+    # (half x, half y, lowest z in the TCP frame, z down): the fingers, the body.
+    boxes = (
+        (open_width_m / 2.0 + jaws.finger_thickness_m + m, jaws.finger_depth_m / 2.0 + m, tip),
+        (jaws.body_size_m[0] / 2.0 + m, jaws.body_size_m[1] / 2.0 + m,
+         -jaws.body_above_tcp_m + m),
+    )  # fmt: skip
+    corners = np.array(
+        [[sx * hx, sy * hy, lo] for hx, hy, lo in boxes for sx in (-1, 1) for sy in (-1, 1)]
+    )
+    low = np.einsum("nij,kj->nki", T[:, :3, :3], corners) + T[:, None, :3, 3]
+    lowest_z = low[:, :, 2].min(axis=1)
+    reach_xy = max(math.hypot(hx, hy) for hx, hy, _ in boxes) + tip
+    if known_centre_xy_m is not None and math.isfinite(known_radius_m):
+        c = np.asarray(known_centre_xy_m, dtype=np.float64)[:2]
+        reach = np.hypot(T[:, 0, 3] - c[0], T[:, 1, 3] - c[1]) + reach_xy
+        unknown = (reach > known_radius_m) & (lowest_z < floor_z_m)
+        if unknown.any():
+            return JawCheck(JawBlock.BELOW_FLOOR, (f"{float(lowest_z[unknown].min()):.3f} m",))
+    if pts.shape[0] == 0:
+        return JawCheck(JawBlock.CLEAR)
+    ids = (
+        np.full(pts.shape[0], -1, dtype=np.int64)
+        if obstacle_ids is None
+        else np.asarray(obstacle_ids, dtype=np.int64).reshape(-1)
+    )
+    hit = np.zeros(pts.shape[0], dtype=bool)
+    # Only the poses whose envelope comes down to the points' height can meet them, and
+    # only the points within its reach of such a pose.
+    for i in np.nonzero(lowest_z <= pts[:, 2].max())[0]:
+        R, p = T[i, :3, :3], T[i, :3, 3]
+        cand = np.nonzero(np.hypot(pts[:, 0] - p[0], pts[:, 1] - p[1]) <= reach_xy)[0]
+        if cand.size == 0:
+            continue
+        local = (pts[cand] - p) @ R
+        ax, ay, z = np.abs(local[:, 0]), np.abs(local[:, 1]), local[:, 2]
+        inside = np.zeros(cand.size, dtype=bool)
+        for hx, hy, lo in boxes:
+            inside |= (ax <= hx) & (ay <= hy) & (z <= lo)
+        hit[cand[inside]] = True
+        if int(hit.sum()) >= min_points:
+            who = sorted({int(k) for k in ids[hit]})
+            label = [names[k] if 0 <= k < len(names) else "unrecognised" for k in who]
+            return JawCheck(JawBlock.APPROACH, tuple(dict.fromkeys(label)), int(hit.sum()))
     return JawCheck(JawBlock.CLEAR)

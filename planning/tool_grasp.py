@@ -21,7 +21,7 @@ infeasible tool. Defaults are paper 001's (masses and μ of Table 17, a_max 1.0 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from types import MappingProxyType
@@ -128,6 +128,12 @@ class ToolGraspConfig:
     # base frame): a straight joint-space line from the park pose or a bin dips, and the
     # open fingers swept a 75 mm drill 8 cm along the bed on the way to its neighbour.
     transit_height_m: float = 0.25
+    # Lower ways in, tried in this order before transit_height_m when ``plan`` is given
+    # a check of the gripper's way against the heap (``approach_clear``): 0.0 is none
+    # (the move comes down over the bed as it swings in, 0.44 s quicker on average at
+    # the arm's limits from the side bins), a height a via point there. The first whose
+    # way the check clears is taken; transit_height_m needs no check.
+    low_transit_heights_m: tuple[float, ...] = ()
     carry_height_m: float = 0.25  # above the bin opening before release
     # Above the bin opening, where the fingers open; at carry_height_m or above, the carry
     # ends there and no straight descent follows (a move less, stopped at both ends).
@@ -256,6 +262,7 @@ class ToolGraspPlanner:
         target: ToolTarget,
         q_ref_rad: ArrayLike | None = None,
         q_start_rad: ArrayLike | None = None,
+        approach_clear: Callable[[FloatArray], bool] | None = None,
     ) -> ToolGraspPlan:
         """Plan pregrasp, grasp, lift, carry and release for a target, or say why not.
 
@@ -263,7 +270,10 @@ class ToolGraspPlanner:
         across it (the jaws turned by half a turn), the plan takes the one whose free
         moves, the approach from ``q_start_rad`` (where the arm is) and the carry, take
         the least time at the arm's limits; without ``q_start_rad``, the pregrasp
-        nearest ``q_ref_rad``."""
+        nearest ``q_ref_rad``. ``approach_clear``: whether the arm's joints along a way
+        to the pregrasp ((n, 6), from ``q_start_rad`` to the pregrasp, as the driver
+        moves it) keep the gripper clear of the heap; given it, the approach takes the
+        first of ``low_transit_heights_m`` it clears, else the transit pose."""
         cfg = self.config
         q_ref = np.asarray(self.robot.home_rad if q_ref_rad is None else q_ref_rad, float)
         q_start = None if q_start_rad is None else np.asarray(q_start_rad, dtype=np.float64)
@@ -334,6 +344,10 @@ class ToolGraspPlanner:
             if place is None:
                 reason = ToolGraspReason.BIN_UNREACHABLE
                 continue
+            if approach_clear is not None and q_start is not None:
+                low = self._low_approach(q_start, pick, approach_clear)
+                if low is not None:
+                    pick = (low, *pick[1:])
             segments: tuple[PlannedSegment, ...] = (*pick, *place)
             if not self._clear(q_ref, segments):
                 reason = ToolGraspReason.COLLISION
@@ -410,6 +424,46 @@ class ToolGraspPlanner:
                 distance_m=report.min_distance_m,
             )
         return report.ok
+
+    def _low_approach(
+        self,
+        q_start: FloatArray,
+        pick: tuple[PlannedSegment, PlannedSegment, PlannedSegment],
+        approach_clear: Callable[[FloatArray], bool],
+    ) -> PlannedSegment | None:
+        """The pregrasp move by the first of ``low_transit_heights_m`` whose way from
+        ``q_start`` ``approach_clear`` passes; None when none does (or none is set)."""
+        cfg = self.config
+        pre, down = pick[0], pick[1]
+        q_pre = pre.q_rad[-1]
+        for height in cfg.low_transit_heights_m:
+            via: list[FloatArray] = []
+            if height > pre.T_base_tcp[2, 3] + 1e-6:
+                T_above = pre.T_base_tcp.copy()
+                T_above[2, 3] = height
+                above = self.robot.ik_tcp(T_above, cfg.T_flange_tcp, q_pre)
+                if not above.ok:
+                    continue
+                via = [above.best_rad]
+            seg = self._segment("pregrasp", np.array([*via, q_pre]), pre.T_base_tcp, "joint",
+                                pre.max_speed_scale, pre.gripper)  # fmt: skip
+            if approach_clear(self._approach_way(q_start, seg, down)):
+                return seg
+        return None
+
+    def _approach_way(
+        self, q_start: FloatArray, pre: PlannedSegment, down: PlannedSegment
+    ) -> FloatArray:
+        """The joints from ``q_start`` to the pregrasp as the driver moves them: on the
+        curve that runs on into the descent where the plan passes the pregrasp."""
+        q = np.vstack([q_start, pre.q_rad])
+        if self.config.pass_pregrasp:
+            line = np.vstack([pre.q_rad[-1:], down.q_rad])
+            move = time_through(q, line, self._seg_limits(pre), self._seg_limits(down),
+                                MOVE_TIMING_STEP_S / 10)  # fmt: skip
+            if move is not None:
+                return through_geometry(move, step_rad=0.005, to_join=True)
+        return path_geometry(q, step_rad=0.005, free=True, limits=self._seg_limits(pre))
 
     def _seg_limits(self, seg: PlannedSegment) -> MotionLimits:
         """The limits the driver times ``seg`` in (its speed scale on the velocities)."""

@@ -560,10 +560,15 @@ def time_through(
     return ThroughMove(SampledTrajectory(t, q, qd, qdd), join, t_free, speed, wl, (v_s, a_s, j_s))
 
 
-def through_geometry(move: ThroughMove, step_rad: float = 0.01) -> FloatArray:
+def through_geometry(
+    move: ThroughMove, step_rad: float = 0.01, to_join: bool = False
+) -> FloatArray:
     """The joints along a ``ThroughMove`` every ``step_rad`` of joint-space arc length or
-    closer (``path_geometry`` for a move that runs through its join)."""
+    closer (``path_geometry`` for a move that runs through its join); ``to_join``: only
+    the free move, from where the arm is to the join."""
     q_t = move.sampled.q_rad
+    if to_join:
+        q_t = np.vstack([q_t[: move.join_index], move.line_rad[:1]])
     return _by_arc(q_t, step_rad, q_t[0], q_t[-1])
 
 

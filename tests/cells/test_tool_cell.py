@@ -439,7 +439,7 @@ def test_the_approach_from_the_bin_is_a_free_move_that_never_dips_under_the_preg
     from planning.trajectory import AUBO_I5_MOTION_LIMITS, path_geometry, time_move, time_path
 
     for label in ("screwdriver", "pliers"):
-        planner, plan = _bar_plan(label)
+        planner, plan = _bar_plan(label, low_approach=False)
         (approach,) = plan.approach
         assert approach.path.free
         assert not plan.descend[0].path.free
@@ -472,7 +472,7 @@ def test_the_approach_runs_on_into_the_descent_never_under_the_pregrasp_before_i
 
     lim = AUBO_I5_MOTION_LIMITS
     for label in ("screwdriver", "pliers"):
-        planner, plan = _bar_plan(label)
+        planner, plan = _bar_plan(label, low_approach=False)
         (approach,) = plan.approach
         down = approach.path.then
         assert down == plan.descend[0].path
@@ -503,6 +503,70 @@ def test_the_approach_runs_on_into_the_descent_never_under_the_pregrasp_before_i
         assert np.abs(p[move.join_index :, :2] - p[-1, :2]).max() < 1e-3
     _, stopping = _bar_plan("pliers", pass_pregrasp=False)
     assert stopping.approach[0].path.then is None
+
+
+def test_the_approach_comes_down_over_the_bed_only_where_the_heap_clears_the_gripper() -> None:
+    """From over a bin, with nothing else on the bed, the approach swings straight in to
+    the pregrasp (no via point), quicker than through the transit pose; the gripper's
+    envelope on that way (as the driver moves it, on into the descent) keeps clear of
+    the target's own top. With a tall neighbour under that way, the check names it and
+    the approach goes through a via point instead, over it."""
+    from planning.kinematics import AUBO_I5
+    from planning.tool_clearance import FinRayJaws, sweep_clearance
+    from planning.trajectory import AUBO_I5_MOTION_LIMITS, MotionLimits, time_through
+
+    planner, high = _bar_plan("screwdriver", low_approach=False)
+    q_bin = high.carry[-1].path.waypoints_rad[-1]
+    pts = _box_points(0.3, 0.18, 0.025, 0.025)
+    T, extent, sil, depth = tool_pose_on_bed(pts, pts, BedConfig())  # type: ignore[misc]
+
+    def plan_from_bin(seen: Seen, **config: Any) -> CellPlan:
+        p = ToolPlanner(replace(planner.config, low_approach=True, **config))
+        plan = p.plan(Target("7", "screwdriver", 1.0, T, extent, seen),
+                      {"picker": tuple(q_bin)})  # fmt: skip
+        assert plan.ok, plan.reason
+        return plan
+
+    lim = AUBO_I5_MOTION_LIMITS
+
+    def way(plan: CellPlan) -> tuple[float, np.ndarray]:
+        """The approach's duration to the end of the descent, and its TCP poses to the
+        pregrasp, as the driver streams it."""
+        path = plan.approach[0].path
+        assert path.then is not None
+        slow = MotionLimits(tuple(v * path.then.max_speed_scale for v in lim.max_velocity_rad_s),
+                            lim.max_acceleration_rad_s2, lim.max_jerk_rad_s3)  # fmt: skip
+        move = time_through(np.vstack([q_bin, path.waypoints_rad]),
+                            np.vstack([path.waypoints_rad[-1:], path.then.waypoints_rad]),
+                            lim, slow, 0.002)  # fmt: skip
+        assert move is not None
+        q = move.sampled.q_rad[: move.join_index]
+        return move.duration_s, AUBO_I5.fk_batch(q) @ planner._T_ft
+
+    bare = Seen(points_base_m=sil, com_base_m=visible_centroid(depth, 0.0))
+    low = plan_from_bin(bare)
+    assert len(low.approach[0].path.waypoints_rad) == 1
+    assert low.meta["approach_over_m"] is None
+    t_low, T_way = way(low)
+    t_high, _ = way(plan_from_bin(bare, low_transit_heights_m=()))
+    assert t_low < t_high - 0.2
+    top = np.array(sil)
+    top[:, 2] = T[2, 3] + extent[2] / 2
+    assert sweep_clearance(T_way, 0.12, top, None, (), FinRayJaws(), 0.01).clear
+    # A neighbour standing 2 cm under the TCP's height where the way passes 10 cm
+    # short of the target (1 cm over the fingertips there).
+    P = T_way[:, :3, 3]
+    d = np.hypot(P[:, 0] - T[0, 3], P[:, 1] - T[1, 3])
+    at = P[int(np.argmin(np.abs(d - 0.10)))]
+    block = _box_points(0.0, 0.04, 0.04, at[2] - 0.02) + np.array([at[0] - 0.5, at[1] - 0.1, 0])
+    seen = replace(bare, obstacles_base_m=block, obstacle_ids=np.zeros(len(block), np.int32),
+                   obstacle_names=("drill 9",))  # fmt: skip
+    over = plan_from_bin(seen)
+    assert any("approach: drill 9" in c for c in over.meta["approach_checks"])
+    assert len(over.approach[0].path.waypoints_rad) == 2
+    assert over.meta["approach_over_m"] in (pytest.approx(0.16, abs=1e-3),
+                                            pytest.approx(0.25, abs=1e-3))  # fmt: skip
+    assert t_low < way(over)[0]
 
 
 @pytest.mark.parametrize("label", ["drill", "screwdriver", "hammer"])

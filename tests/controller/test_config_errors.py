@@ -136,7 +136,8 @@ def test_a_bad_heap_setting_is_a_config_error_naming_the_key(
     [
         ('pass_pregrasp = "yes"', "planning.motion.pass_pregrasp: .*true or false"),
         ("pass_pregrasp = 1", "planning.motion.pass_pregrasp: .*true or false"),
-        ("blend = true", "planning.motion.blend: .*pass_pregrasp"),
+        ("blend = true", "planning.motion.blend: .*pass_pregrasp, low_approach"),
+        ('low_approach = "no"', "planning.motion.low_approach: .*true or false"),
     ],
 )
 def test_a_bad_motion_setting_is_a_config_error_naming_the_key(
@@ -150,8 +151,8 @@ def test_a_bad_motion_setting_is_a_config_error_naming_the_key(
     cfg.write_text(GOOD + f"\n[planning.motion]\n{table}\n")
     with pytest.raises(ConfigError, match=needle):
         motion_settings(load_config(cfg))
-    cfg.write_text(GOOD + "\n[planning.motion]\npass_pregrasp = false\n")
-    assert motion_settings(load_config(cfg)) == {"pass_pregrasp": False}
+    cfg.write_text(GOOD + "\n[planning.motion]\npass_pregrasp = false\nlow_approach = false\n")
+    assert motion_settings(load_config(cfg)) == {"pass_pregrasp": False, "low_approach": False}
     cfg.write_text(GOOD)
     assert motion_settings(load_config(cfg)) == {}
 

@@ -352,3 +352,44 @@ def test_the_carry_is_the_quickest_of_both_turns_and_the_nearest_postures(yaw: f
         ik = planner.robot.ik(T @ invert_se3(CFG.T_flange_tcp), q_lift)
         times += [move_s(q) for q in ik.solutions_rad[:CARRY_BRANCHES]]
     assert move_s(seg["carry"][-1]) == pytest.approx(min(times), abs=1e-6)
+
+
+def test_a_low_approach_is_taken_only_where_its_check_clears_it() -> None:
+    """Given a check of the way and ``low_transit_heights_m``, the pregrasp move takes the
+    first height whose way the check passes (0.0: no via point), shorter than the move
+    through the transit pose; the check sees the joints from where the arm is to the
+    pregrasp; refused every time, the plan goes through the transit pose as without it."""
+    cfg = dataclasses.replace(CFG, low_transit_heights_m=(0.0, 0.16))
+    planner = ToolGraspPlanner(cfg)
+    q_ref = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
+    q_now = np.array([1.57, 0.3, 1.9, 0.0, 1.57, 0.0])  # over a side bin
+    tgt = _target("hammer", p=(0.5, -0.1, 0.05))
+    seen: list[np.ndarray] = []
+
+    def accept(q_way: np.ndarray) -> bool:
+        seen.append(np.asarray(q_way))
+        return True
+
+    low = planner.plan(tgt, q_ref, q_now, accept)
+    assert low.ok, low.reason
+    assert len(low.waypoints[0].q_rad) == 1  # straight on to the pregrasp
+    np.testing.assert_allclose(seen[0][0], q_now, atol=1e-9)
+    np.testing.assert_allclose(seen[0][-1], low.waypoints[0].q_rad[-1], atol=1e-9)
+    tcp_steps = np.linalg.norm(np.diff(_tcp(seen[0])[:, :3, 3], axis=0), axis=1)
+    assert tcp_steps.max() <= 0.008  # closer than a finger's thickness (12 mm)
+
+    def via_only(q_way: np.ndarray) -> bool:
+        """Only a way through the pose 0.16 m over the pregrasp."""
+        p = _tcp(q_way)[:, :3, 3]
+        over = np.linalg.norm(p[:, :2] - p[-1, :2], axis=1) < 2e-3
+        return bool(np.any(over & (np.abs(p[:, 2] - 0.16) < 2e-3)))
+
+    mid = planner.plan(tgt, q_ref, q_now, via_only)
+    assert mid.ok, mid.reason
+    above, _ = _tcp(mid.waypoints[0].q_rad)
+    assert above[2, 3] == pytest.approx(0.16, abs=1e-6)
+    high = planner.plan(tgt, q_ref, q_now, lambda q: False)
+    plain = ToolGraspPlanner().plan(tgt, q_ref, q_now)
+    np.testing.assert_allclose(high.waypoints[0].q_rad, plain.waypoints[0].q_rad)
+    assert _tcp(high.waypoints[0].q_rad)[0][2, 3] == pytest.approx(CFG.transit_height_m, abs=1e-6)
+    assert _free_moves_s(low, q_now) < _free_moves_s(mid, q_now) < _free_moves_s(high, q_now)
