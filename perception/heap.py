@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -159,6 +160,24 @@ class HeapView:
                     under[j].add(i)
         return tuple(frozenset(s) for s in under)
 
+    @cached_property
+    def _voxels(self) -> tuple[FloatArray, NDArray[np.int32], NDArray[np.intp], NDArray[np.intp]]:
+        """The relief standing ``obstacle_min_height_m`` over the bed by its own depth, one
+        pixel per voxel (the first in image order): points (n, 3), owners, rows, columns;
+        computed once a frame for every object's obstacles."""
+        cfg = self.config
+        with np.errstate(invalid="ignore"):
+            keep = self.relief & (self.height_m > cfg.obstacle_min_height_m)
+        vv, uu = np.nonzero(keep)
+        p = self.points_base_m[vv, uu]
+        if p.shape[0] == 0:
+            return np.zeros((0, 3)), np.zeros(0, np.int32), vv, uu
+        keys = np.floor(p / cfg.voxel_m).astype(np.int64)
+        keys -= keys.min(axis=0)
+        flat = np.ravel_multi_index(tuple(keys.T), tuple(int(k) + 1 for k in keys.max(axis=0)))
+        first = np.sort(np.unique(flat, return_index=True)[1])
+        return p[first], self.owner[vv[first], uu[first]], vv[first], uu[first]
+
     def obstacles_for(
         self, index: int, centre_base_m: FloatArray
     ) -> tuple[FloatArray, NDArray[np.int32]]:
@@ -166,22 +185,14 @@ class HeapView:
         within ``neighbourhood_m`` of ``centre_base_m``, one per voxel, and the index of
         the mask each belongs to (-1: no mask)."""
         cfg = self.config
-        with np.errstate(invalid="ignore"):  # and stands up by its own depth, not its window's
-            keep = self.relief & (self.owner != index) & (self.height_m > cfg.obstacle_min_height_m)
+        p, owner, vv, uu = self._voxels
+        keep = owner != index
         if 0 <= index < len(self.masks):
-            keep &= ~_grow(self.masks[index], cfg.own_margin_px)
-        vv, uu = np.nonzero(keep)
-        p = self.points_base_m[vv, uu]
+            keep &= ~_grow(self.masks[index], cfg.own_margin_px)[vv, uu]
         c = np.asarray(centre_base_m, dtype=np.float64)
-        near = np.hypot(p[:, 0] - c[0], p[:, 1] - c[1]) <= cfg.neighbourhood_m
-        p, vv, uu = p[near], vv[near], uu[near]
-        if p.shape[0] == 0:
-            return np.zeros((0, 3)), np.zeros(0, dtype=np.int32)
-        keys = np.floor(p / cfg.voxel_m).astype(np.int64)
-        _, first = np.unique(keys, axis=0, return_index=True)
-        first = np.sort(first)
-        pts = np.ascontiguousarray(p[first])
-        ids = np.ascontiguousarray(self.owner[vv[first], uu[first]])
+        keep &= np.hypot(p[:, 0] - c[0], p[:, 1] - c[1]) <= cfg.neighbourhood_m
+        pts = np.ascontiguousarray(p[keep])
+        ids = np.ascontiguousarray(owner[keep])
         pts.setflags(write=False)
         ids.setflags(write=False)
         return pts, ids
@@ -190,14 +201,7 @@ class HeapView:
         """Every relief point that stands ``obstacle_min_height_m`` over the bed by its own
         depth, one per voxel (n, 3), read-only: where something stands on the bed now,
         recognised or not."""
-        cfg = self.config
-        with np.errstate(invalid="ignore"):
-            keep = self.relief & (self.height_m > cfg.obstacle_min_height_m)
-        p = self.points_base_m[keep]
-        if p.shape[0] == 0:
-            return np.zeros((0, 3))
-        _, first = np.unique(np.floor(p / cfg.voxel_m).astype(np.int64), axis=0, return_index=True)
-        pts = np.ascontiguousarray(p[np.sort(first)])
+        pts = np.ascontiguousarray(self._voxels[0])
         pts.setflags(write=False)
         return pts
 

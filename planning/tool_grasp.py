@@ -459,6 +459,8 @@ class ToolGraspPlanner:
         q = np.vstack([q_start, pre.q_rad])
         if self.config.pass_pregrasp:
             line = np.vstack([pre.q_rad[-1:], down.q_rad])
+            # Sampled every 5 ms: the TCP moves under 1 cm between samples, less than
+            # the gripper's envelope is deep (4 cm with the margin).
             move = time_through(q, line, self._seg_limits(pre), self._seg_limits(down),
                                 MOVE_TIMING_STEP_S / 10)  # fmt: skip
             if move is not None:
