@@ -91,6 +91,9 @@ class SceneSpec:
     fault_seed: int
     fault_kinds: tuple[str, ...] = ()  # empty: every kind of the cell
     max_kills: int = 0  # controller kills per scene at most (0: no limit)
+    # The cell's detector threads: this machine's cores shared among the scenes run side
+    # by side (``--workers``), so no cell's detector crowds out another's simulated arm.
+    detector_threads: int = 2
 
 
 # ----------------------------------------------------------------------------- the child
@@ -106,7 +109,11 @@ def scene_config(spec: SceneSpec) -> Any:
         cfg,
         run=replace(cfg.run, hold_s=spec.hold_s, run_dir=run_dir),
         logging=replace(cfg.logging, dir=Path("logs")),  # RUN_DIR/logs, as every run
-        perception=replace(cfg.perception, source=spec.source),  # type: ignore[arg-type]
+        perception=replace(
+            cfg.perception,
+            source=spec.source,  # type: ignore[arg-type]
+            threads=spec.detector_threads,
+        ),
         sim=replace(
             cfg.sim,
             backend="emulated",
@@ -308,7 +315,13 @@ def scene_spec(args: argparse.Namespace, out: Path, k: int) -> SceneSpec:
         fault_seed=args.seed + k,
         fault_kinds=tuple(k for k in (args.fault_kinds or "").split(",") if k),
         max_kills=int(args.max_kills),
+        detector_threads=detector_threads(int(getattr(args, "workers", 1))),
     )
+
+
+def detector_threads(workers: int) -> int:
+    """Each of ``workers`` cells' share of this machine's cores, one at least."""
+    return max(1, (os.cpu_count() or 1) // max(workers, 1))
 
 
 def _job_rows(run_dir: Path) -> tuple[list[dict[str, Any]], dict[int, Counter[str]]]:
@@ -480,6 +493,7 @@ def _bench_cell_locked(args: argparse.Namespace, out: Path) -> dict[str, Any]:
     res["seed"] = args.seed
     res["faults_per_min"] = args.faults
     res["source"] = args.source
+    res["detector_threads"] = detector_threads(workers)
     res["out"] = str(out)
     # The command that reproduces the numbers (a --rescore or --rerun only rescored them).
     argv = [a for a in sys.argv[1:] if a not in ("--rescore", "--rerun")]

@@ -89,6 +89,10 @@ class PerceptionSection:
     weights: Path | None = None
     min_score: float = field(default=0.5, metadata={"min": 0.0, "max": 1.0})
     frames: int = field(default=1, metadata={"min": 1, "max": 30})
+    # The detector's CPU threads (torch's, and ONNX Runtime's intra-op ones): the cell's
+    # computer shares its cores with the simulated hardware in emulation, and a
+    # benchmark running N cells at once gives each its share (``bench cell --workers``).
+    threads: int = field(default=2, metadata={"min": 1, "max": 64})
     # "onnx": the same Detector with the network in ONNX Runtime (perception.onnxrt).
     runtime: Literal["torch", "onnx"] = "torch"
     # runtime "onnx" only: a `cellctl export --format onnx` file; unset, the weights are

@@ -422,3 +422,23 @@ def test_hold_peaks_are_the_worlds_measured_holds_and_sum_up() -> None:
     assert out["hold_tcp_accel_max_m_s2"] == 6.0
     assert out["hold_load_max"] == 1.22
     assert out["hold_load_median"] == pytest.approx((0.41 + 1.22) / 2)
+
+
+def test_scenes_side_by_side_share_the_cores_among_their_detectors(tmp_path: Path) -> None:
+    """``--workers`` cells at once: each scene's detector gets its share of this
+    machine's cores (one at least), and the scene's config carries it to the cell."""
+    import argparse
+    import os
+
+    from bench.cell import detector_threads, scene_config, scene_spec
+
+    cores = os.cpu_count() or 1
+    assert detector_threads(1) == cores
+    assert detector_threads(cores) == 1
+    assert detector_threads(4 * cores) == 1
+    args = argparse.Namespace(cell="tools", per_scene=0, scenario="A", config=None, seed=5,
+                              hold_s=5.0, source="model", faults=0.0, fault_kinds="",
+                              max_kills=0, workers=cores)  # fmt: skip
+    spec = scene_spec(args, tmp_path, 0)
+    assert spec.detector_threads == 1
+    assert scene_config(spec).perception.threads == 1
