@@ -86,8 +86,9 @@ class ToolPlannerConfig:
     # The move to the pregrasp runs on into the descent once the jaws are open
     # (``planning.tool_grasp.ToolGraspConfig.pass_pregrasp``; the Approach gates it).
     pass_pregrasp: bool = True
-    # The move to the pregrasp comes down over the bed as it swings in (no via point, or
-    # one this high: ``low_transit_heights_m``) where the gripper's envelope, opened as
+    # The move to the pregrasp comes down over the bed as it swings in (no via point:
+    # ``low_transit_heights_m``; a via 0.16 m high was never clear where this was not,
+    # in 34 blocked approaches of B43 and B44gt) where the gripper's envelope, opened as
     # wide as the next grasp or the last release, keeps approach_margin_m from every
     # measured point of the heap (the target's top included) and, beyond
     # known_radius_m of the target (the heap's points are kept that near it), stays
@@ -95,7 +96,7 @@ class ToolPlannerConfig:
     # another); else it goes through the transit pose 0.25 m over the pregrasp, 0.44 s
     # slower from the side bins (at the arm's limits, on 40 random targets).
     low_approach: bool = True
-    low_transit_heights_m: tuple[float, ...] = (0.0, 0.16)
+    low_transit_heights_m: tuple[float, ...] = (0.0,)
     approach_margin_m: float = 0.01
     approach_floor_m: float = 0.14
     known_radius_m: float = field(default_factory=lambda: HeapConfig().neighbourhood_m)

@@ -113,19 +113,28 @@ def jaw_clearance(
         (JawBlock.BETWEEN_JAWS,
          (np.abs(x) < half_open - m) & in_y & above_tips & (z >= body_bottom_z)),
     )  # fmt: skip
-    ids = (
-        np.full(pts.shape[0], -1, dtype=np.int64)
-        if obstacle_ids is None
-        else np.asarray(obstacle_ids, dtype=np.int64).reshape(-1)
-    )
+    ids = _owners(obstacle_ids, pts.shape[0])
     for block, inside in volumes:
-        n = int(inside.sum())
-        if n < min_points:
-            continue
-        who = sorted({int(i) for i in ids[inside]})
-        label = [names[i] if 0 <= i < len(names) else "unrecognised" for i in who]
-        return JawCheck(block, tuple(dict.fromkeys(label)), n)
+        if int(inside.sum()) >= min_points:
+            return _met(block, inside, ids, names)
     return JawCheck(JawBlock.CLEAR)
+
+
+def _owners(obstacle_ids: NDArray[np.int32] | None, n: int) -> NDArray[np.int64]:
+    """Each point's owner index (-1 for all without ids)."""
+    if obstacle_ids is None:
+        return np.full(n, -1, dtype=np.int64)
+    return np.asarray(obstacle_ids, dtype=np.int64).reshape(-1)
+
+
+def _met(
+    block: JawBlock, inside: NDArray[np.bool_], ids: NDArray[np.int64], names: Sequence[str]
+) -> JawCheck:
+    """``block`` met by the points ``inside``, named by their owners (``-1`` or out of
+    range: ``"unrecognised"``)."""
+    who = sorted({int(i) for i in ids[inside]})
+    label = [names[i] if 0 <= i < len(names) else "unrecognised" for i in who]
+    return JawCheck(block, tuple(dict.fromkeys(label)), int(inside.sum()))
 
 
 def sweep_clearance(
@@ -172,11 +181,7 @@ def sweep_clearance(
             return JawCheck(JawBlock.BELOW_FLOOR, (f"{float(lowest_z[unknown].min()):.3f} m",))
     if pts.shape[0] == 0:
         return JawCheck(JawBlock.CLEAR)
-    ids = (
-        np.full(pts.shape[0], -1, dtype=np.int64)
-        if obstacle_ids is None
-        else np.asarray(obstacle_ids, dtype=np.int64).reshape(-1)
-    )
+    ids = _owners(obstacle_ids, pts.shape[0])
     hit = np.zeros(pts.shape[0], dtype=bool)
     # Only the poses whose envelope comes down to the points' height can meet them, and
     # only the points within its reach of such a pose.
@@ -192,7 +197,5 @@ def sweep_clearance(
             inside |= (ax <= hx) & (ay <= hy) & (z <= lo)
         hit[cand[inside]] = True
         if int(hit.sum()) >= min_points:
-            who = sorted({int(k) for k in ids[hit]})
-            label = [names[k] if 0 <= k < len(names) else "unrecognised" for k in who]
-            return JawCheck(JawBlock.APPROACH, tuple(dict.fromkeys(label)), int(hit.sum()))
+            return _met(JawBlock.APPROACH, hit, ids, names)
     return JawCheck(JawBlock.CLEAR)

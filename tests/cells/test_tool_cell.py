@@ -564,8 +564,7 @@ def test_the_approach_comes_down_over_the_bed_only_where_the_heap_clears_the_gri
     over = plan_from_bin(seen)
     assert any("approach: drill 9" in c for c in over.meta["approach_checks"])
     assert len(over.approach[0].path.waypoints_rad) == 2
-    assert over.meta["approach_over_m"] in (pytest.approx(0.16, abs=1e-3),
-                                            pytest.approx(0.25, abs=1e-3))  # fmt: skip
+    assert over.meta["approach_over_m"] == pytest.approx(0.25, abs=1e-3)  # the transit pose
     assert t_low < way(over)[0]
 
 
