@@ -158,6 +158,12 @@ class ToolPlannerConfig:
     # A retried job grips at least this far (xy) from where its earlier attempts failed
     # first, where another station of the tool clears its neighbours.
     retry_gap_m: float = 0.03
+    # No grasp nearer the arm's base (xy) than this: the robot's table ends and the bed
+    # begins 0.2 m out (``drivers.sim.layout``), and the arm reaches in with its elbow
+    # folded past 150°. In every bench up to B45, each of the 3 grasps under 0.2 m failed
+    # (two closed on nothing; in B43 a lift stopped 0.45 rad short and the run ended in
+    # ``Failed``); a tool lying there is given up, not tried three times.
+    min_reach_m: float = 0.2
 
 
 def top_of_what_it_lies_on(target: Target, min_points: int = 3) -> float | None:
@@ -189,6 +195,8 @@ def top_at_station(
 
 # Why a tool gets no grasp at all (not a neighbour's fault): no station fits the jaws.
 NO_STATION = "no station along the tool fits the gripper"
+# Why a tool gets no grasp where it lies: every station inside the reach floor.
+TOO_NEAR = "every station of the tool lies on the robot's table, inside the arm's reach floor"
 
 
 class ToolPlanner:
@@ -244,10 +252,11 @@ class ToolPlanner:
         relief = target.seen.outline is Outline.RELIEF
         chosen = self._clear_station(target)
         if isinstance(chosen, str):
-            no_fit = chosen == NO_STATION
+            no_fit = chosen in (NO_STATION, TOO_NEAR)
+            floor = f" ({cfg.min_reach_m:.2f} m)" if chosen == TOO_NEAR else ""
             return CellPlan(
                 False, FaultCause.IK_UNREACHABLE if no_fit else FaultCause.COLLISION_RISK,
-                f"tool grasp: {chosen}",
+                f"tool grasp: {chosen}{floor}",
                 meta={"extent_m": [round(v, 4) for v in target.extent_m]},
             )  # fmt: skip
         station, open_width_m = chosen
@@ -414,7 +423,7 @@ class ToolPlanner:
         points ("" when one does, or when the tool fits no station at all: ``plan`` says
         that)."""
         chosen = self._clear_station(target)
-        return "" if not isinstance(chosen, str) or chosen == NO_STATION else chosen
+        return "" if not isinstance(chosen, str) or chosen in (NO_STATION, TOO_NEAR) else chosen
 
     def _grasp_point(self, station: GraspStation, T0: FloatArray, target: Target) -> FloatArray:
         """Where the TCP closes at ``station``: at the tool's centre height, but low enough
@@ -490,6 +499,9 @@ class ToolPlanner:
         )
         if not stations:
             return NO_STATION
+        stations = [s for s in stations if math.hypot(*s.p_base_m[:2]) >= cfg.min_reach_m]
+        if not stations:
+            return TOO_NEAR
         stations = self._untried_first(stations, target.tried_grasps_base_m)
         obstacles = seen.obstacles_base_m
         if obstacles is None or len(obstacles) == 0:

@@ -883,3 +883,29 @@ def test_rendered_stack_the_upper_tool_is_picked_first_and_the_lower_waits() -> 
     hammer = lo.seen.obstacle_names.index(f"hammer {high.instance_id}")
     assert int((lo.seen.obstacle_ids == hammer).sum()) > 50
     assert percept.unrecognised == ()
+
+
+def test_a_tool_on_the_robots_table_beside_its_base_gets_no_grasp() -> None:
+    """A bar lying across the line 0.2 m from the arm's base (the robot's table ends and
+    the bed begins there) is gripped at a station beyond it; one lying wholly inside is
+    ik_unreachable, the reason saying where, and no neighbour's fault."""
+    q = {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)}
+
+    def bar_at(x: float, length: float) -> Target:
+        pts = _box_points(0.0, length, 0.025, 0.025) + np.array([x - 0.5, -0.1, 0.0])
+        T, extent, sil, depth = tool_pose_on_bed(pts, pts, BedConfig())  # type: ignore[misc]
+        return Target("3", "screwdriver", 1.0, T, extent,
+                      Seen(points_base_m=sil, com_base_m=visible_centroid(depth, 0.0)))  # fmt: skip
+
+    planner = ToolPlanner(ToolPlannerConfig())
+    across = planner.plan(bar_at(0.20, 0.22), q)
+    assert across.ok, across.reason
+    assert math.hypot(*across.meta["grasp_xy_m"]) >= planner.config.min_reach_m
+    inside = bar_at(0.12, 0.08)
+    plan = planner.plan(inside, q)
+    assert not plan.ok
+    assert plan.cause is not None
+    assert plan.cause.value == "ik_unreachable"
+    assert "robot's table" in plan.reason
+    assert "0.20 m" in plan.reason
+    assert planner.grasp_blocked(inside) == ""
