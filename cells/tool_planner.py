@@ -22,7 +22,13 @@ from common.frames import rot_z
 from drivers.base import JointPath
 from perception.heap import HeapConfig
 from planning.finray import GripForceReason
-from planning.tool_clearance import FinRayJaws, JawCheck, jaw_clearance, sweep_clearance
+from planning.tool_clearance import (
+    FinRayJaws,
+    JawCheck,
+    jaw_clearance,
+    owner_indices,
+    sweep_clearance,
+)
 from planning.tool_grasp import (
     GraspStation,
     ToolGraspReason,
@@ -88,8 +94,8 @@ class ToolPlannerConfig:
     pass_pregrasp: bool = True
     # The move to the pregrasp comes down over the bed as it swings in (no via point:
     # ``low_transit_heights_m``; a via 0.16 m high was never clear where this was not,
-    # in 34 blocked approaches of B43 and B44gt) where the gripper's envelope, opened as
-    # wide as the next grasp or the last release, keeps approach_margin_m from every
+    # in 34 blocked approaches of B43 and B44gt) where the gripper's envelope, its jaws
+    # at any opening up to release_width_m, keeps approach_margin_m from every
     # measured point of the heap (the target's top included) and, beyond
     # known_radius_m of the target (the heap's points are kept that near it), stays
     # above approach_floor_m (over the bins' 0.12 m walls and the tallest tool on
@@ -273,7 +279,7 @@ class ToolPlanner:
         )
         q_now = q_by_role.get(cfg.picker_role)
         ways: list[str] = []
-        clear = self._approach_check(target, open_width_m, ways) if cfg.low_approach else None
+        clear = self._approach_check(target, ways) if cfg.low_approach else None
         for planner in (*self._firm, self._planner):
             ways.clear()
             gp = planner.plan(tt, q_ref, q_now, clear)
@@ -362,37 +368,28 @@ class ToolPlanner:
             meta=meta,
         )
 
-    def _approach_check(
-        self, target: Target, open_width_m: float, outcomes: list[str]
-    ) -> Callable[[FloatArray], bool]:
+    def _approach_check(self, target: Target, outcomes: list[str]) -> Callable[[FloatArray], bool]:
         """Whether the gripper on a way to ``target``'s pregrasp (the arm's joints along
         it) clears the heap: ``sweep_clearance`` against the other objects' measured
-        points and the target's own top, its jaws opened to the wider of
-        ``open_width_m`` and ``release_width_m`` (they open on the way from wherever
-        the last release left them); each outcome's text is appended to ``outcomes``."""
+        points and the target's own top, its jaws at any opening up to
+        ``release_width_m`` (they open on the way from wherever the last release left
+        them, to the grasp's opening, never wider); each outcome's text is appended to
+        ``outcomes``."""
         cfg = self.config
         seen = target.seen
         T0 = np.asarray(target.T_base_obj, dtype=np.float64)
         names = (*seen.obstacle_names, f"{target.label} {target.key}")
-        parts, ids = [], []
-        if seen.obstacles_base_m is not None and len(seen.obstacles_base_m):
-            obs = np.asarray(seen.obstacles_base_m, dtype=np.float64).reshape(-1, 3)
-            parts.append(obs)
-            ids.append(
-                np.full(len(obs), -1, dtype=np.int32)
-                if seen.obstacle_ids is None
-                else np.asarray(seen.obstacle_ids, dtype=np.int32).reshape(-1)
-            )
+        obs = (np.zeros((0, 3)) if seen.obstacles_base_m is None
+               else np.asarray(seen.obstacles_base_m, dtype=np.float64).reshape(-1, 3))  # fmt: skip
         own = self._own_top(target, T0)
-        parts.append(own)
-        ids.append(np.full(len(own), len(names) - 1, dtype=np.int32))
-        pts = np.concatenate(parts)
-        pid = np.concatenate(ids)
-        width = max(open_width_m, cfg.release_width_m)
+        pts = np.concatenate([obs, own])
+        pid = np.concatenate([owner_indices(seen.obstacle_ids, len(obs)),
+                              np.full(len(own), len(names) - 1)])  # fmt: skip
 
         def clear(q_way: FloatArray) -> bool:
             T = self._robot.fk_batch(np.asarray(q_way, dtype=np.float64)) @ self._T_ft
-            check = sweep_clearance(T, width, pts, pid, names, self._jaws, cfg.approach_margin_m,
+            check = sweep_clearance(T, cfg.release_width_m, pts, pid, names, self._jaws,
+                                    cfg.approach_margin_m,
                                     cfg.heap_min_points, T0[:2, 3], cfg.known_radius_m,
                                     cfg.bed_z_m + cfg.approach_floor_m)  # fmt: skip
             outcomes.append(check.text())

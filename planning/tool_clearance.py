@@ -17,9 +17,9 @@ its points fall inside (one or two stray depth samples are noise). ``jaw_clearan
 which volume was met first and by whom, so the cell can log what blocked a grasp.
 
 On its way to the pregrasp the gripper swings in over the bed: ``sweep_clearance`` checks
-its envelope (a box about the TCP as wide as the body or the widest opening, from the
-fingertips up) at every pose of that move against the measured points, and below a floor
-where the points are not known.
+its envelope (the fingers' span at any opening up to the widest, from the pads up, and
+the body above them) at every pose of that move against the measured points, and against
+a floor where the points are not known.
 """
 
 from __future__ import annotations
@@ -113,14 +113,14 @@ def jaw_clearance(
         (JawBlock.BETWEEN_JAWS,
          (np.abs(x) < half_open - m) & in_y & above_tips & (z >= body_bottom_z)),
     )  # fmt: skip
-    ids = _owners(obstacle_ids, pts.shape[0])
+    ids = owner_indices(obstacle_ids, pts.shape[0])
     for block, inside in volumes:
         if int(inside.sum()) >= min_points:
             return _met(block, inside, ids, names)
     return JawCheck(JawBlock.CLEAR)
 
 
-def _owners(obstacle_ids: NDArray[np.int32] | None, n: int) -> NDArray[np.int64]:
+def owner_indices(obstacle_ids: NDArray[np.int32] | None, n: int) -> NDArray[np.int64]:
     """Each point's owner index (-1 for all without ids)."""
     if obstacle_ids is None:
         return np.full(n, -1, dtype=np.int64)
@@ -181,7 +181,7 @@ def sweep_clearance(
             return JawCheck(JawBlock.BELOW_FLOOR, (f"{float(lowest_z[unknown].min()):.3f} m",))
     if pts.shape[0] == 0:
         return JawCheck(JawBlock.CLEAR)
-    ids = _owners(obstacle_ids, pts.shape[0])
+    ids = owner_indices(obstacle_ids, pts.shape[0])
     hit = np.zeros(pts.shape[0], dtype=bool)
     # Only the poses whose envelope comes down to the points' height can meet them, and
     # only the points within its reach of such a pose.

@@ -456,15 +456,14 @@ class ToolGraspPlanner:
     ) -> FloatArray:
         """The joints from ``q_start`` to the pregrasp as the driver moves them: on the
         curve that runs on into the descent where the plan passes the pregrasp."""
+        # Every 0.005 rad: the TCP moves under 1 cm between samples, less than the
+        # gripper's envelope is deep (4 cm with the margin).
         q = np.vstack([q_start, pre.q_rad])
         if self.config.pass_pregrasp:
             line = np.vstack([pre.q_rad[-1:], down.q_rad])
-            # Sampled every 5 ms: the TCP moves under 1 cm between samples, less than
-            # the gripper's envelope is deep (4 cm with the margin).
-            move = time_through(q, line, self._seg_limits(pre), self._seg_limits(down),
-                                MOVE_TIMING_STEP_S / 10)  # fmt: skip
-            if move is not None:
-                return through_geometry(move, step_rad=0.005, to_join=True)
+            way = self._through_curve(q, line, pre, down, step_rad=0.005, to_join=True)
+            if way is not None:
+                return way
         return path_geometry(q, step_rad=0.005, free=True, limits=self._seg_limits(pre))
 
     def _seg_limits(self, seg: PlannedSegment) -> MotionLimits:
@@ -477,14 +476,21 @@ class ToolGraspPlanner:
         )
 
     def _through_curve(
-        self, q_free: FloatArray, q_line: FloatArray, free: PlannedSegment, line: PlannedSegment
+        self,
+        q_free: FloatArray,
+        q_line: FloatArray,
+        free: PlannedSegment,
+        line: PlannedSegment,
+        step_rad: float = 0.05,
+        to_join: bool = False,
     ) -> FloatArray | None:
-        """The joints along the free move into the line as one motion, None where it
-        cannot be timed so (the driver then stops at the join, as ``path_geometry``)."""
+        """The joints along the free move into the line as one motion (``to_join``: up
+        to the join only), None where it cannot be timed so (the driver then stops at
+        the join, as ``path_geometry``)."""
         move = time_through(
             q_free, q_line, self._seg_limits(free), self._seg_limits(line), MOVE_TIMING_STEP_S / 10
         )
-        return None if move is None else through_geometry(move, step_rad=0.05)
+        return None if move is None else through_geometry(move, step_rad, to_join)
 
     @staticmethod
     def _object_frame(target: ToolTarget) -> tuple[FloatArray, FloatArray]:
