@@ -291,11 +291,20 @@ class _Host:
         # and the robots put back (their gripper kept power over the restart).
         self._restored_grip: dict[str, dict[int, float]] = {}
         self._restored: set[str] = set()
+        self.scene_draw = 0
 
     def open(self) -> HostAddresses:
         from drivers.sim.camera import SimCamera, SimCameraConfig
         from drivers.sim.layout import default_log_cell, default_tool_cell
-        from drivers.sim.scenes import build_scene, default_config, generate_scene
+        from drivers.sim.scenes import (
+            SCENE_DRAWS_MAX,
+            as_client,
+            build_scene,
+            default_config,
+            generate_scene,
+            rest_poses,
+            tools_off_bed,
+        )
         from drivers.sim.world import SimWorld, WorldConfig
 
         cfg = self.cfg
@@ -313,8 +322,20 @@ class _Host:
             else replace(scfg, logs=(n, n))
         )
         spec = generate_scene(cfg.cell, cfg.scenario, cfg.seed, scfg)
-        with self.world.lock:
-            self.bodies = build_scene(self.world.client, spec)
+        for draw in range(1, SCENE_DRAWS_MAX + 1):
+            with self.world.lock:
+                self.bodies = build_scene(self.world.client, spec)
+                poses = rest_poses(self.world.client, self.bodies)
+            off = tools_off_bed(scfg, spec, poses) if cfg.cell == "tools" else ()
+            if not off or draw == SCENE_DRAWS_MAX:
+                break
+            log.info("scene_redrawn", seed=cfg.seed, draw=draw, off_bed=list(off))
+            with self.world.lock:
+                c = as_client(self.world.client)
+                for body in self.bodies.values():
+                    c.removeBody(body)
+            spec = generate_scene(cfg.cell, cfg.scenario, cfg.seed, scfg, draw=draw)
+        self.scene_draw = int(spec.extras.get("draw", 0))  # type: ignore[call-overload]
         self.labels = {o.instance_id: o.class_name for o in spec.objects}
         cam_cfg = SimCameraConfig(
             width_px=cfg.camera_width_px,
@@ -614,6 +635,7 @@ class _Host:
             "held": {r: inst_of_body.get(b) if b is not None else None for r, b in held.items()},
             "hold_events": events,
             "sim_time_s": self.world.sim_time_s,
+            "scene_draw": self.scene_draw,  # 0: the seed's scene; k: its k-th redraw
         }
 
     # -- spindle -------------------------------------------------------------------------

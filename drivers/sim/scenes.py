@@ -369,16 +369,20 @@ def generate_scene(
     ballast: Ballast | None = None,
     lighting: Lighting | None = None,
     log_factory: LogFactory | None = None,
+    draw: int = 0,
 ) -> SceneSpec:
     """The scene spec of ``cell`` ("tools" or "logs"), ``scenario`` and ``seed``.
 
     Ballast and lighting are drawn from the seed unless given. For logs, scenario A lays
     them apart and B touching. ``log_factory(seed)`` makes logs (default:
-    ``drivers.sim.logs.generate_log``).
+    ``drivers.sim.logs.generate_log``). ``draw`` > 0 is the seed's next scene, drawn
+    when the last one's drop left a tool off the bed (``tools_off_bed``); draw 0 is the
+    seed's scene as it always was.
     """
     cfg = config if config is not None else default_config(cell)
     sc = Scenario(scenario) if isinstance(scenario, str) else scenario
-    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 4242, 0 if cell == "tools" else 1])
+    key = [int(seed) & 0xFFFFFFFF, 4242, 0 if cell == "tools" else 1]
+    rng = np.random.default_rng([*key, int(draw)] if draw else key)
     drawn_ballast = list(Ballast)[int(rng.integers(len(Ballast)))]
     if ballast is not None:
         ballast_c = ballast
@@ -470,6 +474,7 @@ def generate_scene(
         settle_steps=cfg.settle_steps,
         ground_friction=cfg.ground_friction,
         logs_touching=touching,
+        extras={"draw": int(draw)} if draw else {},
     )
     log.debug("scene_generated", cell=cell, scenario=sc.value, seed=seed, n_objects=len(objects))
     return spec
@@ -812,6 +817,34 @@ def rest_poses(client: Any, bodies: Mapping[int, int]) -> dict[int, NDArray[np.f
     return {i: body_pose(c, b) for i, b in bodies.items() if i != GROUND_INSTANCE_ID}
 
 
+# A settled tool's centre may lie this far outside the bed's drop area (scenario A keeps
+# whole footprints within it).
+BED_MARGIN_M = 0.05
+SCENE_DRAWS_MAX = 8
+
+
+def tools_off_bed(
+    cfg: SceneConfig, spec: SceneSpec, poses: Mapping[int, NDArray[np.float64]]
+) -> tuple[int, ...]:
+    """The tools of a settled scene that came to rest off the bed: centre outside the
+    drop area grown by ``BED_MARGIN_M``, or under the ground (off its edge). A heap's
+    drop can throw a tool onto the robot's table or out of the camera's view (B47 scene
+    18301: a screwdriver at x 0.06 m, beside the arm's base), where a real cell's bed
+    tray would have kept it; such a scene is not a scene of tools on the bed."""
+    cx, cy = cfg.workspace_centre_m
+    hx = cfg.workspace_size_m[0] / 2 + BED_MARGIN_M
+    hy = cfg.workspace_size_m[1] / 2 + BED_MARGIN_M
+    off = []
+    for o in spec.objects:
+        T = poses.get(o.instance_id)
+        if o.kind is not ObjectKind.TOOL or T is None:
+            continue
+        x, y, z = (float(v) for v in np.asarray(T)[:3, 3])
+        if abs(x - cx) > hx or abs(y - cy) > hy or z < cfg.ground_z_m - 0.05:
+            off.append(o.instance_id)
+    return tuple(off)
+
+
 def with_rest_poses(spec: SceneSpec, poses: Mapping[int, NDArray[np.float64]]) -> SceneSpec:
     """The spec with its objects at ``poses`` and no settling: rebuilds without physics."""
 
@@ -832,8 +865,10 @@ def class_of_instance(spec: SceneSpec) -> dict[int, int]:
 
 
 __all__ = [
+    "BED_MARGIN_M",
     "CLASS_IDS",
     "GROUND_INSTANCE_ID",
+    "SCENE_DRAWS_MAX",
     "STONE_INSTANCE_BASE",
     "Ballast",
     "Lighting",
@@ -848,5 +883,6 @@ __all__ = [
     "default_config",
     "generate_scene",
     "rest_poses",
+    "tools_off_bed",
     "with_rest_poses",
 ]

@@ -86,6 +86,26 @@ def test_host_starts_emulators_and_leaves_nothing_behind() -> None:
     assert not host.alive
 
 
+def test_a_heap_whose_drop_throws_a_tool_off_the_bed_is_drawn_again() -> None:
+    """Seed 18301's six-tool heap throws a screwdriver beside the arm's base: the host
+    draws the seed's next scene, says so in the world state, and every tool lies on the
+    bed."""
+    from drivers.sim.scenes import default_config, generate_scene, tools_off_bed
+
+    host = SimHost(SimHostConfig("tools", scenario="B", seed=18301, n_objects=6))
+    host.start()
+    try:
+        state = host.request("world_state")
+    finally:
+        host.stop()
+    assert state["scene_draw"] >= 1
+    cfg = default_config("tools")
+    spec = generate_scene("tools", "B", 18301, replace(cfg, tools_b=(6, 6)),
+                          draw=state["scene_draw"])  # fmt: skip
+    poses = {int(k): np.asarray(v) for k, v in state["poses"].items()}
+    assert tools_off_bed(cfg, spec, poses) == ()
+
+
 def test_host_ends_when_the_controller_is_killed(tmp_path: Path) -> None:
     """A SIGKILLed controller leaves no host process and no pty directory behind."""
     script = textwrap.dedent(

@@ -27,6 +27,8 @@ from drivers.sim.scenes import (
     footprint_corners,
     footprint_gap_m,
     generate_scene,
+    rest_poses,
+    tools_off_bed,
 )
 from drivers.sim.tools import generate_tool
 
@@ -276,3 +278,33 @@ def test_clutter_lies_off_the_tools_and_counts_as_a_distractor() -> None:
                 xy = d.T_base_obj[:2, 3]
                 assert all(footprint_gap_m(np.array([xy]), fp) > 0.05 for fp in fps)
     assert kinds == {"twig", "bolt", "scrap"}
+
+
+def test_a_tool_off_the_bed_is_named_and_the_seed_draws_its_next_scene() -> None:
+    """``tools_off_bed`` names a tool whose centre left the bed's drop area (beside the
+    arm's base, or under the ground); draw 0 is the seed's scene as before and a redraw
+    another heap, whose drop here keeps every tool on the bed."""
+    cfg = replace(SceneConfig(), tools_b=(6, 6))
+    spec = generate_scene("tools", "B", 18301, cfg)
+    assert generate_scene("tools", "B", 18301, cfg, draw=0).objects[0].seed == spec.objects[0].seed
+    assert "draw" not in spec.extras
+    poses = {o.instance_id: np.array(o.T_base_obj) for o in spec.objects}
+    assert tools_off_bed(cfg, spec, poses) == ()
+    first, second = spec.objects[0].instance_id, spec.objects[1].instance_id
+    poses[first][:3, 3] = (0.06, 0.1, 0.01)  # on the robot's table
+    poses[second][:3, 3] = (0.5, 0.0, -0.4)  # fell off the ground's edge
+    assert tools_off_bed(cfg, spec, poses) == (first, second)
+    cid = int(pb.connect(pb.DIRECT))
+    try:
+        settled = rest_poses(cid, build_scene(cid, spec))
+    finally:
+        pb.disconnect(physicsClientId=cid)
+    assert tools_off_bed(cfg, spec, settled)  # this seed's drop throws one off
+    again = generate_scene("tools", "B", 18301, cfg, draw=1)
+    assert again.extras["draw"] == 1
+    assert again.objects[0].seed != spec.objects[0].seed
+    cid = int(pb.connect(pb.DIRECT))
+    try:
+        assert tools_off_bed(cfg, again, rest_poses(cid, build_scene(cid, again))) == ()
+    finally:
+        pb.disconnect(physicsClientId=cid)
