@@ -48,6 +48,10 @@ class RunSection:
     # The jaws open to the grasp's width while the arm approaches the tool, not after it
     # has arrived (the descent into the heap still begins only with them open).
     open_while_approaching: bool = False
+    # The tool cell picks a tool the detector scored under this only when no tool scored
+    # at or over it has a clear grasp (0: score only breaks ties). In a heap a low score
+    # is an unsure class: the look after its neighbours have gone sees it more clearly.
+    sure_score: float = field(default=0.0, metadata={"min": 0.0, "max": 1.0})
     # Every command's default run directory (``controller.cliutil``): run, status, estop,
     # jobs, tail, selfcheck, plan logs, calibrate.
     run_dir: Path = Path("runs/default")

@@ -348,6 +348,7 @@ def tool_services(
         perceive_while_carrying=cfg.run.perceive_while_carrying,
         perceive_timeout_s=cfg.timeout_for("Perceive"),
         open_while_approaching=cfg.run.open_while_approaching,
+        sure_score=cfg.run.sure_score,
     )
 
 

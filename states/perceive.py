@@ -144,12 +144,23 @@ def match_target(
     return best
 
 
-def pick_order(targets: tuple[Target, ...]) -> list[Target]:
-    """Targets in picking order: those nothing lies on first (top first), then the
-    highest, then the most confident."""
+def pick_order(targets: tuple[Target, ...], sure_score: float = 0.0) -> list[Target]:
+    """Targets in picking order: those nothing lies on first (top first), then those the
+    detector scored at least ``sure_score``, then the highest, then the most confident.
+
+    A low score in a heap is mostly an unsure class, and a tool picked under the wrong
+    class goes to the wrong bin: in the model benches B33-B47, 7 of the 45 picks scored
+    under 0.5 were of a tool of another class, against 10 of the 388 scored higher. Left
+    for later, such a tool is seen again with fewer neighbours round it."""
     return sorted(
         targets,
-        key=lambda t: (bool(t.seen.under), -round(float(t.p_base_m[2]), 3), -t.score, t.key),
+        key=lambda t: (
+            bool(t.seen.under),
+            t.score < sure_score,
+            -round(float(t.p_base_m[2]), 3),
+            -t.score,
+            t.key,
+        ),
     )
 
 
@@ -245,7 +256,7 @@ class Perceive(State):
                 self.log.warning("objects_left", count=len(percept.targets), objects=left)
                 return Outcome(Event.OBJECTS_LEFT)
             return Outcome(Event.SCENE_EMPTY)
-        for target in pick_order(todo):
+        for target in pick_order(todo, svc.sure_score):
             why = self._waits(ctx, target)
             if why:
                 self.log.info("target_waits", target=_name(target), why=why)

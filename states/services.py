@@ -413,3 +413,6 @@ class Services:
     perceive_timeout_s: float = 10.0  # such a look's own limit (the Perceive state's)
     # Open the jaws to the grasp's width during the approach (``states.approach``).
     open_while_approaching: bool = False
+    # A target scored under this is picked only when none scored at or over it can be
+    # (``states.perceive.pick_order``).
+    sure_score: float = 0.0

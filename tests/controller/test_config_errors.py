@@ -29,6 +29,7 @@ CASES: list[tuple[str, str, str]] = [
     ),
     ("unknown_key", GOOD.replace("[run]\n", "[run]\nmax_speed = 3\n"), "run.max_speed"),
     ("no_detector_threads", GOOD + "\n[perception]\nthreads = 0\n", "perception.threads"),
+    ("sure_score_over_one", GOOD.replace("[run]\n", "[run]\nsure_score = 1.5\n"), "run.sure_score"),
     ("unknown_section", GOOD + "\n[robot_arm]\nx = 1\n", "robot_arm"),
     ("bad_toml", GOOD.replace("[run]", "[run"), "not valid TOML"),
     ("negative_timeout", GOOD.replace("default = 5.0", "default = -1.0"), "timeouts_s.default"),

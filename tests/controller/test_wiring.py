@@ -56,3 +56,22 @@ def test_a_configured_onnx_file_must_exist_and_match_the_weights(tmp_path: Path)
         load_detector(cfg, tmp_path / "run")
     cfg = _config(tmp_path, f'runtime = "onnx"\nonnx = "{other}"\n')  # no .pt to check against
     assert isinstance(load_detector(cfg, tmp_path / "run").backend, OnnxBackend)
+
+
+def test_the_shipped_tool_config_leaves_unsure_tools_for_later() -> None:
+    """``config/tool_sorting.toml``'s ``sure_score`` reaches the services; a config
+    without it keeps the score a tie-break only."""
+    from types import SimpleNamespace
+    from typing import Any
+
+    from controller.wiring import tool_services
+
+    devices: Any = SimpleNamespace(arms={"picker": None}, grippers={"finray": None})
+    perception: Any = object()
+    root = Path(__file__).resolve().parents[2]
+    shipped = tool_services(load_config(root / "config/tool_sorting.toml"), devices, perception,
+                            None, None)  # type: ignore[arg-type]  # fmt: skip
+    assert shipped.sure_score == 0.5
+    plain = tool_services(load_config(root / "config/log_milling.toml"), devices, perception,
+                          None, None)  # type: ignore[arg-type]  # fmt: skip
+    assert plain.sure_score == 0.0

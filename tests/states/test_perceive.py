@@ -21,10 +21,17 @@ from states.services import JobStatus, Percept, RecoveryPolicy, Seen, Target
 from states.table import Event
 
 
-def tool(key: str, label: str, z_m: float, under: tuple[str, ...] = (), x_m: float = 0.5) -> Target:
+def tool(
+    key: str,
+    label: str,
+    z_m: float,
+    under: tuple[str, ...] = (),
+    x_m: float = 0.5,
+    score: float = 0.9,
+) -> Target:
     T = np.eye(4)
     T[:3, 3] = (x_m, 0.0, z_m)
-    return Target(key, label, 0.9, T, (0.2, 0.03, 0.02), Seen(under=under))
+    return Target(key, label, score, T, (0.2, 0.03, 0.02), Seen(under=under))
 
 
 class _Perception:
@@ -62,12 +69,15 @@ def book(tmp_path: Path) -> Iterator[JobBook]:
 
 
 def ctx(
-    book: JobBook, perception: _Perception, blocked: dict[str, str] | None = None
+    book: JobBook,
+    perception: _Perception,
+    blocked: dict[str, str] | None = None,
+    sure_score: float = 0.0,
 ) -> StepContext:
     policy = RecoveryPolicy(dict.fromkeys(FaultCause, RecoveryAction.RETRY_PERCEIVE), 3, "skip_job")
     services: Any = SimpleNamespace(
         perception=perception, planner=_Planner(blocked or {}), jobs=book, policy=policy,
-        max_jobs=None,
+        max_jobs=None, sure_score=sure_score,
     )  # fmt: skip
     return StepContext("tools", services, RunState(), time.monotonic() + 5.0)
 
@@ -78,6 +88,31 @@ def test_pick_order_takes_what_nothing_lies_on_first_then_the_highest() -> None:
     b = tool("b", "pliers", 0.01)
     c = tool("c", "hammer", 0.03)
     assert [t.key for t in pick_order((a, b, c))] == ["c", "b", "a"]
+
+
+def test_pick_order_leaves_an_unsure_class_for_later_but_not_under_a_covered_one() -> None:
+    """Under ``sure_score`` a free tool comes after the surer free ones, however high it
+    lies, and still before any tool something lies on; at 0 the score only breaks ties."""
+    high_unsure = tool("a", "screwdriver", 0.06, score=0.41)
+    low_sure = tool("b", "wrench", 0.01, score=0.82)
+    covered = tool("c", "hammer", 0.03, under=("screwdriver a",), score=0.95)
+    order = pick_order((high_unsure, low_sure, covered), sure_score=0.5)
+    assert [t.key for t in order] == ["b", "a", "c"]
+    assert [t.key for t in pick_order((high_unsure, low_sure, covered))] == ["a", "b", "c"]
+
+
+def test_an_unsure_tool_is_taken_once_no_surer_one_has_a_clear_grasp(book: JobBook) -> None:
+    """The sure tool's jaws are blocked: the unsure one is bound, not a stop."""
+    targets = (tool("a", "pliers", 0.05, score=0.35), tool("b", "drill", 0.01, score=0.9))
+    c = ctx(book, _Perception(targets), sure_score=0.5)
+    assert Perceive().on_enter(c).event == Event.TARGET_FOUND
+    assert c.run.target is not None
+    assert c.run.target.key == "b"
+    c = ctx(book, _Perception(targets), {"b": "finger_path: pliers a (40 points)"}, 0.5)
+    book.finish(book.active().id, JobStatus.DONE, 1.0, "", "")  # type: ignore[union-attr]
+    assert Perceive().on_enter(c).event == Event.TARGET_FOUND
+    assert c.run.target is not None
+    assert c.run.target.key == "a"
 
 
 def test_a_tool_whose_jaws_would_meet_a_neighbour_waits_for_one_that_is_clear(
