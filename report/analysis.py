@@ -776,6 +776,9 @@ def bench_measured(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     ok = trials = 0
     tct_all: list[float] = []
     tools_cmds: list[str] = []
+    # Several benches of one scenario are pooled (successes over trials, every trial's
+    # time), never the last one alone: a row is all the runs it names.
+    by_scen: dict[str, tuple[int, int, list[float], list[str], bool]] = {}
     for r in results:
         cmd = f"`{r.get('command') or 'cellctl bench cell'}`"
         if r.get("cell") == "tools" and r.get("trials"):
@@ -783,10 +786,11 @@ def bench_measured(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             # Paper 001's sense (target chosen to release over the bin, no hold); a bench
             # from before bench.timing has none: no number rather than another sense.
             tct = [float(x) for x in r.get("tct_paper_s") or []]
-            measured[f"tools_success_{sc}"] = r.get("success_rate")
-            measured[f"tools_tct_{sc}_s"] = statistics.fmean(tct) if tct else None
-            commands[f"tools_success_{sc}"] = commands[f"tools_tct_{sc}_s"] = cmd
-            ok += round(float(r["success_rate"]) * int(r["trials"]))
+            n_ok = round(float(r["success_rate"]) * int(r["trials"]))
+            s_ok, s_n, s_tct, s_cmds, timed = by_scen.get(sc, (0, 0, [], [], True))
+            by_scen[sc] = (s_ok + n_ok, s_n + int(r["trials"]), s_tct + tct, [*s_cmds, cmd],
+                           timed and bool(tct))  # fmt: skip
+            ok += n_ok
             trials += int(r["trials"])
             tct_all += tct
             tools_cmds.append(cmd)
@@ -801,6 +805,10 @@ def bench_measured(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             err = r.get("joint_error_max_mm")
             measured["logs_joint_fit_m"] = None if err is None else float(err) * 1e-3
             commands["logs_joint_fit_m"] = cmd
+    for sc, (s_ok, s_n, s_tct, s_cmds, timed) in by_scen.items():
+        measured[f"tools_success_{sc}"] = s_ok / s_n
+        measured[f"tools_tct_{sc}_s"] = statistics.fmean(s_tct) if timed and s_tct else None
+        commands[f"tools_success_{sc}"] = commands[f"tools_tct_{sc}_s"] = " + ".join(s_cmds)
     if trials:
         measured["tools_success_overall"] = ok / trials
         measured["tools_tct_all_s"] = statistics.fmean(tct_all) if tct_all else None

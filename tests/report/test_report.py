@@ -354,8 +354,9 @@ def test_run_level_scenario_splits_the_completion_times(tools_run: CellRun, tmp_
 
 def test_bench_results_fill_the_table_with_their_own_commands(tmp_path: Path) -> None:
     """`bench cell` results give the success, TCT and log rows, each with the command
-    that produced it; overall success weighs the scenarios by their trials; the README
-    block between the markers is replaced and nothing else."""
+    that produced it; overall success weighs the scenarios by their trials, and two
+    benches of one scenario are pooled into its row; the README block between the
+    markers is replaced and nothing else."""
     from controller.commands_report import BEGIN, END, replace_results_block
     from report.analysis import bench_measured, readme_results_table
 
@@ -401,6 +402,15 @@ def test_bench_results_fill_the_table_with_their_own_commands(tmp_path: Path) ->
     with pytest.raises(ValueError, match="results:begin"):
         replace_results_block(tmp_path / "bare.md", table)
     # One cell's bench updates its rows; the other cell's rows keep their numbers.
+    # Two benches of one scenario are one row: pooled, both commands named.
+    b2 = {**b, "trials": 50, "success_rate": 0.4, "command": "cellctl bench cell --seed 9"}
+    b["tct_paper_s"], b2["tct_paper_s"] = [4.0], [6.0, 8.0]
+    pooled = bench_measured([a, b, b2])
+    assert pooled["measured"]["tools_success_B"] == pytest.approx(30 / 100)
+    assert pooled["measured"]["tools_tct_B_s"] == pytest.approx(6.0)
+    assert pooled["commands"]["tools_success_B"] == (
+        "`cellctl bench cell --cell tools --scenario B` + `cellctl bench cell --seed 9`"
+    )
     tools_only = readme_results_table([bench_measured([a])])
     replace_results_block(readme, tools_only, keep_unmeasured=True)
     text = readme.read_text(encoding="utf-8")
