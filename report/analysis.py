@@ -767,6 +767,18 @@ def _fmt(v: float | None, unit: str) -> str:
     return f"{v:.2f} s" if v >= 0.1 else f"{1e3 * v:.1f} ms"
 
 
+def _successes(bench: Mapping[str, Any]) -> int:
+    """A tool bench's successful trials."""
+    return round(float(bench["success_rate"]) * int(bench["trials"]))
+
+
+def _paper_tct(bench: Mapping[str, Any]) -> list[float]:
+    """A tool bench's task times in paper 001's sense (target chosen to release over the
+    bin, no hold); a bench from before ``bench.timing`` has none: no number rather than
+    another sense."""
+    return [float(x) for x in bench.get("tct_paper_s") or []]
+
+
 def bench_measured(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """A summary-like ``{"measured", "commands"}`` from ``cellctl bench cell`` results
     (their ``bench.json``): success per scenario and overall, mean TCT, the log cell's
@@ -778,21 +790,14 @@ def bench_measured(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     tools_cmds: list[str] = []
     # Several benches of one scenario are pooled (successes over trials, every trial's
     # time), never the last one alone: a row is all the runs it names.
-    by_scen: dict[str, tuple[int, int, list[float], list[str], bool]] = {}
+    by_scen: dict[str, list[Mapping[str, Any]]] = {}
     for r in results:
         cmd = f"`{r.get('command') or 'cellctl bench cell'}`"
         if r.get("cell") == "tools" and r.get("trials"):
-            sc = str(r.get("scenario"))
-            # Paper 001's sense (target chosen to release over the bin, no hold); a bench
-            # from before bench.timing has none: no number rather than another sense.
-            tct = [float(x) for x in r.get("tct_paper_s") or []]
-            n_ok = round(float(r["success_rate"]) * int(r["trials"]))
-            s_ok, s_n, s_tct, s_cmds, timed = by_scen.get(sc, (0, 0, [], [], True))
-            by_scen[sc] = (s_ok + n_ok, s_n + int(r["trials"]), s_tct + tct, [*s_cmds, cmd],
-                           timed and bool(tct))  # fmt: skip
-            ok += n_ok
+            by_scen.setdefault(str(r.get("scenario")), []).append(r)
+            ok += _successes(r)
             trials += int(r["trials"])
-            tct_all += tct
+            tct_all += _paper_tct(r)
             tools_cmds.append(cmd)
         elif r.get("cell") == "logs" and r.get("logs"):
             for key, field_name in (
@@ -805,10 +810,16 @@ def bench_measured(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             err = r.get("joint_error_max_mm")
             measured["logs_joint_fit_m"] = None if err is None else float(err) * 1e-3
             commands["logs_joint_fit_m"] = cmd
-    for sc, (s_ok, s_n, s_tct, s_cmds, timed) in by_scen.items():
-        measured[f"tools_success_{sc}"] = s_ok / s_n
-        measured[f"tools_tct_{sc}_s"] = statistics.fmean(s_tct) if timed and s_tct else None
-        commands[f"tools_success_{sc}"] = commands[f"tools_tct_{sc}_s"] = " + ".join(s_cmds)
+    for sc, runs in by_scen.items():
+        tct = [t for r in runs for t in _paper_tct(r)]
+        timed = all(_paper_tct(r) for r in runs)
+        measured[f"tools_success_{sc}"] = sum(map(_successes, runs)) / sum(
+            int(r["trials"]) for r in runs
+        )
+        measured[f"tools_tct_{sc}_s"] = statistics.fmean(tct) if timed else None
+        commands[f"tools_success_{sc}"] = commands[f"tools_tct_{sc}_s"] = " + ".join(
+            f"`{r.get('command') or 'cellctl bench cell'}`" for r in runs
+        )
     if trials:
         measured["tools_success_overall"] = ok / trials
         measured["tools_tct_all_s"] = statistics.fmean(tct_all) if tct_all else None

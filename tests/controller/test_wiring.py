@@ -5,6 +5,8 @@ mismatched file is an error that names it."""
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import pytest
 import torch
@@ -12,7 +14,7 @@ from conftest import cell_toml
 
 from common.errors import ConfigError, PerceptionError
 from controller.config import CellConfig, load_config
-from controller.wiring import load_detector
+from controller.wiring import load_detector, tool_services
 from perception.infer import WeightsMeta, save_weights
 from perception.model import build_model
 from perception.onnxrt import OnnxBackend, export_onnx
@@ -58,20 +60,13 @@ def test_a_configured_onnx_file_must_exist_and_match_the_weights(tmp_path: Path)
     assert isinstance(load_detector(cfg, tmp_path / "run").backend, OnnxBackend)
 
 
-def test_the_shipped_tool_config_leaves_unsure_tools_for_later() -> None:
+def test_the_shipped_tool_config_leaves_unsure_tools_for_later(tmp_path: Path) -> None:
     """``config/tool_sorting.toml``'s ``sure_score`` reaches the services; a config
     without it keeps the score a tie-break only."""
-    from types import SimpleNamespace
-    from typing import Any
-
-    from controller.wiring import tool_services
-
     devices: Any = SimpleNamespace(arms={"picker": None}, grippers={"finray": None})
     perception: Any = object()
-    root = Path(__file__).resolve().parents[2]
-    shipped = tool_services(load_config(root / "config/tool_sorting.toml"), devices, perception,
-                            None, None)  # type: ignore[arg-type]  # fmt: skip
+    shipped_cfg = load_config(Path(__file__).resolve().parents[2] / "config/tool_sorting.toml")
+    shipped = tool_services(shipped_cfg, devices, perception, None, None)  # type: ignore[arg-type]
     assert shipped.sure_score == 0.5
-    plain = tool_services(load_config(root / "config/log_milling.toml"), devices, perception,
-                          None, None)  # type: ignore[arg-type]  # fmt: skip
+    plain = tool_services(_config(tmp_path, ""), devices, perception, None, None)  # type: ignore[arg-type]
     assert plain.sure_score == 0.0
