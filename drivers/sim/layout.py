@@ -79,6 +79,24 @@ class BinSpec:
     size_m: Vec3 = (0.26, 0.20, 0.12)
     pose: Pose = Pose()
     wall_m: float = 0.008
+    # A solid base under the floor: the bin's stand. A thin tool dropped in falls ~9 mm a
+    # physics step (1/240 s) where it meets the floor, and passes through an 8 mm floor
+    # now and then: 13 of 3,000 wrenches dropped from the release height, none through
+    # 48 mm (B22gt, B31, B39, B46 and B49gt each had a delivered wrench under its bin).
+    base_m: float = 0.04
+
+    def parts(self) -> tuple[tuple[str, Vec3, Vec3], ...]:
+        """The bin's boxes: (name, full extents, centre) in its frame (floor centre at the
+        origin, the floor's top at ``wall_m``, the base under it)."""
+        x, y, z = self.size_m
+        w, b = self.wall_m, self.base_m
+        return (
+            ("floor", (x, y, w + b), (0.0, 0.0, (w - b) / 2)),
+            ("wall_xm", (w, y, z), (-(x - w) / 2, 0.0, z / 2)),
+            ("wall_xp", (w, y, z), ((x - w) / 2, 0.0, z / 2)),
+            ("wall_ym", (x, w, z), (0.0, -(y - w) / 2, z / 2)),
+            ("wall_yp", (x, w, z), (0.0, (y - w) / 2, z / 2)),
+        )
 
     def drop_point_m(self) -> Vec3:
         """A point above the bin's middle to release a tool at."""

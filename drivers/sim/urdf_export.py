@@ -158,19 +158,8 @@ def _fixed(name: str, parent: str, pose: Pose | NDArray[np.float64]) -> str:
 
 
 def _bin_parts(b: BinSpec) -> list[tuple[str, tuple[float, float, float], NDArray[np.float64]]]:
-    x, y, z = b.size_m
-    w = b.wall_m
-    parts = [
-        ("floor", (x, y, w), (0.0, 0.0, w / 2)),
-        ("wall_xm", (w, y, z), (-(x - w) / 2, 0.0, z / 2)),
-        ("wall_xp", (w, y, z), ((x - w) / 2, 0.0, z / 2)),
-        ("wall_ym", (x, w, z), (0.0, -(y - w) / 2, z / 2)),
-        ("wall_yp", (x, w, z), (0.0, (y - w) / 2, z / 2)),
-    ]
-    out = []
-    for part, size, xyz in parts:
-        out.append((f"bin_{b.class_name}_{part}", size, b.pose.matrix() @ Pose(xyz).matrix()))
-    return out
+    return [(f"bin_{b.class_name}_{part}", size, b.pose.matrix() @ Pose(xyz).matrix())
+            for part, size, xyz in b.parts()]  # fmt: skip
 
 
 def cell_urdf(layout: ToolCellLayout | LogCellLayout, out: Path) -> tuple[str, list[Path]]:

@@ -292,16 +292,14 @@ class SimWorld:
 
     def _bin(self, spec: BinSpec) -> int:
         c = self.client
-        x, y, z = spec.size_m
-        w = spec.wall_m
-        halves = [[x / 2, y / 2, w / 2], [w / 2, y / 2, z / 2], [w / 2, y / 2, z / 2],
-                  [x / 2, w / 2, z / 2], [x / 2, w / 2, z / 2]]  # fmt: skip
-        pos = [[0, 0, w / 2], [-(x - w) / 2, 0, z / 2], [(x - w) / 2, 0, z / 2],
-               [0, -(y - w) / 2, z / 2], [0, (y - w) / 2, z / 2]]  # fmt: skip
-        kinds = [pb.GEOM_BOX] * 5
+        parts = spec.parts()
+        halves = [[v / 2 for v in size] for _, size, _ in parts]
+        pos = [list(centre) for _, _, centre in parts]
+        kinds = [pb.GEOM_BOX] * len(parts)
         col = c.createCollisionShapeArray(kinds, halfExtents=halves, collisionFramePositions=pos)
+        rgba = [[0.15, 0.35, 0.65, 1.0]] * len(parts)
         vis = c.createVisualShapeArray(kinds, halfExtents=halves, visualFramePositions=pos,
-                                       rgbaColors=[[0.15, 0.35, 0.65, 1.0]] * 5)  # fmt: skip
+                                       rgbaColors=rgba)  # fmt: skip
         T = spec.pose.matrix()
         return int(c.createMultiBody(0.0, col, vis, T[:3, 3].tolist(), _quat(T)))
 

@@ -7,11 +7,13 @@ import tomllib
 
 import numpy as np
 import pytest
+import trimesh
 
 from common.errors import ConfigError, DriverError
 from controller.config_loader import load_dataclass
 from drivers.sim.layout import (
     TOOL_CLASSES,
+    BinSpec,
     LogCellLayout,
     Pose,
     ToolCellLayout,
@@ -149,3 +151,23 @@ def test_the_arm_parks_out_of_the_tool_cameras_view() -> None:
     with SimWorld(lay, WorldConfig(real_time=False)) as world:
         assert _arm_corners_in_view(world, PARK_Q_RAD) == 0
         assert _arm_corners_in_view(world, (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)) > 10
+
+
+@pytest.mark.parametrize(("base_m", "through"), [(0.0, True), (BinSpec("wrench").base_m, False)])
+def test_a_thin_tool_dropped_into_a_bin_stays_on_its_floor(base_m: float, through: bool) -> None:
+    """A 5 mm bar falling flat at 2.1 m/s (a drop of 0.22 m, the release height over the
+    floor) moves 9 mm in a physics step: it passes through a bare 8 mm floor (B49gt's
+    wrench under its bin), not through one on the bin's solid base."""
+    spec = BinSpec("wrench", (0.38, 0.14, 0.12), Pose((-0.3, -0.5, 0.0)), base_m=base_m)
+    with SimWorld(ToolCellLayout(bins=(spec,)), WorldConfig(real_time=False)) as world:
+        T = np.eye(4)
+        T[:3, 3] = (-0.3, -0.5, spec.wall_m + 0.004 + 0.0025)  # 4 mm over the floor
+        bar = world.add_object(trimesh.creation.box((0.25, 0.03, 0.005)), 0.3, None, 0.5, T)
+        with world.lock:
+            world.client.resetBaseVelocity(bar, [0.0, 0.0, -2.1], [0.0, 0.0, 0.0])
+        world.step(120)
+        with world.lock:
+            (_, _, z), _ = world.client.getBasePositionAndOrientation(bar)
+    assert (z < 0.0) is through
+    if not through:
+        assert z == pytest.approx(spec.wall_m + 0.0025, abs=2e-3)
