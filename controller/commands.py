@@ -427,7 +427,11 @@ def add_commands(sub: Any) -> None:
     ev.add_argument("--data", required=True, help="data.yaml")
     ev.add_argument("--split", default="test", help="train, val or test")
     ev.add_argument("--imgsz", type=int, default=None, help="input side (default: trained)")
-    ev.add_argument("--flip-tta", action="store_true", help="add the mirrored image's boxes")
+    ev.add_argument(
+        "--flip-tta",
+        action="store_true",
+        help="average each place with the mirrored image (perception.flip_tta)",
+    )
     ev.add_argument(
         "--out", default=None,
         help="folder for the plots and eval_SPLIT.json (default runs/eval/WEIGHTS-SPLIT)",

@@ -97,6 +97,9 @@ class PerceptionSection:
     # computer shares its cores with the simulated hardware in emulation, and a
     # benchmark running N cells at once gives each its share (``bench cell --workers``).
     threads: int = field(default=2, metadata={"min": 1, "max": 64})
+    # The model looks at the mirrored frame too, and each place's box and class scores are
+    # the mean of the two looks (perception.infer.predict_boxes): twice the network time.
+    flip_tta: bool = False
     # "onnx": the same Detector with the network in ONNX Runtime (perception.onnxrt).
     runtime: Literal["torch", "onnx"] = "torch"
     # runtime "onnx" only: a `cellctl export --format onnx` file; unset, the weights are

@@ -167,7 +167,7 @@ def load_detector(cfg: CellConfig, run_dir: Path | None = None) -> Detector:
     if p.runtime == "torch":
         from perception.infer import Detector
 
-        return Detector.load(Path(path), threads=p.threads)
+        return Detector.load(Path(path), threads=p.threads, flip_tta=p.flip_tta)
     from perception.onnxrt import cached_export, file_sha256, load_onnx_detector
 
     if p.onnx is not None:
@@ -178,9 +178,11 @@ def load_detector(cfg: CellConfig, run_dir: Path | None = None) -> Detector:
                 f"(not found: {p.onnx})",
             )  # fmt: skip
         expect = file_sha256(Path(path)) if p.weights is not None else None
-        return load_onnx_detector(Path(p.onnx), threads=p.threads, expect_sha256=expect)
+        return load_onnx_detector(Path(p.onnx), threads=p.threads, expect_sha256=expect,
+                                  flip_tta=p.flip_tta)  # fmt: skip
     cache = (run_dir if run_dir is not None else cfg.run.run_dir) / "onnx"
-    return load_onnx_detector(cached_export(Path(path), cache), threads=p.threads)
+    return load_onnx_detector(cached_export(Path(path), cache), threads=p.threads,
+                              flip_tta=p.flip_tta)  # fmt: skip
 
 
 def perception_source(cfg: CellConfig) -> str:

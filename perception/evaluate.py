@@ -45,7 +45,8 @@ def eval_main(
     """Evaluate a weights file on a split; returns the metrics as a JSON-able dict.
 
     ``imgsz``: the network's input side (default: the one it was trained at);
-    ``flip_tta``: add the mirrored image's boxes (``perception.infer.predict_boxes``).
+    ``flip_tta``: each place averaged with the mirrored image
+    (``perception.infer.predict_boxes``).
 
     PR-curve and confusion-matrix PNGs (and with ``json_out`` the dict as
     ``eval_<split>.json``) go to ``out_dir``: by default beside the weights, or

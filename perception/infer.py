@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from common.errors import PerceptionError
 from perception.assigner import box_iou
 from perception.augment import letterbox
-from perception.model import NUM_MASKS, YOLOModel, build_model
+from perception.model import NUM_MASKS, STRIDES, YOLOModel, build_model
 from perception.roi import ImageRoi, parse_roi
 
 log = structlog.get_logger()
@@ -203,19 +203,50 @@ def batched_nms(
 def predict_boxes(
     model: Backend, x: torch.Tensor, flip_tta: bool = False
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """``model.predict``; with ``flip_tta`` (box-only models) the mirrored batch's boxes,
-    mirrored back, join the candidates before NMS (on the held-out tools set: mAP@0.5
-    0.739 -> 0.741, mAP@0.5:0.95 0.464 -> 0.475, so the cell leaves it off)."""
+    """``model.predict``; with ``flip_tta`` each anchor's box and class scores are the
+    mean of the image's and the mirrored image's at the same place (the mirrored
+    batch's anchors mapped back, its boxes mirrored back). Mask coefficients stay the
+    image's own, for its own prototypes. Needs an input whose width every stride
+    divides (``input_shape_for`` makes one), so that the mirrored grid is the grid."""
     preds, protos = model.predict(x)
-    if not flip_tta or protos is not None:
+    if not flip_tta:
         return preds, protos
     mirrored, _ = model.predict(x.flip(-1))
+    hw = (int(x.shape[-2]), int(x.shape[-1]))
+    m = mirrored[:, :, mirrored_anchor_order(hw, int(preds.shape[2]))]
+    nc = preds.shape[1] - 4 - (NUM_MASKS if protos is not None else 0)
     w = float(x.shape[-1])
-    x1 = w - mirrored[:, 2]
-    x2 = w - mirrored[:, 0]
-    mirrored = mirrored.clone()
-    mirrored[:, 0], mirrored[:, 2] = x1, x2
-    return torch.cat((preds, mirrored), dim=2), None
+    out = preds.clone()
+    out[:, 0] = (preds[:, 0] + w - m[:, 2]) / 2
+    out[:, 2] = (preds[:, 2] + w - m[:, 0]) / 2
+    out[:, 1] = (preds[:, 1] + m[:, 1]) / 2
+    out[:, 3] = (preds[:, 3] + m[:, 3]) / 2
+    out[:, 4 : 4 + nc] = (preds[:, 4 : 4 + nc] + m[:, 4 : 4 + nc]) / 2
+    return out, protos
+
+
+def mirrored_anchor_order(
+    input_hw: tuple[int, int], n_anchors: int, strides: tuple[int, ...] = STRIDES
+) -> torch.Tensor:
+    """For each anchor of an (h, w) input, the index of the anchor at its mirror image
+    (x -> w - x): per stride level a row-major grid of (h / s, w / s) centres, its
+    columns reversed. ``PerceptionError`` when the grids do not hold ``n_anchors``
+    anchors or a stride does not divide the width (the mirror would fall between
+    columns)."""
+    h, w = input_hw
+    order, base = [], 0
+    for s in strides:
+        hs, ws = -(-h // s), -(-w // s)
+        grid = torch.arange(hs * ws).view(hs, ws).flip(-1).reshape(-1)
+        order.append(grid + base)
+        base += hs * ws
+    if base != n_anchors or any(w % s for s in strides):
+        raise PerceptionError(
+            f"flip TTA: a {h}x{w} input at strides {strides} gives {base} anchors and "
+            f"{'a' if any(w % s for s in strides) else 'no'} stride that does not divide its"
+            f" width; the network gave {n_anchors}"
+        )
+    return torch.cat(order)
 
 
 def non_max_suppression(
@@ -338,8 +369,10 @@ class Detector:
         threads: int = 2,
         conf_thr: float = 0.25,
         iou_thr: float = 0.7,
+        flip_tta: bool = False,
     ) -> Detector:
-        """Load a weights file, fuse Conv+BN, and cap torch's CPU threads at ``threads``."""
+        """Load a weights file, fuse Conv+BN, and cap torch's CPU threads at ``threads``;
+        ``flip_tta``: each frame is looked at mirrored too (``predict_boxes``)."""
         if threads > 0:
             torch.set_num_threads(threads)
         model, meta, _ = load_weights(Path(weights_path), device)
@@ -352,8 +385,9 @@ class Detector:
             imgsz_px=meta.imgsz,
             threads=threads,
             runtime="torch",
+            flip_tta=flip_tta,
         )
-        return cls(model, meta, device, conf_thr, iou_thr)
+        return cls(model, meta, device, conf_thr, iou_thr, flip_tta)
 
     @property
     def class_names(self) -> tuple[str, ...]:

@@ -305,18 +305,19 @@ def load_onnx_detector(
     iou_thr: float = 0.7,
     frame_hw_px: tuple[int, int] = FRAME_HW_PX,
     expect_sha256: str | None = None,
+    flip_tta: bool = False,
 ) -> Detector:
     """``Detector`` running a cellctl ``.onnx`` in ONNX Runtime; torch (its letterbox,
-    NMS and masks) keeps ``threads`` threads too."""
+    NMS and masks) keeps ``threads`` threads too. ``flip_tta``: as ``Detector.load``'s."""
     if threads > 0:
         torch.set_num_threads(threads)
     backend = load_onnx_backend(path, threads, frame_hw_px, expect_sha256)
     w = backend.meta.weights
     log.info(
         "detector_loaded", weights=str(path), model=w.model_name, classes=len(w.class_names),
-        imgsz_px=w.imgsz, threads=threads, runtime="onnx",
+        imgsz_px=w.imgsz, threads=threads, runtime="onnx", flip_tta=flip_tta,
     )  # fmt: skip
-    return Detector(backend, w, "cpu", conf_thr, iou_thr)
+    return Detector(backend, w, "cpu", conf_thr, iou_thr, flip_tta)
 
 
 def cached_export(

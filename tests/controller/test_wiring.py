@@ -60,6 +60,17 @@ def test_a_configured_onnx_file_must_exist_and_match_the_weights(tmp_path: Path)
     assert isinstance(load_detector(cfg, tmp_path / "run").backend, OnnxBackend)
 
 
+@pytest.mark.parametrize("runtime", ["torch", "onnx"])
+def test_flip_tta_reaches_the_detector_of_either_runtime(tmp_path: Path, runtime: str) -> None:
+    """``perception.flip_tta`` is the detector's, in torch and in ONNX Runtime; off by
+    default."""
+    w = _weights(tmp_path / "w.pt", 0)
+    on = _config(tmp_path, f'runtime = "{runtime}"\nweights = "{w}"\nflip_tta = true\n')
+    assert load_detector(on, tmp_path / "run").flip_tta
+    off = _config(tmp_path, f'runtime = "{runtime}"\nweights = "{w}"\n')
+    assert not load_detector(off, tmp_path / "run").flip_tta
+
+
 def test_the_shipped_tool_config_leaves_unsure_tools_for_later(tmp_path: Path) -> None:
     """``config/tool_sorting.toml``'s ``sure_score`` reaches the services; a config
     without it keeps the score a tie-break only."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -149,14 +150,15 @@ def test_seg_detector_returns_full_size_masks(tmp_path: Path) -> None:
     """A -seg detector gives one read-only (H, W) bool mask per detection."""
     model = _confident_model("yolov8n-seg", 1)
     path = save_weights(tmp_path / "s.pt", model, _meta("yolov8n-seg", ("log",)))  # type: ignore[arg-type]
-    det = Detector.load(path, threads=1)
-    out = det.detect(np.full((90, 130, 3), 127, np.uint8))
-    assert out
-    for d in out:
-        assert d.mask is not None
-        assert d.mask.shape == (90, 130)
-        assert d.mask.dtype == np.bool_
-        assert not d.mask.flags.writeable
+    for flip_tta in (False, True):  # the mirrored look's grid is the image's (any size)
+        det = Detector.load(path, threads=1, flip_tta=flip_tta)
+        out = det.detect(np.full((90, 130, 3), 127, np.uint8))
+        assert out
+        for d in out:
+            assert d.mask is not None
+            assert d.mask.shape == (90, 130)
+            assert d.mask.dtype == np.bool_
+            assert not d.mask.flags.writeable
 
 
 def test_detect_rejects_wrong_images(tmp_path: Path) -> None:
@@ -205,28 +207,60 @@ def test_masks_in_image_removes_letterbox_padding_and_crops_to_box() -> None:
     assert int(masks[1].sum()) == 8 * 32
 
 
-class _ColumnModel:
-    """A stand-in network: one candidate box (xyxy, input pixels) around the brightest
-    column of each image, class 0 at 0.9."""
+class _GridModel:
+    """A stand-in network on a real anchor grid (strides 8, 16, 32): at each anchor a box
+    one and a half strides wide, off its centre by a quarter stride to the right, and
+    class 0 scored by ``score(x_centres, image)``."""
+
+    def __init__(self, score: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]) -> None:
+        self.score = score
 
     def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, None]:
-        col = x.sum(dim=(1, 2)).argmax(dim=-1).float()  # (b,)
-        boxes = torch.stack([col - 2, torch.zeros_like(col), col + 3, torch.full_like(col, 8)], 1)
-        scores = torch.full((x.shape[0], 1), 0.9)
-        return torch.cat([boxes, scores], 1)[:, :, None], None
+        h, w = x.shape[-2:]
+        cols = []
+        for s in (8, 16, 32):
+            yy, xx = torch.meshgrid(torch.arange(h // s) * s + s / 2,
+                                    torch.arange(w // s) * s + s / 2, indexing="ij")  # fmt: skip
+            cx, cy = xx.reshape(-1), yy.reshape(-1)
+            sc = self.score(cx, x[0])
+            cols.append(torch.stack([cx - s / 2, cy - s / 2, cx + s, cy + s / 2, sc]))
+        return torch.cat(cols, 1)[None], None
 
 
-def test_flip_tta_mirrors_the_mirrored_boxes_back() -> None:
-    """With ``flip_tta`` the candidates are the image's and the mirrored image's, the
-    latter mapped back into the original's pixels: both land on the same column."""
-    from perception.infer import predict_boxes
+def test_flip_tta_averages_each_anchor_with_its_mirror_image() -> None:
+    """With ``flip_tta`` each anchor's box and score are the mean of the image's and the
+    mirrored image's at the same place: a network that favours the left half scores
+    every anchor 0.5 (its bias cancels), and one that reads the image where the anchor
+    is gives what it gives without."""
+    from perception.infer import mirrored_anchor_order, predict_boxes
 
-    x = torch.zeros((1, 3, 16, 64))
-    x[..., 10] = 1.0
-    plain, _ = predict_boxes(_ColumnModel(), x)  # type: ignore[arg-type]
-    both, _ = predict_boxes(_ColumnModel(), x, flip_tta=True)  # type: ignore[arg-type]
-    assert plain.shape == (1, 5, 1)
-    assert both.shape == (1, 5, 2)
-    torch.testing.assert_close(both[0, :4, 0], torch.tensor([8.0, 0.0, 13.0, 8.0]))
-    # The mirrored image's column is 53: its box [51, 56] maps back to [8, 13].
-    torch.testing.assert_close(both[0, :4, 1], torch.tensor([8.0, 0.0, 13.0, 8.0]))
+    x = torch.zeros((1, 3, 64, 128))
+    x[..., 20:30] = 1.0
+    left = _GridModel(lambda cx, img: (cx < img.shape[-1] / 2).float())
+    plain, _ = predict_boxes(left, x)  # type: ignore[arg-type]
+    both, _ = predict_boxes(left, x, flip_tta=True)  # type: ignore[arg-type]
+    assert plain.shape == both.shape == (1, 5, 8 * 16 + 4 * 8 + 2 * 4)
+    assert set(plain[0, 4].tolist()) == {0.0, 1.0}
+    torch.testing.assert_close(both[0, 4], torch.full_like(both[0, 4], 0.5))
+    # The box off its anchor by a quarter stride mirrors to one off by a quarter stride
+    # the other way: the mean is as wide and centred on the anchor.
+    width = plain[0, 2] - plain[0, 0]
+    torch.testing.assert_close(both[0, 2] - both[0, 0], width)
+    torch.testing.assert_close((both[0, 0] + both[0, 2]) / 2,
+                               (plain[0, 0] + plain[0, 2]) / 2 - width / 6)  # fmt: skip
+    torch.testing.assert_close(both[0, [1, 3]], plain[0, [1, 3]])
+    # A network that reads the two pixels round each anchor centre sees, at the mirror
+    # image of an anchor in the mirrored image, what it sees there: nothing changes.
+    local = _GridModel(lambda cx, img: (img[0, 0, cx.long() - 1] + img[0, 0, cx.long()]) / 2)
+    x = torch.zeros((1, 3, 64, 128))
+    x[..., 4:12] = 1.0  # under the anchor centres x = 4, 8 and 12
+    plain, _ = predict_boxes(local, x)  # type: ignore[arg-type]
+    both, _ = predict_boxes(local, x, flip_tta=True)  # type: ignore[arg-type]
+    assert plain[0, 4].max() == 1.0
+    torch.testing.assert_close(both[0, 4], plain[0, 4])
+    order = mirrored_anchor_order((64, 128), both.shape[2])
+    assert sorted(order.tolist()) == list(range(both.shape[2]))
+    assert order[0] == 15  # each level's rows reversed
+    assert order[8 * 16] == 8 * 16 + 7
+    with pytest.raises(PerceptionError, match="flip TTA"):
+        mirrored_anchor_order((64, 100), 1000)
