@@ -47,9 +47,14 @@ def fell_while_carried(job: JobInfo) -> bool:
 
 
 # A tool counts as still lying where it was seen while this share of its last silhouette
-# points has measured relief within STANDS_RADIUS_M (xy) of it.
+# points has measured relief within STANDS_RADIUS_M (xy) of it, standing no more than
+# STANDS_DROP_M lower than the silhouette's plane (half the tool's top over the bed): a
+# pair of pliers lying on the picked drill that rose with it leaves the wrench under it
+# standing where it lay, 13 mm high where the pliers' plane was at 43 mm (B51 scene
+# 19907: the pliers went into the drill bin, and no job said so).
 STANDS_SHARE = 0.3
 STANDS_RADIUS_M = 0.008
+STANDS_DROP_M = 0.02
 
 
 def _still_detected(seen_before: Target, targets: tuple[Target, ...]) -> bool:
@@ -79,20 +84,27 @@ def _seen_again(before: Mapping[str, Target], targets: tuple[Target, ...]) -> se
 
 
 def _still_stands(seen_before: Target, relief_base_m: NDArray[np.float64] | None) -> bool:
-    """Whether the bed's relief now still stands under the points a target was seen at."""
+    """Whether the bed's relief now still stands under the points a target was seen at,
+    and as high: within ``STANDS_DROP_M`` of each point's height (what lay under a tool
+    that left stands lower)."""
     if relief_base_m is None:
         return True
     pts = seen_before.seen.points_base_m
-    xy = np.asarray(pts if pts is not None and len(pts) else [seen_before.p_base_m])[:, :2]
-    relief = np.asarray(relief_base_m, dtype=np.float64).reshape(-1, 3)[:, :2]
+    seen = np.asarray(pts if pts is not None and len(pts) else [seen_before.p_base_m])
+    relief = np.asarray(relief_base_m, dtype=np.float64).reshape(-1, 3)
     if relief.shape[0] == 0:
         return False
     cell = STANDS_RADIUS_M
-    occupied = {(int(i), int(j)) for i, j in np.floor(relief / cell).astype(np.int64)}
-    cells = np.floor(xy / cell).astype(np.int64)
+    top: dict[tuple[int, int], float] = {}  # each xy cell's highest relief
+    for (i, j), z in zip(np.floor(relief[:, :2] / cell).astype(np.int64), relief[:, 2],
+                         strict=True):  # fmt: skip
+        key = (int(i), int(j))
+        top[key] = max(top.get(key, -np.inf), float(z))
+    cells = np.floor(seen[:, :2] / cell).astype(np.int64)
     near = sum(
-        1 for i, j in cells
-        if any((int(i) + di, int(j) + dj) in occupied for di in (-1, 0, 1) for dj in (-1, 0, 1))
+        1 for (i, j), z in zip(cells, seen[:, 2], strict=True)
+        if max(top.get((int(i) + di, int(j) + dj), -np.inf)
+               for di in (-1, 0, 1) for dj in (-1, 0, 1)) >= float(z) - STANDS_DROP_M
     )  # fmt: skip
     return near >= STANDS_SHARE * len(cells)
 

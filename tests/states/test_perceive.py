@@ -277,6 +277,30 @@ def test_with_per_frame_keys_the_relief_decides_whether_a_tool_left_the_bed(
         assert failed == []
 
 
+@pytest.mark.parametrize(("relief_z_m", "booked"), [(0.013, True), (0.035, False)])
+def test_what_stands_under_a_tool_that_left_is_not_the_tool(
+    book: JobBook, relief_z_m: float, booked: bool
+) -> None:
+    """Per-frame keys: a pair of pliers lies on a drill, over a wrench; the cell picks the
+    drill and the next look detects only the wrench. Where the pliers lay, the depth now
+    stands 13 mm high (the wrench), not at the pliers' 45 mm: they left with the drill's
+    pick, and a failed job says so (B51 scene 19907: they went into the drill bin and
+    no job said so). Standing within 2 cm of their height, they are still there, missed
+    in this frame: nothing is booked."""
+    drill = tool("f1d0", "drill", 0.05, x_m=0.40)  # the highest: picked first
+    pliers = tool("f1d1", "pliers", 0.045, x_m=0.60)
+    wrench = tool("f1d2", "wrench", 0.007, x_m=0.80)
+    wrench2 = tool("f2d0", "wrench", 0.007, x_m=0.80)
+    under = _relief_at(pliers) * np.array([1.0, 1.0, relief_z_m / 0.015])
+    after = np.concatenate([_relief_at(wrench2), under])
+    second = _look_pick_look(book, (drill, pliers, wrench), _relief_at(drill, pliers, wrench),
+                             (wrench2,), after)  # fmt: skip
+    assert second.run.target is not None
+    assert second.run.target.key == "f2d0"
+    failed = book.store.by_status(JobStatus.FAILED)
+    assert [j.label for j in failed] == (["pliers"] if booked else [])
+
+
 def test_one_tool_now_is_not_two_seen_before(book: JobBook) -> None:
     """Per-frame keys: the first look sees a drill and two pairs of pliers 3 cm apart;
     the cell picks the drill, which takes the nearer pair along. The next look detects
