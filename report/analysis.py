@@ -459,8 +459,19 @@ def _perception(metrics: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str,
             return flat.get(pre + key, flat.get(key))
 
         keys = ("precision", "recall", "f1", "map50", "map50_95")
-        out.setdefault(kind, {"file": name, **{k: pick(k) for k in keys}})
+        out.setdefault(kind, {"file": name, "flip_tta": m.get("flip_tta") is True,
+                              **{k: pick(k) for k in keys}})  # fmt: skip
     return out
+
+
+# The README rows read from the shipped models' metrics files, per model kind.
+_PERCEPTION_ROWS = (("tools", ("map50", "map50_95")), ("logs", ("precision", "recall", "f1")))
+
+
+def _eval_command(p: Mapping[str, Any]) -> str:
+    """The eval command of a shipped model's metrics file, with the flag it ran with."""
+    flag = " --flip-tta" if p.get("flip_tta") else ""
+    return f"`cellctl eval --weights W --data D --out E --json{flag}` ({p['file']})"
 
 
 def _bench_pick(bench: Mapping[str, Mapping[str, float]], test: Any) -> tuple[str, float] | None:
@@ -584,7 +595,7 @@ def _summary(
     if logs_cell and all_err:
         measured["logs_joint_fit_m"] = max(all_err) * 1e-3
     perception = _perception(data.perception_metrics)
-    for kind, keys in (("tools", ("map50", "map50_95")), ("logs", ("precision", "recall", "f1"))):
+    for kind, keys in _PERCEPTION_ROWS:
         for k in keys:
             measured[f"{kind}_{k}"] = perception.get(kind, {}).get(k)
     fps = _bench_pick(data.bench, lambda k: k == "fps" or k.endswith(".fps"))
@@ -669,6 +680,13 @@ def _summary(
             "mean_abs": statistics.fmean(all_err) if all_err else None,
         },
         "perception": perception,
+        # The perception rows' commands: the file each was read from, and its eval flags.
+        "commands": {
+            f"{kind}_{k}": _eval_command(perception[kind])
+            for kind, keys in _PERCEPTION_ROWS
+            if kind in perception
+            for k in keys
+        },
         "bench": {k: dict(v) for k, v in sorted(data.bench.items())},
         "bench_picked": {"fps": fps[0] if fps else None, "localisation": loc[0] if loc else None},
         "run_summaries": run_summaries,

@@ -201,7 +201,8 @@ def test_crashed_run_with_bad_lines_scenarios_and_bench(tools_run: CellRun, tmp_
                         "map50_95": 0.6,
                     },
                     "per_class": [{"class": "hammer"}],
-                }
+                },
+                "flip_tta": True,
             }
         )
     )
@@ -218,6 +219,11 @@ def test_crashed_run_with_bad_lines_scenarios_and_bench(tools_run: CellRun, tmp_
     assert s["measured"]["tools_localisation_err_m"] == pytest.approx(0.0012)
     assert s["measured"]["tools_fps"] == pytest.approx(87.5)
     assert s["measured"]["tools_map50"] == pytest.approx(0.91)
+    # The row's command names the file and the flag the model was evaluated with.
+    assert "--flip-tta` (eval_test.json)" in s["commands"]["tools_map50"]
+    from report.analysis import readme_results_table
+
+    assert "--flip-tta" in readme_results_table(s)
     assert any("broken.json" in n for n in s["notes"])
     page = (out / "index.html").read_text()
     assert "mean_euclidean_err_m" in page
