@@ -190,11 +190,12 @@ def score_tool_scene(
     labels = {int(k): str(v) for k, v in initial["labels"].items()}
     start = {int(k): np.asarray(v)[:2, 3] for k, v in initial["poses"].items() if int(k) in labels}
     end = {int(k): v for k, v in final["poses"].items()}
-    dropped = Counter(
-        int(inst)
-        for kind, _robot, inst, *_ in final.get("hold_events", [])
-        if kind == "dropped" and inst is not None
-    )
+    events = [(kind, inst) for kind, _robot, inst, *_ in final.get("hold_events", [])]
+    dropped = Counter(int(inst) for kind, inst in events if kind == "dropped" and inst is not None)
+    # A tool the arm held was detected, though the job that held it may have gone on to
+    # another tool (B53 scene 20505: a drill dropped off the bed in the carry, its job
+    # then took the drill beside it).
+    held = Counter(int(inst) for kind, inst in events if kind == "held" and inst is not None)
     by_inst: dict[int, list[Mapping[str, Any]]] = {i: [] for i in labels}
     unmatched_done: list[Mapping[str, Any]] = []
     for j in jobs:
@@ -236,7 +237,7 @@ def score_tool_scene(
             faults.update(fault_counts.get(int(j["id"]), Counter()))
         if ok:
             failure = ""
-        elif not js:
+        elif not js and not held[i]:
             failure = "perception interference"  # never detected
         elif landed is not None and landed != label:
             failure = "perception interference"  # classified as another tool

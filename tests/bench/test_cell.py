@@ -90,6 +90,24 @@ def test_tool_scene_verdicts_come_from_where_each_tool_ended() -> None:
     assert ledger == {"lost": 0, "duplicated": 0, "open": 0, "unbooked": 0, "done_on_other": 0}
 
 
+def test_a_tool_the_arm_held_was_seen_though_no_job_is_bound_to_it() -> None:
+    """A drill picked, dropped off the bed in the carry, and its job gone on to the drill
+    beside it: the dropped one was detected and gripped, so it failed by slipping, not
+    as one never seen (B53 scene 20505); a tool nobody held and no job names was."""
+    initial = {"labels": {"1": "drill", "2": "drill", "3": "drill"},
+               "poses": {"1": _T(0.5, 0.0), "2": _T(0.5, 0.1), "3": _T(0.7, 0.3)}}  # fmt: skip
+    final = {
+        "poses": {"1": _T(-0.3, 0.5, 0.05), "2": _T(0.2, 0.9, -0.7), "3": _T(0.7, 0.3)},
+        "hold_events": [["held", "aubo", 2], ["dropped", "aubo", 2], ["held", "aubo", 1],
+                        ["released", "aubo", 1]],
+    }  # fmt: skip
+    jobs = [_job(1, "drill", "done", (0.5, 0.01))]
+    by = {r["instance"]: r for r in score_tool_scene(initial, final, BINS, jobs, {})}
+    assert by[1]["success"]
+    assert (by[2]["jobs"], by[2]["failure"]) == (0, "dynamic slippage")
+    assert (by[3]["jobs"], by[3]["failure"]) == (0, "perception interference")
+
+
 def test_ledger_counts_duplicates_open_jobs_and_unbooked_tools() -> None:
     initial = {"labels": {"1": "drill", "2": "wrench"},
                "poses": {"1": _T(0.5, 0.0), "2": _T(0.5, 0.3)}}  # fmt: skip
