@@ -240,11 +240,11 @@ def mirrored_anchor_order(
         grid = torch.arange(hs * ws).view(hs, ws).flip(-1).reshape(-1)
         order.append(grid + base)
         base += hs * ws
-    if base != n_anchors or any(w % s for s in strides):
+    misfit = [s for s in strides if w % s]
+    if base != n_anchors or misfit:
         raise PerceptionError(
-            f"flip TTA: a {h}x{w} input at strides {strides} gives {base} anchors and "
-            f"{'a' if any(w % s for s in strides) else 'no'} stride that does not divide its"
-            f" width; the network gave {n_anchors}"
+            f"flip TTA: a {h}x{w} input at strides {strides} gives {base} anchors, the "
+            f"network gave {n_anchors}; strides that do not divide the width: {misfit}"
         )
     return torch.cat(order)
 
