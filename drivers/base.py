@@ -128,6 +128,15 @@ class Arm(Protocol):
         """Lift the latch of ``halt_now`` (the operator's reset); moves run again."""
 
 
+@runtime_checkable
+class JointTorqueSensing(Protocol):
+    """An arm that reports what its joints' motors apply (the AUBO's currents): what
+    the arm carries shows in the change at one pose (``planning.payload``)."""
+
+    def joint_torques_nm(self) -> NDArray[np.float64]:
+        """The joints' motor torques now (N m, the arm's joint signs)."""
+
+
 @dataclass(frozen=True)
 class GripperStatus:
     """Snapshot of a gripper: activation, object contact, jaw width and motor current."""

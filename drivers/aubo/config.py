@@ -19,6 +19,11 @@ Joints = tuple[float, float, float, float, float, float]
 
 
 _ACC_RAD_S2: Joints = (5.0,) * _DOF  # type: ignore[assignment]
+# Joint torque per motor ampere (N m/A: the motor's torque constant times its gear) that
+# ``getJointCurrents`` is read with. An assumption, not a vendor figure: the i5's three
+# large joint modules and three small ones. A real cell calibrates them (a known mass
+# lifted and set down at a few poses: ``planning.payload`` fits the change).
+NOMINAL_TORQUE_PER_AMP_NM: Joints = (12.0, 12.0, 12.0, 4.0, 4.0, 4.0)
 _JERK_RAD_S3: Joints = (50.0,) * _DOF  # type: ignore[assignment]
 
 
@@ -59,6 +64,7 @@ class AuboConfig:
     # The controller's servo buffer full this long (it consumes no target): a fault.
     servo_full_timeout_s: float = 2.0
     digital_outputs: tuple[tuple[str, int], ...] = ()
+    torque_per_amp_nm: Joints = NOMINAL_TORQUE_PER_AMP_NM
 
     def __post_init__(self) -> None:
         where = f"AuboConfig({self.name})"
@@ -84,11 +90,17 @@ class AuboConfig:
             "max_jerk_rad_s3",
             "lower_rad",
             "upper_rad",
+            "torque_per_amp_nm",
         ):
             value = getattr(self, key)
             if len(value) != _DOF or not all(math.isfinite(x) for x in value):
                 raise ConfigError(where, key, f"{_DOF} finite numbers")
-        for key in ("max_velocity_rad_s", "max_acceleration_rad_s2", "max_jerk_rad_s3"):
+        for key in (
+            "max_velocity_rad_s",
+            "max_acceleration_rad_s2",
+            "max_jerk_rad_s3",
+            "torque_per_amp_nm",
+        ):
             if min(getattr(self, key)) <= 0.0:
                 raise ConfigError(where, key, "positive limits")
         if any(lo >= hi for lo, hi in zip(self.lower_rad, self.upper_rad, strict=True)):
@@ -127,6 +139,7 @@ class AuboConfig:
                 "max_jerk_rad_s3",
                 "lower_rad",
                 "upper_rad",
+                "torque_per_amp_nm",
             ):
                 if _is_number(value):
                     value = [value] * _DOF

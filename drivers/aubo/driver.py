@@ -37,7 +37,7 @@ import numpy as np
 import structlog
 from numpy.typing import NDArray
 
-from common.errors import DeviceUnavailable, DriverError, DriverTimeout
+from common.errors import DeviceUnavailable, DriverError, DriverProtocolError, DriverTimeout
 from drivers.aubo import protocol as p
 from drivers.aubo.config import AuboConfig
 from drivers.aubo.link import AuboLink, CodecLink, SdkLink, check_return_code, joints_from
@@ -198,6 +198,18 @@ class AuboArm:
         q = np.asarray(joints_from(self._call("RobotState", "getJointPositions", {}), self.name))
         q.setflags(write=False)
         return q
+
+    def joint_torques_nm(self) -> NDArray[np.float64]:
+        """The joints' motor torques now (N m): ``getJointCurrents`` times each joint's
+        ``torque_per_amp_nm``, read-only. Raises ``DriverProtocolError`` for an answer
+        that is not six finite currents."""
+        raw = self._call("RobotState", "getJointCurrents", {})
+        amps = np.asarray(joints_from(raw, self.name), dtype=np.float64)
+        if not np.isfinite(amps).all():
+            raise DriverProtocolError("joint currents not finite", self.name, repr(raw).encode())
+        tau = amps * np.asarray(self.config.torque_per_amp_nm, dtype=np.float64)
+        tau.setflags(write=False)
+        return tau
 
     def _robot_mode(self) -> p.RobotMode:
         value = self._call("RobotState", "getRobotModeType", {})

@@ -35,6 +35,7 @@ Requests
     method                                        params                           result
     ============================================  ===============================  ========
     rob1.RobotState.getJointPositions             -                                [6 rad]
+    rob1.RobotState.getJointCurrents [3]          -                                [6 A]
     rob1.RobotState.getRobotModeType              -                                str [1]
     rob1.RobotState.getSafetyModeType             -                                str [1]
     rob1.RobotState.isPowerOn                     -                                bool
@@ -62,6 +63,9 @@ Requests
     [1] Enums travel as their names (``"Running"``, ``"Normal"``); an int or an unknown
     name is read by the SDK as the first enumerator (``NoController``, ``Undefined``).
     [2] Integer results are passed to Python unchanged, negative values included.
+    [3] Added 2026-12-24: ``getRobotInterface(name).getRobotState().getJointCurrents()``
+    of the same SDK sends this, and takes six numbers back (the driver's tests run it
+    against the emulator); the unit (A) is the ARCS interface's, not measured on an arm.
 
 Answers
     ``{"id": <same id>, "jsonrpc": "2.0", "result": ...}`` or ``{"id": ..., "jsonrpc":

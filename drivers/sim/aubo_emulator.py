@@ -17,7 +17,9 @@ Wire format and method table: ``drivers.aubo.protocol``. Behaviour modelled:
   (``stop_record``, for the e-stop benchmark);
 - robot mode (``poweron`` -> Idle, ``startup`` -> Running, ``poweroff``) and safety mode
   (a test may force a protective stop: the arm halts, motions are refused);
-- standard/tool digital outputs and standard digital inputs.
+- standard/tool digital outputs and standard digital inputs;
+- ``getJointCurrents``: the plant's joint torques over each joint's torque constant
+  (the motor's, times its gear), with the current sensing's noise (seeded).
 
 Several clients are served at once (a thread each). A malformed frame closes that
 client's connection and is counted; the others keep being served. Tests inject faults:
@@ -48,6 +50,7 @@ from numpy.typing import NDArray
 
 from common.errors import DriverProtocolError
 from drivers.aubo import protocol as p
+from drivers.aubo.config import NOMINAL_TORQUE_PER_AMP_NM
 from drivers.sim.plants import JointPlant
 from planning.robots import AUBO_I5_LIMITS, JointLimits
 
@@ -74,6 +77,11 @@ class AuboEmulatorConfig:
     tool_do_count: int = 4
     max_payload_bytes: int = p.DEFAULT_MAX_PAYLOAD_BYTES
     start_running: bool = True  # False: start powered off, as after switching on
+    # The joints' torque per ampere (N m/A, motor constant times gear) and the current
+    # readings' noise (A rms, each read), seeded.
+    torque_per_amp_nm: tuple[float, ...] = NOMINAL_TORQUE_PER_AMP_NM
+    current_noise_a: float = 0.01
+    noise_seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -163,6 +171,7 @@ class AuboEmulator:
         self.calls: collections.Counter[str] = collections.Counter()
         self._stop_requested_ns: list[int] = []
         self._stop_rest_ns: list[int] = []
+        self._noise = np.random.default_rng(self.config.noise_seed)
         self._handlers: dict[str, Callable[[dict[str, Any]], Any]] = self._build_handlers()
 
     # ----------------------------------------------------------------- lifecycle
@@ -427,6 +436,7 @@ class AuboEmulator:
             "RobotState.getJointPositions": lambda _: [
                 float(x) for x in self._plant.joint_positions_rad()
             ],
+            "RobotState.getJointCurrents": lambda _: self._joint_currents_a(),
             "RobotState.getRobotModeType": lambda _: self._robot_mode.value,
             "RobotState.getSafetyModeType": lambda _: self._safety_mode.value,
             "RobotState.isPowerOn": lambda _: self._powered(),
@@ -457,6 +467,14 @@ class AuboEmulator:
             "IoControl.getToolDigitalOutput": lambda prm: self._tool_do[_index(prm, self._tool_do)],
             "IoControl.getToolDigitalOutputNum": lambda _: len(self._tool_do),
         }
+
+    def _joint_currents_a(self) -> list[float]:
+        """The joint motors' currents now: torque over torque constant, plus noise."""
+        torque = np.asarray(self._plant.joint_torques_nm(), dtype=np.float64)
+        with self._lock:
+            noise = self._noise.normal(0.0, self.config.current_noise_a, torque.shape)
+        per_amp = np.asarray(self.config.torque_per_amp_nm, dtype=np.float64)
+        return [float(x) for x in torque / per_amp + noise]
 
     def _powered(self) -> bool:
         return self._robot_mode not in (p.RobotMode.POWER_OFF, p.RobotMode.POWER_OFFING)

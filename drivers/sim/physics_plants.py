@@ -159,6 +159,10 @@ class WorldJointPlant:
         real one does every servo tick, instead of whenever its thread gets the CPU."""
         self._world.add_step_hook(lambda _world: fn())
 
+    def joint_torques_nm(self) -> NDArray[np.float64]:
+        """The joint motors' torques now (N m)."""
+        return self._world.joint_torques_nm(self._robot)
+
     def command_joint_positions_rad(self, q_rad: Sequence[float]) -> None:
         """Set the position setpoint; the world's joint motors track it."""
         self._world.command_joints_rad(self._robot, q_rad)

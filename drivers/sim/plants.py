@@ -25,6 +25,10 @@ class JointPlant(Protocol):
     def command_joint_positions_rad(self, q_rad: Sequence[float]) -> None:
         """Set the joint position setpoint (rad); the plant tracks it."""
 
+    def joint_torques_nm(self) -> NDArray[np.float64]:
+        """The torques the joints' motors apply now (N m): what holds the chain and its
+        load against gravity."""
+
 
 class JawPlant(Protocol):
     """A jaw pair (or one axis) driven toward a width with a force limit."""
@@ -65,6 +69,9 @@ class RobotWorld(Protocol):
     def joint_positions_rad(self, robot: str) -> NDArray[np.float64]:
         """Measured joints of ``robot``."""
 
+    def joint_torques_nm(self, robot: str) -> NDArray[np.float64]:
+        """The torques ``robot``'s joint motors apply now (N m)."""
+
     def command_jaw(
         self, robot: str, jaw: int, width_m: float, force_n: float, speed_m_s: float
     ) -> None:
@@ -104,6 +111,11 @@ class KinematicJointPlant:
         """Jump to the setpoint."""
         with self._lock:
             self._q = np.asarray(q_rad, dtype=np.float64).copy()
+
+    def joint_torques_nm(self) -> NDArray[np.float64]:
+        """No physics: nothing loads the joints."""
+        with self._lock:
+            return np.zeros_like(self._q)
 
 
 class KinematicJawPlant:

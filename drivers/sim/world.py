@@ -502,6 +502,14 @@ class SimWorld:
             states = self.client.getJointStates(r.body, r.arm)
             return r.signs * np.array([s[0] for s in states], dtype=np.float64)
 
+    def joint_torques_nm(self, robot: str) -> NDArray[np.float64]:
+        """The torques the arm's joint motors apply now (N m, the controller's signs):
+        what holds the arm, its load and anything riding on it against gravity."""
+        with self.lock:
+            r = self._robot(robot)
+            states = self.client.getJointStates(r.body, r.arm)
+            return r.signs * np.array([s[3] for s in states], dtype=np.float64)
+
     def tcp_pose(self, robot: str) -> NDArray[np.float64]:
         """``T_base_tcp`` of a robot now."""
         with self.lock:

@@ -50,6 +50,8 @@ def test_from_table_accepts_scalars_and_output_tables() -> None:
         ({"max_velocity_rad_s": [[1.0]] * 6}, "max_velocity_rad_s"),  # found by fuzzing
         ({"max_velocity_rad_s": True}, "max_velocity_rad_s"),
         ({"digital_outputs": {"gripper": "one"}}, "digital_outputs"),
+        ({"torque_per_amp_nm": 0.0}, "torque_per_amp_nm"),
+        ({"torque_per_amp_nm": [12.0, 12.0, 12.0]}, "torque_per_amp_nm"),
     ],
 )
 def test_bad_values_name_file_and_key(table: dict[str, object], key: str) -> None:

@@ -424,3 +424,23 @@ def test_paths_outside_the_limits_are_refused_before_moving(arm: AuboArm, rig: R
         with pytest.raises(DriverError):
             arm.move_path(path, timeout_s=5.0)
     assert rig.ctl("calls")["MotionControl.moveJoint"] == 0
+
+
+def test_joint_torques_are_the_currents_times_the_torque_constants(arm: AuboArm) -> None:
+    """``getJointCurrents`` through either link: six torques, read-only. The kinematic
+    plant loads no joint, so they are the current noise (0.01 A rms) times 4-12 N m/A."""
+    tau = arm.joint_torques_nm()
+    assert tau.shape == (6,)
+    assert not tau.flags.writeable
+    assert np.all(np.abs(tau) < 0.06 * np.asarray(arm.config.torque_per_amp_nm))
+
+
+@pytest.mark.parametrize("answer", [[1.0, 2.0], "six amps", [0.1, 0.2, 0.3, 0.4, 0.5, True]])
+def test_a_malformed_current_answer_is_a_protocol_error(
+    arm: AuboArm, rig: Rig, answer: object
+) -> None:
+    """Currents that are not six numbers are refused, saying what came."""
+    rig.ctl("inject_result", "RobotState.getJointCurrents", answer, 1)
+    with pytest.raises(DriverProtocolError):
+        arm.joint_torques_nm()
+    assert arm.joint_torques_nm().shape == (6,)  # the next read is answered again

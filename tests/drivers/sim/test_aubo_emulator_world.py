@@ -43,3 +43,45 @@ def test_driver_moves_the_world_aubo_through_the_emulator() -> None:
         np.testing.assert_allclose(result.q_rad, path.waypoints_rad[-1], atol=2e-3)
         goal = np.asarray(path.waypoints_rad[-1])
         np.testing.assert_allclose(world.flange_pose("aubo"), AUBO_I5.fk(goal), atol=5e-3)
+
+
+def test_the_drivers_torque_reads_weigh_a_load_the_world_arm_holds() -> None:
+    """``getJointCurrents`` over the codec link, from the pybullet arm's joint motors
+    (with the emulator's current noise): a 0.62 kg load fixed 5 cm off the TCP, then
+    taken away, weighs 0.62 kg within 0.08 kg by ``planning.payload``, and the arm's own
+    weight cancels."""
+    import pybullet as pb
+
+    from planning.payload import payload_change
+
+    with SimWorld(default_tool_cell(), WorldConfig(real_time=False)) as world:
+        plant = WorldJointPlant(world, "aubo")
+        q = plant.joint_positions_rad() + np.array([0.6, -0.2, 0.3, 0.2, 0.1, 0.3])
+        world.command_joints_rad("aubo", q)
+        world.step(600)
+        with AuboEmulator(plant) as emu:
+            cfg = AuboConfig(host="127.0.0.1", port=emu.port, link="codec", timeout_s=1.0)
+            with AuboArm(cfg) as arm:
+                arm.connect(timeout_s=5.0)
+
+                def mean_torques() -> np.ndarray:
+                    return np.mean([arm.joint_torques_nm() for _ in range(4)], axis=0)
+
+                c = world.client
+                tcp = world._robots["aubo"].tcp  # the test's load hangs where a tool would
+                body = c.createMultiBody(0.62, c.createCollisionShape(pb.GEOM_SPHERE, radius=0.01))
+                c.setCollisionFilterGroupMask(body, -1, 0, 0)
+                cid = c.createConstraint(
+                    world._robots["aubo"].body, tcp, body, -1, pb.JOINT_FIXED,
+                    [0, 0, 0], [0.05, 0.0, 0.03], [0, 0, 0],
+                )  # fmt: skip
+                world.step(300)
+                q_read = tuple(float(v) for v in arm.joint_positions_rad())
+                loaded = mean_torques()
+                c.removeConstraint(cid)
+                c.removeBody(body)
+                world.step(300)
+                empty = mean_torques()
+    change = payload_change(AUBO_I5, q_read, loaded, empty)
+    assert abs(change.mass_kg - 0.62) < 0.08
+    assert change.residual_nm < 0.5
