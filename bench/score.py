@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from states.faults import LEFT_WITH_PICK, fault_origin
+from states.faults import LEFT_WITH_PICK, UNNAMED_LOAD, fault_origin
 
 MATCH_RADIUS_M = 0.10  # a job's first perceived centre to a tool's start pose
 FAILURE_CLASSES = (
@@ -283,11 +283,23 @@ def job_ledger(
     Unbooked: a tool in its own bin whose jobs were all closed otherwise (a controller
     killed between the release and the booking: the restarted one cannot find it again
     on the bed and skips the job, which says so).
+    Weighed: a tool in a bin with no job that the book does account for, as an object no
+    look named going into that bin (``UNNAMED_LOAD``: its release weighed more than the
+    tools it booked), one such record per tool; it is not lost.
     """
     open_jobs = sum(1 for j in jobs if j["status"] in ("pending", "active"))
     claimed = {int(i) for r in rows for i in r.get("job_ids", [])}
     spare_done = sum(1 for j in jobs if j["status"] == "done" and int(j["id"]) not in claimed)
-    jobless = sum(1 for r in rows if r["landed_in"] is not None and r["jobs"] == 0)
+    unnamed = Counter(
+        str(j.get("hint", {}).get("into_bin"))
+        for j in jobs
+        if str(j.get("last_fault") or "").startswith(UNNAMED_LOAD)
+    )
+    jobless_in = Counter(
+        str(r["landed_in"]) for r in rows if r["landed_in"] is not None and r["jobs"] == 0
+    )
+    weighed = sum(min(n, unnamed[b]) for b, n in jobless_in.items())
+    jobless = sum(jobless_in.values()) - weighed
     unbooked = sum(
         1 for r in rows if r["landed_in"] == r["class"] and r["jobs"] and not r["done_jobs"]
     )
@@ -300,7 +312,7 @@ def job_ledger(
         other = sum(max(int(r["done_jobs"]) - max(picked[int(r["instance"])], 1), 0)
                     for r in rows)  # fmt: skip
     return {"lost": max(jobless - spare_done, 0), "duplicated": dup, "open": open_jobs,
-            "unbooked": unbooked, "done_on_other": other}  # fmt: skip
+            "unbooked": unbooked, "done_on_other": other, "weighed": weighed}  # fmt: skip
 
 
 def _iso_s(ts: str) -> float:
@@ -455,6 +467,7 @@ def aggregate(cell: str, scenes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "unbooked_deliveries": ledger["unbooked"],
         "open_jobs": ledger["open"],
         "done_on_other_objects": ledger["done_on_other"],
+        "weighed_unnamed": ledger["weighed"],
         "pockets_cut_twice": ledger["pockets_cut_twice"],
         "wall_s": round(sum(float(s.get("wall_s", 0.0)) for s in scenes), 1),
     }
@@ -566,7 +579,8 @@ def format_cell_bench(res: Mapping[str, Any], scenario: str) -> str:
         f"{res['restarts']}; lost jobs {res['lost_jobs']}, duplicated jobs "
         f"{res['duplicated_jobs']}, delivered but not booked {res['unbooked_deliveries']}, "
         f"left open (runs ended in Failed) {res['open_jobs']}, done jobs that carried "
-        f"something else (a stone) {res.get('done_on_other_objects', 0)}"
+        f"something else (a stone) {res.get('done_on_other_objects', 0)}, tools in a bin "
+        f"booked only by a release's weight {res.get('weighed_unnamed', 0)}"
     )
     for e in res["scene_errors"]:
         lines.append(f"  scene error: {e}")

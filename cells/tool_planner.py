@@ -18,6 +18,7 @@ import numpy as np
 import structlog
 from numpy.typing import NDArray
 
+from common.errors import PlanningError
 from common.frames import rot_z
 from drivers.base import JointPath
 from perception.heap import HeapConfig
@@ -39,7 +40,16 @@ from planning.tool_grasp import (
 )
 from planning.trajectory import AUBO_I5_MOTION_LIMITS, MotionLimits
 from states.faults import FaultCause
-from states.services import NOTHING_DONE, CellPlan, GraspSpec, Outline, Segment, Target, WorkDone
+from states.services import (
+    NOTHING_DONE,
+    CellPlan,
+    GraspSpec,
+    LoadChange,
+    Outline,
+    Segment,
+    Target,
+    WorkDone,
+)
 
 log = structlog.get_logger()
 
@@ -625,6 +635,32 @@ class ToolPlanner:
             return math.inf
         a_hold = 4.0 * params.mu * force_n / params.mass_kg - 9.81
         return a_hold / self.config.hold_margin
+
+    def class_mass_kg(self, label: str) -> float | None:
+        """What a tool of ``label`` weighs (paper 001 Table 17); None for no such class."""
+        params = self._grasp_cfg.classes.get(label)
+        return None if params is None else float(params.mass_kg)
+
+    def label_by_mass(self, mass_kg: float) -> str:
+        """The class whose tool weighs nearest ``mass_kg``."""
+        classes = self._grasp_cfg.classes
+        return min(sorted(classes), key=lambda c: abs(classes[c].mass_kg - mass_kg))
+
+    def load_left(
+        self,
+        role: str,
+        q_rad: tuple[float, ...],
+        torques_before_nm: tuple[float, ...],
+        torques_after_nm: tuple[float, ...],
+    ) -> LoadChange:
+        """The load that left the picker's flange between two torque reads at ``q_rad``
+        (``planning.payload``). Raises ``PlanningError`` for another arm's role."""
+        from planning.payload import payload_change
+
+        if role != self.config.picker_role:
+            raise PlanningError(f"tool planner: no arm {role!r} to weigh with")
+        change = payload_change(self._robot, q_rad, torques_before_nm, torques_after_nm)
+        return LoadChange(change.mass_kg, change.residual_nm)
 
     def loaded_timing(
         self,

@@ -52,6 +52,13 @@ class RunSection:
     # at or over it has a clear grasp (0: score only breaks ties). In a heap a low score
     # is an unsure class: the look after its neighbours have gone sees it more clearly.
     sure_score: float = field(default=0.0, metadata={"min": 0.0, "max": 1.0})
+    # The tool cell weighs each release with the arm's joint torques (``planning.payload``:
+    # the change over the bin as the jaws let go). More than the tool's class weighs by
+    # over load_tolerance_kg + load_tolerance_fraction of it went into the bin with it,
+    # and the next look books what no look named (a failed job saying which bin).
+    load_check: bool = False
+    load_tolerance_kg: float = field(default=0.2, metadata={"min": 0.0, "max": 10.0, "unit": "kg"})
+    load_tolerance_fraction: float = field(default=0.1, metadata={"min": 0.0, "max": 1.0})
     # Every command's default run directory (``controller.cliutil``): run, status, estop,
     # jobs, tail, selfcheck, plan logs, calibrate.
     run_dir: Path = Path("runs/default")

@@ -199,6 +199,13 @@ class JobBook:
         changed = any((r.finished_ts or 0.0) > since for r in done)
         return not (blocked and changed and len(skipped) < RETRY_BLOCKED_MAX)
 
+    def book_unnamed(self, label: str, hint: Mapping[str, Any], note: str) -> JobInfo:
+        """A failed job for an object no look named (``Jobs.book_unnamed``)."""
+        rec = self.store.add_failed(self.cell, label, hint, note)
+        self._finished += 1
+        self._log_finished(rec.id)
+        return self._job(rec)
+
     def finished_this_run(self) -> int:
         """Jobs closed since this process started."""
         return self._finished

@@ -304,6 +304,24 @@ class JobStore:
             self._event(conn, job_id, "created", label)
         return self.get(job_id)
 
+    def add_failed(self, cell: str, label: str, hint: Mapping[str, Any], note: str) -> JobRecord:
+        """Create a job already failed, in one transaction (``created`` then ``failed``):
+        the record of something the cell did not set out to do (an object no look named
+        went into a bin). No crash leaves it pending for a pick."""
+        now = time.time()
+        text, cause, state = _fault_columns(note)
+        with self._tx() as conn:
+            cur = conn.execute(
+                "INSERT INTO jobs (cell, label, object_key, status, created_ts, finished_ts, "
+                "hint_json, last_fault, last_cause, last_fault_state) "
+                "VALUES (?, ?, NULL, 'failed', ?, ?, ?, ?, ?, ?)",
+                (cell, label, now, now, json.dumps(dict(hint)), text, cause, state),
+            )
+            job_id = int(cur.lastrowid or 0)
+            self._event(conn, job_id, "created", label)
+            self._event(conn, job_id, JobStatus.FAILED, text or "")
+        return self.get(job_id)
+
     def get(self, job_id: int) -> JobRecord:
         """One job by id."""
         with self._lock:

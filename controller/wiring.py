@@ -38,7 +38,7 @@ from cells.fakes import (
 )
 from common.errors import CellError, ConfigError, DriverError
 from controller.config import CellConfig
-from states.services import RecoveryPolicy, Services
+from states.services import LoadCheck, RecoveryPolicy, Services
 
 if TYPE_CHECKING:
     from cells.perception import CellPerception
@@ -351,6 +351,11 @@ def tool_services(
         perceive_timeout_s=cfg.timeout_for("Perceive"),
         open_while_approaching=cfg.run.open_while_approaching,
         sure_score=cfg.run.sure_score,
+        load_check=(
+            LoadCheck(planner, cfg.run.load_tolerance_kg, cfg.run.load_tolerance_fraction)
+            if cfg.run.load_check
+            else None
+        ),
     )
 
 

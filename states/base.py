@@ -38,6 +38,20 @@ class Outcome:
         return Outcome(Event.FAULT, Fault(cause, state, detail))
 
 
+@dataclass(frozen=True)
+class UnnamedLoad:
+    """A release that let go of more than its tool's class weighs (``Work_Transfer_
+    Release``): something went into the bin with it. The next look books it, as the
+    tools it finds gone with that pick, or else as an object no look named."""
+
+    pick_key: str  # the picked target's key (``RunState.last_picked_key``)
+    job_id: int
+    bin_label: str  # the bin it went into: the picked tool's class
+    weighed_kg: float  # what left the jaws
+    expected_kg: float  # what the picked tool's class weighs
+    near_p_base_m: tuple[float, float, float]  # where the picked tool lay
+
+
 @dataclass
 class RunState:
     """What the steps of one job hand on to each other (owned by the dispatcher thread)."""
@@ -77,6 +91,9 @@ class RunState:
     # failed at the grasp or in the hold (``Recover_Halt`` notes them); the next plan of
     # that job is asked to grip elsewhere first. It outlives the job.
     failed_grasps: dict[int, list[tuple[float, float]]] = field(default_factory=dict)
+    # The last release weighed more than its tool: the next look books it. It outlives
+    # the job.
+    unnamed_load: UnnamedLoad | None = None
 
     def clear_job(self) -> None:
         """Forget the current job's working data."""

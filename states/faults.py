@@ -37,6 +37,9 @@ class RecoveryAction(enum.Enum):
 # How a job whose object vanished from the bed with another's pick is closed (its note
 # begins so): the book's word that the object left with that pick, not where it went.
 LEFT_WITH_PICK = "left the bed with the pick of"
+# A release weighed more than its tool and the tools booked with it (``Perceive``): the
+# failed job booked for what no look named begins so.
+UNNAMED_LOAD = "an object no look named went into the"
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from common.errors import DriverError, DriverTimeout, PerceptionError
 from states.base import Outcome, State, StepContext
-from states.faults import LEFT_WITH_PICK, FaultCause
+from states.faults import LEFT_WITH_PICK, UNNAMED_LOAD, FaultCause
 from states.services import JobInfo, JobStatus, Percept, Target
 from states.table import Event
 
@@ -318,11 +318,13 @@ class Perceive(State):
             or (not stable and percept.relief_base_m is None)
         ):
             run.last_seen = {}
+            self._book_unnamed_load(ctx, ())
             return closed
         now = {t.key for t in percept.targets}
         picked = run.last_picked_key
         others = {k: t for k, t in run.last_seen.items() if k != picked}
         again = set() if stable else _seen_again(others, percept.targets)
+        gone: list[str] = []  # the labels of the tools booked gone with the pick
         for key, t in others.items():
             if stable and key in now:
                 continue
@@ -335,10 +337,50 @@ class Perceive(State):
             closed.add(job.id)
             why = f"{LEFT_WITH_PICK} {picked}: carried along or dragged off"
             jobs.finish(job.id, JobStatus.FAILED, None, "", why)
+            gone.append(t.label)
             self.log.warning("object_left_the_bed_unpicked", target=_name(t), job_id=job.id,
                              with_pick_of=picked)  # fmt: skip
         run.last_seen = {t.key: t for t in percept.targets}
+        self._book_unnamed_load(ctx, tuple(gone))
         return closed
+
+    def _book_unnamed_load(self, ctx: StepContext, gone: tuple[str, ...]) -> None:
+        """The last release weighed more than its tool (``RunState.unnamed_load``): what
+        the tools booked gone with that pick (``gone``) weigh explains it; more than
+        that by over the check's tolerance is an object no look named, and the book says
+        which bin it went into. Taken once, by the first look after the release."""
+        load, ctx.run.unnamed_load = ctx.run.unnamed_load, None
+        if load is None:
+            return
+        check = ctx.services.load_check
+        if check is None:
+            return
+        masses = [check.model.class_mass_kg(label) for label in gone]
+        expected = load.expected_kg + sum(m for m in masses if m is not None)
+        extra = load.weighed_kg - expected
+        if extra <= check.tolerance_for(expected):
+            self.log.info(
+                "release_weight_explained",
+                job_id=load.job_id,
+                gone=list(gone),
+                weighed_kg=round(load.weighed_kg, 3),
+                expected_kg=round(expected, 3),
+            )
+            return
+        label = check.model.label_by_mass(extra)
+        note = (
+            f"{UNNAMED_LOAD} {load.bin_label} bin with the pick of job {load.job_id}: "
+            f"{extra:.2f} kg more than the tools booked ({label} by its weight)"
+        )
+        hint = {
+            "into_bin": load.bin_label,
+            "mass_kg": round(extra, 3),
+            "near_m": [round(v, 4) for v in load.near_p_base_m],
+            "with_job": load.job_id,
+        }
+        job = ctx.services.jobs.book_unnamed(label, hint, note)
+        self.log.warning("unnamed_object_booked", job_id=job.id, into_bin=load.bin_label,
+                         mass_kg=round(extra, 3), label=label, with_job=load.job_id)  # fmt: skip
 
     @staticmethod
     def _waits(ctx: StepContext, target: Target) -> str:

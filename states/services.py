@@ -378,8 +378,54 @@ class Jobs(Protocol):
     def given_up(self, target: Target, keys_stable: bool = False) -> bool:
         """True if ``target`` is the object of a skipped or failed job (leave it be)."""
 
+    def book_unnamed(self, label: str, hint: Mapping[str, Any], note: str) -> JobInfo:
+        """Book, closed as failed at once, an object no look named that went where the
+        book would otherwise not say (``label``: its class as best known)."""
+
     def finished_this_run(self) -> int:
         """Jobs closed since this process started."""
+
+
+@dataclass(frozen=True)
+class LoadChange:
+    """What left the flange between two reads of the arm's joint torques at one pose."""
+
+    mass_kg: float
+    residual_nm: float  # rms of the torque change a single load does not explain
+
+
+class LoadModel(Protocol):
+    """What a cell's objects weigh and how the arm's torques weigh them."""
+
+    def class_mass_kg(self, label: str) -> float | None:
+        """What a tool of ``label`` weighs (None: unknown)."""
+
+    def label_by_mass(self, mass_kg: float) -> str:
+        """The class whose tool weighs nearest ``mass_kg``."""
+
+    def load_left(
+        self,
+        role: str,
+        q_rad: tuple[float, ...],
+        torques_before_nm: tuple[float, ...],
+        torques_after_nm: tuple[float, ...],
+    ) -> LoadChange:
+        """The load that left ``role``'s flange between the two reads at ``q_rad``."""
+
+
+@dataclass(frozen=True)
+class LoadCheck:
+    """Weigh what each release lets go of (``Work_Transfer_Release``): more than the
+    tool's class by over ``tolerance_kg`` + ``tolerance_fraction`` of it went into the
+    bin with it, and the next look books what no look named."""
+
+    model: LoadModel
+    tolerance_kg: float = 0.2
+    tolerance_fraction: float = 0.1
+
+    def tolerance_for(self, expected_kg: float) -> float:
+        """How far a weighed release may stand from ``expected_kg`` (kg)."""
+        return self.tolerance_kg + self.tolerance_fraction * max(expected_kg, 0.0)
 
 
 @dataclass(frozen=True)
@@ -416,3 +462,5 @@ class Services:
     # A target scored under this is picked only when none scored at or over it can be
     # (``states.perceive.pick_order``).
     sure_score: float = 0.0
+    # Weigh each tool release with the arm's joint torques (None: not weighed).
+    load_check: LoadCheck | None = None

@@ -14,12 +14,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from common.errors import DriverError
-from drivers.base import Arm, Gripper, GripperStatus, as_q_tuple
-from states.base import Outcome, State, StepContext
+from drivers.base import Arm, Gripper, GripperStatus, JointTorqueSensing, as_q_tuple
+from states.base import Outcome, State, StepContext, UnnamedLoad
 from states.faults import FaultCause
 from states.jaws import JawOpening, hold_lost, let_go_width_m
 from states.lookahead import Lookahead
-from states.services import CellPlan, JobStatus, MillStep
+from states.services import CellPlan, JobInfo, JobStatus, LoadCheck, MillStep
 from states.table import Event
 
 WATCH_JOIN_S = 2.0  # longest wait for a grip read in flight when the move has ended
@@ -225,6 +225,53 @@ class TransferCarry(State):
 # more) goes on while the cell looks for the next tool, and the next Approach waits for it.
 RELEASE_LET_GO_M = 0.008
 RELEASE_POLL_S = 0.01
+# Weighing a release (``Services.load_check``): the joint torques are read this many
+# times (their mean) with the arm at rest over the bin before the jaws open, and again
+# once the tool has been let go and has had this long to fall clear of the fingers. At
+# rest means two such means LOAD_POLL_S apart agree to LOAD_SETTLED_NM on every joint,
+# within LOAD_SETTLE_MAX_S: as a carry ends the arm still settles (dev scene 32001: the
+# first read was up to 2.8 N m off on the base joint, and the weighings left 1-2 N m
+# unexplained; settled, 0.03-0.08 N m, each tool within 0.03 kg of its class). The arm
+# must stand where it stood (to LOAD_SAME_POSE_RAD, per joint) and one load must explain
+# the change to LOAD_RESIDUAL_MAX_NM rms, else the weighing says nothing.
+LOAD_READS = 4
+LOAD_POLL_S = 0.01
+LOAD_SETTLED_NM = 0.25
+LOAD_SETTLE_MAX_S = 0.25
+LOAD_FALL_S = 0.06
+LOAD_SAME_POSE_RAD = 1e-3
+LOAD_RESIDUAL_MAX_NM = 0.5
+
+
+@dataclass(frozen=True)
+class _Weighing:
+    """The arm over the bin with its load, before the jaws open."""
+
+    role: str
+    arm: Arm
+    q_rad: tuple[float, ...]
+    torques_nm: tuple[float, ...]
+
+
+def _mean_torques(arm: Arm) -> tuple[float, ...]:
+    assert isinstance(arm, JointTorqueSensing)
+    reads = [arm.joint_torques_nm() for _ in range(LOAD_READS)]
+    return tuple(float(sum(col) / len(col)) for col in zip(*reads, strict=True))
+
+
+def _settled_torques(arm: Arm) -> tuple[float, ...] | None:
+    """The arm's torques once two means in a row agree (``LOAD_SETTLED_NM``); None when
+    they have not within ``LOAD_SETTLE_MAX_S``."""
+    end = time.monotonic() + LOAD_SETTLE_MAX_S
+    last = _mean_torques(arm)
+    while True:
+        time.sleep(LOAD_POLL_S)
+        now = _mean_torques(arm)
+        if max(abs(a - b) for a, b in zip(now, last, strict=True)) <= LOAD_SETTLED_NM:
+            return now
+        if time.monotonic() >= end:
+            return None
+        last = now
 
 
 class TransferRelease(State):
@@ -245,6 +292,8 @@ class TransferRelease(State):
         if plan is None or plan.grasp is None or job is None:
             return self.fail(FaultCause.COORDINATE_DRIFT, "nothing to release")
         g = ctx.services.devices.gripper(plan.grasp.gripper_role)
+        # Weighed only with the tool still in the jaws (not one that fell into its bin).
+        weighing = None if job.release_begun else self._weigh_before(ctx, plan)
         if not job.release_begun:  # begun already when the tool fell into its bin
             ctx.services.jobs.begin_release(job.id)
             ctx.run.job = job = replace(job, release_begun=True)
@@ -278,8 +327,78 @@ class TransferRelease(State):
             cycle_time_s=round(cycle_s, 3) if cycle_s is not None else None,
             milling_error_mm={k: round(v * 1e3, 3) for k, v in ctx.run.milling_errors_m.items()},
         )
+        if weighing is not None and ctx.services.load_check is not None:
+            self._weigh_after(ctx, ctx.services.load_check, weighing, job)
         ctx.run.clear_job()
         return Outcome(Event.RELEASED)
+
+    def _weigh_before(self, ctx: StepContext, plan: CellPlan) -> _Weighing | None:
+        """The arm's joints and torques at rest over the bin, its tool in the jaws; None
+        when releases are not weighed, the arm cannot be, or a read fails (the weighing
+        is a check of the book, never a reason to stop the release)."""
+        svc = ctx.services
+        if svc.load_check is None or ctx.cell != "tools":
+            return None
+        role = plan.carry[-1].role if plan.carry else (svc.arm_roles[0] if svc.arm_roles else "")
+        arm = svc.devices.arm(role)
+        if not isinstance(arm, JointTorqueSensing):
+            return None
+        try:
+            torques = _settled_torques(arm)
+            q = as_q_tuple(arm.joint_positions_rad())
+        except DriverError as exc:
+            self.log.warning("release_not_weighed", reason=str(exc))
+            return None
+        if torques is None:
+            self.log.warning("release_not_weighed", reason="the arm did not come to rest")
+            return None
+        return _Weighing(role, arm, q, torques)
+
+    def _weigh_after(
+        self, ctx: StepContext, check: LoadCheck, before: _Weighing, job: JobInfo
+    ) -> None:
+        """Weigh what the jaws let go of; more than the tool's class is left for the next
+        look to book (``RunState.unnamed_load``)."""
+        time.sleep(LOAD_FALL_S)
+        try:
+            after = _settled_torques(before.arm)
+            q = as_q_tuple(before.arm.joint_positions_rad())
+        except DriverError as exc:
+            self.log.warning("release_not_weighed", reason=str(exc))
+            return
+        if after is None:
+            self.log.warning("release_not_weighed", reason="the arm did not come to rest")
+            return
+        moved = max((abs(a - b) for a, b in zip(q, before.q_rad, strict=True)), default=0.0)
+        if moved > LOAD_SAME_POSE_RAD:
+            self.log.warning("release_not_weighed", reason=f"the arm moved {moved:.4f} rad")
+            return
+        change = check.model.load_left(before.role, before.q_rad, before.torques_nm, after)
+        expected = check.model.class_mass_kg(job.label)
+        self.log.info("release_weighed", job_id=job.id, label=job.label,
+                      mass_kg=round(change.mass_kg, 3),
+                      expected_kg=None if expected is None else round(expected, 3),
+                      residual_nm=round(change.residual_nm, 3))  # fmt: skip
+        if expected is None or change.residual_nm > LOAD_RESIDUAL_MAX_NM:
+            return
+        if change.mass_kg - expected > check.tolerance_for(expected):
+            target = ctx.run.target
+            near = tuple(float(v) for v in target.p_base_m) if target is not None else (0.0,) * 3
+            ctx.run.unnamed_load = UnnamedLoad(
+                pick_key=ctx.run.last_picked_key or "",
+                job_id=job.id,
+                bin_label=job.label,
+                weighed_kg=change.mass_kg,
+                expected_kg=expected,
+                near_p_base_m=(near[0], near[1], near[2]),
+            )
+            self.log.warning(
+                "release_weighed_more",
+                job_id=job.id,
+                label=job.label,
+                mass_kg=round(change.mass_kg, 3),
+                expected_kg=round(expected, 3),
+            )
 
     def _let_go(
         self, ctx: StepContext, g: Gripper, held_m: float, width_m: float

@@ -21,7 +21,7 @@ from bench.score import (
     score_log_jobs,
     score_tool_scene,
 )
-from states.faults import LEFT_WITH_PICK
+from states.faults import LEFT_WITH_PICK, UNNAMED_LOAD
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -87,7 +87,14 @@ def test_tool_scene_verdicts_come_from_where_each_tool_ended() -> None:
     assert by[4]["jobs"] == 0
     assert by[5]["failure"] == "dynamic slippage"
     ledger = job_ledger(rows, jobs, final["hold_events"])
-    assert ledger == {"lost": 0, "duplicated": 0, "open": 0, "unbooked": 0, "done_on_other": 0}
+    assert ledger == {
+        "lost": 0,
+        "duplicated": 0,
+        "open": 0,
+        "unbooked": 0,
+        "done_on_other": 0,
+        "weighed": 0,
+    }
 
 
 def test_a_tool_the_arm_held_was_seen_though_no_job_is_bound_to_it() -> None:
@@ -124,7 +131,14 @@ def test_ledger_counts_duplicates_open_jobs_and_unbooked_tools() -> None:
     twice = [["held", "aubo", 1], ["released", "aubo", 1], ["held", "aubo", 1],
              ["released", "aubo", 1], ["held", "aubo", 2], ["released", "aubo", 2]]  # fmt: skip
     ledger = job_ledger(rows, jobs, twice)
-    assert ledger == {"lost": 1, "duplicated": 1, "open": 1, "unbooked": 0, "done_on_other": 0}
+    assert ledger == {
+        "lost": 1,
+        "duplicated": 1,
+        "open": 1,
+        "unbooked": 0,
+        "done_on_other": 0,
+        "weighed": 0,
+    }
     # picked once, booked twice: the second job carried something else, not the drill
     once = [e for k, e in enumerate(twice) if k not in (2, 3)]
     ledger = job_ledger(rows, jobs, once)
@@ -171,7 +185,8 @@ def test_a_done_job_is_the_tool_its_pick_held_in_the_worlds_order() -> None:
     assert by[1]["success"]
     assert by[2]["failure"] == "perception interference"
     assert job_ledger(rows, jobs, holds) == {"lost": 0, "duplicated": 0, "open": 0,
-                                             "unbooked": 0, "done_on_other": 0}  # fmt: skip
+                                             "unbooked": 0, "done_on_other": 0,
+                                             "weighed": 0}  # fmt: skip
     one_hold = {**final, "hold_events": holds[2:]}
     rows = score_tool_scene(initial, one_hold, BINS, jobs, {})
     assert job_ledger(rows, jobs, holds[2:])["lost"] == 1  # by place, as before
@@ -219,7 +234,7 @@ def test_a_second_done_job_on_one_tool_is_the_other_tool_of_its_class_in_the_bin
     rows = score_tool_scene(initial, final, BINS, jobs, {})
     assert [r["done_jobs"] for r in rows] == [1, 1]
     assert job_ledger(rows, jobs) == {"lost": 0, "duplicated": 0, "open": 0, "unbooked": 0,
-                                      "done_on_other": 0}  # fmt: skip
+                                      "done_on_other": 0, "weighed": 0}  # fmt: skip
 
 
 def test_a_job_bound_to_the_wrong_tool_frees_that_tool_for_its_own_job() -> None:
@@ -460,3 +475,30 @@ def test_scenes_side_by_side_share_the_cores_among_their_detectors(tmp_path: Pat
     spec = scene_spec(args, tmp_path, 0)
     assert spec.detector_threads == 1
     assert scene_config(spec).perception.threads == 1
+
+
+@pytest.mark.parametrize(("into_bin", "lost"), [(None, 1), ("drill", 1), ("wrench", 0)])
+def test_a_tool_carried_in_unseen_is_booked_by_the_weight_of_its_release(
+    into_bin: str | None, lost: int
+) -> None:
+    """Wrench 2, never seen, rode into the wrench bin with wrench 1's pick (B52 scene
+    20101). Booked only as an object no look named going into that bin (its release
+    weighed more), it is not lost, though no success; a record for another bin, or none,
+    leaves it lost."""
+    initial = {"labels": {"1": "wrench", "2": "wrench"},
+               "poses": {"1": _T(0.5, 0.0), "2": _T(0.55, 0.2)}}  # fmt: skip
+    final = {"poses": {"1": _T(-0.3, -0.5, 0.05), "2": _T(-0.31, -0.48, 0.06)},
+             "hold_events": [["held", "aubo", 1], ["released", "aubo", 1]]}  # fmt: skip
+    jobs: list[dict[str, Any]] = [_job(1, "wrench", "done", (0.5, 0.0))]
+    if into_bin is not None:
+        jobs.append({"id": 2, "label": "wrench", "status": "failed", "cycle_time_s": None,
+                     "last_fault": f"{UNNAMED_LOAD} {into_bin} bin with the pick of job 1",
+                     "hint": {"into_bin": into_bin, "mass_kg": 0.5}})  # fmt: skip
+    rows = score_tool_scene(initial, final, BINS, jobs, {})
+    by = {r["instance"]: r for r in rows}
+    assert by[1]["success"]
+    assert (by[2]["success"], by[2]["jobs"], by[2]["failure"]) == (
+        False, 0, "perception interference",
+    )  # fmt: skip
+    ledger = job_ledger(rows, jobs, final["hold_events"])
+    assert (ledger["lost"], ledger["weighed"]) == (lost, 1 - lost)

@@ -30,6 +30,21 @@ def test_lifecycle_and_attempts(tmp_path: Path) -> None:
         assert events == ["created", "activated", "requeued", "activated", "done"]
 
 
+def test_a_record_of_what_no_look_named_is_failed_from_its_first_row(tmp_path: Path) -> None:
+    """``add_failed``: created and failed in one transaction, with its note and hint; it
+    is never pending (no pick is made for it) and takes no further transition."""
+    with JobStore(tmp_path) as store:
+        job = store.add_failed("tools", "wrench", {"into_bin": "wrench"}, "went in unbidden")
+        assert (job.status, job.object_key, job.attempts) == ("failed", None, 0)
+        assert job.last_fault == "went in unbidden"
+        assert job.hint == {"into_bin": "wrench"}
+        assert job.finished_ts is not None
+        assert [e for _, e, _ in store.events(job.id)] == ["created", "failed"]
+        assert store.by_status(JobStatus.PENDING) == []
+        with pytest.raises(JobStoreError):
+            store.activate(job.id)
+
+
 def test_illegal_transitions_refused(tmp_path: Path) -> None:
     """Done only from active, no double activation, nothing after a terminal state."""
     with JobStore(tmp_path) as store:

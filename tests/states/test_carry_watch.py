@@ -34,6 +34,7 @@ def _ctx(lose_after_s: float | None, period_s: float, move_s: float = 0.4) -> St
         planner=_Planner(),
         grip_watch_period_s=period_s,
         perceive_while_carrying=False,
+        load_check=None,
     )
     job = JobInfo(7, "wrench", "obj1", 0, {})
     return StepContext("tools", services, RunState(job=job, plan=plan), time.monotonic() + 5.0)

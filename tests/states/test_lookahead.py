@@ -65,6 +65,7 @@ def _ctx(ahead: bool, holds_after_open: bool = False, one_move: bool = False) ->
         devices=SimpleNamespace(gripper=lambda role: jaws, arm=lambda role: arm),
         jobs=_Jobs(), planner=_Planner(), grip_watch_period_s=0.01,
         perception=_Perception(arm), perceive_while_carrying=ahead, perceive_timeout_s=5.0,
+        load_check=None,
     )  # fmt: skip
     job = JobInfo(7, "wrench", "obj1", 0, {})
     return StepContext("tools", services, RunState(job=job, plan=plan), time.monotonic() + 5.0)

@@ -7,17 +7,25 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
 
 from controller.jobbook import JobBook
 from controller.jobs import JobStore
-from states.base import RunState, StepContext
-from states.faults import Fault, FaultCause, RecoveryAction
+from states.base import RunState, StepContext, UnnamedLoad
+from states.faults import LEFT_WITH_PICK, UNNAMED_LOAD, Fault, FaultCause, RecoveryAction
 from states.perceive import Perceive, pick_order
-from states.services import JobStatus, Percept, RecoveryPolicy, Seen, Target
+from states.services import (
+    JobStatus,
+    LoadChange,
+    LoadCheck,
+    Percept,
+    RecoveryPolicy,
+    Seen,
+    Target,
+)
 from states.table import Event
 
 
@@ -68,6 +76,27 @@ def book(tmp_path: Path) -> Iterator[JobBook]:
         store.close()
 
 
+class _Weights:
+    """Paper 001 Table 17's masses (``states.services.LoadModel``, without the arm)."""
+
+    MASS_KG: ClassVar[dict[str, float]] = {
+        "drill": 1.8,
+        "hammer": 1.25,
+        "pliers": 0.62,
+        "screwdriver": 0.35,
+        "wrench": 0.5,
+    }
+
+    def class_mass_kg(self, label: str) -> float | None:
+        return self.MASS_KG.get(label)
+
+    def label_by_mass(self, mass_kg: float) -> str:
+        return min(self.MASS_KG, key=lambda c: abs(self.MASS_KG[c] - mass_kg))
+
+    def load_left(self, *_: Any) -> LoadChange:
+        raise AssertionError("Perceive does not weigh")
+
+
 def ctx(
     book: JobBook,
     perception: _Perception,
@@ -77,7 +106,7 @@ def ctx(
     policy = RecoveryPolicy(dict.fromkeys(FaultCause, RecoveryAction.RETRY_PERCEIVE), 3, "skip_job")
     services: Any = SimpleNamespace(
         perception=perception, planner=_Planner(blocked or {}), jobs=book, policy=policy,
-        max_jobs=None, sure_score=sure_score,
+        max_jobs=None, sure_score=sure_score, load_check=LoadCheck(_Weights()),
     )  # fmt: skip
     return StepContext("tools", services, RunState(), time.monotonic() + 5.0)
 
@@ -221,6 +250,64 @@ def test_a_tool_gone_with_another_ones_pick_is_booked_as_carried_along(book: Job
     failed = book.store.by_status(JobStatus.FAILED)
     assert [(j.object_key, j.label) for j in failed] == [("b", "wrench")]
     assert "carried along or dragged off" in (failed[0].last_fault or "")
+
+
+def _weighed_pick(book: JobBook, weighed_kg: float, after: tuple[Target, ...]) -> StepContext:
+    """Stable keys: the first look sees a (a wrench), b (a wrench) and c, the cell picks
+    a, its release weighs ``weighed_kg``; the second look (``after``) has been taken."""
+    a, b, c = (
+        tool("a", "wrench", 0.05),
+        tool("b", "wrench", 0.02, x_m=0.6),
+        tool("c", "pliers", 0.01, x_m=0.7),
+    )
+    first = ctx(book, _Perception((a, b, c)))
+    assert Perceive().on_enter(first).event == Event.TARGET_FOUND
+    assert first.run.job is not None
+    book.finish(first.run.job.id, JobStatus.DONE, 1.0, "top_com", "")
+    second = ctx(book, _Perception(after))
+    second.run.last_seen, second.run.last_picked_key = first.run.last_seen, "a"
+    second.run.unnamed_load = UnnamedLoad(
+        "a", first.run.job.id, "wrench", weighed_kg, 0.5, (0.5, 0.0, 0.05)
+    )
+    assert Perceive().on_enter(second).event == Event.TARGET_FOUND
+    return second
+
+
+def test_a_release_heavier_than_its_tool_books_what_no_look_named(book: JobBook) -> None:
+    """The wrench's release weighed 1.0 kg (a wrench weighs 0.5) and every tool the
+    first look saw is still there: something no look named went into the wrench bin.
+    A failed job says so, with the bin and the weight, bound to no object; the look
+    goes on to its target, and the weighing is taken once."""
+    b, c = tool("b", "wrench", 0.02, x_m=0.6), tool("c", "pliers", 0.01, x_m=0.7)
+    second = _weighed_pick(book, 1.0, (b, c))
+    failed = book.store.by_status(JobStatus.FAILED)
+    assert len(failed) == 1
+    rec = failed[0]
+    assert rec.object_key is None
+    assert (rec.last_fault or "").startswith(f"{UNNAMED_LOAD} wrench bin")
+    assert rec.hint["into_bin"] == "wrench"
+    assert rec.hint["mass_kg"] == pytest.approx(0.5, abs=1e-3)
+    assert rec.label == "wrench"  # nearest by weight
+    assert "p_base_m" not in rec.hint  # never taken for a tool lying there
+    assert second.run.unnamed_load is None
+    assert not book.given_up(b)
+
+
+def test_a_release_heavier_by_a_tool_booked_gone_books_nothing_more(book: JobBook) -> None:
+    """The same weighing, but the second look finds b (a wrench) gone with a's pick: b's
+    weight explains the release, and only b's job (left with the pick) is failed."""
+    c = tool("c", "pliers", 0.01, x_m=0.7)
+    _weighed_pick(book, 1.0, (c,))
+    failed = book.store.by_status(JobStatus.FAILED)
+    assert [(j.object_key, j.label) for j in failed] == [("b", "wrench")]
+    assert (failed[0].last_fault or "").startswith(LEFT_WITH_PICK)
+
+
+def test_a_release_within_the_tolerance_books_nothing(book: JobBook) -> None:
+    """0.65 kg for a 0.5 kg wrench is within 0.2 kg + 10 %: nothing is booked."""
+    b, c = tool("b", "wrench", 0.02, x_m=0.6), tool("c", "pliers", 0.01, x_m=0.7)
+    _weighed_pick(book, 0.65, (b, c))
+    assert book.store.by_status(JobStatus.FAILED) == []
 
 
 def _relief_at(*targets: Target) -> np.ndarray:

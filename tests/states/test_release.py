@@ -5,15 +5,18 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import replace
 from types import SimpleNamespace
 from typing import Any
 
+import numpy as np
+import pytest
 from carryfakes import _Arm, _Jobs, _Planner
 
 from common.errors import DriverError
 from drivers.base import GripperStatus, GripResult, JointPath
 from states.base import RunState, StepContext
-from states.services import CellPlan, GraspSpec, JobInfo, Segment
+from states.services import CellPlan, GraspSpec, JobInfo, LoadChange, LoadCheck, Segment, Target
 from states.table import Event
 from states.work import RELEASE_LET_GO_M, TransferRelease
 
@@ -61,7 +64,7 @@ def _ctx(jaws: _SlowJaws, cell: Any = "tools") -> StepContext:
     )
     services: Any = SimpleNamespace(
         devices=SimpleNamespace(gripper=lambda role: jaws, arm=lambda role: arm),
-        jobs=_Jobs(), planner=_Planner(),
+        jobs=_Jobs(), planner=_Planner(), load_check=None,
     )  # fmt: skip
     job = JobInfo(7, "wrench", "obj1", 0, {})
     return StepContext(cell, services, RunState(job=job, plan=plan), time.monotonic() + 10.0)
@@ -126,3 +129,116 @@ def test_jaws_that_have_not_let_go_when_the_time_runs_out_are_a_timeout() -> Non
     assert "of the 30 mm they held, they feel the tool" in out.fault.detail
     assert ("finish done", 7) not in ctx.services.jobs.calls  # type: ignore[attr-defined]
     assert ctx.run.jaws_opening is not None
+
+
+# ---------------------------------------------------------------- weighing the release
+
+N_M_PER_KG = 10.0  # the fake arm's second joint: this much torque per kg it holds
+
+
+class _WeighingArm(_Arm):
+    """An arm over the bin whose second joint holds ``holding_kg`` while the jaws still
+    hold the tool (``_SlowJaws`` feel it), nothing more once they let go."""
+
+    def __init__(
+        self, jaws: _SlowJaws, holding_kg: float, fail: bool = False, sway: bool = False
+    ) -> None:
+        super().__init__(0.1)
+        self.jaws, self.holding_kg, self.fail, self.sway = jaws, holding_kg, fail, sway
+        self.reads = 0
+
+    def joint_torques_nm(self) -> np.ndarray:
+        self.reads += 1
+        if self.fail:
+            raise DriverError("no answer to getJointCurrents", "aubo_i5")
+        held = self.jaws.status().object_detected
+        swaying = 0.5 * self.reads if self.sway else 0.0  # never at rest
+        return np.array(
+            [swaying, 20.0 + (N_M_PER_KG * self.holding_kg if held else 0.0), 0, 0, 0, 0]
+        )
+
+
+class _Scale:
+    """``LoadModel`` of the fake arm: the second joint's change, at 10 N m per kg."""
+
+    def class_mass_kg(self, label: str) -> float | None:
+        return {"wrench": 0.5}.get(label)
+
+    def label_by_mass(self, mass_kg: float) -> str:
+        return "wrench"
+
+    def load_left(
+        self, role: str, q: tuple[float, ...], before: tuple[float, ...], after: tuple[float, ...]
+    ) -> LoadChange:
+        return LoadChange((before[1] - after[1]) / N_M_PER_KG, 0.0)
+
+
+def _weighed_ctx(
+    holding_kg: float, fail: bool = False, fell: bool = False, sway: bool = False
+) -> StepContext:
+    jaws = _SlowJaws()
+    ctx = _ctx(jaws)
+    arm = _WeighingArm(jaws, holding_kg, fail, sway)
+    ctx.services.devices.arm = lambda role: arm  # type: ignore[attr-defined]
+    ctx.services.load_check = LoadCheck(_Scale())  # type: ignore[misc]
+    ctx.run.target = Target("obj1", "wrench", 0.9, np.eye(4), (0.2, 0.03, 0.02))
+    ctx.run.last_picked_key = "obj1"
+    if fell:  # the tool fell into its bin in the carry: the release was begun then
+        assert ctx.run.job is not None
+        ctx.run.job = replace(ctx.run.job, release_begun=True)
+    return ctx
+
+
+def test_a_release_heavier_than_its_tool_is_left_for_the_next_look() -> None:
+    """The jaws let go of 1.0 kg over the wrench bin (a wrench weighs 0.5): the job is
+    booked done as ever, and what else went in is left for the next look to book."""
+    ctx = _weighed_ctx(1.0)
+    assert TransferRelease().on_enter(ctx).event == Event.RELEASED
+    assert ("finish done", 7) in ctx.services.jobs.calls  # type: ignore[attr-defined]
+    load = ctx.run.unnamed_load
+    assert load is not None
+    assert (load.pick_key, load.job_id, load.bin_label) == ("obj1", 7, "wrench")
+    assert load.weighed_kg == pytest.approx(1.0)
+    assert load.expected_kg == pytest.approx(0.5)
+    TransferRelease().wait_jaws(ctx)
+
+
+@pytest.mark.parametrize("holding_kg", [0.5, 0.62, 0.0])
+def test_a_release_that_weighs_its_tool_or_less_leaves_nothing(holding_kg: float) -> None:
+    """Its own weight, within the tolerance, or nothing at all (a lighter release is
+    no object the book misses): nothing is left for the next look."""
+    ctx = _weighed_ctx(holding_kg)
+    assert TransferRelease().on_enter(ctx).event == Event.RELEASED
+    assert ctx.run.unnamed_load is None
+    TransferRelease().wait_jaws(ctx)
+
+
+def test_a_failed_torque_read_never_stops_the_release() -> None:
+    """The arm does not answer the torque read: the release books its job, unweighed."""
+    ctx = _weighed_ctx(1.0, fail=True)
+    assert TransferRelease().on_enter(ctx).event == Event.RELEASED
+    assert ("finish done", 7) in ctx.services.jobs.calls  # type: ignore[attr-defined]
+    assert ctx.run.unnamed_load is None
+    TransferRelease().wait_jaws(ctx)
+
+
+def test_a_tool_that_fell_into_its_bin_is_not_weighed() -> None:
+    """The tool left the jaws over its bin during the carry: the jaws open on nothing,
+    and there is nothing to weigh (no torque is read)."""
+    ctx = _weighed_ctx(1.0, fell=True)
+    assert TransferRelease().on_enter(ctx).event == Event.RELEASED
+    assert ctx.services.devices.arm("picker").reads == 0  # type: ignore[attr-defined]
+    assert ctx.run.unnamed_load is None
+    TransferRelease().wait_jaws(ctx)
+
+
+def test_an_arm_that_does_not_come_to_rest_is_not_weighed() -> None:
+    """Torques that keep changing (the arm still swinging over the bin): the release
+    books its job after at most the settling time, unweighed."""
+    ctx = _weighed_ctx(1.0, sway=True)
+    t0 = time.monotonic()
+    assert TransferRelease().on_enter(ctx).event == Event.RELEASED
+    assert time.monotonic() - t0 < 1.0
+    assert ("finish done", 7) in ctx.services.jobs.calls  # type: ignore[attr-defined]
+    assert ctx.run.unnamed_load is None
+    TransferRelease().wait_jaws(ctx)
