@@ -24,6 +24,7 @@ import numpy as np
 from states.faults import LEFT_WITH_PICK, UNNAMED_LOAD, fault_origin
 
 MATCH_RADIUS_M = 0.10  # a job's first perceived centre to a tool's start pose
+FELL_OUT_Z_M = -0.05  # an object that ends this far below the bed's plane left the cell
 FAILURE_CLASSES = (
     "perception interference",
     "coordinate drift",
@@ -111,20 +112,23 @@ def _rebind_done_to_picks(
 ) -> None:
     """Where the world's holds say which object each pick delivered, a done job is the
     tool its pick held: the objects whose last hold ended (released, or dropped) with
-    them in a bin, in the world's time order, are the done jobs in the order they were
-    booked. Only where the two counts agree (else what is bound by place stands), for
-    jobs keyed per frame (a rendered instance's key binds its job already), and only
-    to a tool (a done job whose pick held a stone stays where its place put it: a
-    second done job on the tool under the stone). A tool classed as another is
-    delivered under a job of the other class, from where it lay, and the binding by
-    place and class gave that job to a neighbour of that class (B38 scene 15503: a
-    screwdriver picked as pliers counted as lost, its job as a pliers' second)."""
+    them in a bin, or fallen out of the cell (below its floor: a tool let go over its
+    bin that bounced out over the rim, B57 scene 21308), in the world's time order, are
+    the done jobs in the order they were booked. Only where the two counts agree (else
+    what is bound by place stands), for jobs keyed per frame (a rendered instance's key
+    binds its job already), and only to a tool (a done job whose pick held a stone stays
+    where its place put it: a second done job on the tool under the stone). A tool
+    classed as another is delivered under a job of the other class, from where it lay,
+    and the binding by place and class gave that job to a neighbour of that class (B38
+    scene 15503: a screwdriver picked as pliers counted as lost, its job as a pliers'
+    second)."""
     last: dict[int, int] = {}  # the events are in the world's time order
     for k, (kind, _robot, inst, *_) in enumerate(hold_events):
         if kind in ("released", "dropped") and inst is not None:
             last[int(inst)] = k
     picks = [i for t, i in sorted((t, i) for i, t in last.items())
-             if i in end and _bin_of(end[i], bins) is not None]  # fmt: skip
+             if i in end and (_bin_of(end[i], bins) is not None
+                              or float(np.asarray(end[i])[2, 3]) < FELL_OUT_Z_M)]  # fmt: skip
     done = sorted(
         (j for j in jobs if j["status"] == "done" and j.get("finished_ts") is not None),
         key=lambda j: float(j["finished_ts"]),

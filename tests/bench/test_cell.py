@@ -502,3 +502,23 @@ def test_a_tool_carried_in_unseen_is_booked_by_the_weight_of_its_release(
     )  # fmt: skip
     ledger = job_ledger(rows, jobs, final["hold_events"])
     assert (ledger["lost"], ledger["weighed"]) == (lost, 1 - lost)
+
+
+def test_a_tool_that_bounced_out_of_its_bin_keeps_its_own_done_job() -> None:
+    """A wrench let go over its bin bounced out over the rim and fell out of the cell
+    (B57 scene 21308): its done job stays its own (a failure, not in its bin), not a
+    second done job on the drill whose place its job's first look shared."""
+    initial = {"labels": {"1": "drill", "2": "wrench"},
+               "poses": {"1": _T(0.45, 0.0), "2": _T(0.45, 0.05)}}  # fmt: skip
+    final = {"poses": {"1": _T(-0.3, 0.5, 0.05), "2": _T(-0.16, -0.74, -0.74)},
+             "hold_events": [["held", "aubo", 2], ["released", "aubo", 2],
+                             ["held", "aubo", 1], ["released", "aubo", 1]]}  # fmt: skip
+    jobs = [_job(1, "wrench", "done", (0.452, 0.0)), _job(2, "drill", "done", (0.45, 0.0))]
+    for j, ts in zip(jobs, (1.0, 2.0), strict=True):
+        j["finished_ts"] = ts
+    rows = score_tool_scene(initial, final, BINS, jobs, {})
+    by = {r["instance"]: r for r in rows}
+    assert (by[1]["success"], by[1]["job_ids"]) == (True, [2])
+    assert (by[2]["success"], by[2]["job_ids"], by[2]["landed_in"]) == (False, [1], None)
+    ledger = job_ledger(rows, jobs, final["hold_events"])
+    assert (ledger["done_on_other"], ledger["duplicated"], ledger["lost"]) == (0, 0, 0)
