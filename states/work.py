@@ -381,6 +381,15 @@ class TransferRelease(State):
                       residual_nm=round(change.residual_nm, 3))  # fmt: skip
         if expected is None or change.residual_nm > LOAD_RESIDUAL_MAX_NM:
             return
+        by_weight = check.model.label_by_mass(change.mass_kg)
+        weight = check.model.class_mass_kg(by_weight)
+        if (by_weight != job.label and weight is not None
+                and abs(change.mass_kg - expected) > check.tolerance_for(expected)
+                and abs(change.mass_kg - weight) <= check.tolerance_for(weight)):  # fmt: skip
+            # In its bin already: the operator is told which bin holds a tool it may not
+            # own (B57: a pliers and a wrench released as hammers weighed 0.60, 0.49 kg).
+            self.log.warning("release_weighed_as_another", job_id=job.id, label=job.label,
+                             by_weight=by_weight, mass_kg=round(change.mass_kg, 3))  # fmt: skip
         if change.mass_kg - expected > check.tolerance_for(expected):
             target = ctx.run.target
             near = tuple(float(v) for v in target.p_base_m) if target is not None else (0.0,) * 3
