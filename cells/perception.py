@@ -200,6 +200,7 @@ class CellPerception:
             return Percept(tuple(targets), bool(targets) or not poor, n, self.source, poor,
                            keys_stable=True)  # fmt: skip
         frames = 1
+        depths = [frame.depth_m]
         while True:
             masks, low_scored = self._masks(frame)
             masks = masks or low_scored
@@ -211,7 +212,16 @@ class CellPerception:
             if masks or frames >= max(self._cfg.empty_confirm_frames, 1):
                 break
             frame = self._camera.capture(timeout_s)  # nothing seen: look again first
+            depths.append(frame.depth_m)
             frames += 1
+        if not masks and len(depths) > 1:
+            # The bed looks empty: whether it is, its relief says from the mean depth of
+            # every frame looked at (noise down by their root). One frame's relief of a
+            # 5 mm thin wrench was a third of it, too broken to be a region, and the run
+            # ended in Done with it on the bed (A34 scene 21703); over four, three quarters.
+            from perception.geometry import temporal_mean_depth
+
+            frame = replace(frame, depth_m=temporal_mean_depth(depths))
         targets, unrecognised, relief = self._in_heap(frame, masks, located)
         missed = len(masks) - len(targets)
         quality_ok = not masks or bool(targets)

@@ -909,3 +909,49 @@ def test_a_tool_on_the_robots_table_beside_its_base_gets_no_grasp() -> None:
     assert "robot's table" in plan.reason
     assert "0.20 m" in plan.reason
     assert planner.grasp_blocked(inside) == ""
+
+
+class _ThinBarCamera(_BedCamera):
+    """The bed with a thin bar (5 mm, 0.21 x 0.045 m) on it and 3 mm of depth noise per
+    frame (the simulated D435's at the bed), seeded by ``seed``: a thin wrench the
+    detector does not see."""
+
+    def __init__(self, seed: int) -> None:
+        super().__init__()
+        self.seed = seed
+
+    def capture(self, timeout_s: float) -> Any:
+        f = super().capture(timeout_s)
+        depth = np.full((120, 160), 0.8, dtype=np.float64)
+        depth[56:65, 40:80] = 0.795
+        noise = np.random.default_rng(self.seed + self.captured).normal(0.0, 0.003, depth.shape)
+        return replace(f, depth_m=(depth + noise).astype(np.float32))
+
+
+class _BlindDetector:
+    def detect(self, rgb: np.ndarray) -> list[Any]:
+        return []
+
+
+def test_an_empty_looking_bed_is_judged_on_the_mean_depth_of_its_frames() -> None:
+    """Nothing detected: whether the bed is empty is read from the relief of the mean
+    depth of every frame looked at. Over 20 seeded looks, four frames' mean finds the
+    thin bar in every one; one frame's relief alone is too broken in a third of them
+    (13 of 20 when measured; A34 scene 21703 ended in Done with a thin wrench left)."""
+    from cells.perception import CellPerception
+
+    T_base_cam = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_base_cam[:3, 3] = (0.5, 0.0, 0.8)
+    found = {}
+    for frames in (1, 4):
+        cfg = ToolPerceptionConfig(min_score=0.3, min_points=20, empty_confirm_frames=frames)
+        n = 0
+        for seed in range(0, 400, 20):
+            cam = _ThinBarCamera(seed)
+            p = CellPerception(cam, T_base_cam, "model", ("wrench",), cfg,
+                               _BlindDetector()).perceive("tools", 5.0)  # fmt: skip
+            assert (p.targets, p.frames_used) == ((), frames)
+            n += bool(p.unrecognised)
+        found[frames] = n
+    assert found[4] == 20
+    assert found[1] <= 15
