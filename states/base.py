@@ -94,8 +94,6 @@ class RunState:
     # The last release weighed more than its tool: the next look books it. It outlives
     # the job.
     unnamed_load: UnnamedLoad | None = None
-    # The jobs whose carry ``Recover`` resumed with the tool still held (once each).
-    carries_resumed: set[int] = field(default_factory=set)
 
     def clear_job(self) -> None:
         """Forget the current job's working data."""

@@ -203,8 +203,6 @@ class RecoverRelease(State):
         if role and (ctx.run.diagnosis.get("holding") is not False or dragging):
             if ctx.run.diagnosis.get("holding") is True:
                 self._over_its_bin(ctx)
-                if self._carry_on(ctx):
-                    return Outcome(Event.RELEASED)
             fault = _open_jaws(self, ctx)
             if fault:
                 return fault
@@ -212,25 +210,6 @@ class RecoverRelease(State):
             # Straight up from over its bin (Retreat): the tool fell into the bin.
             _book_begun_release(self, ctx, "released over its bin in Recover")
         return Outcome(Event.RELEASED)
-
-    def _carry_on(self, ctx: StepContext) -> bool:
-        """A tool carry that stopped short with the tool still held (the arm met
-        something, ``driver_fault``) and not over its bin keeps the tool: the jaws do not
-        open where the arm stands (beside a bin, a tool let go there goes where no book
-        says: B58gt scene 21509, a wrench fell into its bin this way and its job then
-        took the other wrench), and ``Rehome`` plans the rest of its carry from home
-        (``RunState.resuming``), once per job."""
-        f, job = ctx.run.fault, ctx.run.job
-        if (ctx.cell != "tools" or f is None or f.state != "Work_Transfer_Carry"
-                or f.cause is FaultCause.SLIP or job is None or job.release_begun
-                or ctx.run.diagnosis.get("action") != A.REHOME.value
-                or job.id in ctx.run.carries_resumed):  # fmt: skip
-            return False
-        ctx.run.carries_resumed.add(job.id)
-        ctx.run.resuming = True
-        self.log.warning("carry_resumed_in_recovery", job_id=job.id, label=job.label,
-                         fault=f.detail)  # fmt: skip
-        return True
 
     def _over_its_bin(self, ctx: StepContext) -> None:
         """A tool carry stopped short (the arm met something, or a fault on the way) and
@@ -274,9 +253,6 @@ class RecoverRehome(State):
         self.log.info("recovery_done", action=action, job_id=job.id if job else None)
         if action == A.REGRASP.value and job is not None and ctx.run.target is not None:
             ctx.run.job = jobs.count_attempt(job.id)
-            return Outcome(Event.TO_PLAN)
-        if ctx.run.resuming and job is not None and action == A.REHOME.value:
-            ctx.run.job = jobs.count_attempt(job.id)  # the rest of its carry, from home
             return Outcome(Event.TO_PLAN)
         if job is not None:
             if action in (A.SKIP_JOB.value, "skip_job"):

@@ -139,11 +139,6 @@ def test_fault_is_routed_to_recover_and_policy_applied(
         assert ("Recover_Rehome", "to_init", "Init") in fired
     elif state == "SelfCheck":
         assert ("Recover_Rehome", "to_selfcheck", "SelfCheck") in fired
-    elif (cell, state) == ("tools", "Work_Transfer_Carry") and cause is not FaultCause.SLIP:
-        # The tool is still held: its carry is planned again from home and goes on.
-        assert ("Recover_Rehome", "to_plan", "Plan") in fired
-        assert ("Plan", "resume_planned", "Work_Transfer_Carry") in fired
-        assert s.visits["Work_Transfer_Carry"] == 3
     else:
         assert ("Recover_Rehome", "to_perceive", "Perceive") in fired
 
@@ -612,23 +607,3 @@ def test_table_fully_covered() -> None:
                 if FIRED[(cell, src, t.trigger, t.dest)] == 0:
                     missing.append(f"{cell}: {src} --{t.trigger}--> {t.dest}")
     assert not missing, "\n".join(missing)
-
-
-def test_a_carry_stopped_short_twice_is_resumed_once_then_let_go() -> None:
-    """A tool carry that stops short with the tool held is planned again from home once;
-    stopped short again, the jaws open as before and the job goes back to the bed's
-    look (no carry is resumed over and over)."""
-    entries = {"n": 0}
-
-    def hook(machine: CellMachine, path: str) -> Fault | None:
-        if path == "Work_Transfer_Carry" and entries["n"] < 2:
-            entries["n"] += 1
-            return Fault(FaultCause.DRIVER_FAULT, path, "arm settled 0.5011 rad from the goal")
-        return None
-
-    run = run_fake_cell(cell="tools", n_objects=1, hook=hook)
-    _record("tools", run, "carry_resumed_once")
-    fired = run.machine.fired
-    assert fired[("Recover_Rehome", "to_plan", "Plan")] == 1
-    assert fired[("Plan", "resume_planned", "Work_Transfer_Carry")] == 1
-    assert fired[("Recover_Rehome", "to_perceive", "Perceive")] == 1
