@@ -112,8 +112,9 @@ def _rebind_done_to_picks(
 ) -> None:
     """Where the world's holds say which object each pick delivered, a done job is the
     tool its pick held: the objects whose last hold ended (released, or dropped) with
-    them in a bin, or fallen out of the cell (below its floor: a tool let go over its
-    bin that bounced out over the rim, B57 scene 21308), in the world's time order, are
+    them in a bin, or released and fallen out of the cell (below its floor: a tool let
+    go over its bin that bounced out over the rim, B57 scene 21308; not one dropped in
+    the carry, B59 scene 21902), in the world's time order, are
     the done jobs in the order they were booked. Only where the two counts agree (else
     what is bound by place stands), for jobs keyed per frame (a rendered instance's key
     binds its job already), and only to a tool (a done job whose pick held a stone stays
@@ -126,9 +127,11 @@ def _rebind_done_to_picks(
     for k, (kind, _robot, inst, *_) in enumerate(hold_events):
         if kind in ("released", "dropped") and inst is not None:
             last[int(inst)] = k
+    released = {i for i, k in last.items() if hold_events[k][0] == "released"}
     picks = [i for t, i in sorted((t, i) for i, t in last.items())
              if i in end and (_bin_of(end[i], bins) is not None
-                              or float(np.asarray(end[i])[2, 3]) < FELL_OUT_Z_M)]  # fmt: skip
+                              or (i in released
+                                  and float(np.asarray(end[i])[2, 3]) < FELL_OUT_Z_M))]  # fmt: skip
     done = sorted(
         (j for j in jobs if j["status"] == "done" and j.get("finished_ts") is not None),
         key=lambda j: float(j["finished_ts"]),

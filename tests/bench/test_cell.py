@@ -522,3 +522,23 @@ def test_a_tool_that_bounced_out_of_its_bin_keeps_its_own_done_job() -> None:
     assert (by[2]["success"], by[2]["job_ids"], by[2]["landed_in"]) == (False, [1], None)
     ledger = job_ledger(rows, jobs, final["hold_events"])
     assert (ledger["done_on_other"], ledger["duplicated"], ledger["lost"]) == (0, 0, 0)
+
+
+def test_a_tool_dropped_out_of_the_cell_in_the_carry_is_no_delivery() -> None:
+    """Drill 1 lost in the carry fell out of the cell (as in B59 scene 21902): it was no
+    delivery. Drills 2 and 3, released into their bin, are the two done jobs in order,
+    though both jobs were last seen where drill 3 lay (drill 2 had been pushed there)."""
+    initial = {"labels": {"1": "drill", "2": "drill", "3": "drill"},
+               "poses": {"1": _T(0.3, -0.3), "2": _T(0.7, 0.3), "3": _T(0.45, 0.05)}}  # fmt: skip
+    final = {"poses": {"1": _T(0.2, 0.9, -0.75), "2": _T(-0.3, 0.5, 0.05),
+                       "3": _T(-0.32, 0.52, 0.05)},
+             "hold_events": [["held", "aubo", 1], ["dropped", "aubo", 1],
+                             ["held", "aubo", 2], ["released", "aubo", 2],
+                             ["held", "aubo", 3], ["released", "aubo", 3]]}  # fmt: skip
+    jobs = [_job(1, "drill", "done", (0.45, 0.05)), _job(2, "drill", "done", (0.46, 0.05))]
+    for j, ts in zip(jobs, (1.0, 2.0), strict=True):
+        j["finished_ts"] = ts
+    rows = score_tool_scene(initial, final, BINS, jobs, {})
+    by = {r["instance"]: r for r in rows}
+    assert [by[i]["job_ids"] for i in (1, 2, 3)] == [[], [1], [2]]
+    assert job_ledger(rows, jobs, final["hold_events"])["lost"] == 0
