@@ -343,6 +343,12 @@ class TransferRelease(State):
         arm = svc.devices.arm(role)
         if not isinstance(arm, JointTorqueSensing):
             return None
+        read = self._at_rest(arm)
+        return None if read is None else _Weighing(role, arm, *read)
+
+    def _at_rest(self, arm: Arm) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+        """The arm's joints and its torques once at rest; None (logged) when a read fails
+        or it does not come to rest."""
         try:
             torques = _settled_torques(arm)
             q = as_q_tuple(arm.joint_positions_rad())
@@ -352,7 +358,7 @@ class TransferRelease(State):
         if torques is None:
             self.log.warning("release_not_weighed", reason="the arm did not come to rest")
             return None
-        return _Weighing(role, arm, q, torques)
+        return q, torques
 
     def _weigh_after(
         self, ctx: StepContext, check: LoadCheck, before: _Weighing, job: JobInfo
@@ -360,15 +366,10 @@ class TransferRelease(State):
         """Weigh what the jaws let go of; more than the tool's class is left for the next
         look to book (``RunState.unnamed_load``)."""
         time.sleep(LOAD_FALL_S)
-        try:
-            after = _settled_torques(before.arm)
-            q = as_q_tuple(before.arm.joint_positions_rad())
-        except DriverError as exc:
-            self.log.warning("release_not_weighed", reason=str(exc))
+        read = self._at_rest(before.arm)
+        if read is None:
             return
-        if after is None:
-            self.log.warning("release_not_weighed", reason="the arm did not come to rest")
-            return
+        q, after = read
         moved = max((abs(a - b) for a, b in zip(q, before.q_rad, strict=True)), default=0.0)
         if moved > LOAD_SAME_POSE_RAD:
             self.log.warning("release_not_weighed", reason=f"the arm moved {moved:.4f} rad")
@@ -381,16 +382,17 @@ class TransferRelease(State):
                       residual_nm=round(change.residual_nm, 3))  # fmt: skip
         if expected is None or change.residual_nm > LOAD_RESIDUAL_MAX_NM:
             return
+        tolerance = check.tolerance_for(expected)
         by_weight = check.model.label_by_mass(change.mass_kg)
         weight = check.model.class_mass_kg(by_weight)
         if (by_weight != job.label and weight is not None
-                and abs(change.mass_kg - expected) > check.tolerance_for(expected)
+                and abs(change.mass_kg - expected) > tolerance
                 and abs(change.mass_kg - weight) <= check.tolerance_for(weight)):  # fmt: skip
             # In its bin already: the operator is told which bin holds a tool it may not
             # own (B57: a pliers and a wrench released as hammers weighed 0.60, 0.49 kg).
             self.log.warning("release_weighed_as_another", job_id=job.id, label=job.label,
                              by_weight=by_weight, mass_kg=round(change.mass_kg, 3))  # fmt: skip
-        if change.mass_kg - expected > check.tolerance_for(expected):
+        if change.mass_kg - expected > tolerance:
             target = ctx.run.target
             near = tuple(float(v) for v in target.p_base_m) if target is not None else (0.0,) * 3
             ctx.run.unnamed_load = UnnamedLoad(

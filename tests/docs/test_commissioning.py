@@ -79,7 +79,8 @@ def test_step_runs_against_the_emulators(cell_dir: Path, step: str) -> None:
         # The guide's run step works one job to its end and stops: that job is closed.
         # Whether its pick succeeds is the bench's to measure, not this guide's: the first
         # drill of the default scene carries near its grip's limit and, with the real-time
-        # simulation's timing, slipped in the carry in 5 of 19 runs (2026-12-24).
+        # simulation's timing, slipped in the carry in 5 of the 13 runs whose outcome was
+        # seen (2026-12-24).
         assert res["final_state"] == "Done"
         assert res["closed_this_run"] == 1
         assert res["done"] + res["skipped"] + res["failed"] == 1
