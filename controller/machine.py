@@ -66,6 +66,8 @@ class _Queued:
     name: str = field(compare=False)
     fault: Fault | None = field(compare=False, default=None)
     generation: int | None = field(compare=False, default=None)
+    # The job an operator's ``skip`` named (the job active when it was asked).
+    job_id: int | None = field(compare=False, default=None)
 
 
 def _transitions_states(nodes: tuple[StateNode, ...]) -> list[Any]:
@@ -131,7 +133,8 @@ class CellMachine:
         self._lock = threading.Lock()
         self._pause_requested = False
         self._stop_requested = False
-        self._skip_requested = False
+        # The job an operator asked to skip, until a step of that job is done.
+        self._skip_job_id: int | None = None
         self._held: tuple[str, _Queued] | None = None
         self._last_fault: Fault | None = None
         self._started_mono = time.monotonic()
@@ -165,10 +168,14 @@ class CellMachine:
     # -- thread-safe API for the operator socket and drivers -------------------
 
     def post(
-        self, name: str, fault: Fault | None = None, priority: int = PRIORITY_OPERATOR
+        self,
+        name: str,
+        fault: Fault | None = None,
+        priority: int = PRIORITY_OPERATOR,
+        job_id: int | None = None,
     ) -> None:
         """Queue an event for the dispatcher (any thread)."""
-        self._queue.put(_Queued(priority, next(self._seq), name, fault))
+        self._queue.put(_Queued(priority, next(self._seq), name, fault, job_id=job_id))
 
     def request(self, command: str) -> dict[str, Any]:
         """Operator command from any thread; returns the reply to show the operator."""
@@ -201,10 +208,13 @@ class CellMachine:
             self._publish()
             return {"ok": True, "detail": "finishing the current job, then Done"}
         if command == "skip":
-            if self.run_state.job is None:
+            job = self.run_state.job
+            if job is None:
                 return {"ok": False, "detail": "no active job to skip"}
-            self.post("_skip")
-            return {"ok": True, "detail": f"skipping job {self.run_state.job.id}"}
+            # It names the job: one that ends before the request is taken is not skipped,
+            # and neither is the next.
+            self.post("_skip", job_id=job.id)
+            return {"ok": True, "detail": f"skipping job {job.id}"}
         if command == "reset":
             if state not in ("EStop", "Failed"):
                 return {"ok": False, "detail": f"reset leaves EStop or Failed, not {state}"}
@@ -297,7 +307,7 @@ class CellMachine:
             self._publish()
             return
         if name == "_skip":
-            self._skip_requested = True
+            self._skip_job_id = ev.job_id
             return
         if name == "estop":
             self._estop_pending = False
@@ -319,8 +329,13 @@ class CellMachine:
                 self._fire("reset")
             return
         # An outcome of the step just run.
-        if state in self._working and self._skip_requested and self.run_state.job is not None:
-            self._skip_requested = False
+        job = self.run_state.job
+        if self._skip_job_id is not None and (job is None or job.id != self._skip_job_id):
+            # The job named ended with the step under way when the request came.
+            log.info("skip_dropped", job_id=self._skip_job_id, reason="job already ended")
+            self._skip_job_id = None
+        if state in self._working and self._skip_job_id is not None:
+            self._skip_job_id = None
             if not state.startswith("Recover"):
                 self.run_state.forced_action = "skip_job"
                 ev = _Queued(

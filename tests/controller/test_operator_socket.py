@@ -15,6 +15,7 @@ from ctlproc import ctl, start_controller, wait_for_socket, wait_state
 
 from controller.control import COMMANDS, ControlServer, send_command
 from controller.jobs import JobStore
+from states.services import JobStatus
 
 
 @pytest.mark.slow
@@ -42,10 +43,11 @@ def test_operator_commands_on_a_running_controller(sock_dir: Path) -> None:
         assert ctl(sock_dir, "resume")["ok"]
         wait_state(sock_dir, lambda s: s["state"] != "Paused")
 
-        # skip: the current job is skipped.
-        wait_state(sock_dir, lambda s: s["job"] is not None and s["state"] in ("Plan", "Approach"))
-        assert ctl(sock_dir, "skip")["ok"]
-        wait_state(sock_dir, lambda s: s["counts"]["skipped"] == 1)
+        # skip: the job it names is skipped. Each ``cellctl`` call is a process of its
+        # own, so on a loaded machine the job seen in Plan may have ended before the skip
+        # is asked (refused: no job) or taken (dropped, the next job is not skipped):
+        # then it is asked again of the next job.
+        skipped_id = _skip_one_job(sock_dir)
 
         # estop: EStop until reset; other commands cannot leave it.
         assert ctl(sock_dir, "estop")["ok"]
@@ -77,8 +79,30 @@ def test_operator_commands_on_a_running_controller(sock_dir: Path) -> None:
     assert summary["visits"]["EStop"] == 1
     with JobStore(sock_dir) as store:
         assert store.counts()["active"] == 0
+        assert [r.id for r in store.by_status(JobStatus.SKIPPED)] == [skipped_id]
         assert store.integrity_ok()
     assert not (sock_dir / "control.sock").exists()
+
+
+def _skip_one_job(sock_dir: Path, tries: int = 5) -> int:
+    """Ask ``skip`` of a job in Plan or Approach until one is skipped (no other job is
+    skipped on the way); returns the id the reply named."""
+    for _ in range(tries):
+        st = wait_state(
+            sock_dir, lambda s: s["job"] is not None and s["state"] in ("Plan", "Approach")
+        )
+        assert st["counts"]["skipped"] == 0
+        reply = ctl(sock_dir, "skip")
+        if not reply["ok"]:
+            assert reply["detail"] == "no active job to skip"
+            continue
+        named = int(reply["detail"].rsplit(" ", 1)[1])
+        after = wait_state(
+            sock_dir, lambda s, n=named: s["counts"]["skipped"] == 1 or s["job"] not in (None, n)
+        )
+        if after["counts"]["skipped"] == 1:
+            return named
+    pytest.fail(f"no job was skipped in {tries} tries")
 
 
 def test_commands_without_controller_are_one_line(tmp_path: Path) -> None:

@@ -400,6 +400,23 @@ def test_skip_skips_current_job() -> None:
     assert (run.summary.done, run.summary.skipped) == (1, 1)
 
 
+@pytest.mark.parametrize("cell", ["tools", "logs"])
+def test_skip_of_a_job_that_ends_first_skips_nothing_else(cell: str) -> None:
+    """A ``skip`` asked during a job's last step (the job is done before the request is
+    taken) is dropped: it named that job, and the next one is worked as usual."""
+    named: list[int] = []
+
+    def skip(machine: CellMachine) -> None:
+        reply = machine.request("skip")
+        assert reply["ok"]
+        named.append(int(reply["detail"].rsplit(" ", 1)[1]))
+
+    run = run_fake_cell(cell=cell, n_objects=2, hook=_once("Work_Transfer_Release", skip))
+    assert named == [1]
+    assert run.machine.faults_seen["operator_stop"] == 0
+    assert (run.summary.done, run.summary.skipped) == (2, 0)
+
+
 def test_a_restart_holding_a_tool_finishes_its_transfer(tmp_path: Path) -> None:
     """A controller killed mid-transfer left its job active and the tool in the jaws: the
     next one carries that tool on to its bin and books the job done, without a new
