@@ -11,11 +11,11 @@ from __future__ import annotations
 import functools
 from dataclasses import replace
 
-from drivers.base import as_q_tuple
+from drivers.base import JointPath, as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import Fault, FaultCause, RecoveryAction
 from states.jaws import let_go_width_m
-from states.services import RELEASE_CLEARANCE_M, CellPlan, JobStatus
+from states.services import RELEASE_CLEARANCE_M, CellPlan, JobStatus, Segment
 from states.table import Event
 
 A = RecoveryAction
@@ -178,7 +178,12 @@ class RecoverRetreat(State):
             if fault:
                 return fault
             self.log.info("recovery_let_go_before_retreat", from_state=f.state)
+        retraced = self._retrace_carry(ctx)
+        if isinstance(retraced, Outcome):
+            return retraced
         for role in ctx.services.arm_roles:
+            if role == retraced:
+                continue
             q, fault = self.driver_call(ctx, ctx.services.devices.arm(role).joint_positions_rad)
             if fault:
                 return fault
@@ -186,6 +191,45 @@ class RecoverRetreat(State):
             if fault:
                 return fault
         return Outcome(Event.RETREATED)
+
+    def _retrace_carry(self, ctx: StepContext) -> str | Outcome | None:
+        """A tool carry the arm could not finish (it settled short: it met something),
+        the tool still held and not over its own bin: back the way it came, to the end of
+        the lift over where the tool was picked (``Recover_Release`` then sets it back on
+        the bed, and the job is looked for again). Opened where the arm stood, the tool
+        fell beside a bin with no job for it, and its job took another tool (B58gt scene
+        21509); driven home, the tool held, the arm met the cell again (B59 scene 21907).
+        Returns the role that went back; None where this does not apply, or where the way
+        back was blocked as well (the tool is then let go where the arm stands, as before);
+        an ``Outcome`` for any other fault on the way."""
+        f, job, plan = ctx.run.fault, ctx.run.job, ctx.run.plan
+        if (ctx.cell != "tools" or f is None or f.state != "Work_Transfer_Carry"
+                or f.cause is not FaultCause.DRIVER_FAULT
+                or ctx.run.diagnosis.get("holding") is not True
+                or job is None or job.release_begun or plan is None
+                or not plan.lift or not plan.carry):  # fmt: skip
+            return None
+        carry = plan.carry[0]
+        role = carry.role
+        q, fault = self.driver_call(ctx, ctx.services.devices.arm(role).joint_positions_rad)
+        if fault:
+            return fault
+        if ctx.services.planner.drops_into(job.label, role, as_q_tuple(q)):
+            return None  # over its own bin: let go there (``Recover_Release``)
+        back = JointPath(
+            (plan.lift[-1].path.waypoints_rad[-1],),
+            carry.path.max_speed_scale,
+            f"retrace:{job.id}",
+            carry.path.max_accel_scale,
+        )
+        fault = self.run_segments(ctx, (Segment(role, back),))
+        if fault is None:
+            self.log.info("carry_retraced", job_id=job.id, label=job.label)
+            return role
+        if fault.fault is not None and fault.fault.cause is FaultCause.DRIVER_FAULT:
+            self.log.warning("carry_retrace_stopped", job_id=job.id, detail=fault.fault.detail)
+            return None
+        return fault
 
 
 class RecoverRelease(State):

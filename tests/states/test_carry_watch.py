@@ -276,3 +276,64 @@ def test_recover_lets_go_past_where_the_jaws_stand(
     out = RecoverRelease().on_enter(ctx)
     assert out.event == Event.RELEASED, out.fault
     assert opened == [pytest.approx(opens_to_m)]
+
+
+class _BlockedArm:
+    """Wraps the fakes' arm: records each path; ``blocked`` labels settle short."""
+
+    def __init__(self, arm: Any, blocked: tuple[str, ...] = ()) -> None:
+        self.arm, self.blocked = arm, blocked
+        self.labels: list[str] = []
+
+    def move_path(self, path: JointPath, timeout_s: float) -> Any:
+        from drivers.base import MotionOutcome, MotionResult
+
+        self.labels.append(path.label.split(":")[0])
+        if path.label.split(":")[0] in self.blocked:
+            return MotionResult(MotionOutcome.FAULT, self.arm.q, 0.1, "arm settled 0.4 rad short")
+        self.arm.q = path.waypoints_rad[-1]
+        return MotionResult(MotionOutcome.FINISHED, self.arm.q, 0.1, "")
+
+    def joint_positions_rad(self) -> Any:
+        return self.arm.joint_positions_rad()
+
+
+@pytest.mark.parametrize(
+    ("where", "blocked", "moves", "ends"),
+    [
+        ("between", (), ["retrace"], "lift"),  # back to the lift's end, no retreat
+        ("bin", (), ["retreat"], "bin"),  # over its own bin: let go there
+        ("between", ("retrace",), ["retrace", "retreat"], "between"),  # the way back blocked
+    ],
+)
+def test_a_carry_stopped_short_with_its_tool_goes_back_the_way_it_came(
+    where: str, blocked: tuple[str, ...], moves: list[str], ends: str
+) -> None:
+    """A carry that settled short, its tool held and not over its bin: ``Recover_Retreat``
+    takes the arm back to the lift's end, where the tool was picked, not up from where it
+    stopped (``Recover_Release`` lets go where the arm then stands). Over its own bin, or
+    where the way back is blocked as well, the retreat goes up from where it stands."""
+    from states.faults import Fault, FaultCause
+    from states.recover import RecoverRetreat
+
+    q_between = (0.5,) * 6
+    ctx = _ctx(lose_after_s=None, period_s=0.0)
+    assert ctx.run.plan is not None
+    ctx.run.plan = replace(
+        ctx.run.plan, lift=(Segment("picker", JointPath((Q_LIFT,), 0.3, "lift:1")),)
+    )
+    arm = ctx.services.devices.arm("picker")  # type: ignore[attr-defined]
+    arm.q = Q_BIN if where == "bin" else q_between
+    moving = _BlockedArm(arm, blocked)
+    ctx.services.devices.arm = lambda role: moving  # type: ignore[attr-defined]
+    ctx.services.arm_roles = ("picker",)  # type: ignore[misc]
+    ctx.services.gripper_role = "finray"  # type: ignore[misc]
+    ctx.services.planner.retreat = lambda role, q: (  # type: ignore[attr-defined]
+        Segment(role, JointPath((q,), 0.3, "retreat")),
+    )
+    ctx.run.fault = Fault(FaultCause.DRIVER_FAULT, "Work_Transfer_Carry", "arm settled short")
+    ctx.run.diagnosis = {"holding": True}
+    out = RecoverRetreat().on_enter(ctx)
+    assert out.event == Event.RETREATED, out.fault
+    assert moving.labels == moves
+    assert arm.q == {"lift": Q_LIFT, "bin": Q_BIN, "between": q_between}[ends]
