@@ -9,9 +9,12 @@ carry and release over the class's bin, with the grasp force from the Fin Ray fo
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,6 +26,7 @@ from common.frames import rot_z
 from drivers.base import JointPath
 from perception.heap import HeapConfig
 from planning.finray import GripForceReason
+from planning.payload import GravityModel
 from planning.tool_clearance import (
     FinRayJaws,
     JawCheck,
@@ -43,6 +47,7 @@ from states.faults import FaultCause
 from states.services import (
     NOTHING_DONE,
     CellPlan,
+    EmptyArmFit,
     GraspSpec,
     LoadChange,
     Outline,
@@ -52,6 +57,9 @@ from states.services import (
 )
 
 log = structlog.get_logger()
+
+# What the empty picker holds, learnt by ``SelfCheck``: kept in the run directory.
+EMPTY_ARM_FILE = "empty_arm.json"
 
 FloatArray = NDArray[np.float64]
 
@@ -180,6 +188,22 @@ class ToolPlannerConfig:
     # (two closed on nothing; in B43 a lift stopped 0.45 rad short and the run ended in
     # ``Failed``); a tool lying there is given up, not tried three times.
     min_reach_m: float = 0.2
+    # Where ``SelfCheck`` reads the empty arm at rest to learn what it holds itself
+    # (``planning.payload.fit_gravity``), so a lifted tool can be weighed where the arm
+    # was never read empty: the TCP over a grid of the bed (x, y, base frame) at each of
+    # these heights over it, closing across and along the radius by turns. Over the
+    # bed only: nothing there stands as high, and lifts stand there.
+    tare_bed_xy_m: tuple[tuple[float, float], ...] = (
+        (0.3, -0.35), (0.3, 0.35), (0.55, -0.3), (0.55, 0.3), (0.7, -0.25), (0.7, 0.25),
+    )  # fmt: skip
+    tare_heights_m: tuple[float, ...] = (0.2, 0.35)
+    # The learnt empty arm is used where its fit leaves under this rms on its own reads
+    # and a pose's torques lie inside what the learning poses told apart (to this share).
+    tare_rms_max_nm: float = 0.3
+    tare_unidentified_max: float = 1e-3
+    # An empty arm a run learnt is kept for the next where it explains the arm's read at
+    # home (the last tare pose) to this, on every joint; else it is learnt again.
+    tare_check_nm: float = 0.3
 
 
 def top_of_what_it_lies_on(target: Target, min_points: int = 3) -> float | None:
@@ -220,7 +244,7 @@ class ToolPlanner:
 
     source = "planning.tool_grasp"
 
-    def __init__(self, config: ToolPlannerConfig) -> None:
+    def __init__(self, config: ToolPlannerConfig, empty_arm_file: Path | None = None) -> None:
         from drivers.gripper.units import PAPER_001_FINRAY
         from planning.kinematics import AUBO_I5
         from planning.tool_grasp import ToolGraspConfig, ToolGraspPlanner
@@ -253,6 +277,10 @@ class ToolPlanner:
         self._T_ft = T_ft
         self._jaws = FinRayJaws(pad_below_tcp_m=config.pad_below_tcp_m)
         self._finray = PAPER_001_FINRAY
+        # What the empty picker holds at any pose, once ``learn_empty_arm`` has fitted it;
+        # kept in ``empty_arm_file`` (the run directory's) for the next start.
+        self._empty_arm: GravityModel | None = None
+        self._empty_arm_file = empty_arm_file
 
     def plan(
         self,
@@ -661,6 +689,126 @@ class ToolPlanner:
             raise PlanningError(f"tool planner: no arm {role!r} to weigh with")
         change = payload_change(self._robot, q_rad, torques_before_nm, torques_after_nm)
         return LoadChange(change.mass_kg, change.residual_nm)
+
+    def tare_poses(self, role: str) -> tuple[tuple[float, ...], ...]:
+        """The picker's joints with the TCP over ``tare_bed_xy_m`` at ``tare_heights_m``
+        over the bed (``LoadModel.tare_poses``), in the picks' IK branch; another role
+        has none."""
+        from planning.tool_grasp import top_down_tcp
+
+        cfg = self.config
+        if role != cfg.picker_role:
+            return ()
+        q_ref = np.asarray(cfg.work_reference_rad, dtype=np.float64)
+        out: list[tuple[float, ...]] = []
+        for k, (z, (x, y)) in enumerate(
+            (z, xy) for z in cfg.tare_heights_m for xy in cfg.tare_bed_xy_m
+        ):
+            yaw = math.atan2(y, x) + (math.pi / 2 if k % 2 else 0.0)
+            T = top_down_tcp(np.array([x, y, cfg.bed_z_m + z]), yaw)
+            ik = self._robot.ik(T @ np.linalg.inv(self._T_ft), q_ref)
+            if ik.ok:
+                q_ref = ik.best_rad
+                out.append(tuple(float(v) for v in ik.best_rad))
+        return (*out, tuple(cfg.home_rad)) if out else ()
+
+    def empty_arm_checks(
+        self, role: str, q_rad: tuple[float, ...], torques_nm: tuple[float, ...]
+    ) -> bool:
+        """Whether the empty arm kept in ``empty_arm_file`` explains this read (to
+        ``tare_check_nm``); one that does not, or cannot be read, is dropped."""
+        from planning.payload import LinkFrames
+
+        cfg, arm, path = self.config, self._robot, self._empty_arm_file
+        if role != cfg.picker_role or path is None or not isinstance(arm, LinkFrames):
+            return False
+        if self._empty_arm is None:
+            if not path.exists():
+                return False
+            try:
+                self._empty_arm = GravityModel.from_dict(json.loads(path.read_text()))
+            except (OSError, ValueError, PlanningError) as exc:
+                log.warning("empty_arm_file_unreadable", path=str(path), reason=str(exc))
+                return False
+        model = self._empty_arm
+        off = np.abs(np.subtract(model.torques_nm(arm, q_rad), torques_nm))
+        if (model.unidentified(arm, q_rad) > cfg.tare_unidentified_max
+                or float(off.max()) > cfg.tare_check_nm):  # fmt: skip
+            log.warning("empty_arm_changed", path=str(path), off_nm=round(float(off.max()), 3))
+            self._empty_arm = None
+            return False
+        return True
+
+    def learn_empty_arm(
+        self,
+        role: str,
+        q_rad: tuple[tuple[float, ...], ...],
+        torques_nm: tuple[tuple[float, ...], ...],
+    ) -> EmptyArmFit:
+        """Fit what the empty picker holds (``planning.payload.fit_gravity``) and keep it
+        for ``load_held`` when the fit is good (under ``tare_rms_max_nm``)."""
+        from planning.payload import LinkFrames, fit_gravity
+
+        arm = self._robot
+        if role != self.config.picker_role or not isinstance(arm, LinkFrames):
+            return EmptyArmFit(False, 0, math.nan, f"no arm {role!r} to learn")
+        self._empty_arm = None
+        try:
+            model = fit_gravity(arm, q_rad, torques_nm)
+        except PlanningError as exc:
+            return EmptyArmFit(False, len(q_rad), math.nan, str(exc))
+        if model.rms_nm > self.config.tare_rms_max_nm:
+            return EmptyArmFit(
+                False, model.poses, model.rms_nm,
+                f"the reads leave {model.rms_nm:.2f} N m rms unexplained "
+                f"(over {self.config.tare_rms_max_nm} N m)",
+            )  # fmt: skip
+        self._empty_arm = model
+        if self._empty_arm_file is not None:
+            tmp = self._empty_arm_file.with_suffix(".tmp")
+            try:
+                tmp.write_text(json.dumps(model.as_dict()))
+                os.replace(tmp, self._empty_arm_file)
+            except OSError as exc:  # learnt for this run all the same
+                log.warning("empty_arm_not_kept", path=str(self._empty_arm_file), reason=str(exc))
+        return EmptyArmFit(True, model.poses, model.rms_nm)
+
+    def load_held(
+        self, role: str, q_rad: tuple[float, ...], torques_nm: tuple[float, ...]
+    ) -> LoadChange | None:
+        """What the picker's flange holds at ``q_rad`` against the learnt empty arm there
+        (``LoadModel.load_held``); None with nothing learnt or a pose it cannot tell."""
+        from planning.payload import LinkFrames, payload_change
+
+        model, arm = self._empty_arm, self._robot
+        if role != self.config.picker_role or model is None or not isinstance(arm, LinkFrames):
+            return None
+        if model.unidentified(arm, q_rad) > self.config.tare_unidentified_max:
+            return None
+        empty = model.torques_nm(arm, q_rad)
+        change = payload_change(self._robot, q_rad, torques_nm, empty)
+        return LoadChange(change.mass_kg, change.residual_nm)
+
+    def recarry(
+        self, label: str, role: str, q_rad: tuple[float, ...], force_n: float
+    ) -> tuple[Segment, ...]:
+        """Carry and release into ``label``'s bin from ``q_rad``, timed for a tool of
+        ``label`` held with ``force_n`` (``LoadModel.recarry``)."""
+        if role != self.config.picker_role or label not in self._grasp_cfg.bins_base_m:
+            return ()
+        q = np.asarray(q_rad, dtype=np.float64)
+        place = self._planner.place_segments(label, q)
+        if place is None:
+            return ()
+        a_grip = self.grip_accel_bound_m_s2(label, force_n)
+        out: list[Segment] = []
+        q_before = q
+        for s in place:
+            timed = self.loaded_timing(q_before, s.q_rad, s.max_speed_scale, a_grip,
+                                       s.kind == "joint")  # fmt: skip
+            out.append(self._segment(s, f"to-{label}", timed))
+            q_before = s.q_rad[-1]
+        return tuple(out)
 
     def loaded_timing(
         self,

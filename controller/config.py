@@ -59,6 +59,14 @@ class RunSection:
     load_check: bool = False
     load_tolerance_kg: float = field(default=0.2, metadata={"min": 0.0, "max": 10.0, "unit": "kg"})
     load_tolerance_fraction: float = field(default=0.1, metadata={"min": 0.0, "max": 1.0})
+    # With load_check, each lifted tool is weighed too, against the empty arm SelfCheck
+    # learns (it reads it at rest over the bed): a tool within load_redirect_tolerance_kg
+    # of another class's weight, and over twice that from its label's, goes to that
+    # class's bin and its job is relabelled (a detector's class flip).
+    load_weigh_lift: bool = True
+    load_redirect_tolerance_kg: float = field(
+        default=0.04, metadata={"min": 0.0, "max": 1.0, "unit": "kg"}
+    )
     # Every command's default run directory (``controller.cliutil``): run, status, estop,
     # jobs, tail, selfcheck, plan logs, calibrate.
     run_dir: Path = Path("runs/default")

@@ -136,6 +136,10 @@ class JobBook:
         """Keep the grasp an active job's object is held with."""
         self.store.hold_grasp(job_id, grasp)
 
+    def relabel(self, job_id: int, label: str, note: str) -> JobInfo:
+        """The active job's object is of class ``label`` from now on."""
+        return self._job(self.store.relabel(job_id, label, note))
+
     def book_pocket(self, job_id: int, joint_id: str, error_m: float | None) -> None:
         """Book one joint of an active job cut."""
         self.store.book_pocket(job_id, joint_id, error_m)

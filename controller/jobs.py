@@ -540,6 +540,17 @@ class JobStore:
                        ", held_grasp_json=?", (json.dumps(dict(grasp)),))  # fmt: skip
         return self.get(job_id)
 
+    def relabel(self, job_id: int, label: str, note: str) -> JobRecord:
+        """An active job's object is of class ``label`` (it was weighed as that): the
+        job's label is changed and the change kept in its events, in one transaction."""
+        if not label:
+            raise JobStoreError(f"job {job_id}: no label to relabel it with")
+        with self._tx() as conn:
+            row = conn.execute("SELECT label FROM jobs WHERE id=?", (job_id,)).fetchone()
+            self._move(conn, job_id, (JobStatus.ACTIVE,), JobStatus.ACTIVE, ", label=?", (label,))
+            self._event(conn, job_id, "relabelled", f"{row[0] if row else '?'} -> {label}: {note}")
+        return self.get(job_id)
+
     def book_pocket(self, job_id: int, joint_id: str, error_m: float | None) -> None:
         """Book one joint of an active job cut (with its measured error); a joint is
         booked once: a second booking is a ``JobStoreError`` and changes nothing."""

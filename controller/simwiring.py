@@ -35,7 +35,7 @@ from cells.log_localiser import CatalogueLog, LogLocaliser, LogSource
 from cells.log_planner import LogPlanner, LogPlannerConfig
 from cells.milling import HostMilling
 from cells.perception import CellPerception, ToolPerceptionConfig
-from cells.tool_planner import ToolPlanner
+from cells.tool_planner import EMPTY_ARM_FILE, ToolPlanner
 from common.errors import DeviceUnavailable
 from controller.config import CellConfig
 from controller.config_loader import load_dataclass
@@ -266,7 +266,7 @@ def build_emulated_services(
         if on_host is not None:
             on_host(host)
         source = perception_source(cfg)
-        planner = ToolPlanner(pcfg)
+        planner = ToolPlanner(pcfg, run_dir / EMPTY_ARM_FILE)
         detector = load_detector(cfg, run_dir) if source == "model" else None
         perception = CellPerception(
             camera, T_base_cam, source, TOOL_CLASSES,

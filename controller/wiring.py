@@ -352,7 +352,13 @@ def tool_services(
         open_while_approaching=cfg.run.open_while_approaching,
         sure_score=cfg.run.sure_score,
         load_check=(
-            LoadCheck(planner, cfg.run.load_tolerance_kg, cfg.run.load_tolerance_fraction)
+            LoadCheck(
+                planner,
+                cfg.run.load_tolerance_kg,
+                cfg.run.load_tolerance_fraction,
+                cfg.run.load_weigh_lift,
+                cfg.run.load_redirect_tolerance_kg,
+            )
             if cfg.run.load_check
             else None
         ),
@@ -379,7 +385,7 @@ def build_real_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) ->
     # The perception and planning stacks (OpenCV, trimesh, torch) load here, not when the
     # process starts: `cellctl status` and a fakes run stay quick to start.
     from cells.perception import CellPerception, ToolPerceptionConfig
-    from cells.tool_planner import ToolPlanner
+    from cells.tool_planner import EMPTY_ARM_FILE, ToolPlanner
     from planning.tool_grasp import TOOL_CLASSES
 
     if cfg.cell.kind != "tools":
@@ -398,7 +404,7 @@ def build_real_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) ->
         devices.camera(), T_base_cam, "model", TOOL_CLASSES,
         ToolPerceptionConfig(min_score=cfg.perception.min_score), detector,
     )  # fmt: skip
-    planner = ToolPlanner(pcfg)
+    planner = ToolPlanner(pcfg, run_dir / EMPTY_ARM_FILE)
     services = tool_services(cfg, devices, perception, planner, max_jobs)
     sources = {"devices": "real drivers", "perception": "model", "planning": planner.source}
     return Wiring(services, sources, [quiet(devices.close_all)])

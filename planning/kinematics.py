@@ -537,6 +537,18 @@ class UR6RKinematics(_AnalyticArm):
             T = T @ self._dh(j, theta[..., j])
         return T
 
+    def link_frames_batch(self, q_rad: NDArray[np.float64]) -> FloatArray:
+        """Each moving link's frame (n, 6, 4, 4) in the base: the DH frame after joint i,
+        which link i turns with (its mass and centre of mass are fixed in it); the last
+        is the flange's (``fk_batch``)."""
+        theta = _checked_joints(q_rad, 6) * self._signs + self._offsets
+        out = np.empty((theta.shape[0], 6, 4, 4))
+        T = np.tile(np.eye(4), (theta.shape[0], 1, 1))
+        for j in range(6):
+            T = T @ self._dh(j, theta[:, j])
+            out[:, j] = T
+        return out
+
     def _points_model(self, theta: FloatArray) -> FloatArray:
         """Base, shoulder (on axis 1), J2, J3, J4 (lateral offset applied), wrist 2, flange."""
         n = theta.shape[0]

@@ -94,6 +94,9 @@ class RunState:
     # The last release weighed more than its tool: the next look books it. It outlives
     # the job.
     unnamed_load: UnnamedLoad | None = None
+    # ``SelfCheck`` has read the empty arm at its tare poses (once a process: the
+    # arm does not change after an emergency stop).
+    empty_arm_learnt: bool = False
 
     def clear_job(self) -> None:
         """Forget the current job's working data."""

@@ -7,13 +7,16 @@ from __future__ import annotations
 
 import time
 from abc import abstractmethod
+from dataclasses import replace
 
-from drivers.base import Gripper, GripperStatus
+from common.errors import DriverError
+from drivers.base import Gripper, GripperStatus, JointTorqueSensing, as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
 from states.jaws import hold_lost
-from states.services import CellPlan, GraspSpec
+from states.services import CellPlan, GraspSpec, LoadCheck
 from states.table import Event
+from states.weigh import LOAD_RESIDUAL_MAX_NM, settled_torques
 
 
 def _spec(ctx: StepContext) -> GraspSpec | None:
@@ -138,4 +141,78 @@ class GraspLift(State):
         lost = hold_lost(st, ctx.run.held_width_m)
         if lost:
             return self.fail(FaultCause.SLIP, f"object lost while lifting: {lost}")
+        self._weigh(ctx, plan, spec)
         return Outcome(Event.LIFTED)
+
+    @staticmethod
+    def _weighs_as(check: LoadCheck, label: str, expected: float, mass_kg: float) -> str | None:
+        """The class a lifted tool labelled ``label`` is by its weight, where that is sure;
+        None: its own, or not sure. Lighter than its label, it is the class it weighs as.
+        Heavier, something may ride along: a neighbour gripped too or dragged (two pliers
+        weigh a hammer: dev scene 32013), or a bolt; only an excess past the release's
+        tolerance that no single class weighs (to twice ``redirect_tolerance_kg``) is
+        another class."""
+        model, tol = check.model, check.redirect_tolerance_kg
+        by_weight = model.label_by_mass(mass_kg)
+        weight = model.class_mass_kg(by_weight)
+        if by_weight == label or weight is None or abs(mass_kg - weight) > tol:
+            return None
+        excess = mass_kg - expected
+        if abs(excess) <= 2.0 * tol:
+            return None
+        if excess > 0.0:
+            rider = model.class_mass_kg(model.label_by_mass(excess))
+            if excess <= check.tolerance_for(expected) or (
+                rider is not None and abs(excess - rider) <= 2.0 * tol
+            ):
+                return None
+        return by_weight
+
+    def _weigh(self, ctx: StepContext, plan: CellPlan, spec: GraspSpec) -> None:
+        """Weigh the lifted tool against the empty arm ``SelfCheck`` learnt; one that
+        weighs as another class (within ``redirect_tolerance_kg`` of it, and over twice
+        that from its label's) is carried to that class's bin, its job relabelled. A
+        weighing the arm cannot make is logged and changes nothing: the release is
+        weighed again over the bin."""
+        svc, job = ctx.services, ctx.run.job
+        check = svc.load_check
+        if check is None or not check.weigh_lift or job is None or not plan.carry:
+            return
+        role = plan.carry[0].role
+        arm = svc.devices.arm(role)
+        if not isinstance(arm, JointTorqueSensing):
+            return
+        try:
+            torques = settled_torques(arm)
+            q = as_q_tuple(arm.joint_positions_rad())
+        except DriverError as exc:
+            self.log.warning("lift_not_weighed", reason=str(exc))
+            return
+        if torques is None:
+            self.log.warning("lift_not_weighed", reason="the arm did not come to rest")
+            return
+        change = check.model.load_held(role, q, torques)
+        if change is None:
+            return  # no empty arm learnt, or not for this pose
+        expected = check.model.class_mass_kg(job.label)
+        self.log.info("lift_weighed", job_id=job.id, label=job.label,
+                      mass_kg=round(change.mass_kg, 3),
+                      expected_kg=None if expected is None else round(expected, 3),
+                      residual_nm=round(change.residual_nm, 3))  # fmt: skip
+        if expected is None or change.residual_nm > LOAD_RESIDUAL_MAX_NM:
+            return
+        by_weight = self._weighs_as(check, job.label, expected, change.mass_kg)
+        if by_weight is None:
+            return
+        weight = check.model.class_mass_kg(by_weight) or 0.0
+        carry = check.model.recarry(by_weight, role, q, spec.force_n)
+        if not carry:
+            self.log.warning("carry_not_redirected", job_id=job.id, label=job.label,
+                             weighs_as=by_weight, reason="no carry into its bin")  # fmt: skip
+            return
+        note = (f"lifted, it weighed {change.mass_kg:.3f} kg: a {by_weight} "
+                f"({weight:.2f} kg), not a {job.label} ({expected:.2f} kg)")  # fmt: skip
+        ctx.run.job = svc.jobs.relabel(job.id, by_weight, note)
+        ctx.run.plan = replace(plan, carry=carry, meta={**plan.meta, "relabelled_from": job.label})
+        self.log.warning("carry_redirected", job_id=job.id, label=job.label, to=by_weight,
+                         mass_kg=round(change.mass_kg, 3))  # fmt: skip

@@ -18,14 +18,17 @@ as they are: the open-close test then closes on air, and Perceive sees the bed.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from common.errors import DriverError
-from drivers.base import as_q_tuple
+from drivers.base import Arm, JointPath, JointTorqueSensing, as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
-from states.services import Segment
+from states.services import LoadCheck, Segment
 from states.table import Event
+from states.weigh import settled_torques
 
 AT_HOME_RAD = 1e-2  # an arm closer than this (every joint) to its home is there
 
@@ -57,7 +60,81 @@ class SelfCheck(State):
             return self.fail(
                 FaultCause.DRIVER_FAULT, "; ".join(f"{c.device}: {c.detail}" for c in bad)
             )
-        return self._resume_held(ctx) or Outcome(Event.SELF_CHECK_PASSED)
+        resumed = self._resume_held(ctx)
+        if resumed is not None:
+            return resumed
+        if not holding:
+            fault = self._learn_empty_arm(ctx)
+            if fault:
+                return fault
+        return Outcome(Event.SELF_CHECK_PASSED)
+
+    def _learn_empty_arm(self, ctx: StepContext) -> Outcome | None:
+        """Read the empty picker at rest at each of its tare poses and learn what it
+        holds itself (``LoadModel.learn_empty_arm``), then home: a lifted tool is then
+        weighed where the arm was never read empty (``Grasp_Lift``). Once a process; a
+        pose the arm stops short of, or a read that fails, ends the sweep (what was read
+        is learnt from), never the run."""
+        svc = ctx.services
+        check = svc.load_check
+        if (check is None or not check.weigh_lift or ctx.cell != "tools"
+                or not svc.arm_roles or ctx.run.empty_arm_learnt):  # fmt: skip
+            return None
+        role = svc.arm_roles[0]
+        arm = svc.devices.arm(role)
+        poses = check.model.tare_poses(role)
+        if not isinstance(arm, JointTorqueSensing) or not poses:
+            return None
+        ctx.run.empty_arm_learnt = True
+        if self._kept_empty_arm(check, role, arm):
+            return None
+        t0 = time.monotonic()
+        qs: list[tuple[float, ...]] = []
+        taus: list[tuple[float, ...]] = []
+        why = ""
+        for i, q in enumerate(poses):
+            move = Segment(role, JointPath((q,), 1.0, f"tare:{i}", free=True))
+            fault = self.run_segments(ctx, (move,))
+            if fault is not None:
+                if fault.fault is None or fault.fault.cause is not FaultCause.DRIVER_FAULT:
+                    return fault
+                why = f"tare pose {i}: {fault.fault.detail}"
+                break
+            try:
+                torques = settled_torques(arm)
+                q_read = as_q_tuple(arm.joint_positions_rad())
+            except DriverError as exc:
+                why = f"tare pose {i}: {exc}"
+                break
+            if torques is not None:
+                qs.append(q_read)
+                taus.append(torques)
+        q_now, fault = self.driver_call(ctx, arm.joint_positions_rad)
+        if fault:
+            return fault
+        fault = self.run_segments(ctx, svc.planner.home(role, as_q_tuple(q_now)))
+        if fault:
+            return fault
+        fit = check.model.learn_empty_arm(role, tuple(qs), tuple(taus))
+        self.log.info("empty_arm_learnt" if fit.ok else "empty_arm_not_learnt",
+                      poses=fit.poses, of=len(poses), rms_nm=round(fit.rms_nm, 4),
+                      detail="; ".join(d for d in (why, fit.detail) if d),
+                      duration_s=round(time.monotonic() - t0, 2))  # fmt: skip
+        return None
+
+    def _kept_empty_arm(self, check: LoadCheck, role: str, arm: Arm) -> bool:
+        """One read at rest where the arm stands (home): True when the empty arm an
+        earlier run learnt explains it (it is kept, not learnt again)."""
+        try:
+            torques = settled_torques(arm)
+            q = as_q_tuple(arm.joint_positions_rad())
+        except DriverError as exc:
+            self.log.warning("empty_arm_not_checked", reason=str(exc))
+            return False
+        if torques is None or not check.model.empty_arm_checks(role, q, torques):
+            return False
+        self.log.info("empty_arm_kept", role=role)
+        return True
 
     def _holding(self, ctx: StepContext) -> bool:
         """True when the gripper reports an object (it is carried on, not homed first)."""

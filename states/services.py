@@ -378,6 +378,10 @@ class Jobs(Protocol):
     def given_up(self, target: Target, keys_stable: bool = False) -> bool:
         """True if ``target`` is the object of a skipped or failed job (leave it be)."""
 
+    def relabel(self, job_id: int, label: str, note: str) -> JobInfo:
+        """An active job's object is of another class than it was booked as (it was
+        weighed): the job is that class's from now on, with ``note`` in its history."""
+
     def book_unnamed(self, label: str, hint: Mapping[str, Any], note: str) -> JobInfo:
         """Book, closed as failed at once, an object no look named that went where the
         book would otherwise not say (``label``: its class as best known)."""
@@ -412,6 +416,49 @@ class LoadModel(Protocol):
     ) -> LoadChange:
         """The load that left ``role``'s flange between the two reads at ``q_rad``."""
 
+    def tare_poses(self, role: str) -> tuple[tuple[float, ...], ...]:
+        """Joints where ``role``'s empty arm is read at rest to learn what it holds
+        itself (``learn_empty_arm``); none: it is not learnt."""
+
+    def learn_empty_arm(
+        self,
+        role: str,
+        q_rad: tuple[tuple[float, ...], ...],
+        torques_nm: tuple[tuple[float, ...], ...],
+    ) -> EmptyArmFit:
+        """Learn what ``role``'s empty arm holds at any pose from reads at rest at
+        ``q_rad`` (each row one pose); its fit says how well (``EmptyArmFit.ok``)."""
+
+    def empty_arm_checks(
+        self, role: str, q_rad: tuple[float, ...], torques_nm: tuple[float, ...]
+    ) -> bool:
+        """True when an empty arm already learnt (kept from an earlier run) explains
+        this read of ``role``'s empty arm at rest: it need not be learnt again."""
+
+    def load_held(
+        self, role: str, q_rad: tuple[float, ...], torques_nm: tuple[float, ...]
+    ) -> LoadChange | None:
+        """What ``role``'s flange holds, from one read at rest at ``q_rad`` against what
+        the empty arm holds there; None where that is not known (nothing learnt, or a
+        pose the learning poses do not tell)."""
+
+    def recarry(
+        self, label: str, role: str, q_rad: tuple[float, ...], force_n: float
+    ) -> tuple[Segment, ...]:
+        """The carry and release into ``label``'s bin from ``role``'s arm at ``q_rad``,
+        loaded as a tool of ``label`` gripped with ``force_n`` (a lifted tool weighed
+        as another class than its label); none when that bin is not reachable."""
+
+
+@dataclass(frozen=True)
+class EmptyArmFit:
+    """How well reads of the empty arm at rest explain what it holds at any pose."""
+
+    ok: bool
+    poses: int
+    rms_nm: float  # the fit's residual over its own reads
+    detail: str = ""  # why not, when not ok
+
 
 @dataclass(frozen=True)
 class LoadCheck:
@@ -422,6 +469,11 @@ class LoadCheck:
     model: LoadModel
     tolerance_kg: float = 0.2
     tolerance_fraction: float = 0.1
+    # A lifted tool is weighed too (``Grasp_Lift``, against the empty arm ``SelfCheck``
+    # learnt): one within ``redirect_tolerance_kg`` of another class's weight and over
+    # twice that from its own label's goes to that class's bin, its job relabelled.
+    weigh_lift: bool = True
+    redirect_tolerance_kg: float = 0.04
 
     def tolerance_for(self, expected_kg: float) -> float:
         """How far a weighed release may stand from ``expected_kg`` (kg)."""

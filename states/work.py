@@ -21,6 +21,12 @@ from states.jaws import JawOpening, hold_lost, let_go_width_m
 from states.lookahead import Lookahead
 from states.services import CellPlan, JobInfo, JobStatus, LoadCheck, MillStep
 from states.table import Event
+from states.weigh import (
+    LOAD_FALL_S,
+    LOAD_RESIDUAL_MAX_NM,
+    LOAD_SAME_POSE_RAD,
+    settled_torques,
+)
 
 WATCH_JOIN_S = 2.0  # longest wait for a grip read in flight when the move has ended
 # A loss found, the joints are read again this much later for their speeds: the tool flies
@@ -225,22 +231,6 @@ class TransferCarry(State):
 # more) goes on while the cell looks for the next tool, and the next Approach waits for it.
 RELEASE_LET_GO_M = 0.008
 RELEASE_POLL_S = 0.01
-# Weighing a release (``Services.load_check``): the joint torques are read this many
-# times (their mean) with the arm at rest over the bin before the jaws open, and again
-# once the tool has been let go and has had this long to fall clear of the fingers. At
-# rest means two such means LOAD_POLL_S apart agree to LOAD_SETTLED_NM on every joint,
-# within LOAD_SETTLE_MAX_S: as a carry ends the arm still settles (dev scene 32001: the
-# first read was up to 2.8 N m off on the base joint, and the weighings left 1-2 N m
-# unexplained; settled, 0.03-0.08 N m, each tool within 0.03 kg of its class). The arm
-# must stand where it stood (to LOAD_SAME_POSE_RAD, per joint) and one load must explain
-# the change to LOAD_RESIDUAL_MAX_NM rms, else the weighing says nothing.
-LOAD_READS = 4
-LOAD_POLL_S = 0.01
-LOAD_SETTLED_NM = 0.25
-LOAD_SETTLE_MAX_S = 0.25
-LOAD_FALL_S = 0.06
-LOAD_SAME_POSE_RAD = 1e-3
-LOAD_RESIDUAL_MAX_NM = 0.5
 
 
 @dataclass(frozen=True)
@@ -251,27 +241,6 @@ class _Weighing:
     arm: Arm
     q_rad: tuple[float, ...]
     torques_nm: tuple[float, ...]
-
-
-def _mean_torques(arm: Arm) -> tuple[float, ...]:
-    assert isinstance(arm, JointTorqueSensing)
-    reads = [arm.joint_torques_nm() for _ in range(LOAD_READS)]
-    return tuple(float(sum(col) / len(col)) for col in zip(*reads, strict=True))
-
-
-def _settled_torques(arm: Arm) -> tuple[float, ...] | None:
-    """The arm's torques once two means in a row agree (``LOAD_SETTLED_NM``); None when
-    they have not within ``LOAD_SETTLE_MAX_S``."""
-    end = time.monotonic() + LOAD_SETTLE_MAX_S
-    last = _mean_torques(arm)
-    while True:
-        time.sleep(LOAD_POLL_S)
-        now = _mean_torques(arm)
-        if max(abs(a - b) for a, b in zip(now, last, strict=True)) <= LOAD_SETTLED_NM:
-            return now
-        if time.monotonic() >= end:
-            return None
-        last = now
 
 
 class TransferRelease(State):
@@ -350,7 +319,7 @@ class TransferRelease(State):
         """The arm's joints and its torques once at rest; None (logged) when a read fails
         or it does not come to rest."""
         try:
-            torques = _settled_torques(arm)
+            torques = settled_torques(arm)
             q = as_q_tuple(arm.joint_positions_rad())
         except DriverError as exc:
             self.log.warning("release_not_weighed", reason=str(exc))

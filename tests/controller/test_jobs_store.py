@@ -45,6 +45,26 @@ def test_a_record_of_what_no_look_named_is_failed_from_its_first_row(tmp_path: P
             store.activate(job.id)
 
 
+def test_an_active_job_is_relabelled_with_its_reason_and_nothing_else_is(
+    tmp_path: Path,
+) -> None:
+    """``relabel``: an active job's class changes, its history says from what and why;
+    a job not active, or no label, is refused and changes nothing."""
+    with JobStore(tmp_path) as store:
+        job = store.add("tools", "hammer", "obj1", {})
+        with pytest.raises(JobStoreError, match="cannot go pending"):
+            store.relabel(job.id, "pliers", "weighed")
+        store.activate(job.id)
+        with pytest.raises(JobStoreError, match="no label"):
+            store.relabel(job.id, "", "weighed")
+        job = store.relabel(job.id, "pliers", "lifted, it weighed 0.61 kg")
+        assert (job.label, job.status) == ("pliers", "active")
+        events = store.events(job.id)
+        assert events[-1][1:] == ("relabelled", "hammer -> pliers: lifted, it weighed 0.61 kg")
+        assert store.get(job.id).label == "pliers"
+        assert store.integrity_ok()
+
+
 def test_illegal_transitions_refused(tmp_path: Path) -> None:
     """Done only from active, no double activation, nothing after a terminal state."""
     with JobStore(tmp_path) as store:

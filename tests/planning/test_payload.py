@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -99,3 +101,123 @@ def test_reads_of_the_wrong_length_or_not_finite_are_refused(
 ) -> None:
     with pytest.raises(PlanningError, match="payload"):
         payload_change(AUBO_I5, Q_OVER_BIN, before, after)
+
+
+def _arm_holding_nm(
+    q: np.ndarray, links: list[tuple[float, np.ndarray]], offset: np.ndarray
+) -> np.ndarray:
+    """What an arm whose links weigh ``links`` (mass, centre in the link's frame) holds at
+    ``q``, by virtual work on each link's height (independent of the regressor), plus a
+    zero offset per joint."""
+
+    def potential(qq: np.ndarray) -> float:
+        F = AUBO_I5.link_frames_batch(qq[None])[0]
+        return sum(m * GRAVITY_M_S2 * float((F[i, :3, :3] @ c + F[i, :3, 3])[2])
+                   for i, (m, c) in enumerate(links))  # fmt: skip
+
+    tau = np.zeros(6)
+    for j in range(6):
+        dq = np.zeros(6)
+        dq[j] = 1e-6
+        tau[j] = (potential(q + dq) - potential(q - dq)) / 2e-6
+    return tau + offset
+
+
+def _random_arm(seed: int) -> tuple[list[tuple[float, np.ndarray]], np.ndarray]:
+    rng = np.random.default_rng(seed)
+    links = [(float(rng.uniform(0.3, 10.0)), rng.uniform(-0.2, 0.2, 3)) for _ in range(6)]
+    return links, rng.normal(0.0, 0.3, 6)
+
+
+def test_the_link_frames_end_at_the_flange() -> None:
+    q = np.random.default_rng(3).uniform(-2.0, 2.0, (5, 6))
+    np.testing.assert_allclose(AUBO_I5.link_frames_batch(q)[:, -1], AUBO_I5.fk_batch(q), atol=1e-12)
+
+
+def test_the_empty_arm_learnt_at_a_few_poses_is_known_at_others_and_weighs_a_load() -> None:
+    """Reads of an arm of unknown link masses and centres at the tool planner's tare
+    poses (over the bed) are explained to 1e-6 N m, and so are the empty arm's torques
+    at lift poses it was never read at; there, a 0.62 kg tool hanging off the TCP
+    weighs 0.62 kg by ``payload_change`` against the learnt empty arm."""
+    from cells.tool_planner import ToolPlanner, ToolPlannerConfig
+    from planning.payload import fit_gravity
+    from planning.tool_grasp import top_down_tcp
+
+    links, offset = _random_arm(11)
+    planner = ToolPlanner(ToolPlannerConfig())
+    poses = planner.tare_poses("picker")
+    assert len(poses) == 13  # twelve over the bed, then home
+    reads = [_arm_holding_nm(np.asarray(q), links, offset) for q in poses]
+    model = fit_gravity(AUBO_I5, poses, reads)
+    assert model.rms_nm < 1e-6
+    rng = np.random.default_rng(12)
+    for _ in range(8):  # lifts over the bed, the TCP 0.15-0.30 m up, any turn
+        T = top_down_tcp(
+            np.array([rng.uniform(0.25, 0.8), rng.uniform(-0.4, 0.4), rng.uniform(0.15, 0.3)]),
+            rng.uniform(-np.pi, np.pi),
+        )
+        ik = AUBO_I5.ik(T @ np.linalg.inv(planner._T_ft), poses[0])
+        if not ik.ok:
+            continue
+        q = ik.best_rad
+        assert model.unidentified(AUBO_I5, q) < 1e-6
+        empty = _arm_holding_nm(q, links, offset)
+        np.testing.assert_allclose(model.torques_nm(AUBO_I5, q), empty, atol=1e-5)
+        held = empty + _holding_torques(tuple(q), 0.62, np.array([0.03, -0.02, 0.0]))
+        change = payload_change(AUBO_I5, q, held, model.torques_nm(AUBO_I5, q))
+        assert change.mass_kg == pytest.approx(0.62, abs=1e-4)
+
+
+def test_poses_that_tell_too_little_say_so() -> None:
+    """Learnt at poses that differ only in the base joint (which gravity does not
+    load), the model tells nothing of the shoulder's load elsewhere: ``unidentified``
+    says so; where it was read, it says 0."""
+    from planning.payload import fit_gravity
+
+    links, offset = _random_arm(5)
+    q0 = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
+    poses = [q0 + np.array([a, 0, 0, 0, 0, 0]) for a in (-0.5, 0.0, 0.5, 1.0)]
+    model = fit_gravity(AUBO_I5, poses, [_arm_holding_nm(q, links, offset) for q in poses])
+    assert model.unidentified(AUBO_I5, poses[1]) < 1e-9
+    assert model.unidentified(AUBO_I5, q0 + np.array([0, 0.4, -0.3, 0.2, 0.3, 0])) > 0.05
+
+
+@pytest.mark.parametrize(
+    ("q", "tau"),
+    [([], []), ([[0.0] * 6], [[0.0] * 5]), ([[0.0] * 6], [[float("nan")] * 6])],
+)
+def test_gravity_fit_refuses_reads_it_cannot_use(
+    q: list[list[float]], tau: list[list[float]]
+) -> None:
+    from planning.payload import fit_gravity
+
+    with pytest.raises(PlanningError, match="gravity fit"):
+        fit_gravity(AUBO_I5, q, tau)
+
+
+def test_the_learnt_empty_arm_is_kept_for_the_next_start_while_it_still_fits(
+    tmp_path: Path,
+) -> None:
+    """``learn_empty_arm`` keeps its fit in the run directory; the next planner keeps it
+    where it explains the read at home (the last tare pose), drops it where the arm
+    changed (a heavier gripper), and a file it cannot read is no error, only unread."""
+    from cells.tool_planner import ToolPlanner, ToolPlannerConfig
+
+    links, offset = _random_arm(21)
+    path = tmp_path / "empty_arm.json"
+    first = ToolPlanner(ToolPlannerConfig(), path)
+    poses = first.tare_poses("picker")
+    assert poses[-1] == ToolPlannerConfig().home_rad
+    reads = tuple(tuple(_arm_holding_nm(np.asarray(q), links, offset)) for q in poses)
+    assert first.learn_empty_arm("picker", poses, reads).ok
+    assert path.exists()
+    home, at_home = poses[-1], reads[-1]
+    assert ToolPlanner(ToolPlannerConfig(), path).empty_arm_checks("picker", home, at_home)
+    heavier = [(m + (1.0 if i == 5 else 0.0), c) for i, (m, c) in enumerate(links)]
+    changed = tuple(_arm_holding_nm(np.asarray(home), heavier, offset))
+    second = ToolPlanner(ToolPlannerConfig(), path)
+    assert not second.empty_arm_checks("picker", home, changed)
+    assert second.load_held("picker", home, changed) is None  # dropped
+    path.write_text("{not json")
+    assert not ToolPlanner(ToolPlannerConfig(), path).empty_arm_checks("picker", home, at_home)
+    assert not ToolPlanner(ToolPlannerConfig()).empty_arm_checks("picker", home, at_home)

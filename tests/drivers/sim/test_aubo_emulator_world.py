@@ -85,3 +85,53 @@ def test_the_drivers_torque_reads_weigh_a_load_the_world_arm_holds() -> None:
     change = payload_change(AUBO_I5, q_read, loaded, empty)
     assert abs(change.mass_kg - 0.62) < 0.08
     assert change.residual_nm < 0.5
+
+
+def test_the_empty_world_arm_learnt_at_the_tare_poses_weighs_a_lifted_load() -> None:
+    """The tool planner's tare poses, read through the driver and the emulator (with
+    its current noise) with the pybullet arm empty at rest at each: the learnt empty arm
+    weighs a 0.62 kg load at three lift poses it was never read at within 0.05 kg."""
+    import math
+
+    import pybullet as pb
+
+    from cells.tool_planner import ToolPlanner, ToolPlannerConfig
+    from planning.tool_grasp import top_down_tcp
+
+    planner = ToolPlanner(ToolPlannerConfig())
+    poses = planner.tare_poses("picker")
+    with SimWorld(default_tool_cell(), WorldConfig(real_time=False)) as world:
+        plant = WorldJointPlant(world, "aubo")
+        with AuboEmulator(plant) as emu:
+            cfg = AuboConfig(host="127.0.0.1", port=emu.port, link="codec", timeout_s=1.0)
+            with AuboArm(cfg) as arm:
+                arm.connect(timeout_s=5.0)
+
+                def read_at(q: tuple[float, ...]) -> tuple[tuple[float, ...], tuple[float, ...]]:
+                    world.command_joints_rad("aubo", np.asarray(q))
+                    world.step(400)
+                    tau = np.mean([arm.joint_torques_nm() for _ in range(8)], axis=0)
+                    q_read = tuple(float(v) for v in arm.joint_positions_rad())
+                    return q_read, tuple(float(v) for v in tau)
+
+                reads = [read_at(q) for q in poses]
+                fit = planner.learn_empty_arm("picker", *map(tuple, zip(*reads, strict=True)))
+                assert fit.ok, fit.detail
+                c = world.client
+                robot = world._robots["aubo"]
+                body = c.createMultiBody(0.62, c.createCollisionShape(pb.GEOM_SPHERE, radius=0.01))
+                c.setCollisionFilterGroupMask(body, -1, 0, 0)
+                c.createConstraint(
+                    robot.body, robot.tcp, body, -1, pb.JOINT_FIXED,
+                    [0, 0, 0], [0.04, 0.0, 0.02], [0, 0, 0],
+                )  # fmt: skip
+                masses = []
+                for x, y, yaw in ((0.4, 0.1, 0.3), (0.6, -0.2, 2.0), (0.5, 0.3, -1.2)):
+                    T = top_down_tcp(np.array([x, y, 0.24]), yaw)
+                    ik = planner._robot.ik(T @ np.linalg.inv(planner._T_ft), poses[0])
+                    assert ik.ok
+                    q_read, tau = read_at(tuple(float(v) for v in ik.best_rad))
+                    held = planner.load_held("picker", q_read, tau)
+                    assert held is not None
+                    masses.append(held.mass_kg)
+    assert all(math.isfinite(m) and abs(m - 0.62) < 0.05 for m in masses), masses

@@ -1,0 +1,213 @@
+"""``Grasp_Lift`` weighs the lifted tool against the empty arm ``SelfCheck`` learnt, and
+``SelfCheck`` learns it: a tool that weighs as another class goes to that class's bin,
+its job relabelled; anything the weighing cannot tell changes nothing."""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from common.errors import DriverError
+from drivers.base import GripperStatus, JointPath, MotionOutcome, MotionResult
+from states.base import RunState, StepContext
+from states.grasp import GraspLift
+from states.selfcheck import SelfCheck
+from states.services import (
+    CellPlan,
+    EmptyArmFit,
+    GraspSpec,
+    JobInfo,
+    LoadChange,
+    LoadCheck,
+    Segment,
+)
+from states.table import Event
+
+MASS_KG = {"drill": 1.8, "hammer": 1.25, "pliers": 0.62, "screwdriver": 0.35, "wrench": 0.5}
+N_M_PER_KG = 10.0  # the fake arm's second joint: this much torque per kg it holds
+
+
+class _Arm:
+    """Holds ``holding_kg`` on its second joint; records the moves it is given."""
+
+    def __init__(self, holding_kg: float, fail: bool = False) -> None:
+        self.holding_kg, self.fail = holding_kg, fail
+        self.q = (0.0,) * 6
+        self.moves: list[str] = []
+
+    def move_path(self, path: JointPath, timeout_s: float) -> MotionResult:
+        self.moves.append(path.label)
+        self.q = path.waypoints_rad[-1]
+        return MotionResult(MotionOutcome.FINISHED, self.q, 0.01, "")
+
+    def stop_now(self) -> None:
+        pass
+
+    def joint_positions_rad(self) -> np.ndarray:
+        return np.asarray(self.q, dtype=np.float64)
+
+    def joint_torques_nm(self) -> np.ndarray:
+        if self.fail:
+            raise DriverError("no answer to getJointCurrents", "aubo_i5")
+        return np.array([0.0, 20.0 + N_M_PER_KG * self.holding_kg, 0, 0, 0, 0])
+
+
+class _Scale:
+    """``LoadModel`` of the fake arm: 20 N m on the second joint is the empty arm."""
+
+    def __init__(self, learnt: bool = True, reachable: bool = True, kept: bool = False) -> None:
+        self.learnt, self.reachable, self.kept = learnt, reachable, kept
+        self.learnt_from: list[int] = []
+
+    def class_mass_kg(self, label: str) -> float | None:
+        return MASS_KG.get(label)
+
+    def label_by_mass(self, mass_kg: float) -> str:
+        return min(MASS_KG, key=lambda c: abs(MASS_KG[c] - mass_kg))
+
+    def load_left(self, role: str, q: Any, before: Any, after: Any) -> LoadChange:
+        raise AssertionError("a lift is weighed against the empty arm, not a second read")
+
+    def tare_poses(self, role: str) -> tuple[tuple[float, ...], ...]:
+        return tuple((0.1 * i,) * 6 for i in range(1, 5))
+
+    def learn_empty_arm(self, role: str, q: Any, torques: Any) -> EmptyArmFit:
+        self.learnt_from.append(len(q))
+        return EmptyArmFit(True, len(q), 0.01)
+
+    def empty_arm_checks(self, role: str, q: Any, torques: Any) -> bool:
+        return self.kept
+
+    def load_held(self, role: str, q: Any, torques: tuple[float, ...]) -> LoadChange | None:
+        if not self.learnt:
+            return None
+        return LoadChange((torques[1] - 20.0) / N_M_PER_KG, 0.02)
+
+    def recarry(self, label: str, role: str, q: Any, force_n: float) -> tuple[Segment, ...]:
+        if not self.reachable:
+            return ()
+        return (Segment(role, JointPath(((2.0,) * 6,), 0.5, f"carry:to-{label}")),)
+
+
+class _Jobs:
+    def __init__(self) -> None:
+        self.relabelled: list[tuple[int, str, str]] = []
+
+    def relabel(self, job_id: int, label: str, note: str) -> JobInfo:
+        self.relabelled.append((job_id, label, note))
+        return JobInfo(job_id, label, "obj1", 0, {})
+
+
+def _ctx(label: str, holding_kg: float, scale: _Scale, fail: bool = False) -> StepContext:
+    arm = _Arm(holding_kg, fail)
+    jaws = SimpleNamespace(status=lambda: GripperStatus(True, True, 0.03))
+    devices = SimpleNamespace(arm=lambda role: arm, gripper=lambda role: jaws)
+    plan = CellPlan(
+        ok=True,
+        grasp=GraspSpec("finray", 0.08, 0.0, 20.0, 0.05, 0.03, 0.015),
+        lift=(Segment("picker", JointPath(((0.5,) * 6,), 0.5, "lift:1")),),
+        carry=(Segment("picker", JointPath(((1.0,) * 6,), 0.5, f"carry:{label}")),),
+    )
+    services: Any = SimpleNamespace(
+        devices=devices, jobs=_Jobs(), hold_s=0.0, load_check=LoadCheck(scale)
+    )
+    job = JobInfo(7, label, "obj1", 0, {})
+    return StepContext("tools", services, RunState(job=job, plan=plan), time.monotonic() + 5.0)
+
+
+@pytest.mark.parametrize(
+    ("label", "kg", "to"),
+    [
+        ("hammer", 0.61, "pliers"),  # B57 21304: a pliers seen as a hammer
+        ("pliers", 0.51, "wrench"),  # a wrench seen as pliers (0.12 kg apart)
+        ("wrench", 0.35, "screwdriver"),
+        ("wrench", 1.24, "hammer"),  # 0.74 kg more: no tool weighs that, no bolt
+        ("wrench", 0.52, None),  # its own weight
+        ("pliers", 0.545, None),  # between two classes: not sure enough
+        ("screwdriver", 1.0, None),  # heavier than any but a hammer, near none
+        ("pliers", 1.236, None),  # two pliers weigh a hammer (dev scene 32013)
+        ("wrench", 0.61, None),  # a wrench and a bolt weigh pliers
+        ("hammer", 1.79, None),  # a hammer and a wrench weigh a drill
+    ],
+)
+def test_a_lifted_tool_that_weighs_as_another_class_goes_to_that_bin(
+    label: str, kg: float, to: str | None
+) -> None:
+    ctx = _ctx(label, kg, _Scale())
+    assert GraspLift().on_enter(ctx).event == Event.LIFTED
+    plan, job = ctx.run.plan, ctx.run.job
+    assert plan is not None
+    assert job is not None
+    relabelled = ctx.services.jobs.relabelled  # type: ignore[attr-defined]
+    if to is None:
+        assert relabelled == []
+        assert plan.carry[0].path.label == f"carry:{label}"
+        assert job.label == label
+        return
+    assert [(j, lab) for j, lab, _ in relabelled] == [(7, to)]
+    assert f"not a {label}" in relabelled[0][2]
+    assert plan.carry[0].path.label == f"carry:to-{to}"
+    assert job.label == to
+    assert plan.meta["relabelled_from"] == label
+
+
+@pytest.mark.parametrize("why", ["nothing learnt", "read fails", "bin unreachable"])
+def test_a_lift_the_arm_cannot_weigh_or_redirect_changes_nothing(why: str) -> None:
+    scale = _Scale(learnt=why != "nothing learnt", reachable=why != "bin unreachable")
+    ctx = _ctx("hammer", 0.61, scale, fail=why == "read fails")
+    assert GraspLift().on_enter(ctx).event == Event.LIFTED
+    assert ctx.services.jobs.relabelled == []  # type: ignore[attr-defined]
+    assert ctx.run.plan is not None
+    assert ctx.run.plan.carry[0].path.label == "carry:hammer"
+
+
+def _selfcheck_ctx(scale: _Scale, holding: bool = False) -> tuple[StepContext, _Arm]:
+    arm = _Arm(0.0)
+    arm.q = (9.0,) * 6  # away from home: SelfCheck's own clearance moves it first
+    jaws = SimpleNamespace(status=lambda: GripperStatus(True, holding, 0.03))
+    devices = SimpleNamespace(
+        arm=lambda role: arm, gripper=lambda role: jaws, self_check=lambda timeout_s: []
+    )
+    planner = SimpleNamespace(
+        home=lambda role, q: (Segment(role, JointPath(((0.0,) * 6,), 1.0, "home")),),
+        retreat=lambda role, q: (),
+    )
+    jobs = SimpleNamespace(interrupted=lambda: None)
+    services: Any = SimpleNamespace(
+        devices=devices, planner=planner, jobs=jobs, arm_roles=("picker",),
+        gripper_role="finray", load_check=LoadCheck(scale),
+    )  # fmt: skip
+    return StepContext("tools", services, RunState(), time.monotonic() + 30.0), arm
+
+
+def test_selfcheck_reads_the_empty_arm_at_each_tare_pose_then_goes_home_once() -> None:
+    """The empty arm is read at rest at each tare pose and learnt from, the arm ends at
+    home; a second SelfCheck (after an emergency stop) does not read it again."""
+    scale = _Scale()
+    ctx, arm = _selfcheck_ctx(scale)
+    assert SelfCheck().on_enter(ctx).event == Event.SELF_CHECK_PASSED
+    assert arm.moves == ["home", "tare:0", "tare:1", "tare:2", "tare:3", "home"]
+    assert scale.learnt_from == [4]
+    assert arm.q == (0.0,) * 6
+    assert SelfCheck().on_enter(ctx).event == Event.SELF_CHECK_PASSED
+    assert scale.learnt_from == [4]
+
+
+def test_selfcheck_holding_a_tool_does_not_learn_the_empty_arm() -> None:
+    scale = _Scale()
+    ctx, arm = _selfcheck_ctx(scale, holding=True)
+    assert SelfCheck().on_enter(ctx).event == Event.SELF_CHECK_PASSED
+    assert scale.learnt_from == []
+    assert not any(m.startswith("tare") for m in arm.moves)
+
+
+def test_selfcheck_keeps_an_empty_arm_an_earlier_run_learnt_when_it_still_fits() -> None:
+    scale = _Scale(kept=True)
+    ctx, arm = _selfcheck_ctx(scale)
+    assert SelfCheck().on_enter(ctx).event == Event.SELF_CHECK_PASSED
+    assert scale.learnt_from == []
+    assert arm.moves == ["home"]
