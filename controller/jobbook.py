@@ -8,7 +8,7 @@ from typing import Any
 import structlog
 
 from controller.jobs import JobRecord, JobStore
-from states.faults import LEFT_WITH_PICK, Fault, FaultCause
+from states.faults import LEFT_WITH_PICK, LOST_IN_TRANSFER, Fault, FaultCause
 from states.services import JobInfo, JobStatus, Target, WorkDone
 
 log = structlog.get_logger()
@@ -159,12 +159,13 @@ class JobBook:
     def given_up(self, target: Target, keys_stable: bool = False) -> bool:
         """Same object as a skipped or failed job: with stable keys the same key, else
         the same label close by (not a job whose object left the bed with another's
-        pick: it is not there). A key that does not hold across frames says nothing of
-        which object it is: a restarted controller's "f1d2" is another detection, and a
-        rendered instance's key (ground-truth masks, whose matching is the detector's)
-        would give up for good a tool a failed grip knocked over and away, which the
-        detector's run sees as a tool to pick (B34gt scene 14300: a standing hammer,
-        skipped as "not found" after it fell, lay on two drills for the rest of the run).
+        pick, or was lost in the transfer: it is not there). A key that does not hold
+        across frames says nothing of which object it is: a restarted controller's
+        "f1d2" is another detection, and a rendered instance's key (ground-truth masks,
+        whose matching is the detector's) would give up for good a tool a failed grip
+        knocked over and away, which the detector's run sees as a tool to pick (B34gt
+        scene 14300: a standing hammer, skipped as "not found" after it fell, lay on two
+        drills for the rest of the run).
 
         With stable keys (a log named by its scan) a done job's object counts too: a
         milled log seen again on the outfeed is not new work. And a log skipped because
@@ -179,7 +180,7 @@ class JobBook:
             *self.store.by_status(JobStatus.SKIPPED),
             *self.store.by_status(JobStatus.FAILED),
         ):
-            if (rec.last_fault or "").startswith(LEFT_WITH_PICK):
+            if (rec.last_fault or "").startswith((LEFT_WITH_PICK, LOST_IN_TRANSFER)):
                 continue  # gone from the bed: what lies near where it lay is another tool
             hint = rec.hint.get("p_base_m")
             if rec.label == target.label and hint is not None:

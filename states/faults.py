@@ -40,6 +40,9 @@ LEFT_WITH_PICK = "left the bed with the pick of"
 # A release weighed more than its tool and the tools booked with it (``Perceive``): the
 # failed job booked for what no look named begins so.
 UNNAMED_LOAD = "an object no look named went into the"
+# A failed job's note: its tool was lost in the transfer and the next look does not
+# find it (it lies elsewhere: a new job books it if it is on the bed).
+LOST_IN_TRANSFER = "lost in the transfer, not seen again"
 
 
 @dataclass(frozen=True)

@@ -9,14 +9,13 @@ import time
 from abc import abstractmethod
 from dataclasses import replace
 
-from common.errors import DriverError
-from drivers.base import Gripper, GripperStatus, JointTorqueSensing, as_q_tuple
+from drivers.base import Gripper, GripperStatus, JointTorqueSensing
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
 from states.jaws import hold_lost
 from states.services import CellPlan, GraspSpec, LoadCheck
 from states.table import Event
-from states.weigh import LOAD_RESIDUAL_MAX_NM, settled_torques
+from states.weigh import LOAD_RESIDUAL_MAX_NM, at_rest
 
 
 def _spec(ctx: StepContext) -> GraspSpec | None:
@@ -182,15 +181,11 @@ class GraspLift(State):
         arm = svc.devices.arm(role)
         if not isinstance(arm, JointTorqueSensing):
             return
-        try:
-            torques = settled_torques(arm)
-            q = as_q_tuple(arm.joint_positions_rad())
-        except DriverError as exc:
-            self.log.warning("lift_not_weighed", reason=str(exc))
+        read = at_rest(arm)
+        if isinstance(read, str):
+            self.log.warning("lift_not_weighed", reason=read)
             return
-        if torques is None:
-            self.log.warning("lift_not_weighed", reason="the arm did not come to rest")
-            return
+        q, torques = read
         change = check.model.load_held(role, q, torques)
         if change is None:
             return  # no empty arm learnt, or not for this pose

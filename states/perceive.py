@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from common.errors import DriverError, DriverTimeout, PerceptionError
 from states.base import Outcome, State, StepContext
-from states.faults import LEFT_WITH_PICK, UNNAMED_LOAD, FaultCause
+from states.faults import LEFT_WITH_PICK, LOST_IN_TRANSFER, UNNAMED_LOAD, FaultCause
 from states.services import JobInfo, JobStatus, Percept, Target
 from states.table import Event
 
@@ -44,6 +44,13 @@ def fell_while_carried(job: JobInfo) -> bool:
     return job.last_cause is FaultCause.SLIP and (
         state == "Grasp_Lift" or state.startswith("Work_")
     )
+
+
+def lost_in_transfer(job: JobInfo) -> bool:
+    """True when the job's last fault was a slip in the transfer (the carry or the
+    release, away from its bin): its object flew on with the arm and came down far from
+    where it was seen, in another bin or out of the cell as often as on the bed."""
+    return job.last_cause is FaultCause.SLIP and job.last_fault_state.startswith("Work_")
 
 
 # A tool counts as still lying where it was seen while this share of its last silhouette
@@ -127,7 +134,10 @@ def match_target(
     log's scan) the same key and nothing else; with per-frame detection keys the same
     label nearest its last known position, else any label within
     ``MATCH_RADIUS_ANY_LABEL_M`` of it — unless the object fell while carried (its last
-    place says nothing then: another tool lying there is not it). A per-frame key is
+    place says nothing then: another tool lying there is not it); lost in the transfer
+    (``lost_in_transfer``), not even one of its class there is it (B63gt scene 23308: a
+    pliers lost in the carry flew into the drill bin, and its job then took the pliers
+    lying beside where it had been). A per-frame key is
     never matched: a restarted controller counts its frames from one again, and its
     "f1d2" is another detection than the "f1d2" a job was opened on (fault run F17e,
     scene 9801: a screwdriver's job bound to a wrench that way after a restart)."""
@@ -135,7 +145,7 @@ def match_target(
         return next((t for t in targets if job.object_key is not None and t.key == job.object_key),
                     None)  # fmt: skip
     hint = job.hint.get("p_base_m")
-    if hint is None:
+    if hint is None or lost_in_transfer(job):
         return None
     p_hint = np.asarray(hint, dtype=np.float64)
     best: Target | None = None
@@ -221,6 +231,7 @@ class Perceive(State):
             quality_ok=percept.quality_ok,
         )
         closed = self._book_vanished(ctx, percept, pending)
+        closed |= self._book_lost_in_transfer(ctx, percept, pending)
         pending = tuple(j for j in pending if j.id not in closed)
         waits: list[str] = []
         bound: set[int] = set()  # targets that are a pending job's object
@@ -295,6 +306,26 @@ class Perceive(State):
     @staticmethod
     def _jaws_blocked(ctx: StepContext, target: Target) -> bool:
         return bool(ctx.services.planner.grasp_blocked(target))
+
+    def _book_lost_in_transfer(
+        self, ctx: StepContext, percept: Percept, pending: tuple[JobInfo, ...]
+    ) -> set[int]:
+        """Pending jobs whose tool was lost in the transfer and is not found (with
+        per-frame keys never: ``match_target``) are failed, saying so; the tool, where it
+        lies on the bed, is a new target. Returns their ids."""
+        if not percept.quality_ok:
+            return set()
+        closed: set[int] = set()
+        for job in pending:
+            if not lost_in_transfer(job):
+                continue
+            if match_target(job, percept.targets, percept.keys_stable) is not None:
+                continue
+            why = f"{LOST_IN_TRANSFER} where it lay ({job.last_fault})"
+            ctx.services.jobs.finish(job.id, JobStatus.FAILED, None, "", why)
+            self.log.warning("lost_in_transfer_booked", job_id=job.id, label=job.label)
+            closed.add(job.id)
+        return closed
 
     def _book_vanished(
         self, ctx: StepContext, percept: Percept, pending: tuple[JobInfo, ...]

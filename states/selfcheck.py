@@ -28,7 +28,7 @@ from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
 from states.services import LoadCheck, Segment
 from states.table import Event
-from states.weigh import settled_torques
+from states.weigh import NOT_AT_REST, at_rest
 
 AT_HOME_RAD = 1e-2  # an arm closer than this (every joint) to its home is there
 
@@ -100,15 +100,13 @@ class SelfCheck(State):
                     return fault
                 why = f"tare pose {i}: {fault.fault.detail}"
                 break
-            try:
-                torques = settled_torques(arm)
-                q_read = as_q_tuple(arm.joint_positions_rad())
-            except DriverError as exc:
-                why = f"tare pose {i}: {exc}"
+            read = at_rest(arm)
+            if isinstance(read, tuple):
+                qs.append(read[0])
+                taus.append(read[1])
+            elif read != NOT_AT_REST:
+                why = f"tare pose {i}: {read}"
                 break
-            if torques is not None:
-                qs.append(q_read)
-                taus.append(torques)
         q_now, fault = self.driver_call(ctx, arm.joint_positions_rad)
         if fault:
             return fault
@@ -125,13 +123,11 @@ class SelfCheck(State):
     def _kept_empty_arm(self, check: LoadCheck, role: str, arm: Arm) -> bool:
         """One read at rest where the arm stands (home): True when the empty arm an
         earlier run learnt explains it (it is kept, not learnt again)."""
-        try:
-            torques = settled_torques(arm)
-            q = as_q_tuple(arm.joint_positions_rad())
-        except DriverError as exc:
-            self.log.warning("empty_arm_not_checked", reason=str(exc))
+        read = at_rest(arm)
+        if isinstance(read, str):
+            self.log.warning("empty_arm_not_checked", reason=read)
             return False
-        if torques is None or not check.model.empty_arm_checks(role, q, torques):
+        if not check.model.empty_arm_checks(role, *read):
             return False
         self.log.info("empty_arm_kept", role=role)
         return True

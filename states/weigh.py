@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import time
 
-from drivers.base import Arm, JointTorqueSensing
+from common.errors import DriverError
+from drivers.base import Arm, JointTorqueSensing, as_q_tuple
+
+NOT_AT_REST = "the arm did not come to rest"
 
 # Weighing a release (``Services.load_check``): the joint torques are read this many
 # times (their mean) with the arm at rest over the bin before the jaws open, and again
@@ -44,3 +47,16 @@ def settled_torques(arm: Arm) -> tuple[float, ...] | None:
         if time.monotonic() >= end:
             return None
         last = now
+
+
+def at_rest(arm: Arm) -> tuple[tuple[float, ...], tuple[float, ...]] | str:
+    """The arm's joints and its torques once at rest (``settled_torques``), or why not:
+    a read failed, or it did not come to rest (the caller logs it its way)."""
+    try:
+        torques = settled_torques(arm)
+        q = as_q_tuple(arm.joint_positions_rad())
+    except DriverError as exc:
+        return str(exc)
+    if torques is None:
+        return NOT_AT_REST
+    return q, torques

@@ -25,7 +25,7 @@ from states.weigh import (
     LOAD_FALL_S,
     LOAD_RESIDUAL_MAX_NM,
     LOAD_SAME_POSE_RAD,
-    settled_torques,
+    at_rest,
 )
 
 WATCH_JOIN_S = 2.0  # longest wait for a grip read in flight when the move has ended
@@ -318,16 +318,11 @@ class TransferRelease(State):
     def _at_rest(self, arm: Arm) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
         """The arm's joints and its torques once at rest; None (logged) when a read fails
         or it does not come to rest."""
-        try:
-            torques = settled_torques(arm)
-            q = as_q_tuple(arm.joint_positions_rad())
-        except DriverError as exc:
-            self.log.warning("release_not_weighed", reason=str(exc))
+        read = at_rest(arm)
+        if isinstance(read, str):
+            self.log.warning("release_not_weighed", reason=read)
             return None
-        if torques is None:
-            self.log.warning("release_not_weighed", reason="the arm did not come to rest")
-            return None
-        return q, torques
+        return read
 
     def _weigh_after(
         self, ctx: StepContext, check: LoadCheck, before: _Weighing, job: JobInfo

@@ -282,8 +282,9 @@ def test_a_per_frame_key_is_never_matched_across_a_restart(tmp_path: Path) -> No
 def test_a_tool_that_fell_while_carried_is_not_another_class_at_its_old_place(
     tmp_path: Path,
 ) -> None:
-    """After a slip in transfer the job's object may lie anywhere (in another bin): a tool
-    of another class where it was seen is not it; one of its own class near it still is."""
+    """After a slip in the lift the job's object fell back near where it was seen: a tool
+    of another class there is not it, one of its own class near it is. After a slip in
+    the transfer it may lie anywhere (in another bin): neither is it (B63gt 23308)."""
     from controller.jobbook import JobBook
     from states.faults import Fault, FaultCause
     from states.perceive import match_target
@@ -292,16 +293,22 @@ def test_a_tool_that_fell_while_carried_is_not_another_class_at_its_old_place(
         book = JobBook(store, "tool_sorting")
         job = book.create(_tool("f1d0", "hammer", 0.50))
         book.activate(job.id, _tool("f1d0", "hammer", 0.50))
+        book.requeue(job.id, Fault(FaultCause.SLIP, "Grasp_Lift", "slipped during the hold"))
+        pending = book.next_pending()
+        assert pending is not None
+        wrench = _tool("f2d0", "wrench", 0.52)
+        assert match_target(pending, (wrench,)) is None
+        hammer = _tool("f2d1", "hammer", 0.56)
+        assert match_target(pending, (wrench, hammer)) is hammer
+        book.activate(job.id, hammer)
         book.requeue(
             job.id, Fault(FaultCause.SLIP, "Work_Transfer_Carry", "object lost in transfer")
         )
         pending = book.next_pending()
         assert pending is not None
         assert pending.last_fault.startswith("slip in Work_Transfer_Carry")
-        wrench = _tool("f2d0", "wrench", 0.52)
-        assert match_target(pending, (wrench,)) is None
-        hammer = _tool("f2d1", "hammer", 0.56)
-        assert match_target(pending, (wrench, hammer)) is hammer
+        assert match_target(pending, (wrench, hammer)) is None
+        assert match_target(pending, (_tool("f2d1", "hammer", 0.56),), keys_stable=True)
         book.activate(job.id, hammer)
         book.requeue(job.id, "coordinate_drift in Grasp_Verify: jaws")
         pending = book.next_pending()

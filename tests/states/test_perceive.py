@@ -433,3 +433,40 @@ def test_a_tool_gone_never_closes_the_job_of_another_class_beside_it(book: JobBo
     assert second.run.job.id == job.id
     assert second.run.target is not None
     assert second.run.target.key == "f2d0"
+
+
+@pytest.mark.parametrize("stable", [True, False])
+def test_a_job_whose_tool_was_lost_in_the_carry_is_failed_not_bound_to_a_neighbour(
+    book: JobBook, stable: bool
+) -> None:
+    """A pliers lost in the carry flew into another bin (B63gt scene 23308): the next
+    look finds another pliers beside where it lay. That one is not the job's tool: the
+    job is failed, saying so, and the pliers there gets a job of its own. With stable
+    keys a tool the look finds under the job's own key is still its tool."""
+    from states.faults import LOST_IN_TRANSFER
+
+    lost = tool("p5", "pliers", 0.02)
+    job = book.create(lost)
+    book.activate(job.id, lost)
+    book.requeue(job.id, Fault(FaultCause.SLIP, "Work_Transfer_Carry", "object lost in transfer"))
+    beside = tool("p4", "pliers", 0.02, x_m=0.53)
+    relief = None if stable else np.array([[0.53, 0.0, 0.02]])
+    c = ctx(book, _Perception((beside,), relief_base_m=relief))
+    assert Perceive().on_enter(c).event == Event.TARGET_FOUND
+    rec = book.store.get(job.id)
+    assert rec.status is JobStatus.FAILED
+    assert rec.last_fault is not None
+    assert LOST_IN_TRANSFER in rec.last_fault
+    assert c.run.job is not None
+    assert c.run.job.id != job.id
+    assert c.run.target is not None
+    assert c.run.target.key == "p4"
+    if stable:  # found under its own key: still its job
+        again = book.create(lost)
+        book.activate(again.id, lost)
+        book.requeue(again.id, Fault(FaultCause.SLIP, "Work_Transfer_Carry", "lost"))
+        book.finish(c.run.job.id, JobStatus.DONE, 1.0, "top_com", "")
+        c2 = ctx(book, _Perception((lost,)))
+        assert Perceive().on_enter(c2).event == Event.TARGET_FOUND
+        assert c2.run.job is not None
+        assert c2.run.job.id == again.id

@@ -132,8 +132,10 @@ def test_queued_motion_runs_over_time_with_exec_ids(
 
 
 def test_queue_full_is_reported(link: CodecLink) -> None:
-    """Past the configured capacity, moveJoint answers QUEUE_FULL (2)."""
-    codes = [link.call("MotionControl", "moveJoint", _move(Q_GOAL, v=0.1)) for _ in range(6)]
+    """Past the configured capacity, moveJoint answers QUEUE_FULL (2). The first move
+    takes 40 s (0.4 rad at 0.01 rad/s), so the queue cannot drain while the six calls
+    go out, however slowly a loaded machine answers them (at 0.1 rad/s it once did)."""
+    codes = [link.call("MotionControl", "moveJoint", _move(Q_GOAL, v=0.01)) for _ in range(6)]
     assert codes[-1] == p.ReturnCode.QUEUE_FULL
     assert codes.count(0) in (3, 4)  # the first may already be executing
     assert link.call("MotionControl", "stopJoint", {"acc": 100.0}) == 0
