@@ -112,7 +112,7 @@ FAULTS_BY_STATE: dict[str, tuple[FaultCause, ...]] = {
         FaultCause.DRIVER_FAULT,
         FaultCause.TIMEOUT,
     ),
-    "Grasp_Lift": (FaultCause.SLIP, *_MOTION),
+    "Grasp_Lift": (FaultCause.SLIP, FaultCause.COORDINATE_DRIFT, *_MOTION),
     "Work_Transfer_Carry": (FaultCause.SLIP, *_MOTION),
     "Work_Transfer_Release": _DEVICE,
     "Work_Mill_Present": (FaultCause.SLIP, FaultCause.IK_UNREACHABLE, *_MOTION),

@@ -140,8 +140,7 @@ class GraspLift(State):
         lost = hold_lost(st, ctx.run.held_width_m)
         if lost:
             return self.fail(FaultCause.SLIP, f"object lost while lifting: {lost}")
-        self._weigh(ctx, plan, spec)
-        return Outcome(Event.LIFTED)
+        return self._weigh(ctx, plan, spec) or Outcome(Event.LIFTED)
 
     @staticmethod
     def _weighs_as(check: LoadCheck, label: str, expected: float, mass_kg: float) -> str | None:
@@ -167,47 +166,58 @@ class GraspLift(State):
                 return None
         return by_weight
 
-    def _weigh(self, ctx: StepContext, plan: CellPlan, spec: GraspSpec) -> None:
+    def _weigh(self, ctx: StepContext, plan: CellPlan, spec: GraspSpec) -> Outcome | None:
         """Weigh the lifted tool against the empty arm ``SelfCheck`` learnt; one that
         weighs as another class (within ``redirect_tolerance_kg`` of it, and over twice
         that from its label's) is carried to that class's bin, its job relabelled. A
-        weighing the arm cannot make is logged and changes nothing: the release is
-        weighed again over the bin."""
+        load lighter than the lightest class by more than the release's tolerance is no
+        tool (a stone, a twig, a bolt: B64 scene 23703 booked a pliers' job done on 48
+        g): a ``coordinate_drift``, let go where the arm stands and tried again
+        elsewhere. A weighing the arm cannot make is logged and changes nothing: the
+        release is weighed again over the bin."""
         svc, job = ctx.services, ctx.run.job
         check = svc.load_check
         if check is None or not check.weigh_lift or job is None or not plan.carry:
-            return
+            return None
         role = plan.carry[0].role
         arm = svc.devices.arm(role)
         if not isinstance(arm, JointTorqueSensing):
-            return
+            return None
         read = at_rest(arm)
         if isinstance(read, str):
             self.log.warning("lift_not_weighed", reason=read)
-            return
+            return None
         q, torques = read
         change = check.model.load_held(role, q, torques)
         if change is None:
-            return  # no empty arm learnt, or not for this pose
+            return None  # no empty arm learnt, or not for this pose
         expected = check.model.class_mass_kg(job.label)
         self.log.info("lift_weighed", job_id=job.id, label=job.label,
                       mass_kg=round(change.mass_kg, 3),
                       expected_kg=None if expected is None else round(expected, 3),
                       residual_nm=round(change.residual_nm, 3))  # fmt: skip
         if expected is None or change.residual_nm > LOAD_RESIDUAL_MAX_NM:
-            return
+            return None
+        lightest = check.model.class_mass_kg(check.model.label_by_mass(0.0))
+        if lightest is not None and change.mass_kg < lightest - check.tolerance_for(lightest):
+            return self.fail(
+                FaultCause.COORDINATE_DRIFT,
+                f"the jaws lifted {change.mass_kg:.3f} kg: no tool weighs so little "
+                f"(a {job.label} weighs {expected:.2f} kg)",
+            )
         by_weight = self._weighs_as(check, job.label, expected, change.mass_kg)
         if by_weight is None:
-            return
+            return None
         weight = check.model.class_mass_kg(by_weight) or 0.0
         carry = check.model.recarry(by_weight, role, q, spec.force_n)
         if not carry:
             self.log.warning("carry_not_redirected", job_id=job.id, label=job.label,
                              weighs_as=by_weight, reason="no carry into its bin")  # fmt: skip
-            return
+            return None
         note = (f"lifted, it weighed {change.mass_kg:.3f} kg: a {by_weight} "
                 f"({weight:.2f} kg), not a {job.label} ({expected:.2f} kg)")  # fmt: skip
         ctx.run.job = svc.jobs.relabel(job.id, by_weight, note)
         ctx.run.plan = replace(plan, carry=carry, meta={**plan.meta, "relabelled_from": job.label})
         self.log.warning("carry_redirected", job_id=job.id, label=job.label, to=by_weight,
                          mass_kg=round(change.mass_kg, 3))  # fmt: skip
+        return None

@@ -233,6 +233,8 @@ class Perceive(State):
         closed = self._book_vanished(ctx, percept, pending)
         closed |= self._book_lost_in_transfer(ctx, percept, pending)
         pending = tuple(j for j in pending if j.id not in closed)
+        if closed and svc.max_jobs is not None and svc.jobs.finished_this_run() >= svc.max_jobs:
+            return Outcome(Event.MAX_JOBS_REACHED)  # the jobs this look closed count too
         waits: list[str] = []
         bound: set[int] = set()  # targets that are a pending job's object
         covered: list[tuple[JobInfo | None, Target]] = []  # jaws clear, but under another

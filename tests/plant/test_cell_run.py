@@ -57,7 +57,7 @@ def test_plant_client_against_a_simulated_run(sock_dir: Path) -> None:
     Complete and the counts, read before the server goes."""
     files = provision(sock_dir, free_port())
     extra = f"\n[opcua]\nenabled = true\nport = {files.settings.port}\nlinger_s = 8.0\n"
-    (sock_dir / "cell.toml").write_text(cell_toml(n_objects=N_JOBS, motion_time_s=0.3, extra=extra))
+    (sock_dir / "cell.toml").write_text(cell_toml(n_objects=N_JOBS, motion_time_s=0.6, extra=extra))
     url = files.settings.endpoint_url()
     cert = files.settings.cert_file
 
@@ -81,9 +81,10 @@ def test_plant_client_against_a_simulated_run(sock_dir: Path) -> None:
             sub = await c.create_subscription(20, watch)
             await sub.subscribe_data_change(nodes, queuesize=20)  # every change, not the last
             await watch.until("Status.StateCurrent", PackMLState.EXECUTE.code)
-            # Hold during a move (0.3 s): Holding lasts until it ends. Sent between two
+            # Hold during a move (0.6 s): Holding lasts until it ends. Sent between two
             # quick steps, the cell was Paused within the server's 10 ms poll and Holding
-            # was never published (a CI failure: codes [6] before Held).
+            # was never published (a CI failure: codes [6] before Held); with 0.3 s moves
+            # a loaded machine once saw "Approach" so late that the hold met its end.
             await watch.until("Cell.StatePath", "Approach")
             await send_command(c, PackMLCommand.HOLD)
             await watch.until("Status.StateCurrent", PackMLState.HELD.code)

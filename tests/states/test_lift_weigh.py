@@ -211,3 +211,25 @@ def test_selfcheck_keeps_an_empty_arm_an_earlier_run_learnt_when_it_still_fits()
     assert SelfCheck().on_enter(ctx).event == Event.SELF_CHECK_PASSED
     assert scale.learnt_from == []
     assert arm.moves == ["home"]
+
+
+@pytest.mark.parametrize(("kg", "stone"), [(0.048, True), (0.0, True), (0.2, False)])
+def test_a_lift_lighter_than_any_tool_is_a_coordinate_drift_never_carried(
+    kg: float, stone: bool
+) -> None:
+    """The jaws lifted 48 g under a pliers label (B64 scene 23703: a stone, booked done as
+    the pliers): lighter than the lightest class (a screwdriver, 0.35 kg) by more than
+    the release's tolerance is no tool, a ``coordinate_drift`` before any carry; 0.2 kg
+    is within it and is carried as before."""
+    from states.faults import FaultCause
+
+    ctx = _ctx("pliers", kg, _Scale())
+    out = GraspLift().on_enter(ctx)
+    if not stone:
+        assert out.event == Event.LIFTED
+        return
+    assert out.event == Event.FAULT
+    assert out.fault is not None
+    assert out.fault.cause is FaultCause.COORDINATE_DRIFT
+    assert "no tool weighs so little" in out.fault.detail
+    assert ctx.services.jobs.relabelled == []  # type: ignore[attr-defined]

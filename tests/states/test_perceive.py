@@ -470,3 +470,18 @@ def test_a_job_whose_tool_was_lost_in_the_carry_is_failed_not_bound_to_a_neighbo
         assert Perceive().on_enter(c2).event == Event.TARGET_FOUND
         assert c2.run.job is not None
         assert c2.run.job.id == again.id
+
+
+def test_a_job_this_look_closes_counts_toward_max_jobs(book: JobBook) -> None:
+    """``--max-jobs 1``: the job a look fails as lost in the transfer is the run's one
+    closed job; the look ends the run rather than open another (the guide's
+    ``run --max-jobs 1`` when the first drill slipped in the carry)."""
+    lost = tool("d1", "drill", 0.02)
+    job = book.create(lost)
+    book.activate(job.id, lost)
+    book.requeue(job.id, Fault(FaultCause.SLIP, "Work_Transfer_Carry", "object lost in transfer"))
+    c = ctx(book, _Perception((tool("d2", "drill", 0.02, x_m=0.3),)))
+    c.services.max_jobs = 1  # type: ignore[misc]
+    assert Perceive().on_enter(c).event == Event.MAX_JOBS_REACHED
+    assert book.store.get(job.id).status is JobStatus.FAILED
+    assert book.store.counts()["active"] == 0
