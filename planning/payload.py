@@ -141,12 +141,13 @@ class GravityModel:
     @staticmethod
     def from_dict(data: object) -> GravityModel:
         """A model ``as_dict`` wrote; ``PlanningError`` saying what is wrong otherwise."""
+        if not isinstance(data, dict):
+            raise PlanningError(f"gravity model: not a stored model (a {type(data).__name__})")
         try:
-            assert isinstance(data, dict)
             theta = np.asarray(data["theta"], dtype=np.float64)
             rows = np.asarray(data["row_space"], dtype=np.float64)
             rms, poses = float(data["rms_nm"]), int(data["poses"])
-        except (AssertionError, KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError) as exc:
             raise PlanningError(f"gravity model: not a stored model ({exc!r})") from exc
         if theta.ndim != 1 or rows.ndim != 2 or rows.shape[1] != theta.shape[0]:
             raise PlanningError(f"gravity model: parameters {theta.shape}, rows {rows.shape}")
