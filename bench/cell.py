@@ -392,9 +392,11 @@ def _score_scene(
     if spec.cell == "tools":
         initial = json.loads((run_dir / "initial.json").read_text())
         rows = score_tool_scene(initial, scene["final"], scene["bins"], jobs, fault_counts)
-        from bench.timing import job_timings, trial_timing
+        from bench.timing import job_timings, move_pacing, trial_timing
 
-        timings = job_timings(read_log_lines(run_dir / "logs"))
+        lines = read_log_lines(run_dir / "logs")
+        timings = job_timings(lines)
+        res["pacing"] = move_pacing(lines)
         for row in rows:
             row.update(trial_timing(row["job_ids"], timings))
         res["trials"] = rows
@@ -519,7 +521,12 @@ def add_parser(sub: Any) -> None:
         f"logs {','.join(LOG_FAULTS)}",
     )  # fmt: skip
     p.add_argument("--max-kills", type=int, default=0, help="controller kills per scene (0: any)")
-    p.add_argument("--workers", type=int, default=1, help="scenes run side by side")
+    p.add_argument(
+        "--workers", type=int, default=1,
+        help="scenes run side by side (a scene's sim host and controller take about two "
+        "cores to keep the simulated arm in real time: late servo refills in the summary "
+        "say there were too many)",
+    )  # fmt: skip
     p.add_argument("--per-scene", type=int, default=0, help="objects per scene (0: default)")
     p.add_argument("--hold-s", type=float, default=5.0, help="the hold test (paper 001: 5 s)")
     p.add_argument(

@@ -503,10 +503,11 @@ def aggregate(cell: str, scenes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             trials_with_recovery=len(recovered),
             recoveries_saved=sum(t["success"] for t in recovered),
         )
-        from bench.timing import timing_summary
+        from bench.timing import pacing_summary, timing_summary
 
         out.update(timing_summary(trials))
         out.update(_hold_summary(scenes))
+        out.update(pacing_summary(scenes))
     else:
         n = len(trials)
         errs = [e for t in trials for e in t["joint_errors_mm"]]
@@ -562,6 +563,14 @@ def format_cell_bench(res: Mapping[str, Any], scenario: str) -> str:
                 f"{f(res['hold_tcp_accel_max_m_s2'], ' m/s²')}; grip load at its peak "
                 f"(required / available force, 1 = the grip's limit) median "
                 f"{f(res['hold_load_median'])}, max {f(res['hold_load_max'])}"
+            )
+        if res.get("moves_timed"):
+            lines.append(
+                f"  the simulated arm against the wall clock: {res['moves_timed']} moves took "
+                f"median {f(res['move_time_ratio_median'])} x their planned time (p90 "
+                f"{f(res['move_time_ratio_p90'])}), {res['servo_late_cycles']} servo refills "
+                "late (the streaming process held up past two servo periods: a sim host "
+                "short of CPU, fewer --workers)"
             )
         fails = ", ".join(f"{k} {v}" for k, v in res["failures"].items())
         lines.append(f"  failures: {fails}")

@@ -153,3 +153,46 @@ def timing_summary(trials: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "cycle_median_s": statistics.median(cyc) if cyc else None,
         "state_mean_s": dict(sorted(per_state.items(), key=lambda kv: -kv[1])),
     }
+
+
+# The driver's move reports (``aubo_move_done``) and its late servo refills
+# (``aubo_servo_cycles_late``: the streaming process was held up past two servo periods):
+# how near real time the simulated arm ran. On a sim host short of CPU the physics falls
+# behind the wall clock and catches up at twice its rate, and a held-up stream can let the
+# controller's buffer run out: the arm stops and starts again with its load, the spikes
+# that drop a heavy tool in the carry.
+MOVE_EVENT = "aubo_move_done"
+LATE_EVENT = "aubo_servo_cycles_late"
+
+
+def move_pacing(lines: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
+    """Each finished arm move's duration over its planned time, and the late servo
+    refills, from a run's log lines."""
+    ratios: list[float] = []
+    late = 0
+    for line in lines:
+        event = line.get("event")
+        if event == MOVE_EVENT and line.get("outcome") == "finished":
+            took, planned = line.get("duration_s"), line.get("planned_s")
+            if (
+                isinstance(took, (int, float))
+                and isinstance(planned, (int, float))
+                and (planned > 0.0)
+            ):
+                ratios.append(round(float(took) / float(planned), 4))
+        elif event == LATE_EVENT and isinstance(line.get("late_cycles"), int):
+            late += int(line["late_cycles"])
+    return {"move_time_ratios": ratios, "servo_late_cycles": late}
+
+
+def pacing_summary(scenes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """The moves' time over plan (median, p90) and the late refills, over every scene."""
+    ratios = sorted(r for s in scenes for r in s.get("pacing", {}).get("move_time_ratios", ()))
+    return {
+        "moves_timed": len(ratios),
+        "move_time_ratio_median": statistics.median(ratios) if ratios else None,
+        "move_time_ratio_p90": ratios[int(0.9 * (len(ratios) - 1))] if ratios else None,
+        "servo_late_cycles": sum(
+            int(s.get("pacing", {}).get("servo_late_cycles", 0)) for s in scenes
+        ),
+    }

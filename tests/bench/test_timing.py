@@ -90,3 +90,36 @@ def test_the_release_is_when_the_jaws_let_go_not_when_their_opening_ends() -> No
     t = job_timings(log)
     assert t[1].tct_paper_s == pytest.approx(19.2 - 7.5 - 5.0)
     assert t[2].tct_paper_s is None
+
+
+def test_move_pacing_reads_finished_moves_and_late_refills_and_sums_scenes() -> None:
+    """Only finished moves count (a stopped carry's time says nothing of the pacing); the
+    late refills are summed over a run's reports and over the scenes; the bench line says
+    both."""
+    from bench.score import aggregate, format_cell_bench
+    from bench.timing import move_pacing, pacing_summary
+
+    lines = [
+        _line(1.0, "aubo_move_done", "Approach", 1, outcome="finished", duration_s=1.8,
+              planned_s=2.0),
+        _line(2.0, "aubo_servo_cycles_late", "Work_Transfer_Carry", 1, late_cycles=2),
+        _line(3.0, "aubo_move_done", "Work_Transfer_Carry", 1, outcome="finished",
+              duration_s=1.2, planned_s=1.0),
+        _line(4.0, "aubo_move_done", "Work_Transfer_Carry", 1, outcome="stopped",
+              duration_s=0.3, planned_s=1.0),
+        _line(5.0, "aubo_move_done", "Plan", 1, outcome="finished", duration_s=0.0,
+              planned_s=0.0),
+        _line(6.0, "aubo_servo_cycles_late", "Approach", 2, late_cycles=1),
+    ]  # fmt: skip
+    pacing = move_pacing(lines)
+    assert pacing == {"move_time_ratios": [0.9, 1.2], "servo_late_cycles": 3}
+    two = pacing_summary([{"pacing": pacing}, {"pacing": move_pacing(lines[:2])}, {}])
+    assert two["moves_timed"] == 3
+    assert two["move_time_ratio_median"] == pytest.approx(0.9)
+    assert two["servo_late_cycles"] == 5
+    assert pacing_summary([])["move_time_ratio_median"] is None
+    trial = {"class": "drill", "success": True, "failure": "", "tct_s": 10.0, "faults": {}}
+    res = aggregate("tools", [{"seed": 1, "trials": [trial], "pacing": pacing, "wall_s": 1.0}])
+    text = format_cell_bench(res, "B")
+    assert "2 moves took median 1.05 x their planned time" in text
+    assert "3 servo refills late" in text
