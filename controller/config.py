@@ -67,6 +67,10 @@ class RunSection:
     load_redirect_tolerance_kg: float = field(
         default=0.04, metadata={"min": 0.0, "max": 1.0, "unit": "kg"}
     )
+    # A lifted tool heavier than its label by over load_rider_min_kg, and not weighing
+    # as another class, has something riding on it (a neighbour gripped too or hooked
+    # on): it is set back down where it was picked and tried again, not carried.
+    load_rider_min_kg: float = field(default=0.15, metadata={"min": 0.0, "max": 10.0, "unit": "kg"})
     # Every command's default run directory (``controller.cliutil``): run, status, estop,
     # jobs, tail, selfcheck, plan logs, calibrate.
     run_dir: Path = Path("runs/default")

@@ -358,6 +358,7 @@ def tool_services(
                 cfg.run.load_tolerance_fraction,
                 cfg.run.load_weigh_lift,
                 cfg.run.load_redirect_tolerance_kg,
+                cfg.run.load_rider_min_kg,
             )
             if cfg.run.load_check
             else None

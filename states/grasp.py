@@ -9,11 +9,11 @@ import time
 from abc import abstractmethod
 from dataclasses import replace
 
-from drivers.base import Gripper, GripperStatus, JointTorqueSensing
+from drivers.base import Gripper, GripperStatus, JointPath, JointTorqueSensing
 from states.base import Outcome, State, StepContext
 from states.faults import FaultCause
-from states.jaws import hold_lost
-from states.services import CellPlan, GraspSpec, LoadCheck
+from states.jaws import hold_lost, let_go_width_m
+from states.services import CellPlan, GraspSpec, LoadCheck, Segment
 from states.table import Event
 from states.weigh import LOAD_RESIDUAL_MAX_NM, at_rest
 
@@ -207,6 +207,8 @@ class GraspLift(State):
             )
         by_weight = self._weighs_as(check, job.label, expected, change.mass_kg)
         if by_weight is None:
+            if change.mass_kg - expected > check.rider_min_kg:
+                return self._set_down(ctx, plan, spec, change.mass_kg, expected)
             return None
         weight = check.model.class_mass_kg(by_weight) or 0.0
         carry = check.model.recarry(by_weight, role, q, spec.force_n)
@@ -221,3 +223,71 @@ class GraspLift(State):
         self.log.warning("carry_redirected", job_id=job.id, label=job.label, to=by_weight,
                          mass_kg=round(change.mass_kg, 3))  # fmt: skip
         return None
+
+    def _set_down(
+        self, ctx: StepContext, plan: CellPlan, spec: GraspSpec, mass_kg: float, expected: float
+    ) -> Outcome:
+        """A lifted tool heavier than its label by over ``rider_min_kg`` that weighs as no
+        other class has something riding on it: a neighbour gripped too or hooked on. In
+        the carry the rider falls where it will: off the bed, into another tool's bin
+        with no job, or it pulls the grip past its limit (B62 23105: a pliers lifted at
+        3.11 kg under a hammer label; the hammer on it fell into the pliers bin). It is
+        set back down the way it was lifted, to the grasp pose (a rider that meets the
+        bed first stops the arm above it: that is down), let go and lifted clear; the
+        ``coordinate_drift`` then tries the job again, elsewhere on the tool first."""
+        job = ctx.run.job
+        why = (f"the jaws lifted {mass_kg:.3f} kg, {mass_kg - expected:.3f} kg more than a "
+               f"{job.label if job else 'tool'} ({expected:.2f} kg) and no other tool's "
+               "weight: something rides on it; set back down where it was picked")  # fmt: skip
+        grasp_q = _grasp_pose(plan)
+        if grasp_q is None or not plan.lift:
+            return self.fail(FaultCause.COORDINATE_DRIFT, why + " (no way down: let go here)")
+        lift = plan.lift[-1]
+        up = [w for seg in plan.lift for w in seg.path.waypoints_rad]
+        down = JointPath(
+            (*reversed(up[:-1]), grasp_q),
+            lift.path.max_speed_scale * SET_DOWN_SCALE,
+            f"set_down:{job.id if job else 0}",
+            lift.path.max_accel_scale * SET_DOWN_SCALE**2,
+        )
+        self.log.warning("lift_set_down", job_id=job.id if job else None,
+                         mass_kg=round(mass_kg, 3), expected_kg=round(expected, 3))  # fmt: skip
+        fault = self.run_segments(ctx, (Segment(lift.role, down),))
+        if fault is not None and not _stopped_on_the_way(fault):
+            return fault
+        g = ctx.services.devices.gripper(spec.gripper_role)
+        st, fault = self.driver_call(ctx, g.status)
+        if fault:
+            return fault
+        width = let_go_width_m(spec.open_width_m, st.width_m, spec.release_clearance_m)
+        _, fault = self.driver_call(ctx, lambda: g.open(width, ctx.remaining_s()))
+        if fault:
+            return fault
+        clear = JointPath(tuple(up), lift.path.max_speed_scale, f"set_down_clear:"
+                          f"{job.id if job else 0}", lift.path.max_accel_scale)  # fmt: skip
+        fault = self.run_segments(ctx, (Segment(lift.role, clear),))
+        if fault is not None and not _stopped_on_the_way(fault):
+            return fault
+        return self.fail(FaultCause.COORDINATE_DRIFT, why)
+
+
+# The set-down runs at this share of the lift's speed (its accelerations at its square):
+# the load is heavier than the lift was timed for.
+SET_DOWN_SCALE = 0.5
+
+
+def _grasp_pose(plan: CellPlan) -> tuple[float, ...] | None:
+    """The joints the jaws closed at: the descent's end (``CellPlan.descend``, or the
+    line an approach runs on into)."""
+    if plan.descend:
+        return tuple(plan.descend[-1].path.waypoints_rad[-1])
+    for seg in reversed(plan.approach):
+        if seg.path.then is not None and len(seg.path.then.waypoints_rad):
+            return tuple(seg.path.then.waypoints_rad[-1])
+    return None
+
+
+def _stopped_on_the_way(fault: Outcome) -> bool:
+    """A move that settled short (it met the bed, the heap or the rider): the arm stands
+    where it stopped, and the set-down goes on from there."""
+    return fault.fault is not None and fault.fault.cause is FaultCause.DRIVER_FAULT

@@ -474,6 +474,9 @@ class LoadCheck:
     # twice that from its own label's goes to that class's bin, its job relabelled.
     weigh_lift: bool = True
     redirect_tolerance_kg: float = 0.04
+    # Heavier than its label by over this, and not another class by its weight: a
+    # neighbour rides on the lifted tool; it is set back down (``Grasp_Lift``).
+    rider_min_kg: float = 0.15
 
     def tolerance_for(self, expected_kg: float) -> float:
         """How far a weighed release may stand from ``expected_kg`` (kg)."""

@@ -14,6 +14,7 @@ import pytest
 from common.errors import DriverError
 from drivers.base import GripperStatus, JointPath, MotionOutcome, MotionResult
 from states.base import RunState, StepContext
+from states.faults import FaultCause
 from states.grasp import GraspLift
 from states.selfcheck import SelfCheck
 from states.services import (
@@ -102,14 +103,29 @@ class _Jobs:
         return JobInfo(job_id, label, "obj1", 0, {})
 
 
-def _ctx(label: str, holding_kg: float, scale: _Scale, fail: bool = False) -> StepContext:
-    arm = _Arm(holding_kg, fail)
-    jaws = SimpleNamespace(status=lambda: GripperStatus(True, True, 0.03))
+class _Jaws:
+    def __init__(self) -> None:
+        self.opened: list[float] = []
+
+    def status(self) -> GripperStatus:
+        return GripperStatus(True, not self.opened, 0.03)
+
+    def open(self, width_m: float, timeout_s: float) -> GripperStatus:
+        self.opened.append(width_m)
+        return GripperStatus(True, False, width_m)
+
+
+def _ctx(
+    label: str, holding_kg: float, scale: _Scale, fail: bool = False, arm: _Arm | None = None
+) -> StepContext:
+    arm = arm or _Arm(holding_kg, fail)
+    jaws = _Jaws()
     devices = SimpleNamespace(arm=lambda role: arm, gripper=lambda role: jaws)
     plan = CellPlan(
         ok=True,
+        descend=(Segment("picker", JointPath(((0.2,) * 6,), 0.5, "descend:1")),),
         grasp=GraspSpec("finray", 0.08, 0.0, 20.0, 0.05, 0.03, 0.015),
-        lift=(Segment("picker", JointPath(((0.5,) * 6,), 0.5, "lift:1")),),
+        lift=(Segment("picker", JointPath(((0.35,) * 6, (0.5,) * 6), 0.5, "lift:1")),),
         carry=(Segment("picker", JointPath(((1.0,) * 6,), 0.5, f"carry:{label}")),),
     )
     services: Any = SimpleNamespace(
@@ -128,10 +144,7 @@ def _ctx(label: str, holding_kg: float, scale: _Scale, fail: bool = False) -> St
         ("wrench", 1.24, "hammer"),  # 0.74 kg more: no tool weighs that, no bolt
         ("wrench", 0.52, None),  # its own weight
         ("pliers", 0.545, None),  # between two classes: not sure enough
-        ("screwdriver", 1.0, None),  # heavier than any but a hammer, near none
-        ("pliers", 1.236, None),  # two pliers weigh a hammer (dev scene 32013)
         ("wrench", 0.61, None),  # a wrench and a bolt weigh pliers
-        ("hammer", 1.79, None),  # a hammer and a wrench weigh a drill
     ],
 )
 def test_a_lifted_tool_that_weighs_as_another_class_goes_to_that_bin(
@@ -153,6 +166,62 @@ def test_a_lifted_tool_that_weighs_as_another_class_goes_to_that_bin(
     assert plan.carry[0].path.label == f"carry:to-{to}"
     assert job.label == to
     assert plan.meta["relabelled_from"] == label
+
+
+@pytest.mark.parametrize(
+    ("label", "kg"),
+    [
+        ("screwdriver", 1.0),  # heavier than any but a hammer, near none
+        ("pliers", 1.236),  # two pliers weigh a hammer (dev scene 32013)
+        ("hammer", 1.79),  # a hammer and a wrench weigh a drill
+        ("hammer", 3.11),  # B62 23105: a pliers and the hammer hooked on it
+    ],
+)
+def test_a_lift_with_a_rider_is_set_back_down_where_it_was_picked_not_carried(
+    label: str, kg: float
+) -> None:
+    """Heavier than its label by over ``rider_min_kg`` and weighing as no other class:
+    the arm goes back down the lift to the grasp pose, opens, rises clear with nothing,
+    and the attempt ends in a ``coordinate_drift`` naming the weight; nothing relabelled."""
+    ctx = _ctx(label, kg, _Scale())
+    out = GraspLift().on_enter(ctx)
+    assert out.event == Event.FAULT
+    assert out.fault is not None
+    assert out.fault.cause is FaultCause.COORDINATE_DRIFT
+    assert f"lifted {kg:.3f} kg" in out.fault.detail
+    assert "set back down" in out.fault.detail
+    arm = ctx.services.devices.arm("picker")
+    assert arm.moves == ["lift:1", "set_down:7", "set_down_clear:7"]
+    jaws = ctx.services.devices.gripper("finray")
+    assert len(jaws.opened) == 1
+    assert ctx.services.jobs.relabelled == []  # type: ignore[attr-defined]
+
+
+class _BlockedArm(_Arm):
+    """Settles short on the way down the set-down (the rider meets the bed first)."""
+
+    def move_path(self, path: JointPath, timeout_s: float) -> MotionResult:
+        if path.label.startswith("set_down:"):
+            self.moves.append(path.label)
+            return MotionResult(MotionOutcome.FAULT, self.q, 0.01, "arm settled 0.02 rad short")
+        return super().move_path(path, timeout_s)
+
+
+def test_a_set_down_stopped_by_the_bed_lets_go_there_and_rises_clear() -> None:
+    arm = _BlockedArm(1.236)
+    ctx = _ctx("pliers", 1.236, _Scale(), arm=arm)
+    out = GraspLift().on_enter(ctx)
+    assert out.fault is not None
+    assert out.fault.cause is FaultCause.COORDINATE_DRIFT
+    assert arm.moves == ["lift:1", "set_down:7", "set_down_clear:7"]
+    assert len(ctx.services.devices.gripper("finray").opened) == 1
+
+
+def test_a_lift_a_little_heavier_than_its_label_is_carried() -> None:
+    """Under ``rider_min_kg`` over its label (a bolt, the weighing's own error): carried."""
+    ctx = _ctx("wrench", 0.5 + 0.14, _Scale())
+    assert GraspLift().on_enter(ctx).event == Event.LIFTED
+    assert ctx.services.devices.arm("picker").moves == ["lift:1"]
 
 
 @pytest.mark.parametrize("why", ["nothing learnt", "read fails", "bin unreachable"])
