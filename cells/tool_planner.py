@@ -143,6 +143,13 @@ class ToolPlannerConfig:
     # 11608) and 1.73 x (B28gt scene 12502), both drills dropped at the end of the carry
     # (1.0005 and 1.024 of the grip) with the margin at 1.6.
     hold_margin: float = 2.0
+    # And the grip's force at the planned peak stays this far under what it holds,
+    # gravity counted: (4 μ F_n / m) / hold_force_margin - g. Over acceleration alone,
+    # the margin of a heavy tool is thin where gravity takes most of its grip: the drill
+    # at 15 N carried at 0.81 of its grip at the planned peak, and the arm's lag under
+    # it then peaked at 2.2-2.8 x plan (6-7.8 m/s²) and dropped it mid-carry (B64 23705,
+    # 23708, B66gt 24104, with no late servo refill). Only the drill is slowed by it.
+    hold_force_margin: float = 1.35
     min_accel_scale: float = 0.1
     bins_base_m: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
     # A tool let go with the TCP over its bin's opening falls into it: each bin's opening
@@ -657,12 +664,15 @@ class ToolPlanner:
     def grip_accel_bound_m_s2(self, label: str, force_n: float) -> float:
         """The TCP acceleration a grip of ``force_n`` holds ``label``'s tool to, over
         ``hold_margin``: (4 μ F_n / m - g) / margin, paper 001's friction condition (Eq. 9)
-        with the transfer acceleration counted; infinite for a class with no mass."""
+        with the transfer acceleration counted, and its force under ``hold_force_margin``
+        of what the grip holds, gravity counted; infinite for a class with no mass."""
         params = self._grasp_cfg.classes.get(label)
         if params is None or params.mass_kg <= 0.0:
             return math.inf
-        a_hold = 4.0 * params.mu * force_n / params.mass_kg - 9.81
-        return a_hold / self.config.hold_margin
+        g = 9.81
+        a_total = 4.0 * params.mu * force_n / params.mass_kg
+        cfg = self.config
+        return min((a_total - g) / cfg.hold_margin, a_total / cfg.hold_force_margin - g)
 
     def class_mass_kg(self, label: str) -> float | None:
         """What a tool of ``label`` weighs (paper 001 Table 17); None for no such class."""

@@ -598,7 +598,9 @@ def test_every_planned_move_keeps_the_rated_limits_and_the_grip_bound(label: str
 def test_a_loaded_move_is_slowed_in_time_only_as_far_as_its_grip_asks() -> None:
     """The same carry: a grip that holds 2 m/s² gets a slower move whose TCP peak is
     under 2 m/s² (speed x k, acceleration x k²); an unbounded grip the full speed; the
-    bound is (4 μ F / m - g) / hold_margin (the drill at 15 N: 5.54 / 2.0 m/s²)."""
+    bound is (4 μ F / m - g) / hold_margin, and the grip's force under 1 / hold_force_margin
+    of what it holds (the drill at 15 N: 15.33 / 1.35 - 9.81 = 1.55 m/s², not 5.52 / 2.0;
+    a pliers at 10 N keeps (4 μ F / m - g) / 2: its weight takes little of its grip)."""
     planner, plan = _bar_plan("screwdriver")
     q_from = np.asarray(plan.lift[-1].path.waypoints_rad[-1])
     q_path = np.asarray(plan.carry[0].path.waypoints_rad)
@@ -610,8 +612,11 @@ def test_a_loaded_move_is_slowed_in_time_only_as_far_as_its_grip_asks() -> None:
     assert weak.speed_scale < 1.0
     assert weak.accel_scale == pytest.approx(weak.speed_scale**2)
     assert weak.peak_tcp_accel_m_s2 <= 2.0 * 1.001
-    a_hold = 4 * 0.46 * 15.0 / 1.80 - 9.81
-    assert planner.grip_accel_bound_m_s2("drill", 15.0) == pytest.approx(a_hold / 2.0)
+    a_total = 4 * 0.46 * 15.0 / 1.80
+    assert planner.grip_accel_bound_m_s2("drill", 15.0) == pytest.approx(a_total / 1.35 - 9.81)
+    pliers = planner._grasp_cfg.classes["pliers"]
+    a_total = 4 * pliers.mu * 10.0 / pliers.mass_kg
+    assert planner.grip_accel_bound_m_s2("pliers", 10.0) == pytest.approx((a_total - 9.81) / 2)
     assert planner.grip_accel_bound_m_s2("no-such-tool", 1.0) == math.inf
 
 
