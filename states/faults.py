@@ -43,6 +43,9 @@ UNNAMED_LOAD = "an object no look named went into the"
 # A failed job's note: its tool was lost in the transfer and the next look does not
 # find it (it lies elsewhere: a new job books it if it is on the bed).
 LOST_IN_TRANSFER = "lost in the transfer, not seen again"
+# A lift set back down because something rode on the tool (``Grasp_Lift``): its job's
+# last fault says so, and the job waits while another tool can be picked.
+RIDER_SET_DOWN = "something rides on it; set back down"
 
 
 @dataclass(frozen=True)

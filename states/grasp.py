@@ -11,7 +11,7 @@ from dataclasses import replace
 
 from drivers.base import Gripper, GripperStatus, JointPath, JointTorqueSensing
 from states.base import Outcome, State, StepContext
-from states.faults import FaultCause
+from states.faults import RIDER_SET_DOWN, FaultCause
 from states.jaws import hold_lost, let_go_width_m
 from states.services import CellPlan, GraspSpec, LoadCheck, Segment
 from states.table import Event
@@ -238,7 +238,7 @@ class GraspLift(State):
         job = ctx.run.job
         why = (f"the jaws lifted {mass_kg:.3f} kg, {mass_kg - expected:.3f} kg more than a "
                f"{job.label if job else 'tool'} ({expected:.2f} kg) and no other tool's "
-               "weight: something rides on it; set back down where it was picked")  # fmt: skip
+               f"weight: {RIDER_SET_DOWN} where it was picked")  # fmt: skip
         grasp_q = _grasp_pose(plan)
         if grasp_q is None or not plan.lift:
             return self.fail(FaultCause.COORDINATE_DRIFT, why + " (no way down: let go here)")

@@ -20,7 +20,13 @@ from numpy.typing import NDArray
 
 from common.errors import DriverError, DriverTimeout, PerceptionError
 from states.base import Outcome, State, StepContext
-from states.faults import LEFT_WITH_PICK, LOST_IN_TRANSFER, UNNAMED_LOAD, FaultCause
+from states.faults import (
+    LEFT_WITH_PICK,
+    LOST_IN_TRANSFER,
+    RIDER_SET_DOWN,
+    UNNAMED_LOAD,
+    FaultCause,
+)
 from states.services import JobInfo, JobStatus, Percept, Target
 from states.table import Event
 
@@ -238,6 +244,7 @@ class Perceive(State):
         waits: list[str] = []
         bound: set[int] = set()  # targets that are a pending job's object
         covered: list[tuple[JobInfo | None, Target]] = []  # jaws clear, but under another
+        deferred: list[tuple[JobInfo, Target]] = []  # set down with a rider: others first
         if pending:
             found = [
                 (job, match_target(job, percept.targets, percept.keys_stable)
@@ -256,6 +263,9 @@ class Perceive(State):
                     continue
                 bound.add(id(target))
                 why = self._waits(ctx, target)
+                if not why and _set_down_with_rider(job):
+                    why = "set back down with a rider at its last lift: its neighbours first"
+                    deferred.append((job, target))
                 if not why:
                     ctx.run.job = svc.jobs.activate(job.id, target)
                     return self._bound(ctx, target)
@@ -291,6 +301,13 @@ class Perceive(State):
                 continue
             created = svc.jobs.create(target)
             ctx.run.job = svc.jobs.activate(created.id, target)
+            return self._bound(ctx, target)
+        if deferred:
+            # Nothing else is clear: the tool set down with a rider is tried again (the
+            # rider may have slid off it, and the grasp goes elsewhere on it first).
+            job, target = deferred[0]
+            self.log.info("rider_job_taken", job_id=job.id, target=_name(target))
+            ctx.run.job = svc.jobs.activate(job.id, target)
             return self._bound(ctx, target)
         if covered:
             # Nothing free is clear, but the jaws clear a tool another lies on: better
@@ -455,3 +472,12 @@ class Perceive(State):
             svc.jobs.finish(job.id, status, None, "", why)
             self.log.warning("job_budget_spent", job_id=job.id, status=status, reason=why)
         return tuple(out)
+
+
+def _set_down_with_rider(job: JobInfo) -> bool:
+    """Whether ``job``'s last attempt set its tool back down because something rode on it
+    (``Grasp_Lift``): a neighbour hooked on or gripped too. Picked at once again, the
+    same grasp lifts the same rider (B67 scenes 24306 and 24309: three set-downs each,
+    the job's budget spent and the tool left on the bed); once its neighbours have gone
+    it lifts alone."""
+    return job.last_cause is FaultCause.COORDINATE_DRIFT and RIDER_SET_DOWN in job.last_fault

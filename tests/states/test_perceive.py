@@ -485,3 +485,38 @@ def test_a_job_this_look_closes_counts_toward_max_jobs(book: JobBook) -> None:
     assert Perceive().on_enter(c).event == Event.MAX_JOBS_REACHED
     assert book.store.get(job.id).status is JobStatus.FAILED
     assert book.store.counts()["active"] == 0
+
+
+def test_a_job_set_down_with_a_rider_waits_for_its_neighbours_then_is_taken(
+    book: JobBook,
+) -> None:
+    """A pending job whose last lift was set back down with a rider (``Grasp_Lift``) lets
+    another clear tool go first; with no other clear tool, it is taken again, not left
+    waiting (the run never stalls on it)."""
+    from states.faults import RIDER_SET_DOWN
+
+    a, b = tool("a", "wrench", 0.01), tool("b", "pliers", 0.02, x_m=0.6)
+    job = book.create(a)
+    book.activate(job.id, a)
+    why = f"the jaws lifted 1.105 kg: {RIDER_SET_DOWN} where it was picked"
+    book.requeue(job.id, Fault(FaultCause.COORDINATE_DRIFT, "Grasp_Lift", why))
+    c = ctx(book, _Perception((a, b)))
+    assert Perceive().on_enter(c).event == Event.TARGET_FOUND
+    assert c.run.target is not None
+    assert c.run.target.key == "b"
+    assert c.run.job is not None
+    assert c.run.job.id != job.id
+    book.finish(c.run.job.id, JobStatus.DONE, 1.0, "top_com", "")
+    c2 = ctx(book, _Perception((a,)))
+    assert Perceive().on_enter(c2).event == Event.TARGET_FOUND
+    assert c2.run.job is not None
+    assert c2.run.job.id == job.id
+    book.finish(job.id, JobStatus.DONE, 1.0, "top_com", "")
+    # Another fault in the lift (a slip) does not make a job wait.
+    other = book.create(b)
+    book.activate(other.id, b)
+    book.requeue(other.id, Fault(FaultCause.SLIP, "Grasp_Lift", "slipped during the hold"))
+    c3 = ctx(book, _Perception((b, tool("c", "hammer", 0.02, x_m=0.4))))
+    assert Perceive().on_enter(c3).event == Event.TARGET_FOUND
+    assert c3.run.job is not None
+    assert c3.run.job.id == other.id
