@@ -5,6 +5,7 @@ its job relabelled; anything the weighing cannot tell changes nothing."""
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from types import SimpleNamespace
 from typing import Any
 
@@ -302,3 +303,17 @@ def test_a_lift_lighter_than_any_tool_is_a_coordinate_drift_never_carried(
     assert out.fault.cause is FaultCause.COORDINATE_DRIFT
     assert "no tool weighs so little" in out.fault.detail
     assert ctx.services.jobs.relabelled == []  # type: ignore[attr-defined]
+
+
+def test_a_rider_lift_with_no_way_down_is_let_go_by_recover_not_carried() -> None:
+    """A plan that does not say where the jaws closed (no descent): no set-down move is
+    guessed; the fault says so and ``Recover`` lets go where the arm stands."""
+    ctx = _ctx("pliers", 1.236, _Scale())
+    assert ctx.run.plan is not None
+    ctx.run.plan = replace(ctx.run.plan, descend=())
+    out = GraspLift().on_enter(ctx)
+    assert out.fault is not None
+    assert out.fault.cause is FaultCause.COORDINATE_DRIFT
+    assert "no way down" in out.fault.detail
+    assert ctx.services.devices.arm("picker").moves == ["lift:1"]
+    assert ctx.services.devices.gripper("finray").opened == []
