@@ -19,9 +19,9 @@ import structlog
 from common.errors import DriverError, DriverTimeout
 from drivers.base import MotionOutcome
 from states.faults import Fault, FaultCause
-from states.jaws import JawOpening, reraise
+from states.jaws import JawOpening, let_go_width_m, reraise
 from states.lookahead import Lookahead
-from states.services import CellPlan, JobInfo, Segment, Services, Target
+from states.services import RELEASE_CLEARANCE_M, CellPlan, JobInfo, Segment, Services, Target
 from states.table import CellKind, Event
 
 
@@ -164,6 +164,23 @@ class State(ABC):
                 duration_s=round(result.duration_s, 4),
             )
         return None
+
+    def open_to_let_go(self, ctx: StepContext, gripper_role: str) -> Outcome | None:
+        """Open ``gripper_role``'s jaws to the plan's opening, and always past the width
+        they stand at now (``let_go_width_m``): what they hold falls free."""
+        plan = ctx.run.plan
+        grasp = plan.grasp if plan else None
+        g = ctx.services.devices.gripper(gripper_role)
+        st, fault = self.driver_call(ctx, g.status)
+        if fault:
+            return fault
+        open_width = let_go_width_m(
+            grasp.open_width_m if grasp else None,
+            st.width_m,
+            grasp.release_clearance_m if grasp else RELEASE_CLEARANCE_M,
+        )
+        _, fault = self.driver_call(ctx, lambda: g.open(open_width, ctx.remaining_s()))
+        return fault
 
     def wait_jaws(self, ctx: StepContext) -> Outcome | None:
         """Wait for the jaws' opening a release left running (``RunState.jaws_opening``);

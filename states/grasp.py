@@ -12,8 +12,8 @@ from dataclasses import replace
 from drivers.base import Gripper, GripperStatus, JointPath, JointTorqueSensing
 from states.base import Outcome, State, StepContext
 from states.faults import RIDER_SET_DOWN, FaultCause
-from states.jaws import hold_lost, let_go_width_m
-from states.services import CellPlan, GraspSpec, LoadCheck, Segment
+from states.jaws import hold_lost
+from states.services import CellPlan, GraspSpec, JobInfo, LoadCheck, Segment
 from states.table import Event
 from states.weigh import LOAD_RESIDUAL_MAX_NM, at_rest
 
@@ -208,7 +208,7 @@ class GraspLift(State):
         by_weight = self._weighs_as(check, job.label, expected, change.mass_kg)
         if by_weight is None:
             if change.mass_kg - expected > check.rider_min_kg:
-                return self._set_down(ctx, plan, spec, change.mass_kg, expected)
+                return self._set_down(ctx, plan, spec, job, change.mass_kg, expected)
             return None
         weight = check.model.class_mass_kg(by_weight) or 0.0
         carry = check.model.recarry(by_weight, role, q, spec.force_n)
@@ -225,7 +225,13 @@ class GraspLift(State):
         return None
 
     def _set_down(
-        self, ctx: StepContext, plan: CellPlan, spec: GraspSpec, mass_kg: float, expected: float
+        self,
+        ctx: StepContext,
+        plan: CellPlan,
+        spec: GraspSpec,
+        job: JobInfo,
+        mass_kg: float,
+        expected: float,
     ) -> Outcome:
         """A lifted tool heavier than its label by over ``rider_min_kg`` that weighs as no
         other class has something riding on it: a neighbour gripped too or hooked on. In
@@ -235,9 +241,8 @@ class GraspLift(State):
         set back down the way it was lifted, to the grasp pose (a rider that meets the
         bed first stops the arm above it: that is down), let go and lifted clear; the
         ``coordinate_drift`` then tries the job again, elsewhere on the tool first."""
-        job = ctx.run.job
         why = (f"the jaws lifted {mass_kg:.3f} kg, {mass_kg - expected:.3f} kg more than a "
-               f"{job.label if job else 'tool'} ({expected:.2f} kg) and no other tool's "
+               f"{job.label} ({expected:.2f} kg) and no other tool's "
                f"weight: {RIDER_SET_DOWN} where it was picked")  # fmt: skip
         grasp_q = _grasp_pose(plan)
         if grasp_q is None or not plan.lift:
@@ -247,24 +252,19 @@ class GraspLift(State):
         down = JointPath(
             (*reversed(up[:-1]), grasp_q),
             lift.path.max_speed_scale * SET_DOWN_SCALE,
-            f"set_down:{job.id if job else 0}",
+            f"set_down:{job.id}",
             lift.path.max_accel_scale * SET_DOWN_SCALE**2,
         )
-        self.log.warning("lift_set_down", job_id=job.id if job else None,
+        self.log.warning("lift_set_down", job_id=job.id,
                          mass_kg=round(mass_kg, 3), expected_kg=round(expected, 3))  # fmt: skip
         fault = self.run_segments(ctx, (Segment(lift.role, down),))
         if fault is not None and not _stopped_on_the_way(fault):
             return fault
-        g = ctx.services.devices.gripper(spec.gripper_role)
-        st, fault = self.driver_call(ctx, g.status)
+        fault = self.open_to_let_go(ctx, spec.gripper_role)
         if fault:
             return fault
-        width = let_go_width_m(spec.open_width_m, st.width_m, spec.release_clearance_m)
-        _, fault = self.driver_call(ctx, lambda: g.open(width, ctx.remaining_s()))
-        if fault:
-            return fault
-        clear = JointPath(tuple(up), lift.path.max_speed_scale, f"set_down_clear:"
-                          f"{job.id if job else 0}", lift.path.max_accel_scale)  # fmt: skip
+        clear = JointPath(tuple(up), lift.path.max_speed_scale, f"set_down_clear:{job.id}",
+                          lift.path.max_accel_scale)  # fmt: skip
         fault = self.run_segments(ctx, (Segment(lift.role, clear),))
         if fault is not None and not _stopped_on_the_way(fault):
             return fault

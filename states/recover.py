@@ -14,8 +14,7 @@ from dataclasses import replace
 from drivers.base import JointPath, as_q_tuple
 from states.base import Outcome, State, StepContext
 from states.faults import Fault, FaultCause, RecoveryAction
-from states.jaws import let_go_width_m
-from states.services import RELEASE_CLEARANCE_M, CellPlan, JobStatus, Segment
+from states.services import CellPlan, JobStatus, Segment
 from states.table import Event
 
 A = RecoveryAction
@@ -144,24 +143,6 @@ AT_THE_GRASP = ("Grasp_Close", "Grasp_Verify")
 AT_A_GRASP = ("Grasp_Open", *AT_THE_GRASP, "Grasp_Lift", "Work_Transfer_Carry")
 
 
-def _open_jaws(state: State, ctx: StepContext) -> Outcome | None:
-    """Open the gripper to the plan's opening, and always past the width it stands at
-    now (``let_go_width_m``)."""
-    plan = ctx.run.plan
-    grasp = plan.grasp if plan else None
-    g = ctx.services.devices.gripper(ctx.services.gripper_role)
-    st, fault = state.driver_call(ctx, g.status)
-    if fault:
-        return fault
-    open_width = let_go_width_m(
-        grasp.open_width_m if grasp else None,
-        st.width_m,
-        grasp.release_clearance_m if grasp else RELEASE_CLEARANCE_M,
-    )
-    _, fault = state.driver_call(ctx, lambda: g.open(open_width, ctx.remaining_s()))
-    return fault
-
-
 class RecoverRetreat(State):
     """Back every arm away from where it stopped."""
 
@@ -174,7 +155,7 @@ class RecoverRetreat(State):
         f = ctx.run.fault
         holding = ctx.run.diagnosis.get("holding") is not False
         if f is not None and f.state in AT_THE_GRASP and holding and ctx.services.gripper_role:
-            fault = _open_jaws(self, ctx)
+            fault = self.open_to_let_go(ctx, ctx.services.gripper_role)
             if fault:
                 return fault
             self.log.info("recovery_let_go_before_retreat", from_state=f.state)
@@ -247,7 +228,7 @@ class RecoverRelease(State):
         if role and (ctx.run.diagnosis.get("holding") is not False or dragging):
             if ctx.run.diagnosis.get("holding") is True:
                 self._over_its_bin(ctx)
-            fault = _open_jaws(self, ctx)
+            fault = self.open_to_let_go(ctx, ctx.services.gripper_role)
             if fault:
                 return fault
             self.log.info("recovery_released")
