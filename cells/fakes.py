@@ -613,6 +613,10 @@ class FakePlanner:
         """Never: the fakes' objects have no neighbours."""
         return ""
 
+    def blocked_points(self, target: Target) -> int | None:
+        """None met: the fakes' objects have no neighbours."""
+        return 0
+
     def drops_into(
         self,
         label: str,

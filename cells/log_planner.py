@@ -465,6 +465,10 @@ class LogPlanner:
         """Never here: ``plan`` itself drops the grasps whose jaws meet a neighbour."""
         return ""
 
+    def blocked_points(self, target: Target) -> int | None:
+        """None met (``grasp_blocked``)."""
+        return 0
+
     def drops_into(
         self,
         label: str,

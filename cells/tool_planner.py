@@ -75,6 +75,16 @@ class LoadedTiming:
 
 
 @dataclass(frozen=True)
+class _StationsChecked:
+    """A target's stations checked against its neighbours (``ToolPlanner._clear_station``)."""
+
+    clear: tuple[GraspStation, float] | None  # the first clear station and opening
+    fewest: tuple[GraspStation, float]  # the one whose jaws meet the fewest points
+    fewest_points: int  # how many (0 when one is clear)
+    why: str  # what blocked the preferred station ("" when one is clear)
+
+
+@dataclass(frozen=True)
 class ToolPlannerConfig:
     """What the tool planner adds to ``planning.tool_grasp``."""
 
@@ -521,10 +531,30 @@ class ToolPlanner:
 
         return [s for s in stations if not near(s)] + [s for s in stations if near(s)]
 
+    def blocked_points(self, target: Target) -> int | None:
+        """The fewest of the neighbours' measured points the open jaws of any station of
+        ``target`` meet (0: one is clear); None when the tool fits no station."""
+        chosen = self._checked_stations(target)
+        return None if isinstance(chosen, str) else chosen.fewest_points
+
     def _clear_station(self, target: Target) -> tuple[GraspStation, float] | str:
         """The first station (nearest the centre of mass) and the widest opening there
         whose jaws clear every other object's measured points; else why not: NO_STATION,
-        or what blocked the preferred station at its narrowest opening."""
+        or what blocked the preferred station at its narrowest opening. A target taken
+        with its jaws blocked (``Target.least_blocked``: nothing in the heap is clear)
+        gets the station and opening that meet the fewest points instead."""
+        chosen = self._checked_stations(target)
+        if isinstance(chosen, str):
+            return chosen
+        if chosen.clear is not None:
+            return chosen.clear
+        if target.least_blocked:
+            return chosen.fewest
+        return chosen.why
+
+    def _checked_stations(self, target: Target) -> _StationsChecked | str:
+        """Every station's openings checked against the neighbours (``_clear_station``),
+        until one is clear; NO_STATION or TOO_NEAR when there is no station to check."""
         cfg = self.config
         params = self._grasp_cfg.classes.get(target.label)
         T0 = np.asarray(target.T_base_obj, dtype=np.float64)
@@ -547,9 +577,11 @@ class ToolPlanner:
         stations = self._untried_first(stations, target.tried_grasps_base_m)
         obstacles = seen.obstacles_base_m
         if obstacles is None or len(obstacles) == 0:
-            return stations[0], self._open_widths(stations[0].width_m)[0]
+            widest = (stations[0], self._open_widths(stations[0].width_m)[0])
+            return _StationsChecked(widest, widest, 0, "")
         yaw_close = math.atan2(T0[1, 0], T0[0, 0]) + math.pi / 2
         first: tuple[GraspStation, JawCheck] | None = None
+        fewest: tuple[int, GraspStation, float] | None = None
         for station in stations:
             T_tcp = top_down_tcp(self._grasp_point(station, T0, target), yaw_close)
             for w_open in self._open_widths(station.width_m):
@@ -557,13 +589,17 @@ class ToolPlanner:
                                       seen.obstacle_names, self._jaws, cfg.heap_margin_m,
                                       cfg.heap_min_points)  # fmt: skip
                 if check.clear:
-                    return station, w_open
+                    return _StationsChecked((station, w_open), (station, w_open), 0, "")
                 if station is stations[0]:  # the preferred station at its narrowest
                     first = (station, check)
+                if fewest is None or check.points < fewest[0]:
+                    fewest = (check.points, station, w_open)
         assert first is not None
+        assert fewest is not None
         st, check = first
-        return (f"no station of {len(stations)} clears the neighbours; at x = "
-                f"{st.x_obj_m:+.3f} m the jaws meet {check.text()}")  # fmt: skip
+        why = (f"no station of {len(stations)} clears the neighbours; at x = "
+               f"{st.x_obj_m:+.3f} m the jaws meet {check.text()}")  # fmt: skip
+        return _StationsChecked(None, (fewest[1], fewest[2]), fewest[0], why)
 
     def resume_transfer(
         self,

@@ -50,6 +50,9 @@ class UnnamedLoad:
     weighed_kg: float  # what left the jaws
     expected_kg: float  # what the picked tool's class weighs
     near_p_base_m: tuple[float, float, float]  # where the picked tool lay
+    # The release weighed as another class, not as the job's: the job went back to
+    # pending, and the next look decides whether its tool went in (``Perceive``).
+    job_requeued: bool = False
 
 
 @dataclass

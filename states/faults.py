@@ -46,6 +46,10 @@ LOST_IN_TRANSFER = "lost in the transfer, not seen again"
 # A lift set back down because something rode on the tool (``Grasp_Lift``): its job's
 # last fault says so, and the job waits while another tool can be picked.
 RIDER_SET_DOWN = "something rides on it; set back down"
+# A release that weighed as a tool of another class, not as its job's
+# (``Work_Transfer_Release``): the job, pending again, says so until the next look
+# decides whether its tool is still on the bed.
+RELEASED_AS_ANOTHER = "what the jaws let go of weighed as another class"
 
 
 @dataclass(frozen=True)

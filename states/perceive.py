@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -244,6 +245,7 @@ class Perceive(State):
         waits: list[str] = []
         bound: set[int] = set()  # targets that are a pending job's object
         covered: list[tuple[JobInfo | None, Target]] = []  # jaws clear, but under another
+        blocked: list[tuple[JobInfo | None, Target]] = []  # every target that waits
         deferred: list[tuple[JobInfo, Target]] = []  # set down with a rider: others first
         if pending:
             found = [
@@ -271,6 +273,7 @@ class Perceive(State):
                     return self._bound(ctx, target)
                 self.log.info("target_waits", job_id=job.id, target=_name(target), why=why)
                 waits.append(f"job {job.id} {_name(target)}: {why}")
+                blocked.append((job, target))
                 if target.seen.under and not self._jaws_blocked(ctx, target):
                     covered.append((job, target))
         elif not percept.quality_ok:
@@ -296,6 +299,7 @@ class Perceive(State):
             if why:
                 self.log.info("target_waits", target=_name(target), why=why)
                 waits.append(f"{_name(target)}: {why}")
+                blocked.append((None, target))
                 if target.seen.under and not self._jaws_blocked(ctx, target):
                     covered.append((None, target))
                 continue
@@ -318,9 +322,43 @@ class Perceive(State):
             job_id = owner.id if owner is not None else svc.jobs.create(target).id
             ctx.run.job = svc.jobs.activate(job_id, target)
             return self._bound(ctx, target)
+        crowded = self._least_blocked(ctx, blocked)
+        if crowded is not None:
+            # No grasp in the heap clears its neighbours (B70gt scene 25102: a hammer on
+            # a wrench and a second wrench, each one's jaws meeting the others, and the
+            # run ended in ``Failed`` with the three on the bed): the top tool whose jaws
+            # meet the fewest of their points is tried, the fingers pushing past them.
+            owner, target, points = crowded
+            self.log.warning("crowded_tool_taken", target=_name(target), points_met=points,
+                             waits="; ".join(waits))  # fmt: skip
+            target = replace(target, least_blocked=True)
+            job_id = owner.id if owner is not None else svc.jobs.create(target).id
+            ctx.run.job = svc.jobs.activate(job_id, target)
+            return self._bound(ctx, target)
         return self.fail(
             FaultCause.COLLISION_RISK, "no tool has a clear grasp: " + "; ".join(waits)
         )
+
+    @staticmethod
+    def _least_blocked(
+        ctx: StepContext, blocked: list[tuple[JobInfo | None, Target]]
+    ) -> tuple[JobInfo | None, Target, int] | None:
+        """Of the targets that wait, the one whose best grasp's jaws meet the fewest of
+        the neighbours' points: among those nothing lies on, unless something lies on
+        every one; ties in picking order. None where no target has a grasp to check or
+        the cell is not the tool cell."""
+        if ctx.cell != "tools":
+            return None
+        order = {id(t): i for i, t in enumerate(pick_order(tuple(t for _, t in blocked)))}
+        scored = []
+        for owner, target in blocked:
+            points = ctx.services.planner.blocked_points(target)
+            if points is not None:
+                scored.append((bool(target.seen.under), points, order[id(target)], owner, target))
+        if not scored:
+            return None
+        _, points, _, owner, target = min(scored, key=lambda s: s[:3])
+        return owner, target, points
 
     @staticmethod
     def _jaws_blocked(ctx: StepContext, target: Target) -> bool:
@@ -368,8 +406,7 @@ class Perceive(State):
             or (not stable and percept.relief_base_m is None)
         ):
             run.last_seen = {}
-            self._book_unnamed_load(ctx, ())
-            return closed
+            return self._book_unnamed_load(ctx, (), percept, pending)
         now = {t.key for t in percept.targets}
         picked = run.last_picked_key
         others = {k: t for k, t in run.last_seen.items() if k != picked}
@@ -391,22 +428,52 @@ class Perceive(State):
             self.log.warning("object_left_the_bed_unpicked", target=_name(t), job_id=job.id,
                              with_pick_of=picked)  # fmt: skip
         run.last_seen = {t.key: t for t in percept.targets}
-        self._book_unnamed_load(ctx, tuple(gone))
-        return closed
+        return closed | self._book_unnamed_load(ctx, tuple(gone), percept, pending)
 
-    def _book_unnamed_load(self, ctx: StepContext, gone: tuple[str, ...]) -> None:
-        """The last release weighed more than its tool (``RunState.unnamed_load``): what
-        the tools booked gone with that pick (``gone``) weigh explains it; more than
-        that by over the check's tolerance is an object no look named, and the book says
-        which bin it went into. Taken once, by the first look after the release."""
+    def _book_unnamed_load(
+        self,
+        ctx: StepContext,
+        gone: tuple[str, ...],
+        percept: Percept,
+        pending: tuple[JobInfo, ...],
+    ) -> set[int]:
+        """The last release weighed more than its tool, or as another class
+        (``RunState.unnamed_load``): what the tools booked gone with that pick (``gone``)
+        weigh explains it; more than that by over the check's tolerance is an object no
+        look named, and the book says which bin it went into. Taken once, by the first
+        look after the release. Returns the ids of the pending jobs it closed.
+
+        A release that weighed as another class put its job back to pending: its tool
+        not on the bed now (``_is_job_of``: its key, or its class where it lay) was what
+        went in, weighing as another class, and the job is booked done, saying so; its
+        tool still there, the job is picked again and what went in is booked as above.
+        A look that cannot tell (poor quality) leaves the job pending."""
         load, ctx.run.unnamed_load = ctx.run.unnamed_load, None
-        if load is None:
-            return
         check = ctx.services.load_check
-        if check is None:
-            return
+        if load is None or check is None:
+            return set()
+        closed: set[int] = set()
+        went_in = 0.0  # what of the load the job's own tool explains
+        job = next((j for j in pending if j.id == load.job_id), None) if load.job_requeued else None
+        if (
+            job is not None
+            and percept.quality_ok
+            and not any(_is_job_of(job, t, percept.keys_stable) for t in percept.targets)
+        ):
+            ctx.services.jobs.activate(job.id, None)
+            note = f"{job.last_fault}; not on the bed again: it went in as that"
+            ctx.services.jobs.finish(job.id, JobStatus.DONE, None, "", note)
+            self.log.warning(
+                "job_done_weighed_as_another",
+                job_id=job.id,
+                label=job.label,
+                into_bin=load.bin_label,
+                mass_kg=round(load.weighed_kg, 3),
+            )
+            closed.add(job.id)
+            went_in = load.weighed_kg
         masses = [check.model.class_mass_kg(label) for label in gone]
-        expected = load.expected_kg + sum(m for m in masses if m is not None)
+        expected = load.expected_kg + went_in + sum(m for m in masses if m is not None)
         extra = load.weighed_kg - expected
         if extra <= check.tolerance_for(expected):
             self.log.info(
@@ -416,7 +483,7 @@ class Perceive(State):
                 weighed_kg=round(load.weighed_kg, 3),
                 expected_kg=round(expected, 3),
             )
-            return
+            return closed
         label = check.model.label_by_mass(extra)
         note = (
             f"{UNNAMED_LOAD} {load.bin_label} bin with the pick of job {load.job_id}: "
@@ -428,9 +495,10 @@ class Perceive(State):
             "near_m": [round(v, 4) for v in load.near_p_base_m],
             "with_job": load.job_id,
         }
-        job = ctx.services.jobs.book_unnamed(label, hint, note)
-        self.log.warning("unnamed_object_booked", job_id=job.id, into_bin=load.bin_label,
+        booked = ctx.services.jobs.book_unnamed(label, hint, note)
+        self.log.warning("unnamed_object_booked", job_id=booked.id, into_bin=load.bin_label,
                          mass_kg=round(extra, 3), label=label, with_job=load.job_id)  # fmt: skip
+        return closed
 
     @staticmethod
     def _waits(ctx: StepContext, target: Target) -> str:

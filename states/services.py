@@ -114,6 +114,9 @@ class Target:
     # Where earlier attempts of this target's job gripped and failed (base frame x, y of
     # the grasp point; ``RunState.failed_grasps``): a planner tries other places first.
     tried_grasps_base_m: tuple[tuple[float, float], ...] = ()
+    # Nothing in the heap has a grasp whose jaws clear the neighbours (``Perceive``): the
+    # planner takes the one that meets the fewest of their points.
+    least_blocked: bool = False
 
     @property
     def p_base_m(self) -> NDArray[np.float64]:
@@ -253,6 +256,11 @@ class Planner(Protocol):
     def grasp_blocked(self, target: Target) -> str:
         """Why no grasp of ``target`` clears its neighbours ("" when one does): what
         blocked it, for the log and the fault text."""
+
+    def blocked_points(self, target: Target) -> int | None:
+        """The fewest of the neighbours' measured points any grasp of ``target`` meets
+        with its jaws (0 when one is clear); None when the object has no grasp to
+        check."""
 
     def drops_into(
         self,

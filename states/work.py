@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 from common.errors import DriverError
 from drivers.base import Arm, Gripper, GripperStatus, JointTorqueSensing, as_q_tuple
 from states.base import Outcome, State, StepContext, UnnamedLoad
-from states.faults import FaultCause
+from states.faults import RELEASED_AS_ANOTHER, Fault, FaultCause
 from states.jaws import JawOpening, hold_lost, let_go_width_m
 from states.lookahead import Lookahead
 from states.services import CellPlan, JobInfo, JobStatus, LoadCheck, MillStep
@@ -234,6 +234,14 @@ RELEASE_POLL_S = 0.01
 
 
 @dataclass(frozen=True)
+class _OtherClass:
+    """A release that weighed as a tool of another class, and not as its job's."""
+
+    label: str  # the class it weighs as
+    mass_kg: float
+
+
+@dataclass(frozen=True)
 class _Weighing:
     """The arm over the bin with its load, before the jaws open."""
 
@@ -286,6 +294,14 @@ class TransferRelease(State):
             )
         start = ctx.run.cycle_start_mono_s
         cycle_s = time.monotonic() - start if start is not None else None
+        check = ctx.services.load_check
+        other = (
+            None
+            if weighing is None or check is None
+            else self._weigh_after(ctx, check, weighing, job)
+        )
+        if other is not None:
+            return self._requeue_weighed_as_another(ctx, job, other)
         ctx.services.jobs.finish(job.id, JobStatus.DONE, cycle_s, plan.grasp_label, "")
         if ctx.run.lookahead is not None:  # begun over this bin: the next Perceive's look
             ctx.run.lookahead.valid = True
@@ -296,8 +312,26 @@ class TransferRelease(State):
             cycle_time_s=round(cycle_s, 3) if cycle_s is not None else None,
             milling_error_mm={k: round(v * 1e3, 3) for k, v in ctx.run.milling_errors_m.items()},
         )
-        if weighing is not None and ctx.services.load_check is not None:
-            self._weigh_after(ctx, ctx.services.load_check, weighing, job)
+        ctx.run.clear_job()
+        return Outcome(Event.RELEASED)
+
+    def _requeue_weighed_as_another(
+        self, ctx: StepContext, job: JobInfo, other: _OtherClass
+    ) -> Outcome:
+        """What the jaws let go of weighs as a tool of another class, not as the job's
+        (B68gt scene 24708: a hammer's grasp lifted a wrench hanging off it, the hammer
+        stayed behind, and the wrench went into the hammer bin while the hammer's job was
+        booked done). The job goes back to pending and the next look decides: its tool
+        still on the bed is picked again, and what went in is booked as the tools gone
+        with this pick or as an object no look named; its tool gone, it was what went in
+        (a class flip), and the job is done."""
+        note = (
+            f"{RELEASED_AS_ANOTHER} into the {job.label} bin: {other.mass_kg:.2f} kg, "
+            f"a {other.label} by its weight"
+        )
+        ctx.services.jobs.requeue(job.id, Fault(FaultCause.COORDINATE_DRIFT, self.path, note))
+        self.log.warning("job_requeued_weighed_as_another", job_id=job.id, label=job.label,
+                         by_weight=other.label, mass_kg=round(other.mass_kg, 3))  # fmt: skip
         ctx.run.clear_job()
         return Outcome(Event.RELEASED)
 
@@ -326,18 +360,20 @@ class TransferRelease(State):
 
     def _weigh_after(
         self, ctx: StepContext, check: LoadCheck, before: _Weighing, job: JobInfo
-    ) -> None:
-        """Weigh what the jaws let go of; more than the tool's class is left for the next
-        look to book (``RunState.unnamed_load``)."""
+    ) -> _OtherClass | None:
+        """Weigh what the jaws let go of. More than the tool's class is left for the next
+        look to book (``RunState.unnamed_load``); the weight of another class and not of
+        the job's is returned (the job's tool may not be what went in), and left for the
+        next look too, as a load with nothing of the job's own in it."""
         time.sleep(LOAD_FALL_S)
         read = self._at_rest(before.arm)
         if read is None:
-            return
+            return None
         q, after = read
         moved = max((abs(a - b) for a, b in zip(q, before.q_rad, strict=True)), default=0.0)
         if moved > LOAD_SAME_POSE_RAD:
             self.log.warning("release_not_weighed", reason=f"the arm moved {moved:.4f} rad")
-            return
+            return None
         change = check.model.load_left(before.role, before.q_rad, before.torques_nm, after)
         expected = check.model.class_mass_kg(job.label)
         self.log.info("release_weighed", job_id=job.id, label=job.label,
@@ -345,18 +381,21 @@ class TransferRelease(State):
                       expected_kg=None if expected is None else round(expected, 3),
                       residual_nm=round(change.residual_nm, 3))  # fmt: skip
         if expected is None or change.residual_nm > LOAD_RESIDUAL_MAX_NM:
-            return
+            return None
         tolerance = check.tolerance_for(expected)
         by_weight = check.model.label_by_mass(change.mass_kg)
         weight = check.model.class_mass_kg(by_weight)
+        other = None
         if (by_weight != job.label and weight is not None
                 and abs(change.mass_kg - expected) > tolerance
                 and abs(change.mass_kg - weight) <= check.tolerance_for(weight)):  # fmt: skip
-            # In its bin already: the operator is told which bin holds a tool it may not
-            # own (B57: a pliers and a wrench released as hammers weighed 0.60, 0.49 kg).
+            # In a bin already (B57: a pliers and a wrench released as hammers weighed
+            # 0.60, 0.49 kg): the book must say what went in, and the job's tool may lie
+            # on the bed still.
             self.log.warning("release_weighed_as_another", job_id=job.id, label=job.label,
                              by_weight=by_weight, mass_kg=round(change.mass_kg, 3))  # fmt: skip
-        if change.mass_kg - expected > tolerance:
+            other = _OtherClass(by_weight, change.mass_kg)
+        if other is not None or change.mass_kg - expected > tolerance:
             target = ctx.run.target
             near = tuple(float(v) for v in target.p_base_m) if target is not None else (0.0,) * 3
             ctx.run.unnamed_load = UnnamedLoad(
@@ -364,9 +403,11 @@ class TransferRelease(State):
                 job_id=job.id,
                 bin_label=job.label,
                 weighed_kg=change.mass_kg,
-                expected_kg=expected,
+                expected_kg=0.0 if other is not None else expected,
                 near_p_base_m=(near[0], near[1], near[2]),
+                job_requeued=other is not None,
             )
+        if other is None and change.mass_kg - expected > tolerance:
             self.log.warning(
                 "release_weighed_more",
                 job_id=job.id,
@@ -374,6 +415,7 @@ class TransferRelease(State):
                 mass_kg=round(change.mass_kg, 3),
                 expected_kg=round(expected, 3),
             )
+        return other
 
     def _let_go(
         self, ctx: StepContext, g: Gripper, held_m: float, width_m: float

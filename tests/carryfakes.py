@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from drivers.base import GripperStatus, GripResult, JointPath, MotionOutcome, MotionResult
+from states.faults import Fault, fault_text
 from states.services import JobStatus
 
 Q_LIFT = (0.0,) * 6
@@ -73,6 +74,7 @@ class _Jaws:
 class _Jobs:
     def __init__(self) -> None:
         self.calls: list[tuple[str, int]] = []
+        self.notes: dict[int, str] = {}
 
     def begin_release(self, job_id: int) -> None:
         self.calls.append(("begin_release", job_id))
@@ -82,6 +84,10 @@ class _Jobs:
 
     def complete_release(self, job_id: int, note: str) -> None:
         self.calls.append(("complete_release", job_id))
+
+    def requeue(self, job_id: int, fault: Fault | str) -> None:
+        self.calls.append(("requeue", job_id))
+        self.notes[job_id] = fault if isinstance(fault, str) else fault_text(fault)
 
 
 class _Planner:

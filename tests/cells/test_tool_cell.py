@@ -17,7 +17,8 @@ from common.errors import ConfigError, PerceptionError
 from controller.config import load_config
 from controller.wiring import load_detector
 from perception.localize import BedConfig, tool_pose_on_bed, visible_centroid
-from planning.tool_grasp import grasp_stations
+from planning.tool_clearance import FinRayJaws, jaw_clearance
+from planning.tool_grasp import grasp_stations, top_down_tcp
 from states.services import CellPlan, Outline, Seen, Target
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -168,6 +169,32 @@ def test_a_tool_with_no_room_for_a_finger_beside_it_is_blocked_by_name() -> None
     assert plan.cause is not None
     assert plan.cause.value == "collision_risk"
     assert "wrench 8" in plan.reason
+
+
+def test_a_blocked_tool_taken_as_least_blocked_is_gripped_where_its_jaws_meet_fewest() -> None:
+    """The same 10 mm gap, the target flagged as taken with nothing clear in the heap
+    (``Target.least_blocked``): the plan grips at the station and opening whose jaws
+    meet the fewest of the neighbour's points, and says how many that is."""
+    planner, target = _bar_beside(0.035)
+    points = planner.blocked_points(target)
+    assert points is not None
+    assert points > 0
+    q = {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)}
+    plan = planner.plan(replace(target, least_blocked=True), q)
+    assert plan.ok, plan.reason
+    assert plan.grasp is not None
+    seen = target.seen
+    assert seen.obstacles_base_m is not None
+    yaw_close = math.atan2(target.T_base_obj[1, 0], target.T_base_obj[0, 0]) + math.pi / 2
+    T_tcp = top_down_tcp(np.array([*plan.meta["grasp_xy_m"], plan.meta["tcp_z_m"]]), yaw_close)
+    cfg = planner.config
+    jaws = FinRayJaws(pad_below_tcp_m=cfg.pad_below_tcp_m)
+    met = jaw_clearance(T_tcp, plan.grasp.open_width_m, seen.obstacles_base_m,
+                        seen.obstacle_ids, seen.obstacle_names, jaws, cfg.heap_margin_m,
+                        cfg.heap_min_points)  # fmt: skip
+    assert met.points == points
+    _, clear = _bar_beside(0.070)
+    assert planner.blocked_points(clear) == 0
 
 
 def test_a_tool_lying_on_another_is_gripped_above_it() -> None:

@@ -3,8 +3,9 @@ empty; over a real job store (SQLite in a temporary run directory)."""
 
 from __future__ import annotations
 
+import re
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, ClassVar
@@ -15,7 +16,14 @@ import pytest
 from controller.jobbook import JobBook
 from controller.jobs import JobStore
 from states.base import RunState, StepContext, UnnamedLoad
-from states.faults import LEFT_WITH_PICK, UNNAMED_LOAD, Fault, FaultCause, RecoveryAction
+from states.faults import (
+    LEFT_WITH_PICK,
+    RELEASED_AS_ANOTHER,
+    UNNAMED_LOAD,
+    Fault,
+    FaultCause,
+    RecoveryAction,
+)
 from states.perceive import Perceive, pick_order
 from states.services import (
     JobStatus,
@@ -60,11 +68,20 @@ class _Perception:
 
 
 class _Planner:
-    def __init__(self, blocked: dict[str, str]) -> None:
-        self.blocked = blocked
+    """Each target's jaws blocked as ``blocked`` says ("... (N points)"), at N points
+    (0: clear); those in ``no_station`` have no grasp to check."""
+
+    def __init__(self, blocked: dict[str, str], no_station: tuple[str, ...] = ()) -> None:
+        self.blocked, self.no_station = blocked, no_station
 
     def grasp_blocked(self, target: Target) -> str:
         return self.blocked.get(target.key, "")
+
+    def blocked_points(self, target: Target) -> int | None:
+        if target.key in self.no_station:
+            return None
+        met = re.search(r"\((\d+) points\)", self.blocked.get(target.key, ""))
+        return int(met.group(1)) if met else 0
 
 
 @pytest.fixture
@@ -102,10 +119,12 @@ def ctx(
     perception: _Perception,
     blocked: dict[str, str] | None = None,
     sure_score: float = 0.0,
+    no_station: tuple[str, ...] = (),
 ) -> StepContext:
     policy = RecoveryPolicy(dict.fromkeys(FaultCause, RecoveryAction.RETRY_PERCEIVE), 3, "skip_job")
     services: Any = SimpleNamespace(
-        perception=perception, planner=_Planner(blocked or {}), jobs=book, policy=policy,
+        perception=perception, planner=_Planner(blocked or {}, no_station), jobs=book,
+        policy=policy,
         max_jobs=None, sure_score=sure_score, load_check=LoadCheck(_Weights()),
     )  # fmt: skip
     return StepContext("tools", services, RunState(), time.monotonic() + 5.0)
@@ -159,12 +178,37 @@ def test_a_tool_whose_jaws_would_meet_a_neighbour_waits_for_one_that_is_clear(
     assert book.pending() == ()
 
 
+def test_when_no_tool_is_clear_the_top_one_meeting_fewest_points_is_taken(
+    book: JobBook,
+) -> None:
+    """Every tool's jaws are blocked (B70gt scene 25102 ended in ``Failed`` so, three
+    tools on the bed): the top tool whose jaws meet the fewest of the neighbours' points
+    is taken, flagged for the planner to grip where they do; one under another comes
+    after every top one, however few it meets."""
+    targets = (
+        tool("a", "drill", 0.05),
+        tool("b", "wrench", 0.01, ("drill a",)),
+        tool("c", "hammer", 0.03, x_m=0.7),
+    )
+    blocked = {
+        "a": "between_jaws: stone (40 points)",
+        "b": "finger_path: drill a (3 points)",
+        "c": "finger_path: drill a (12 points)",
+    }
+    c = ctx(book, _Perception(targets), blocked)
+    assert Perceive().on_enter(c).event == Event.TARGET_FOUND
+    assert c.run.target is not None
+    assert c.run.target.key == "c"
+    assert c.run.target.least_blocked
+    assert [j.object_key for j in book.store.by_status(JobStatus.ACTIVE)] == ["c"]
+
+
 def test_when_no_tool_is_clear_the_fault_lists_what_blocks_each(book: JobBook) -> None:
-    """Every tool blocked or under another: a collision_risk fault with no job, naming the
-    blockers of each."""
+    """Every tool blocked or under another, and none has a grasp to check: a
+    collision_risk fault with no job, naming the blockers of each."""
     c = ctx(book, _Perception((tool("a", "drill", 0.05), tool("b", "wrench", 0.01, ("drill a",)))),
             {"a": "between_jaws: stone (12 points)",
-             "b": "finger_path: drill a (9 points)"})  # fmt: skip
+             "b": "finger_path: drill a (9 points)"}, no_station=("a", "b"))  # fmt: skip
     out = Perceive().on_enter(c)
     assert out.event == Event.FAULT
     assert out.fault is not None
@@ -252,24 +296,47 @@ def test_a_tool_gone_with_another_ones_pick_is_booked_as_carried_along(book: Job
     assert "carried along or dragged off" in (failed[0].last_fault or "")
 
 
+def _look_after_release(
+    book: JobBook,
+    before: tuple[Target, ...],
+    after: tuple[Target, ...],
+    load: Callable[[int], UnnamedLoad],
+    requeue: str = "",
+) -> tuple[StepContext, int]:
+    """Stable keys: the first look sees ``before`` and the cell picks ``before[0]``; its
+    job is booked done, or put back to pending with ``requeue`` as its fault; the
+    release weighed ``load(job id)``; the second look (``after``) has been taken.
+    Returns it and the picked job's id."""
+    first = ctx(book, _Perception(before))
+    assert Perceive().on_enter(first).event == Event.TARGET_FOUND
+    assert first.run.job is not None
+    assert first.run.job.object_key == before[0].key
+    job_id = first.run.job.id
+    if requeue:
+        book.requeue(job_id, Fault(FaultCause.COORDINATE_DRIFT, "Work_Transfer_Release", requeue))
+    else:
+        book.finish(job_id, JobStatus.DONE, 1.0, "top_com", "")
+    second = ctx(book, _Perception(after))
+    second.run.last_seen, second.run.last_picked_key = first.run.last_seen, before[0].key
+    second.run.unnamed_load = load(job_id)
+    assert Perceive().on_enter(second).event == Event.TARGET_FOUND
+    return second, job_id
+
+
 def _weighed_pick(book: JobBook, weighed_kg: float, after: tuple[Target, ...]) -> StepContext:
-    """Stable keys: the first look sees a (a wrench), b (a wrench) and c, the cell picks
-    a, its release weighs ``weighed_kg``; the second look (``after``) has been taken."""
-    a, b, c = (
+    """The first look sees a (a wrench), b (a wrench) and c, the cell picks a, its
+    release weighs ``weighed_kg``; the second look (``after``) has been taken."""
+    before = (
         tool("a", "wrench", 0.05),
         tool("b", "wrench", 0.02, x_m=0.6),
         tool("c", "pliers", 0.01, x_m=0.7),
     )
-    first = ctx(book, _Perception((a, b, c)))
-    assert Perceive().on_enter(first).event == Event.TARGET_FOUND
-    assert first.run.job is not None
-    book.finish(first.run.job.id, JobStatus.DONE, 1.0, "top_com", "")
-    second = ctx(book, _Perception(after))
-    second.run.last_seen, second.run.last_picked_key = first.run.last_seen, "a"
-    second.run.unnamed_load = UnnamedLoad(
-        "a", first.run.job.id, "wrench", weighed_kg, 0.5, (0.5, 0.0, 0.05)
+    second, _ = _look_after_release(
+        book,
+        before,
+        after,
+        lambda job_id: UnnamedLoad("a", job_id, "wrench", weighed_kg, 0.5, (0.5, 0.0, 0.05)),
     )
-    assert Perceive().on_enter(second).event == Event.TARGET_FOUND
     return second
 
 
@@ -308,6 +375,79 @@ def test_a_release_within_the_tolerance_books_nothing(book: JobBook) -> None:
     b, c = tool("b", "wrench", 0.02, x_m=0.6), tool("c", "pliers", 0.01, x_m=0.7)
     _weighed_pick(book, 0.65, (b, c))
     assert book.store.by_status(JobStatus.FAILED) == []
+
+
+def _released_as_another(book: JobBook, after: tuple[Target, ...]) -> tuple[StepContext, int]:
+    """The first look sees h (a hammer), w (a wrench) and c (pliers), the cell picks h;
+    its release weighs 0.5 kg over the hammer bin, a wrench by its weight, so the
+    release put h's job back to pending (``Work_Transfer_Release``). The second look
+    (``after``) has been taken; returns it and h's job id."""
+    before = (
+        tool("h", "hammer", 0.05),
+        tool("w", "wrench", 0.02, x_m=0.6),
+        tool("c", "pliers", 0.01, x_m=0.7),
+    )
+    return _look_after_release(
+        book,
+        before,
+        after,
+        lambda job_id: UnnamedLoad(
+            "h", job_id, "hammer", 0.5, 0.0, (0.5, 0.0, 0.05), job_requeued=True
+        ),
+        requeue=f"{RELEASED_AS_ANOTHER} into the hammer bin: 0.50 kg",
+    )
+
+
+def test_a_hammer_left_behind_is_picked_again_and_the_wrench_is_booked(book: JobBook) -> None:
+    """The hammer still lies on the bed and the wrench is gone: the wrench went into the
+    hammer bin with the pick (its job says so, and its weight explains the release), and
+    the hammer's job, pending, is the next target: nothing is booked done."""
+    h, c = tool("h", "hammer", 0.05), tool("c", "pliers", 0.01, x_m=0.7)
+    second, job_id = _released_as_another(book, (h, c))
+    assert second.run.job is not None
+    assert second.run.job.id == job_id
+    assert second.run.target is not None
+    assert second.run.target.key == "h"
+    assert book.store.by_status(JobStatus.DONE) == []
+    failed = book.store.by_status(JobStatus.FAILED)
+    assert [(j.object_key, j.label) for j in failed] == [("w", "wrench")]
+    assert (failed[0].last_fault or "").startswith(LEFT_WITH_PICK)
+
+
+def test_a_hammer_left_behind_beside_an_unseen_wrench_books_an_unnamed_one(
+    book: JobBook,
+) -> None:
+    """The hammer is still there and every tool the first look saw too: what went into
+    the hammer bin (0.5 kg) is an object no look named, a wrench by its weight, and the
+    hammer is picked again."""
+    h, w, c = (
+        tool("h", "hammer", 0.05),
+        tool("w", "wrench", 0.02, x_m=0.6),
+        tool("c", "pliers", 0.01, x_m=0.7),
+    )
+    second, job_id = _released_as_another(book, (h, w, c))
+    assert second.run.job is not None
+    assert second.run.job.id == job_id
+    failed = book.store.by_status(JobStatus.FAILED)
+    assert len(failed) == 1
+    assert failed[0].object_key is None
+    assert (failed[0].last_fault or "").startswith(f"{UNNAMED_LOAD} hammer bin")
+    assert failed[0].label == "wrench"
+    assert failed[0].hint["mass_kg"] == pytest.approx(0.5, abs=1e-3)
+
+
+def test_a_release_weighed_as_another_whose_tool_is_gone_was_that_tool(book: JobBook) -> None:
+    """The hammer is gone from the bed and nothing else is: what went in was the tool
+    itself, weighing as another class (a class flip). Its job is booked done, saying so,
+    and nothing more is booked."""
+    w, c = tool("w", "wrench", 0.02, x_m=0.6), tool("c", "pliers", 0.01, x_m=0.7)
+    second, job_id = _released_as_another(book, (w, c))
+    done = book.store.by_status(JobStatus.DONE)
+    assert [j.id for j in done] == [job_id]
+    assert "went in as that" in (done[0].last_fault or "")
+    assert book.store.by_status(JobStatus.FAILED) == []
+    assert second.run.target is not None
+    assert second.run.target.key in ("w", "c")
 
 
 def _relief_at(*targets: Target) -> np.ndarray:

@@ -162,7 +162,7 @@ class _Scale:
     """``LoadModel`` of the fake arm: the second joint's change, at 10 N m per kg."""
 
     def class_mass_kg(self, label: str) -> float | None:
-        return {"wrench": 0.5}.get(label)
+        return {"wrench": 0.5, "hammer": 1.25}.get(label)
 
     def label_by_mass(self, mass_kg: float) -> str:
         return "wrench"
@@ -241,4 +241,28 @@ def test_an_arm_that_does_not_come_to_rest_is_not_weighed() -> None:
     assert time.monotonic() - t0 < 1.0
     assert ("finish done", 7) in ctx.services.jobs.calls  # type: ignore[attr-defined]
     assert ctx.run.unnamed_load is None
+    TransferRelease().wait_jaws(ctx)
+
+
+def test_a_release_that_weighs_as_another_class_puts_its_job_back() -> None:
+    """A hammer's job lets go of 0.5 kg over the hammer bin: a wrench by its weight, not
+    the 1.25 kg hammer (B68gt scene 24708: the grasp lifted a wrench hanging off the
+    hammer, and the hammer stayed behind). The job is not booked done: it is pending
+    again, saying why, and the whole load is left for the next look, with nothing of the
+    job's own in it."""
+    ctx = _weighed_ctx(0.5)
+    assert ctx.run.job is not None
+    ctx.run.job = replace(ctx.run.job, label="hammer")
+    assert TransferRelease().on_enter(ctx).event == Event.RELEASED
+    calls = ctx.services.jobs.calls  # type: ignore[attr-defined]
+    assert ("finish done", 7) not in calls
+    assert ("requeue", 7) in calls
+    assert "a wrench by its weight" in ctx.services.jobs.notes[7]  # type: ignore[attr-defined]
+    load = ctx.run.unnamed_load
+    assert load is not None
+    assert load.job_requeued
+    assert (load.job_id, load.bin_label) == (7, "hammer")
+    assert load.weighed_kg == pytest.approx(0.5)
+    assert load.expected_kg == 0.0
+    assert ctx.run.job is None
     TransferRelease().wait_jaws(ctx)
