@@ -89,6 +89,12 @@ class JobBook:
         log.info("job_started", job_id=job.id, label=job.label, attempts=job.attempts)
         return job
 
+    def follow(self, job_id: int, target: Target) -> JobInfo:
+        """A pending job's object lies elsewhere now (pushed): bound to ``target``."""
+        job = self._job(self.store.follow(job_id, target.key, _hint(target)))
+        log.info("job_followed", job_id=job.id, label=job.label, key=target.key)
+        return job
+
     def finish(
         self,
         job_id: int,

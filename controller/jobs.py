@@ -419,6 +419,16 @@ class JobStore:
             self._event(conn, job_id, "activated", object_key or "")
         return self.get(job_id)
 
+    def follow(self, job_id: int, object_key: str, hint: Mapping[str, Any]) -> JobRecord:
+        """A pending job's object was pushed (seen elsewhere, not carried off): it is bound
+        to ``object_key`` where ``hint`` says it lies now, and the move kept in its events;
+        it stays pending, its attempts untouched."""
+        with self._tx() as conn:
+            sets, params = ", object_key=?, hint_json=?", (object_key, json.dumps(dict(hint)))
+            self._move(conn, job_id, (JobStatus.PENDING,), JobStatus.PENDING, sets, params)
+            self._event(conn, job_id, "followed", object_key)
+        return self.get(job_id)
+
     def requeue(self, job_id: int, fault: Fault | str) -> JobRecord:
         """``active → pending`` after a fault (or with a note), keeping the attempt."""
         text, cause, state = _fault_columns(fault)

@@ -69,6 +69,11 @@ def lost_in_transfer(job: JobInfo) -> bool:
 STANDS_SHARE = 0.3
 STANDS_RADIUS_M = 0.008
 STANDS_DROP_M = 0.02
+# A tool gone from where it lay, when a tool of its class that no tool of the last look is
+# lies this near now and the release weighed no more than the picked tool, was pushed by
+# the pick, not carried off (B71gt scenes 25305 and 25308: a screwdriver dragged 12-20 cm
+# across the bed was booked "left the bed", and then picked under a second job).
+PUSHED_RADIUS_M = 0.25
 
 
 def _still_detected(seen_before: Target, targets: tuple[Target, ...]) -> bool:
@@ -77,12 +82,15 @@ def _still_detected(seen_before: Target, targets: tuple[Target, ...]) -> bool:
     return match_target(probe, targets, False) is not None
 
 
-def _seen_again(before: Mapping[str, Target], targets: tuple[Target, ...]) -> set[str]:
-    """The keys of ``before`` that a target now is, one each: pairs that
-    ``_still_detected`` allows, nearest first, each target taken once. Two tools of a
-    class lying 3 cm apart, one gone with the pick of a third: the one left is not both
-    (B29 scene 12701: a pair of pliers lying on the picked drill went into the drill bin,
-    its vanished pose matched to the other pliers, and no job said so)."""
+def _seen_again(
+    before: Mapping[str, Target], targets: tuple[Target, ...]
+) -> tuple[set[str], set[int]]:
+    """The keys of ``before`` that a target now is, one each, and the indices of those
+    targets: pairs that ``_still_detected`` allows, nearest first, each target taken
+    once. Two tools of a class lying 3 cm apart, one gone with the pick of a third: the
+    one left is not both (B29 scene 12701: a pair of pliers lying on the picked drill
+    went into the drill bin, its vanished pose matched to the other pliers, and no job
+    said so)."""
     pairs = []
     for key, b in before.items():
         for i, t in enumerate(targets):
@@ -94,7 +102,20 @@ def _seen_again(before: Mapping[str, Target], targets: tuple[Target, ...]) -> se
         if key not in seen and i not in taken:
             seen.add(key)
             taken.add(i)
-    return seen
+    return seen, taken
+
+
+def _pushed_to(seen_before: Target, fresh: list[Target]) -> Target | None:
+    """Of the targets now that no tool of the last look is (``fresh``), the nearest of
+    ``seen_before``'s class within ``PUSHED_RADIUS_M`` of where it lay: where the pick
+    pushed it."""
+    near = [
+        (float(np.linalg.norm(t.p_base_m[:2] - seen_before.p_base_m[:2])), i)
+        for i, t in enumerate(fresh)
+        if t.label == seen_before.label
+    ]
+    near = [(d, i) for d, i in near if d <= PUSHED_RADIUS_M]
+    return fresh[min(near)[1]] if near else None
 
 
 def _still_stands(seen_before: Target, relief_base_m: NDArray[np.float64] | None) -> bool:
@@ -239,7 +260,10 @@ class Perceive(State):
         )
         closed = self._book_vanished(ctx, percept, pending)
         closed |= self._book_lost_in_transfer(ctx, percept, pending)
-        pending = tuple(j for j in pending if j.id not in closed)
+        now_pending = {j.id: j for j in svc.jobs.pending()}  # as booked: followed, closed
+        pending = tuple(
+            now_pending[j.id] for j in pending if j.id not in closed and j.id in now_pending
+        )
         if closed and svc.max_jobs is not None and svc.jobs.finished_this_run() >= svc.max_jobs:
             return Outcome(Event.MAX_JOBS_REACHED)  # the jobs this look closed count too
         waits: list[str] = []
@@ -410,15 +434,28 @@ class Perceive(State):
         now = {t.key for t in percept.targets}
         picked = run.last_picked_key
         others = {k: t for k, t in run.last_seen.items() if k != picked}
-        again = set() if stable else _seen_again(others, percept.targets)
+        again, taken = (set(), set()) if stable else _seen_again(others, percept.targets)
+        # Seen now, and no tool of the last look: a tool the pick uncovered, or pushed.
+        fresh = [t for i, t in enumerate(percept.targets) if i not in taken]
+        heavier = run.unnamed_load is not None  # the release weighed more than its tool
         gone: list[str] = []  # the labels of the tools booked gone with the pick
+        jobs = ctx.services.jobs
         for key, t in others.items():
             if stable and key in now:
                 continue
             if not stable and (key in again or _still_stands(t, percept.relief_base_m)):
                 continue
-            jobs = ctx.services.jobs
             job = next((j for j in pending if _is_job_of(j, t, stable)), None)
+            moved = None if stable or heavier else _pushed_to(t, fresh)
+            if moved is not None:
+                fresh.remove(moved)
+                if job is not None:
+                    jobs.follow(job.id, moved)
+                moved_m = float(np.linalg.norm(moved.p_base_m[:2] - t.p_base_m[:2]))
+                self.log.info("object_pushed_by_pick", target=_name(t), now=_name(moved),
+                              moved_m=round(moved_m, 3), with_pick_of=picked,
+                              job_id=None if job is None else job.id)  # fmt: skip
+                continue
             if job is None:
                 job = jobs.create(t)
             closed.add(job.id)

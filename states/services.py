@@ -386,6 +386,10 @@ class Jobs(Protocol):
     def given_up(self, target: Target, keys_stable: bool = False) -> bool:
         """True if ``target`` is the object of a skipped or failed job (leave it be)."""
 
+    def follow(self, job_id: int, target: Target) -> JobInfo:
+        """A pending job's object was pushed, not carried off: it is ``target`` now, where
+        that lies; the job stays pending."""
+
     def relabel(self, job_id: int, label: str, note: str) -> JobInfo:
         """An active job's object is of another class than it was booked as (it was
         weighed): the job is that class's from now on, with ``note`` in its history."""

@@ -547,6 +547,62 @@ def test_one_tool_now_is_not_two_seen_before(book: JobBook) -> None:
     assert "carried along or dragged off" in (failed[0].last_fault or "")
 
 
+@pytest.mark.parametrize("had_job", [False, True])
+def test_a_tool_the_pick_pushed_is_followed_not_booked_gone(book: JobBook, had_job: bool) -> None:
+    """Per-frame keys: a screwdriver lies under a drill (its job, if it has one, waits);
+    the drill's pick drags it 15 cm across the bed. The next look sees no screwdriver
+    where it lay, but one that no tool of the first look is, 15 cm off, and the release
+    weighed no more than the drill: it was pushed, not carried off. Nothing is booked
+    gone; its pending job follows it there and is the next target (B71gt scenes 25305
+    and 25308: a job failed as "left the bed", the tool then picked under a second)."""
+    drill = tool("f1d0", "drill", 0.05, x_m=0.30)
+    screwdriver = tool("f1d1", "screwdriver", 0.02, ("drill f1d0",), x_m=0.45)
+    pliers = tool("f1d2", "pliers", 0.01, x_m=0.80)
+    pushed = tool("f2d0", "screwdriver", 0.02, x_m=0.60)
+    pliers2 = tool("f2d1", "pliers", 0.01, x_m=0.80)
+    job = book.create(screwdriver) if had_job else None
+    before = (drill, screwdriver, pliers)
+    second = _look_pick_look(book, before, _relief_at(*before), (pushed, pliers2),
+                             _relief_at(pushed, pliers2))  # fmt: skip
+    assert book.store.by_status(JobStatus.FAILED) == []
+    assert second.run.target is not None
+    assert second.run.target.key == "f2d0"
+    assert second.run.job is not None
+    if job is not None:
+        assert second.run.job.id == job.id  # followed, not a second job for it
+        assert book.store.get(job.id).hint["p_base_m"][0] == pytest.approx(0.60)
+        assert [e for _, e, _ in book.store.events(job.id)].count("followed") == 1
+    assert len(book.store.all()) == 2  # the drill's and the screwdriver's
+
+
+def test_a_tool_gone_when_the_release_weighed_more_is_booked_carried_along(
+    book: JobBook,
+) -> None:
+    """The same look after the pick, but the release weighed the drill and a screwdriver:
+    the screwdriver seen now is not taken for the one gone (it went into the bin), which
+    is booked as left with the pick, its weight explaining the release."""
+    drill = tool("f1d0", "drill", 0.05, x_m=0.30)
+    screwdriver = tool("f1d1", "screwdriver", 0.02, ("drill f1d0",), x_m=0.45)
+    other = tool("f2d0", "screwdriver", 0.02, x_m=0.60)
+    first = ctx(
+        book, _Perception((drill, screwdriver), relief_base_m=_relief_at(drill, screwdriver))
+    )
+    assert Perceive().on_enter(first).event == Event.TARGET_FOUND
+    assert first.run.job is not None
+    book.finish(first.run.job.id, JobStatus.DONE, 1.0, "top_com", "")
+    second = ctx(book, _Perception((other,), relief_base_m=_relief_at(other)))
+    second.run.last_seen, second.run.last_picked_key = first.run.last_seen, "f1d0"
+    second.run.unnamed_load = UnnamedLoad(
+        "f1d0", first.run.job.id, "drill", 2.15, 1.8, (0.30, 0.0, 0.05)
+    )
+    assert Perceive().on_enter(second).event == Event.TARGET_FOUND
+    failed = book.store.by_status(JobStatus.FAILED)
+    assert [(j.object_key, j.label) for j in failed] == [("f1d1", "screwdriver")]
+    assert (failed[0].last_fault or "").startswith(LEFT_WITH_PICK)
+    assert second.run.target is not None
+    assert second.run.target.key == "f2d0"
+
+
 def test_a_tool_gone_never_closes_the_job_of_another_class_beside_it(book: JobBook) -> None:
     """Per-frame keys: a wrench is picked and its grip fails (the job is pending again);
     the failed grip drags the wrench 8 cm and the screwdriver that lay 2 cm from it off
