@@ -482,7 +482,8 @@ class Perceive(State):
 
         A release that weighed as another class put its job back to pending: its tool
         not on the bed now (``_is_job_of``: its key, or its class where it lay) was what
-        went in, weighing as another class, and the job is booked done, saying so; its
+        went in, of the class it weighs as, and the job is relabelled that and failed (in
+        another class's bin), saying so; its
         tool still there, the job is picked again and what went in is booked as above.
         A look that cannot tell (poor quality) leaves the job pending."""
         load, ctx.run.unnamed_load = ctx.run.unnamed_load, None
@@ -497,13 +498,22 @@ class Perceive(State):
             and percept.quality_ok
             and not any(_is_job_of(job, t, percept.keys_stable) for t in percept.targets)
         ):
-            ctx.services.jobs.activate(job.id, None)
-            note = f"{job.last_fault}; not on the bed again: it went in as that"
-            ctx.services.jobs.finish(job.id, JobStatus.DONE, None, "", note)
+            # What went in was the job's own tool, and its weight says it is another
+            # class than the detector named (B73 scene 25906: a screwdriver seen as a
+            # hammer went into the hammer bin): the job is that class's, failed, in the
+            # wrong bin; never booked done.
+            by_weight = check.model.label_by_mass(load.weighed_kg)
+            note = (f"{job.last_fault}; not on the bed again: the {job.label} it was opened on"
+                    f" was that {by_weight}, in the {load.bin_label} bin")  # fmt: skip
+            jobs = ctx.services.jobs
+            jobs.activate(job.id, None)
+            jobs.relabel(job.id, by_weight, note)
+            jobs.finish(job.id, JobStatus.FAILED, None, "", note)
             self.log.warning(
-                "job_done_weighed_as_another",
+                "job_failed_weighed_as_another",
                 job_id=job.id,
                 label=job.label,
+                by_weight=by_weight,
                 into_bin=load.bin_label,
                 mass_kg=round(load.weighed_kg, 3),
             )

@@ -28,6 +28,7 @@ from controller.wiring import T_base_cam_from
 from drivers.base import CameraIntrinsics, RGBDFrame
 from drivers.sim.host import SimHost, SimHostConfig
 from planning.tool_grasp import TOOL_CLASSES
+from states.faults import RELEASED_AS_ANOTHER
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -223,7 +224,10 @@ def test_run_sim_clears_a_scenario_a_tool_scene(tmp_path: Path) -> None:
 
     Under CPU load the simulated arm's acceleration peaks can drop a tool in transfer; a
     tool that falls out of the camera's view is skipped after its attempts, so the test
-    allows one skipped job of four (the run summary says which).
+    allows one skipped job of four (the run summary says which). Under the same load a
+    lift can weigh short (a 1.8 kg drill at 1.22 kg, a hammer by its weight) and send the
+    tool to another class's bin; its release then weighs as what it is, and its job is
+    booked failed, saying so: that too is allowed once, and only so.
     """
     # The simulator's masks: each job is keyed by the rendered instance it was opened on.
     cfg_path = emulated_config(tmp_path, "tool_sorting", n_objects=4, seed=1, scenario="A",
@@ -240,16 +244,18 @@ def test_run_sim_clears_a_scenario_a_tool_scene(tmp_path: Path) -> None:
     print(f"tool run: {summary.done} jobs in {wall_s:.1f} s, mean cycle {summary.mean_cycle_s}")
     assert summary.final_state == "Done"
     assert summary.pending == 0
-    assert summary.failed == 0
     labels = final["labels"]
-    assert summary.done + summary.skipped == len(labels), summary.text()
+    assert summary.done + summary.skipped + summary.failed == len(labels), summary.text()
     assert summary.done >= len(labels) - 1, summary.text()
     layout = sim_layout(cfg)
     store = JobStore(tmp_path / "run").open()
     try:
         done = store.by_status("done")
+        failed = store.by_status("failed")
     finally:
         store.close()
+    for job in failed:  # a misweighed lift's tool in another bin, and the book says so
+        assert RELEASED_AS_ANOTHER in (job.last_fault or ""), job.last_fault
     assert len(done) == summary.done
     for job in done:
         inst = int(job.object_key) if job.object_key else -1

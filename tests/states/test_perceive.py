@@ -438,14 +438,16 @@ def test_a_hammer_left_behind_beside_an_unseen_wrench_books_an_unnamed_one(
 
 def test_a_release_weighed_as_another_whose_tool_is_gone_was_that_tool(book: JobBook) -> None:
     """The hammer is gone from the bed and nothing else is: what went in was the tool
-    itself, weighing as another class (a class flip). Its job is booked done, saying so,
-    and nothing more is booked."""
+    itself, a wrench by its weight (the detector's class was wrong). Its job is
+    relabelled wrench and failed, saying it went into the hammer bin; nothing is booked
+    done, and nothing more is booked."""
     w, c = tool("w", "wrench", 0.02, x_m=0.6), tool("c", "pliers", 0.01, x_m=0.7)
     second, job_id = _released_as_another(book, (w, c))
-    done = book.store.by_status(JobStatus.DONE)
-    assert [j.id for j in done] == [job_id]
-    assert "went in as that" in (done[0].last_fault or "")
-    assert book.store.by_status(JobStatus.FAILED) == []
+    assert book.store.by_status(JobStatus.DONE) == []
+    failed = book.store.by_status(JobStatus.FAILED)
+    assert [(j.id, j.label) for j in failed] == [(job_id, "wrench")]
+    assert "was that wrench, in the hammer bin" in (failed[0].last_fault or "")
+    assert [e for _, e, _ in book.store.events(job_id)].count("relabelled") == 1
     assert second.run.target is not None
     assert second.run.target.key in ("w", "c")
 
