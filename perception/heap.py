@@ -58,6 +58,10 @@ class HeapConfig:
     # stones (<= 7 cm) and bolts (<= 9 cm), wider than its twigs (<= 16 mm across).
     region_min_length_m: float = 0.11
     region_min_width_m: float = 0.022
+    # ... or narrower but standing this high: a tool on its edge, not a twig lying flat
+    # (B72 scene 25500: a pliers on its edge, 10 mm across from above and 46 mm high, no
+    # region, and the run ended in ``Done`` with it on the bed).
+    region_edge_min_top_m: float = 0.03
     region_min_px: int = 150
     region_mask_margin_px: int = 4  # masks grown by this before what is left over counts
 
@@ -230,9 +234,10 @@ class HeapView:
                 continue
             (cx, cy), (a, b), _ = cv2.minAreaRect(p[:, :2].astype(np.float32))
             length, width = max(a, b), min(a, b)
-            if length < cfg.region_min_length_m or width < cfg.region_min_width_m:
-                continue
             top = float(np.percentile(p[:, 2], 95.0)) - cfg.bed_z_m
+            on_edge = top >= cfg.region_edge_min_top_m
+            if length < cfg.region_min_length_m or (width < cfg.region_min_width_m and not on_edge):
+                continue
             x0, y0 = int(stats[c, cv2.CC_STAT_LEFT]), int(stats[c, cv2.CC_STAT_TOP])
             box = (x0, y0, x0 + int(stats[c, cv2.CC_STAT_WIDTH]),
                    y0 + int(stats[c, cv2.CC_STAT_HEIGHT]))  # fmt: skip

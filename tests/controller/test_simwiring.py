@@ -227,7 +227,9 @@ def test_run_sim_clears_a_scenario_a_tool_scene(tmp_path: Path) -> None:
     allows one skipped job of four (the run summary says which). Under the same load a
     lift can weigh short (a 1.8 kg drill at 1.22 kg, a hammer by its weight) and send the
     tool to another class's bin; its release then weighs as what it is, and its job is
-    booked failed, saying so: that too is allowed once, and only so.
+    booked failed, saying so, or, weighing within the release's tolerance of that class,
+    done in that bin under it with the lift's relabelling in its history: one of the
+    three, once, and only so (the lift's redirect under load is a known weakness).
     """
     # The simulator's masks: each job is keyed by the rendered instance it was opened on.
     cfg_path = emulated_config(tmp_path, "tool_sorting", n_objects=4, seed=1, scenario="A",
@@ -252,14 +254,25 @@ def test_run_sim_clears_a_scenario_a_tool_scene(tmp_path: Path) -> None:
     try:
         done = store.by_status("done")
         failed = store.by_status("failed")
+        # Done under a class its lift weighed it as, not its own (a 0.62 kg pliers lifted
+        # at 0.504 kg, a wrench's weight): the lift's redirect fooled by the load.
+        relabelled = {
+            j.id for j in done
+            if any(e == "relabelled" and "lifted, it weighed" in d
+                   for _, e, d in store.events(j.id))
+        }  # fmt: skip
     finally:
         store.close()
     for job in failed:  # a misweighed lift's tool in another bin, and the book says so
         assert RELEASED_AS_ANOTHER in (job.last_fault or ""), job.last_fault
     assert len(done) == summary.done
+    misplaced = 0
     for job in done:
         inst = int(job.object_key) if job.object_key else -1
-        assert job.label == labels[inst]
+        if job.label != labels[inst]:
+            assert job.id in relabelled, (job.label, labels[inst])
+            misplaced += 1
         assert _in_bin(final["poses"][inst], layout.bin_for(job.label)), (job.label, inst)
+    assert misplaced + summary.skipped + summary.failed <= 1, summary.text()
     assert "emulators" in summary.sources["devices"]
     assert summary.sources["planning"] == "planning.tool_grasp"

@@ -104,6 +104,24 @@ def test_tool_sized_relief_without_a_mask_is_reported_and_a_stone_is_not() -> No
     assert "0.15 x 0.04 m" in r.text()
 
 
+@pytest.mark.parametrize(("height_m", "reported"), [(0.046, True), (0.014, False)])
+def test_a_tool_on_its_edge_is_a_region_and_a_twig_of_its_width_is_not(
+    height_m: float, reported: bool
+) -> None:
+    """A strip 0.14 m long and 10 mm across from above, narrower than a region's least
+    width: standing 46 mm high it is a tool on its edge (B72 scene 25500: a pliers, and
+    the run ended in ``Done`` with it on the bed), and is reported; 14 mm high it is a
+    twig lying flat, and is not."""
+    h = np.zeros((200, 200))
+    strip = rect(60, 67, 40, 130)  # 7 x 90 pixels
+    h[strip] = height_m
+    regions = HeapView.of(frame(h, noise_m=0.002), T_base_cam(), []).unrecognised_regions()
+    assert len(regions) == (1 if reported else 0)
+    if reported:
+        assert regions[0].width_m < HeapConfig().region_min_width_m
+        assert regions[0].height_m == pytest.approx(height_m, abs=0.005)
+
+
 def test_a_bare_noisy_bed_has_no_relief() -> None:
     """3 mm of depth noise on an empty bed leaves no relief, no region."""
     view = HeapView.of(frame(np.zeros((200, 200)), noise_m=0.003), T_base_cam(), [])
