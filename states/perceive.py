@@ -110,11 +110,12 @@ def _pushed_to(seen_before: Target, fresh: list[Target]) -> Target | None:
     ``seen_before``'s class within ``PUSHED_RADIUS_M`` of where it lay: where the pick
     pushed it."""
     near = [
-        (float(np.linalg.norm(t.p_base_m[:2] - seen_before.p_base_m[:2])), i)
+        (d, i)
         for i, t in enumerate(fresh)
         if t.label == seen_before.label
+        and (d := float(np.linalg.norm(t.p_base_m[:2] - seen_before.p_base_m[:2])))
+        <= PUSHED_RADIUS_M
     ]
-    near = [(d, i) for d, i in near if d <= PUSHED_RADIUS_M]
     return fresh[min(near)[1]] if near else None
 
 
@@ -483,9 +484,9 @@ class Perceive(State):
         A release that weighed as another class put its job back to pending: its tool
         not on the bed now (``_is_job_of``: its key, or its class where it lay) was what
         went in, of the class it weighs as, and the job is relabelled that and failed (in
-        another class's bin), saying so; its
-        tool still there, the job is picked again and what went in is booked as above.
-        A look that cannot tell (poor quality) leaves the job pending."""
+        another class's bin), saying so; its tool still there, the job is picked again
+        and what went in is booked as above. A look that cannot tell (poor quality)
+        leaves the job pending."""
         load, ctx.run.unnamed_load = ctx.run.unnamed_load, None
         check = ctx.services.load_check
         if load is None or check is None:
