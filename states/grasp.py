@@ -8,12 +8,13 @@ from __future__ import annotations
 import time
 from abc import abstractmethod
 from dataclasses import replace
+from enum import Enum
 
-from drivers.base import Gripper, GripperStatus, JointPath, JointTorqueSensing
+from drivers.base import Arm, Gripper, GripperStatus, JointPath, JointTorqueSensing
 from states.base import Outcome, State, StepContext
 from states.faults import RIDER_SET_DOWN, FaultCause
 from states.jaws import hold_lost
-from states.services import CellPlan, GraspSpec, JobInfo, LoadCheck, Segment
+from states.services import CellPlan, GraspSpec, JobInfo, LoadChange, LoadCheck, Segment
 from states.table import Event
 from states.weigh import LOAD_RESIDUAL_MAX_NM, at_rest
 
@@ -166,23 +167,28 @@ class GraspLift(State):
                 return None
         return by_weight
 
-    def _weigh(self, ctx: StepContext, plan: CellPlan, spec: GraspSpec) -> Outcome | None:
-        """Weigh the lifted tool against the empty arm ``SelfCheck`` learnt; one that
-        weighs as another class (within ``redirect_tolerance_kg`` of it, and over twice
-        that from its label's) is carried to that class's bin, its job relabelled. A
-        load lighter than the lightest class by more than the release's tolerance is no
-        tool (a stone, a twig, a bolt: B64 scene 23703 booked a pliers' job done on 48
-        g): a ``coordinate_drift``, let go where the arm stands and tried again
-        elsewhere. A weighing the arm cannot make is logged and changes nothing: the
-        release is weighed again over the bin."""
-        svc, job = ctx.services, ctx.run.job
-        check = svc.load_check
-        if check is None or not check.weigh_lift or job is None or not plan.carry:
-            return None
-        role = plan.carry[0].role
-        arm = svc.devices.arm(role)
-        if not isinstance(arm, JointTorqueSensing):
-            return None
+    @classmethod
+    def _verdict(
+        cls, check: LoadCheck, label: str, expected: float, mass_kg: float
+    ) -> tuple[LiftVerdict, str | None]:
+        """What a lift weighing ``mass_kg`` under ``label`` (``expected`` kg) is, and the
+        class it weighs as when that is another."""
+        lightest = check.model.class_mass_kg(check.model.label_by_mass(0.0))
+        if lightest is not None and mass_kg < lightest - check.tolerance_for(lightest):
+            return LiftVerdict.NO_TOOL, None
+        by_weight = cls._weighs_as(check, label, expected, mass_kg)
+        if by_weight is not None:
+            return LiftVerdict.ANOTHER_CLASS, by_weight
+        if mass_kg - expected > check.rider_min_kg:
+            return LiftVerdict.RIDER, None
+        return LiftVerdict.ITS_OWN, None
+
+    def _weighed(
+        self, check: LoadCheck, job: JobInfo, arm: Arm, role: str
+    ) -> tuple[tuple[float, ...], LoadChange] | None:
+        """The arm's joints at rest and the load it holds against the empty arm
+        ``SelfCheck`` learnt, as ``lift_weighed`` logs it; None where the arm cannot
+        weigh it or the fit is poor."""
         read = at_rest(arm)
         if isinstance(read, str):
             self.log.warning("lift_not_weighed", reason=read)
@@ -196,20 +202,55 @@ class GraspLift(State):
                       mass_kg=round(change.mass_kg, 3),
                       expected_kg=None if expected is None else round(expected, 3),
                       residual_nm=round(change.residual_nm, 3))  # fmt: skip
-        if expected is None or change.residual_nm > LOAD_RESIDUAL_MAX_NM:
+        return None if change.residual_nm > LOAD_RESIDUAL_MAX_NM else (q, change)
+
+    def _weigh(self, ctx: StepContext, plan: CellPlan, spec: GraspSpec) -> Outcome | None:
+        """Weigh the lifted tool against the empty arm ``SelfCheck`` learnt; one that
+        weighs as another class (within ``redirect_tolerance_kg`` of it, and over twice
+        that from its label's) is carried to that class's bin, its job relabelled. A
+        load lighter than the lightest class by more than the release's tolerance is no
+        tool (a stone, a twig, a bolt: B64 scene 23703 booked a pliers' job done on 48
+        g): a ``coordinate_drift``, let go where the arm stands and tried again
+        elsewhere. A weighing that would act is taken again ``LIFT_CONFIRM_S`` later
+        and acted on only when the two agree: under load one reading at "rest" was 0.58
+        kg short (a drill weighed a hammer, sent to the hammer bin; CI's sim test). A
+        weighing the arm cannot make, or two that disagree, are logged and change
+        nothing: the release is weighed again over the bin."""
+        svc, job = ctx.services, ctx.run.job
+        check = svc.load_check
+        if check is None or not check.weigh_lift or job is None or not plan.carry:
             return None
-        lightest = check.model.class_mass_kg(check.model.label_by_mass(0.0))
-        if lightest is not None and change.mass_kg < lightest - check.tolerance_for(lightest):
+        role = plan.carry[0].role
+        arm = svc.devices.arm(role)
+        expected = check.model.class_mass_kg(job.label)
+        if not isinstance(arm, JointTorqueSensing) or expected is None:
+            return None
+        read = self._weighed(check, job, arm, role)
+        if read is None:
+            return None
+        first = read[1].mass_kg
+        verdict, by_weight = self._verdict(check, job.label, expected, first)
+        if verdict is LiftVerdict.ITS_OWN:
+            return None
+        time.sleep(LIFT_CONFIRM_S)
+        read = self._weighed(check, job, arm, role)
+        again = None if read is None else self._verdict(check, job.label, expected, read[1].mass_kg)
+        if read is None or again != (verdict, by_weight):
+            second = None if read is None else round(read[1].mass_kg, 3)
+            self.log.warning("lift_weighing_unsure", job_id=job.id, label=job.label,
+                             verdict=verdict.value, first_kg=round(first, 3),
+                             second_kg=second)  # fmt: skip
+            return None
+        q, change = read
+        if verdict is LiftVerdict.NO_TOOL:
             return self.fail(
                 FaultCause.COORDINATE_DRIFT,
                 f"the jaws lifted {change.mass_kg:.3f} kg: no tool weighs so little "
                 f"(a {job.label} weighs {expected:.2f} kg)",
             )
-        by_weight = self._weighs_as(check, job.label, expected, change.mass_kg)
-        if by_weight is None:
-            if change.mass_kg - expected > check.rider_min_kg:
-                return self._set_down(ctx, plan, spec, job, change.mass_kg, expected)
-            return None
+        if verdict is LiftVerdict.RIDER:
+            return self._set_down(ctx, plan, spec, job, change.mass_kg, expected)
+        assert by_weight is not None
         weight = check.model.class_mass_kg(by_weight) or 0.0
         carry = check.model.recarry(by_weight, role, q, spec.force_n)
         if not carry:
@@ -270,6 +311,18 @@ class GraspLift(State):
             return fault
         return self.fail(FaultCause.COORDINATE_DRIFT, why)
 
+
+class LiftVerdict(Enum):
+    """What ``Grasp_Lift``'s weighing makes of the load in the jaws."""
+
+    ITS_OWN = "its_own"  # its label's weight, or not sure: carried as planned
+    NO_TOOL = "no_tool"  # lighter than any tool: a stone, a twig
+    RIDER = "rider"  # heavier by a rider: set back down
+    ANOTHER_CLASS = "another_class"  # another class's weight: carried to its bin
+
+
+# A lift weighing that would act is read again this long after the first (s).
+LIFT_CONFIRM_S = 0.15
 
 # The set-down runs at this share of the lift's speed (its accelerations at its square):
 # the load is heavier than the lift was timed for.

@@ -169,6 +169,46 @@ def test_a_lifted_tool_that_weighs_as_another_class_goes_to_that_bin(
     assert plan.meta["relabelled_from"] == label
 
 
+class _SettlingArm(_Arm):
+    """Reads ``first_kg`` at its first rest (a reading taken under load, the arm not yet
+    still), then what it truly holds."""
+
+    def __init__(self, first_kg: float, holding_kg: float) -> None:
+        super().__init__(first_kg)
+        self.then_kg = holding_kg
+
+    def joint_positions_rad(self) -> np.ndarray:
+        q = super().joint_positions_rad()  # at_rest reads the joints after the torques
+        self.holding_kg = self.then_kg
+        return q
+
+
+@pytest.mark.parametrize(
+    ("label", "first_kg", "kg", "carry"),
+    [
+        ("drill", 1.22, 1.805, "carry:drill"),  # CI's sim test: a drill weighed a hammer once
+        ("pliers", 0.504, 0.62, "carry:pliers"),  # and a pliers a wrench
+        ("pliers", 1.236, 0.63, "carry:pliers"),  # a rider that was not there
+        ("pliers", 0.05, 0.61, "carry:pliers"),  # a stone that was the pliers
+        ("hammer", 0.61, 0.62, "carry:to-pliers"),  # both readings weigh a pliers
+    ],
+)
+def test_a_lift_weighing_acts_only_when_a_second_reading_agrees(
+    label: str, first_kg: float, kg: float, carry: str
+) -> None:
+    """A weighing that would redirect, set down or refuse the lift is read again; when
+    the second reading says otherwise nothing changes: the job keeps its label and its
+    carry (the release's weighing checks it over the bin)."""
+    arm = _SettlingArm(first_kg, kg)
+    ctx = _ctx(label, kg, _Scale(), arm=arm)
+    assert GraspLift().on_enter(ctx).event == Event.LIFTED
+    assert arm.moves == ["lift:1"]  # no set-down
+    assert ctx.run.plan is not None
+    assert ctx.run.plan.carry[0].path.label == carry
+    relabelled = ctx.services.jobs.relabelled  # type: ignore[attr-defined]
+    assert [lab for _, lab, _ in relabelled] == ([] if carry == f"carry:{label}" else ["pliers"])
+
+
 @pytest.mark.parametrize(
     ("label", "kg"),
     [
