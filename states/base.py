@@ -14,7 +14,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+import numpy as np
 import structlog
+from numpy.typing import NDArray
 
 from common.errors import DriverError, DriverTimeout
 from drivers.base import MotionOutcome
@@ -74,6 +76,9 @@ class RunState:
     # then, gone now and not the one picked, left the bed with that pick.
     last_seen: dict[str, Target] = field(default_factory=dict)
     last_picked_key: str | None = None
+    # That look's measured relief (base frame, m; None when not measured): where a tool
+    # seen now stood nothing then, it was moved there.
+    last_relief_base_m: NDArray[np.float64] | None = None
     # The next look, begun during the carry (``states.lookahead``); it outlives the job.
     lookahead: Lookahead | None = None
     # The opening the jaws reached during this plan's approach (``Approach``): the grasp's

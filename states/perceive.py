@@ -119,6 +119,32 @@ def _pushed_to(seen_before: Target, fresh: list[Target]) -> Target | None:
     return fresh[min(near)[1]] if near else None
 
 
+def _pushed_as_another(
+    seen_before: Target,
+    fresh: list[Target],
+    picked_label: str | None,
+    last_relief_base_m: NDArray[np.float64] | None,
+) -> Target | None:
+    """Of ``fresh``, the nearest within ``PUSHED_RADIUS_M`` of where ``seen_before`` lay
+    that the detector names another class than it (nor the picked tool's, which may have
+    fallen back) and that lies where the last look's relief stood nothing
+    (``_still_stands``): moved there, so it is the tool that left its place with a class
+    flip (B72 25503, 25504 and B73 25903: a hammer and a wrench seen as screwdrivers were
+    pushed, booked "left the bed", then picked under their own class). A tool the pick
+    uncovered lay under it, where the last look's relief stood higher; it is not taken."""
+    if last_relief_base_m is None:
+        return None
+    near = [
+        (d, i)
+        for i, t in enumerate(fresh)
+        if t.label not in (seen_before.label, picked_label)
+        and (d := float(np.linalg.norm(t.p_base_m[:2] - seen_before.p_base_m[:2])))
+        <= PUSHED_RADIUS_M
+        and not _still_stands(t, last_relief_base_m)
+    ]
+    return fresh[min(near)[1]] if near else None
+
+
 def _still_stands(seen_before: Target, relief_base_m: NDArray[np.float64] | None) -> bool:
     """Whether the bed's relief now still stands under the points a target was seen at,
     and as high: within ``STANDS_DROP_M`` of each point's height (what lay under a tool
@@ -265,6 +291,7 @@ class Perceive(State):
         pending = tuple(
             now_pending[j.id] for j in pending if j.id not in closed and j.id in now_pending
         )
+        pending = self._follow_set_down(ctx, percept, pending)
         if closed and svc.max_jobs is not None and svc.jobs.finished_this_run() >= svc.max_jobs:
             return Outcome(Event.MAX_JOBS_REACHED)  # the jobs this look closed count too
         waits: list[str] = []
@@ -385,6 +412,43 @@ class Perceive(State):
         _, points, _, owner, target = min(scored, key=lambda s: s[:3])
         return owner, target, points
 
+    def _follow_set_down(
+        self, ctx: StepContext, percept: Percept, pending: tuple[JobInfo, ...]
+    ) -> tuple[JobInfo, ...]:
+        """Pending jobs set back down with a rider (``_set_down_with_rider``) whose tool is
+        not where it was picked follow the nearest tool of their class within
+        ``PUSHED_RADIUS_M`` that no other pending job is: the rider, falling off as the
+        jaws opened, pushed it (B73 scenes 25901 and 25904: a hammer set down was "not
+        found in scene" twice and skipped, or booked as gone, and lay on the bed still).
+        With stable keys its key finds it wherever it lies."""
+        if percept.keys_stable or not percept.quality_ok:
+            return pending
+        targets = percept.targets
+        claimed = {id(t) for j in pending if (t := match_target(j, targets)) is not None}
+        out = []
+        for job in pending:
+            hint = job.hint.get("p_base_m")
+            found = match_target(job, targets) is not None
+            if found or hint is None or not _set_down_with_rider(job):
+                out.append(job)
+                continue
+            where = np.asarray(hint, dtype=np.float64)[:2]
+            near = [
+                (d, i)
+                for i, t in enumerate(targets)
+                if t.label == job.label and id(t) not in claimed
+                and (d := float(np.linalg.norm(t.p_base_m[:2] - where))) <= PUSHED_RADIUS_M
+            ]  # fmt: skip
+            if not near:
+                out.append(job)
+                continue
+            moved_m, i = min(near)
+            claimed.add(id(targets[i]))
+            self.log.info("set_down_tool_followed", job_id=job.id, now=_name(targets[i]),
+                          moved_m=round(moved_m, 3))  # fmt: skip
+            out.append(ctx.services.jobs.follow(job.id, targets[i]))
+        return tuple(out)
+
     @staticmethod
     def _jaws_blocked(ctx: StepContext, target: Target) -> bool:
         return bool(ctx.services.planner.grasp_blocked(target))
@@ -430,7 +494,7 @@ class Perceive(State):
             or not percept.quality_ok
             or (not stable and percept.relief_base_m is None)
         ):
-            run.last_seen = {}
+            run.last_seen, run.last_relief_base_m = {}, None
             return self._book_unnamed_load(ctx, (), percept, pending)
         now = {t.key for t in percept.targets}
         picked = run.last_picked_key
@@ -448,6 +512,10 @@ class Perceive(State):
                 continue
             job = next((j for j in pending if _is_job_of(j, t, stable)), None)
             moved = None if stable or heavier else _pushed_to(t, fresh)
+            if moved is None and job is None and not stable and not heavier:
+                # No job to relabel: a class flip of a tool no job named yet.
+                picked_label = run.last_seen[picked].label if picked in run.last_seen else None
+                moved = _pushed_as_another(t, fresh, picked_label, run.last_relief_base_m)
             if moved is not None:
                 fresh.remove(moved)
                 if job is not None:
@@ -466,6 +534,7 @@ class Perceive(State):
             self.log.warning("object_left_the_bed_unpicked", target=_name(t), job_id=job.id,
                              with_pick_of=picked)  # fmt: skip
         run.last_seen = {t.key: t for t in percept.targets}
+        run.last_relief_base_m = percept.relief_base_m
         return closed | self._book_unnamed_load(ctx, tuple(gone), percept, pending)
 
     def _book_unnamed_load(

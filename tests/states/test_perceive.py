@@ -477,6 +477,7 @@ def _look_pick_look(
     book.finish(first.run.job.id, JobStatus.DONE, 1.0, "top_com", "")
     second = ctx(book, _Perception(after, relief_base_m=relief_after))
     second.run.last_seen, second.run.last_picked_key = first.run.last_seen, picked
+    second.run.last_relief_base_m = first.run.last_relief_base_m
     assert Perceive().on_enter(second).event == Event.TARGET_FOUND
     assert second.run.target is not None
     return second
@@ -575,6 +576,33 @@ def test_a_tool_the_pick_pushed_is_followed_not_booked_gone(book: JobBook, had_j
         assert book.store.get(job.id).hint["p_base_m"][0] == pytest.approx(0.60)
         assert [e for _, e, _ in book.store.events(job.id)].count("followed") == 1
     assert len(book.store.all()) == 2  # the drill's and the screwdriver's
+
+
+@pytest.mark.parametrize(("now_x_m", "pushed"), [(0.62, True), (0.30, False)])
+def test_a_tool_pushed_with_a_class_flip_is_not_booked_gone(
+    book: JobBook, now_x_m: float, pushed: bool
+) -> None:
+    """Per-frame keys: a tool the detector named a screwdriver lies under a drill, with no
+    job yet; the drill's pick pushes it 17 cm, and the next look names it a hammer. No
+    screwdriver is seen, but a hammer no tool of the first look is lies where the first
+    look's relief stood nothing: moved there, it is the screwdriver, and nothing is booked
+    gone (B72 25503, 25504, B73 25903). A hammer where the drill lay (uncovered: the
+    relief stood there) is not it, and the screwdriver is booked as left with the pick."""
+    drill = tool("f1d0", "drill", 0.05, x_m=0.30)
+    flipped = tool("f1d1", "screwdriver", 0.02, ("drill f1d0",), x_m=0.45)
+    pliers = tool("f1d2", "pliers", 0.01, x_m=0.80)
+    hammer = tool("f2d0", "hammer", 0.02, x_m=now_x_m)
+    pliers2 = tool("f2d1", "pliers", 0.01, x_m=0.80)
+    before = (drill, flipped, pliers)
+    second = _look_pick_look(book, before, _relief_at(*before), (hammer, pliers2),
+                             _relief_at(hammer, pliers2))  # fmt: skip
+    failed = book.store.by_status(JobStatus.FAILED)
+    assert [(j.object_key, j.label) for j in failed] == (
+        [] if pushed else [("f1d1", "screwdriver")]
+    )
+    assert second.run.target is not None
+    assert second.run.target.key == "f2d0"
+    assert np.asarray(second.run.last_relief_base_m).shape == _relief_at(hammer, pliers2).shape
 
 
 def test_a_tool_gone_when_the_release_weighed_more_is_booked_carried_along(
@@ -718,3 +746,48 @@ def test_a_job_set_down_with_a_rider_waits_for_its_neighbours_then_is_taken(
     assert Perceive().on_enter(c3).event == Event.TARGET_FOUND
     assert c3.run.job is not None
     assert c3.run.job.id == other.id
+
+
+@pytest.mark.parametrize(
+    ("fault_state", "why", "followed"),
+    [
+        ("Grasp_Lift", "the jaws lifted 1.905 kg: {rider} where it was picked", True),
+        ("Grasp_Verify", "jaws closed on nothing", False),  # not set down: nothing to follow
+    ],
+)
+def test_a_tool_set_down_with_a_rider_is_followed_where_the_rider_pushed_it(
+    book: JobBook, fault_state: str, why: str, followed: bool
+) -> None:
+    """B73 25901: a hammer set back down with a rider lay 15 cm from where it was picked;
+    its job, matched only within ``MATCH_RADIUS_M``, was "not found in scene" twice and
+    skipped. Set down with a rider, the job follows the nearest tool of its class within
+    ``PUSHED_RADIUS_M`` that no other pending job is; another pending job's tool is never
+    taken."""
+    from states.faults import RIDER_SET_DOWN
+
+    hammer, other = tool("h1", "hammer", 0.03, x_m=0.5), tool("h2", "hammer", 0.02, x_m=0.35)
+    job = book.create(hammer)
+    book.activate(job.id, hammer)
+    book.requeue(job.id, Fault(FaultCause.COORDINATE_DRIFT, fault_state,
+                               why.format(rider=RIDER_SET_DOWN)))  # fmt: skip
+    waiting = book.create(other)  # the other hammer's job, 15 cm the other way
+    book.activate(waiting.id, other)
+    book.requeue(waiting.id, Fault(FaultCause.SLIP, "Grasp_Lift", "slipped during the hold"))
+    moved = tool("f2d1", "hammer", 0.02, x_m=0.65)
+    relief = np.zeros((0, 3))  # a detector's per-frame keys: the job is matched by place
+    c = ctx(
+        book, _Perception((tool("f2d2", "hammer", 0.02, x_m=0.35), moved), relief_base_m=relief)
+    )
+    out = Perceive().on_enter(c)
+    if not followed:
+        assert out.fault is not None
+        assert out.fault.cause is FaultCause.PERCEPTION_MISS
+        assert f"job {job.id} (hammer) not found in scene" in out.fault.detail
+        return
+    assert out.event == Event.TARGET_FOUND
+    record = book.store.get(job.id)
+    assert record.object_key == "f2d1"
+    assert record.hint["p_base_m"][0] == pytest.approx(0.65)
+    assert book.store.get(waiting.id).hint["p_base_m"][0] == pytest.approx(0.35)  # its own
+    assert c.run.job is not None
+    assert c.run.job.id == waiting.id  # the set-down one waits for its neighbours
