@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from common.errors import DriverError, PerceptionError
 from drivers.base import Camera, RGBDFrame
 from perception.localize import BedConfig, ToolLocalizerConfig
-from states.services import Outline, Percept, Seen, Target
+from states.services import UNKNOWN_LABEL, Outline, Percept, Seen, Target
 from states.table import CellKind
 
 log = structlog.get_logger()
@@ -60,6 +60,12 @@ class ToolPerceptionConfig:
     # and "pliers"; the wrench job carried it, the pliers job then found its tool gone).
     # The higher score is kept, as one target; the other is logged (``class_conflict``).
     same_object_overlap: float = 0.7
+    # Unrecognised relief is offered as an unknown target to pick and weigh only when it
+    # is shaped like a tool: this long at least, and this many times as long as wide.
+    # Two ballast stones side by side (each 3-7 cm, up to 0.45 kg) make a region of up to
+    # 14 cm, not this elongated; a stone weighed as a wrench must never be booked one.
+    unknown_min_length_m: float = 0.15
+    unknown_min_elongation: float = 2.5
 
     def localizer(self) -> ToolLocalizerConfig:
         """``perception.localize`` on this bed (no image-border check: the whole bed is in
@@ -222,21 +228,22 @@ class CellPerception:
             from perception.geometry import temporal_mean_depth
 
             frame = replace(frame, depth_m=temporal_mean_depth(depths))
-        targets, unrecognised, relief = self._in_heap(frame, masks, located)
+        targets, regions, unknown, relief = self._in_heap(frame, masks, located)
         missed = len(masks) - len(targets)
         quality_ok = not masks or bool(targets)
         detail = f"{missed} of {len(masks)} masks without enough depth" if missed else ""
         return Percept(tuple(targets), quality_ok, frames, self.source, detail,
-                       unrecognised=unrecognised, relief_base_m=relief)  # fmt: skip
+                       unrecognised=regions, relief_base_m=relief, unknown=unknown)  # fmt: skip
 
     def _in_heap(
         self, frame: RGBDFrame, masks: list[_Mask], located: list[tuple[int, Target]]
-    ) -> tuple[list[Target], tuple[str, ...], FloatArray]:
+    ) -> tuple[list[Target], tuple[str, ...], tuple[Target, ...], FloatArray]:
         """The located tools with what the heap says of each (``perception.heap``): the
         other objects' measured points the jaws must clear, the targets lying on it; the
         tool-sized relief no mask explains (the simulator renders its stones into
-        the background, so a stone is unrecognised relief here as on a real bed); and
-        all the relief, thinned."""
+        the background, so a stone is unrecognised relief here as on a real bed), as
+        text and localised as ``UNKNOWN_LABEL`` targets where its depth allows; and all
+        the relief, thinned."""
         from perception.heap import HeapConfig, HeapView
 
         cfg = self._cfg
@@ -252,9 +259,25 @@ class CellPerception:
                            under=tuple(names[j] for j in sorted(under[i])))  # fmt: skip
             out.append(replace(t, seen=seen))
         regions = heap.unrecognised_regions()
+        unknown = []
         if regions:
             log.info("unrecognised_relief", regions=[r.text() for r in regions])
-        return out, tuple(r.text() for r in regions), heap.relief_points()
+        # With stable keys (ground truth) every tool has its mask: what is left is no work.
+        for k, r in enumerate(() if self.source == "ground_truth" else regions):
+            if r.length_m < cfg.unknown_min_length_m or (
+                r.length_m < cfg.unknown_min_elongation * r.width_m
+            ):
+                continue
+            assert r.mask is not None
+            found = self._tool_target(frame, f"f{self._frames}r{k}", UNKNOWN_LABEL, 0.0,
+                                      r.mask, Outline.RELIEF)  # fmt: skip
+            if found is None:
+                continue
+            obs, ids = heap.obstacles_for(-1, found.p_base_m, r.mask)
+            seen = replace(found.seen, obstacles_base_m=obs, obstacle_ids=ids,
+                           obstacle_names=tuple(names))  # fmt: skip
+            unknown.append(replace(found, seen=seen))
+        return out, tuple(r.text() for r in regions), tuple(unknown), heap.relief_points()
 
     def _still_depth(self, frame: RGBDFrame, timeout_s: float) -> tuple[RGBDFrame, int]:
         """``frame`` with the mean depth of ``log_depth_frames`` frames (the sensor's

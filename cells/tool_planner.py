@@ -46,6 +46,7 @@ from planning.trajectory import AUBO_I5_MOTION_LIMITS, MotionLimits
 from states.faults import FaultCause
 from states.services import (
     NOTHING_DONE,
+    UNKNOWN_LABEL,
     CellPlan,
     EmptyArmFit,
     GraspSpec,
@@ -323,9 +324,15 @@ class ToolPlanner:
         station, open_width_m = chosen
         width, x_grasp = station.width_m, station.x_obj_m
         p_grasp = self._grasp_point(station, T0, target)
+        # An unrecognised object is gripped and carried as the heaviest class (its force
+        # and its carry's timing hold any tool); its weight at the lift names it and
+        # sends it to its bin (``Grasp_Lift``). No detector scored it: the gate on the
+        # score does not apply.
+        unknown = target.label == UNKNOWN_LABEL
+        as_label = self._heaviest_class() if unknown else target.label
         tt = ToolTarget(
-            target.label,
-            target.score,
+            as_label,
+            1.0 if unknown else target.score,
             T0[:3, 3].copy(),
             math.atan2(T0[1, 0], T0[0, 0]),
             (target.extent_m[0], width, target.extent_m[2]),
@@ -363,7 +370,9 @@ class ToolPlanner:
         meta["approach_over_m"] = (  # the via point's height, None: straight in
             round(float((self._robot.fk(pre[0]) @ self._T_ft)[2, 3]), 3) if len(pre) > 1 else None
         )
-        a_grip = self.grip_accel_bound_m_s2(target.label, gp.force_n)
+        a_grip = self.grip_accel_bound_m_s2(as_label, gp.force_n)
+        if unknown:
+            meta["planned_as"] = as_label
         meta["grip_accel_bound_m_s2"] = round(a_grip, 2) if math.isfinite(a_grip) else None
         q_before = {"lift": seg["grasp"].q_rad[-1], "carry": seg["lift"].q_rad[-1],
                     "release": seg["carry"].q_rad[-1]}  # fmt: skip
@@ -709,6 +718,11 @@ class ToolPlanner:
         a_total = 4.0 * params.mu * force_n / params.mass_kg
         cfg = self.config
         return min((a_total - g) / cfg.hold_margin, a_total / cfg.hold_force_margin - g)
+
+    def _heaviest_class(self) -> str:
+        """The class that weighs most (paper 001 Table 17: the drill)."""
+        classes = self._grasp_cfg.classes
+        return max(classes, key=lambda c: classes[c].mass_kg)
 
     def class_mass_kg(self, label: str) -> float | None:
         """What a tool of ``label`` weighs (paper 001 Table 17); None for no such class."""

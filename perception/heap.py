@@ -20,7 +20,7 @@ Everything here comes from the instance masks and the *measured* depth, seen thr
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -75,6 +75,8 @@ class Region:
     width_m: float
     height_m: float
     box_px: tuple[int, int, int, int]  # u0, v0, u1, v1
+    # Its pixels (h, w), read-only: what localises it as an unrecognised target.
+    mask: BoolArray | None = field(default=None, compare=False, repr=False)
 
     def text(self) -> str:
         """``"0.19 x 0.03 m, 24 mm high, at (0.512, -0.104) m, pixels (301, 188)-(355, 240)"``."""
@@ -183,16 +185,18 @@ class HeapView:
         return p[first], self.owner[vv[first], uu[first]], vv[first], uu[first]
 
     def obstacles_for(
-        self, index: int, centre_base_m: FloatArray
+        self, index: int, centre_base_m: FloatArray, own_mask: BoolArray | None = None
     ) -> tuple[FloatArray, NDArray[np.int32]]:
         """The relief's points (n, 3) outside mask ``index`` (grown by ``own_margin_px``),
-        within ``neighbourhood_m`` of ``centre_base_m``, one per voxel, and the index of
-        the mask each belongs to (-1: no mask)."""
+        or outside ``own_mask`` (an unrecognised region's, with ``index`` -1), within
+        ``neighbourhood_m`` of ``centre_base_m``, one per voxel, and the index of the
+        mask each belongs to (-1: no mask)."""
         cfg = self.config
         p, owner, vv, uu = self._voxels
-        keep = owner != index
-        if 0 <= index < len(self.masks):
-            keep &= ~_grow(self.masks[index], cfg.own_margin_px)[vv, uu]
+        keep = owner != index if index >= 0 else np.ones(len(owner), dtype=bool)
+        own = self.masks[index] if 0 <= index < len(self.masks) else own_mask
+        if own is not None:
+            keep &= ~_grow(np.asarray(own, dtype=bool), cfg.own_margin_px)[vv, uu]
         c = np.asarray(centre_base_m, dtype=np.float64)
         keep &= np.hypot(p[:, 0] - c[0], p[:, 1] - c[1]) <= cfg.neighbourhood_m
         pts = np.ascontiguousarray(p[keep])
@@ -242,7 +246,9 @@ class HeapView:
             box = (x0, y0, x0 + int(stats[c, cv2.CC_STAT_WIDTH]),
                    y0 + int(stats[c, cv2.CC_STAT_HEIGHT]))  # fmt: skip
             centre = (float(cx), float(cy), float(np.median(p[:, 2])))
-            out.append((area, Region(centre, float(length), float(width), top, box)))
+            mask = lab == c
+            mask.setflags(write=False)
+            out.append((area, Region(centre, float(length), float(width), top, box, mask)))
         return tuple(r for _, r in sorted(out, key=lambda t: -t[0]))
 
 

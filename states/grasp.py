@@ -14,9 +14,17 @@ from drivers.base import Arm, Gripper, GripperStatus, JointPath, JointTorqueSens
 from states.base import Outcome, State, StepContext
 from states.faults import RIDER_SET_DOWN, FaultCause
 from states.jaws import hold_lost
-from states.services import CellPlan, GraspSpec, JobInfo, LoadChange, LoadCheck, Segment
+from states.services import (
+    UNKNOWN_LABEL,
+    CellPlan,
+    GraspSpec,
+    JobInfo,
+    LoadChange,
+    LoadCheck,
+    Segment,
+)
 from states.table import Event
-from states.weigh import LOAD_RESIDUAL_MAX_NM, at_rest
+from states.weigh import LOAD_CONFIRM_S, LOAD_RESIDUAL_MAX_NM, at_rest
 
 
 def _spec(ctx: StepContext) -> GraspSpec | None:
@@ -204,6 +212,21 @@ class GraspLift(State):
                       residual_nm=round(change.residual_nm, 3))  # fmt: skip
         return None if change.residual_nm > LOAD_RESIDUAL_MAX_NM else (q, change)
 
+    @staticmethod
+    def _verdict_unknown(check: LoadCheck, mass_kg: float) -> tuple[LiftVerdict, str | None]:
+        """What an unrecognised object lifted at ``mass_kg`` is: no tool (lighter than
+        any), the class it weighs as (within twice ``redirect_tolerance_kg``), or
+        something that weighs as no one tool (two together, a tool and a stone)."""
+        model = check.model
+        lightest = model.class_mass_kg(model.label_by_mass(0.0))
+        if lightest is not None and mass_kg < lightest - check.tolerance_for(lightest):
+            return LiftVerdict.NO_TOOL, None
+        by_weight = model.label_by_mass(mass_kg)
+        weight = model.class_mass_kg(by_weight)
+        if weight is not None and abs(mass_kg - weight) <= 2.0 * check.redirect_tolerance_kg:
+            return LiftVerdict.ANOTHER_CLASS, by_weight
+        return LiftVerdict.RIDER, None
+
     def _weigh(self, ctx: StepContext, plan: CellPlan, spec: GraspSpec) -> Outcome | None:
         """Weigh the lifted tool against the empty arm ``SelfCheck`` learnt; one that
         weighs as another class (within ``redirect_tolerance_kg`` of it, and over twice
@@ -211,58 +234,92 @@ class GraspLift(State):
         load lighter than the lightest class by more than the release's tolerance is no
         tool (a stone, a twig, a bolt: B64 scene 23703 booked a pliers' job done on 48
         g): a ``coordinate_drift``, let go where the arm stands and tried again
-        elsewhere. A weighing that would act is taken again ``LIFT_CONFIRM_S`` later
+        elsewhere. A weighing that would act is taken again ``LOAD_CONFIRM_S`` later
         and acted on only when the two agree: under load one reading at "rest" was 0.58
         kg short (a drill weighed a hammer, sent to the hammer bin; CI's sim test). A
         weighing the arm cannot make, or two that disagree, are logged and change
-        nothing: the release is weighed again over the bin."""
+        nothing: the release is weighed again over the bin.
+
+        An unrecognised object (``UNKNOWN_LABEL``) is named by its weight alone: within
+        twice ``redirect_tolerance_kg`` of a class, its job is that class's and it goes
+        to that bin; weighing as no tool, or not weighed at all, or two weighings that
+        disagree, it is set back down where it was picked (``coordinate_drift``)."""
         svc, job = ctx.services, ctx.run.job
         check = svc.load_check
-        if check is None or not check.weigh_lift or job is None or not plan.carry:
+        if job is None or not plan.carry:
             return None
+        unknown = job.label == UNKNOWN_LABEL
         role = plan.carry[0].role
         arm = svc.devices.arm(role)
+        if check is None or not check.weigh_lift or not isinstance(arm, JointTorqueSensing):
+            return self._set_down(ctx, plan, spec, job, UNWEIGHED) if unknown else None
         expected = check.model.class_mass_kg(job.label)
-        if not isinstance(arm, JointTorqueSensing) or expected is None:
+        if expected is None and not unknown:
             return None
+
+        def verdict_of(mass_kg: float) -> tuple[LiftVerdict, str | None]:
+            if expected is None:
+                return self._verdict_unknown(check, mass_kg)
+            return self._verdict(check, job.label, expected, mass_kg)
+
         read = self._weighed(check, job, arm, role)
         if read is None:
-            return None
+            return self._set_down(ctx, plan, spec, job, UNWEIGHED) if unknown else None
         first = read[1].mass_kg
-        verdict, by_weight = self._verdict(check, job.label, expected, first)
+        verdict, by_weight = verdict_of(first)
         if verdict is LiftVerdict.ITS_OWN:
             return None
-        time.sleep(LIFT_CONFIRM_S)
+        time.sleep(LOAD_CONFIRM_S)
         read = self._weighed(check, job, arm, role)
-        again = None if read is None else self._verdict(check, job.label, expected, read[1].mass_kg)
+        again = None if read is None else verdict_of(read[1].mass_kg)
         if read is None or again != (verdict, by_weight):
             second = None if read is None else round(read[1].mass_kg, 3)
             self.log.warning("lift_weighing_unsure", job_id=job.id, label=job.label,
                              verdict=verdict.value, first_kg=round(first, 3),
                              second_kg=second)  # fmt: skip
+            if unknown:
+                why = (f"an unrecognised object weighed {first:.3f} kg, then {second} kg: "
+                       f"{UNKNOWN_SET_DOWN}")  # fmt: skip
+                return self._set_down(ctx, plan, spec, job, why, first)
             return None
         q, change = read
+        mass = change.mass_kg
         if verdict is LiftVerdict.NO_TOOL:
+            what = "an unrecognised object" if expected is None else f"a {job.label}"
+            weight = "no tool" if expected is None else f"{expected:.2f} kg"
             return self.fail(
                 FaultCause.COORDINATE_DRIFT,
-                f"the jaws lifted {change.mass_kg:.3f} kg: no tool weighs so little "
-                f"(a {job.label} weighs {expected:.2f} kg)",
+                f"the jaws lifted {mass:.3f} kg: no tool weighs so little ({what}: {weight})",
             )
         if verdict is LiftVerdict.RIDER:
-            return self._set_down(ctx, plan, spec, job, change.mass_kg, expected)
+            if expected is None:
+                why = f"the jaws lifted {mass:.3f} kg, no one tool's weight: {UNKNOWN_SET_DOWN}"
+            else:
+                why = (f"the jaws lifted {mass:.3f} kg, {mass - expected:.3f} kg more than a "
+                       f"{job.label} ({expected:.2f} kg) and no other tool's "
+                       f"weight: {RIDER_SET_DOWN} where it was picked")  # fmt: skip
+            return self._set_down(ctx, plan, spec, job, why, mass)
         assert by_weight is not None
-        weight = check.model.class_mass_kg(by_weight) or 0.0
-        carry = check.model.recarry(by_weight, role, q, spec.force_n)
+        weight_kg = check.model.class_mass_kg(by_weight) or 0.0
+        planned = str(plan.meta.get("planned_as", job.label))
+        carry = plan.carry
+        if by_weight != planned:
+            carry = check.model.recarry(by_weight, role, q, spec.force_n)
         if not carry:
             self.log.warning("carry_not_redirected", job_id=job.id, label=job.label,
                              weighs_as=by_weight, reason="no carry into its bin")  # fmt: skip
+            if unknown:
+                why = f"weighed as a {by_weight}, and no carry reaches its bin: {UNKNOWN_SET_DOWN}"
+                return self._set_down(ctx, plan, spec, job, why, mass)
             return None
-        note = (f"lifted, it weighed {change.mass_kg:.3f} kg: a {by_weight} "
-                f"({weight:.2f} kg), not a {job.label} ({expected:.2f} kg)")  # fmt: skip
+        was = "an unrecognised object" if expected is None else (
+            f"not a {job.label} ({expected:.2f} kg)"
+        )  # fmt: skip
+        note = f"lifted, it weighed {mass:.3f} kg: a {by_weight} ({weight_kg:.2f} kg), {was}"
         ctx.run.job = svc.jobs.relabel(job.id, by_weight, note)
         ctx.run.plan = replace(plan, carry=carry, meta={**plan.meta, "relabelled_from": job.label})
         self.log.warning("carry_redirected", job_id=job.id, label=job.label, to=by_weight,
-                         mass_kg=round(change.mass_kg, 3))  # fmt: skip
+                         mass_kg=round(mass, 3))  # fmt: skip
         return None
 
     def _set_down(
@@ -271,8 +328,8 @@ class GraspLift(State):
         plan: CellPlan,
         spec: GraspSpec,
         job: JobInfo,
-        mass_kg: float,
-        expected: float,
+        why: str,
+        mass_kg: float | None = None,
     ) -> Outcome:
         """A lifted tool heavier than its label by over ``rider_min_kg`` that weighs as no
         other class has something riding on it: a neighbour gripped too or hooked on. In
@@ -281,10 +338,8 @@ class GraspLift(State):
         3.11 kg under a hammer label; the hammer on it fell into the pliers bin). It is
         set back down the way it was lifted, to the grasp pose (a rider that meets the
         bed first stops the arm above it: that is down), let go and lifted clear; the
-        ``coordinate_drift`` then tries the job again, elsewhere on the tool first."""
-        why = (f"the jaws lifted {mass_kg:.3f} kg, {mass_kg - expected:.3f} kg more than a "
-               f"{job.label} ({expected:.2f} kg) and no other tool's "
-               f"weight: {RIDER_SET_DOWN} where it was picked")  # fmt: skip
+        ``coordinate_drift`` (``why``) then tries the job again, elsewhere on the tool
+        first. An unrecognised object the weighing cannot name is set down the same way."""
         grasp_q = _grasp_pose(plan)
         if grasp_q is None or not plan.lift:
             return self.fail(FaultCause.COORDINATE_DRIFT, why + " (no way down: let go here)")
@@ -296,8 +351,8 @@ class GraspLift(State):
             f"set_down:{job.id}",
             lift.path.max_accel_scale * SET_DOWN_SCALE**2,
         )
-        self.log.warning("lift_set_down", job_id=job.id,
-                         mass_kg=round(mass_kg, 3), expected_kg=round(expected, 3))  # fmt: skip
+        self.log.warning("lift_set_down", job_id=job.id, label=job.label,
+                         mass_kg=None if mass_kg is None else round(mass_kg, 3))  # fmt: skip
         fault = self.run_segments(ctx, (Segment(lift.role, down),))
         if fault is not None and not _stopped_on_the_way(fault):
             return fault
@@ -321,8 +376,9 @@ class LiftVerdict(Enum):
     ANOTHER_CLASS = "another_class"  # another class's weight: carried to its bin
 
 
-# A lift weighing that would act is read again this long after the first (s).
-LIFT_CONFIRM_S = 0.15
+# Why an unrecognised object's lift was set back down.
+UNKNOWN_SET_DOWN = "its weight names no tool; set back down where it was picked"
+UNWEIGHED = f"an unrecognised object the arm cannot weigh: {UNKNOWN_SET_DOWN}"
 
 # The set-down runs at this share of the lift's speed (its accelerations at its square):
 # the load is heavier than the lift was timed for.

@@ -28,7 +28,7 @@ from states.faults import (
     UNNAMED_LOAD,
     FaultCause,
 )
-from states.services import JobInfo, JobStatus, Percept, Target
+from states.services import UNKNOWN_LABEL, JobInfo, JobStatus, Percept, Target
 from states.table import Event
 
 MATCH_RADIUS_M = 0.10
@@ -301,7 +301,7 @@ class Perceive(State):
         deferred: list[tuple[JobInfo, Target]] = []  # set down with a rider: others first
         if pending:
             found = [
-                (job, match_target(job, percept.targets, percept.keys_stable)
+                (job, match_target(job, _pool(job, percept), percept.keys_stable)
                  if percept.quality_ok else None)
                 for job in pending
             ]  # fmt: skip
@@ -335,6 +335,14 @@ class Perceive(State):
             if id(t) not in bound and not svc.jobs.given_up(t, percept.keys_stable)
         )  # fmt: skip
         if not todo and not waits:
+            unknown = self._unknown_to_pick(ctx, percept)
+            if unknown is not None:
+                # Relief no detection named, and nothing else left: lifted, its weight
+                # names it (``Grasp_Lift``), or it is set back down and reported.
+                self.log.warning("unrecognised_object_taken", target=_name(unknown),
+                                 regions=list(percept.unrecognised))  # fmt: skip
+                ctx.run.job = svc.jobs.activate(svc.jobs.create(unknown).id, unknown)
+                return self._bound(ctx, unknown)
             if percept.unrecognised:
                 return self.fail(
                     FaultCause.PERCEPTION_MISS,
@@ -411,6 +419,22 @@ class Perceive(State):
             return None
         _, points, _, owner, target = min(scored, key=lambda s: s[:3])
         return owner, target, points
+
+    def _unknown_to_pick(self, ctx: StepContext, percept: Percept) -> Target | None:
+        """The first unrecognised object (``Percept.unknown``) with a clear grasp that no
+        failed or skipped job gave up, where a lift is weighed (the tool cell with a
+        ``LoadCheck`` that weighs lifts); None otherwise."""
+        check = ctx.services.load_check
+        if ctx.cell != "tools" or check is None or not check.weigh_lift:
+            return None
+        for t in percept.unknown:
+            if ctx.services.jobs.given_up(t, percept.keys_stable):
+                continue
+            why = self._waits(ctx, t)
+            if not why:
+                return t
+            self.log.info("target_waits", target=_name(t), why=why)
+        return None
 
     def _follow_set_down(
         self, ctx: StepContext, percept: Percept, pending: tuple[JobInfo, ...]
@@ -657,6 +681,12 @@ class Perceive(State):
             svc.jobs.finish(job.id, status, None, "", why)
             self.log.warning("job_budget_spent", job_id=job.id, status=status, reason=why)
         return tuple(out)
+
+
+def _pool(job: JobInfo, percept: Percept) -> tuple[Target, ...]:
+    """The targets ``job``'s object may be among: an unrecognised object's job among the
+    unrecognised objects, every other among the named tools."""
+    return percept.unknown if job.label == UNKNOWN_LABEL else percept.targets
 
 
 def _set_down_with_rider(job: JobInfo) -> bool:

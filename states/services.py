@@ -124,6 +124,11 @@ class Target:
         return self.T_base_obj[:3, 3]
 
 
+# The label of a job opened on relief no detection named (``Percept.unknown``): its class
+# is what it weighs as once lifted (``Grasp_Lift``).
+UNKNOWN_LABEL = "unknown"
+
+
 @dataclass(frozen=True)
 class Percept:
     """What one call to perception returned."""
@@ -142,6 +147,10 @@ class Percept:
     # Where something stands on the bed in this frame (base frame, m, thinned; None when
     # not measured): a tool a detector missed in one frame still stands where it lay.
     relief_base_m: NDArray[np.float64] | None = None
+    # The tool-sized relief of ``unrecognised`` localised as targets (label
+    # ``UNKNOWN_LABEL``, score 0, a ``RELIEF`` outline), in its order: what the cell may
+    # pick and name by its weight when nothing else is left.
+    unknown: tuple[Target, ...] = ()
 
 
 class Perception(Protocol):

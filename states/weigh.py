@@ -26,6 +26,10 @@ LOAD_SETTLE_MAX_S = 0.25
 LOAD_FALL_S = 0.06
 LOAD_SAME_POSE_RAD = 1e-3
 LOAD_RESIDUAL_MAX_NM = 0.5
+# A weighing that would act (send a tool to another bin, set it down) is read again this
+# long after the first and acted on only when the two agree: under load one reading "at
+# rest" was 0.58 kg short (a drill weighed a hammer at its lift; CI's sim test).
+LOAD_CONFIRM_S = 0.15
 
 
 def mean_torques(arm: Arm) -> tuple[float, ...]:

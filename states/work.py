@@ -14,14 +14,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from common.errors import DriverError
-from drivers.base import Arm, Gripper, GripperStatus, JointTorqueSensing, as_q_tuple
+from drivers.base import Arm, Gripper, GripperStatus, JointPath, JointTorqueSensing, as_q_tuple
 from states.base import Outcome, State, StepContext, UnnamedLoad
 from states.faults import RELEASED_AS_ANOTHER, Fault, FaultCause
 from states.jaws import JawOpening, hold_lost, let_go_width_m
 from states.lookahead import Lookahead
-from states.services import CellPlan, JobInfo, JobStatus, LoadCheck, MillStep
+from states.services import CellPlan, JobInfo, JobStatus, LoadCheck, MillStep, Segment
 from states.table import Event
 from states.weigh import (
+    LOAD_CONFIRM_S,
     LOAD_FALL_S,
     LOAD_RESIDUAL_MAX_NM,
     LOAD_SAME_POSE_RAD,
@@ -271,6 +272,16 @@ class TransferRelease(State):
         g = ctx.services.devices.gripper(plan.grasp.gripper_role)
         # Weighed only with the tool still in the jaws (not one that fell into its bin).
         weighing = None if job.release_begun else self._weigh_before(ctx, plan)
+        if weighing is not None:
+            moved = self._carry_on_if_another(ctx, plan, job, weighing)
+            if isinstance(moved, Outcome):
+                return moved
+            if moved is not None:
+                plan, job = ctx.run.plan, ctx.run.job
+                assert plan is not None
+                assert job is not None
+                weighing = self._weigh_before(ctx, plan)
+        assert plan.grasp is not None
         if not job.release_begun:  # begun already when the tool fell into its bin
             ctx.services.jobs.begin_release(job.id)
             ctx.run.job = job = replace(job, release_begun=True)
@@ -334,6 +345,72 @@ class TransferRelease(State):
                          by_weight=other.label, mass_kg=round(other.mass_kg, 3))  # fmt: skip
         ctx.run.clear_job()
         return Outcome(Event.RELEASED)
+
+    def _carry_on_if_another(
+        self, ctx: StepContext, plan: CellPlan, job: JobInfo, before: _Weighing
+    ) -> Outcome | str | None:
+        """Over the bin, before the jaws open, what they hold is weighed against the
+        empty arm ``SelfCheck`` learnt: within twice ``redirect_tolerance_kg`` of another
+        class and past the release's tolerance from the job's, it is that class's tool,
+        and it is carried on to that bin (back up the release's way down, then a carry
+        from there), its job relabelled. B75 scene 26305: a wrench lifted with something
+        hanging off it weighed a hammer at the lift and went to the hammer bin; the rider
+        fell off in the carry, and over the bin the jaws held 0.51 kg. Returns the new
+        bin's label, a fault of the moves, or None (nothing to do, or no way there)."""
+        check = ctx.services.load_check
+        if check is None or ctx.cell != "tools" or len(plan.carry) < 2 or plan.grasp is None:
+            return None
+        model = check.model
+        expected = model.class_mass_kg(job.label)
+        if expected is None:
+            return None
+
+        def weighs_as(torques_nm: tuple[float, ...]) -> tuple[str, float] | None:
+            change = model.load_held(before.role, before.q_rad, torques_nm)
+            if change is None or change.residual_nm > LOAD_RESIDUAL_MAX_NM:
+                return None
+            mass = change.mass_kg
+            by_weight = model.label_by_mass(mass)
+            weight = model.class_mass_kg(by_weight)
+            if (by_weight == job.label or weight is None
+                    or abs(mass - weight) > 2.0 * check.redirect_tolerance_kg
+                    or abs(mass - expected) <= check.tolerance_for(expected)):  # fmt: skip
+                return None
+            return by_weight, mass
+
+        first = weighs_as(before.torques_nm)
+        if first is None:
+            return None
+        time.sleep(LOAD_CONFIRM_S)  # acted on only when a second reading agrees
+        read = self._at_rest(before.arm)
+        second = None if read is None else weighs_as(read[1])
+        if second is None or second[0] != first[0]:
+            self.log.warning("release_weighing_unsure", job_id=job.id, label=job.label,
+                             first_kg=round(first[1], 3),
+                             second_kg=None if second is None else round(second[1], 3))  # fmt: skip
+            return None
+        by_weight, mass_kg = second
+        weight = model.class_mass_kg(by_weight) or 0.0
+        down, over = plan.carry[-1], plan.carry[-2]
+        over_q = tuple(over.path.waypoints_rad[-1])
+        up = JointPath((*reversed(down.path.waypoints_rad[:-1]), over_q),
+                       down.path.max_speed_scale, f"back_up:{job.id}",
+                       down.path.max_accel_scale)  # fmt: skip
+        carry = model.recarry(by_weight, before.role, over_q, plan.grasp.force_n)
+        if not carry:
+            self.log.warning("release_not_redirected", job_id=job.id, label=job.label,
+                             weighs_as=by_weight, reason="no carry into its bin")  # fmt: skip
+            return None
+        self.log.warning("release_redirected", job_id=job.id, label=job.label, to=by_weight,
+                         mass_kg=round(mass_kg, 3))  # fmt: skip
+        fault = self.run_segments(ctx, (Segment(down.role, up), *carry))
+        if fault is not None:
+            return fault
+        note = (f"over the {job.label} bin it weighed {mass_kg:.3f} kg: a {by_weight} "
+                f"({weight:.2f} kg), carried on to its bin")  # fmt: skip
+        ctx.run.job = ctx.services.jobs.relabel(job.id, by_weight, note)
+        ctx.run.plan = replace(plan, carry=carry)
+        return by_weight
 
     def _weigh_before(self, ctx: StepContext, plan: CellPlan) -> _Weighing | None:
         """The arm's joints and torques at rest over the bin, its tool in the jaws; None

@@ -11,7 +11,7 @@ import numpy as np
 
 from drivers.base import GripperStatus, GripResult, JointPath, MotionOutcome, MotionResult
 from states.faults import Fault, fault_text
-from states.services import JobStatus
+from states.services import JobInfo, JobStatus
 
 Q_LIFT = (0.0,) * 6
 Q_BIN = (1.0,) * 6
@@ -88,6 +88,11 @@ class _Jobs:
     def requeue(self, job_id: int, fault: Fault | str) -> None:
         self.calls.append(("requeue", job_id))
         self.notes[job_id] = fault if isinstance(fault, str) else fault_text(fault)
+
+    def relabel(self, job_id: int, label: str, note: str) -> JobInfo:
+        self.calls.append((f"relabel {label}", job_id))
+        self.notes[job_id] = note
+        return JobInfo(job_id, label, "obj1", 0, {})
 
 
 class _Planner:

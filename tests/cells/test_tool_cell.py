@@ -987,3 +987,61 @@ def test_an_empty_looking_bed_is_judged_on_the_mean_depth_of_its_frames() -> Non
         found[frames] = n
     assert found[4] == 20
     assert found[1] <= 15
+
+
+class _ScrewdriverCamera(_BedCamera):
+    """The bed with a block 25 mm high that no detector names: by default a bar 0.26 x
+    0.032 m (50 x 6 pixels), a screwdriver's size."""
+
+    def __init__(self, rows: int = 6, cols: int = 50) -> None:
+        super().__init__()
+        self.rows, self.cols = rows, cols
+
+    def capture(self, timeout_s: float) -> Any:
+        f = super().capture(timeout_s)
+        depth = np.full((120, 160), 0.8, dtype=np.float32)
+        depth[60 - self.rows // 2 : 60 + self.rows - self.rows // 2,
+              80 - self.cols // 2 : 80 + self.cols - self.cols // 2] = 0.775  # fmt: skip
+        return replace(f, depth_m=depth)
+
+
+def test_relief_shaped_like_stones_side_by_side_is_reported_but_not_offered() -> None:
+    """0.13 x 0.075 m of relief (two ballast stones touching): reported, so the run does
+    not end in Done, but not offered as an unknown target to pick and weigh."""
+    from cells.perception import CellPerception
+
+    T_base_cam = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_base_cam[:3, 3] = (0.5, 0.0, 0.8)
+    cfg = ToolPerceptionConfig(min_score=0.3, min_points=20, empty_confirm_frames=1)
+    p = CellPerception(_ScrewdriverCamera(14, 25), T_base_cam, "model", ("wrench",), cfg,
+                       _BlindDetector()).perceive("tools", 5.0)  # fmt: skip
+    assert len(p.unrecognised) == 1
+    assert p.unknown == ()
+
+
+def test_relief_no_detection_names_is_an_unknown_target_gripped_as_the_heaviest_class() -> None:
+    """Nothing detected, a tool-sized relief: the percept reports it (the run does not end
+    in Done) and localises it as an ``unknown`` target with a relief outline, which the
+    planner grips and carries as a drill (the heaviest class: its force and timing hold
+    any tool) with the score gate not applied."""
+    from cells.perception import CellPerception
+    from states.services import UNKNOWN_LABEL
+
+    T_base_cam = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_base_cam[:3, 3] = (0.5, 0.0, 0.8)
+    cfg = ToolPerceptionConfig(min_score=0.3, min_points=20, empty_confirm_frames=1)
+    p = CellPerception(_ScrewdriverCamera(), T_base_cam, "model", ("wrench",), cfg,
+                       _BlindDetector()).perceive("tools", 5.0)  # fmt: skip
+    assert p.targets == ()
+    assert len(p.unrecognised) == 1
+    assert [t.label for t in p.unknown] == [UNKNOWN_LABEL]
+    (t,) = p.unknown
+    assert t.score == 0.0
+    assert t.seen.outline is Outline.RELIEF
+    assert t.p_base_m[:2] == pytest.approx((0.5, 0.0), abs=0.02)
+    assert max(t.extent_m[:2]) == pytest.approx(0.26, abs=0.03)
+    q = {"picker": (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)}
+    plan = ToolPlanner(ToolPlannerConfig()).plan(t, q)
+    assert plan.ok, plan.reason
+    assert plan.meta["planned_as"] == "drill"
+    assert plan.carry

@@ -357,3 +357,58 @@ def test_a_rider_lift_with_no_way_down_is_let_go_by_recover_not_carried() -> Non
     assert "no way down" in out.fault.detail
     assert ctx.services.devices.arm("picker").moves == ["lift:1"]
     assert ctx.services.devices.gripper("finray").opened == []
+
+
+@pytest.mark.parametrize(
+    ("kg", "to"),
+    [
+        (0.61, "pliers"),  # named by its weight, carried to its bin
+        (0.36, "screwdriver"),
+        (1.79, "drill"),  # planned as the drill: its carry already goes there
+        (0.9, None),  # no one tool weighs that: set back down
+    ],
+)
+def test_an_unrecognised_object_is_named_by_its_weight_or_set_back_down(
+    kg: float, to: str | None
+) -> None:
+    """An ``unknown`` job (relief no detection named) lifted: within twice the redirect
+    tolerance of a class it is that class's job and goes to that bin; weighing as no one
+    tool it is set back down where it was picked, a ``coordinate_drift`` saying so."""
+    from states.grasp import UNKNOWN_SET_DOWN
+    from states.services import UNKNOWN_LABEL
+
+    ctx = _ctx(UNKNOWN_LABEL, kg, _Scale())
+    assert ctx.run.plan is not None
+    ctx.run.plan = replace(ctx.run.plan, meta={"planned_as": "drill"})
+    out = GraspLift().on_enter(ctx)
+    relabelled = ctx.services.jobs.relabelled  # type: ignore[attr-defined]
+    arm = ctx.services.devices.arm("picker")
+    if to is None:
+        assert out.fault is not None
+        assert out.fault.cause is FaultCause.COORDINATE_DRIFT
+        assert UNKNOWN_SET_DOWN in out.fault.detail
+        assert arm.moves == ["lift:1", "set_down:7", "set_down_clear:7"]
+        assert relabelled == []
+        return
+    assert out.event == Event.LIFTED
+    assert [lab for _, lab, _ in relabelled] == [to]
+    assert "an unrecognised object" in relabelled[0][2]
+    assert ctx.run.plan.carry[0].path.label == (
+        f"carry:{UNKNOWN_LABEL}" if to == "drill" else f"carry:to-{to}"
+    )
+
+
+@pytest.mark.parametrize("why", ["no load check", "read fails"])
+def test_an_unrecognised_object_the_arm_cannot_weigh_is_set_back_down(why: str) -> None:
+    """Never carried to a bin its weight did not name."""
+    from states.grasp import UNWEIGHED
+    from states.services import UNKNOWN_LABEL
+
+    ctx = _ctx(UNKNOWN_LABEL, 0.61, _Scale(), fail=why == "read fails")
+    if why == "no load check":
+        ctx.services.load_check = None  # type: ignore[misc]
+    out = GraspLift().on_enter(ctx)
+    assert out.fault is not None
+    assert out.fault.cause is FaultCause.COORDINATE_DRIFT
+    assert UNWEIGHED in out.fault.detail
+    assert ctx.services.devices.arm("picker").moves == ["lift:1", "set_down:7", "set_down_clear:7"]

@@ -58,10 +58,12 @@ class _Perception:
         targets: tuple[Target, ...],
         unrecognised: tuple[str, ...] = (),
         relief_base_m: np.ndarray | None = None,
+        unknown: tuple[Target, ...] = (),
     ) -> None:
         stable = relief_base_m is None  # a detector's per-frame keys come with the relief
         self.percept = Percept(targets, True, 1, "test", keys_stable=stable,
-                               unrecognised=unrecognised, relief_base_m=relief_base_m)  # fmt: skip
+                               unrecognised=unrecognised, relief_base_m=relief_base_m,
+                               unknown=unknown)  # fmt: skip
 
     def perceive(self, cell: str, timeout_s: float) -> Percept:
         return self.percept
@@ -263,6 +265,48 @@ def test_an_unrecognised_tool_sized_object_is_a_perception_miss(book: JobBook) -
     assert out.fault is not None
     assert out.fault.cause is FaultCause.PERCEPTION_MISS
     assert region in out.fault.detail
+
+
+@pytest.mark.parametrize("case", ["taken", "given up", "not weighed", "blocked"])
+def test_an_unrecognised_object_left_alone_is_picked_to_be_weighed(
+    book: JobBook, case: str
+) -> None:
+    """Nothing named left, and relief no detection names localised as an ``unknown``
+    target: a job of that label is opened on it (its lift weighs it: ``Grasp_Lift``), and
+    a pending one finds it again among the unknown. Given up at that place already, with
+    no lift weighing, or with no clear grasp, it stays a perception_miss naming the
+    region, as before."""
+    from states.services import UNKNOWN_LABEL
+
+    region = "0.19 x 0.03 m, 24 mm high, at (0.5, 0.0) m, pixels (301, 188)-(355, 240)"
+    unknown = tool("f3r0", UNKNOWN_LABEL, 0.012, score=0.0)
+    if case == "given up":
+        old = book.create(unknown)
+        book.activate(old.id, unknown)
+        book.finish(old.id, JobStatus.FAILED, None, "", "set back down")
+    blocked = {"f3r0": "finger_path: unrecognised (30 points)"} if case == "blocked" else {}
+    relief = np.zeros((0, 3))
+    c = ctx(book, _Perception((), (region,), relief, (unknown,)), blocked)
+    if case == "not weighed":
+        c.services.load_check = None  # type: ignore[misc]
+    out = Perceive().on_enter(c)
+    if case != "taken":
+        assert out.fault is not None
+        assert out.fault.cause is FaultCause.PERCEPTION_MISS
+        assert region in out.fault.detail
+        return
+    assert out.event == Event.TARGET_FOUND
+    assert c.run.job is not None
+    assert c.run.job.label == UNKNOWN_LABEL
+    job = c.run.job
+    book.requeue(job.id, Fault(FaultCause.SLIP, "Grasp_Lift", "slipped during the hold"))
+    moved = tool("f4r0", UNKNOWN_LABEL, 0.012, x_m=0.52, score=0.0)
+    c2 = ctx(book, _Perception((), (region,), relief, (moved,)))
+    assert Perceive().on_enter(c2).event == Event.TARGET_FOUND
+    assert c2.run.job is not None
+    assert c2.run.job.id == job.id
+    assert c2.run.target is not None
+    assert c2.run.target.key == "f4r0"
 
 
 def test_objects_given_up_on_end_the_run_in_failed_not_done(book: JobBook) -> None:

@@ -266,3 +266,50 @@ def test_a_release_that_weighs_as_another_class_puts_its_job_back() -> None:
     assert load.expected_kg == 0.0
     assert ctx.run.job is None
     TransferRelease().wait_jaws(ctx)
+
+
+class _HeldScale(_Scale):
+    """Weighs what the jaws hold against the empty arm (20 N m), names the class nearest
+    it, and carries on to any bin (``LoadModel.load_held``, ``recarry``)."""
+
+    def label_by_mass(self, mass_kg: float) -> str:
+        return min(("wrench", "hammer"), key=lambda c: abs((self.class_mass_kg(c) or 0) - mass_kg))
+
+    def load_held(self, role: str, q: Any, torques: tuple[float, ...]) -> LoadChange | None:
+        return LoadChange((torques[1] - 20.0) / N_M_PER_KG, 0.0)
+
+    def recarry(self, label: str, role: str, q: Any, force_n: float) -> tuple[Segment, ...]:
+        return (Segment(role, JointPath(((2.0,) * 6,), 1.0, f"carry:to-{label}")),
+                Segment(role, JointPath(((2.1,) * 6,), 1.0, f"release:to-{label}")))  # fmt: skip
+
+
+@pytest.mark.parametrize(("holding_kg", "to"), [(0.5, "wrench"), (1.25, None), (0.9, None)])
+def test_a_tool_that_weighs_as_another_class_over_the_bin_is_carried_on_to_its_own(
+    holding_kg: float, to: str | None
+) -> None:
+    """B75 scene 26305: a wrench lifted with a rider weighed a hammer and went to the
+    hammer bin; the rider fell off in the carry. Over the bin, before the jaws open,
+    they hold 0.5 kg, a wrench twice over: the arm goes back up the release's way down,
+    on to the wrench bin, the job is relabelled and booked done there (it weighs a
+    wrench). Its own weight, or one that names no class, is let go where it is."""
+    ctx = _weighed_ctx(holding_kg)
+    assert ctx.run.job is not None
+    assert ctx.run.plan is not None
+    ctx.run.job = replace(ctx.run.job, label="hammer")
+    two = (Segment("picker", JointPath(((1.0,) * 6,), 1.0, "carry:1")),
+           Segment("picker", JointPath(((1.1,) * 6,), 1.0, "release:1")))  # fmt: skip
+    ctx.run.plan = replace(ctx.run.plan, carry=two)
+    ctx.services.load_check = LoadCheck(_HeldScale())  # type: ignore[misc]
+    assert TransferRelease().on_enter(ctx).event == Event.RELEASED
+    calls = ctx.services.jobs.calls  # type: ignore[attr-defined]
+    relabels = [c for c, _ in calls if c.startswith("relabel")]
+    if to is None:
+        assert relabels == []
+        assert ctx.run.plan is None or ctx.run.plan.carry == two
+    else:
+        assert relabels == [f"relabel {to}"]
+        assert "carried on to its bin" in ctx.services.jobs.notes[7]  # type: ignore[attr-defined]
+        assert ctx.services.devices.arm("picker").q == (2.1,) * 6  # in the wrench bin
+        assert ("finish done", 7) in calls
+        assert ("requeue", 7) not in calls
+    TransferRelease().wait_jaws(ctx)
