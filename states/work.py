@@ -350,13 +350,18 @@ class TransferRelease(State):
         self, ctx: StepContext, plan: CellPlan, job: JobInfo, before: _Weighing
     ) -> Outcome | str | None:
         """Over the bin, before the jaws open, what they hold is weighed against the
-        empty arm ``SelfCheck`` learnt: within twice ``redirect_tolerance_kg`` of another
-        class and past the release's tolerance from the job's, it is that class's tool,
-        and it is carried on to that bin (back up the release's way down, then a carry
-        from there), its job relabelled. B75 scene 26305: a wrench lifted with something
-        hanging off it weighed a hammer at the lift and went to the hammer bin; the rider
-        fell off in the carry, and over the bin the jaws held 0.51 kg. Returns the new
-        bin's label, a fault of the moves, or None (nothing to do, or no way there)."""
+        empty arm ``SelfCheck`` learnt, twice: within twice ``redirect_tolerance_kg`` of
+        another class and further than that from the job's, both times, it is that
+        class's tool, and it is carried on to that bin (back up the release's way down,
+        then a carry from there), its job relabelled. Here, the carry's shaking over and
+        the arm at rest, a rider has fallen off, and the weighing (settled, each tool
+        within 0.03 kg of its class) tells a pliers (0.62 kg) from a wrench (0.50) that
+        the lift's weighing, wary of a bolt riding on the wrench, left alone (B76 scene
+        26509: a pliers seen as a wrench lifted at 0.615 kg and went into the wrench
+        bin). B75 scene 26305: a wrench lifted with something hanging off it weighed a
+        hammer at the lift and went to the hammer bin; the rider fell off in the carry,
+        and over the bin the jaws held 0.51 kg. Returns the new bin's label, a fault of
+        the moves, or None (nothing to do, or no way there)."""
         check = ctx.services.load_check
         if check is None or ctx.cell != "tools" or len(plan.carry) < 2 or plan.grasp is None:
             return None
@@ -372,9 +377,9 @@ class TransferRelease(State):
             mass = change.mass_kg
             by_weight = model.label_by_mass(mass)
             weight = model.class_mass_kg(by_weight)
-            if (by_weight == job.label or weight is None
-                    or abs(mass - weight) > 2.0 * check.redirect_tolerance_kg
-                    or abs(mass - expected) <= check.tolerance_for(expected)):  # fmt: skip
+            near = 2.0 * check.redirect_tolerance_kg
+            if (by_weight == job.label or weight is None or abs(mass - weight) > near
+                    or abs(mass - expected) <= near):  # fmt: skip
                 return None
             return by_weight, mass
 

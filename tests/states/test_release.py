@@ -7,7 +7,7 @@ import threading
 import time
 from dataclasses import replace
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
@@ -272,8 +272,13 @@ class _HeldScale(_Scale):
     """Weighs what the jaws hold against the empty arm (20 N m), names the class nearest
     it, and carries on to any bin (``LoadModel.load_held``, ``recarry``)."""
 
+    MASS_KG: ClassVar[dict[str, float]] = {"wrench": 0.5, "pliers": 0.62, "hammer": 1.25}
+
+    def class_mass_kg(self, label: str) -> float | None:
+        return self.MASS_KG.get(label)
+
     def label_by_mass(self, mass_kg: float) -> str:
-        return min(("wrench", "hammer"), key=lambda c: abs((self.class_mass_kg(c) or 0) - mass_kg))
+        return min(self.MASS_KG, key=lambda c: abs(self.MASS_KG[c] - mass_kg))
 
     def load_held(self, role: str, q: Any, torques: tuple[float, ...]) -> LoadChange | None:
         return LoadChange((torques[1] - 20.0) / N_M_PER_KG, 0.0)
@@ -283,19 +288,28 @@ class _HeldScale(_Scale):
                 Segment(role, JointPath(((2.1,) * 6,), 1.0, f"release:to-{label}")))  # fmt: skip
 
 
-@pytest.mark.parametrize(("holding_kg", "to"), [(0.5, "wrench"), (1.25, None), (0.9, None)])
+@pytest.mark.parametrize(
+    ("label", "holding_kg", "to"),
+    [
+        ("hammer", 0.5, "wrench"),
+        ("wrench", 0.615, "pliers"),  # B76 26509: a pliers seen as a wrench
+        ("hammer", 1.25, None),
+        ("hammer", 0.9, None),  # no class's weight
+        ("wrench", 0.56, None),  # between the two: not sure
+    ],
+)
 def test_a_tool_that_weighs_as_another_class_over_the_bin_is_carried_on_to_its_own(
-    holding_kg: float, to: str | None
+    label: str, holding_kg: float, to: str | None
 ) -> None:
     """B75 scene 26305: a wrench lifted with a rider weighed a hammer and went to the
     hammer bin; the rider fell off in the carry. Over the bin, before the jaws open,
     they hold 0.5 kg, a wrench twice over: the arm goes back up the release's way down,
     on to the wrench bin, the job is relabelled and booked done there (it weighs a
-    wrench). Its own weight, or one that names no class, is let go where it is."""
+    wrench). Its own weight, or one that names no class surely, is let go where it is."""
     ctx = _weighed_ctx(holding_kg)
     assert ctx.run.job is not None
     assert ctx.run.plan is not None
-    ctx.run.job = replace(ctx.run.job, label="hammer")
+    ctx.run.job = replace(ctx.run.job, label=label)
     two = (Segment("picker", JointPath(((1.0,) * 6,), 1.0, "carry:1")),
            Segment("picker", JointPath(((1.1,) * 6,), 1.0, "release:1")))  # fmt: skip
     ctx.run.plan = replace(ctx.run.plan, carry=two)
