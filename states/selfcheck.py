@@ -31,6 +31,7 @@ from states.table import Event
 from states.weigh import NOT_AT_REST, at_rest
 
 AT_HOME_RAD = 1e-2  # an arm closer than this (every joint) to its home is there
+TARE_PASSES = 2  # sweeps of the tare poses before the empty arm is left unlearnt
 
 
 class SelfCheck(State):
@@ -74,7 +75,10 @@ class SelfCheck(State):
         holds itself (``LoadModel.learn_empty_arm``), then home: a lifted tool is then
         weighed where the arm was never read empty (``Grasp_Lift``). Once a process; a
         pose the arm stops short of, or a read that fails, ends the sweep (what was read
-        is learnt from), never the run."""
+        is learnt from), never the run. Reads the fit does not explain are read again,
+        ``TARE_PASSES`` sweeps in all: one sweep's 0.49 N m rms, over the fit's 0.3, left
+        a whole run unweighed (B78 scene 27102: a screwdriver went into the hammer bin
+        that the lift's weighing would have sent to its own)."""
         svc = ctx.services
         check = svc.load_check
         if (check is None or not check.weigh_lift or ctx.cell != "tools"
@@ -88,7 +92,26 @@ class SelfCheck(State):
         ctx.run.empty_arm_learnt = True
         if self._kept_empty_arm(check, role, arm):
             return None
-        t0 = time.monotonic()
+        for sweep in range(1, TARE_PASSES + 1):
+            t0 = time.monotonic()
+            swept = self._tare_sweep(ctx, role, arm, poses)
+            if isinstance(swept, Outcome):
+                return swept
+            qs, taus, why = swept
+            fit = check.model.learn_empty_arm(role, qs, taus)
+            self.log.info("empty_arm_learnt" if fit.ok else "empty_arm_not_learnt",
+                          poses=fit.poses, of=len(poses), rms_nm=round(fit.rms_nm, 4),
+                          detail="; ".join(d for d in (why, fit.detail) if d), sweep=sweep,
+                          duration_s=round(time.monotonic() - t0, 2))  # fmt: skip
+            if fit.ok or why:  # learnt, or a pose the arm cannot reach: no second sweep
+                return None
+        return None
+
+    def _tare_sweep(
+        self, ctx: StepContext, role: str, arm: Arm, poses: tuple[tuple[float, ...], ...]
+    ) -> tuple[tuple[tuple[float, ...], ...], tuple[tuple[float, ...], ...], str] | Outcome:
+        """One sweep of the tare poses, then home: the joints and torques read at rest at
+        each, and why the sweep ended early ("" when it did not); a fault of the moves."""
         qs: list[tuple[float, ...]] = []
         taus: list[tuple[float, ...]] = []
         why = ""
@@ -110,15 +133,10 @@ class SelfCheck(State):
         q_now, fault = self.driver_call(ctx, arm.joint_positions_rad)
         if fault:
             return fault
-        fault = self.run_segments(ctx, svc.planner.home(role, as_q_tuple(q_now)))
+        fault = self.run_segments(ctx, ctx.services.planner.home(role, as_q_tuple(q_now)))
         if fault:
             return fault
-        fit = check.model.learn_empty_arm(role, tuple(qs), tuple(taus))
-        self.log.info("empty_arm_learnt" if fit.ok else "empty_arm_not_learnt",
-                      poses=fit.poses, of=len(poses), rms_nm=round(fit.rms_nm, 4),
-                      detail="; ".join(d for d in (why, fit.detail) if d),
-                      duration_s=round(time.monotonic() - t0, 2))  # fmt: skip
-        return None
+        return tuple(qs), tuple(taus), why
 
     def _kept_empty_arm(self, check: LoadCheck, role: str, arm: Arm) -> bool:
         """One read at rest where the arm stands (home): True when the empty arm an

@@ -307,6 +307,27 @@ def test_selfcheck_reads_the_empty_arm_at_each_tare_pose_then_goes_home_once() -
     assert scale.learnt_from == [4]
 
 
+class _NoisyScale(_Scale):
+    """Its first sweep's reads leave too much unexplained; the second fits."""
+
+    def learn_empty_arm(self, role: str, q: Any, torques: Any) -> EmptyArmFit:
+        self.learnt_from.append(len(q))
+        ok = len(self.learnt_from) > 1
+        return EmptyArmFit(ok, len(q), 0.1 if ok else 0.49, "" if ok else "0.49 N m rms")
+
+
+def test_selfcheck_sweeps_the_tare_poses_again_when_the_first_reads_do_not_fit() -> None:
+    """B78 scene 27102: one sweep's reads left 0.49 N m rms unexplained, the empty arm
+    was not learnt and the whole run went unweighed. A second sweep is read and learnt
+    from; a third is never made."""
+    scale = _NoisyScale()
+    ctx, arm = _selfcheck_ctx(scale)
+    assert SelfCheck().on_enter(ctx).event == Event.SELF_CHECK_PASSED
+    assert scale.learnt_from == [4, 4]
+    sweep = ["tare:0", "tare:1", "tare:2", "tare:3", "home"]
+    assert arm.moves == ["home", *sweep, *sweep]
+
+
 def test_selfcheck_holding_a_tool_does_not_learn_the_empty_arm() -> None:
     scale = _Scale()
     ctx, arm = _selfcheck_ctx(scale, holding=True)
