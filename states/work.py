@@ -363,7 +363,7 @@ class TransferRelease(State):
         and over the bin the jaws held 0.51 kg. Returns the new bin's label, a fault of
         the moves, or None (nothing to do, or no way there)."""
         check = ctx.services.load_check
-        if check is None or ctx.cell != "tools" or len(plan.carry) < 2 or plan.grasp is None:
+        if check is None or ctx.cell != "tools" or not plan.carry or plan.grasp is None:
             return None
         model = check.model
         expected = model.class_mass_kg(job.label)
@@ -396,11 +396,18 @@ class TransferRelease(State):
             return None
         by_weight, mass_kg = second
         weight = model.class_mass_kg(by_weight) or 0.0
-        down, over = plan.carry[-1], plan.carry[-2]
-        over_q = tuple(over.path.waypoints_rad[-1])
-        up = JointPath((*reversed(down.path.waypoints_rad[:-1]), over_q),
-                       down.path.max_speed_scale, f"back_up:{job.id}",
-                       down.path.max_accel_scale)  # fmt: skip
+        # A carry that ends with a line down into the bin goes back up it first; one that
+        # lets go where it ends (``release_height_m`` at the carry's height, the shipped
+        # config) carries on from where the arm stands.
+        back: tuple[Segment, ...] = ()
+        over_q = before.q_rad
+        if len(plan.carry) >= 2:
+            down, over = plan.carry[-1], plan.carry[-2]
+            over_q = tuple(over.path.waypoints_rad[-1])
+            up = JointPath((*reversed(down.path.waypoints_rad[:-1]), over_q),
+                           down.path.max_speed_scale, f"back_up:{job.id}",
+                           down.path.max_accel_scale)  # fmt: skip
+            back = (Segment(down.role, up),)
         carry = model.recarry(by_weight, before.role, over_q, plan.grasp.force_n)
         if not carry:
             self.log.warning("release_not_redirected", job_id=job.id, label=job.label,
@@ -408,7 +415,7 @@ class TransferRelease(State):
             return None
         self.log.warning("release_redirected", job_id=job.id, label=job.label, to=by_weight,
                          mass_kg=round(mass_kg, 3))  # fmt: skip
-        fault = self.run_segments(ctx, (Segment(down.role, up), *carry))
+        fault = self.run_segments(ctx, (*back, *carry))
         if fault is not None:
             return fault
         note = (f"over the {job.label} bin it weighed {mass_kg:.3f} kg: a {by_weight} "

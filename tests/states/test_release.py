@@ -172,6 +172,9 @@ class _Scale:
     ) -> LoadChange:
         return LoadChange((before[1] - after[1]) / N_M_PER_KG, 0.0)
 
+    def load_held(self, role: str, q: Any, torques: tuple[float, ...]) -> LoadChange | None:
+        return None  # no empty arm learnt: what the jaws hold over the bin is not weighed
+
 
 def _weighed_ctx(
     holding_kg: float, fail: bool = False, fell: bool = False, sway: bool = False
@@ -298,20 +301,24 @@ class _HeldScale(_Scale):
         ("wrench", 0.56, None),  # between the two: not sure
     ],
 )
+@pytest.mark.parametrize("carry_segments", [1, 2])
 def test_a_tool_that_weighs_as_another_class_over_the_bin_is_carried_on_to_its_own(
-    label: str, holding_kg: float, to: str | None
+    label: str, holding_kg: float, to: str | None, carry_segments: int
 ) -> None:
     """B75 scene 26305: a wrench lifted with a rider weighed a hammer and went to the
     hammer bin; the rider fell off in the carry. Over the bin, before the jaws open,
     they hold 0.5 kg, a wrench twice over: the arm goes back up the release's way down,
     on to the wrench bin, the job is relabelled and booked done there (it weighs a
-    wrench). Its own weight, or one that names no class surely, is let go where it is."""
+    wrench). Its own weight, or one that names no class surely, is let go where it is.
+    The shipped config lets go where the carry ends (one segment, no line down): the
+    carry on starts where the arm stands."""
     ctx = _weighed_ctx(holding_kg)
     assert ctx.run.job is not None
     assert ctx.run.plan is not None
     ctx.run.job = replace(ctx.run.job, label=label)
     two = (Segment("picker", JointPath(((1.0,) * 6,), 1.0, "carry:1")),
            Segment("picker", JointPath(((1.1,) * 6,), 1.0, "release:1")))  # fmt: skip
+    two = two[:carry_segments]
     ctx.run.plan = replace(ctx.run.plan, carry=two)
     ctx.services.load_check = LoadCheck(_HeldScale())  # type: ignore[misc]
     assert TransferRelease().on_enter(ctx).event == Event.RELEASED
