@@ -373,6 +373,10 @@ class ToolPlanner:
         a_grip = self.grip_accel_bound_m_s2(as_label, gp.force_n)
         if unknown:
             meta["planned_as"] = as_label
+        # Where the tool's centre sits in the jaws (TCP frame): a carry redirected to
+        # another bin (``recarry``) puts it over that bin's centre, as this plan's does.
+        R_tcp, p_tcp = gp.T_base_tcp_grasp[:3, :3], gp.T_base_tcp_grasp[:3, 3]
+        meta["centre_tcp_m"] = [round(float(v), 4) for v in R_tcp.T @ (T0[:3, 3] - p_tcp)]
         meta["grip_accel_bound_m_s2"] = round(a_grip, 2) if math.isfinite(a_grip) else None
         q_before = {"lift": seg["grasp"].q_rad[-1], "carry": seg["lift"].q_rad[-1],
                     "release": seg["carry"].q_rad[-1]}  # fmt: skip
@@ -850,14 +854,22 @@ class ToolPlanner:
         return LoadChange(change.mass_kg, change.residual_nm)
 
     def recarry(
-        self, label: str, role: str, q_rad: tuple[float, ...], force_n: float
+        self,
+        label: str,
+        role: str,
+        q_rad: tuple[float, ...],
+        force_n: float,
+        centre_tcp_m: tuple[float, float, float] | None = None,
     ) -> tuple[Segment, ...]:
         """Carry and release into ``label``'s bin from ``q_rad``, timed for a tool of
-        ``label`` held with ``force_n`` (``LoadModel.recarry``)."""
+        ``label`` held with ``force_n``, the tool's centre over the bin's as the plan's
+        own carry puts it (``LoadModel.recarry``; B79 27309: a screwdriver gripped off
+        its middle, sent on with the TCP over the bin's centre, landed on the rim and
+        bounced out)."""
         if role != self.config.picker_role or label not in self._grasp_cfg.bins_base_m:
             return ()
         q = np.asarray(q_rad, dtype=np.float64)
-        place = self._planner.place_segments(label, q)
+        place = self._planner.place_segments(label, q, centre_tcp_m)
         if place is None:
             return ()
         a_grip = self.grip_accel_bound_m_s2(label, force_n)

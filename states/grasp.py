@@ -304,7 +304,7 @@ class GraspLift(State):
         planned = str(plan.meta.get("planned_as", job.label))
         carry = plan.carry
         if by_weight != planned:
-            carry = check.model.recarry(by_weight, role, q, spec.force_n)
+            carry = check.model.recarry(by_weight, role, q, spec.force_n, plan.centre_tcp_m)
         if not carry:
             self.log.warning("carry_not_redirected", job_id=job.id, label=job.label,
                              weighs_as=by_weight, reason="no carry into its bin")  # fmt: skip

@@ -230,6 +230,15 @@ class CellPlan:
     # grasps it (JSON-able; the log cell's grasp on the log); kept in the job book.
     hold: Mapping[str, Any] = field(default_factory=dict)
 
+    @property
+    def centre_tcp_m(self) -> tuple[float, float, float] | None:
+        """Where the held object's centre sits in the jaws (TCP frame, m), as the planner
+        wrote it in ``meta``; None when it did not."""
+        c = self.meta.get("centre_tcp_m")
+        if c is None or len(c) != 3:
+            return None
+        return (float(c[0]), float(c[1]), float(c[2]))
+
 
 @dataclass(frozen=True)
 class WorkDone:
@@ -464,11 +473,18 @@ class LoadModel(Protocol):
         pose the learning poses do not tell)."""
 
     def recarry(
-        self, label: str, role: str, q_rad: tuple[float, ...], force_n: float
+        self,
+        label: str,
+        role: str,
+        q_rad: tuple[float, ...],
+        force_n: float,
+        centre_tcp_m: tuple[float, float, float] | None = None,
     ) -> tuple[Segment, ...]:
         """The carry and release into ``label``'s bin from ``role``'s arm at ``q_rad``,
         loaded as a tool of ``label`` gripped with ``force_n`` (a lifted tool weighed
-        as another class than its label); none when that bin is not reachable."""
+        as another class than its label), the held tool's centre (``centre_tcp_m``, in
+        the TCP frame; None: the TCP) over the bin's centre; none when that bin is not
+        reachable."""
 
 
 @dataclass(frozen=True)

@@ -408,7 +408,7 @@ class TransferRelease(State):
                            down.path.max_speed_scale, f"back_up:{job.id}",
                            down.path.max_accel_scale)  # fmt: skip
             back = (Segment(down.role, up),)
-        carry = model.recarry(by_weight, before.role, over_q, plan.grasp.force_n)
+        carry = model.recarry(by_weight, before.role, over_q, plan.grasp.force_n, plan.centre_tcp_m)
         if not carry:
             self.log.warning("release_not_redirected", job_id=job.id, label=job.label,
                              weighs_as=by_weight, reason="no carry into its bin")  # fmt: skip

@@ -1045,3 +1045,28 @@ def test_relief_no_detection_names_is_an_unknown_target_gripped_as_the_heaviest_
     assert plan.ok, plan.reason
     assert plan.meta["planned_as"] == "drill"
     assert plan.carry
+
+
+@pytest.mark.parametrize("off_middle_m", [0.0, 0.08])
+def test_a_carry_redirected_to_another_bin_puts_the_tools_centre_over_it(
+    off_middle_m: float,
+) -> None:
+    """B79 27309: a screwdriver seen as a wrench, gripped off its middle, weighed at the
+    lift and sent on to the screwdriver bin with the TCP over the bin's centre; its end
+    landed on the rim and it bounced out onto the floor. The plan says where the tool's
+    centre sits in the jaws (``meta["centre_tcp_m"]``, as its own carry uses it), and a
+    recarry given it puts that centre, not the TCP, over the new bin's centre."""
+    from planning.kinematics import AUBO_I5
+
+    planner, plan = _bar_plan("wrench")
+    assert plan.centre_tcp_m == pytest.approx((0.0, 0.0, plan.centre_tcp_m[2]), abs=1e-3)
+    assert plan.grasp is not None
+    centre = (off_middle_m, 0.0, plan.centre_tcp_m[2])  # gripped this far off its middle
+    lift_top = plan.lift[-1].path.waypoints_rad[-1]
+    carry = planner.recarry("screwdriver", "picker", lift_top, plan.grasp.force_n, centre)
+    assert carry
+    T = AUBO_I5.fk(np.asarray(carry[-1].path.waypoints_rad[-1])) @ planner._T_ft
+    tool_xy = (T[:3, :3] @ np.asarray(centre) + T[:3, 3])[:2]
+    bin_xy = np.array([-0.56, -0.33])
+    assert tool_xy == pytest.approx(bin_xy, abs=0.005)
+    assert float(np.linalg.norm(T[:2, 3] - bin_xy)) == pytest.approx(off_middle_m, abs=0.005)

@@ -64,6 +64,7 @@ class _Scale:
     def __init__(self, learnt: bool = True, reachable: bool = True, kept: bool = False) -> None:
         self.learnt, self.reachable, self.kept = learnt, reachable, kept
         self.learnt_from: list[int] = []
+        self.centres: list[Any] = []  # the held tool's centre each recarry was given
 
     def class_mass_kg(self, label: str) -> float | None:
         return MASS_KG.get(label)
@@ -89,7 +90,10 @@ class _Scale:
             return None
         return LoadChange((torques[1] - 20.0) / N_M_PER_KG, 0.02)
 
-    def recarry(self, label: str, role: str, q: Any, force_n: float) -> tuple[Segment, ...]:
+    def recarry(
+        self, label: str, role: str, q: Any, force_n: float, centre_tcp_m: Any = None
+    ) -> tuple[Segment, ...]:
+        self.centres.append(centre_tcp_m)
         if not self.reachable:
             return ()
         return (Segment(role, JointPath(((2.0,) * 6,), 0.5, f"carry:to-{label}")),)
@@ -128,6 +132,7 @@ def _ctx(
         grasp=GraspSpec("finray", 0.08, 0.0, 20.0, 0.05, 0.03, 0.015),
         lift=(Segment("picker", JointPath(((0.35,) * 6, (0.5,) * 6), 0.5, "lift:1")),),
         carry=(Segment("picker", JointPath(((1.0,) * 6,), 0.5, f"carry:{label}")),),
+        meta={"centre_tcp_m": [0.09, 0.0, 0.0]},  # gripped 9 cm off the tool's middle
     )
     services: Any = SimpleNamespace(
         devices=devices, jobs=_Jobs(), hold_s=0.0, load_check=LoadCheck(scale)
@@ -164,6 +169,8 @@ def test_a_lifted_tool_that_weighs_as_another_class_goes_to_that_bin(
         return
     assert [(j, lab) for j, lab, _ in relabelled] == [(7, to)]
     assert f"not a {label}" in relabelled[0][2]
+    # The tool's centre goes over the new bin's centre, as the plan's own carry puts it.
+    assert ctx.services.load_check.model.centres == [(0.09, 0.0, 0.0)]  # type: ignore[union-attr,attr-defined]
     assert plan.carry[0].path.label == f"carry:to-{to}"
     assert job.label == to
     assert plan.meta["relabelled_from"] == label

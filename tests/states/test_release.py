@@ -286,7 +286,9 @@ class _HeldScale(_Scale):
     def load_held(self, role: str, q: Any, torques: tuple[float, ...]) -> LoadChange | None:
         return LoadChange((torques[1] - 20.0) / N_M_PER_KG, 0.0)
 
-    def recarry(self, label: str, role: str, q: Any, force_n: float) -> tuple[Segment, ...]:
+    def recarry(
+        self, label: str, role: str, q: Any, force_n: float, centre_tcp_m: Any = None
+    ) -> tuple[Segment, ...]:
         return (Segment(role, JointPath(((2.0,) * 6,), 1.0, f"carry:to-{label}")),
                 Segment(role, JointPath(((2.1,) * 6,), 1.0, f"release:to-{label}")))  # fmt: skip
 
