@@ -514,6 +514,11 @@ class LoadCheck:
     # Heavier than its label by over this, and not another class by its weight: a
     # neighbour rides on the lifted tool; it is set back down (``Grasp_Lift``).
     rider_min_kg: float = 0.15
+    # Over the bin, a tool that weighs as another class is carried on to that class's bin
+    # (``Work_Transfer_Release``). Off: of the 3 times it acted in the benches, twice the
+    # tool ended on the floor with its job booked done (B80 27502, B81 27701); with it
+    # off such a release is weighed and put back ("released as another") instead.
+    redirect_over_bin: bool = False
 
     def tolerance_for(self, expected_kg: float) -> float:
         """How far a weighed release may stand from ``expected_kg`` (kg)."""

@@ -363,7 +363,8 @@ class TransferRelease(State):
         and over the bin the jaws held 0.51 kg. Returns the new bin's label, a fault of
         the moves, or None (nothing to do, or no way there)."""
         check = ctx.services.load_check
-        if check is None or ctx.cell != "tools" or not plan.carry or plan.grasp is None:
+        if (check is None or not check.redirect_over_bin or ctx.cell != "tools"
+                or not plan.carry or plan.grasp is None):  # fmt: skip
             return None
         model = check.model
         expected = model.class_mass_kg(job.label)

@@ -322,7 +322,7 @@ def test_a_tool_that_weighs_as_another_class_over_the_bin_is_carried_on_to_its_o
            Segment("picker", JointPath(((1.1,) * 6,), 1.0, "release:1")))  # fmt: skip
     two = two[:carry_segments]
     ctx.run.plan = replace(ctx.run.plan, carry=two)
-    ctx.services.load_check = LoadCheck(_HeldScale())  # type: ignore[misc]
+    ctx.services.load_check = LoadCheck(_HeldScale(), redirect_over_bin=True)  # type: ignore[misc]
     assert TransferRelease().on_enter(ctx).event == Event.RELEASED
     calls = ctx.services.jobs.calls  # type: ignore[attr-defined]
     relabels = [c for c, _ in calls if c.startswith("relabel")]
