@@ -181,8 +181,7 @@ class GraspLift(State):
     ) -> tuple[LiftVerdict, str | None]:
         """What a lift weighing ``mass_kg`` under ``label`` (``expected`` kg) is, and the
         class it weighs as when that is another."""
-        lightest = check.model.class_mass_kg(check.model.label_by_mass(0.0))
-        if lightest is not None and mass_kg < lightest - check.tolerance_for(lightest):
+        if _too_light(check, mass_kg):
             return LiftVerdict.NO_TOOL, None
         by_weight = cls._weighs_as(check, label, expected, mass_kg)
         if by_weight is not None:
@@ -218,8 +217,7 @@ class GraspLift(State):
         any), the class it weighs as (within twice ``redirect_tolerance_kg``), or
         something that weighs as no one tool (two together, a tool and a stone)."""
         model = check.model
-        lightest = model.class_mass_kg(model.label_by_mass(0.0))
-        if lightest is not None and mass_kg < lightest - check.tolerance_for(lightest):
+        if _too_light(check, mass_kg):
             return LiftVerdict.NO_TOOL, None
         by_weight = model.label_by_mass(mass_kg)
         weight = model.class_mass_kg(by_weight)
@@ -383,6 +381,12 @@ UNWEIGHED = f"an unrecognised object the arm cannot weigh: {UNKNOWN_SET_DOWN}"
 # The set-down runs at this share of the lift's speed (its accelerations at its square):
 # the load is heavier than the lift was timed for.
 SET_DOWN_SCALE = 0.5
+
+
+def _too_light(check: LoadCheck, mass_kg: float) -> bool:
+    """Lighter than the lightest class by more than the release's tolerance: no tool."""
+    lightest = check.model.class_mass_kg(check.model.label_by_mass(0.0))
+    return lightest is not None and mass_kg < lightest - check.tolerance_for(lightest)
 
 
 def _grasp_pose(plan: CellPlan) -> tuple[float, ...] | None:
