@@ -90,8 +90,9 @@ class JobBook:
         return job
 
     def follow(self, job_id: int, target: Target) -> JobInfo:
-        """A pending job's object lies elsewhere now (pushed): bound to ``target``."""
-        job = self._job(self.store.follow(job_id, target.key, _hint(target)))
+        """A pending job's object lies elsewhere now (pushed): bound to ``target``, and
+        of the class that is seen as."""
+        job = self._job(self.store.follow(job_id, target.key, _hint(target), target.label))
         log.info("job_followed", job_id=job.id, label=job.label, key=target.key)
         return job
 

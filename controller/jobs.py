@@ -419,14 +419,25 @@ class JobStore:
             self._event(conn, job_id, "activated", object_key or "")
         return self.get(job_id)
 
-    def follow(self, job_id: int, object_key: str, hint: Mapping[str, Any]) -> JobRecord:
+    def follow(
+        self, job_id: int, object_key: str, hint: Mapping[str, Any], label: str | None = None
+    ) -> JobRecord:
         """A pending job's object was pushed (seen elsewhere, not carried off): it is bound
         to ``object_key`` where ``hint`` says it lies now, and the move kept in its events;
-        it stays pending, its attempts untouched."""
+        it stays pending, its attempts untouched. With ``label``, the class it is seen as
+        there (a push with a class flip): the job's label follows, the change in the
+        event."""
         with self._tx() as conn:
-            sets, params = ", object_key=?, hint_json=?", (object_key, json.dumps(dict(hint)))
+            row = conn.execute("SELECT label FROM jobs WHERE id=?", (job_id,)).fetchone()
+            was = row[0] if row else None
+            sets = ", object_key=?, hint_json=?"
+            params: tuple[str, ...] = (object_key, json.dumps(dict(hint)))
+            text = object_key
+            if label and was is not None and label != was:
+                sets, params = sets + ", label=?", (*params, label)
+                text = f"{object_key} ({was} -> {label})"
             self._move(conn, job_id, (JobStatus.PENDING,), JobStatus.PENDING, sets, params)
-            self._event(conn, job_id, "followed", object_key)
+            self._event(conn, job_id, "followed", text)
         return self.get(job_id)
 
     def requeue(self, job_id: int, fault: Fault | str) -> JobRecord:

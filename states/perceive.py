@@ -131,7 +131,8 @@ def _pushed_as_another(
     (``_still_stands``): moved there, so it is the tool that left its place with a class
     flip (B72 25503, 25504 and B73 25903: a hammer and a wrench seen as screwdrivers were
     pushed, booked "left the bed", then picked under their own class). A tool the pick
-    uncovered lay under it, where the last look's relief stood higher; it is not taken."""
+    uncovered lay under it, where the last look's relief stood higher; it is not taken.
+    Its pending job, if it has one, follows it there as the class it is seen as now."""
     if last_relief_base_m is None:
         return None
     near = [
@@ -536,8 +537,10 @@ class Perceive(State):
                 continue
             job = next((j for j in pending if _is_job_of(j, t, stable)), None)
             moved = None if stable or heavier else _pushed_to(t, fresh)
-            if moved is None and job is None and not stable and not heavier:
-                # No job to relabel: a class flip of a tool no job named yet.
+            if moved is None and not stable and not heavier:
+                # Moved with a class flip: its job, if it has one, follows it as that class
+                # (B76 26509: a hammer seen as a drill, pushed and seen as a hammer, its
+                # job booked "left the bed" and the hammer picked under a second job).
                 picked_label = run.last_seen[picked].label if picked in run.last_seen else None
                 moved = _pushed_as_another(t, fresh, picked_label, run.last_relief_base_m)
             if moved is not None:

@@ -406,7 +406,7 @@ class Jobs(Protocol):
 
     def follow(self, job_id: int, target: Target) -> JobInfo:
         """A pending job's object was pushed, not carried off: it is ``target`` now, where
-        that lies; the job stays pending."""
+        that lies and of the class it is seen as; the job stays pending."""
 
     def relabel(self, job_id: int, label: str, note: str) -> JobInfo:
         """An active job's object is of another class than it was booked as (it was

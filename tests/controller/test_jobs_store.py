@@ -65,6 +65,30 @@ def test_an_active_job_is_relabelled_with_its_reason_and_nothing_else_is(
         assert store.integrity_ok()
 
 
+def test_a_pending_job_follows_its_pushed_object_and_the_class_it_is_seen_as(
+    tmp_path: Path,
+) -> None:
+    """``follow``: a pending job is bound to the key and place its object is seen at now;
+    given the class it is seen as there, its label follows and the event says from what.
+    The same class leaves the label; a job not pending is refused and changes nothing."""
+    with JobStore(tmp_path) as store:
+        job = store.add("tools", "drill", "f3d0", {"p_base_m": [0.4, 0.0, 0.05]})
+        job = store.follow(job.id, "f4d1", {"p_base_m": [0.5, 0.1, 0.03]}, "drill")
+        assert (job.label, job.object_key, job.status) == ("drill", "f4d1", "pending")
+        job = store.follow(job.id, "f5d2", {"p_base_m": [0.55, 0.1, 0.03]}, "hammer")
+        assert (job.label, job.object_key, job.hint["p_base_m"][0]) == ("hammer", "f5d2", 0.55)
+        assert [e[1:] for e in store.events(job.id)][-2:] == [
+            ("followed", "f4d1"),
+            ("followed", "f5d2 (drill -> hammer)"),
+        ]
+        assert job.attempts == 0
+        store.activate(job.id)
+        with pytest.raises(JobStoreError, match="cannot go active"):
+            store.follow(job.id, "f6d0", {}, "pliers")
+        assert store.get(job.id).label == "hammer"
+        assert store.integrity_ok()
+
+
 def test_illegal_transitions_refused(tmp_path: Path) -> None:
     """Done only from active, no double activation, nothing after a terminal state."""
     with JobStore(tmp_path) as store:

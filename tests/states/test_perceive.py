@@ -622,21 +622,25 @@ def test_a_tool_the_pick_pushed_is_followed_not_booked_gone(book: JobBook, had_j
     assert len(book.store.all()) == 2  # the drill's and the screwdriver's
 
 
+@pytest.mark.parametrize("had_job", [False, True])
 @pytest.mark.parametrize(("now_x_m", "pushed"), [(0.62, True), (0.30, False)])
 def test_a_tool_pushed_with_a_class_flip_is_not_booked_gone(
-    book: JobBook, now_x_m: float, pushed: bool
+    book: JobBook, now_x_m: float, pushed: bool, had_job: bool
 ) -> None:
-    """Per-frame keys: a tool the detector named a screwdriver lies under a drill, with no
-    job yet; the drill's pick pushes it 17 cm, and the next look names it a hammer. No
-    screwdriver is seen, but a hammer no tool of the first look is lies where the first
-    look's relief stood nothing: moved there, it is the screwdriver, and nothing is booked
-    gone (B72 25503, 25504, B73 25903). A hammer where the drill lay (uncovered: the
-    relief stood there) is not it, and the screwdriver is booked as left with the pick."""
+    """Per-frame keys: a tool the detector named a screwdriver lies under a drill (its job,
+    if it has one, waits); the drill's pick pushes it 17 cm, and the next look names it a
+    hammer. No screwdriver is seen, but a hammer no tool of the first look is lies where
+    the first look's relief stood nothing: moved there, it is the screwdriver, and nothing
+    is booked gone (B72 25503, 25504, B73 25903); its job follows it, as a hammer, and is
+    the next target (B76 26509: the job was booked "left the bed" and the tool picked
+    under a second). A hammer where the drill lay (uncovered: the relief stood there) is
+    not it, and the screwdriver is booked as left with the pick."""
     drill = tool("f1d0", "drill", 0.05, x_m=0.30)
     flipped = tool("f1d1", "screwdriver", 0.02, ("drill f1d0",), x_m=0.45)
     pliers = tool("f1d2", "pliers", 0.01, x_m=0.80)
     hammer = tool("f2d0", "hammer", 0.02, x_m=now_x_m)
     pliers2 = tool("f2d1", "pliers", 0.01, x_m=0.80)
+    job = book.create(flipped) if had_job else None
     before = (drill, flipped, pliers)
     second = _look_pick_look(book, before, _relief_at(*before), (hammer, pliers2),
                              _relief_at(hammer, pliers2))  # fmt: skip
@@ -646,6 +650,13 @@ def test_a_tool_pushed_with_a_class_flip_is_not_booked_gone(
     )
     assert second.run.target is not None
     assert second.run.target.key == "f2d0"
+    assert second.run.job is not None
+    if job is not None and pushed:
+        assert second.run.job.id == job.id  # followed, not a second job for it
+        assert second.run.job.label == "hammer"
+        events = [(e, d) for _, e, d in book.store.events(job.id)]
+        assert ("followed", "f2d0 (screwdriver -> hammer)") in events
+    assert len(book.store.all()) == (2 if pushed else 3)
     assert np.asarray(second.run.last_relief_base_m).shape == _relief_at(hammer, pliers2).shape
 
 
