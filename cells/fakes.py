@@ -17,7 +17,7 @@ import random
 import signal
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -623,6 +623,8 @@ class FakePlanner:
         role: str,
         q_rad: tuple[float, ...],
         qd_rad_s: tuple[float, ...] | None = None,
+        centre_tcp_m: tuple[float, float, float] | None = None,
+        ends_tcp_m: Sequence[tuple[float, float, float]] = (),
     ) -> bool:
         """Never: the fakes have no kinematics (their carry is not watched)."""
         return False

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable, Collection, Mapping
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
@@ -475,6 +475,8 @@ class LogPlanner:
         role: str,
         q_rad: tuple[float, ...],
         qd_rad_s: tuple[float, ...] | None = None,
+        centre_tcp_m: tuple[float, float, float] | None = None,
+        ends_tcp_m: Sequence[tuple[float, float, float]] = (),
     ) -> bool:
         """Never: a log that leaves the jaws on its way to the outfeed is not delivered."""
         return False

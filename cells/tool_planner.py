@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -377,6 +377,11 @@ class ToolPlanner:
         # another bin (``recarry``) puts it over that bin's centre, as this plan's does.
         R_tcp, p_tcp = gp.T_base_tcp_grasp[:3, :3], gp.T_base_tcp_grasp[:3, 3]
         meta["centre_tcp_m"] = [round(float(v), 4) for v in R_tcp.T @ (T0[:3, 3] - p_tcp)]
+        # And its two ends along its length: a tool lost over its bin is in only when they
+        # come down inside the opening too (``drops_into``).
+        half = 0.5 * float(target.extent_m[0]) * T0[:3, 0]
+        meta["ends_tcp_m"] = [[round(float(v), 4) for v in R_tcp.T @ (T0[:3, 3] + k * half - p_tcp)]
+                              for k in (-1.0, 1.0)]  # fmt: skip
         meta["grip_accel_bound_m_s2"] = round(a_grip, 2) if math.isfinite(a_grip) else None
         q_before = {"lift": seg["grasp"].q_rad[-1], "carry": seg["lift"].q_rad[-1],
                     "release": seg["carry"].q_rad[-1]}  # fmt: skip
@@ -662,36 +667,53 @@ class ToolPlanner:
         role: str,
         q_rad: tuple[float, ...],
         qd_rad_s: tuple[float, ...] | None = None,
+        centre_tcp_m: tuple[float, float, float] | None = None,
+        ends_tcp_m: Sequence[tuple[float, float, float]] = (),
     ) -> bool:
         """True when a tool let go by the picker at ``q_rad`` lands in ``label``'s bin: the
-        TCP above the bin, and where the tool comes down inside its opening by
-        ``drop_margin_m`` (``bin_openings_m``; else within ``drop_radius_m`` of its
-        centre). With the joints' speeds ``qd_rad_s`` (a tool lost while the arm moves
-        flies on with the TCP) that is where it falls to the bin's rim from there:
-        ``p + v t`` with ``t = sqrt(2 h / g)``; without them, straight below the TCP."""
+        TCP above the bin, and where the tool's centre (``centre_tcp_m``, in the TCP frame;
+        None: the TCP) comes down inside its opening by ``drop_margin_m``
+        (``bin_openings_m``; else within ``drop_radius_m`` of its centre), and each of its
+        ends (``ends_tcp_m``) inside the opening: a long tool whose end comes down on the
+        rim tips out (B79 27303: a drill held 12 cm off its centre, lost 0.7 s before the
+        carry's end, was booked done and lay on the floor). With the joints' speeds
+        ``qd_rad_s`` (a tool lost while the arm moves flies on with the jaws) each point
+        comes down where it flies to from there: ``p + v t`` with ``t = sqrt(2 h / g)``;
+        without them, straight below where it is."""
         cfg = self.config
         centre = self._grasp_cfg.bins_base_m.get(label)
         if role != cfg.picker_role or centre is None or len(q_rad) != 6:
             return False
         q = np.asarray(q_rad, dtype=np.float64)
-        p = (self._robot.fk(q) @ self._T_ft)[:3, 3]
-        if p[2] <= centre[2]:
+        T = self._robot.fk(q) @ self._T_ft
+        if T[2, 3] <= centre[2]:
             return False
+        T_next = None
         if qd_rad_s is not None and len(qd_rad_s) == 6:
             dt = 1e-3
-            p_next = self._robot.fk(q + dt * np.asarray(qd_rad_s, dtype=np.float64)) @ self._T_ft
-            v = (p_next[:3, 3] - p) / dt
-            t_fall = math.sqrt(2.0 * (p[2] - centre[2]) / 9.81)
-            p = p + v * t_fall
-        dx, dy = p[0] - centre[0], p[1] - centre[1]
+            T_next = self._robot.fk(q + dt * np.asarray(qd_rad_s, dtype=np.float64)) @ self._T_ft
+
+        def lands(p_tcp: Any) -> tuple[float, float]:
+            """Where a point of the held tool (TCP frame) comes down, off the bin's centre."""
+            local = np.array([*p_tcp, 1.0], dtype=np.float64)
+            p = (T @ local)[:3]
+            if T_next is not None:
+                v = ((T_next @ local)[:3] - p) / 1e-3
+                p = p + v * math.sqrt(2.0 * max(p[2] - centre[2], 0.0) / 9.81)
+            return float(p[0] - centre[0]), float(p[1] - centre[1])
+
+        dx, dy = lands(centre_tcp_m if centre_tcp_m is not None else (0.0, 0.0, 0.0))
         opening = cfg.bin_openings_m.get(label)
         if opening is None:
             return math.hypot(dx, dy) <= cfg.drop_radius_m
         half_l, half_w, yaw = opening
         c, s = math.cos(yaw), math.sin(yaw)
-        along, across = c * dx + s * dy, -s * dx + c * dy
-        m = cfg.drop_margin_m
-        return bool(abs(along) <= half_l - m and abs(across) <= half_w - m)
+
+        def inside(x: float, y: float, margin: float) -> bool:
+            along, across = c * x + s * y, -s * x + c * y
+            return abs(along) <= half_l - margin and abs(across) <= half_w - margin
+
+        return inside(dx, dy, cfg.drop_margin_m) and all(inside(*lands(e), 0.0) for e in ends_tcp_m)
 
     def _segment(self, s: Any, key: str, loaded: LoadedTiming | None = None) -> Segment:
         """A planned segment (``planning.tool_grasp.PlannedSegment``) as the picker's move;

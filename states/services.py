@@ -7,7 +7,7 @@ the in-process fakes of ``cells.fakes``.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
@@ -239,6 +239,13 @@ class CellPlan:
             return None
         return (float(c[0]), float(c[1]), float(c[2]))
 
+    @property
+    def ends_tcp_m(self) -> tuple[tuple[float, float, float], ...]:
+        """Where the held object's two ends sit in the jaws (TCP frame, m), as the planner
+        wrote them in ``meta``; none when it did not."""
+        ends = self.meta.get("ends_tcp_m") or ()
+        return tuple((float(e[0]), float(e[1]), float(e[2])) for e in ends if len(e) == 3)
+
 
 @dataclass(frozen=True)
 class WorkDone:
@@ -286,10 +293,14 @@ class Planner(Protocol):
         role: str,
         q_rad: tuple[float, ...],
         qd_rad_s: tuple[float, ...] | None = None,
+        centre_tcp_m: tuple[float, float, float] | None = None,
+        ends_tcp_m: Sequence[tuple[float, float, float]] = (),
     ) -> bool:
         """True when an object let go by ``role``'s gripper with the arm at ``q_rad``
-        falls into ``label``'s drop point (a tool's bin): the carry watches the grip and
-        asks this where the jaws lost their object."""
+        (its joints moving at ``qd_rad_s``) falls into ``label``'s drop point (a tool's
+        bin): the carry watches the grip and asks this where the jaws lost their object.
+        ``centre_tcp_m`` and ``ends_tcp_m``: where the object's centre and ends sit in
+        the jaws (TCP frame; None and none: the TCP)."""
 
     def retreat(self, role: str, q_rad: tuple[float, ...]) -> tuple[Segment, ...]:
         """A safe move away from wherever ``role``'s arm stopped (straight up, as a rule)."""

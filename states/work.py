@@ -173,8 +173,10 @@ class TransferCarry(State):
         job = ctx.run.job
         label = job.label if job is not None else ""
 
+        centre, ends = plan.centre_tcp_m, plan.ends_tcp_m
+
         def over_drop(q: tuple[float, ...], qd: tuple[float, ...] | None) -> bool:
-            return job is not None and svc.planner.drops_into(label, role, q, qd)
+            return job is not None and svc.planner.drops_into(label, role, q, qd, centre, ends)
 
         ahead = svc.perceive_while_carrying
         if ahead and ctx.run.lookahead is not None:

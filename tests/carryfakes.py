@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -99,6 +100,7 @@ class _Planner:
     def __init__(self) -> None:
         self.asked: list[tuple[str, tuple[float, ...]]] = []
         self.speeds: list[tuple[float, ...] | None] = []
+        self.footprints: list[tuple[Any, tuple[Any, ...]]] = []  # the held tool's, per ask
 
     def drops_into(
         self,
@@ -106,7 +108,10 @@ class _Planner:
         role: str,
         q_rad: tuple[float, ...],
         qd_rad_s: tuple[float, ...] | None = None,
+        centre_tcp_m: tuple[float, float, float] | None = None,
+        ends_tcp_m: Sequence[tuple[float, float, float]] = (),
     ) -> bool:
         self.asked.append((label, q_rad))
         self.speeds.append(qd_rad_s)
+        self.footprints.append((centre_tcp_m, tuple(ends_tcp_m)))
         return q_rad == Q_BIN and label == "wrench"

@@ -305,6 +305,40 @@ def test_drops_into_reads_the_bins_opening_not_a_radius() -> None:
     assert open_planner.drops_into("wrench", "picker", q_at(0.0, 0.03))
 
 
+@pytest.mark.parametrize(("off_centre_m", "ends", "lands_in"),
+                         [(0.0, True, True), (0.12, False, True), (0.12, True, False)])  # fmt: skip
+def test_a_long_tool_is_in_its_bin_only_when_its_ends_come_down_inside_the_opening(
+    off_centre_m: float, ends: bool, lands_in: bool
+) -> None:
+    """A 0.30 m tool held along the bin's long side (an opening of 0.38 x 0.14 m), the TCP
+    over the bin's centre: gripped at its middle its ends come down 15 cm either side,
+    inside the opening. Gripped 12 cm off its middle, its centre still comes down inside
+    (as the TCP alone said), but one end 27 cm out, on the rim: it tips out, and it is
+    not in (B79 27303: a drill so held was booked done and lay on the floor)."""
+    from planning.kinematics import AUBO_I5, invert_se3
+
+    planner, plan = _bar_plan("wrench")
+    centre = np.array([-0.33, -0.56])
+    yaw = math.atan2(centre[1], centre[0])
+    p_ = ToolPlanner(replace(planner.config, bin_openings_m={"wrench": (0.19, 0.07, yaw)}))
+    q_over = np.asarray(plan.carry[-1].path.waypoints_rad[-1])
+    T = AUBO_I5.fk(q_over) @ p_._T_ft
+    T[:2, 3] = centre
+    ik = AUBO_I5.ik(T @ invert_se3(p_._T_ft), q_over)
+    assert ik.ok
+    q = tuple(float(v) for v in ik.best_rad)
+    R = (AUBO_I5.fk(np.asarray(q)) @ p_._T_ft)[:3, :3]
+    radial = R.T @ np.array([math.cos(yaw), math.sin(yaw), 0.0])  # the bin's long side
+
+    def at(d: float) -> tuple[float, float, float]:
+        x, y, z = d * radial
+        return (float(x), float(y), float(z))
+
+    middle = at(off_centre_m)
+    tips = (at(off_centre_m - 0.15), at(off_centre_m + 0.15)) if ends else ()
+    assert p_.drops_into("wrench", "picker", q, None, middle, tips) is lands_in
+
+
 def test_a_tool_lost_while_the_arm_moves_lands_where_it_flies_to() -> None:
     """A tool lost 12 cm short of its bin's opening (beyond the wall margin) while the
     TCP moves toward the bin at 0.8 m/s flies into it (0.22 m above the rim: 0.21 s of
@@ -1060,6 +1094,10 @@ def test_a_carry_redirected_to_another_bin_puts_the_tools_centre_over_it(
 
     planner, plan = _bar_plan("wrench")
     assert plan.centre_tcp_m == pytest.approx((0.0, 0.0, plan.centre_tcp_m[2]), abs=1e-3)
+    # Its ends lie half its length (0.18 m) either side, along the TCP's y, across the
+    # jaws' closing (``drops_into`` reads them).
+    ends = sorted(plan.ends_tcp_m, key=lambda e: e[1])
+    assert ends == [pytest.approx((0.0, y, plan.centre_tcp_m[2]), abs=1e-3) for y in (-0.09, 0.09)]
     assert plan.grasp is not None
     centre = (off_middle_m, 0.0, plan.centre_tcp_m[2])  # gripped this far off its middle
     lift_top = plan.lift[-1].path.waypoints_rad[-1]

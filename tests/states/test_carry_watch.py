@@ -27,6 +27,10 @@ def _ctx(lose_after_s: float | None, period_s: float, move_s: float = 0.4) -> St
         grasp=GraspSpec("finray", 0.12, 0.02, 20.0, 0.05, 0.03, 0.015, release_clearance_m=0.016),
         carry=(Segment("picker", JointPath((Q_BIN,), 0.3, "carry:1")),),
         release_width_m=0.12,
+        meta={
+            "centre_tcp_m": [0.04, 0.0, 0.01],
+            "ends_tcp_m": [[-0.1, 0.0, 0.01], [0.18, 0.0, 0.01]],
+        },
     )
     services: Any = SimpleNamespace(
         devices=devices,
@@ -63,6 +67,10 @@ def test_a_tool_lost_over_its_bin_is_released_and_booked_done_once() -> None:
     assert svc.planner.asked == [("wrench", Q_BIN)]  # type: ignore[attr-defined]
     # The joints read twice at the loss: their speeds go along (the fake arm stands).
     assert svc.planner.speeds == [(0.0,) * 6]  # type: ignore[attr-defined]
+    # And where the tool's centre and ends sit in the jaws: each must come down inside.
+    assert svc.planner.footprints == [  # type: ignore[attr-defined]
+        ((0.04, 0.0, 0.01), ((-0.1, 0.0, 0.01), (0.18, 0.0, 0.01)))
+    ]
     assert ctx.run.job is not None
     assert ctx.run.job.release_begun
     assert not ctx.services.devices.arm("picker").stopped.is_set()  # type: ignore[attr-defined]
