@@ -293,6 +293,9 @@ def job_ledger(
     Weighed: a tool in a bin with no job that the book does account for, as an object no
     look named going into that bin (``UNNAMED_LOAD``: its release weighed more than the
     tools it booked), one such record per tool; it is not lost.
+    Done off bin: a tool booked done that lies in no bin (B79 27309, B80 27502: a tool sent
+    on to another bin bounced off its rim onto the floor): the book says delivered, the
+    world does not.
     """
     open_jobs = sum(1 for j in jobs if j["status"] in ("pending", "active"))
     claimed = {int(i) for r in rows for i in r.get("job_ids", [])}
@@ -318,8 +321,10 @@ def job_ledger(
         dup = sum(max(min(int(r["done_jobs"]), picked[int(r["instance"])]) - 1, 0) for r in rows)
         other = sum(max(int(r["done_jobs"]) - max(picked[int(r["instance"])], 1), 0)
                     for r in rows)  # fmt: skip
+    off_bin = sum(1 for r in rows if r["landed_in"] is None and r["done_jobs"])
     return {"lost": max(jobless - spare_done, 0), "duplicated": dup, "open": open_jobs,
-            "unbooked": unbooked, "done_on_other": other, "weighed": weighed}  # fmt: skip
+            "unbooked": unbooked, "done_on_other": other, "weighed": weighed,
+            "done_off_bin": off_bin}  # fmt: skip
 
 
 def _iso_s(ts: str) -> float:
@@ -474,6 +479,7 @@ def aggregate(cell: str, scenes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "unbooked_deliveries": ledger["unbooked"],
         "open_jobs": ledger["open"],
         "done_on_other_objects": ledger["done_on_other"],
+        "done_off_bin": ledger["done_off_bin"],
         "weighed_unnamed": ledger["weighed"],
         "pockets_cut_twice": ledger["pockets_cut_twice"],
         "wall_s": round(sum(float(s.get("wall_s", 0.0)) for s in scenes), 1),
@@ -595,7 +601,8 @@ def format_cell_bench(res: Mapping[str, Any], scenario: str) -> str:
         f"{res['restarts']}; lost jobs {res['lost_jobs']}, duplicated jobs "
         f"{res['duplicated_jobs']}, delivered but not booked {res['unbooked_deliveries']}, "
         f"left open (runs ended in Failed) {res['open_jobs']}, done jobs that carried "
-        f"something else (a stone) {res.get('done_on_other_objects', 0)}, tools in a bin "
+        f"something else (a stone) {res.get('done_on_other_objects', 0)}, done jobs whose "
+        f"tool lies in no bin {res.get('done_off_bin', 0)}, tools in a bin "
         f"booked only by a release's weight {res.get('weighed_unnamed', 0)}"
     )
     for e in res["scene_errors"]:

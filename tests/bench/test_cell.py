@@ -94,6 +94,7 @@ def test_tool_scene_verdicts_come_from_where_each_tool_ended() -> None:
         "unbooked": 0,
         "done_on_other": 0,
         "weighed": 0,
+        "done_off_bin": 0,
     }
 
 
@@ -138,6 +139,7 @@ def test_ledger_counts_duplicates_open_jobs_and_unbooked_tools() -> None:
         "unbooked": 0,
         "done_on_other": 0,
         "weighed": 0,
+        "done_off_bin": 0,
     }
     # picked once, booked twice: the second job carried something else, not the drill
     once = [e for k, e in enumerate(twice) if k not in (2, 3)]
@@ -186,7 +188,7 @@ def test_a_done_job_is_the_tool_its_pick_held_in_the_worlds_order() -> None:
     assert by[2]["failure"] == "perception interference"
     assert job_ledger(rows, jobs, holds) == {"lost": 0, "duplicated": 0, "open": 0,
                                              "unbooked": 0, "done_on_other": 0,
-                                             "weighed": 0}  # fmt: skip
+                                             "weighed": 0, "done_off_bin": 0}  # fmt: skip
     one_hold = {**final, "hold_events": holds[2:]}
     rows = score_tool_scene(initial, one_hold, BINS, jobs, {})
     assert job_ledger(rows, jobs, holds[2:])["lost"] == 1  # by place, as before
@@ -234,7 +236,25 @@ def test_a_second_done_job_on_one_tool_is_the_other_tool_of_its_class_in_the_bin
     rows = score_tool_scene(initial, final, BINS, jobs, {})
     assert [r["done_jobs"] for r in rows] == [1, 1]
     assert job_ledger(rows, jobs) == {"lost": 0, "duplicated": 0, "open": 0, "unbooked": 0,
-                                      "done_on_other": 0, "weighed": 0}  # fmt: skip
+                                      "done_on_other": 0, "weighed": 0,
+                                      "done_off_bin": 0}  # fmt: skip
+
+
+def test_a_done_job_whose_tool_lies_on_the_floor_is_counted_done_off_bin() -> None:
+    """A screwdriver sent on to its bin bounced off the rim onto the floor, its job booked
+    done (B79 27309): the ledger says so (done off bin), and the tool is no success."""
+    initial = {"labels": {"1": "screwdriver", "2": "drill"},
+               "poses": {"1": _T(0.5, -0.2), "2": _T(0.5, 0.3)}}  # fmt: skip
+    final = {"poses": {"1": _T(0.16, -0.56, -0.75), "2": _T(-0.3, 0.5, 0.05)},
+             "hold_events": [["held", "aubo", 1], ["released", "aubo", 1], ["held", "aubo", 2],
+                             ["released", "aubo", 2]]}  # fmt: skip
+    jobs = [_job(1, "screwdriver", "done", (0.5, -0.2)), _job(2, "drill", "done", (0.5, 0.3))]
+    rows = score_tool_scene(initial, final, BINS, jobs, {})
+    by = {r["instance"]: r for r in rows}
+    assert not by[1]["success"]
+    assert by[2]["success"]
+    ledger = job_ledger(rows, jobs, final["hold_events"])
+    assert (ledger["done_off_bin"], ledger["lost"], ledger["duplicated"]) == (1, 0, 0)
 
 
 def test_a_job_bound_to_the_wrong_tool_frees_that_tool_for_its_own_job() -> None:
