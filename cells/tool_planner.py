@@ -732,16 +732,20 @@ class ToolPlanner:
             ),
         )
 
-    def grip_accel_bound_m_s2(self, label: str, force_n: float) -> float:
+    def grip_accel_bound_m_s2(
+        self, label: str, force_n: float, mass_kg: float | None = None
+    ) -> float:
         """The TCP acceleration a grip of ``force_n`` holds ``label``'s tool to, over
         ``hold_margin``: (4 μ F_n / m - g) / margin, paper 001's friction condition (Eq. 9)
         with the transfer acceleration counted, and its force under ``hold_force_margin``
-        of what the grip holds, gravity counted; infinite for a class with no mass."""
+        of what the grip holds, gravity counted; infinite for a class with no mass.
+        ``mass_kg``: the load held, where it is not the class's (a rider with it)."""
         params = self._grasp_cfg.classes.get(label)
-        if params is None or params.mass_kg <= 0.0:
+        m = params.mass_kg if params is not None and mass_kg is None else mass_kg
+        if params is None or m is None or m <= 0.0:
             return math.inf
         g = 9.81
-        a_total = 4.0 * params.mu * force_n / params.mass_kg
+        a_total = 4.0 * params.mu * force_n / m
         cfg = self.config
         return min((a_total - g) / cfg.hold_margin, a_total / cfg.hold_force_margin - g)
 
@@ -882,19 +886,23 @@ class ToolPlanner:
         q_rad: tuple[float, ...],
         force_n: float,
         centre_tcp_m: tuple[float, float, float] | None = None,
+        mass_kg: float | None = None,
     ) -> tuple[Segment, ...]:
         """Carry and release into ``label``'s bin from ``q_rad``, timed for a tool of
-        ``label`` held with ``force_n``, the tool's centre over the bin's as the plan's
-        own carry puts it (``LoadModel.recarry``; B79 27309: a screwdriver gripped off
-        its middle, sent on with the TCP over the bin's centre, landed on the rim and
-        bounced out)."""
+        ``label`` held with ``force_n`` (a load of ``mass_kg``, where given: a rider of
+        its class with it), the tool's centre over the bin's as the plan's own carry puts
+        it (``LoadModel.recarry``; B79 27309: a screwdriver gripped off its middle, sent
+        on with the TCP over the bin's centre, landed on the rim and bounced out). None
+        where the grip holds that load at no acceleration."""
         if role != self.config.picker_role or label not in self._grasp_cfg.bins_base_m:
             return ()
         q = np.asarray(q_rad, dtype=np.float64)
+        a_grip = self.grip_accel_bound_m_s2(label, force_n, mass_kg)
+        if a_grip <= 0.0:
+            return ()
         place = self._planner.place_segments(label, q, centre_tcp_m)
         if place is None:
             return ()
-        a_grip = self.grip_accel_bound_m_s2(label, force_n)
         out: list[Segment] = []
         q_before = q
         for s in place:

@@ -187,8 +187,21 @@ class GraspLift(State):
         if by_weight is not None:
             return LiftVerdict.ANOTHER_CLASS, by_weight
         if mass_kg - expected > check.rider_min_kg:
+            if cls._two_of(check, expected, mass_kg):
+                return LiftVerdict.TWO_OF_ITS_CLASS, None
             return LiftVerdict.RIDER, None
         return LiftVerdict.ITS_OWN, None
+
+    @staticmethod
+    def _two_of(check: LoadCheck, expected: float, mass_kg: float) -> bool:
+        """Whether ``mass_kg`` is two tools of the class that weighs ``expected`` (within
+        twice ``redirect_tolerance_kg``) and no single tool's weight: two wrenches (1.0
+        kg) are nothing else, but two pliers weigh a hammer (1.24 against 1.25 kg) and two
+        screwdrivers nearly a pliers, and one tool mislabelled must not be taken for two
+        (B82 27906: two wrenches lifted together, set down twice, were left on the bed)."""
+        tol = 2.0 * check.redirect_tolerance_kg
+        one = check.model.class_mass_kg(check.model.label_by_mass(mass_kg))
+        return abs(mass_kg - 2.0 * expected) <= tol and (one is None or abs(mass_kg - one) > tol)
 
     def _weighed(
         self, check: LoadCheck, job: JobInfo, arm: Arm, role: str
@@ -236,7 +249,10 @@ class GraspLift(State):
         and acted on only when the two agree: under load one reading at "rest" was 0.58
         kg short (a drill weighed a hammer, sent to the hammer bin; CI's sim test). A
         weighing the arm cannot make, or two that disagree, are logged and change
-        nothing: the release is weighed again over the bin.
+        nothing: the release is weighed again over the bin. Heavier than its label by a
+        rider: set back down where it was picked, unless the rider is of its own class
+        (``_two_of``): then both go into its bin, carried as slowly as the grip holds the
+        two, and the plan says what rides along (``meta["rider_kg"]``) for the release.
 
         An unrecognised object (``UNKNOWN_LABEL``) is named by its weight alone: within
         twice ``redirect_tolerance_kg`` of a class, its job is that class's and it goes
@@ -289,6 +305,19 @@ class GraspLift(State):
                 FaultCause.COORDINATE_DRIFT,
                 f"the jaws lifted {mass:.3f} kg: no tool weighs so little ({what}: {weight})",
             )
+        if verdict is LiftVerdict.TWO_OF_ITS_CLASS:
+            assert expected is not None
+            carry = check.model.recarry(job.label, role, q, spec.force_n, plan.centre_tcp_m, mass)
+            if carry:
+                # Both go into its bin: carried as slowly as the grip holds the two, and the
+                # release, weighing both, books the rider (``Perceive``: of its class, gone
+                # from the bed, in that bin: done).
+                meta = {**plan.meta, "rider_kg": round(mass - expected, 3)}
+                ctx.run.plan = replace(plan, carry=carry, meta=meta)
+                self.log.warning("rider_of_its_class_carried", job_id=job.id, label=job.label,
+                                 mass_kg=round(mass, 3), rider_kg=meta["rider_kg"])  # fmt: skip
+                return None
+            verdict = LiftVerdict.RIDER  # no carry times for the two: set down as a rider
         if verdict is LiftVerdict.RIDER:
             if expected is None:
                 why = f"the jaws lifted {mass:.3f} kg, no one tool's weight: {UNKNOWN_SET_DOWN}"
@@ -371,6 +400,7 @@ class LiftVerdict(Enum):
     ITS_OWN = "its_own"  # its label's weight, or not sure: carried as planned
     NO_TOOL = "no_tool"  # lighter than any tool: a stone, a twig
     RIDER = "rider"  # heavier by a rider: set back down
+    TWO_OF_ITS_CLASS = "two_of_its_class"  # and a rider of its own class: both to its bin
     ANOTHER_CLASS = "another_class"  # another class's weight: carried to its bin
 
 

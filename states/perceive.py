@@ -528,6 +528,14 @@ class Perceive(State):
         # Seen now, and no tool of the last look: a tool the pick uncovered, or pushed.
         fresh = [t for i, t in enumerate(percept.targets) if i not in taken]
         heavier = run.unnamed_load is not None  # the release weighed more than its tool
+        # What the release weighed past its own tool, that a gone tool of the bin's class
+        # explains: it went into that bin with the pick (two wrenches lifted together).
+        load, check = run.unnamed_load, ctx.services.load_check
+        extra_kg = (
+            load.weighed_kg - load.expected_kg
+            if load is not None and not load.job_requeued and check is not None
+            else 0.0
+        )
         gone: list[str] = []  # the labels of the tools booked gone with the pick
         jobs = ctx.services.jobs
         for key, t in others.items():
@@ -555,9 +563,21 @@ class Perceive(State):
             if job is None:
                 job = jobs.create(t)
             closed.add(job.id)
+            gone.append(t.label)
+            mass = None if check is None else check.model.class_mass_kg(t.label)
+            if (load is not None and check is not None and mass is not None
+                    and t.label == load.bin_label
+                    and abs(extra_kg - mass) <= check.tolerance_for(mass)):  # fmt: skip
+                extra_kg -= mass
+                note = (f"went into the {load.bin_label} bin with the pick of job {load.job_id}:"
+                        f" the release weighed it too ({load.weighed_kg:.2f} kg)")  # fmt: skip
+                jobs.activate(job.id, None)
+                jobs.finish(job.id, JobStatus.DONE, None, "", note)
+                self.log.warning("object_delivered_with_pick", target=_name(t), job_id=job.id,
+                                 with_pick_of=picked, into_bin=load.bin_label)  # fmt: skip
+                continue
             why = f"{LEFT_WITH_PICK} {picked}: carried along or dragged off"
             jobs.finish(job.id, JobStatus.FAILED, None, "", why)
-            gone.append(t.label)
             self.log.warning("object_left_the_bed_unpicked", target=_name(t), job_id=job.id,
                              with_pick_of=picked)  # fmt: skip
         run.last_seen = {t.key: t for t in percept.targets}

@@ -490,12 +490,14 @@ class LoadModel(Protocol):
         q_rad: tuple[float, ...],
         force_n: float,
         centre_tcp_m: tuple[float, float, float] | None = None,
+        mass_kg: float | None = None,
     ) -> tuple[Segment, ...]:
         """The carry and release into ``label``'s bin from ``role``'s arm at ``q_rad``,
         loaded as a tool of ``label`` gripped with ``force_n`` (a lifted tool weighed
         as another class than its label), the held tool's centre (``centre_tcp_m``, in
-        the TCP frame; None: the TCP) over the bin's centre; none when that bin is not
-        reachable."""
+        the TCP frame; None: the TCP) over the bin's centre; timed for a load of
+        ``mass_kg`` (a tool and a rider of its class; None: the class's weight); none
+        when that bin is not reachable or the grip cannot hold the load."""
 
 
 @dataclass(frozen=True)

@@ -366,7 +366,8 @@ class TransferRelease(State):
         the moves, or None (nothing to do, or no way there)."""
         check = ctx.services.load_check
         if (check is None or not check.redirect_over_bin or ctx.cell != "tools"
-                or not plan.carry or plan.grasp is None):  # fmt: skip
+                or not plan.carry or plan.grasp is None
+                or plan.meta.get("rider_kg")):  # two of its class: not one of another  # fmt: skip
             return None
         model = check.model
         expected = model.class_mass_kg(job.label)
@@ -474,12 +475,16 @@ class TransferRelease(State):
                       residual_nm=round(change.residual_nm, 3))  # fmt: skip
         if expected is None or change.residual_nm > LOAD_RESIDUAL_MAX_NM:
             return None
-        tolerance = check.tolerance_for(expected)
+        # A rider of its class the lift weighed (``Grasp_Lift``) is expected in as well:
+        # two wrenches weigh as a hammer within the release's tolerance, and are not one.
+        plan = ctx.run.plan
+        rider = float((plan.meta if plan is not None else {}).get("rider_kg") or 0.0)
+        tolerance = check.tolerance_for(expected + rider)
         by_weight = check.model.label_by_mass(change.mass_kg)
         weight = check.model.class_mass_kg(by_weight)
         other = None
         if (by_weight != job.label and weight is not None
-                and abs(change.mass_kg - expected) > tolerance
+                and abs(change.mass_kg - expected - rider) > tolerance
                 and abs(change.mass_kg - weight) <= check.tolerance_for(weight)):  # fmt: skip
             # In a bin already (B57: a pliers and a wrench released as hammers weighed
             # 0.60, 0.49 kg): the book must say what went in, and the job's tool may lie
@@ -487,6 +492,7 @@ class TransferRelease(State):
             self.log.warning("release_weighed_as_another", job_id=job.id, label=job.label,
                              by_weight=by_weight, mass_kg=round(change.mass_kg, 3))  # fmt: skip
             other = _OtherClass(by_weight, change.mass_kg)
+        tolerance = check.tolerance_for(expected)  # what more than its own tool went in
         if other is not None or change.mass_kg - expected > tolerance:
             target = ctx.run.target
             near = tuple(float(v) for v in target.p_base_m) if target is not None else (0.0,) * 3

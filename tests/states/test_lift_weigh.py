@@ -65,6 +65,7 @@ class _Scale:
         self.learnt, self.reachable, self.kept = learnt, reachable, kept
         self.learnt_from: list[int] = []
         self.centres: list[Any] = []  # the held tool's centre each recarry was given
+        self.masses: list[float | None] = []  # the load each recarry was timed for
 
     def class_mass_kg(self, label: str) -> float | None:
         return MASS_KG.get(label)
@@ -91,9 +92,16 @@ class _Scale:
         return LoadChange((torques[1] - 20.0) / N_M_PER_KG, 0.02)
 
     def recarry(
-        self, label: str, role: str, q: Any, force_n: float, centre_tcp_m: Any = None
+        self,
+        label: str,
+        role: str,
+        q: Any,
+        force_n: float,
+        centre_tcp_m: Any = None,
+        mass_kg: float | None = None,
     ) -> tuple[Segment, ...]:
         self.centres.append(centre_tcp_m)
+        self.masses.append(mass_kg)
         if not self.reachable:
             return ()
         return (Segment(role, JointPath(((2.0,) * 6,), 0.5, f"carry:to-{label}")),)
@@ -243,6 +251,55 @@ def test_a_lift_with_a_rider_is_set_back_down_where_it_was_picked_not_carried(
     jaws = ctx.services.devices.gripper("finray")
     assert len(jaws.opened) == 1
     assert ctx.services.jobs.relabelled == []  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize(
+    ("label", "kg", "carried"),
+    [
+        ("wrench", 0.99, True),  # B82 27906: two wrenches, set down twice and left
+        ("hammer", 2.47, True),  # two hammers: a drill weighs 1.8 kg
+        ("pliers", 1.236, False),  # two pliers or one hammer: not sure, set down
+        ("screwdriver", 0.68, False),  # two screwdrivers or a pliers (0.62 kg)
+        ("wrench", 0.86, False),  # a wrench and a screwdriver: set down
+    ],
+)
+def test_a_lift_with_a_rider_of_its_own_class_carries_both_to_its_bin(
+    label: str, kg: float, carried: bool
+) -> None:
+    """Twice its label's weight, and no single tool's: a rider of its own class, which
+    goes into the same bin. Both are carried there, timed for the two (``recarry`` with
+    the weighed load), and the plan says what rides along for the release to expect; a
+    weight that one tool of another class has too, or a rider of another class, is set
+    back down as before."""
+    ctx = _ctx(label, kg, _Scale())
+    out = GraspLift().on_enter(ctx)
+    scale = ctx.services.load_check.model  # type: ignore[union-attr]
+    arm = ctx.services.devices.arm("picker")
+    if not carried:
+        assert out.event == Event.FAULT
+        assert arm.moves == ["lift:1", "set_down:7", "set_down_clear:7"]
+        return
+    assert out.event == Event.LIFTED
+    assert arm.moves == ["lift:1"]
+    plan = ctx.run.plan
+    assert plan is not None
+    assert plan.carry[0].path.label == f"carry:to-{label}"
+    assert scale.masses == [pytest.approx(kg)]  # type: ignore[attr-defined]
+    assert scale.centres == [(0.09, 0.0, 0.0)]  # type: ignore[attr-defined]
+    assert plan.meta["rider_kg"] == pytest.approx(kg - MASS_KG[label], abs=1e-3)
+    assert ctx.services.jobs.relabelled == []  # type: ignore[attr-defined]
+    assert ctx.run.job is not None
+    assert ctx.run.job.label == label
+
+
+def test_two_of_its_class_the_grip_cannot_carry_are_set_down() -> None:
+    """No carry times for the two (``recarry`` returns none: the grip holds them at no
+    acceleration): set back down as a rider."""
+    ctx = _ctx("wrench", 0.99, _Scale(reachable=False))
+    out = GraspLift().on_enter(ctx)
+    assert out.fault is not None
+    assert "set back down" in out.fault.detail
+    assert ctx.services.devices.arm("picker").moves == ["lift:1", "set_down:7", "set_down_clear:7"]
 
 
 class _BlockedArm(_Arm):

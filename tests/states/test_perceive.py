@@ -406,11 +406,35 @@ def test_a_release_heavier_than_its_tool_books_what_no_look_named(book: JobBook)
 
 def test_a_release_heavier_by_a_tool_booked_gone_books_nothing_more(book: JobBook) -> None:
     """The same weighing, but the second look finds b (a wrench) gone with a's pick: b's
-    weight explains the release, and only b's job (left with the pick) is failed."""
+    weight explains the release, and b, of the bin's class, went into its own bin: its
+    job is booked done, saying so, and nothing is failed."""
     c = tool("c", "pliers", 0.01, x_m=0.7)
     _weighed_pick(book, 1.0, (c,))
+    assert book.store.by_status(JobStatus.FAILED) == []
+    done = [j for j in book.store.by_status(JobStatus.DONE) if j.object_key == "b"]
+    assert [j.label for j in done] == ["wrench"]
+    assert "went into the wrench bin with the pick of job" in (done[0].last_fault or "")
+
+
+def test_a_release_heavier_by_a_tool_of_another_class_books_it_left_with_the_pick(
+    book: JobBook,
+) -> None:
+    """The first look sees a (a wrench), s (a screwdriver) and c; a's release weighed
+    0.85 kg over the wrench bin and s is gone: s's weight explains it, but a screwdriver
+    in the wrench bin is not delivered: its job fails, left with the pick."""
+    before = (
+        tool("a", "wrench", 0.05),
+        tool("s", "screwdriver", 0.02, x_m=0.6),
+        tool("c", "pliers", 0.01, x_m=0.7),
+    )
+    _look_after_release(
+        book,
+        before,
+        (tool("c", "pliers", 0.01, x_m=0.7),),
+        lambda job_id: UnnamedLoad("a", job_id, "wrench", 0.85, 0.5, (0.5, 0.0, 0.05)),
+    )
     failed = book.store.by_status(JobStatus.FAILED)
-    assert [(j.object_key, j.label) for j in failed] == [("b", "wrench")]
+    assert [(j.object_key, j.label) for j in failed] == [("s", "screwdriver")]
     assert (failed[0].last_fault or "").startswith(LEFT_WITH_PICK)
 
 
@@ -686,6 +710,49 @@ def test_a_tool_gone_when_the_release_weighed_more_is_booked_carried_along(
     assert (failed[0].last_fault or "").startswith(LEFT_WITH_PICK)
     assert second.run.target is not None
     assert second.run.target.key == "f2d0"
+
+
+@pytest.mark.parametrize(("weighed_kg", "delivered"), [(3.6, True), (1.8, False)])
+def test_a_tool_of_the_bins_class_gone_when_the_release_weighed_it_too_is_booked_delivered(
+    book: JobBook, weighed_kg: float, delivered: bool
+) -> None:
+    """A drill lay on a drill (its job waits); the cell picks the top one, and the other
+    rides along. The release weighed 3.6 kg over the drill bin: the two. The next look
+    sees no drill where the second lay: it went into its own bin with the pick, and its
+    job is booked done, saying so; nothing is left for a bin to hold with no job, and
+    nothing is booked failed (B82 27906: two wrenches lifted together were set down
+    twice and left on the bed). Where the release weighed one drill, the gone drill
+    left the bed some other way and is booked as before."""
+    top = tool("f1d0", "drill", 0.08, x_m=0.40)
+    under = tool("f1d1", "drill", 0.03, ("drill f1d0",), x_m=0.45)
+    pliers = tool("f1d2", "pliers", 0.01, x_m=0.80)
+    pliers2 = tool("f2d0", "pliers", 0.01, x_m=0.80)
+    job = book.create(under)
+    first = ctx(
+        book, _Perception((top, under, pliers), relief_base_m=_relief_at(top, under, pliers))
+    )
+    assert Perceive().on_enter(first).event == Event.TARGET_FOUND
+    assert first.run.job is not None
+    assert first.run.target is not None
+    assert first.run.target.key == "f1d0"
+    book.finish(first.run.job.id, JobStatus.DONE, 1.0, "top_com", "")
+    second = ctx(book, _Perception((pliers2,), relief_base_m=_relief_at(pliers2)))
+    second.run.last_seen, second.run.last_picked_key = first.run.last_seen, "f1d0"
+    second.run.last_relief_base_m = first.run.last_relief_base_m
+    if weighed_kg > 2.0:
+        second.run.unnamed_load = UnnamedLoad(
+            "f1d0", first.run.job.id, "drill", weighed_kg, 1.8, (0.40, 0.0, 0.08)
+        )
+    assert Perceive().on_enter(second).event == Event.TARGET_FOUND
+    rec = book.store.get(job.id)
+    if delivered:
+        assert rec.status is JobStatus.DONE
+        assert "went into the drill bin with the pick of job" in (rec.last_fault or "")
+        assert book.store.by_status(JobStatus.FAILED) == []
+    else:
+        assert rec.status is JobStatus.FAILED
+        assert (rec.last_fault or "").startswith(LEFT_WITH_PICK)
+    assert len(book.store.all()) == 3  # the two drills' and the pliers'
 
 
 def test_a_tool_gone_never_closes_the_job_of_another_class_beside_it(book: JobBook) -> None:

@@ -271,6 +271,42 @@ def test_a_release_that_weighs_as_another_class_puts_its_job_back() -> None:
     TransferRelease().wait_jaws(ctx)
 
 
+class _NearestScale(_Scale):
+    """Names the class nearest a weight, as the cell's ``LoadModel`` does."""
+
+    MASS_KG: ClassVar[dict[str, float]] = {"wrench": 0.5, "pliers": 0.62, "hammer": 1.25}
+
+    def label_by_mass(self, mass_kg: float) -> str:
+        return min(self.MASS_KG, key=lambda c: abs(self.MASS_KG[c] - mass_kg))
+
+
+@pytest.mark.parametrize("rider", [False, True])
+def test_a_release_of_two_of_its_class_is_not_taken_for_one_of_another(rider: bool) -> None:
+    """A wrench's job lets go of 1.0 kg over the wrench bin, which is a hammer's weight
+    within the release's tolerance. Where the lift weighed a wrench riding on it
+    (``meta["rider_kg"]``), both went in: the job is done, and what the rider weighs is
+    left for the next look to book (``Perceive``: the gone wrench, done). Where the lift
+    said nothing of a rider, 1.0 kg is a hammer by its weight: the job is put back."""
+    ctx = _weighed_ctx(1.0)
+    ctx.services.load_check = LoadCheck(_NearestScale())  # type: ignore[misc]
+    assert ctx.run.plan is not None
+    if rider:
+        ctx.run.plan = replace(ctx.run.plan, meta={**ctx.run.plan.meta, "rider_kg": 0.49})
+    assert TransferRelease().on_enter(ctx).event == Event.RELEASED
+    calls = ctx.services.jobs.calls  # type: ignore[attr-defined]
+    load = ctx.run.unnamed_load
+    assert load is not None
+    assert load.weighed_kg == pytest.approx(1.0)
+    if rider:
+        assert ("finish done", 7) in calls
+        assert not load.job_requeued
+        assert load.expected_kg == pytest.approx(0.5)
+    else:
+        assert ("requeue", 7) in calls
+        assert load.job_requeued
+    TransferRelease().wait_jaws(ctx)
+
+
 class _HeldScale(_Scale):
     """Weighs what the jaws hold against the empty arm (20 N m), names the class nearest
     it, and carries on to any bin (``LoadModel.load_held``, ``recarry``)."""
@@ -287,7 +323,13 @@ class _HeldScale(_Scale):
         return LoadChange((torques[1] - 20.0) / N_M_PER_KG, 0.0)
 
     def recarry(
-        self, label: str, role: str, q: Any, force_n: float, centre_tcp_m: Any = None
+        self,
+        label: str,
+        role: str,
+        q: Any,
+        force_n: float,
+        centre_tcp_m: Any = None,
+        mass_kg: float | None = None,
     ) -> tuple[Segment, ...]:
         return (Segment(role, JointPath(((2.0,) * 6,), 1.0, f"carry:to-{label}")),
                 Segment(role, JointPath(((2.1,) * 6,), 1.0, f"release:to-{label}")))  # fmt: skip
