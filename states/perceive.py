@@ -13,7 +13,7 @@ the run is done. Objects left that were given up end the run in ``Failed``, not
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -105,18 +105,26 @@ def _seen_again(
     return seen, taken
 
 
+def _nearest_pushed(
+    where_m: NDArray[np.float64], targets: Sequence[Target], accept: Callable[[Target], bool]
+) -> tuple[float, int] | None:
+    """Of ``targets`` that ``accept`` takes, the nearest within ``PUSHED_RADIUS_M`` (in xy)
+    of ``where_m``, as (its distance, its index); None where there is none."""
+    near = [
+        (d, i)
+        for i, t in enumerate(targets)
+        if (d := float(np.linalg.norm(t.p_base_m[:2] - where_m[:2]))) <= PUSHED_RADIUS_M
+        and accept(t)
+    ]
+    return min(near) if near else None
+
+
 def _pushed_to(seen_before: Target, fresh: list[Target]) -> Target | None:
     """Of the targets now that no tool of the last look is (``fresh``), the nearest of
     ``seen_before``'s class within ``PUSHED_RADIUS_M`` of where it lay: where the pick
     pushed it."""
-    near = [
-        (d, i)
-        for i, t in enumerate(fresh)
-        if t.label == seen_before.label
-        and (d := float(np.linalg.norm(t.p_base_m[:2] - seen_before.p_base_m[:2])))
-        <= PUSHED_RADIUS_M
-    ]
-    return fresh[min(near)[1]] if near else None
+    near = _nearest_pushed(seen_before.p_base_m, fresh, lambda t: t.label == seen_before.label)
+    return None if near is None else fresh[near[1]]
 
 
 def _pushed_as_another(
@@ -135,15 +143,15 @@ def _pushed_as_another(
     Its pending job, if it has one, follows it there as the class it is seen as now."""
     if last_relief_base_m is None:
         return None
-    near = [
-        (d, i)
-        for i, t in enumerate(fresh)
-        if t.label not in (seen_before.label, picked_label)
-        and (d := float(np.linalg.norm(t.p_base_m[:2] - seen_before.p_base_m[:2])))
-        <= PUSHED_RADIUS_M
-        and not _still_stands(t, last_relief_base_m)
-    ]
-    return fresh[min(near)[1]] if near else None
+    near = _nearest_pushed(
+        seen_before.p_base_m,
+        fresh,
+        lambda t: (
+            t.label not in (seen_before.label, picked_label)
+            and not _still_stands(t, last_relief_base_m)
+        ),
+    )
+    return None if near is None else fresh[near[1]]
 
 
 def _still_stands(seen_before: Target, relief_base_m: NDArray[np.float64] | None) -> bool:
@@ -457,17 +465,15 @@ class Perceive(State):
             if found or hint is None or not _set_down_with_rider(job):
                 out.append(job)
                 continue
-            where = np.asarray(hint, dtype=np.float64)[:2]
-            near = [
-                (d, i)
-                for i, t in enumerate(targets)
-                if t.label == job.label and id(t) not in claimed
-                and (d := float(np.linalg.norm(t.p_base_m[:2] - where))) <= PUSHED_RADIUS_M
-            ]  # fmt: skip
-            if not near:
+
+            def free_of_its_class(t: Target, label: str = job.label) -> bool:
+                return t.label == label and id(t) not in claimed
+
+            near = _nearest_pushed(np.asarray(hint, dtype=np.float64), targets, free_of_its_class)
+            if near is None:
                 out.append(job)
                 continue
-            moved_m, i = min(near)
+            moved_m, i = near
             claimed.add(id(targets[i]))
             self.log.info("set_down_tool_followed", job_id=job.id, now=_name(targets[i]),
                           moved_m=round(moved_m, 3))  # fmt: skip
