@@ -572,7 +572,7 @@ class Perceive(State):
             gone.append(t.label)
             mass = None if check is None else check.model.class_mass_kg(t.label)
             if (load is not None and check is not None and mass is not None
-                    and t.label == load.bin_label
+                    and not load.job_requeued and t.label == load.bin_label
                     and abs(extra_kg - mass) <= check.tolerance_for(mass)):  # fmt: skip
                 extra_kg -= mass
                 note = (f"went into the {load.bin_label} bin with the pick of job {load.job_id}:"
