@@ -688,9 +688,8 @@ class ToolPlanner:
         T = self._robot.fk(q) @ self._T_ft
         if T[2, 3] <= centre[2]:
             return False
-        T_next = None
+        T_next, dt = None, 1e-3
         if qd_rad_s is not None and len(qd_rad_s) == 6:
-            dt = 1e-3
             T_next = self._robot.fk(q + dt * np.asarray(qd_rad_s, dtype=np.float64)) @ self._T_ft
 
         def lands(p_tcp: Any) -> tuple[float, float]:
@@ -698,7 +697,7 @@ class ToolPlanner:
             local = np.array([*p_tcp, 1.0], dtype=np.float64)
             p = (T @ local)[:3]
             if T_next is not None:
-                v = ((T_next @ local)[:3] - p) / 1e-3
+                v = ((T_next @ local)[:3] - p) / dt
                 p = p + v * math.sqrt(2.0 * max(p[2] - centre[2], 0.0) / 9.81)
             return float(p[0] - centre[0]), float(p[1] - centre[1])
 
@@ -741,8 +740,10 @@ class ToolPlanner:
         of what the grip holds, gravity counted; infinite for a class with no mass.
         ``mass_kg``: the load held, where it is not the class's (a rider with it)."""
         params = self._grasp_cfg.classes.get(label)
-        m = params.mass_kg if params is not None and mass_kg is None else mass_kg
-        if params is None or m is None or m <= 0.0:
+        if params is None:
+            return math.inf
+        m = params.mass_kg if mass_kg is None else mass_kg
+        if m <= 0.0:
             return math.inf
         g = 9.81
         a_total = 4.0 * params.mu * force_n / m

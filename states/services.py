@@ -246,6 +246,12 @@ class CellPlan:
         ends = self.meta.get("ends_tcp_m") or ()
         return tuple((float(e[0]), float(e[1]), float(e[2])) for e in ends if len(e) == 3)
 
+    @property
+    def rider_kg(self) -> float:
+        """What rides along with the held tool, of its own class, as ``Grasp_Lift`` weighed
+        it (``meta["rider_kg"]``); 0 when nothing does."""
+        return float(self.meta.get("rider_kg") or 0.0)
+
 
 @dataclass(frozen=True)
 class WorkDone:

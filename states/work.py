@@ -367,7 +367,7 @@ class TransferRelease(State):
         check = ctx.services.load_check
         if (check is None or not check.redirect_over_bin or ctx.cell != "tools"
                 or not plan.carry or plan.grasp is None
-                or plan.meta.get("rider_kg")):  # two of its class: not one of another  # fmt: skip
+                or plan.rider_kg):  # two of its class: not one of another  # fmt: skip
             return None
         model = check.model
         expected = model.class_mass_kg(job.label)
@@ -477,14 +477,12 @@ class TransferRelease(State):
             return None
         # A rider of its class the lift weighed (``Grasp_Lift``) is expected in as well:
         # two wrenches weigh as a hammer within the release's tolerance, and are not one.
-        plan = ctx.run.plan
-        rider = float((plan.meta if plan is not None else {}).get("rider_kg") or 0.0)
-        tolerance = check.tolerance_for(expected + rider)
+        rider = ctx.run.plan.rider_kg if ctx.run.plan is not None else 0.0
         by_weight = check.model.label_by_mass(change.mass_kg)
         weight = check.model.class_mass_kg(by_weight)
         other = None
         if (by_weight != job.label and weight is not None
-                and abs(change.mass_kg - expected - rider) > tolerance
+                and abs(change.mass_kg - expected - rider) > check.tolerance_for(expected + rider)
                 and abs(change.mass_kg - weight) <= check.tolerance_for(weight)):  # fmt: skip
             # In a bin already (B57: a pliers and a wrench released as hammers weighed
             # 0.60, 0.49 kg): the book must say what went in, and the job's tool may lie
@@ -492,7 +490,7 @@ class TransferRelease(State):
             self.log.warning("release_weighed_as_another", job_id=job.id, label=job.label,
                              by_weight=by_weight, mass_kg=round(change.mass_kg, 3))  # fmt: skip
             other = _OtherClass(by_weight, change.mass_kg)
-        tolerance = check.tolerance_for(expected)  # what more than its own tool went in
+        tolerance = check.tolerance_for(expected)  # past this, more than its own tool went in
         if other is not None or change.mass_kg - expected > tolerance:
             target = ctx.run.target
             near = tuple(float(v) for v in target.p_base_m) if target is not None else (0.0,) * 3
