@@ -23,7 +23,7 @@ import structlog
 from numpy.typing import NDArray
 
 from common.errors import DriverError, PerceptionError
-from drivers.base import Camera, RGBDFrame
+from drivers.base import Camera, CameraIntrinsics, RGBDFrame
 from perception.localize import BedConfig, ToolLocalizerConfig
 from states.services import UNKNOWN_LABEL, Outline, Percept, Seen, Target
 from states.table import CellKind
@@ -66,10 +66,20 @@ class ToolPerceptionConfig:
     # 14 cm, not this elongated; a stone weighed as a wrench must never be booked one.
     unknown_min_length_m: float = 0.15
     unknown_min_elongation: float = 2.5
+    # The bed: the inside of its tray's walls ([layout.bed_tray] inner_xy_m: x_min, x_max,
+    # y_min, y_max, m) and the walls' height. What stands outside it, or within
+    # ``bed_edge_margin_m`` of a wall, is the tray: never a tool's mask, never an
+    # unrecognised object, but still a point the jaws and the arm must clear. The first
+    # look checks that the camera sees all of it (``perception.heap.bed_out_of_view``).
+    # None: all the view is bed (no tray).
+    bed_xy_m: tuple[float, float, float, float] | None = None
+    bed_wall_height_m: float = 0.0
+    bed_edge_margin_m: float = 0.012
 
     def localizer(self) -> ToolLocalizerConfig:
         """``perception.localize`` on this bed (no image-border check: the whole bed is in
-        view, and a tool at its edge is still picked)."""
+        view, which the first look checks where the bed's tray is known, and a tool at its
+        edge is still picked)."""
         bed = BedConfig(self.bed_z_m, self.min_height_m, self.min_points, self.max_points_kept)
         return ToolLocalizerConfig(border_px=0, bed=bed)
 
@@ -83,12 +93,15 @@ def box_height_mask(
     max_height_m: float = math.inf,
     close_px: int = 5,
     min_px: int = 40,
+    bed_xy_m: tuple[float, float, float, float] | None = None,
+    bed_edge_margin_m: float = 0.0,
 ) -> NDArray[np.bool_] | None:
     """The object's mask inside a detector's box, from the measured depth: the pixels that
     stand between ``min_height_m`` and ``max_height_m`` above the bed (the arm reaching
-    into the box stands higher), closed over depth holes and small
-    gaps, the largest connected part kept (a stone or a neighbour's corner in the box
-    drops out). ``None`` when less than ``min_px`` pixels stand up.
+    into the box stands higher) and, with ``bed_xy_m``, lie inside the bed's tray by
+    ``bed_edge_margin_m`` (a wall in the box is not the tool), closed over depth holes and
+    small gaps, the largest connected part kept (a stone or a neighbour's corner in the
+    box drops out). ``None`` when less than ``min_px`` pixels stand up.
 
     A box alone makes a rectangle whose width across the tool is the box's, which the
     grasp planner would take for the tool's; the relief gives the tool's own outline.
@@ -96,6 +109,7 @@ def box_height_mask(
     import cv2
 
     from perception.geometry import pixels_to_camera, transform_points
+    from perception.heap import on_bed_mask
 
     h, w = frame.depth_m.shape[:2]
     x1, y1, x2, y2 = box_xyxy_px
@@ -108,9 +122,12 @@ def box_height_mask(
     up = np.zeros(d.shape, dtype=np.uint8)
     if vv.size:
         uv = np.column_stack([uu + u0, vv + v0]).astype(np.float64)
-        z_base = transform_points(T_base_cam, pixels_to_camera(uv, d[vv, uu], frame.intrinsics))
-        h_m = z_base[:, 2] - bed_z_m
-        up[vv, uu] = (h_m > min_height_m) & (h_m < max_height_m)
+        p_base = transform_points(T_base_cam, pixels_to_camera(uv, d[vv, uu], frame.intrinsics))
+        h_m = p_base[:, 2] - bed_z_m
+        stands = (h_m > min_height_m) & (h_m < max_height_m)
+        if bed_xy_m is not None:
+            stands &= on_bed_mask(p_base[None, :, :], bed_xy_m, bed_edge_margin_m)[0]
+        up[vv, uu] = stands
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px, close_px))
     closed = cv2.morphologyEx(up, cv2.MORPH_CLOSE, k)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(closed, connectivity=8)
@@ -190,9 +207,37 @@ class CellPerception:
         if log_depth_frames < 1:
             raise PerceptionError(f"log_depth_frames must be >= 1, got {log_depth_frames}")
         self._log_depth_frames = log_depth_frames
+        self._bed_unseen: tuple[tuple[float, float, float], ...] | None = None  # first look
+
+    def check_bed_in_view(self, intrinsics: CameraIntrinsics) -> None:
+        """``PerceptionError`` naming the bed's edge points the camera does not see (the
+        tray of ``ToolPerceptionConfig.bed_xy_m``, its walls' tops included): where part
+        of the bed is out of view an empty view is not an empty bed. Nothing to check
+        without a bed extent."""
+        cfg = self._cfg
+        if cfg.bed_xy_m is None:
+            return
+        if self._bed_unseen is None:
+            from perception.heap import bed_out_of_view
+
+            self._bed_unseen = bed_out_of_view(
+                cfg.bed_xy_m, cfg.bed_wall_height_m, intrinsics, self._T_base_cam, cfg.bed_z_m
+            )
+        if self._bed_unseen:
+            x0, x1, y0, y1 = cfg.bed_xy_m
+            shown = ", ".join(f"({x:.3f}, {y:.3f}, {z:.3f})" for x, y, z in self._bed_unseen[:4])
+            raise PerceptionError(
+                f"the bed (tray inside x {x0:.3f}..{x1:.3f} m, y {y0:.3f}..{y1:.3f} m, walls "
+                f"{cfg.bed_wall_height_m * 1e3:.0f} mm) is not all in the camera's view: "
+                f"{len(self._bed_unseen)} of its edge points are not seen, e.g. {shown} m; "
+                "an empty view would not prove an empty bed. Aim the camera at all of it "
+                "or set [layout.bed_tray] inner_xy_m to what it sees."
+            )
 
     def perceive(self, cell: CellKind, timeout_s: float) -> Percept:
-        """One frame, masks, localisation; ``quality_ok`` False when nothing has depth."""
+        """One frame, masks, localisation; ``quality_ok`` False when nothing has depth.
+        The tool cell's first look checks that the bed is all in view
+        (``check_bed_in_view``)."""
         frame = self._camera.capture(timeout_s)
         if cell == "logs":
             if self._log_localiser is None:
@@ -205,6 +250,7 @@ class CellPerception:
             # registration fits the segmenter's mask): the keys hold across frames.
             return Percept(tuple(targets), bool(targets) or not poor, n, self.source, poor,
                            keys_stable=True)  # fmt: skip
+        self.check_bed_in_view(frame.intrinsics)
         frames = 1
         depths = [frame.depth_m]
         while True:
@@ -247,7 +293,10 @@ class CellPerception:
         from perception.heap import HeapConfig, HeapView
 
         cfg = self._cfg
-        heap_cfg = HeapConfig(cfg.bed_z_m, cfg.min_height_m, cfg.max_height_m)
+        heap_cfg = HeapConfig(
+            cfg.bed_z_m, cfg.min_height_m, cfg.max_height_m,
+            bed_xy_m=cfg.bed_xy_m, bed_edge_margin_m=cfg.bed_edge_margin_m,
+        )  # fmt: skip
         names = [f"{label} {key}" for key, label, _, _, _ in masks]
         heap = HeapView.of(frame, self._T_base_cam, [m for _, _, _, m, _ in masks], heap_cfg)
         under = heap.lies_on()
@@ -333,6 +382,7 @@ class CellPerception:
                 mask = box_height_mask(
                     frame, d.box_xyxy_px, self._T_base_cam, self._cfg.bed_z_m,
                     self._cfg.min_height_m, self._cfg.max_height_m,
+                    bed_xy_m=self._cfg.bed_xy_m, bed_edge_margin_m=self._cfg.bed_edge_margin_m,
                 )  # fmt: skip
             if mask is None:
                 log.info("detection_without_relief", label=d.class_name, box=d.box_xyxy_px)

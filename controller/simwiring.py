@@ -52,6 +52,7 @@ from controller.wiring import (
     quiet,
     raw_section,
     robots_table,
+    tool_perception_config,
     tool_planner_config,
     tool_services,
 )
@@ -269,8 +270,8 @@ def build_emulated_services(
         planner = ToolPlanner(pcfg, run_dir / EMPTY_ARM_FILE)
         detector = load_detector(cfg, run_dir) if source == "model" else None
         perception = CellPerception(
-            camera, T_base_cam, source, TOOL_CLASSES,
-            ToolPerceptionConfig(min_score=cfg.perception.min_score), detector,
+            camera, T_base_cam, source, TOOL_CLASSES, _sim_tool_perception(cfg, layout),
+            detector,
         )  # fmt: skip
         services = tool_services(cfg, devices, perception, planner, max_jobs)
     except Exception:
@@ -300,6 +301,16 @@ def sim_tool_layout(cfg: CellConfig) -> ToolCellLayout:
     """``[layout]`` of a tool cell as ``ToolCellLayout``."""
     data, file = raw_section(cfg, "layout")
     return load_dataclass(ToolCellLayout, dict(data), file, "layout")
+
+
+def _sim_tool_perception(cfg: CellConfig, layout: ToolCellLayout) -> ToolPerceptionConfig:
+    """``tool_perception_config`` with the bed of the tray the simulated world builds (the
+    layout's default tray where ``[layout]`` names none)."""
+    pcfg = tool_perception_config(cfg)
+    tray = layout.bed_tray
+    if tray is None:
+        return replace(pcfg, bed_xy_m=None, bed_wall_height_m=0.0)
+    return replace(pcfg, bed_xy_m=tray.inner_xy_m, bed_wall_height_m=tray.wall_height_m)
 
 
 def sim_log_layout(cfg: CellConfig) -> LogCellLayout:

@@ -41,7 +41,7 @@ from controller.config import CellConfig
 from states.services import LoadCheck, RecoveryPolicy, Services
 
 if TYPE_CHECKING:
-    from cells.perception import CellPerception
+    from cells.perception import CellPerception, ToolPerceptionConfig
     from cells.tool_planner import ToolPlanner, ToolPlannerConfig
     from perception.infer import Detector
 
@@ -210,6 +210,39 @@ def _bin_tops(cfg: CellConfig) -> dict[str, tuple[float, float, float]]:
             ) from None
         out[name] = (x, y, z + height)
     return out
+
+
+def bed_tray(cfg: CellConfig) -> tuple[tuple[float, float, float, float], float] | None:
+    """``[layout.bed_tray]``: the inside of the bed's tray walls (x_min, x_max, y_min,
+    y_max, m) and their height (m); None when the cell has no tray table."""
+    data, file = raw_section(cfg, "layout")
+    tray = data.get("bed_tray")
+    if tray is None:
+        return None
+    try:
+        x0, x1, y0, y1 = (float(v) for v in tray["inner_xy_m"])
+        height = float(tray.get("wall_height_m", 0.04))
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise ConfigError(file, "layout.bed_tray",
+                          "inner_xy_m = [x_min, x_max, y_min, y_max] and wall_height_m (m)"
+                          ) from None  # fmt: skip
+    if not (x1 > x0 and y1 > y0) or height < 0.0:
+        raise ConfigError(file, "layout.bed_tray.inner_xy_m",
+                          "x_min < x_max, y_min < y_max and wall_height_m >= 0")  # fmt: skip
+    return (x0, x1, y0, y1), height
+
+
+def tool_perception_config(cfg: CellConfig) -> ToolPerceptionConfig:
+    """The tool cell's perception config: ``[perception].min_score`` and the bed's extent
+    from ``[layout.bed_tray]``."""
+    from cells.perception import ToolPerceptionConfig
+
+    tray = bed_tray(cfg)
+    if tray is None:
+        return ToolPerceptionConfig(min_score=cfg.perception.min_score)
+    return ToolPerceptionConfig(
+        min_score=cfg.perception.min_score, bed_xy_m=tray[0], bed_wall_height_m=tray[1]
+    )
 
 
 def bin_openings(cfg: CellConfig) -> dict[str, tuple[float, float, float]]:
@@ -385,7 +418,7 @@ def build_real_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) ->
     """
     # The perception and planning stacks (OpenCV, trimesh, torch) load here, not when the
     # process starts: `cellctl status` and a fakes run stay quick to start.
-    from cells.perception import CellPerception, ToolPerceptionConfig
+    from cells.perception import CellPerception
     from cells.tool_planner import EMPTY_ARM_FILE, ToolPlanner
     from planning.tool_grasp import TOOL_CLASSES
 
@@ -402,8 +435,8 @@ def build_real_services(cfg: CellConfig, run_dir: Path, max_jobs: int | None) ->
     pcfg = tool_planner_config(cfg, entries, _bin_tops(cfg))
     devices = CellDevices(entries, robots_table(cfg))
     perception = CellPerception(
-        devices.camera(), T_base_cam, "model", TOOL_CLASSES,
-        ToolPerceptionConfig(min_score=cfg.perception.min_score), detector,
+        devices.camera(), T_base_cam, "model", TOOL_CLASSES, tool_perception_config(cfg),
+        detector,
     )  # fmt: skip
     planner = ToolPlanner(pcfg, run_dir / EMPTY_ARM_FILE)
     services = tool_services(cfg, devices, perception, planner, max_jobs)

@@ -15,6 +15,11 @@ Everything here comes from the instance masks and the *measured* depth, seen thr
 - ``unrecognised_regions``: parts of the relief no mask explains and that are the size
   of a tool (longer and wider than the stones, bolts and twigs of a ballast bed);
 - ``relief_points``: all of the relief, thinned: where something stands on the bed now.
+
+With the bed's extent (``HeapConfig.bed_xy_m``, the inside of its tray's walls) the walls
+stay in the relief (the jaws and the arm must clear them like any other point), but only
+what lies on the bed can be an unrecognised object; ``bed_out_of_view`` says which parts
+of that bed a camera cannot see.
 """
 
 from __future__ import annotations
@@ -26,8 +31,8 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.base import RGBDFrame
-from perception.geometry import pixels_to_base
+from drivers.base import CameraIntrinsics, RGBDFrame
+from perception.geometry import pixels_to_base, project_base_points
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -64,6 +69,11 @@ class HeapConfig:
     region_edge_min_top_m: float = 0.03
     region_min_px: int = 150
     region_mask_margin_px: int = 4  # masks grown by this before what is left over counts
+    # The bed: the inside of its tray's walls (x_min, x_max, y_min, y_max in the base
+    # frame, m); None: all the view is bed. Relief within ``bed_edge_margin_m`` of a wall
+    # or outside is the tray's (a wall's face reads a few mm either side of it).
+    bed_xy_m: tuple[float, float, float, float] | None = None
+    bed_edge_margin_m: float = 0.012
 
 
 @dataclass(frozen=True)
@@ -105,6 +115,7 @@ class HeapView:
     relief: BoolArray  # (h, w)
     owner: NDArray[np.int32]  # (h, w) index of the mask holding the pixel, -1 none
     masks: tuple[BoolArray, ...]
+    on_bed: BoolArray  # (h, w) the pixel's point lies on the bed (inside its tray)
 
     @classmethod
     def of(
@@ -139,7 +150,8 @@ class HeapView:
         for r in range(1, cfg.fringe_px + 1):
             for i, m in enumerate(kept):
                 owner[_grow(m, r) & relief & (owner < 0)] = i
-        return cls(cfg, pts, height, relief, owner, tuple(kept))
+        on_bed = on_bed_mask(pts, cfg.bed_xy_m, cfg.bed_edge_margin_m)
+        return cls(cfg, pts, height, relief, owner, tuple(kept), on_bed)
 
     def lies_on(self) -> tuple[frozenset[int], ...]:
         """For each mask, the masks that lie on it (their seam with it stands higher)."""
@@ -214,15 +226,16 @@ class HeapView:
         return pts
 
     def unrecognised_regions(self, extra_masks: Sequence[BoolArray] = ()) -> tuple[Region, ...]:
-        """Tool-sized parts of the relief outside every mask (and ``extra_masks``: objects
-        known not to be work, a rendered stone), largest first."""
+        """Tool-sized parts of the relief on the bed outside every mask (and
+        ``extra_masks``: objects known not to be work, a rendered stone), largest first.
+        The tray's walls are not on the bed."""
         import cv2
 
         cfg = self.config
         known = np.zeros(self.relief.shape, dtype=bool)
         for m in (*self.masks, *extra_masks):
             known |= np.asarray(m, dtype=bool)
-        left = self.relief & ~_grow(known, cfg.region_mask_margin_px)
+        left = self.relief & self.on_bed & ~_grow(known, cfg.region_mask_margin_px)
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
         left_u8 = cv2.morphologyEx(left.astype(np.uint8), cv2.MORPH_OPEN, k)
         n, lab, stats, _ = cv2.connectedComponentsWithStats(left_u8, connectivity=8)
@@ -250,6 +263,57 @@ class HeapView:
             mask.setflags(write=False)
             out.append((area, Region(centre, float(length), float(width), top, box, mask)))
         return tuple(r for _, r in sorted(out, key=lambda t: -t[0]))
+
+
+def on_bed_mask(
+    points_base_m: FloatArray,
+    bed_xy_m: tuple[float, float, float, float] | None,
+    margin_m: float,
+) -> BoolArray:
+    """(h, w) pixels whose base-frame point (``points_base_m``, (h, w, 3), NaN where no
+    depth) lies inside ``bed_xy_m`` by ``margin_m``; all True with no bed extent."""
+    if bed_xy_m is None:
+        return np.ones(points_base_m.shape[:2], dtype=bool)
+    x0, x1, y0, y1 = bed_xy_m
+    x, y = points_base_m[..., 0], points_base_m[..., 1]
+    with np.errstate(invalid="ignore"):
+        inside = (
+            (x > x0 + margin_m) & (x < x1 - margin_m) & (y > y0 + margin_m) & (y < y1 - margin_m)
+        )
+    return np.asarray(inside, dtype=bool)
+
+
+def bed_out_of_view(
+    bed_xy_m: tuple[float, float, float, float],
+    top_m: float,
+    intrinsics: CameraIntrinsics,
+    T_base_cam: FloatArray,
+    bed_z_m: float = 0.0,
+    margin_px: int = 2,
+) -> tuple[tuple[float, float, float], ...]:
+    """The points of the bed's edge, on the bed and ``top_m`` over it (its tray walls'
+    inner top edge), that the camera does not see: outside the image by ``margin_px`` or
+    behind it. Empty when the whole bed is in view, so that an empty view is an empty bed.
+    Each edge is sampled every 2 cm or so; the points are base-frame (m)."""
+    x0, x1, y0, y1 = bed_xy_m
+    nx, ny = max(int((x1 - x0) / 0.02), 1) + 1, max(int((y1 - y0) / 0.02), 1) + 1
+    xs, ys = np.linspace(x0, x1, nx), np.linspace(y0, y1, ny)
+    edge = np.concatenate([
+        np.column_stack([xs, np.full(nx, y0)]), np.column_stack([xs, np.full(nx, y1)]),
+        np.column_stack([np.full(ny, x0), ys]), np.column_stack([np.full(ny, x1), ys]),
+    ])  # fmt: skip
+    pts = np.concatenate([np.column_stack([edge, np.full(len(edge), bed_z_m + z)])
+                          for z in (0.0, top_m)])  # fmt: skip
+    T_cam_base = np.linalg.inv(np.asarray(T_base_cam, dtype=np.float64))
+    in_front = (pts @ T_cam_base[:3, :3].T + T_cam_base[:3, 3])[:, 2] > 0.0
+    uv = project_base_points(pts, intrinsics, T_base_cam)
+    w, h = intrinsics.width_px, intrinsics.height_px
+    seen = (
+        in_front
+        & (uv[:, 0] >= margin_px) & (uv[:, 0] <= w - 1 - margin_px)
+        & (uv[:, 1] >= margin_px) & (uv[:, 1] <= h - 1 - margin_px)
+    )  # fmt: skip
+    return tuple((float(p[0]), float(p[1]), float(p[2])) for p in pts[~seen])
 
 
 def _relief(height_m: FloatArray, cfg: HeapConfig) -> BoolArray:

@@ -321,6 +321,9 @@ class _Host:
             if cfg.cell == "tools"
             else replace(scfg, logs=(n, n))
         )
+        tray = getattr(layout, "bed_tray", None)
+        if tray is not None:  # the scene keeps inside the world's tray
+            scfg = replace(scfg, tray_inner_xy_m=tray.inner_xy_m)
         spec = generate_scene(cfg.cell, cfg.scenario, cfg.seed, scfg)
         for draw in range(1, SCENE_DRAWS_MAX + 1):
             with self.world.lock:

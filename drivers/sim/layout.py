@@ -104,6 +104,47 @@ class BinSpec:
         return (x, y, z + self.size_m[2] + 0.10)
 
 
+@dataclass(frozen=True)
+class BedTray:
+    """The ballast bed's tray: four low walls round the part of the bed the cell works,
+    sized so the fixed camera sees all of it (walls included). A tool the arm pushes stops
+    at a wall where the camera sees it; without the walls the bed ran on past the view
+    (x 0.80 to 1.0 m) and a tool pushed there lay where no look could find it (B80 27509,
+    B82 27902: runs that ended in ``Done`` with tools on the bed).
+
+    ``inner_xy_m`` is the inside of the walls in the base frame: x_min, x_max, y_min,
+    y_max (m); the walls stand on the bed's top (z = 0).
+    """
+
+    inner_xy_m: tuple[float, float, float, float] = (0.17, 0.77, -0.42, 0.42)
+    wall_height_m: float = 0.04
+    wall_thickness_m: float = 0.02
+    rgba: tuple[float, float, float, float] = (0.36, 0.36, 0.38, 1.0)
+    friction: float = 0.6
+
+    def __post_init__(self) -> None:
+        x0, x1, y0, y1 = self.inner_xy_m
+        if not (x1 > x0 and y1 > y0):
+            raise ValueError(f"inner_xy_m {self.inner_xy_m}: x_min < x_max and y_min < y_max")
+        if self.wall_height_m <= 0.0 or self.wall_thickness_m <= 0.0:
+            raise ValueError("wall_height_m and wall_thickness_m must be > 0")
+
+    def walls(self) -> tuple[BoxSpec, ...]:
+        """The four walls as furniture boxes (the x walls run the full outer width)."""
+        x0, x1, y0, y1 = self.inner_xy_m
+        t, h = self.wall_thickness_m, self.wall_height_m
+        outer_w = y1 - y0 + 2 * t
+        cy, cx = (y0 + y1) / 2, (x0 + x1) / 2
+        z = h / 2
+        rgba, mu = self.rgba, self.friction
+        return (
+            BoxSpec("tray_near", (t, outer_w, h), Pose((x0 - t / 2, cy, z)), rgba, mu),
+            BoxSpec("tray_far", (t, outer_w, h), Pose((x1 + t / 2, cy, z)), rgba, mu),
+            BoxSpec("tray_right", (x1 - x0, t, h), Pose((cx, y0 - t / 2, z)), rgba, mu),
+            BoxSpec("tray_left", (x1 - x0, t, h), Pose((cx, y1 + t / 2, z)), rgba, mu),
+        )
+
+
 def look_at(eye_m: Vec3, target_m: Vec3, up: Vec3 = (0.0, 0.0, 1.0)) -> NDArray[np.float64]:
     """``T_base_cam`` (OpenCV axes) of a camera at ``eye_m`` looking at ``target_m``.
 
@@ -170,10 +211,13 @@ class ToolCellLayout:
     robot_base: Pose = Pose()
     table: BoxSpec = BoxSpec("table", (0.4, 0.4, 0.75), Pose((0.0, 0.0, -0.375)),
                              (0.40, 0.32, 0.22, 1.0))  # fmt: skip
-    # Top at z = 0 (the scene generator's ground), x 0.2..1.0 beside the table.
+    # Top at z = 0 (the scene generator's ground), x 0.2..1.0 beside the table; the cell
+    # works the part inside ``bed_tray``'s walls, which the camera sees.
     ballast_bed: BoxSpec = BoxSpec("ballast_bed", (0.8, 1.0, 0.75), Pose((0.6, 0.0, -0.375)),
                                    (0.42, 0.41, 0.39, 1.0), friction=1.0)  # fmt: skip
     floor_z_m: float = -0.75
+    # The tray on the bed (``BedTray``); None: an open bed, as before the tray.
+    bed_tray: BedTray | None = BedTray()
     bins: tuple[BinSpec, ...] = field(default_factory=_default_bins)
     camera: CameraMount = CameraMount(
         eye_m=_tilted_eye((0.45, 0.0, 0.0), 0.85, math.radians(14.0)), target_m=(0.45, 0.0, 0.0)

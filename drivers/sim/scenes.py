@@ -111,6 +111,11 @@ class SceneConfig:
     cluster_radius_m: float = 0.10  # scenario B: spread of the drop points
     settle_steps: int = 480  # most physics steps (1/240 s) to let drops come to rest
     ground_friction: float = 1.4  # pybullet multiplies it with the object's μ
+    # The inside of the bed's tray walls (x_min, x_max, y_min, y_max, m) where the world
+    # has them (``layout.BedTray``; the sim host sets it from its layout): stones are
+    # dropped inside, scenario A's footprints keep inside, a tool resting outside is off
+    # the bed. None: no walls (the datasets' renders).
+    tray_inner_xy_m: tuple[float, float, float, float] | None = None
 
 
 def default_config(cell: str) -> SceneConfig:
@@ -243,6 +248,20 @@ def footprint_gap_m(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
     return best
 
 
+# Scenario A's footprints and the stones keep this far inside the tray's walls.
+TRAY_CLEARANCE_M = 0.01
+
+
+def _inside_tray(cfg: SceneConfig, pts_xy: NDArray[np.float64], margin_m: float) -> bool:
+    """Whether every xy point lies inside the tray's walls by ``margin_m`` (True: no tray)."""
+    if cfg.tray_inner_xy_m is None:
+        return True
+    x0, x1, y0, y1 = cfg.tray_inner_xy_m
+    x, y = pts_xy[:, 0], pts_xy[:, 1]
+    return bool(np.all((x >= x0 + margin_m) & (x <= x1 - margin_m)
+                       & (y >= y0 + margin_m) & (y <= y1 - margin_m)))  # fmt: skip
+
+
 def _place_tools_a(
     rng: np.random.Generator, cfg: SceneConfig, tools: list[GeneratedTool]
 ) -> list[tuple[int, NDArray[np.float64]]]:
@@ -258,6 +277,7 @@ def _place_tools_a(
             T = T_from_xyz_rpy((x, y, cfg.ground_z_m + 0.002), (0.0, 0.0, yaw))
             fp = footprint_corners(tool, T)
             inside = bool(np.all(np.abs(fp - (cx, cy)) <= (sx / 2 + 0.05, sy / 2 + 0.05)))
+            inside = inside and _inside_tray(cfg, fp, TRAY_CLEARANCE_M)
             if inside and all(footprint_gap_m(fp, q) > cfg.separation_m for q in placed):
                 placed.append(fp)
                 poses.append((i, T))
@@ -300,6 +320,11 @@ def _stones(
         size = float(rng.uniform(0.03, 0.07))
         x = cx + rng.uniform(-sx / 2 - 0.08, sx / 2 + 0.08)
         y = cy + rng.uniform(-sy / 2 - 0.08, sy / 2 + 0.08)
+        if cfg.tray_inner_xy_m is not None:  # inside the walls (the same draws)
+            x0, x1, y0, y1 = cfg.tray_inner_xy_m
+            keep = size / 2 + TRAY_CLEARANCE_M
+            x = float(np.clip(x, x0 + keep, x1 - keep))
+            y = float(np.clip(y, y0 + keep, y1 - keep))
         T = T_from_xyz_rpy((x, y, cfg.ground_z_m + size * 0.6), rng.uniform(-np.pi, np.pi, 3))
         out.append(
             SceneObject(
@@ -830,7 +855,9 @@ def tools_off_bed(
     drop area grown by ``BED_MARGIN_M``, or under the ground (off its edge). A heap's
     drop can throw a tool onto the robot's table or out of the camera's view (B47 scene
     18301: a screwdriver at x 0.06 m, beside the arm's base), where a real cell's bed
-    tray would have kept it; such a scene is not a scene of tools on the bed."""
+    tray would have kept it; such a scene is not a scene of tools on the bed. With a tray
+    (``SceneConfig.tray_inner_xy_m``), a centre outside its walls is off too (a tool that
+    came to rest on a wall's top)."""
     cx, cy = cfg.workspace_centre_m
     hx = cfg.workspace_size_m[0] / 2 + BED_MARGIN_M
     hy = cfg.workspace_size_m[1] / 2 + BED_MARGIN_M
@@ -840,7 +867,12 @@ def tools_off_bed(
         if o.kind is not ObjectKind.TOOL or T is None:
             continue
         x, y, z = (float(v) for v in np.asarray(T)[:3, 3])
-        if abs(x - cx) > hx or abs(y - cy) > hy or z < cfg.ground_z_m - 0.05:
+        if (
+            abs(x - cx) > hx
+            or abs(y - cy) > hy
+            or z < cfg.ground_z_m - 0.05
+            or not _inside_tray(cfg, np.array([[x, y]]), 0.0)
+        ):
             off.append(o.instance_id)
     return tuple(off)
 

@@ -172,6 +172,8 @@ def cell_urdf(layout: ToolCellLayout | LogCellLayout, out: Path) -> tuple[str, l
                     (0.3, 0.3, 0.3, 1.0))  # fmt: skip
     if isinstance(layout, ToolCellLayout):
         boxes = [floor, layout.table, layout.ballast_bed]
+        if layout.bed_tray is not None:
+            boxes += layout.bed_tray.walls()
         bases = {"aubo_i5_base": layout.robot_base}
     else:
         boxes = [floor, layout.infeed, layout.milling_station, layout.outfeed]

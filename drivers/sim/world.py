@@ -307,6 +307,8 @@ class SimWorld:
         lay = self.layout
         if isinstance(lay, ToolCellLayout):
             boxes = [lay.table, lay.ballast_bed]
+            if lay.bed_tray is not None:
+                boxes += lay.bed_tray.walls()
         else:
             boxes = [lay.infeed, lay.milling_station, lay.outfeed]
         floor = BoxSpec("floor", (12.0, 12.0, 0.1), Pose((0.0, 0.0, lay.floor_z_m - 0.05)),
@@ -318,8 +320,9 @@ class SimWorld:
                 self._furniture[f"bin_{b.class_name}"] = self._bin(b)
 
     def furniture_body(self, name: str) -> int:
-        """Body id of a piece of furniture (``floor``, ``table``, ``ballast_bed``,
-        ``bin_<class>``, ``infeed``, ``milling_station``, ``outfeed``), e.g. to texture it."""
+        """Body id of a piece of furniture (``floor``, ``table``, ``ballast_bed``, the
+        tray's ``tray_near``, ``tray_far``, ``tray_left``, ``tray_right``, ``bin_<class>``,
+        ``infeed``, ``milling_station``, ``outfeed``), e.g. to texture it."""
         with self.lock:
             try:
                 return self._furniture[name]

@@ -1108,3 +1108,80 @@ def test_a_carry_redirected_to_another_bin_puts_the_tools_centre_over_it(
     bin_xy = np.array([-0.56, -0.33])
     assert tool_xy == pytest.approx(bin_xy, abs=0.005)
     assert float(np.linalg.norm(T[:2, 3] - bin_xy)) == pytest.approx(off_middle_m, abs=0.005)
+
+
+class _TrayCamera(_BedCamera):
+    """The bar of ``_BedCamera`` with its end against a tray's wall, 40 mm high (pixels
+    120-135, x 0.70-0.78 m)."""
+
+    def capture(self, timeout_s: float) -> Any:
+        frame = super().capture(timeout_s)
+        frame.depth_m[:, 120:136] = 0.76
+        return frame
+
+
+def test_a_wall_of_the_bed_tray_in_a_detectors_box_is_not_the_tools() -> None:
+    """A box over a bar that touches the tray's wall: with the bed's extent the tool's
+    relief mask stops at the wall (the bar's 0.41 m), without it the wall's points join it
+    and the tool reads 8 cm longer; nor is the wall an unrecognised object, though its
+    points are still an obstacle of the bar."""
+    from cells.perception import CellPerception
+
+    class _Det:
+        def detect(self, rgb: np.ndarray) -> list[Any]:
+            from perception.infer import Detection2D
+
+            return [Detection2D(3, "screwdriver", 0.9, (38.0, 53.0, 142.0, 67.0))]
+
+    T_base_cam = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_base_cam[:3, 3] = (0.5, 0.0, 0.8)
+    bed = ToolPerceptionConfig(min_score=0.3, min_points=20, bed_xy_m=(0.15, 0.70, -0.28, 0.28),
+                               bed_wall_height_m=0.04)  # fmt: skip
+    open_bed = replace(bed, bed_xy_m=None)
+    lengths = {}
+    for name, cfg in (("tray", bed), ("open", open_bed)):
+        p = CellPerception(_TrayCamera(), T_base_cam, "model", ("screwdriver",), cfg, _Det())
+        got = p.perceive("tools", 5.0)
+        assert len(got.targets) == 1
+        lengths[name] = float(got.targets[0].extent_m[0])
+        if name == "tray":
+            assert got.unrecognised == ()
+            obs = got.targets[0].seen.obstacles_base_m
+            assert obs is not None
+            assert float(np.max(np.asarray(obs)[:, 0])) > 0.72
+    assert lengths["tray"] == pytest.approx(0.40, abs=0.02)
+    assert lengths["open"] > lengths["tray"] + 0.05
+
+
+def test_a_bed_the_camera_does_not_all_see_is_an_error_at_the_first_look() -> None:
+    """A tray that runs past the view's far edge (x 0.93 m at the bed) is refused with the
+    points it cannot see and what to do, before any target; the shipped tool cell's tray
+    is all in its calibrated camera's view, walls included."""
+    from cells.perception import CellPerception
+    from controller.wiring import T_base_cam_from, bed_tray
+    from perception.heap import bed_out_of_view
+
+    T_base_cam = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_base_cam[:3, 3] = (0.5, 0.0, 0.8)
+    cfg = ToolPerceptionConfig(min_score=0.3, min_points=20, bed_xy_m=(0.15, 1.0, -0.28, 0.28),
+                               bed_wall_height_m=0.04)  # fmt: skip
+    p = CellPerception(_BedCamera(), T_base_cam, "model", ("screwdriver",), cfg, _ShyDetector(1))
+    for _ in range(2):  # and again at the next look: the bed has not moved into view
+        with pytest.raises(PerceptionError, match=r"not all in the camera's view.*\(0\.9"):
+            p.perceive("tools", 5.0)
+    in_view = replace(cfg, bed_xy_m=(0.15, 0.8, -0.28, 0.28))
+    ok = CellPerception(_BedCamera(), T_base_cam, "model", ("screwdriver",), in_view,
+                        _ShyDetector(1))  # fmt: skip
+    assert len(ok.perceive("tools", 5.0).targets) == 1
+
+    from controller.wiring import raw_section
+    from drivers.base import CameraIntrinsics
+
+    shipped = load_config(Path(__file__).resolve().parents[2] / "config/tool_sorting.toml")
+    tray = bed_tray(shipped)
+    assert tray is not None
+    data, _ = raw_section(shipped, "calibration")
+    c = data.get("calibration", data)
+    K = CameraIntrinsics(int(c["width_px"]), int(c["height_px"]), float(c["fx_px"]),
+                         float(c["fy_px"]), float(c["cx_px"]), float(c["cy_px"]))  # fmt: skip
+    assert bed_out_of_view(tray[0], tray[1], K, T_base_cam_from(shipped)) == ()

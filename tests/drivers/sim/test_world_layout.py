@@ -171,3 +171,45 @@ def test_a_thin_tool_dropped_into_a_bin_stays_on_its_floor(base_m: float, throug
     assert (z < 0.0) is through
     if not through:
         assert z == pytest.approx(spec.wall_m + 0.0025, abs=2e-3)
+
+
+@pytest.mark.parametrize("tray", [True, False])
+def test_a_tool_pushed_across_the_bed_stops_at_the_trays_wall_in_view(tray: bool) -> None:
+    """A bar sliding toward the bed's far edge at 3 m/s (an arm's push) stops against the
+    tray's far wall, inside the camera's view (x 0.80 m at the bed); on the open bed it
+    slid on past the view's far edge (B80 27509, B82 27902)."""
+    lay = default_tool_cell() if tray else ToolCellLayout(bed_tray=None)
+    with SimWorld(lay, WorldConfig(real_time=False)) as world:
+        if tray:
+            far = world.furniture_body("tray_far")
+            with world.lock:
+                lo, hi = world.client.getAABB(far)
+            assert lo[0] == pytest.approx(0.77, abs=1e-3)
+            assert hi[2] == pytest.approx(0.04, abs=1e-3)
+        T = np.eye(4)
+        T[:3, 3] = (0.55, 0.0, 0.0126)
+        bar = world.add_object(trimesh.creation.box((0.20, 0.025, 0.025)), 0.4, None, 0.5, T)
+        with world.lock:
+            world.client.resetBaseVelocity(bar, [3.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+        world.step(480)
+        with world.lock:
+            lo, hi = world.client.getAABB(bar)
+    if tray:
+        assert hi[0] < 0.775
+    else:
+        assert lo[0] > 0.80 or hi[2] < -0.1  # past the view, or off the bed's end
+
+
+def test_the_tray_is_checked_when_a_layout_is_loaded() -> None:
+    """``[layout.bed_tray]`` loads into the layout; an inside with no extent is a
+    ``ConfigError`` naming the table."""
+    data = {"bed_tray": {"inner_xy_m": [0.2, 0.7, -0.3, 0.3], "wall_height_m": 0.05}}
+    lay = load_dataclass(ToolCellLayout, data, "tool_sorting.toml", "layout")
+    assert lay.bed_tray is not None
+    assert lay.bed_tray.inner_xy_m == (0.2, 0.7, -0.3, 0.3)
+    assert {w.name for w in lay.bed_tray.walls()} == {
+        "tray_near", "tray_far", "tray_left", "tray_right"
+    }  # fmt: skip
+    bad = {"bed_tray": {"inner_xy_m": [0.7, 0.2, -0.3, 0.3]}}
+    with pytest.raises(ConfigError, match=r"layout"):
+        load_dataclass(ToolCellLayout, bad, "tool_sorting.toml", "layout")
