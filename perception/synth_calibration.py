@@ -47,8 +47,12 @@ def tool_cell_camera_truth(seed: int = 0) -> FloatArray:
     """The ground-truth ``T_base_cam`` of the simulated tool cell (config pose, tilted)."""
     rng = np.random.default_rng([seed, 17])
     T = T_TOOL_CAM.copy()
-    T[:3, :3] = T[:3, :3] @ Rotation.from_rotvec(rng.normal(0.0, 0.03, 3)).as_matrix()
-    T[:3, 3] += rng.normal(0.0, 0.01, 3)
+    # Mounted within about a degree and a centimetre of the drawing (0.57 deg, 5 mm a
+    # standard deviation): the camera is aimed so that it sees the bed's whole tray,
+    # which the cell checks at its first look (at 1.7 deg the commissioning guide's
+    # calibrated camera saw the bed only to x 0.70 m).
+    T[:3, :3] = T[:3, :3] @ Rotation.from_rotvec(rng.normal(0.0, 0.01, 3)).as_matrix()
+    T[:3, 3] += rng.normal(0.0, 0.005, 3)
     return T
 
 

@@ -113,10 +113,12 @@ class BedTray:
     B82 27902: runs that ended in ``Done`` with tools on the bed).
 
     ``inner_xy_m`` is the inside of the walls in the base frame: x_min, x_max, y_min,
-    y_max (m); the walls stand on the bed's top (z = 0).
+    y_max (m); the walls stand on the bed's top (z = 0). The calibrated camera
+    (config/calibration/tool_cell.toml) sees x 0.12..0.78 m and y +-0.45 m 40 mm over the
+    bed: the default tray leaves it 3 to 7 cm, for a camera mounted within about a degree.
     """
 
-    inner_xy_m: tuple[float, float, float, float] = (0.17, 0.77, -0.42, 0.42)
+    inner_xy_m: tuple[float, float, float, float] = (0.19, 0.75, -0.40, 0.40)
     wall_height_m: float = 0.04
     wall_thickness_m: float = 0.02
     rgba: tuple[float, float, float, float] = (0.36, 0.36, 0.38, 1.0)

@@ -184,7 +184,7 @@ def test_a_tool_pushed_across_the_bed_stops_at_the_trays_wall_in_view(tray: bool
             far = world.furniture_body("tray_far")
             with world.lock:
                 lo, hi = world.client.getAABB(far)
-            assert lo[0] == pytest.approx(0.77, abs=1e-3)
+            assert lo[0] == pytest.approx(0.75, abs=1e-3)
             assert hi[2] == pytest.approx(0.04, abs=1e-3)
         T = np.eye(4)
         T[:3, 3] = (0.55, 0.0, 0.0126)
@@ -195,7 +195,7 @@ def test_a_tool_pushed_across_the_bed_stops_at_the_trays_wall_in_view(tray: bool
         with world.lock:
             lo, hi = world.client.getAABB(bar)
     if tray:
-        assert hi[0] < 0.775
+        assert hi[0] < 0.755
     else:
         assert lo[0] > 0.80 or hi[2] < -0.1  # past the view, or off the bed's end
 
