@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from common.errors import DriverError, PerceptionError
 from drivers.base import Camera, CameraIntrinsics, RGBDFrame
+from perception.heap import TrayWalls
 from perception.localize import BedConfig, ToolLocalizerConfig
 from states.services import UNKNOWN_LABEL, Outline, Percept, Seen, Target
 from states.table import CellKind
@@ -66,15 +67,12 @@ class ToolPerceptionConfig:
     # 14 cm, not this elongated; a stone weighed as a wrench must never be booked one.
     unknown_min_length_m: float = 0.15
     unknown_min_elongation: float = 2.5
-    # The bed: the inside of its tray's walls ([layout.bed_tray] inner_xy_m: x_min, x_max,
-    # y_min, y_max, m) and the walls' height. What stands outside it, or within
-    # ``bed_edge_margin_m`` of a wall, is the tray: never a tool's mask, never an
-    # unrecognised object, but still a point the jaws and the arm must clear. The first
-    # look checks that the camera sees all of it (``perception.heap.bed_out_of_view``).
-    # None: all the view is bed (no tray).
-    bed_xy_m: tuple[float, float, float, float] | None = None
-    bed_wall_height_m: float = 0.0
-    bed_edge_margin_m: float = 0.012
+    # The bed's tray ([layout.bed_tray]): its walls' points, grown by ``tray_margin_m``,
+    # are never a tool's mask nor an unrecognised object, but still points the jaws and
+    # the arm must clear. The first look checks that the camera sees all of the tray
+    # (``perception.heap.bed_out_of_view``). None: no tray, all the view is bed.
+    tray: TrayWalls | None = None
+    tray_margin_m: float = 0.012
 
     def localizer(self) -> ToolLocalizerConfig:
         """``perception.localize`` on this bed (no image-border check: the whole bed is in
@@ -93,13 +91,13 @@ def box_height_mask(
     max_height_m: float = math.inf,
     close_px: int = 5,
     min_px: int = 40,
-    bed_xy_m: tuple[float, float, float, float] | None = None,
-    bed_edge_margin_m: float = 0.0,
+    tray: TrayWalls | None = None,
+    tray_margin_m: float = 0.0,
 ) -> NDArray[np.bool_] | None:
     """The object's mask inside a detector's box, from the measured depth: the pixels that
     stand between ``min_height_m`` and ``max_height_m`` above the bed (the arm reaching
-    into the box stands higher) and, with ``bed_xy_m``, lie inside the bed's tray by
-    ``bed_edge_margin_m`` (a wall in the box is not the tool), closed over depth holes and
+    into the box stands higher) and, with the bed's ``tray``, off its walls (grown by
+    ``tray_margin_m``: a wall in the box is not the tool), closed over depth holes and
     small gaps, the largest connected part kept (a stone or a neighbour's corner in the
     box drops out). ``None`` when less than ``min_px`` pixels stand up.
 
@@ -109,7 +107,6 @@ def box_height_mask(
     import cv2
 
     from perception.geometry import pixels_to_camera, transform_points
-    from perception.heap import on_bed_mask
 
     h, w = frame.depth_m.shape[:2]
     x1, y1, x2, y2 = box_xyxy_px
@@ -125,8 +122,8 @@ def box_height_mask(
         p_base = transform_points(T_base_cam, pixels_to_camera(uv, d[vv, uu], frame.intrinsics))
         h_m = p_base[:, 2] - bed_z_m
         stands = (h_m > min_height_m) & (h_m < max_height_m)
-        if bed_xy_m is not None:
-            stands &= on_bed_mask(p_base[None, :, :], bed_xy_m, bed_edge_margin_m)[0]
+        if tray is not None:
+            stands &= ~tray.wall_mask(p_base, bed_z_m, tray_margin_m)
         up[vv, uu] = stands
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px, close_px))
     closed = cv2.morphologyEx(up, cv2.MORPH_CLOSE, k)
@@ -211,24 +208,25 @@ class CellPerception:
 
     def check_bed_in_view(self, intrinsics: CameraIntrinsics) -> None:
         """``PerceptionError`` naming the bed's edge points the camera does not see (the
-        tray of ``ToolPerceptionConfig.bed_xy_m``, its walls' tops included): where part
-        of the bed is out of view an empty view is not an empty bed. Nothing to check
-        without a bed extent."""
-        cfg = self._cfg
-        if cfg.bed_xy_m is None:
+        inside of ``ToolPerceptionConfig.tray``, its walls' tops included): where part of
+        the bed is out of view an empty view is not an empty bed. Nothing to check
+        without a tray."""
+        tray = self._cfg.tray
+        if tray is None:
             return
         if self._bed_unseen is None:
             from perception.heap import bed_out_of_view
 
             self._bed_unseen = bed_out_of_view(
-                cfg.bed_xy_m, cfg.bed_wall_height_m, intrinsics, self._T_base_cam, cfg.bed_z_m
-            )
+                tray.inner_xy_m, tray.wall_height_m, intrinsics, self._T_base_cam,
+                self._cfg.bed_z_m,
+            )  # fmt: skip
         if self._bed_unseen:
-            x0, x1, y0, y1 = cfg.bed_xy_m
+            x0, x1, y0, y1 = tray.inner_xy_m
             shown = ", ".join(f"({x:.3f}, {y:.3f}, {z:.3f})" for x, y, z in self._bed_unseen[:4])
             raise PerceptionError(
                 f"the bed (tray inside x {x0:.3f}..{x1:.3f} m, y {y0:.3f}..{y1:.3f} m, walls "
-                f"{cfg.bed_wall_height_m * 1e3:.0f} mm) is not all in the camera's view: "
+                f"{tray.wall_height_m * 1e3:.0f} mm) is not all in the camera's view: "
                 f"{len(self._bed_unseen)} of its edge points are not seen, e.g. {shown} m; "
                 "an empty view would not prove an empty bed. Aim the camera at all of it "
                 "or set [layout.bed_tray] inner_xy_m to what it sees."
@@ -295,7 +293,7 @@ class CellPerception:
         cfg = self._cfg
         heap_cfg = HeapConfig(
             cfg.bed_z_m, cfg.min_height_m, cfg.max_height_m,
-            bed_xy_m=cfg.bed_xy_m, bed_edge_margin_m=cfg.bed_edge_margin_m,
+            tray=cfg.tray, tray_margin_m=cfg.tray_margin_m,
         )  # fmt: skip
         names = [f"{label} {key}" for key, label, _, _, _ in masks]
         heap = HeapView.of(frame, self._T_base_cam, [m for _, _, _, m, _ in masks], heap_cfg)
@@ -382,7 +380,7 @@ class CellPerception:
                 mask = box_height_mask(
                     frame, d.box_xyxy_px, self._T_base_cam, self._cfg.bed_z_m,
                     self._cfg.min_height_m, self._cfg.max_height_m,
-                    bed_xy_m=self._cfg.bed_xy_m, bed_edge_margin_m=self._cfg.bed_edge_margin_m,
+                    tray=self._cfg.tray, tray_margin_m=self._cfg.tray_margin_m,
                 )  # fmt: skip
             if mask is None:
                 log.info("detection_without_relief", label=d.class_name, box=d.box_xyxy_px)

@@ -306,11 +306,12 @@ def sim_tool_layout(cfg: CellConfig) -> ToolCellLayout:
 def _sim_tool_perception(cfg: CellConfig, layout: ToolCellLayout) -> ToolPerceptionConfig:
     """``tool_perception_config`` with the bed of the tray the simulated world builds (the
     layout's default tray where ``[layout]`` names none)."""
+    from perception.heap import TrayWalls
+
     pcfg = tool_perception_config(cfg)
-    tray = layout.bed_tray
-    if tray is None:
-        return replace(pcfg, bed_xy_m=None, bed_wall_height_m=0.0)
-    return replace(pcfg, bed_xy_m=tray.inner_xy_m, bed_wall_height_m=tray.wall_height_m)
+    t = layout.bed_tray
+    walls = None if t is None else TrayWalls(t.inner_xy_m, t.wall_height_m, t.wall_thickness_m)
+    return replace(pcfg, tray=walls)
 
 
 def sim_log_layout(cfg: CellConfig) -> LogCellLayout:

@@ -43,6 +43,7 @@ from states.services import LoadCheck, RecoveryPolicy, Services
 if TYPE_CHECKING:
     from cells.perception import CellPerception, ToolPerceptionConfig
     from cells.tool_planner import ToolPlanner, ToolPlannerConfig
+    from perception.heap import TrayWalls
     from perception.infer import Detector
 
 # The model each cell loads when ``perception.weights`` is not set.
@@ -212,9 +213,11 @@ def _bin_tops(cfg: CellConfig) -> dict[str, tuple[float, float, float]]:
     return out
 
 
-def bed_tray(cfg: CellConfig) -> tuple[tuple[float, float, float, float], float] | None:
-    """``[layout.bed_tray]``: the inside of the bed's tray walls (x_min, x_max, y_min,
-    y_max, m) and their height (m); None when the cell has no tray table."""
+def bed_tray(cfg: CellConfig) -> TrayWalls | None:
+    """``[layout.bed_tray]``: the inside of the bed's tray walls (``inner_xy_m``: x_min,
+    x_max, y_min, y_max, m), their height and thickness; None when the cell has no tray."""
+    from perception.heap import TrayWalls
+
     data, file = raw_section(cfg, "layout")
     tray = data.get("bed_tray")
     if tray is None:
@@ -222,27 +225,24 @@ def bed_tray(cfg: CellConfig) -> tuple[tuple[float, float, float, float], float]
     try:
         x0, x1, y0, y1 = (float(v) for v in tray["inner_xy_m"])
         height = float(tray.get("wall_height_m", 0.04))
+        thickness = float(tray.get("wall_thickness_m", 0.02))
     except (KeyError, TypeError, ValueError, AttributeError):
         raise ConfigError(file, "layout.bed_tray",
-                          "inner_xy_m = [x_min, x_max, y_min, y_max] and wall_height_m (m)"
-                          ) from None  # fmt: skip
-    if not (x1 > x0 and y1 > y0) or height < 0.0:
-        raise ConfigError(file, "layout.bed_tray.inner_xy_m",
-                          "x_min < x_max, y_min < y_max and wall_height_m >= 0")  # fmt: skip
-    return (x0, x1, y0, y1), height
+                          "inner_xy_m = [x_min, x_max, y_min, y_max], wall_height_m and "
+                          "wall_thickness_m (m)") from None  # fmt: skip
+    if not (x1 > x0 and y1 > y0) or height <= 0.0 or thickness <= 0.0:
+        raise ConfigError(file, "layout.bed_tray",
+                          "x_min < x_max, y_min < y_max, wall_height_m and wall_thickness_m "
+                          "> 0")  # fmt: skip
+    return TrayWalls((x0, x1, y0, y1), height, thickness)
 
 
 def tool_perception_config(cfg: CellConfig) -> ToolPerceptionConfig:
-    """The tool cell's perception config: ``[perception].min_score`` and the bed's extent
+    """The tool cell's perception config: ``[perception].min_score`` and the bed's tray
     from ``[layout.bed_tray]``."""
     from cells.perception import ToolPerceptionConfig
 
-    tray = bed_tray(cfg)
-    if tray is None:
-        return ToolPerceptionConfig(min_score=cfg.perception.min_score)
-    return ToolPerceptionConfig(
-        min_score=cfg.perception.min_score, bed_xy_m=tray[0], bed_wall_height_m=tray[1]
-    )
+    return ToolPerceptionConfig(min_score=cfg.perception.min_score, tray=bed_tray(cfg))
 
 
 def bin_openings(cfg: CellConfig) -> dict[str, tuple[float, float, float]]:

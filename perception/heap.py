@@ -16,10 +16,10 @@ Everything here comes from the instance masks and the *measured* depth, seen thr
   of a tool (longer and wider than the stones, bolts and twigs of a ballast bed);
 - ``relief_points``: all of the relief, thinned: where something stands on the bed now.
 
-With the bed's extent (``HeapConfig.bed_xy_m``, the inside of its tray's walls) the walls
-stay in the relief (the jaws and the arm must clear them like any other point), but only
-what lies on the bed can be an unrecognised object; ``bed_out_of_view`` says which parts
-of that bed a camera cannot see.
+With the bed's tray (``HeapConfig.tray``, ``TrayWalls``) the walls stay in the relief
+(the jaws and the arm must clear them like any other point) but are never an
+unrecognised object; what lies on a wall or past it still is. ``bed_out_of_view`` says
+which parts of the tray a camera cannot see.
 """
 
 from __future__ import annotations
@@ -36,6 +36,30 @@ from perception.geometry import pixels_to_base, project_base_points
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class TrayWalls:
+    """The bed's tray as perception knows it: the inside of its walls (x_min, x_max,
+    y_min, y_max in the base frame, m), their height over the bed and their thickness."""
+
+    inner_xy_m: tuple[float, float, float, float]
+    wall_height_m: float
+    wall_thickness_m: float
+
+    def wall_mask(self, points_base_m: FloatArray, bed_z_m: float, margin_m: float) -> BoolArray:
+        """(...) of ``points_base_m`` (..., 3), NaN where no depth: the points on the walls,
+        grown by ``margin_m`` (a face reads a few mm either side of it, the top as high).
+        A tool lying on a wall stands higher and is not the wall's; nor is what lies past
+        its outer face."""
+        x0, x1, y0, y1 = self.inner_xy_m
+        t, m = self.wall_thickness_m, margin_m
+        x, y, z = points_base_m[..., 0], points_base_m[..., 1], points_base_m[..., 2]
+        with np.errstate(invalid="ignore"):
+            inside = (x > x0 + m) & (x < x1 - m) & (y > y0 + m) & (y < y1 - m)
+            within = (x > x0 - t - m) & (x < x1 + t + m) & (y > y0 - t - m) & (y < y1 + t + m)
+            low = z - bed_z_m < self.wall_height_m + m
+        return np.asarray(within & ~inside & low, dtype=bool)
 
 
 @dataclass(frozen=True)
@@ -69,11 +93,10 @@ class HeapConfig:
     region_edge_min_top_m: float = 0.03
     region_min_px: int = 150
     region_mask_margin_px: int = 4  # masks grown by this before what is left over counts
-    # The bed: the inside of its tray's walls (x_min, x_max, y_min, y_max in the base
-    # frame, m); None: all the view is bed. Relief within ``bed_edge_margin_m`` of a wall
-    # or outside is the tray's (a wall's face reads a few mm either side of it).
-    bed_xy_m: tuple[float, float, float, float] | None = None
-    bed_edge_margin_m: float = 0.012
+    # The bed's tray; None: no walls. Its walls' points, grown by ``tray_margin_m``, are
+    # relief (obstacles) but never an unrecognised object.
+    tray: TrayWalls | None = None
+    tray_margin_m: float = 0.012
 
 
 @dataclass(frozen=True)
@@ -115,7 +138,7 @@ class HeapView:
     relief: BoolArray  # (h, w)
     owner: NDArray[np.int32]  # (h, w) index of the mask holding the pixel, -1 none
     masks: tuple[BoolArray, ...]
-    on_bed: BoolArray  # (h, w) the pixel's point lies on the bed (inside its tray)
+    on_wall: BoolArray  # (h, w) the pixel's point lies on a wall of the bed's tray
 
     @classmethod
     def of(
@@ -150,8 +173,12 @@ class HeapView:
         for r in range(1, cfg.fringe_px + 1):
             for i, m in enumerate(kept):
                 owner[_grow(m, r) & relief & (owner < 0)] = i
-        on_bed = on_bed_mask(pts, cfg.bed_xy_m, cfg.bed_edge_margin_m)
-        return cls(cfg, pts, height, relief, owner, tuple(kept), on_bed)
+        on_wall = (
+            np.zeros((h, w), dtype=bool)
+            if cfg.tray is None
+            else cfg.tray.wall_mask(pts, cfg.bed_z_m, cfg.tray_margin_m)
+        )
+        return cls(cfg, pts, height, relief, owner, tuple(kept), on_wall)
 
     def lies_on(self) -> tuple[frozenset[int], ...]:
         """For each mask, the masks that lie on it (their seam with it stands higher)."""
@@ -226,16 +253,15 @@ class HeapView:
         return pts
 
     def unrecognised_regions(self, extra_masks: Sequence[BoolArray] = ()) -> tuple[Region, ...]:
-        """Tool-sized parts of the relief on the bed outside every mask (and
-        ``extra_masks``: objects known not to be work, a rendered stone), largest first.
-        The tray's walls are not on the bed."""
+        """Tool-sized parts of the relief outside every mask (and ``extra_masks``: objects
+        known not to be work, a rendered stone) and off the tray's walls, largest first."""
         import cv2
 
         cfg = self.config
         known = np.zeros(self.relief.shape, dtype=bool)
         for m in (*self.masks, *extra_masks):
             known |= np.asarray(m, dtype=bool)
-        left = self.relief & self.on_bed & ~_grow(known, cfg.region_mask_margin_px)
+        left = self.relief & ~self.on_wall & ~_grow(known, cfg.region_mask_margin_px)
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
         left_u8 = cv2.morphologyEx(left.astype(np.uint8), cv2.MORPH_OPEN, k)
         n, lab, stats, _ = cv2.connectedComponentsWithStats(left_u8, connectivity=8)
@@ -263,24 +289,6 @@ class HeapView:
             mask.setflags(write=False)
             out.append((area, Region(centre, float(length), float(width), top, box, mask)))
         return tuple(r for _, r in sorted(out, key=lambda t: -t[0]))
-
-
-def on_bed_mask(
-    points_base_m: FloatArray,
-    bed_xy_m: tuple[float, float, float, float] | None,
-    margin_m: float,
-) -> BoolArray:
-    """(h, w) pixels whose base-frame point (``points_base_m``, (h, w, 3), NaN where no
-    depth) lies inside ``bed_xy_m`` by ``margin_m``; all True with no bed extent."""
-    if bed_xy_m is None:
-        return np.ones(points_base_m.shape[:2], dtype=bool)
-    x0, x1, y0, y1 = bed_xy_m
-    x, y = points_base_m[..., 0], points_base_m[..., 1]
-    with np.errstate(invalid="ignore"):
-        inside = (
-            (x > x0 + margin_m) & (x < x1 - margin_m) & (y > y0 + margin_m) & (y < y1 - margin_m)
-        )
-    return np.asarray(inside, dtype=bool)
 
 
 def bed_out_of_view(

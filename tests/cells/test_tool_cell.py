@@ -16,6 +16,7 @@ from cells.tool_planner import ToolPlanner, ToolPlannerConfig
 from common.errors import ConfigError, PerceptionError
 from controller.config import load_config
 from controller.wiring import load_detector
+from perception.heap import TrayWalls
 from perception.localize import BedConfig, tool_pose_on_bed, visible_centroid
 from planning.tool_clearance import FinRayJaws, jaw_clearance
 from planning.tool_grasp import grasp_stations, top_down_tcp
@@ -1135,9 +1136,9 @@ def test_a_wall_of_the_bed_tray_in_a_detectors_box_is_not_the_tools() -> None:
 
     T_base_cam = np.diag([1.0, -1.0, -1.0, 1.0])
     T_base_cam[:3, 3] = (0.5, 0.0, 0.8)
-    bed = ToolPerceptionConfig(min_score=0.3, min_points=20, bed_xy_m=(0.15, 0.70, -0.28, 0.28),
-                               bed_wall_height_m=0.04)  # fmt: skip
-    open_bed = replace(bed, bed_xy_m=None)
+    walls = TrayWalls((0.15, 0.70, -0.28, 0.28), 0.04, 0.08)
+    bed = ToolPerceptionConfig(min_score=0.3, min_points=20, tray=walls)
+    open_bed = replace(bed, tray=None)
     lengths = {}
     for name, cfg in (("tray", bed), ("open", open_bed)):
         p = CellPerception(_TrayCamera(), T_base_cam, "model", ("screwdriver",), cfg, _Det())
@@ -1163,13 +1164,13 @@ def test_a_bed_the_camera_does_not_all_see_is_an_error_at_the_first_look() -> No
 
     T_base_cam = np.diag([1.0, -1.0, -1.0, 1.0])
     T_base_cam[:3, 3] = (0.5, 0.0, 0.8)
-    cfg = ToolPerceptionConfig(min_score=0.3, min_points=20, bed_xy_m=(0.15, 1.0, -0.28, 0.28),
-                               bed_wall_height_m=0.04)  # fmt: skip
+    walls = TrayWalls((0.15, 1.0, -0.28, 0.28), 0.04, 0.02)
+    cfg = ToolPerceptionConfig(min_score=0.3, min_points=20, tray=walls)
     p = CellPerception(_BedCamera(), T_base_cam, "model", ("screwdriver",), cfg, _ShyDetector(1))
     for _ in range(2):  # and again at the next look: the bed has not moved into view
         with pytest.raises(PerceptionError, match=r"not all in the camera's view.*\(0\.9"):
             p.perceive("tools", 5.0)
-    in_view = replace(cfg, bed_xy_m=(0.15, 0.8, -0.28, 0.28))
+    in_view = replace(cfg, tray=replace(walls, inner_xy_m=(0.15, 0.8, -0.28, 0.28)))
     ok = CellPerception(_BedCamera(), T_base_cam, "model", ("screwdriver",), in_view,
                         _ShyDetector(1))  # fmt: skip
     assert len(ok.perceive("tools", 5.0).targets) == 1
@@ -1184,4 +1185,4 @@ def test_a_bed_the_camera_does_not_all_see_is_an_error_at_the_first_look() -> No
     c = data.get("calibration", data)
     K = CameraIntrinsics(int(c["width_px"]), int(c["height_px"]), float(c["fx_px"]),
                          float(c["fy_px"]), float(c["cx_px"]), float(c["cy_px"]))  # fmt: skip
-    assert bed_out_of_view(tray[0], tray[1], K, T_base_cam_from(shipped)) == ()
+    assert bed_out_of_view(tray.inner_xy_m, tray.wall_height_m, K, T_base_cam_from(shipped)) == ()

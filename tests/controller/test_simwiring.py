@@ -88,21 +88,24 @@ def test_host_starts_emulators_and_leaves_nothing_behind() -> None:
 
 
 def test_a_heap_whose_drop_throws_a_tool_off_the_bed_is_drawn_again() -> None:
-    """Seed 18301's six-tool heap throws a screwdriver beside the arm's base: the host
-    draws the seed's next scene, says so in the world state, and every tool lies on the
-    bed."""
+    """Seed 40011's six-tool heap throws a tool over the tray's far wall (x 0.81 m; on the
+    open bed, seed 18301's threw a screwdriver beside the arm's base, which the tray's
+    near wall now stops): the host draws the seed's next scene, says so in the world
+    state, and every tool lies inside the tray."""
+    from drivers.sim.layout import default_tool_cell
     from drivers.sim.scenes import default_config, generate_scene, tools_off_bed
 
-    host = SimHost(SimHostConfig("tools", scenario="B", seed=18301, n_objects=6))
+    host = SimHost(SimHostConfig("tools", scenario="B", seed=40011, n_objects=6))
     host.start()
     try:
         state = host.request("world_state")
     finally:
         host.stop()
     assert state["scene_draw"] >= 1
-    cfg = default_config("tools")
-    spec = generate_scene("tools", "B", 18301, replace(cfg, tools_b=(6, 6)),
-                          draw=state["scene_draw"])  # fmt: skip
+    tray = default_tool_cell().bed_tray
+    assert tray is not None
+    cfg = replace(default_config("tools"), tools_b=(6, 6), tray_inner_xy_m=tray.inner_xy_m)
+    spec = generate_scene("tools", "B", 40011, cfg, draw=state["scene_draw"])
     poses = {int(k): np.asarray(v) for k, v in state["poses"].items()}
     assert tools_off_bed(cfg, spec, poses) == ()
 

@@ -8,7 +8,7 @@ import pytest
 from numpy.typing import NDArray
 
 from drivers.base import CameraIntrinsics, RGBDFrame
-from perception.heap import HeapConfig, HeapView, bed_out_of_view, top_first
+from perception.heap import HeapConfig, HeapView, TrayWalls, bed_out_of_view, top_first
 
 H_M = 0.8  # camera height over the bed, looking straight down
 K = CameraIntrinsics(200, 200, 500.0, 500.0, 100.0, 100.0)
@@ -136,30 +136,42 @@ def test_a_mask_of_the_wrong_size_is_refused() -> None:
                     HeapConfig())  # fmt: skip
 
 
+# A tray whose walls, 40 mm high and 30 mm thick, fill the image's outer 12 pixels (their
+# points lie 0.134 m or more off the middle: outside a bed of +-0.13 m).
+TRAY = TrayWalls((-0.13, 0.13, -0.13, 0.13), 0.04, 0.03)
+
+
 def tray(height_m: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``height_m`` with a tray's walls, 40 mm high, in the image's outer 12 pixels (their
-    points lie 0.134 m or more off the middle: outside a bed of +-0.13 m)."""
+    """``height_m`` with ``TRAY``'s walls."""
     h = height_m.copy()
     h[:12, :] = h[-12:, :] = h[:, :12] = h[:, -12:] = 0.04
     return h
 
 
 def test_the_trays_walls_are_obstacles_but_never_an_unrecognised_object() -> None:
-    """Without the bed's extent the walls of its tray are tool-sized relief no mask
-    explains; with it they are not, though their points stay in the relief for the jaws to
-    clear, and a bar lying 12 mm from a wall is still reported."""
+    """Without the tray the walls are tool-sized relief no mask explains; with it they are
+    not, though their points stay in the relief for the jaws to clear; a bar lying 12 mm
+    from a wall is still reported, and so is one lying along a wall's top."""
     h = tray(np.zeros((200, 200)))
     assert HeapView.of(frame(h, noise_m=0.002), T_base_cam(), []).unrecognised_regions()
-    cfg = HeapConfig(bed_xy_m=(-0.13, 0.13, -0.13, 0.13))
+    cfg = HeapConfig(tray=TRAY)
     view = HeapView.of(frame(h, noise_m=0.002), T_base_cam(), [], cfg)
     assert view.unrecognised_regions() == ()
     walls = view.relief_points()
     assert len(walls) > 100
     assert np.all(np.max(np.abs(walls[:, :2]), axis=1) > 0.13)
-    h[40:65, 80:180] = 0.03  # x -0.03..0.123 m: its end 12 mm from the wall's face
-    regions = HeapView.of(frame(h, noise_m=0.002), T_base_cam(), [], cfg).unrecognised_regions()
+    inside = h.copy()
+    inside[40:65, 80:180] = 0.03  # x -0.03..0.123 m: its end 12 mm from the wall's face
+    regions = HeapView.of(frame(inside, noise_m=0.002), T_base_cam(), [],
+                          cfg).unrecognised_regions()  # fmt: skip
     assert len(regions) == 1
     assert regions[0].length_m == pytest.approx(0.14, abs=0.015)
+    on_top = h.copy()
+    on_top[40:140, 186:200] = 0.065  # a tool 25 mm thick lying along the wall's top
+    regions = HeapView.of(frame(on_top, noise_m=0.002), T_base_cam(), [],
+                          cfg).unrecognised_regions()  # fmt: skip
+    assert len(regions) == 1
+    assert regions[0].height_m == pytest.approx(0.065, abs=0.005)
 
 
 def test_a_bed_out_of_view_is_named_by_the_edge_points_the_camera_cannot_see() -> None:
