@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from drivers.base import CameraIntrinsics, RGBDFrame
-from perception.geometry import pixels_to_base, project_base_points
+from perception.geometry import invert_T, pixels_to_base, project_base_points, transform_points
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -48,10 +48,11 @@ class TrayWalls:
     wall_thickness_m: float
 
     def wall_mask(self, points_base_m: FloatArray, bed_z_m: float, margin_m: float) -> BoolArray:
-        """(...) of ``points_base_m`` (..., 3), NaN where no depth: the points on the walls,
-        grown by ``margin_m`` (a face reads a few mm either side of it, the top as high).
-        A tool lying on a wall stands higher and is not the wall's; nor is what lies past
-        its outer face."""
+        """Which of ``points_base_m`` (..., 3; NaN where no depth) lie on the walls, as a
+        mask of shape (...): the walls' boxes grown by ``margin_m`` (a face reads a few mm
+        either side of it, the top as high)."""
+        # A tool lying on a wall stands higher and is not the wall's; nor is what lies
+        # past its outer face.
         x0, x1, y0, y1 = self.inner_xy_m
         t, m = self.wall_thickness_m, margin_m
         x, y, z = points_base_m[..., 0], points_base_m[..., 1], points_base_m[..., 2]
@@ -312,8 +313,7 @@ def bed_out_of_view(
     ])  # fmt: skip
     pts = np.concatenate([np.column_stack([edge, np.full(len(edge), bed_z_m + z)])
                           for z in (0.0, top_m)])  # fmt: skip
-    T_cam_base = np.linalg.inv(np.asarray(T_base_cam, dtype=np.float64))
-    in_front = (pts @ T_cam_base[:3, :3].T + T_cam_base[:3, 3])[:, 2] > 0.0
+    in_front = transform_points(invert_T(np.asarray(T_base_cam, dtype=np.float64)), pts)[:, 2] > 0.0
     uv = project_base_points(pts, intrinsics, T_base_cam)
     w, h = intrinsics.width_px, intrinsics.height_px
     seen = (

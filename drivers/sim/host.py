@@ -295,7 +295,7 @@ class _Host:
 
     def open(self) -> HostAddresses:
         from drivers.sim.camera import SimCamera, SimCameraConfig
-        from drivers.sim.layout import default_log_cell, default_tool_cell
+        from drivers.sim.layout import ToolCellLayout, default_log_cell, default_tool_cell
         from drivers.sim.scenes import (
             SCENE_DRAWS_MAX,
             as_client,
@@ -321,9 +321,9 @@ class _Host:
             if cfg.cell == "tools"
             else replace(scfg, logs=(n, n))
         )
-        tray = getattr(layout, "bed_tray", None)
-        if tray is not None:  # the scene keeps inside the world's tray
-            scfg = replace(scfg, tray_inner_xy_m=tray.inner_xy_m)
+        if isinstance(layout, ToolCellLayout) and layout.bed_tray is not None:
+            # the scene keeps inside the world's tray
+            scfg = replace(scfg, tray_inner_xy_m=layout.bed_tray.inner_xy_m)
         spec = generate_scene(cfg.cell, cfg.scenario, cfg.seed, scfg)
         for draw in range(1, SCENE_DRAWS_MAX + 1):
             with self.world.lock:
