@@ -143,6 +143,52 @@ def box_height_mask(
     return mask
 
 
+def off_the_walls(
+    frame: RGBDFrame,
+    mask: NDArray[np.bool_],
+    T_base_cam: FloatArray,
+    bed_z_m: float,
+    min_height_m: float,
+    tray: TrayWalls,
+    tray_margin_m: float,
+    min_px: int = 40,
+    min_share: float = 0.3,
+) -> NDArray[np.bool_] | None:
+    """A segmenter's ``mask`` without the pixels of the bed tray's walls (grown by
+    ``tray_margin_m``; ``TrayWalls.wall_mask``), or None when the mask is the wall's: of
+    its pixels that stand over the bed, fewer than ``min_px`` or under ``min_share`` lie
+    off the walls. A mask with nothing standing is returned as it is (the localiser
+    judges its depth).
+
+    The model never saw the tray in training, and it takes a stretch of wall for a wrench:
+    A42 (scenario A) planned 25 of its 86 grasps on a wall, each closing the jaws at
+    20 mm (the wall's thickness) and "slipping" in the hold. A tool against a wall keeps
+    its own pixels, and one lying on a wall stands higher than it and keeps all of them.
+    """
+    from perception.geometry import pixels_to_camera, transform_points
+
+    vv, uu = np.nonzero(mask)
+    if vv.size == 0:
+        return mask
+    d = np.asarray(frame.depth_m, dtype=np.float64)[vv, uu]
+    ok = np.isfinite(d) & (d > 0.0)
+    if not np.any(ok):
+        return mask
+    uv = np.column_stack([uu[ok], vv[ok]]).astype(np.float64)
+    p_base = transform_points(T_base_cam, pixels_to_camera(uv, d[ok], frame.intrinsics))
+    stands = p_base[:, 2] - bed_z_m > min_height_m
+    wall = tray.wall_mask(p_base, bed_z_m, tray_margin_m)
+    n_stand = int(np.count_nonzero(stands))
+    if n_stand == 0:
+        return mask
+    kept = int(np.count_nonzero(stands & ~wall))
+    if kept < min_px or kept < min_share * n_stand:
+        return None
+    out = np.array(mask, dtype=bool, copy=True)
+    out[vv[ok][wall], uu[ok][wall]] = False
+    return out
+
+
 # (key, label, score, mask, outline) of one object in a frame.
 _Mask = tuple[str, str, float, NDArray[np.bool_], Outline]
 
@@ -375,6 +421,15 @@ class CellPerception:
             outline = Outline.MASK
             if d.mask is not None:
                 mask = np.asarray(d.mask, dtype=bool)
+                if self._cfg.tray is not None:
+                    mask = off_the_walls(
+                        frame, mask, self._T_base_cam, self._cfg.bed_z_m,
+                        self._cfg.min_height_m, self._cfg.tray, self._cfg.tray_margin_m,
+                    )  # fmt: skip
+                    if mask is None:
+                        log.info("detection_on_tray_wall", label=d.class_name,
+                                 score=round(float(d.score), 3), box=d.box_xyxy_px)  # fmt: skip
+                        continue
             else:
                 outline = Outline.RELIEF  # a detection-only model: what stands up in the box
                 mask = box_height_mask(

@@ -1154,6 +1154,46 @@ def test_a_wall_of_the_bed_tray_in_a_detectors_box_is_not_the_tools() -> None:
     assert lengths["open"] > lengths["tray"] + 0.05
 
 
+def test_a_segmenters_mask_of_the_trays_wall_is_no_tool() -> None:
+    """A model that never saw the tray takes a stretch of its wall for a wrench (A42: 25
+    of 86 grasps planned on a wall, each "slipping" in the hold): a mask that is all wall
+    is dropped, a tool's mask that spills onto the wall keeps the tool's own pixels (the
+    bar's 0.41 m, not 8 cm more), and without the tray both are taken as they are."""
+    from cells.perception import CellPerception
+    from perception.infer import Detection2D
+
+    wall = np.zeros((120, 160), dtype=bool)
+    wall[35:85, 121:135] = True  # the wall's top, x 0.70-0.78 m
+    bar = np.zeros((120, 160), dtype=bool)
+    bar[55:65, 40:136] = True  # the bar and the wall beyond its end
+
+    class _Det:
+        def __init__(self, masks: list[np.ndarray]) -> None:
+            self.masks = masks
+
+        def detect(self, rgb: np.ndarray) -> list[Any]:
+            return [Detection2D(4, "wrench", 0.8, (0.0, 0.0, 160.0, 120.0), m) for m in self.masks]
+
+    T_base_cam = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_base_cam[:3, 3] = (0.5, 0.0, 0.8)
+    walls = TrayWalls((0.15, 0.70, -0.28, 0.28), 0.04, 0.08)
+    bed = ToolPerceptionConfig(min_score=0.3, min_points=20, tray=walls)
+    p = CellPerception(_TrayCamera(), T_base_cam, "model", ("wrench",), bed, _Det([wall]))
+    got = p.perceive("tools", 5.0)
+    assert got.targets == ()
+    (region,) = got.unrecognised  # the bar no mask names, and not the wall
+    assert region.startswith("0.39 x 0.05 m")
+    p = CellPerception(_TrayCamera(), T_base_cam, "model", ("wrench",), bed, _Det([bar]))
+    (t,) = p.perceive("tools", 5.0).targets
+    assert float(t.extent_m[0]) == pytest.approx(0.40, abs=0.02)
+    open_bed = replace(bed, tray=None)
+    p = CellPerception(_TrayCamera(), T_base_cam, "model", ("wrench",), open_bed, _Det([wall]))
+    assert len(p.perceive("tools", 5.0).targets) == 1
+    p = CellPerception(_TrayCamera(), T_base_cam, "model", ("wrench",), open_bed, _Det([bar]))
+    (t,) = p.perceive("tools", 5.0).targets
+    assert float(t.extent_m[0]) > 0.45
+
+
 def test_a_bed_the_camera_does_not_all_see_is_an_error_at_the_first_look() -> None:
     """A tray that runs past the view's far edge (x 0.93 m at the bed) is refused with the
     points it cannot see and what to do, before any target; the shipped tool cell's tray
