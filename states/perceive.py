@@ -620,6 +620,7 @@ class Perceive(State):
             job is not None
             and percept.quality_ok
             and not any(_is_job_of(job, t, percept.keys_stable) for t in percept.targets)
+            and not self._own_tool_pushed(ctx, job, percept, pending)
         ):
             # What went in was the job's own tool, and its weight says it is another
             # class than the detector named (B73 scene 25906: a screwdriver seen as a
@@ -669,6 +670,37 @@ class Perceive(State):
         self.log.warning("unnamed_object_booked", job_id=booked.id, into_bin=load.bin_label,
                          mass_kg=round(extra, 3), label=label, with_job=load.job_id)  # fmt: skip
         return closed
+
+    def _own_tool_pushed(
+        self, ctx: StepContext, job: JobInfo, percept: Percept, pending: tuple[JobInfo, ...]
+    ) -> bool:
+        """Whether the tool of ``job``, put back to pending because its release weighed as
+        another class, still lies on the bed, pushed or tipped by the pick that lifted the
+        other: the nearest tool of its class within ``PUSHED_RADIUS_M`` (xy) of where it
+        was seen that no other pending job is. The job follows it there (B92gt scene
+        30300: a hammer's grasp lifted the wrench under it and stood the hammer on its
+        end, 6 cm over and 8 cm higher, out of ``match_target``'s reach; the job was
+        booked as that wrench, failed in the hammer bin, and the hammer picked under a
+        second job). With stable keys the key alone says."""
+        hint = job.hint.get("p_base_m")
+        if percept.keys_stable or hint is None:
+            return False
+        targets = percept.targets
+        claimed = {
+            id(t) for j in pending if j.id != job.id and (t := match_target(j, targets)) is not None
+        }
+        near = _nearest_pushed(
+            np.asarray(hint, dtype=np.float64),
+            targets,
+            lambda t: t.label == job.label and id(t) not in claimed,
+        )
+        if near is None:
+            return False
+        moved_m, i = near
+        ctx.services.jobs.follow(job.id, targets[i])
+        self.log.info("requeued_tool_pushed", job_id=job.id, now=_name(targets[i]),
+                      moved_m=round(moved_m, 3))  # fmt: skip
+        return True
 
     @staticmethod
     def _waits(ctx: StepContext, target: Target) -> str:

@@ -520,6 +520,50 @@ def test_a_release_weighed_as_another_whose_tool_is_gone_was_that_tool(book: Job
     assert second.run.target.key in ("w", "c")
 
 
+@pytest.mark.parametrize("hammer_seen_again", [True, False])
+def test_a_hammer_the_pick_stood_on_its_end_is_still_its_jobs_tool(
+    book: JobBook, hammer_seen_again: bool
+) -> None:
+    """Per-frame keys (B92gt 30300): the hammer's grasp lifted the wrench under it, and
+    its release weighed 0.5 kg over the hammer bin. The next look sees the hammer 6 cm
+    over and 9 cm higher (stood on its end: out of ``match_target``'s 10 cm) and the
+    wrench gone: the hammer's job follows the hammer and is picked again, and the wrench
+    is booked as gone with the pick; the hammer's job is never booked as that wrench.
+    With no hammer near, the job's tool was what went in, as before."""
+    h = tool("f1d0", "hammer", 0.05)
+    w, c = tool("f1d1", "wrench", 0.02, x_m=0.62), tool("f1d2", "pliers", 0.01, x_m=0.75)
+    first = ctx(book, _Perception((h, w, c), relief_base_m=_relief_at(h, w, c)))
+    assert Perceive().on_enter(first).event == Event.TARGET_FOUND
+    assert first.run.job is not None
+    job_id = first.run.job.id
+    note = f"{RELEASED_AS_ANOTHER} into the hammer bin: 0.50 kg"
+    book.requeue(job_id, Fault(FaultCause.COORDINATE_DRIFT, "Work_Transfer_Release", note))
+    stood = tool("f2d0", "hammer", 0.14, x_m=0.44)
+    c2 = tool("f2d1", "pliers", 0.01, x_m=0.75)
+    after = (stood, c2) if hammer_seen_again else (c2,)
+    second = ctx(book, _Perception(after, relief_base_m=_relief_at(*after)))
+    second.run.last_seen, second.run.last_picked_key = first.run.last_seen, h.key
+    second.run.last_relief_base_m = first.run.last_relief_base_m
+    second.run.unnamed_load = UnnamedLoad(
+        h.key, job_id, "hammer", 0.5, 0.0, (0.5, 0.0, 0.05), job_requeued=True
+    )
+    assert Perceive().on_enter(second).event == Event.TARGET_FOUND
+    failed = book.store.by_status(JobStatus.FAILED)
+    assert book.store.by_status(JobStatus.DONE) == []
+    if hammer_seen_again:
+        assert second.run.job is not None
+        assert second.run.job.id == job_id
+        assert second.run.job.label == "hammer"
+        assert second.run.target is not None
+        assert second.run.target.key == "f2d0"
+        assert [j.label for j in failed] == ["wrench"]
+        assert failed[0].id != job_id
+        assert (failed[0].last_fault or "").startswith(LEFT_WITH_PICK)
+    else:
+        assert job_id in [j.id for j in failed]
+        assert "was that wrench, in the hammer bin" in (book.store.get(job_id).last_fault or "")
+
+
 def _relief_at(*targets: Target) -> np.ndarray:
     """Measured relief points around each target's position (a 3 cm patch)."""
     g = np.linspace(-0.015, 0.015, 7)
