@@ -183,6 +183,79 @@ def _segments(
     return a, b, radii, names
 
 
+def segment_segment_distance(
+    a0: FloatArray, a1: FloatArray, b0: FloatArray, b1: FloatArray
+) -> FloatArray:
+    """Closest distances between the segments ``a0``-``a1`` and ``b0``-``b1`` (points
+    (..., 3), broadcast): the minimum over both segments' parameters in [0, 1], found
+    on the unclamped lines and clamped to each segment in turn (a point segment too)."""
+    u, v, w = a1 - a0, b1 - b0, a0 - b0
+    a = np.einsum("...i,...i", u, u)
+    b = np.einsum("...i,...i", u, v)
+    c = np.einsum("...i,...i", v, v)
+    d = np.einsum("...i,...i", u, w)
+    e = np.einsum("...i,...i", v, w)
+    eps = 1e-12
+    den = a * c - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # s on a's line where it comes closest to b's (parallel lines: a's start).
+        s = np.where(den > eps, (b * e - c * d) / np.where(den > eps, den, 1.0), 0.0)
+        s = np.clip(s, 0.0, 1.0)
+        t = np.where(c > eps, (b * s + e) / np.where(c > eps, c, 1.0), 0.0)
+        t = np.clip(t, 0.0, 1.0)
+        # t clamped: s again for that t.
+        s = np.where(a > eps, (b * t - d) / np.where(a > eps, a, 1.0), 0.0)
+        s = np.clip(s, 0.0, 1.0)
+    gap = (a0 + s[..., None] * u) - (b0 + t[..., None] * v)
+    out: FloatArray = np.linalg.norm(gap, axis=-1)
+    return out
+
+
+@dataclass(frozen=True)
+class HeldReport:
+    """The closest a held object's capsule comes to the arm's own links along a path."""
+
+    ok: bool
+    min_distance_m: float  # surface to surface; negative: they overlap
+    link: str
+    sample_index: int
+
+
+def check_held(
+    robot: HasLinkPoints,
+    q_path_rad: ArrayLike,
+    links: LinkModel,
+    T_flange_tcp: FloatArray,
+    ends_tcp_m: tuple[ArrayLike, ArrayLike],
+    radius_m: float,
+    clearance_m: float,
+) -> HeldReport:
+    """Whether an object held in the jaws (a capsule between ``ends_tcp_m``, in the TCP
+    frame, of ``radius_m``) keeps ``clearance_m`` from every link capsule of the arm
+    holding it, at every joint sample (m, 6) of a path. The gripper's own capsule
+    (``LinkModel.tool_length_m``) is left out: the object is in it.
+
+    A long tool gripped off its middle swings its far end round with the carry, and the
+    folding arm met it (dev scene 34002: a drill's end pressed 119 N into the arm's link
+    as the carry ended over the drill bin; the jolt broke the grip, and the drill flew
+    off the bin onto the floor)."""
+    q = np.atleast_2d(np.asarray(q_path_rad, dtype=np.float64))
+    pts = robot.link_points_batch(q)  # (m, p, 3)
+    if pts.shape[1] - 1 != len(links.radii_m):
+        raise PlanningError(
+            f"{robot.name}: {pts.shape[1] - 1} links but {len(links.radii_m)} radii"
+        )
+    T = robot.fk_batch(q) @ T_flange_tcp  # (m, 4, 4)
+    ends = [T[:, :3, :3] @ np.asarray(e, dtype=np.float64) + T[:, :3, 3] for e in ends_tcp_m]
+    d = segment_segment_distance(pts[:, :-1], pts[:, 1:], ends[0][:, None], ends[1][:, None]) - (
+        np.asarray(links.radii_m)[None] + radius_m
+    )  # (m, links)
+    flat = int(np.argmin(d))
+    si, li = np.unravel_index(flat, d.shape)
+    dmin = float(d[si, li])
+    return HeldReport(dmin >= clearance_m, dmin, links.names[int(li)], int(si))
+
+
 def check_path(
     robot: HasLinkPoints,
     q_path_rad: ArrayLike,

@@ -31,7 +31,7 @@ import structlog
 from numpy.typing import ArrayLike
 
 from common.errors import PlanningError
-from planning.collision import CellCollisionModel
+from planning.collision import AUBO_I5_LINKS, CellCollisionModel, LinkModel, check_held
 from planning.finray import (
     GRIPPER_MOTOR_RATED_TORQUE_NM,
     FingertipCalibration,
@@ -163,6 +163,12 @@ class ToolGraspConfig:
     # The arm's limits the driver times a move in: a free move's curve through its via
     # points depends on them (``planning.trajectory.time_move``), and _clear checks it.
     motion_limits: MotionLimits = AUBO_I5_MOTION_LIMITS
+    # The held tool (a capsule from end to end, its radius half its larger cross size)
+    # keeps this far from the arm's own links along the carry (``check_held``): a drill
+    # held off its middle met the folding arm as the carry ended, and flew off its bin.
+    # The carry takes the next turn or posture over the bin that keeps it. None: unchecked.
+    held_links: LinkModel | None = AUBO_I5_LINKS
+    held_clearance_m: float = 0.02
 
     def __post_init__(self) -> None:
         missing = [c for c in self.classes if c not in self.bins_base_m]
@@ -187,6 +193,15 @@ class ToolTarget:
     # Where to close when perception measured it (``grasp_stations``); None: the class's
     # prior centre-of-mass offset from the box centre (which needs ``T_base_obj``).
     p_grasp_base_m: FloatArray | None = None
+
+
+@dataclass(frozen=True)
+class HeldTool:
+    """A tool in the jaws as the carry checks it against the arm: its two ends along its
+    length in the TCP frame, and the radius round that line that holds its cross-section."""
+
+    ends_tcp_m: tuple[tuple[float, float, float], tuple[float, float, float]]
+    radius_m: float
 
 
 @dataclass(frozen=True)
@@ -219,6 +234,11 @@ class ToolGraspPlan:
     actuation_mm: float
     motor_torque_nm: float
     waypoints: tuple[PlannedSegment, ...] = ()
+
+
+def _xyz(v: ArrayLike) -> tuple[float, float, float]:
+    x, y, z = (float(c) for c in np.asarray(v, dtype=np.float64).reshape(3))
+    return (x, y, z)
 
 
 def _frozen(a: ArrayLike) -> FloatArray:
@@ -340,7 +360,12 @@ class ToolGraspPlanner:
             # point, over the bin's centre (a hammer gripped 14 cm from its middle, where
             # its neighbours left room, had its head over the bin's wall).
             centre_tcp = T_try[:3, :3].T @ (p_obj - p_grasp)
-            place = self.place_segments(target.class_name, pick[-1].q_rad[-1], centre_tcp)
+            half = 0.5 * float(target.extent_m[0]) * (T_try[:3, :3].T @ R_obj[:, 0])
+            held = HeldTool(
+                (_xyz(centre_tcp - half), _xyz(centre_tcp + half)),
+                0.5 * max(float(target.extent_m[1]), float(target.extent_m[2])),
+            )
+            place = self.place_segments(target.class_name, pick[-1].q_rad[-1], centre_tcp, held)
             if place is None:
                 reason = ToolGraspReason.BIN_UNREACHABLE
                 continue
@@ -552,13 +577,19 @@ class ToolGraspPlanner:
         return None
 
     def place_segments(
-        self, class_name: str, q_lift: FloatArray, centre_tcp_m: ArrayLike | None = None
+        self,
+        class_name: str,
+        q_lift: FloatArray,
+        centre_tcp_m: ArrayLike | None = None,
+        held: HeldTool | None = None,
     ) -> tuple[PlannedSegment, ...] | None:
         """``carry`` (a joint move over ``class_name``'s bin) and ``release`` (straight
         down into it, unless ``release_height_m`` is not below ``carry_height_m``) from
         the arm at ``q_lift``; None when no turn of the TCP reaches. ``centre_tcp_m``:
         the held tool's centre in the TCP frame; that point, not the TCP, ends over the
-        bin's centre (None: the TCP does)."""
+        bin's centre (None: the TCP does). With ``held``, a carry whose way brings the
+        tool nearer the arm's links than ``held_clearance_m`` is passed over for the next
+        (``check_held``)."""
         cfg = self.config
         b = np.asarray(cfg.bins_base_m[class_name], dtype=np.float64)
         T_lift_tcp = self.robot.fk(q_lift) @ cfg.T_flange_tcp
@@ -586,9 +617,24 @@ class ToolGraspPlanner:
                     break  # the fallback turns: the first that reaches
             for _, q_carry, T_carry in sorted(options, key=lambda o: o[0]):
                 placed = self._place(q_carry, T_carry, b)
-                if placed is not None:
+                if placed is not None and self._held_clear(q_lift, placed[0], held):
                     return placed
         return None
+
+    def _held_clear(self, q_lift: FloatArray, carry: PlannedSegment, held: HeldTool | None) -> bool:
+        """Whether the tool ``held`` keeps ``held_clearance_m`` from the arm's own links
+        along ``carry`` from ``q_lift``, as the driver moves it (True when unchecked)."""
+        cfg = self.config
+        if held is None or cfg.held_links is None:
+            return True
+        q = np.vstack([q_lift, carry.q_rad])
+        way = path_geometry(q, step_rad=0.05, free=True, limits=self._seg_limits(carry))
+        report = check_held(self.robot, way, cfg.held_links, cfg.T_flange_tcp,
+                            held.ends_tcp_m, held.radius_m, cfg.held_clearance_m)  # fmt: skip
+        if not report.ok:
+            log.debug("carry_meets_arm", link=report.link,
+                      distance_m=round(report.min_distance_m, 4))  # fmt: skip
+        return report.ok
 
     def _place(
         self, q_carry: FloatArray, T_carry: FloatArray, bin_m: FloatArray

@@ -136,3 +136,47 @@ def test_bench_collision_agrees_with_pybullet() -> None:
     assert d["pybullet_us_per_sample"] > 0.0
     assert d["clear_samples"] >= 5
     assert d["max_abs_diff_clear_m"] < 2e-3
+
+
+def test_segment_distances_agree_with_a_dense_search() -> None:
+    """Closest distances between random segments, parallel ones and points among them,
+    match a search over 401 x 401 points of each to its resolution, never above it."""
+    from planning.collision import segment_segment_distance
+
+    rng = np.random.default_rng(7)
+    s = np.linspace(0.0, 1.0, 401)
+    for k in range(200):
+        a0, a1, b0, b1 = rng.normal(size=(4, 3))
+        if k % 5 == 0:
+            a1 = a0.copy()  # a point
+        if k % 7 == 0:
+            b1 = b0 + 0.5 * (a1 - a0)  # parallel
+        pa, pb = a0 + s[:, None] * (a1 - a0), b0 + s[:, None] * (b1 - b0)
+        dense = float(np.min(np.linalg.norm(pa[:, None] - pb[None], axis=-1)))
+        got = float(segment_segment_distance(a0, a1, b0, b1))
+        assert got <= dense + 1e-9
+        assert dense - got < 5e-3
+    crossing = segment_segment_distance(
+        np.array([[-1.0, 0.0, 0.0]]), np.array([[1.0, 0.0, 0.0]]),
+        np.array([[0.0, -1.0, 0.3]]), np.array([[0.0, 1.0, 0.3]]),
+    )  # fmt: skip
+    assert crossing == pytest.approx([0.3])
+
+
+def test_a_held_tool_along_the_forearm_meets_it_and_a_short_one_below_the_jaws_does_not() -> None:
+    """``check_held``: at the arm's home, a capsule from the TCP up to the elbow meets the
+    forearm; a 10 cm tool lying in the jaws 20 cm under the flange keeps clear."""
+    from planning.collision import check_held
+
+    T_ft = np.eye(4)
+    T_ft[2, 3] = 0.20
+    q = np.array([0.0, -0.26, 1.75, 0.44, 1.57, 0.0])
+    T_tcp = AUBO_I5.fk(q) @ T_ft
+    elbow = AUBO_I5.link_points_batch(q[None])[0, 3]
+    up = T_tcp[:3, :3].T @ (elbow - T_tcp[:3, 3])
+    meets = check_held(AUBO_I5, q, AUBO_I5_LINKS, T_ft, ((0.0, 0.0, 0.0), tuple(up)), 0.03, 0.02)
+    assert not meets.ok
+    assert meets.min_distance_m < 0.0
+    short = check_held(AUBO_I5, q, AUBO_I5_LINKS, T_ft, ((0.0, -0.05, 0.0), (0.0, 0.05, 0.0)),
+                       0.02, 0.02)  # fmt: skip
+    assert short.ok

@@ -224,12 +224,16 @@ def test_plans_clear_of_ground_and_bins() -> None:
 
 
 def test_obstacle_over_tool_is_collision_risk() -> None:
-    """A box hanging where the gripper must descend rejects the grasp as collision_risk."""
+    """A box hanging where the gripper must descend rejects the grasp as collision_risk.
+    (The default bins, on a 0.5 m arc, fold the arm so far that a held hammer 10 cm high
+    meets its forearm on every carry: the held-tool check is left out here.)"""
     tgt = _target("hammer")
-    plan_free = ToolGraspPlanner(collision=_cell()).plan(tgt)
+    cfg = ToolGraspConfig(held_links=None)
+    plan_free = ToolGraspPlanner(cfg, collision=_cell()).plan(tgt)
     assert plan_free.ok, plan_free.reason
     above = plan_free.T_base_tcp_grasp[:3, 3] + np.array([0.0, 0.0, 0.12])
-    planner = ToolGraspPlanner(collision=_cell((Box.axis_aligned("lamp", above, (0.1, 0.1, 0.1)),)))
+    lamp = Box.axis_aligned("lamp", above, (0.1, 0.1, 0.1))
+    planner = ToolGraspPlanner(cfg, collision=_cell((lamp,)))
     plan = planner.plan(tgt)
     assert not plan.ok
     assert plan.reason == ToolGraspReason.COLLISION
@@ -393,3 +397,43 @@ def test_a_low_approach_is_taken_only_where_its_check_clears_it() -> None:
     np.testing.assert_allclose(high.waypoints[0].q_rad, plain.waypoints[0].q_rad)
     assert _tcp(high.waypoints[0].q_rad)[0][2, 3] == pytest.approx(CFG.transit_height_m, abs=1e-6)
     assert _free_moves_s(low, q_now) < _free_moves_s(mid, q_now) < _free_moves_s(high, q_now)
+
+
+def test_a_long_tool_gripped_off_its_middle_is_carried_clear_of_the_arm() -> None:
+    """A drill 0.38 m long gripped 11 cm off its middle near the bed's near edge: the
+    quickest carry to the drill bin swings its far end through the forearm (the arm folds
+    over the bins at 0.65 m). With the held-tool check the plan takes another turn or
+    posture over the bin that keeps 2 cm; without it, the tool and the forearm overlap."""
+    from planning.collision import check_held
+    from planning.trajectory import path_geometry
+
+    bins = {
+        name: (0.65 * math.cos(a), 0.65 * math.sin(a), 0.12)
+        for name, a in zip(
+            TOOL_CLASSES, (math.pi / 2, 2.0944, 2.618, -math.pi / 2, -2.0944), strict=True
+        )
+    }
+    yaw, length, height = 0.08, 0.38, 0.09
+    T = np.eye(4)
+    T[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0],
+                 [0.0, 0.0, 1.0]]  # fmt: skip
+    T[:3, 3] = (0.228, 0.191, 0.02)
+    target = ToolTarget("drill", 0.9, T[:3, 3].copy(), yaw, (length, 0.035, height), T,
+                        T[:3, 3] + 0.112 * T[:3, 0])  # fmt: skip
+    home = (0.0, -0.26, 1.75, 0.44, 1.57, 0.0)
+    gaps = {}
+    for name, links in (("checked", AUBO_I5_LINKS), ("unchecked", None)):
+        planner = ToolGraspPlanner(ToolGraspConfig(bins_base_m=bins, held_links=links))
+        plan = planner.plan(target, home)
+        assert plan.ok, plan.reason
+        seg = {s.name: s for s in plan.waypoints}
+        Tg = plan.T_base_tcp_grasp
+        centre = Tg[:3, :3].T @ (T[:3, 3] - Tg[:3, 3])
+        half = 0.5 * length * (Tg[:3, :3].T @ T[:3, 0])
+        way = path_geometry(np.vstack([seg["lift"].q_rad[-1], seg["carry"].q_rad]), step_rad=0.05,
+                            free=True, limits=planner._seg_limits(seg["carry"]))  # fmt: skip
+        report = check_held(planner.robot, way, AUBO_I5_LINKS, planner.config.T_flange_tcp,
+                            (centre - half, centre + half), height / 2, 0.0)  # fmt: skip
+        gaps[name] = report.min_distance_m
+    assert gaps["unchecked"] < 0.0
+    assert gaps["checked"] >= 0.02
