@@ -163,11 +163,17 @@ class ToolGraspConfig:
     # The arm's limits the driver times a move in: a free move's curve through its via
     # points depends on them (``planning.trajectory.time_move``), and _clear checks it.
     motion_limits: MotionLimits = AUBO_I5_MOTION_LIMITS
-    # The held tool (a capsule from end to end, its radius half its larger cross size)
-    # keeps this far from the arm's own links along the carry (``check_held``): a drill
-    # held off its middle met the folding arm as the carry ended, and flew off its bin.
-    # The carry takes the next turn or posture over the bin that keeps it. None: unchecked.
+    # The held tool (a capsule from end to end along its length, of ``held_radius_m``)
+    # keeps ``held_clearance_m`` from the arm's own links along the carry
+    # (``check_held``): a drill held off its middle met the folding arm as the carry
+    # ended, and flew off its bin. The carry prefers a turn or posture over the bin, and
+    # a way of closing, that keeps it; where none does, the one that comes least near
+    # (a preference, never a reason to give a tool up). The radius is a tool's core lying
+    # flat in the jaws, not its measured box: in a heap the box's height and width are
+    # the heap's (B95 33104: 0.15-0.25 m), and as a veto they gave up every hammer and
+    # drill there. None: unchecked.
     held_links: LinkModel | None = AUBO_I5_LINKS
+    held_radius_m: float = 0.03
     held_clearance_m: float = 0.02
 
     def __post_init__(self) -> None:
@@ -348,7 +354,7 @@ class ToolGraspPlanner:
         if not grip.ok:
             return reject(grip.reason, grip.force_n, act_mm, grip.motor_torque_nm)
 
-        best: tuple[float, tuple[PlannedSegment, ...], FloatArray] | None = None
+        best: tuple[tuple[bool, float], tuple[PlannedSegment, ...], FloatArray] | None = None
         saw_pick, reason = False, ToolGraspReason.UNREACHABLE
         for flip in (0.0, math.pi):
             T_try = top_down_tcp(p_grasp, yaw_axis + math.pi / 2 + flip)
@@ -361,14 +367,12 @@ class ToolGraspPlanner:
             # its neighbours left room, had its head over the bin's wall).
             centre_tcp = T_try[:3, :3].T @ (p_obj - p_grasp)
             half = 0.5 * float(target.extent_m[0]) * (T_try[:3, :3].T @ R_obj[:, 0])
-            held = HeldTool(
-                (_xyz(centre_tcp - half), _xyz(centre_tcp + half)),
-                0.5 * max(float(target.extent_m[1]), float(target.extent_m[2])),
-            )
+            held = HeldTool((_xyz(centre_tcp - half), _xyz(centre_tcp + half)), cfg.held_radius_m)
             place = self.place_segments(target.class_name, pick[-1].q_rad[-1], centre_tcp, held)
             if place is None:
                 reason = ToolGraspReason.BIN_UNREACHABLE
                 continue
+            meets_arm = self._held_gap(pick[-1].q_rad[-1], place[0], held) < cfg.held_clearance_m
             if approach_clear is not None and q_start is not None:
                 low = self._low_approach(q_start, pick, approach_clear)
                 if low is not None:
@@ -383,8 +387,8 @@ class ToolGraspPlanner:
                 cost = self._move_s(q_start, pick[0].q_rad, free=True) + self._move_s(
                     pick[-1].q_rad[-1], place[0].q_rad
                 )
-            if best is None or cost < best[0]:
-                best = (cost, segments, _frozen(T_try))
+            if best is None or (meets_arm, cost) < best[0]:
+                best = ((meets_arm, cost), segments, _frozen(T_try))
         if best is None:
             return reject(
                 reason if saw_pick else ToolGraspReason.UNREACHABLE,
@@ -587,9 +591,9 @@ class ToolGraspPlanner:
         down into it, unless ``release_height_m`` is not below ``carry_height_m``) from
         the arm at ``q_lift``; None when no turn of the TCP reaches. ``centre_tcp_m``:
         the held tool's centre in the TCP frame; that point, not the TCP, ends over the
-        bin's centre (None: the TCP does). With ``held``, a carry whose way brings the
-        tool nearer the arm's links than ``held_clearance_m`` is passed over for the next
-        (``check_held``)."""
+        bin's centre (None: the TCP does). With ``held``, the first carry whose way keeps
+        the tool ``held_clearance_m`` from the arm's links (``check_held``) is taken, else
+        the one that comes least near."""
         cfg = self.config
         b = np.asarray(cfg.bins_base_m[class_name], dtype=np.float64)
         T_lift_tcp = self.robot.fk(q_lift) @ cfg.T_flange_tcp
@@ -615,26 +619,32 @@ class ToolGraspPlanner:
                                    for q in carry.solutions_rad[:branches])  # fmt: skip
                 if options and branches == 1:
                     break  # the fallback turns: the first that reaches
+            nearest: tuple[float, tuple[PlannedSegment, ...]] | None = None
             for _, q_carry, T_carry in sorted(options, key=lambda o: o[0]):
                 placed = self._place(q_carry, T_carry, b)
-                if placed is not None and self._held_clear(q_lift, placed[0], held):
+                if placed is None:
+                    continue
+                gap = self._held_gap(q_lift, placed[0], held)
+                if gap >= cfg.held_clearance_m:
                     return placed
+                if nearest is None or gap > nearest[0]:
+                    nearest = (gap, placed)
+            if nearest is not None:
+                log.info("carry_nears_arm", tool=class_name, gap_m=round(nearest[0], 4))
+                return nearest[1]
         return None
 
-    def _held_clear(self, q_lift: FloatArray, carry: PlannedSegment, held: HeldTool | None) -> bool:
-        """Whether the tool ``held`` keeps ``held_clearance_m`` from the arm's own links
-        along ``carry`` from ``q_lift``, as the driver moves it (True when unchecked)."""
+    def _held_gap(self, q_lift: FloatArray, carry: PlannedSegment, held: HeldTool | None) -> float:
+        """How near the tool ``held`` comes to the arm's own links along ``carry`` from
+        ``q_lift``, as the driver moves it (surface to surface; inf when unchecked)."""
         cfg = self.config
         if held is None or cfg.held_links is None:
-            return True
+            return math.inf
         q = np.vstack([q_lift, carry.q_rad])
         way = path_geometry(q, step_rad=0.05, free=True, limits=self._seg_limits(carry))
         report = check_held(self.robot, way, cfg.held_links, cfg.T_flange_tcp,
                             held.ends_tcp_m, held.radius_m, cfg.held_clearance_m)  # fmt: skip
-        if not report.ok:
-            log.debug("carry_meets_arm", link=report.link,
-                      distance_m=round(report.min_distance_m, 4))  # fmt: skip
-        return report.ok
+        return report.min_distance_m
 
     def _place(
         self, q_carry: FloatArray, T_carry: FloatArray, bin_m: FloatArray

@@ -224,16 +224,12 @@ def test_plans_clear_of_ground_and_bins() -> None:
 
 
 def test_obstacle_over_tool_is_collision_risk() -> None:
-    """A box hanging where the gripper must descend rejects the grasp as collision_risk.
-    (The default bins, on a 0.5 m arc, fold the arm so far that a held hammer 10 cm high
-    meets its forearm on every carry: the held-tool check is left out here.)"""
+    """A box hanging where the gripper must descend rejects the grasp as collision_risk."""
     tgt = _target("hammer")
-    cfg = ToolGraspConfig(held_links=None)
-    plan_free = ToolGraspPlanner(cfg, collision=_cell()).plan(tgt)
+    plan_free = ToolGraspPlanner(collision=_cell()).plan(tgt)
     assert plan_free.ok, plan_free.reason
     above = plan_free.T_base_tcp_grasp[:3, 3] + np.array([0.0, 0.0, 0.12])
-    lamp = Box.axis_aligned("lamp", above, (0.1, 0.1, 0.1))
-    planner = ToolGraspPlanner(cfg, collision=_cell((lamp,)))
+    planner = ToolGraspPlanner(collision=_cell((Box.axis_aligned("lamp", above, (0.1, 0.1, 0.1)),)))
     plan = planner.plan(tgt)
     assert not plan.ok
     assert plan.reason == ToolGraspReason.COLLISION
@@ -403,7 +399,8 @@ def test_a_long_tool_gripped_off_its_middle_is_carried_clear_of_the_arm() -> Non
     """A drill 0.38 m long gripped 11 cm off its middle near the bed's near edge: the
     quickest carry to the drill bin swings its far end through the forearm (the arm folds
     over the bins at 0.65 m). With the held-tool check the plan takes another turn or
-    posture over the bin that keeps 2 cm; without it, the tool and the forearm overlap."""
+    posture over the bin that keeps 2 cm; without it, the tool and the forearm overlap.
+    Where no carry keeps it, the one that comes least near is taken."""
     from planning.collision import check_held
     from planning.trajectory import path_geometry
 
@@ -433,7 +430,12 @@ def test_a_long_tool_gripped_off_its_middle_is_carried_clear_of_the_arm() -> Non
         way = path_geometry(np.vstack([seg["lift"].q_rad[-1], seg["carry"].q_rad]), step_rad=0.05,
                             free=True, limits=planner._seg_limits(seg["carry"]))  # fmt: skip
         report = check_held(planner.robot, way, AUBO_I5_LINKS, planner.config.T_flange_tcp,
-                            (centre - half, centre + half), height / 2, 0.0)  # fmt: skip
+                            (centre - half, centre + half), planner.config.held_radius_m,
+                            0.0)  # fmt: skip
         gaps[name] = report.min_distance_m
     assert gaps["unchecked"] < 0.0
     assert gaps["checked"] >= 0.02
+    # A preference, never a reason to give a tool up: with bins on a 0.5 m arc, where the
+    # folded forearm is in every carry's way, and a heap's box (0.25 m high), it plans.
+    fat = dataclasses.replace(target, extent_m=(length, 0.035, 0.25))
+    assert ToolGraspPlanner().plan(fat, home).ok
