@@ -247,6 +247,9 @@ class CellPerception:
         self._detector = detector
         self._log_localiser = log_localiser
         self._frames = 0  # detections are keyed per frame: "f<frame>d<index>"
+        # Where the last look's unrecognised regions lay (xy, base frame): a region there
+        # is still one a little shorter (``HeapConfig.region_keep_share``).
+        self._regions_xy_m: tuple[tuple[float, float], ...] = ()
         if log_depth_frames < 1:
             raise PerceptionError(f"log_depth_frames must be >= 1, got {log_depth_frames}")
         self._log_depth_frames = log_depth_frames
@@ -351,7 +354,8 @@ class CellPerception:
                            obstacle_names=tuple(names),
                            under=tuple(names[j] for j in sorted(under[i])))  # fmt: skip
             out.append(replace(t, seen=seen))
-        regions = heap.unrecognised_regions()
+        regions = heap.unrecognised_regions(seen_xy_m=self._regions_xy_m)
+        self._regions_xy_m = tuple((r.centre_base_m[0], r.centre_base_m[1]) for r in regions)
         unknown = []
         if regions:
             log.info("unrecognised_relief", regions=[r.text() for r in regions])

@@ -24,6 +24,7 @@ which parts of the tray a camera cannot see.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -92,6 +93,13 @@ class HeapConfig:
     # (B72 scene 25500: a pliers on its edge, 10 mm across from above and 46 mm high, no
     # region, and the run ended in ``Done`` with it on the bed).
     region_edge_min_top_m: float = 0.03
+    # A region reported by the last look stays reported while this share of
+    # ``region_min_length_m`` of it is measured within ``region_keep_radius_m`` of where
+    # it was: relief does not shrink by itself, the measure of it does (B99 35309: a
+    # screwdriver propped on the far wall, its handle read 0.12 m in one look and under
+    # 0.11 m in the next, and the run ended in ``Done`` with it on the bed).
+    region_keep_share: float = 0.7
+    region_keep_radius_m: float = 0.05
     region_min_px: int = 150
     region_mask_margin_px: int = 4  # masks grown by this before what is left over counts
     # The bed's tray; None: no walls. Its walls' points, grown by ``tray_margin_m``, are
@@ -253,9 +261,15 @@ class HeapView:
         pts.setflags(write=False)
         return pts
 
-    def unrecognised_regions(self, extra_masks: Sequence[BoolArray] = ()) -> tuple[Region, ...]:
+    def unrecognised_regions(
+        self,
+        extra_masks: Sequence[BoolArray] = (),
+        seen_xy_m: Sequence[tuple[float, float]] = (),
+    ) -> tuple[Region, ...]:
         """Tool-sized parts of the relief outside every mask (and ``extra_masks``: objects
-        known not to be work, a rendered stone) and off the tray's walls, largest first."""
+        known not to be work, a rendered stone) and off the tray's walls, largest first.
+        Within ``region_keep_radius_m`` of a region an earlier look reported (``seen_xy_m``,
+        its centres) a part ``region_keep_share`` as long counts as well."""
         import cv2
 
         cfg = self.config
@@ -280,7 +294,11 @@ class HeapView:
             length, width = max(a, b), min(a, b)
             top = float(np.percentile(p[:, 2], 95.0)) - cfg.bed_z_m
             on_edge = top >= cfg.region_edge_min_top_m
-            if length < cfg.region_min_length_m or (width < cfg.region_min_width_m and not on_edge):
+            kept = length >= cfg.region_keep_share * cfg.region_min_length_m and any(
+                math.hypot(cx - x, cy - y) <= cfg.region_keep_radius_m for x, y in seen_xy_m
+            )
+            short = length < cfg.region_min_length_m and not kept
+            if short or (width < cfg.region_min_width_m and not on_edge):
                 continue
             x0, y0 = int(stats[c, cv2.CC_STAT_LEFT]), int(stats[c, cv2.CC_STAT_TOP])
             box = (x0, y0, x0 + int(stats[c, cv2.CC_STAT_WIDTH]),

@@ -186,3 +186,28 @@ def test_a_bed_out_of_view_is_named_by_the_edge_points_the_camera_cannot_see() -
     tops = bed_out_of_view((-0.155, 0.155, -0.13, 0.13), 0.04, K, T_base_cam())
     assert tops
     assert {z for _, _, z in tops} == {0.04}
+
+
+def test_a_region_the_last_look_reported_stays_one_a_little_shorter() -> None:
+    """B99 35309: a screwdriver's handle read 0.12 m in one look and under 0.11 m in the
+    next, and the run ended in ``Done`` with it on the bed. A bar 9 cm long is not a
+    region on its own; it is where an earlier look reported one within 5 cm, and not
+    where that was further; a 6 cm stone (under 0.7 x 0.11 m) never is."""
+    h = np.zeros((200, 200))
+    h[90:110, 70:130] = 0.03  # ~9 cm along u
+    view = HeapView.of(frame(h, noise_m=0.002), T_base_cam(), [])
+    assert view.unrecognised_regions() == ()
+    (alone,) = HeapView.of(frame(np.where(rect(90, 110, 40, 160), 0.03, 0.0), noise_m=0.002),
+                           T_base_cam(), []).unrecognised_regions()  # fmt: skip
+    x, y, _ = alone.centre_base_m  # the same place, seen longer in an earlier look
+    (kept,) = view.unrecognised_regions(seen_xy_m=[(x + 0.03, y)])
+    assert kept.length_m == pytest.approx(0.09, abs=0.015)
+    assert view.unrecognised_regions(seen_xy_m=[(x + 0.08, y)]) == ()
+    stone = np.zeros((200, 200))
+    stone[90:110, 80:120] = 0.03
+    assert (
+        HeapView.of(frame(stone, noise_m=0.002), T_base_cam(), []).unrecognised_regions(
+            seen_xy_m=[(x, y)]
+        )
+        == ()
+    )
