@@ -165,7 +165,7 @@ def off_the_walls(
     20 mm (the wall's thickness) and "slipping" in the hold. A tool against a wall keeps
     its own pixels, and one lying on a wall stands higher than it and keeps all of them.
     """
-    from perception.geometry import pixels_to_camera, transform_points
+    from perception.geometry import pixels_to_base
 
     vv, uu = np.nonzero(mask)
     if vv.size == 0:
@@ -175,7 +175,7 @@ def off_the_walls(
     if not np.any(ok):
         return mask
     uv = np.column_stack([uu[ok], vv[ok]]).astype(np.float64)
-    p_base = transform_points(T_base_cam, pixels_to_camera(uv, d[ok], frame.intrinsics))
+    p_base = pixels_to_base(uv, d[ok], frame.intrinsics, T_base_cam)
     stands = p_base[:, 2] - bed_z_m > min_height_m
     wall = tray.wall_mask(p_base, bed_z_m, tray_margin_m)
     n_stand = int(np.count_nonzero(stands))

@@ -162,14 +162,20 @@ def capsule_box_distance(
     return out
 
 
-def _segments(
-    robot: HasLinkPoints, links: LinkModel, q: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray, tuple[str, ...]]:
-    pts = robot.link_points_batch(q)  # (m, p, 3)
+def _link_points(robot: HasLinkPoints, links: LinkModel, q: FloatArray) -> FloatArray:
+    """The arm's chain points (m, p, 3) at joints ``q``, one link radius per pair."""
+    pts = robot.link_points_batch(q)
     if pts.shape[1] - 1 != len(links.radii_m):
         raise PlanningError(
             f"{robot.name}: {pts.shape[1] - 1} links but {len(links.radii_m)} radii"
         )
+    return pts
+
+
+def _segments(
+    robot: HasLinkPoints, links: LinkModel, q: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, tuple[str, ...]]:
+    pts = _link_points(robot, links, q)
     a, b = pts[:, :-1], pts[:, 1:]
     radii = np.asarray(links.radii_m)
     names = links.names
@@ -240,11 +246,7 @@ def check_held(
     as the carry ended over the drill bin; the jolt broke the grip, and the drill flew
     off the bin onto the floor)."""
     q = np.atleast_2d(np.asarray(q_path_rad, dtype=np.float64))
-    pts = robot.link_points_batch(q)  # (m, p, 3)
-    if pts.shape[1] - 1 != len(links.radii_m):
-        raise PlanningError(
-            f"{robot.name}: {pts.shape[1] - 1} links but {len(links.radii_m)} radii"
-        )
+    pts = _link_points(robot, links, q)  # (m, p, 3)
     T = robot.fk_batch(q) @ T_flange_tcp  # (m, 4, 4)
     ends = [T[:, :3, :3] @ np.asarray(e, dtype=np.float64) + T[:, :3, 3] for e in ends_tcp_m]
     d = segment_segment_distance(pts[:, :-1], pts[:, 1:], ends[0][:, None], ends[1][:, None]) - (

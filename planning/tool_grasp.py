@@ -368,11 +368,12 @@ class ToolGraspPlanner:
             centre_tcp = T_try[:3, :3].T @ (p_obj - p_grasp)
             half = 0.5 * float(target.extent_m[0]) * (T_try[:3, :3].T @ R_obj[:, 0])
             held = HeldTool((_xyz(centre_tcp - half), _xyz(centre_tcp + half)), cfg.held_radius_m)
-            place = self.place_segments(target.class_name, pick[-1].q_rad[-1], centre_tcp, held)
-            if place is None:
+            placed = self._place_nearest(target.class_name, pick[-1].q_rad[-1], centre_tcp, held)
+            if placed is None:
                 reason = ToolGraspReason.BIN_UNREACHABLE
                 continue
-            meets_arm = self._held_gap(pick[-1].q_rad[-1], place[0], held) < cfg.held_clearance_m
+            place, gap = placed
+            meets_arm = gap < cfg.held_clearance_m
             if approach_clear is not None and q_start is not None:
                 low = self._low_approach(q_start, pick, approach_clear)
                 if low is not None:
@@ -594,6 +595,18 @@ class ToolGraspPlanner:
         bin's centre (None: the TCP does). With ``held``, the first carry whose way keeps
         the tool ``held_clearance_m`` from the arm's links (``check_held``) is taken, else
         the one that comes least near."""
+        placed = self._place_nearest(class_name, q_lift, centre_tcp_m, held)
+        return None if placed is None else placed[0]
+
+    def _place_nearest(
+        self,
+        class_name: str,
+        q_lift: FloatArray,
+        centre_tcp_m: ArrayLike | None,
+        held: HeldTool | None,
+    ) -> tuple[tuple[PlannedSegment, ...], float] | None:
+        """``place_segments`` with how near its carry brings ``held`` to the arm (inf
+        unchecked)."""
         cfg = self.config
         b = np.asarray(cfg.bins_base_m[class_name], dtype=np.float64)
         T_lift_tcp = self.robot.fk(q_lift) @ cfg.T_flange_tcp
@@ -619,19 +632,19 @@ class ToolGraspPlanner:
                                    for q in carry.solutions_rad[:branches])  # fmt: skip
                 if options and branches == 1:
                     break  # the fallback turns: the first that reaches
-            nearest: tuple[float, tuple[PlannedSegment, ...]] | None = None
+            nearest: tuple[tuple[PlannedSegment, ...], float] | None = None
             for _, q_carry, T_carry in sorted(options, key=lambda o: o[0]):
                 placed = self._place(q_carry, T_carry, b)
                 if placed is None:
                     continue
                 gap = self._held_gap(q_lift, placed[0], held)
                 if gap >= cfg.held_clearance_m:
-                    return placed
-                if nearest is None or gap > nearest[0]:
-                    nearest = (gap, placed)
+                    return placed, gap
+                if nearest is None or gap > nearest[1]:
+                    nearest = (placed, gap)
             if nearest is not None:
-                log.info("carry_nears_arm", tool=class_name, gap_m=round(nearest[0], 4))
-                return nearest[1]
+                log.info("carry_nears_arm", tool=class_name, gap_m=round(nearest[1], 4))
+                return nearest
         return None
 
     def _held_gap(self, q_lift: FloatArray, carry: PlannedSegment, held: HeldTool | None) -> float:
